@@ -1,0 +1,28 @@
+name: trapezoid_pursuit
+description: Case study 4.1 (Table 2, Fig. 4) on the trapezoid - MPPI with the pursuit-equivalent cost (eq. 12) at lambda 1000 and 10000 against pursuit guidance (eq. 9).
+duration: 10.0          # [s] simulated time, as in the paper
+sim_dt: 0.01            # [s] truth-simulator step, as in the paper
+airspeed: 10.0          # [m/s] V
+look_ahead: 5.0         # [m] R_la (pursuit t_go = R_la / V = 0.5 s)
+a_max: 30.0             # [m/s^2] lateral-acceleration limit (about 3 g), vehicle and controllers
+pursuit: {gain: 2.0}    # k of eq. 9
+ndo: {gain_x: 20.0, gain_y: 20.0}   # l_x, l_y of eq. 14 [1/s]
+presets:                # --preset paper uses the values below; --preset fast overrides them
+  paper: {}
+  fast: {samples: 1024, horizon: 20, control_dt: 0.05, lambda_scale: 0.2}
+waypoints: [[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]]   # [m] ENU trapezoid, 72.4 m; turns of 63 and 153 deg
+initial_state: {x: 0.0, y: 0.0, heading_deg: 0.0}   # on waypoint 1, heading along the first segment
+wind: {model: none}
+score: {cost: pursuit}  # eq. 12 summed over sim steps (Table 2)
+mppi:                   # paper preset: K = 4096, N = 100 at 0.01 s (1 s horizon)
+  samples: 4096
+  horizon: 100
+  control_dt: 0.01
+  noise_sigma: 10.0     # [m/s^2]
+  nu: 1000.0
+  control_weight: 0.01  # R [1/(m/s^2)^2]
+  cost: {cost: pursuit}
+runs:
+  - {name: mppi_lambda_1000, controller: mppi, mppi: {lambda: 1000.0}}
+  - {name: mppi_lambda_10000, controller: mppi, mppi: {lambda: 10000.0}}
+  - {name: pursuit, controller: pursuit}

@@ -1,0 +1,189 @@
+"""Cost model: the paper's two costs (eqs. 12, 13) as presets of one weighted sum.
+
+A stage cost is ``sum_i w_i * term_i`` over named terms:
+
+``path_distance``      shortest distance to the polyline [m]
+``target_distance``    distance to the virtual target [m]
+``heading_error``      ``|psi_e|`` or ``psi_e^2`` [rad, rad^2], ``psi_e = wrap(psi - psi_ref)``
+                       with ``psi_ref`` the *path* direction of the target's segment or the
+                       *LOS* angle to the target
+``pursuit_effort``     eq. 12: ``(1/t_go) (k V / t_go * wrap(sigma - psi))^2``, ``t_go = R_la / V``
+``control_effort``     ``a^2`` [(m/s^2)^2]
+``keep_out``           ``penalty`` for every step spent inside any circular zone ``(x, y, r)``
+
+and ``terminal_weight`` multiplies the stage cost of the last rollout state (phi of eq. 5).
+
+Presets: ``pursuit`` (eq. 12) = ``{pursuit_effort: 1}``; ``complex`` (eq. 13) =
+``{path_distance: 1, target_distance: 0.1, heading_error: {weight: 1, reference: path, form: abs}}``.
+
+Heading reference of eq. 13: the **path direction** of the segment that carries the
+virtual target. The paper explains its section 4.2 result by "the drastic change in
+path angle" at a corner (the LOS angle changes smoothly there; the path angle jumps
+when the target switches segment), and its section 4.3 result by the gap between
+heading and flight-path angle in wind while "the flight path angle follows the path"
+- both only make sense with the path direction as the reference. The heading is the
+air-relative heading psi of eq. 3, not the course.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .backend import get_array_module
+from .config import ConfigError, check_keys, choice, non_negative, number
+from .dynamics import wrap_angle
+from .path import PathArrays, path_distance
+
+COST_PRESETS = ("pursuit", "complex", "weights")
+HEADING_REFERENCES = ("path", "los")
+HEADING_FORMS = ("abs", "squared")
+
+
+@dataclass
+class CostModel:
+    """Weights and parameters of the stage cost. All weights >= 0."""
+
+    path_distance: float = 0.0
+    target_distance: float = 0.0
+    heading_error: float = 0.0
+    heading_reference: str = "path"
+    heading_form: str = "abs"
+    pursuit_effort: float = 0.0
+    control_effort: float = 0.0
+    terminal_weight: float = 0.0
+    keep_out_penalty: float = 0.0
+    keep_out_zones: list = field(default_factory=list)  # [(x, y, r), ...]
+    # Parameters of the pursuit-effort term (eq. 12).
+    airspeed: float = 1.0
+    look_ahead: float = 1.0
+    pursuit_gain: float = 1.0
+    name: str = "weights"
+
+    @property
+    def t_go(self) -> float:
+        return self.look_ahead / self.airspeed
+
+    @property
+    def pursuit_scale(self) -> float:
+        """``k V / t_go``: the pursuit gain on the heading error [m/s^2/rad]."""
+        return self.pursuit_gain * self.airspeed / self.t_go
+
+    def term_names(self):
+        return [n for n in ("path_distance", "target_distance", "heading_error", "pursuit_effort",
+                            "control_effort") if getattr(self, n) != 0.0] + (
+            ["keep_out"] if self.keep_out_penalty and self.keep_out_zones else [])
+
+    def describe(self) -> dict:
+        d = {"cost": self.name}
+        for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort", "terminal_weight"):
+            if getattr(self, n):
+                d[n] = getattr(self, n)
+        if self.heading_error:
+            d["heading_error"] = {"weight": self.heading_error, "reference": self.heading_reference,
+                                  "form": self.heading_form}
+        if self.keep_out_zones:
+            d["keep_out"] = {"penalty": self.keep_out_penalty, "zones": [list(z) for z in self.keep_out_zones]}
+        return d
+
+    def stage(self, pa: PathArrays, px, py, psi, tx, ty, seg, accel):
+        """Stage cost at states ``(px, py, psi)`` with target ``(tx, ty)`` on segment ``seg``.
+
+        Any broadcastable shapes; NumPy or CuPy.
+        """
+        xp = get_array_module(px)
+        cost = xp.zeros_like(px)
+        los = None
+        if self.path_distance:
+            cost = cost + self.path_distance * path_distance(pa, px, py)
+        if self.target_distance:
+            cost = cost + self.target_distance * xp.sqrt((tx - px) ** 2 + (ty - py) ** 2)
+        if self.heading_error or self.pursuit_effort:
+            los = xp.arctan2(ty - py, tx - px)
+        if self.heading_error:
+            ref = pa.heading[seg] if self.heading_reference == "path" else los
+            err = wrap_angle(psi - ref)
+            cost = cost + self.heading_error * (xp.abs(err) if self.heading_form == "abs" else err * err)
+        if self.pursuit_effort:
+            u = self.pursuit_scale * wrap_angle(los - psi)
+            cost = cost + (self.pursuit_effort / self.t_go) * u * u
+        if self.control_effort:
+            cost = cost + self.control_effort * accel * accel
+        if self.keep_out_penalty:
+            for zx, zy, zr in self.keep_out_zones:
+                cost = cost + self.keep_out_penalty * (((px - zx) ** 2 + (py - zy) ** 2) < zr * zr)
+        return cost
+
+
+_WEIGHT_KEYS = {"path_distance", "target_distance", "heading_error", "pursuit_effort",
+                "control_effort", "terminal_weight", "keep_out"}
+
+
+def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: float,
+                     where: str = "cost") -> CostModel:
+    """Build a :class:`CostModel` from ``{cost: pursuit|complex|weights, ...}``.
+
+    ``gain`` in the mapping overrides ``pursuit_gain`` for the pursuit-effort term.
+    """
+    if isinstance(cfg, str):
+        cfg = {"cost": cfg}
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{where}: expected a mapping like {{cost: pursuit}}, got {cfg!r}")
+    kind = choice(cfg.get("cost", "weights"), COST_PRESETS, f"{where}.cost")
+    common = {"gain", "terminal_weight"}
+    gain = cfg.get("gain", pursuit_gain)
+    gain = number(gain, f"{where}.gain")
+    if not (gain > 0 and math.isfinite(gain)):
+        raise ConfigError(f"{where}.gain: must be > 0, got {gain!r}")
+    base = dict(airspeed=airspeed, look_ahead=look_ahead, pursuit_gain=gain, name=kind)
+    term = non_negative(cfg.get("terminal_weight", 0.0), f"{where}.terminal_weight")
+    if kind == "pursuit":
+        check_keys(cfg, {"cost"} | common, where)
+        return CostModel(pursuit_effort=1.0, terminal_weight=term, **base)
+    if kind == "complex":
+        check_keys(cfg, {"cost"} | common, where)
+        return CostModel(path_distance=1.0, target_distance=0.1, heading_error=1.0,
+                         heading_reference="path", heading_form="abs", terminal_weight=term, **base)
+    check_keys(cfg, {"cost"} | common | _WEIGHT_KEYS, where)
+    kw = {}
+    for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
+        kw[n] = non_negative(cfg.get(n, 0.0), f"{where}.{n}")
+    he = cfg.get("heading_error", 0.0)
+    if isinstance(he, dict):
+        check_keys(he, {"weight", "reference", "form"}, f"{where}.heading_error")
+        kw["heading_error"] = non_negative(he.get("weight", 1.0), f"{where}.heading_error.weight")
+        kw["heading_reference"] = choice(he.get("reference", "path"), HEADING_REFERENCES,
+                                         f"{where}.heading_error.reference")
+        kw["heading_form"] = choice(he.get("form", "abs"), HEADING_FORMS, f"{where}.heading_error.form")
+    else:
+        kw["heading_error"] = non_negative(he, f"{where}.heading_error")
+    ko = cfg.get("keep_out")
+    if ko is not None:
+        if not isinstance(ko, dict):
+            raise ConfigError(f"{where}.keep_out: expected {{penalty, zones}}, got {ko!r}")
+        check_keys(ko, {"penalty", "zones"}, f"{where}.keep_out")
+        kw["keep_out_penalty"] = non_negative(ko.get("penalty", 1e4), f"{where}.keep_out.penalty")
+        zones = ko.get("zones", [])
+        if not isinstance(zones, list):
+            raise ConfigError(f"{where}.keep_out.zones: expected a list of [x, y, radius], got {zones!r}")
+        parsed = []
+        for i, z in enumerate(zones):
+            zw = f"{where}.keep_out.zones[{i}]"
+            if not isinstance(z, (list, tuple)) or len(z) != 3:
+                raise ConfigError(f"{zw}: expected [x, y, radius], got {z!r}")
+            zx, zy, zr = (number(v, zw) for v in z)
+            if not all(math.isfinite(v) for v in (zx, zy, zr)) or zr <= 0:
+                raise ConfigError(f"{zw}: expected finite [x, y, radius > 0], got {z!r}")
+            parsed.append((zx, zy, zr))
+        kw["keep_out_zones"] = parsed
+    model = CostModel(terminal_weight=term, **kw, **base)
+    if not model.term_names():
+        raise ConfigError(f"{where}: all weights are zero; give at least one term a positive weight")
+    return model
+
+
+def score_sum(costs) -> float:
+    """Sum of per-step costs, as in the paper's Tables 2, 4 and 6."""
+    return float(np.sum(costs))

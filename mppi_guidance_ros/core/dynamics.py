@@ -1,0 +1,73 @@
+"""Planar UAV kinematics with wind (paper eqs. 1-3), batched over samples.
+
+State ``(x, y, psi)``: ENU position [m] in ``map`` and heading [rad], CCW from
+east (REP 103). Input: lateral acceleration ``a`` [m/s^2], positive to the left.
+
+Integration scheme: **exact arc**. Over a step ``dt`` the command ``a`` and the
+wind ``w`` are held constant, so the turn rate ``omega = a / V`` is constant and
+eqs. 1-3 integrate in closed form::
+
+    psi' = psi + omega dt
+    x'   = x + V dt cos(psi + omega dt / 2) sinc(omega dt / 2) + w_x dt
+    y'   = y + V dt sin(psi + omega dt / 2) sinc(omega dt / 2) + w_y dt
+
+with ``sinc(h) = sin(h)/h`` (no division by zero for straight flight). The truth
+simulator uses this at the sim step with the wind sampled at mid-step (second
+order in the wind's time variation); the MPPI rollouts use the very same function
+at the control step with the wind estimate held over the horizon.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .backend import get_array_module
+
+
+def _sinc_half(h, xp):
+    """sin(h/2)/(h/2), safe at h=0 (xp.sinc is the normalised sin(pi x)/(pi x))."""
+    return xp.sinc(h / (2.0 * np.pi))
+
+
+def step(x, y, psi, accel, wind_x, wind_y, airspeed: float, dt: float):
+    """Advance the kinematics one step of ``dt`` seconds (exact arc). Broadcasts."""
+    xp = get_array_module(x, accel)
+    h = accel * (dt / airspeed)
+    mid = psi + 0.5 * h
+    s = airspeed * dt * _sinc_half(h, xp)
+    return (x + s * xp.cos(mid) + wind_x * dt,
+            y + s * xp.sin(mid) + wind_y * dt,
+            psi + h)
+
+
+def rollout(x0, y0, psi0, accel, wind_x, wind_y, airspeed: float, dt: float):
+    """Integrate control sequences ``accel`` of shape ``(K, N)`` from one state.
+
+    The wind is held constant over the horizon. Because the model's heading does
+    not depend on position, the whole batch integrates with cumulative sums
+    (identical to applying :func:`step` N times, up to float rounding).
+
+    Returns ``(x, y, psi)`` each of shape ``(K, N)``: the states *after* each of
+    the N steps (the initial state is not included).
+    """
+    xp = get_array_module(accel)
+    h = accel * (dt / airspeed)
+    psi_after = psi0 + xp.cumsum(h, axis=-1)
+    mid = psi_after - 0.5 * h
+    s = airspeed * dt * _sinc_half(h, xp)
+    n = xp.arange(1, accel.shape[-1] + 1, dtype=accel.dtype)
+    x = x0 + xp.cumsum(s * xp.cos(mid), axis=-1) + wind_x * dt * n
+    y = y0 + xp.cumsum(s * xp.sin(mid), axis=-1) + wind_y * dt * n
+    return x, y, psi_after
+
+
+def ground_velocity(psi, wind_x, wind_y, airspeed: float):
+    """Ground velocity in ``map`` (eqs. 1-2): airspeed along the heading plus wind."""
+    xp = get_array_module(psi)
+    return airspeed * xp.cos(psi) + wind_x, airspeed * xp.sin(psi) + wind_y
+
+
+def wrap_angle(a):
+    """Wrap an angle (array) to [-pi, pi)."""
+    xp = get_array_module(a)
+    return (a + np.pi) % (2.0 * np.pi) - np.pi

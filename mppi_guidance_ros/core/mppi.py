@@ -1,0 +1,225 @@
+"""Model Predictive Path Integral control (paper eqs. 5-8, Algorithm 1).
+
+One iteration, for K sampled control sequences of N steps of ``control_dt``:
+
+1. ``du ~ N(0, sigma^2)``; perturbed controls ``v = clip(u + du, -a_max, a_max)``;
+   the effective perturbation is ``du = v - u`` (saturation is part of the sample);
+2. roll out eqs. 1-3 with the wind estimate held over the horizon, advance the
+   virtual target along the path inside every rollout (segment switches included);
+3. modified cost-to-go (eqs. 7-8)::
+
+     S_k = phi(x_N) + sum_t [ q(x_t) + 1/2 u_t R u_t + (1 - 1/nu)/2 du_t R du_t + u_t R du_t ]
+
+4. weights ``w_k = exp(-(S_k - min S) / lambda) / sum`` (min-cost baseline), update
+   ``u <- u + sum_k w_k du_k`` (eq. 6), apply ``u_0``, shift ``u`` for the warm start.
+
+The NumPy code path also runs on CuPy arrays (``backend='array'`` on ``cuda``); the
+fused CUDA kernel backend lives in :mod:`mppi_guidance_ros.core.mppi_cuda`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from .backend import array_module, get_array_module, to_numpy
+from .config import ConfigError, check_keys, positive, positive_int
+from .costs import CostModel
+from .dynamics import rollout
+from .path import Path, TargetState, advance_target
+
+MAX_SAMPLES = 1 << 24
+MAX_HORIZON = 10000
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    """MPPI hyper-parameters (units in brackets)."""
+
+    samples: int = 1024          # K
+    horizon: int = 20            # N
+    control_dt: float = 0.05     # [s]
+    lambda_: float = 1000.0      # temperature (units of cost)
+    noise_sigma: float = 10.0    # std of the sampled lateral acceleration [m/s^2]
+    nu: float = 1000.0           # exploration variance (> 0)
+    control_weight: float = 0.01  # R [1/(m/s^2)^2]
+    a_max: float = 30.0          # lateral-acceleration limit [m/s^2]
+    iterations: int = 1          # MPPI updates per control step
+
+    def validated(self) -> "MPPIConfig":
+        w = "mppi"
+        positive_int(self.samples, f"{w}.samples", MAX_SAMPLES)
+        positive_int(self.horizon, f"{w}.horizon", MAX_HORIZON)
+        positive_int(self.iterations, f"{w}.iterations", 100)
+        for n in ("control_dt", "lambda_", "noise_sigma", "nu", "a_max"):
+            positive(getattr(self, n), f"{w}.{n.rstrip('_')}")
+        cw = self.control_weight
+        if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not math.isfinite(cw) or cw < 0:
+            raise ConfigError(f"{w}.control_weight: must be a finite number >= 0, got {cw!r}")
+        return self
+
+    @classmethod
+    def from_dict(cls, d: dict, base: "MPPIConfig | None" = None, where: str = "mppi") -> "MPPIConfig":
+        """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
+        keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
+                "control_weight", "a_max", "iterations"}
+        check_keys(d, keys | {"cost"}, where)
+        kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
+        return replace(base or cls(), **kw).validated()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["lambda"] = d.pop("lambda_")
+        return d
+
+
+@dataclass
+class MPPIResult:
+    """Command and diagnostics of one control step."""
+
+    accel: float                 # command to apply [m/s^2]
+    min_cost: float              # min_k S_k
+    mean_cost: float             # mean_k S_k
+    ess: float                   # effective sample size 1 / sum w_k^2, in [1, K]
+    optimal_trajectory: np.ndarray  # (N+1, 3): x, y, psi predicted under the updated sequence
+    control_sequence: np.ndarray  # (N,) the updated sequence before the shift
+    solve_time_s: float
+
+
+class MPPI:
+    """MPPI guidance controller for the planar UAV.
+
+    Parameters are an :class:`MPPIConfig`, a :class:`CostModel`, the :class:`Path`,
+    the airspeed [m/s] and look-ahead distance [m] of the virtual target.
+    ``device`` is ``cpu`` or ``cuda`` (resolved already); ``backend`` is ``array``
+    (the NumPy/CuPy code path) or ``kernel`` (fused CUDA kernel, cuda only).
+    """
+
+    def __init__(self, config: MPPIConfig, cost: CostModel, path: Path, airspeed: float,
+                 look_ahead: float, device: str = "cpu", seed: int = 0, backend: str = "array",
+                 dtype=np.float64):
+        self.config = config.validated()
+        self.cost = cost
+        self.path = path
+        self.airspeed = positive(airspeed, "airspeed")
+        self.look_ahead = positive(look_ahead, "look_ahead")
+        self.device = device
+        self.backend = backend
+        self.xp = array_module(device)
+        self.dtype = dtype
+        self.seed = int(seed)
+        self._kernel = None
+        if backend == "kernel":
+            from .mppi_cuda import FusedMPPIKernel  # noqa: PLC0415
+
+            self._kernel = FusedMPPIKernel(self)
+        elif backend != "array":
+            raise ConfigError(f"backend: unknown value {backend!r} (expected 'array' or 'kernel')")
+        self.reset()
+
+    # -- state -----------------------------------------------------------------
+    def reset(self):
+        """Zero the nominal sequence and reseed the noise generator."""
+        self.u = self.xp.zeros(self.config.horizon, dtype=self.dtype)
+        self.rng = self.xp.random.default_rng(self.seed)
+        if self._kernel is not None:
+            self._kernel.reset()
+
+    def set_path(self, path: Path):
+        self.path = path
+        if self._kernel is not None:
+            self._kernel.set_path(path)
+
+    def update_config(self, config: MPPIConfig, cost: CostModel | None = None):
+        """Apply new tunables at run time. Structural sizes (K, N) cannot change."""
+        config = config.validated()
+        if (config.samples, config.horizon) != (self.config.samples, self.config.horizon):
+            raise ConfigError("samples/horizon: structural sizes are fixed after construction")
+        self.config = config
+        if cost is not None:
+            self.cost = cost
+        self.u = self.xp.clip(self.u, -config.a_max, config.a_max)
+
+    # -- the pieces of one iteration (pure functions of their inputs) -----------
+    def sample_noise(self):
+        c = self.config
+        return self.rng.standard_normal((c.samples, c.horizon), dtype=self.dtype) * c.noise_sigma
+
+    def rollout_costs(self, state, target: TargetState, wind, u, noise):
+        """Modified costs ``S`` (K,) and effective perturbations (K, N) for noise (K, N)."""
+        xp = get_array_module(noise)
+        c, cm = self.config, self.cost
+        pa = self.path.arrays(xp, self.dtype)
+        v = xp.clip(u[None, :] + noise, -c.a_max, c.a_max)
+        du = v - u[None, :]
+        x0, y0, psi0 = (float(s) for s in state)
+        px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt)
+        k, n = v.shape
+        # Virtual target inside every rollout (sequential in time, batched over samples).
+        seg = xp.full(k, int(target.seg), dtype=xp.int64)
+        s = xp.full(k, float(target.s), dtype=self.dtype)
+        segs = xp.empty((n, k), dtype=xp.int64)
+        ss = xp.empty((n, k), dtype=self.dtype)
+        pxt, pyt = xp.ascontiguousarray(px.T), xp.ascontiguousarray(py.T)
+        for t in range(n):
+            seg, s = advance_target(pa, pxt[t], pyt[t], seg, s, self.look_ahead)
+            segs[t] = seg
+            ss[t] = s
+        tx = pa.start[segs, 0] + ss * pa.direction[segs, 0]
+        ty = pa.start[segs, 1] + ss * pa.direction[segs, 1]
+        q = cm.stage(pa, pxt, pyt, xp.ascontiguousarray(psi.T), tx, ty, segs, v.T)  # (N, K)
+        S = q.sum(axis=0)
+        if cm.terminal_weight:
+            S = S + cm.terminal_weight * q[-1]
+        r = c.control_weight
+        if r:
+            S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=1) + du @ u)
+        return S, du
+
+    def weights(self, S):
+        xp = get_array_module(S)
+        w = xp.exp(-(S - S.min()) / self.config.lambda_)
+        return w / w.sum()
+
+    def update_sequence(self, u, du, S):
+        """Eq. 6 with the min-cost baseline: returns ``(u_new, weights)``."""
+        w = self.weights(S)
+        return u + w @ du, w
+
+    def predict(self, state, wind, u):
+        """Trajectory (N+1, 3) predicted from ``state`` under the sequence ``u``."""
+        xp = get_array_module(u)
+        x, y, psi = rollout(float(state[0]), float(state[1]), float(state[2]), u[None, :],
+                            float(wind[0]), float(wind[1]), self.airspeed, self.config.control_dt)
+        traj = np.empty((u.shape[0] + 1, 3))
+        traj[0] = state
+        traj[1:, 0], traj[1:, 1], traj[1:, 2] = (to_numpy(a[0]) for a in (x, y, psi))
+        del xp
+        return traj
+
+    # -- the control step ------------------------------------------------------
+    def command(self, state, target: TargetState, wind=(0.0, 0.0)) -> MPPIResult:
+        """One control step of Algorithm 1 from ``state = (x, y, psi)``."""
+        t0 = time.perf_counter()
+        if self._kernel is not None:
+            res = self._kernel.command(state, target, wind)
+        else:
+            for _ in range(self.config.iterations):
+                noise = self.sample_noise()
+                S, du = self.rollout_costs(state, target, wind, self.u, noise)
+                self.u, w = self.update_sequence(self.u, du, S)
+            xp = self.xp
+            ess = float(1.0 / xp.sum(w * w))
+            seq = to_numpy(self.u).astype(float)
+            res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
+                             self.predict(state, wind, self.u), seq, 0.0)
+            self.shift()
+        res.solve_time_s = time.perf_counter() - t0
+        return res
+
+    def shift(self):
+        """Warm start: drop the applied command, repeat the last one."""
+        self.u = self.xp.concatenate([self.u[1:], self.u[-1:]])

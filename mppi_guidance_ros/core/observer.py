@@ -1,0 +1,72 @@
+"""Nonlinear disturbance observer for the wind (paper eq. 14).
+
+Continuous form, per axis (x shown)::
+
+    z_dot = -l z - l (l x + V cos psi),     d_hat = z + l x
+
+which gives ``d_hat_dot = -l (d_hat - W_x)``: the estimate converges to a constant
+wind at rate ``l`` [1/s].
+
+Discretisation: the observer ODE is linear in ``z`` with the input
+``b(t) = -l (l x(t) + V cos psi(t))``. We integrate it *exactly* over each step,
+treating ``b`` as linear between the two measurements (first-order hold)::
+
+    a = exp(-l dt)
+    z_{k+1} = a z_k + b_k (1 - a) / l + (b_{k+1} - b_k) / dt * (l dt - 1 + a) / l^2
+
+The pole is ``exp(-l dt)`` (0.819 at l = 20, dt = 0.01), inside the unit circle for
+*every* ``l dt > 0``, so the observer is unconditionally stable (forward Euler would
+need ``l dt < 2``). In straight flight with a constant wind the input really is linear
+in time, so the estimate error decays as ``exp(-l t)`` exactly, without the
+``l V dt / 2`` bias a zero-order hold would leave.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .config import positive
+
+
+class DisturbanceObserver:
+    def __init__(self, airspeed: float, gain_x: float = 20.0, gain_y: float = 20.0):
+        self.airspeed = positive(airspeed, "airspeed")
+        self.gain = (positive(gain_x, "ndo.gain_x"), positive(gain_y, "ndo.gain_y"))
+        self._z = None
+        self._last = None  # (x, y, psi, t)
+
+    def reset(self, x: float, y: float, psi: float, t: float = 0.0, estimate=(0.0, 0.0)):
+        """Start from a measurement with a given initial estimate (default: no wind)."""
+        lx, ly = self.gain
+        self._z = [estimate[0] - lx * x, estimate[1] - ly * y]
+        self._last = (x, y, psi, t)
+
+    @property
+    def initialised(self) -> bool:
+        return self._last is not None
+
+    def estimate(self) -> tuple[float, float]:
+        if self._last is None:
+            return 0.0, 0.0
+        x, y, _, _ = self._last
+        return self._z[0] + self.gain[0] * x, self._z[1] + self.gain[1] * y
+
+    def update(self, x: float, y: float, psi: float, t: float) -> tuple[float, float]:
+        """Feed a new pose measurement at time ``t`` [s]; returns the wind estimate."""
+        if self._last is None:
+            self.reset(x, y, psi, t)
+            return self.estimate()
+        x0, y0, psi0, t0 = self._last
+        dt = t - t0
+        if not dt > 0:
+            raise ValueError(f"ndo: time must increase, got t={t!r} after t={t0!r}")
+        v = self.airspeed
+        for i, (p0, p1, c0, c1) in enumerate(((x0, x, math.cos(psi0), math.cos(psi)),
+                                              (y0, y, math.sin(psi0), math.sin(psi)))):
+            l = self.gain[i]
+            a = math.exp(-l * dt)
+            b0 = -l * (l * p0 + v * c0)
+            b1 = -l * (l * p1 + v * c1)
+            self._z[i] = a * self._z[i] + b0 * (1.0 - a) / l + (b1 - b0) / dt * (l * dt - 1.0 + a) / (l * l)
+        self._last = (x, y, psi, t)
+        return self.estimate()

@@ -1,0 +1,199 @@
+"""Polyline path and the look-ahead virtual target (paper section 2.2).
+
+Rule (the same in the truth loop, in every MPPI rollout and in the ROS node):
+
+* the target starts on waypoint 1 (segment 0, arc position 0);
+* while the target is *inside* the look-ahead circle of radius ``R_la`` around the
+  UAV, it moves forward to the point where the path leaves that circle; if the
+  current segment ends inside the circle, the target switches to the next segment
+  at the waypoint and continues; it never moves backwards;
+* when the UAV is farther than ``R_la`` from the target, the target waits;
+* the target stops at the final waypoint; the task is complete when the target is
+  there and the UAV is within ``R_la`` of it.
+
+The target state is ``(segment, s)``: segment index and arc position [m] along
+that segment. The batched update works on NumPy or CuPy arrays alike.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backend import get_array_module
+from .config import ConfigError
+
+MIN_SEGMENT_LENGTH = 1e-6  # [m]
+
+
+class Path:
+    """A polyline of waypoints ``(M+1, 2)`` in ``map`` [m] with M >= 1 segments."""
+
+    def __init__(self, waypoints, where: str = "waypoints"):
+        try:
+            wp = np.asarray(waypoints, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected a list of [x, y] pairs, got {waypoints!r}") from None
+        if wp.ndim != 2 or wp.shape[1] != 2:
+            raise ConfigError(f"{where}: expected a list of [x, y] pairs, got shape {wp.shape}")
+        if wp.shape[0] < 2:
+            raise ConfigError(f"{where}: need at least 2 waypoints, got {wp.shape[0]}")
+        bad = np.argwhere(~np.isfinite(wp))
+        if bad.size:
+            i, j = bad[0]
+            raise ConfigError(f"{where}[{i}][{j}]: must be finite, got {wp[i, j]!r}")
+        seg = np.diff(wp, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        short = np.flatnonzero(length < MIN_SEGMENT_LENGTH)
+        if short.size:
+            i = int(short[0])
+            raise ConfigError(f"{where}[{i + 1}]: zero-length segment, waypoint {wp[i + 1].tolist()} "
+                              f"repeats waypoint {i} {wp[i].tolist()}")
+        self.waypoints = wp
+        self.start = wp[:-1].copy()                  # A_j  (M, 2)
+        self.end = wp[1:].copy()                     # B_j  (M, 2)
+        self.length = length                         # L_j  (M,)
+        self.direction = seg / length[:, None]       # unit D_j (M, 2)
+        self.heading = np.arctan2(seg[:, 1], seg[:, 0])  # path angle of each segment [rad]
+        self.arc_start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+        self.total_length = float(length.sum())
+        self._device_cache = {}
+
+    @property
+    def n_segments(self) -> int:
+        return self.length.shape[0]
+
+    def arrays(self, xp=np, dtype=np.float64):
+        """Path arrays on the device of ``xp`` (cached): start, end, direction, length, heading."""
+        key = (xp.__name__, np.dtype(dtype).str)
+        if key not in self._device_cache:
+            self._device_cache[key] = PathArrays(*(xp.asarray(a, dtype=dtype) for a in (
+                self.start, self.end, self.direction, self.length, self.heading)))
+        return self._device_cache[key]
+
+    def point(self, seg, s):
+        """Point at arc position ``s`` on segment ``seg`` (scalars or arrays)."""
+        seg = np.asarray(seg)
+        return (self.start[seg, 0] + s * self.direction[seg, 0],
+                self.start[seg, 1] + s * self.direction[seg, 1])
+
+    def locate(self, x: float, y: float, hint: int = 0, tol: float = 1e-3):
+        """``(segment, s)`` of a point on the path, searching forward from ``hint``.
+
+        Used to recover the target state from a transported point (ROS). Returns
+        the first segment at or after ``hint`` whose distance to the point is
+        within ``tol``; otherwise the nearest segment overall.
+        """
+        best = None
+        for j in list(range(max(hint, 0), self.n_segments)) + list(range(0, max(hint, 0))):
+            rx, ry = x - self.start[j, 0], y - self.start[j, 1]
+            s = min(max(rx * self.direction[j, 0] + ry * self.direction[j, 1], 0.0), self.length[j])
+            d = math.hypot(x - (self.start[j, 0] + s * self.direction[j, 0]),
+                           y - (self.start[j, 1] + s * self.direction[j, 1]))
+            if d <= tol:
+                return j, float(s)
+            if best is None or d < best[0]:
+                best = (d, j, float(s))
+        return best[1], best[2]
+
+    def distance(self, px, py):
+        """Shortest distance from points to the polyline (any array shape)."""
+        xp = get_array_module(px)
+        pa = self.arrays(xp, px.dtype if hasattr(px, "dtype") else np.float64)
+        return path_distance(pa, px, py)
+
+
+@dataclass(frozen=True)
+class PathArrays:
+    start: object
+    end: object
+    direction: object
+    length: object
+    heading: object
+
+
+def path_distance(pa: PathArrays, px, py):
+    """Shortest distance from points ``(px, py)`` to the polyline, elementwise."""
+    xp = get_array_module(px)
+    best = None
+    for j in range(pa.length.shape[0]):  # M is small; loop keeps memory at O(K N)
+        rx = px - pa.start[j, 0]
+        ry = py - pa.start[j, 1]
+        s = xp.clip(rx * pa.direction[j, 0] + ry * pa.direction[j, 1], 0.0, pa.length[j])
+        d2 = (rx - s * pa.direction[j, 0]) ** 2 + (ry - s * pa.direction[j, 1]) ** 2
+        best = d2 if best is None else xp.minimum(best, d2)
+    return xp.sqrt(best)
+
+
+def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
+    """One update of the virtual target for a batch of UAV positions.
+
+    ``px, py, s``: float arrays (K,); ``seg``: int array (K,). Returns new ``(seg, s)``.
+    """
+    xp = get_array_module(px)
+    m = pa.length.shape[0]
+    r2 = look_ahead * look_ahead
+    dx = pa.start[seg, 0] + s * pa.direction[seg, 0] - px
+    dy = pa.start[seg, 1] + s * pa.direction[seg, 1] - py
+    inside = dx * dx + dy * dy < r2
+    # Segments whose end lies outside the circle, at or after the current one.
+    ex = pa.end[None, :, 0] - px[:, None]
+    ey = pa.end[None, :, 1] - py[:, None]
+    cand = (ex * ex + ey * ey > r2) & (xp.arange(m)[None, :] >= seg[:, None])
+    found = cand.any(axis=1)
+    jstar = xp.where(found, xp.argmax(cand, axis=1), m - 1)
+    # Exit point of the circle on segment jstar: larger root of |A + sD - p| = R.
+    rx = px - pa.start[jstar, 0]
+    ry = py - pa.start[jstar, 1]
+    b = rx * pa.direction[jstar, 0] + ry * pa.direction[jstar, 1]
+    c = rx * rx + ry * ry - r2
+    s_exit = xp.clip(b + xp.sqrt(xp.maximum(b * b - c, 0.0)), 0.0, pa.length[jstar])
+    s_new = xp.where(found, s_exit, pa.length[m - 1])
+    s_new = xp.where(jstar == seg, xp.maximum(s_new, s), s_new)  # never backwards
+    return xp.where(inside, jstar, seg), xp.where(inside, s_new, s)
+
+
+@dataclass
+class TargetState:
+    """The virtual target: segment index and arc position [m] on it."""
+
+    seg: int = 0
+    s: float = 0.0
+
+
+class VirtualTarget:
+    """Stateful virtual target for one vehicle (truth loop, ROS node)."""
+
+    def __init__(self, path: Path, look_ahead: float):
+        if not (look_ahead > 0 and math.isfinite(look_ahead)):
+            raise ConfigError(f"look_ahead: must be > 0, got {look_ahead!r}")
+        self.path = path
+        self.look_ahead = float(look_ahead)
+        self.state = TargetState()
+        self._pa = path.arrays(np)
+
+    def reset(self):
+        self.state = TargetState()
+
+    def update(self, x: float, y: float) -> TargetState:
+        seg, s = advance_target(self._pa, np.array([float(x)]), np.array([float(y)]),
+                                np.array([self.state.seg]), np.array([self.state.s]), self.look_ahead)
+        self.state = TargetState(int(seg[0]), float(s[0]))
+        return self.state
+
+    @property
+    def point(self) -> tuple[float, float]:
+        px, py = self.path.point(self.state.seg, self.state.s)
+        return float(px), float(py)
+
+    @property
+    def at_final_waypoint(self) -> bool:
+        last = self.path.n_segments - 1
+        return self.state.seg == last and self.state.s >= self.path.length[last]
+
+    def complete(self, x: float, y: float) -> bool:
+        """Target on the final waypoint and the UAV within the look-ahead distance of it."""
+        fx, fy = self.path.waypoints[-1]
+        return self.at_final_waypoint and math.hypot(x - fx, y - fy) <= self.look_ahead

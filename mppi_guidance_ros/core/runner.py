@@ -1,0 +1,179 @@
+"""Closed-loop scenario runner (the ``core`` engine).
+
+Per sim step at ``t = k * sim_dt``:
+
+1. the virtual target advances from the true pose; if the task is complete the run ends;
+2. on a control tick (every ``control_dt / sim_dt`` steps) the controller computes a
+   command from the pose, the target state and the wind estimate of this step; the
+   command is held until the next tick;
+3. the row ``t, pose, command, target, score cost, true wind, estimate`` is recorded;
+4. the simulator advances one ``sim_dt`` and the NDO (if any) takes the new pose.
+
+The score is the scenario's score cost summed over the recorded sim steps (paper
+Tables 2, 4, 6). The ROS engine reproduces this order over topics and records with
+the same :class:`Recorder`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .costs import CostModel
+from .mppi import MPPI
+from .observer import DisturbanceObserver
+from .path import Path, TargetState, VirtualTarget
+from .pursuit import PursuitGuidance
+from .scenario import RunSpec, Scenario
+from .simulator import Simulator
+
+COLUMNS = ("t", "x", "y", "heading", "accel_cmd", "target_x", "target_y", "cost",
+           "wind_x", "wind_y", "wind_est_x", "wind_est_y")
+
+
+class Recorder:
+    """Collects per-step rows and turns them into a :class:`RunResult`."""
+
+    def __init__(self, score: CostModel, path: Path):
+        self.score = score
+        self.path = path
+        self.rows = []
+        self.mppi_times = []
+        self.ess = []
+        self.predictions = []  # (t, (N+1, 3)) every few control steps, for plots
+
+    def record(self, t, state, accel, target: TargetState, wind, wind_est):
+        tx, ty = self.path.point(target.seg, target.s)
+        pa = self.path.arrays(np)
+        cost = float(self.score.stage(pa, np.float64(state[0]), np.float64(state[1]), np.float64(state[2]),
+                                      np.float64(tx), np.float64(ty), np.int64(target.seg), np.float64(accel)))
+        self.rows.append((t, state[0], state[1], state[2], accel, float(tx), float(ty), cost,
+                          wind[0], wind[1], wind_est[0], wind_est[1]))
+
+    def result(self, name, controller, completed, time_to_complete, wall_time_s) -> "RunResult":
+        data = np.array(self.rows, dtype=float).reshape(-1, len(COLUMNS))
+        series = {c: data[:, i] for i, c in enumerate(COLUMNS)}
+        xte = self.path.distance(series["x"], series["y"]) if len(data) else np.zeros(0)
+        return RunResult(
+            name=name, controller=controller, cost_sum=float(series["cost"].sum()),
+            completed=bool(completed), time_to_complete=time_to_complete,
+            max_cross_track_error=float(xte.max()) if len(xte) else 0.0,
+            mean_cross_track_error=float(xte.mean()) if len(xte) else 0.0,
+            max_abs_accel=float(np.abs(series["accel_cmd"]).max()) if len(data) else 0.0,
+            wall_time_s=float(wall_time_s),
+            mppi_ms_per_iteration=(float(np.median(self.mppi_times)) * 1e3 if self.mppi_times else None),
+            series=series, ess=np.array(self.ess), predictions=self.predictions)
+
+
+@dataclass
+class RunResult:
+    name: str
+    controller: str
+    cost_sum: float
+    completed: bool
+    time_to_complete: float | None
+    max_cross_track_error: float
+    mean_cross_track_error: float
+    max_abs_accel: float
+    wall_time_s: float
+    mppi_ms_per_iteration: float | None
+    series: dict = field(repr=False, default_factory=dict)
+    ess: np.ndarray = field(repr=False, default=None)
+    predictions: list = field(repr=False, default_factory=list)
+
+    SUMMARY_KEYS = ("name", "controller", "cost_sum", "completed", "time_to_complete", "max_cross_track_error",
+                    "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration")
+
+    def summary(self) -> dict:
+        return {k: getattr(self, k) for k in self.SUMMARY_KEYS}
+
+
+def make_controller(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array"):
+    """The controller object of a run: :class:`MPPI` or :class:`PursuitGuidance`."""
+    if run.controller == "mppi":
+        return MPPI(run.mppi, run.cost, scn.path, scn.airspeed, scn.look_ahead, device=device, seed=seed,
+                    backend=backend)
+    return PursuitGuidance(run.pursuit_gain, scn.airspeed, scn.look_ahead, scn.a_max)
+
+
+def control_period_steps(scn: Scenario, run: RunSpec) -> int:
+    """Sim steps per control period (1 for pursuit guidance)."""
+    if run.controller != "mppi":
+        return 1
+    return max(1, int(round(run.mppi.control_dt / scn.sim_dt)))
+
+
+def compute_command(controller, state, target: TargetState, target_point, wind_est):
+    """``(accel, mppi_result_or_None)`` for either controller type."""
+    if isinstance(controller, MPPI):
+        res = controller.command(state, target, wind_est)
+        return res.accel, res
+    return controller.command(state[0], state[1], state[2], target_point[0], target_point[1]), None
+
+
+def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+                    progress=None, keep_predictions: int = 10) -> RunResult:
+    """Fly one run of a scenario in the core engine and score it."""
+    wall0 = time.perf_counter()
+    sim = Simulator(scn.airspeed, scn.sim_dt, scn.initial_state, run.wind, scn.a_max)
+    target = VirtualTarget(scn.path, scn.look_ahead)
+    ndo = DisturbanceObserver(scn.airspeed, *run.ndo_gain) if run.wind_estimate == "ndo" else None
+    if ndo:
+        ndo.reset(*sim.state, t=0.0)
+    controller = make_controller(scn, run, device, seed, backend)
+    period = control_period_steps(scn, run)
+    rec = Recorder(scn.score, scn.path)
+    n_steps = int(round(scn.duration / scn.sim_dt))
+    accel, completed, t_done = 0.0, False, None
+    ctrl_calls = 0
+    for k in range(n_steps):
+        t = sim.t
+        state = sim.state.copy()
+        ts = target.update(state[0], state[1])
+        if target.complete(state[0], state[1]):
+            completed, t_done = True, t
+            break
+        wind_true = run.wind(t)
+        if run.wind_estimate == "truth":
+            west = wind_true
+        elif ndo is not None:
+            west = ndo.estimate()
+        else:
+            west = (0.0, 0.0)
+        if k % period == 0:
+            accel, res = compute_command(controller, state, ts, target.point, west)
+            if res is not None:
+                rec.mppi_times.append(res.solve_time_s)
+                rec.ess.append(res.ess)
+                if keep_predictions and ctrl_calls % max(1, keep_predictions) == 0:
+                    rec.predictions.append((t, res.optimal_trajectory))
+            ctrl_calls += 1
+        accel = sim.saturate(accel)
+        rec.record(t, state, accel, ts, wind_true, west)
+        new = sim.step(accel)
+        if ndo is not None:
+            ndo.update(new[0], new[1], new[2], sim.t)
+        if progress is not None and k % 50 == 0:
+            progress((k + 1) / n_steps)
+    if progress is not None:
+        progress(1.0)
+    return rec.result(run.name, run.controller, completed, t_done, time.perf_counter() - wall0)
+
+
+def run_scenario(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "array", progress=None,
+                 runs=None) -> list[RunResult]:
+    """Every run of a scenario (or those named in ``runs``)."""
+    out = []
+    for r in scn.runs:
+        if runs and r.name not in runs:
+            continue
+        cb = (lambda f, name=r.name: progress(name, f)) if progress else None
+        out.append(run_closed_loop(scn, r, device, seed, backend, cb))
+    return out
+
+
+def finite_or_none(v):
+    return None if v is None or not math.isfinite(v) else v
