@@ -103,7 +103,7 @@ class CostModel:
         if self.heading_error or self.pursuit_effort:
             los = xp.arctan2(ty - py, tx - px)
         if self.heading_error:
-            ref = pa.heading[seg] if self.heading_reference == "path" else los
+            ref = xp.take(pa.heading, seg) if self.heading_reference == "path" else los
             err = wrap_angle(psi - ref)
             cost = cost + self.heading_error * (xp.abs(err) if self.heading_form == "abs" else err * err)
         if self.pursuit_effort:

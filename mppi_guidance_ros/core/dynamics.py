@@ -24,8 +24,16 @@ import numpy as np
 from .backend import get_array_module
 
 
-def _sinc_half(h, xp):
-    """sin(h/2)/(h/2), safe at h=0 (xp.sinc is the normalised sin(pi x)/(pi x))."""
+def _sinc_half(h, xp, h_bound=None):
+    """sin(h/2)/(h/2), safe at h = 0.
+
+    When the caller knows ``|h| <= h_bound <= 1`` the Taylor series to x^8 is used
+    (error below 3e-11 relative, and ~5x cheaper than ``sin``); otherwise ``xp.sinc``
+    (the normalised sin(pi x)/(pi x)).
+    """
+    if h_bound is not None and h_bound <= 1.0:
+        x2 = (0.5 * h) ** 2
+        return 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0))))
     return xp.sinc(h / (2.0 * np.pi))
 
 
@@ -40,24 +48,30 @@ def step(x, y, psi, accel, wind_x, wind_y, airspeed: float, dt: float):
             psi + h)
 
 
-def rollout(x0, y0, psi0, accel, wind_x, wind_y, airspeed: float, dt: float):
-    """Integrate control sequences ``accel`` of shape ``(K, N)`` from one state.
+def rollout(x0, y0, psi0, accel, wind_x, wind_y, airspeed: float, dt: float, a_bound=None):
+    """Integrate control sequences ``accel`` of shape ``(N, K)`` (time first) from one state.
 
     The wind is held constant over the horizon. Because the model's heading does
-    not depend on position, the whole batch integrates with cumulative sums
-    (identical to applying :func:`step` N times, up to float rounding).
+    not depend on position, the whole batch integrates with cumulative sums along
+    time (identical to applying :func:`step` N times, up to float rounding).
+    ``a_bound`` (optional) is a known bound on ``|accel|`` that enables a cheaper
+    exact-to-rounding ``sinc``.
 
-    Returns ``(x, y, psi)`` each of shape ``(K, N)``: the states *after* each of
+    Returns ``(x, y, psi)`` each of shape ``(N, K)``: the states *after* each of
     the N steps (the initial state is not included).
     """
     xp = get_array_module(accel)
     h = accel * (dt / airspeed)
-    psi_after = psi0 + xp.cumsum(h, axis=-1)
+    psi_after = xp.cumsum(h, axis=0)
+    psi_after += psi0
     mid = psi_after - 0.5 * h
-    s = airspeed * dt * _sinc_half(h, xp)
-    n = xp.arange(1, accel.shape[-1] + 1, dtype=accel.dtype)
-    x = x0 + xp.cumsum(s * xp.cos(mid), axis=-1) + wind_x * dt * n
-    y = y0 + xp.cumsum(s * xp.sin(mid), axis=-1) + wind_y * dt * n
+    s = _sinc_half(h, xp, None if a_bound is None else a_bound * dt / airspeed)
+    s *= airspeed * dt
+    n = xp.arange(1, accel.shape[0] + 1, dtype=accel.dtype).reshape((-1,) + (1,) * (accel.ndim - 1))
+    x = xp.cumsum(s * xp.cos(mid), axis=0)
+    x += x0 + wind_x * dt * n
+    y = xp.cumsum(s * xp.sin(mid), axis=0)
+    y += y0 + wind_y * dt * n
     return x, y, psi_after
 
 
@@ -70,4 +84,4 @@ def ground_velocity(psi, wind_x, wind_y, airspeed: float):
 def wrap_angle(a):
     """Wrap an angle (array) to [-pi, pi)."""
     xp = get_array_module(a)
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    return a - (2.0 * np.pi) * xp.floor((a + np.pi) * (0.5 / np.pi))

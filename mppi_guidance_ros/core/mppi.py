@@ -145,38 +145,50 @@ class MPPI:
 
     # -- the pieces of one iteration (pure functions of their inputs) -----------
     def sample_noise(self):
+        """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous)."""
         c = self.config
-        return self.rng.standard_normal((c.samples, c.horizon), dtype=self.dtype) * c.noise_sigma
+        noise = self.rng.standard_normal((c.horizon, c.samples), dtype=self.dtype)
+        noise *= c.noise_sigma
+        return noise
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise):
-        """Modified costs ``S`` (K,) and effective perturbations (K, N) for noise (K, N)."""
+        """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K)."""
         xp = get_array_module(noise)
         c, cm = self.config, self.cost
         pa = self.path.arrays(xp, self.dtype)
-        v = xp.clip(u[None, :] + noise, -c.a_max, c.a_max)
-        du = v - u[None, :]
+        v = xp.clip(noise + u[:, None], -c.a_max, c.a_max)
+        du = v - u[:, None]
         x0, y0, psi0 = (float(s) for s in state)
-        px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt)
-        k, n = v.shape
+        px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt,
+                              a_bound=c.a_max)
+        n, k = v.shape
         # Virtual target inside every rollout (sequential in time, batched over samples).
         seg = xp.full(k, int(target.seg), dtype=xp.int64)
         s = xp.full(k, float(target.s), dtype=self.dtype)
         segs = xp.empty((n, k), dtype=xp.int64)
         ss = xp.empty((n, k), dtype=self.dtype)
-        pxt, pyt = xp.ascontiguousarray(px.T), xp.ascontiguousarray(py.T)
         for t in range(n):
-            seg, s = advance_target(pa, pxt[t], pyt[t], seg, s, self.look_ahead)
+            seg, s = advance_target(pa, px[t], py[t], seg, s, self.look_ahead)
             segs[t] = seg
             ss[t] = s
-        tx = pa.start[segs, 0] + ss * pa.direction[segs, 0]
-        ty = pa.start[segs, 1] + ss * pa.direction[segs, 1]
-        q = cm.stage(pa, pxt, pyt, xp.ascontiguousarray(psi.T), tx, ty, segs, v.T)  # (N, K)
+        tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
+        ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
+        q = cm.stage(pa, px, py, psi, tx, ty, segs, v)  # (N, K)
+        # Task completion inside the rollout: once the target sits on the final waypoint
+        # and the UAV is within R_la of it, the task is over and costs stop (as in the
+        # truth loop, which ends the run there).
+        m = pa.length.shape[0]
+        fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
+        done = (segs == m - 1) & (ss >= pa.length[m - 1]) & (
+            (px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
+        if bool(done.any()):
+            q = q * (xp.cumsum(done, axis=0) == 0)
         S = q.sum(axis=0)
         if cm.terminal_weight:
             S = S + cm.terminal_weight * q[-1]
         r = c.control_weight
         if r:
-            S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=1) + du @ u)
+            S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=0) + u @ du)
         return S, du
 
     def weights(self, S):
@@ -187,16 +199,16 @@ class MPPI:
     def update_sequence(self, u, du, S):
         """Eq. 6 with the min-cost baseline: returns ``(u_new, weights)``."""
         w = self.weights(S)
-        return u + w @ du, w
+        return u + du @ w, w
 
     def predict(self, state, wind, u):
         """Trajectory (N+1, 3) predicted from ``state`` under the sequence ``u``."""
         xp = get_array_module(u)
-        x, y, psi = rollout(float(state[0]), float(state[1]), float(state[2]), u[None, :],
+        x, y, psi = rollout(float(state[0]), float(state[1]), float(state[2]), u[:, None],
                             float(wind[0]), float(wind[1]), self.airspeed, self.config.control_dt)
         traj = np.empty((u.shape[0] + 1, 3))
         traj[0] = state
-        traj[1:, 0], traj[1:, 1], traj[1:, 2] = (to_numpy(a[0]) for a in (x, y, psi))
+        traj[1:, 0], traj[1:, 1], traj[1:, 2] = (to_numpy(a[:, 0]) for a in (x, y, psi))
         del xp
         return traj
 

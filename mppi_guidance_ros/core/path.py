@@ -131,28 +131,37 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
     """One update of the virtual target for a batch of UAV positions.
 
     ``px, py, s``: float arrays (K,); ``seg``: int array (K,). Returns new ``(seg, s)``.
+
+    With ``r = p - A_j``, ``b = r . D_j`` and ``c = |r|^2 - R^2``, the squared distance
+    from the UAV to the point at arc ``s`` is ``s^2 - 2 s b + c + R^2``: the target is
+    inside the circle iff ``s^2 - 2 s b + c < 0``, and the path leaves the circle at
+    ``s_exit = b + sqrt(b^2 - c)``. A segment switch happens when ``s_exit`` lies
+    beyond the segment's end; each pass handles one switch, so the loop runs at most
+    M times and usually once.
     """
     xp = get_array_module(px)
     m = pa.length.shape[0]
     r2 = look_ahead * look_ahead
-    dx = pa.start[seg, 0] + s * pa.direction[seg, 0] - px
-    dy = pa.start[seg, 1] + s * pa.direction[seg, 1] - py
-    inside = dx * dx + dy * dy < r2
-    # Segments whose end lies outside the circle, at or after the current one.
-    ex = pa.end[None, :, 0] - px[:, None]
-    ey = pa.end[None, :, 1] - py[:, None]
-    cand = (ex * ex + ey * ey > r2) & (xp.arange(m)[None, :] >= seg[:, None])
-    found = cand.any(axis=1)
-    jstar = xp.where(found, xp.argmax(cand, axis=1), m - 1)
-    # Exit point of the circle on segment jstar: larger root of |A + sD - p| = R.
-    rx = px - pa.start[jstar, 0]
-    ry = py - pa.start[jstar, 1]
-    b = rx * pa.direction[jstar, 0] + ry * pa.direction[jstar, 1]
-    c = rx * rx + ry * ry - r2
-    s_exit = xp.clip(b + xp.sqrt(xp.maximum(b * b - c, 0.0)), 0.0, pa.length[jstar])
-    s_new = xp.where(found, s_exit, pa.length[m - 1])
-    s_new = xp.where(jstar == seg, xp.maximum(s_new, s), s_new)  # never backwards
-    return xp.where(inside, jstar, seg), xp.where(inside, s_new, s)
+    s_new = s
+    active = None
+    for _ in range(m):
+        ax, ay = xp.take(pa.start[:, 0], seg), xp.take(pa.start[:, 1], seg)
+        dx, dy = xp.take(pa.direction[:, 0], seg), xp.take(pa.direction[:, 1], seg)
+        length = xp.take(pa.length, seg)
+        rx, ry = px - ax, py - ay
+        b = rx * dx + ry * dy
+        c = rx * rx + ry * ry - r2
+        if active is None:  # first pass: only targets inside the circle move, never backwards
+            active = s_new * (s_new - 2.0 * b) + c < 0.0
+        s_exit = b + xp.sqrt(xp.maximum(b * b - c, 0.0))
+        s_new = xp.where(active, xp.minimum(xp.maximum(s_exit, s_new), length), s_new)
+        switch = active & (s_exit > length) & (seg < m - 1)
+        if m == 1 or not bool(switch.any()):
+            break
+        seg = xp.where(switch, seg + 1, seg)
+        s_new = xp.where(switch, 0.0, s_new)
+        active = switch
+    return seg, s_new
 
 
 @dataclass
