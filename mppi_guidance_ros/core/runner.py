@@ -127,6 +127,8 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     period = control_period_steps(scn, run)
     rec = Recorder(scn.score, scn.path)
     n_steps = int(round(scn.duration / scn.sim_dt))
+    if progress is not None:
+        progress(0.0)
     accel, completed, t_done = 0.0, False, None
     ctrl_calls = 0
     for k in range(n_steps):

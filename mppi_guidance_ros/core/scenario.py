@@ -226,3 +226,11 @@ def _ndo(d, where, default):
     return (positive(d.get("gain_x", default[0]), f"{where}.gain_x"),
             positive(d.get("gain_y", default[1]), f"{where}.gain_y"))
 
+
+
+# The paper's three case studies, each a group of scenario files.
+STUDIES = {
+    "pursuit_cost": ("line_pursuit", "trapezoid_pursuit"),   # section 4.1, Table 2, Figs. 3-4
+    "complex_cost": ("trapezoid_complex",),                   # section 4.2, Table 4, Fig. 5
+    "wind": ("line_wind", "trapezoid_wind"),                  # section 4.3, Table 6, Figs. 6-8
+}

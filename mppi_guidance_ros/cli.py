@@ -1,0 +1,202 @@
+"""``mppi_guidance_demo``: fly the paper's case studies and write tables, data and plots.
+
+Examples::
+
+    mppi_guidance_demo --list
+    mppi_guidance_demo --scenario wind --output results/wind          # both wind scenarios
+    mppi_guidance_demo --scenario trapezoid_pursuit --device cuda --preset paper
+    mppi_guidance_demo --scenario-file my.yaml --engine core --seed 3
+
+Exit codes: 0 success, 2 bad arguments or input (one line naming the field and value).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+
+from .core.backend import DeviceError, resolve_device
+from .core.config import ConfigError
+from .core.runner import COLUMNS, run_scenario
+from .core.scenario import PRESETS, STUDIES, list_scenarios, load_scenario
+
+ENGINES = ("ros", "core")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit code 2, no traceback
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="mppi_guidance_demo",
+                description="Fly the paper's MPPI path-following case studies and compare with pursuit guidance.")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", help="a shipped scenario or case study (see --list)")
+    src.add_argument("--scenario-file", metavar="PATH", help="a scenario YAML file")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios and case studies, then exit")
+    p.add_argument("--output", metavar="DIR", help="output folder (default: results/<scenario>)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="compute device for MPPI (default: auto = CUDA when usable, else CPU)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the MPPI noise (default 0)")
+    p.add_argument("--preset", choices=("auto",) + PRESETS, default="auto",
+                   help="MPPI sizes: paper (K=4096, N=100, 0.01 s) or fast (K=1024, N=20, 0.05 s); "
+                        "auto = paper on CUDA, fast on CPU")
+    p.add_argument("--engine", choices=ENGINES, default="ros",
+                   help="ros: the rclpy nodes over topics in one process (default); core: the ROS-free runner")
+    p.add_argument("--backend", choices=("auto", "array", "kernel"), default="auto",
+                   help="MPPI backend: array (NumPy/CuPy code path) or kernel (fused CUDA); auto = kernel on CUDA")
+    p.add_argument("--runs", metavar="NAMES", help="comma-separated subset of the scenario's runs")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed: expected an integer >= 0, got {text!r}") from None
+    if v < 0 or v >= 2**63:
+        raise argparse.ArgumentTypeError(f"--seed: expected an integer in [0, 2^63), got {text!r}")
+    return v
+
+
+def _progress_printer(quiet: bool, after_s: float = 2.0):
+    """Progress lines on stderr for runs that take longer than ``after_s`` seconds."""
+    if quiet:
+        return None
+    tty = sys.stderr.isatty()
+    start, last = {}, {}
+
+    def cb(name, frac):
+        now = time.perf_counter()
+        if frac <= 0.0 or name not in start:
+            start[name] = now
+        if now - start[name] < after_s:
+            return
+        mark = int(frac * 10 + 1e-9)
+        if last.get(name) == mark:
+            return
+        last[name] = mark
+        end = "\n" if (frac >= 1.0 or not tty) else ""
+        sys.stderr.write(("\r" if tty else "") + f"  {name:<24s} {frac * 100:5.1f} %" + end)
+        sys.stderr.flush()
+
+    return cb
+
+
+def format_table(scenario: str, results) -> str:
+    head = (f"{'run':<22s} {'controller':<10s} {'cost sum':>14s} {'done':>5s} {'t_done[s]':>9s} "
+            f"{'max XTE[m]':>10s} {'mean XTE[m]':>11s} {'max|a|':>7s} {'ms/iter':>8s}")
+    lines = [f"== {scenario}", head, "-" * len(head)]
+    for r in results:
+        t_done = f"{r.time_to_complete:.2f}" if r.time_to_complete is not None else "-"
+        ms = f"{r.mppi_ms_per_iteration:.2f}" if r.mppi_ms_per_iteration is not None else "-"
+        lines.append(f"{r.name:<22s} {r.controller:<10s} {r.cost_sum:14,.1f} {('yes' if r.completed else 'no'):>5s} "
+                     f"{t_done:>9s} {r.max_cross_track_error:10.3f} {r.mean_cross_track_error:11.3f} "
+                     f"{r.max_abs_accel:7.1f} {ms:>8s}")
+    return "\n".join(lines)
+
+
+def write_outputs(scn, results, out_dir, engine, device, seed, preset, plots=True) -> dict:
+    os.makedirs(out_dir, exist_ok=True)
+    summary = {"scenario": scn.name, "engine": engine, "device": device, "seed": seed, "preset": preset,
+               "runs": [r.summary() for r in results]}
+    with open(os.path.join(out_dir, "summary.json"), "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2)
+        fh.write("\n")
+    for r in results:
+        with open(os.path.join(out_dir, f"{r.name}.csv"), "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS)
+            cols = [r.series[c] for c in COLUMNS]
+            for row in zip(*cols):
+                w.writerow([repr(float(v)) for v in row])
+    if plots:
+        from .plotting import plot_scenario  # noqa: PLC0415
+
+        plot_scenario(scn, results, out_dir)
+    return summary
+
+
+def _engine_runner(engine: str):
+    if engine == "core":
+        return run_scenario
+    try:
+        from .ros_engine import run_scenario_ros  # noqa: PLC0415
+    except ImportError as exc:
+        raise ConfigError(f"--engine: 'ros' needs rclpy and the ROS 2 messages ({exc}); "
+                          f"install ROS 2 Jazzy (see README) or pass --engine core") from None
+    return run_scenario_ros
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.list:
+        print("Scenarios:")
+        for name in list_scenarios():
+            try:
+                desc = load_scenario(name).description
+            except ConfigError as exc:
+                desc = f"(invalid: {exc})"
+            print(f"  {name:<20s} {desc}")
+        print("Case studies (groups of scenarios):")
+        for k, v in STUDIES.items():
+            print(f"  {k:<20s} {', '.join(v)}")
+        return 0
+    if not args.scenario and not args.scenario_file:
+        build_parser().error("one of --scenario or --scenario-file is required (or --list)")
+    try:
+        device = resolve_device(args.device, log=lambda m: print(m, file=sys.stderr))
+        preset = args.preset if args.preset != "auto" else ("paper" if device == "cuda" else "fast")
+        backend = args.backend if args.backend != "auto" else ("kernel" if device == "cuda" else "array")
+        if backend == "kernel" and device != "cuda":
+            raise ConfigError("--backend: 'kernel' needs --device cuda")
+        if args.scenario_file:
+            names, single = [args.scenario_file], True
+        elif args.scenario in STUDIES:
+            names, single = list(STUDIES[args.scenario]), False
+        else:
+            names, single = [args.scenario], True
+        scenarios = [load_scenario(n, preset=preset) for n in names]
+        runs = [r for r in args.runs.split(",") if r] if args.runs else None
+        if runs:
+            for scn in scenarios:
+                for r in runs:
+                    scn.run(r)  # raises ConfigError naming the unknown run
+        runner = _engine_runner(args.engine)
+        label = args.scenario or os.path.splitext(os.path.basename(args.scenario_file))[0]
+        out_root = args.output or os.path.join("results", label)
+        print(f"mppi_guidance_demo: {label} | engine {args.engine} | device {device} ({backend}) | "
+              f"preset {preset} | seed {args.seed}")
+        index = []
+        progress = _progress_printer(args.quiet)
+        for scn in scenarios:
+            t0 = time.perf_counter()
+            results = runner(scn, device=device, seed=args.seed, backend=backend, progress=progress, runs=runs)
+            out_dir = out_root if single else os.path.join(out_root, scn.name)
+            write_outputs(scn, results, out_dir, args.engine, device, args.seed, preset, plots=not args.no_plots)
+            print(format_table(scn.name, results))
+            print(f"   {time.perf_counter() - t0:.1f} s wall; wrote {out_dir}/summary.json, "
+                  f"{len(results)} CSV files" + ("" if args.no_plots else " and PNG plots"))
+            index.append({"scenario": scn.name, "dir": os.path.relpath(out_dir, out_root)})
+        if not single:
+            with open(os.path.join(out_root, "index.json"), "w", encoding="utf-8") as fh:
+                json.dump({"study": args.scenario, "scenarios": index}, fh, indent=2)
+                fh.write("\n")
+    except (ConfigError, DeviceError) as exc:
+        print(f"mppi_guidance_demo: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mppi_guidance_demo: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
