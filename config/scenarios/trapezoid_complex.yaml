@@ -20,6 +20,7 @@ mppi:
   control_dt: 0.01
   noise_sigma: 10.0     # [m/s^2]
   nu: 1000.0
+  warmup_iterations: 10 # MPPI updates at the first step: the "initial control sequence" of Algorithm 1
   control_weight: 0.0001
   cost: {cost: complex} # distance to path + 0.1 distance to target + |psi - path angle|
 runs:

@@ -20,6 +20,7 @@ mppi:                   # paper preset: K = 4096, N = 100 at 0.01 s (1 s horizon
   control_dt: 0.01
   noise_sigma: 10.0     # [m/s^2]
   nu: 1000.0
+  warmup_iterations: 10 # MPPI updates at the first step: the "initial control sequence" of Algorithm 1
   control_weight: 0.01  # R [1/(m/s^2)^2]
   cost: {cost: pursuit}
 runs:

@@ -48,12 +48,14 @@ class MPPIConfig:
     control_weight: float = 0.01  # R [1/(m/s^2)^2]
     a_max: float = 30.0          # lateral-acceleration limit [m/s^2]
     iterations: int = 1          # MPPI updates per control step
+    warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
 
     def validated(self) -> "MPPIConfig":
         w = "mppi"
         positive_int(self.samples, f"{w}.samples", MAX_SAMPLES)
         positive_int(self.horizon, f"{w}.horizon", MAX_HORIZON)
         positive_int(self.iterations, f"{w}.iterations", 100)
+        positive_int(self.warmup_iterations, f"{w}.warmup_iterations", 1000)
         for n in ("control_dt", "lambda_", "noise_sigma", "nu", "a_max"):
             positive(getattr(self, n), f"{w}.{n.rstrip('_')}")
         cw = self.control_weight
@@ -65,7 +67,7 @@ class MPPIConfig:
     def from_dict(cls, d: dict, base: "MPPIConfig | None" = None, where: str = "mppi") -> "MPPIConfig":
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
         keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
-                "control_weight", "a_max", "iterations"}
+                "control_weight", "a_max", "iterations", "warmup_iterations"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
         return replace(base or cls(), **kw).validated()
@@ -125,6 +127,7 @@ class MPPI:
         """Zero the nominal sequence and reseed the noise generator."""
         self.u = self.xp.zeros(self.config.horizon, dtype=self.dtype)
         self.rng = self.xp.random.default_rng(self.seed)
+        self.steps = 0  # control steps since the reset
         if self._kernel is not None:
             self._kernel.reset()
 
@@ -219,7 +222,8 @@ class MPPI:
         if self._kernel is not None:
             res = self._kernel.command(state, target, wind)
         else:
-            for _ in range(self.config.iterations):
+            iters = self.config.warmup_iterations if self.steps == 0 else self.config.iterations
+            for _ in range(iters):
                 noise = self.sample_noise()
                 S, du = self.rollout_costs(state, target, wind, self.u, noise)
                 self.u, w = self.update_sequence(self.u, du, S)
@@ -230,6 +234,7 @@ class MPPI:
                              self.predict(state, wind, self.u), seq, 0.0)
             self.shift()
         res.solve_time_s = time.perf_counter() - t0
+        self.steps += 1
         return res
 
     def shift(self):

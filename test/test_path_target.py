@@ -1,0 +1,110 @@
+"""Polyline path and look-ahead virtual target (section 2.2)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.path import Path, VirtualTarget, advance_target
+
+L_PATH = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]
+
+
+def test_target_starts_on_waypoint_1_and_waits_for_the_uav():
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    assert vt.point == (0.0, 0.0)
+    vt.update(-10.0, 0.0)  # far away: the target waits on waypoint 1
+    assert vt.point == (0.0, 0.0) and vt.state.seg == 0
+
+
+def test_target_sits_on_the_look_ahead_circle_on_the_first_segment():
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    vt.update(2.0, 1.0)
+    tx, ty = vt.point
+    assert vt.state.seg == 0 and ty == 0.0
+    assert math.isclose(math.hypot(tx - 2.0, ty - 1.0), 3.0, rel_tol=1e-12)
+    assert math.isclose(tx, 2.0 + math.sqrt(9.0 - 1.0), rel_tol=1e-12)
+
+
+def test_segment_switch_at_the_waypoint_geometry():
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    for x in (0.0, 3.0, 6.0):  # the UAV flies along segment 1; the target keeps R_la ahead
+        vt.update(x, 0.0)
+        assert vt.state.seg == 0 and math.isclose(vt.point[0], x + 3.0)
+    # UAV at (8, 0): the corner (10, 0) is inside the circle, so the target goes round it
+    # onto segment 2 where |T - p| = 3: T = (10, sqrt(9 - 4)).
+    vt.update(8.0, 0.0)
+    assert vt.state.seg == 1
+    tx, ty = vt.point
+    assert tx == 10.0 and math.isclose(ty, math.sqrt(5.0), rel_tol=1e-12)
+
+
+def test_target_never_moves_backwards():
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    for x in (0.0, 3.0, 6.0, 8.0):
+        vt.update(x, 0.0)
+    before = (vt.state.seg, vt.state.s)
+    vt.update(0.0, 0.0)       # UAV far behind: the target stays
+    assert (vt.state.seg, vt.state.s) == before
+    vt.update(10.0, -1.0)     # close, but the forward exit is where it already is
+    assert vt.state.seg == 1 and vt.state.s >= before[1]
+
+
+def test_several_switches_in_one_update_and_completion():
+    p = Path([[0, 0], [1, 0], [1, 1], [2, 1], [2, 2], [8, 2]])
+    vt = VirtualTarget(p, 2.5)
+    vt.update(1.0, 0.5)  # the three short segments are all inside the circle
+    assert vt.state.seg == 4
+    assert math.isclose(math.hypot(vt.point[0] - 1.0, vt.point[1] - 0.5), 2.5, rel_tol=1e-12)
+    vt.update(4.0, 2.0)
+    assert vt.state.seg == 4 and math.isclose(vt.point[0], 6.5)
+    vt.update(6.0, 2.0)
+    assert vt.at_final_waypoint and vt.point == (8.0, 2.0)
+    assert vt.complete(6.0, 2.0)
+    assert not VirtualTarget(p, 2.5).complete(8.0, 2.0)  # target still at waypoint 1
+
+
+def test_batched_update_matches_scalar_updates():
+    p = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
+    pa = p.arrays(np)
+    rng = np.random.default_rng(0)
+    px, py = rng.uniform(-5, 35, 500), rng.uniform(-5, 25, 500)
+    seg = rng.integers(0, 3, 500)
+    s = rng.uniform(0, 1, 500) * p.length[seg]
+    bseg, bs = advance_target(pa, px, py, seg, s, 5.0)
+    for i in range(0, 500, 7):
+        vt = VirtualTarget(p, 5.0)
+        vt.state.seg, vt.state.s = int(seg[i]), float(s[i])
+        st = vt.update(px[i], py[i])
+        assert (st.seg, st.s) == (bseg[i], bs[i])
+        # Invariants: on the path, never behind the old target, on the circle when it moved.
+        assert (st.seg, st.s) >= (int(seg[i]), float(s[i]))
+        if (st.seg, st.s) != (int(seg[i]), float(s[i])) and not vt.at_final_waypoint:
+            assert math.isclose(math.hypot(vt.point[0] - px[i], vt.point[1] - py[i]), 5.0, rel_tol=1e-9)
+
+
+def test_locate_recovers_the_target_state():
+    p = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
+    assert p.locate(25.0, 10.0, hint=0) == (1, pytest.approx(math.hypot(5, 10)))
+    seg, s = p.locate(20.0, 0.0, hint=1)  # the shared waypoint with a forward hint
+    assert seg == 1 and s == 0.0
+
+
+def test_path_distance():
+    p = Path(L_PATH)
+    np.testing.assert_allclose(p.distance(np.array([5.0, 12.0, -3.0]), np.array([2.0, 5.0, -4.0])),
+                               [2.0, 2.0, 5.0])
+
+
+@pytest.mark.parametrize("wps,msg", [
+    ([[0, 0]], "need at least 2 waypoints"),
+    ([[0, 0], [1, float("nan")]], "waypoints[1][1]: must be finite"),
+    ([[0, 0], [1, 1], [1, 1]], "waypoints[2]: zero-length segment"),
+    ([[0, 0, 0], [1, 1, 1]], "expected a list of [x, y] pairs"),
+    ("abc", "expected a list of [x, y] pairs"),
+])
+def test_bad_waypoints_are_refused(wps, msg):
+    with pytest.raises(ConfigError) as e:
+        Path(wps)
+    assert msg in str(e.value)
