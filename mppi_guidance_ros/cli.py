@@ -152,10 +152,7 @@ def main(argv=None) -> int:
     if not args.scenario and not args.scenario_file:
         build_parser().error("one of --scenario or --scenario-file is required (or --list)")
     try:
-        device = resolve_device(args.device, log=lambda m: print(m, file=sys.stderr))
-        preset = args.preset if args.preset != "auto" else ("paper" if device == "cuda" else "fast")
-        backend = args.backend if args.backend != "auto" else ("kernel" if device == "cuda" else "array")
-        if backend == "kernel" and device != "cuda":
+        if args.backend == "kernel" and args.device == "cpu":
             raise ConfigError("--backend: 'kernel' needs --device cuda")
         if args.scenario_file:
             names, single = [args.scenario_file], True
@@ -163,13 +160,19 @@ def main(argv=None) -> int:
             names, single = list(STUDIES[args.scenario]), False
         else:
             names, single = [args.scenario], True
-        scenarios = [load_scenario(n, preset=preset) for n in names]
+        # Validate every input before any work (and before the device is probed).
         runs = [r for r in args.runs.split(",") if r] if args.runs else None
-        if runs:
-            for scn in scenarios:
-                for r in runs:
-                    scn.run(r)  # raises ConfigError naming the unknown run
+        for n in names:
+            checked = load_scenario(n, preset="paper" if args.preset == "auto" else args.preset)
+            for r in runs or ():
+                checked.run(r)  # raises ConfigError naming the unknown run
         runner = _engine_runner(args.engine)
+        device = resolve_device(args.device, log=lambda m: print(m, file=sys.stderr))
+        preset = args.preset if args.preset != "auto" else ("paper" if device == "cuda" else "fast")
+        backend = args.backend if args.backend != "auto" else ("kernel" if device == "cuda" else "array")
+        if backend == "kernel" and device != "cuda":
+            raise ConfigError("--backend: 'kernel' needs --device cuda")
+        scenarios = [load_scenario(n, preset=preset) for n in names]
         label = args.scenario or os.path.splitext(os.path.basename(args.scenario_file))[0]
         out_root = args.output or os.path.join("results", label)
         print(f"mppi_guidance_demo: {label} | engine {args.engine} | device {device} ({backend}) | "

@@ -50,8 +50,8 @@ class MPPIConfig:
     iterations: int = 1          # MPPI updates per control step
     warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
 
-    def validated(self) -> "MPPIConfig":
-        w = "mppi"
+    def validated(self, where: str = "mppi") -> "MPPIConfig":
+        w = where
         positive_int(self.samples, f"{w}.samples", MAX_SAMPLES)
         positive_int(self.horizon, f"{w}.horizon", MAX_HORIZON)
         positive_int(self.iterations, f"{w}.iterations", 100)
@@ -70,7 +70,11 @@ class MPPIConfig:
                 "control_weight", "a_max", "iterations", "warmup_iterations"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
-        return replace(base or cls(), **kw).validated()
+        try:
+            cfg = replace(base or cls(), **kw)
+        except TypeError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        return cfg.validated(where)
 
     def to_dict(self) -> dict:
         d = asdict(self)
