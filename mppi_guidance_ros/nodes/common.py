@@ -1,0 +1,492 @@
+"""Helpers shared by the nodes: frames, QoS, stamps, yaw <-> quaternion, declared and
+validated parameters, input synchronisation by stamp, diagnostics counters, and the
+``main()`` idiom.
+
+Nothing here does guidance math; it only converts and checks.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+MAP_FRAME = "map"            # REP 105: world-fixed ENU frame
+BASE_FRAME = "base_link"     # REP 103: body frame, x forward, y left, z up
+
+# Streams of the closed loop: reliable, so lockstep never loses a step; depth covers bursts.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Latched state (path, completion): late joiners get the last message.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /clock: rclpy's TimeSource subscribes best-effort depth 1; a reliable publisher matches it.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+NS_PER_S = 1_000_000_000
+
+
+# --------------------------------------------------------------------------- conversions
+def yaw_to_quaternion(yaw: float) -> tuple[float, float]:
+    """``(z, w)`` of the unit quaternion of a rotation by ``yaw`` [rad] about +z (x = y = 0)."""
+    h = 0.5 * yaw
+    return math.sin(h), math.cos(h)
+
+
+def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] in (-pi, pi] of a quaternion (the rotation about +z of its ZYX Euler angles)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_error(q) -> str | None:
+    """Why a ``geometry_msgs/Quaternion`` is unusable (non-finite or not unit), else ``None``."""
+    x, y, z, w = q.x, q.y, q.z, q.w
+    n2 = x * x + y * y + z * z + w * w
+    if not math.isfinite(n2):
+        return f"orientation: non-finite quaternion ({x}, {y}, {z}, {w})"
+    if abs(n2 - 1.0) > 1e-3:
+        return f"orientation: quaternion norm {math.sqrt(n2):.6g} is not 1"
+    return None
+
+
+def stamp_ns(stamp) -> int:
+    """``builtin_interfaces/Time`` -> integer nanoseconds."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def set_stamp(stamp, ns: int) -> None:
+    """Write integer nanoseconds into a ``builtin_interfaces/Time`` in place."""
+    stamp.sec, stamp.nanosec = divmod(int(ns), NS_PER_S)
+
+
+def ns_to_s(ns: int) -> float:
+    """Nanoseconds -> seconds (correctly rounded)."""
+    return ns / 1e9
+
+
+def s_to_ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+# --------------------------------------------------------------------------- parameters
+class ParameterError(ValueError):
+    """A parameter value a node refuses; the message names the parameter and the value."""
+
+
+@dataclass
+class ParamSpec:
+    """A declared parameter: default, unit, limits, and the checks run on every change.
+
+    ``lo``/``hi`` become a ``FloatingPointRange``/``IntegerRange`` (checked by rclpy, and
+    by :func:`check_value` for arrays); ``choices`` restricts strings; ``length`` fixes
+    the length of an array (``-k`` means a non-empty multiple of ``k``); ``read_only``
+    marks structural sizes that cannot change after start.
+    """
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    length: int | None = None
+    read_only: bool = False
+    ptype: Any = None  # a Parameter.Type; inferred from ``default`` when None
+
+    def type_(self):
+        if self.ptype is not None:
+            return self.ptype
+        d = self.default
+        if isinstance(d, bool):
+            return Parameter.Type.BOOL
+        if isinstance(d, int):
+            return Parameter.Type.INTEGER
+        if isinstance(d, float):
+            return Parameter.Type.DOUBLE
+        if isinstance(d, str):
+            return Parameter.Type.STRING
+        if isinstance(d, (list, tuple)):
+            if d and all(isinstance(v, int) and not isinstance(v, bool) for v in d):
+                return Parameter.Type.INTEGER_ARRAY
+            if d and all(isinstance(v, str) for v in d):
+                return Parameter.Type.STRING_ARRAY
+            return Parameter.Type.DOUBLE_ARRAY
+        raise TypeError(f"{self.name}: unsupported default {d!r}")
+
+    def descriptor(self) -> ParameterDescriptor:
+        desc = self.description + (f" [{self.unit}]" if self.unit else "")
+        constraints = []
+        if self.choices:
+            constraints.append("one of: " + ", ".join(self.choices))
+        if self.length is not None:
+            constraints.append(f"length {self.length}" if self.length > 0
+                               else f"non-empty, length a multiple of {-self.length}")
+        d = ParameterDescriptor(name=self.name, type=self.type_().value, description=desc,
+                                additional_constraints="; ".join(constraints), read_only=self.read_only)
+        t = self.type_()
+        if t == Parameter.Type.DOUBLE and self.lo is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi),
+                                                         step=0.0)]
+        elif t == Parameter.Type.INTEGER and self.lo is not None:
+            d.integer_range = [IntegerRange(from_value=int(self.lo), to_value=int(self.hi), step=1)]
+        if self.lo is not None and t in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
+            d.additional_constraints = "; ".join(constraints + [f"each in [{self.lo}, {self.hi}]"])
+        return d
+
+
+def check_value(spec: ParamSpec, value) -> str | None:
+    """Why ``value`` is not acceptable for ``spec`` (or ``None``). rclpy already checks type,
+    scalar ranges and read-only; this adds finiteness, choices, array lengths and ranges."""
+    n = spec.name
+    t = spec.type_()
+    if t == Parameter.Type.DOUBLE:
+        if not math.isfinite(value):
+            return f"{n}: must be finite, got {value!r}"
+        if spec.lo is not None and not spec.lo <= value <= spec.hi:
+            return f"{n}: {value!r} is outside [{spec.lo}, {spec.hi}]"
+    elif t == Parameter.Type.INTEGER:
+        if spec.lo is not None and not spec.lo <= value <= spec.hi:
+            return f"{n}: {value!r} is outside [{spec.lo}, {spec.hi}]"
+    elif t == Parameter.Type.STRING:
+        if spec.choices and value not in spec.choices:
+            return f"{n}: unknown value {value!r} (expected one of {', '.join(spec.choices)})"
+    elif t in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
+        value = list(value if value is not None else [])
+        if spec.length is not None:
+            if spec.length > 0 and len(value) != spec.length:
+                return f"{n}: expected {spec.length} values, got {len(value)}"
+            if spec.length < 0 and (not value or len(value) % -spec.length):
+                return f"{n}: expected a non-empty list whose length is a multiple of {-spec.length}, " \
+                       f"got {len(value)} values"
+        for i, v in enumerate(value):
+            if not math.isfinite(v):
+                return f"{n}[{i}]: must be finite, got {v!r}"
+            if spec.lo is not None and not spec.lo <= v <= spec.hi:
+                return f"{n}[{i}]: {v!r} is outside [{spec.lo}, {spec.hi}]"
+    return None
+
+
+def _plain(value):
+    """rclpy hands arrays as array.array; the core wants lists."""
+    if value is None:
+        return None
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+class ParameterSet:
+    """Declares a node's parameters and guards every later change.
+
+    ``apply(values, changed)`` is the node's function that builds core objects from the
+    full value dict (raising :class:`ConfigError`/``ValueError`` for inconsistent sets) and
+    swaps them in; it runs once at start (an error there makes the node refuse to start,
+    naming the parameter) and on every accepted ``set_parameters`` (an error rejects the
+    whole change with the reason, and the node keeps its old values and objects).
+    """
+
+    def __init__(self, node, specs: list[ParamSpec], apply: Callable[[dict, set], None]):
+        self.node = node
+        self.specs = {s.name: s for s in specs}
+        self._apply = apply
+        self.values = {}
+        for s in specs:
+            default = s.default
+            if isinstance(default, (list, tuple)) and not default:
+                p = node.declare_parameter(s.name, s.type_(), s.descriptor())
+            else:
+                p = node.declare_parameter(s.name, default, s.descriptor())
+            v = _plain(p.value)
+            if v is None and s.type_() in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
+                v = []
+            err = check_value(s, v)
+            if err:
+                raise ParameterError(err)
+            self.values[s.name] = v
+        self._apply(dict(self.values), set(self.values))
+        self.rejected = 0
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def __getitem__(self, name):
+        return self.values[name]
+
+    def _on_set(self, params) -> SetParametersResult:
+        new = dict(self.values)
+        changed = set()
+        for p in params:
+            if p.name not in self.specs:
+                continue  # use_sim_time and the like: rclpy handles them
+            spec = self.specs[p.name]
+            if spec.read_only:
+                return self._reject(f"{p.name}: read-only (structural), fixed at start")
+            v = _plain(p.value)
+            if v is None and spec.type_() in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
+                v = []
+            err = check_value(spec, v)
+            if err:
+                return self._reject(err)
+            new[p.name] = v
+            changed.add(p.name)
+        if not changed:
+            return SetParametersResult(successful=True)
+        try:
+            self._apply(new, changed)
+        except (ValueError, TypeError) as exc:  # ConfigError is a ValueError
+            return self._reject(str(exc))
+        self.values = new
+        return SetParametersResult(successful=True)
+
+    def _reject(self, reason: str) -> SetParametersResult:
+        self.rejected += 1
+        self.node.get_logger().warning(f"parameter change refused: {reason}")
+        return SetParametersResult(successful=False, reason=reason)
+
+
+# --------------------------------------------------------------------------- inputs
+class StampSync:
+    """Pairs inputs by exact stamp: ``push(i, ns, value)`` returns the full list of values
+    once every required input ``i`` has arrived for stamp ``ns`` (else ``None``).
+
+    Older incomplete stamps are dropped when a newer stamp completes; at most ``keep``
+    stamps are buffered.
+    """
+
+    def __init__(self, n: int, keep: int = 64):
+        self.n = n
+        self.keep = keep
+        self._slots: dict[int, list] = {}
+        self.dropped = 0
+
+    def push(self, i: int, ns: int, value):
+        slot = self._slots.get(ns)
+        if slot is None:
+            if len(self._slots) >= self.keep:
+                self._slots.pop(min(self._slots))
+                self.dropped += 1
+            slot = self._slots[ns] = [None] * self.n
+        slot[i] = value
+        for v in slot:
+            if v is None:
+                return None
+        for k in [k for k in self._slots if k <= ns]:
+            if k != ns:
+                self.dropped += 1
+            del self._slots[k]
+        return slot
+
+    def pending(self):
+        """Buffered stamps (oldest first) and their partial slots."""
+        return sorted(self._slots.items())
+
+    def clear(self):
+        self._slots.clear()
+
+
+class Counters:
+    """Named counters of rejected/odd inputs with a throttled warning naming field and value."""
+
+    def __init__(self, node, throttle_s: float = 2.0):
+        self.node = node
+        self.throttle_s = throttle_s
+        self.counts: dict[str, int] = {}
+
+    def bump(self, key: str, message: str | None = None) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if message:
+            self.node.get_logger().warning(f"{message} (x{self.counts[key]})",
+                                           throttle_duration_sec=self.throttle_s)
+
+    def key_values(self) -> list[KeyValue]:
+        return [KeyValue(key=f"count.{k}", value=str(v)) for k, v in sorted(self.counts.items())]
+
+
+def diagnostic_array(node, stamp_source_ns: int | None, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
+    arr = DiagnosticArray()
+    if stamp_source_ns is None:
+        arr.header.stamp = node.get_clock().now().to_msg()
+    else:
+        set_stamp(arr.header.stamp, stamp_source_ns)
+    arr.status = statuses
+    return arr
+
+
+def diagnostic_status(node, level: int, message: str, values: dict) -> DiagnosticStatus:
+    st = DiagnosticStatus()
+    st.level = bytes([level]) if isinstance(level, int) else level
+    st.name = f"{node.get_fully_qualified_name()}"
+    st.message = message
+    st.hardware_id = node.get_namespace()
+    st.values = [KeyValue(key=k, value=(f"{v:.6g}" if isinstance(v, float) else str(v)))
+                 for k, v in values.items()]
+    return st
+
+
+DIAG_OK = DiagnosticStatus.OK
+DIAG_WARN = DiagnosticStatus.WARN
+DIAG_ERROR = DiagnosticStatus.ERROR
+
+
+# --------------------------------------------------------------------------- main()
+def run_node(node_cls, args=None) -> int:
+    """The ros2/examples ``main()`` idiom on a ``SingleThreadedExecutor``.
+
+    Returns the process exit code: 0 after SIGINT / external shutdown, 1 when the node
+    refuses to start (bad parameter, unusable device); the reason goes to the log.
+    """
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    rc = 0
+    try:
+        node = node_cls()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # refuse to start / fatal: say why, exit non-zero
+        name = getattr(node_cls, "NODE_NAME", node_cls.__name__)
+        rclpy.logging.get_logger(name).fatal(f"{name}: {type(exc).__name__}: {exc}")
+        rc = 1
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+def main_for(node_cls) -> Callable:
+    def main(args=None):
+        sys.exit(run_node(node_cls, args))
+    return main
+
+
+# --------------------------------------------------------------------------- controllers
+class GuidanceInputs:
+    """Validated, stamp-synchronised inputs of a guidance node (odom, virtual_target and,
+    optionally, wind/estimate), and the command output.
+
+    A command for the pose stamped t is published (stamped t) only once the target and,
+    if used, the wind estimate stamped t have arrived as well: the controller always uses
+    the target and estimate of the same step as the pose. A repeated stamp republishes the
+    last command; an older stamp is ignored. After ``guidance/complete`` nothing is
+    published until it is cleared. ``on_inputs(ns, pose, target, wind) -> accel | None``
+    is the node's call into the core.
+    """
+
+    def __init__(self, node, on_inputs, use_wind: bool, map_frame: str, base_frame: str,
+                 max_wind: Callable[[], float]):
+        from geometry_msgs.msg import AccelStamped, PointStamped, Vector3Stamped  # noqa: PLC0415
+        from nav_msgs.msg import Odometry  # noqa: PLC0415
+        from std_msgs.msg import Bool  # noqa: PLC0415
+
+        self.node = node
+        self.on_inputs = on_inputs
+        self.use_wind = use_wind
+        self.map_frame = map_frame
+        self.max_wind = max_wind
+        self.counters = node.counters
+        self.sync = StampSync(3 if use_wind else 2)
+        self.complete = False
+        self.last_ns = None          # stamp of the last published command
+        self.last_input_ns = [None, None, None]  # newest accepted stamp per input
+        self.pub = node.create_publisher(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
+        self._cmd = AccelStamped()
+        self._cmd.header.frame_id = base_frame
+        node.create_subscription(Odometry, "odom", self._on_odom, STREAM_QOS)
+        node.create_subscription(PointStamped, "virtual_target", self._on_target, STREAM_QOS)
+        if use_wind:
+            node.create_subscription(Vector3Stamped, "wind/estimate", self._on_wind, STREAM_QOS)
+        node.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
+
+    # -- inputs --------------------------------------------------------------
+    def _on_odom(self, msg) -> None:
+        p = msg.pose.pose.position
+        x, y = p.x, p.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.counters.bump("odom_rejected", f"odom: pose.position=({x}, {y}) is not finite; ignored")
+            return
+        if msg.header.frame_id != self.map_frame:
+            self.counters.bump("odom_rejected",
+                               f"odom: frame_id {msg.header.frame_id!r} is not {self.map_frame!r}; ignored")
+            return
+        q = msg.pose.pose.orientation
+        err = quaternion_error(q)
+        if err:
+            self.counters.bump("odom_rejected", f"odom: {err}; ignored")
+            return
+        self._push(0, msg.header.stamp, (x, y, quaternion_to_yaw(q.x, q.y, q.z, q.w)))
+
+    def _on_target(self, msg) -> None:
+        x, y = msg.point.x, msg.point.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.counters.bump("target_rejected", f"virtual_target: point=({x}, {y}) is not finite; ignored")
+            return
+        if msg.header.frame_id != self.map_frame:
+            self.counters.bump("target_rejected", f"virtual_target: frame_id {msg.header.frame_id!r} is not "
+                               f"{self.map_frame!r}; ignored")
+            return
+        self._push(1, msg.header.stamp, (x, y))
+
+    def _on_wind(self, msg) -> None:
+        x, y = msg.vector.x, msg.vector.y
+        if not (math.isfinite(x) and math.isfinite(y)) or math.hypot(x, y) > self.max_wind():
+            self.counters.bump("wind_rejected", f"wind/estimate: vector=({x}, {y}) is not finite or above "
+                               f"{self.max_wind():.3g} m/s; ignored")
+            return
+        if msg.header.frame_id != self.map_frame:
+            self.counters.bump("wind_rejected", f"wind/estimate: frame_id {msg.header.frame_id!r} is not "
+                               f"{self.map_frame!r}; ignored")
+            return
+        self._push(2, msg.header.stamp, (x, y))
+
+    def _on_complete(self, msg) -> None:
+        self.complete = bool(msg.data)
+        if not self.complete:
+            self.sync.clear()
+            self.last_ns = None
+
+    def _push(self, i: int, stamp, value) -> None:
+        ns = stamp.sec * NS_PER_S + stamp.nanosec
+        self.last_input_ns[i] = ns
+        if self.last_ns is not None and ns <= self.last_ns:
+            if ns == self.last_ns and i == 0:
+                self.pub.publish(self._cmd)  # a republished state: same command again
+            return
+        got = self.sync.push(i, ns, value)
+        if got is not None:
+            self.process(ns, got)
+
+    def process(self, ns: int, got) -> bool:
+        """Compute and publish the command of stamp ``ns``; False when the node can't yet."""
+        if self.complete:
+            return True
+        accel = self.on_inputs(ns, got[0], got[1], got[2] if self.use_wind else (0.0, 0.0))
+        if accel is None:
+            return False
+        m = self._cmd
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, NS_PER_S)
+        m.accel.linear.y = float(accel)
+        self.pub.publish(m)
+        self.last_ns = ns
+        return True
+
+    def ages(self) -> dict:
+        """Age [s] of the newest odom / target / wind stamps on the node clock."""
+        now = self.node.get_clock().now().nanoseconds
+        names = ("odom", "virtual_target", "wind_estimate")
+        return {f"age.{names[i]}": (now - ns) / 1e9 for i, ns in enumerate(self.last_input_ns)
+                if ns is not None}

@@ -1,0 +1,292 @@
+"""``mppi_controller``: MPPI path-following guidance (core :class:`MPPI`, Algorithm 1).
+
+Subscribes ``odom``, ``path`` (transient-local), ``virtual_target`` and, with
+``use_wind_estimate``, ``wind/estimate``. For every pose whose target (and estimate) of
+the same stamp have arrived it publishes ``cmd/lateral_accel`` stamped with that pose:
+a new MPPI solution once ``control_dt`` has passed since the last one (the first pose
+solves), otherwise the held command (zero-order hold at the pose rate). Also publishes
+``~/optimal_path`` (nav_msgs/Path, the predicted trajectory; only when subscribed),
+``~/candidate_trajectories`` (visualization_msgs/MarkerArray; only when
+``publish_candidates`` and subscribed) and ``/diagnostics``.
+
+Structural sizes (``samples``, ``horizon``), ``device``, ``backend`` and ``seed`` are
+read-only; the tunables (lambda, sigma, nu, weights, limits, control_dt, cost) are
+validated by the core and applied at run time, or refused with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Point, PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.backend import resolve_device
+from ..core.config import ConfigError
+from ..core.costs import COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, cost_from_config
+from ..core.dynamics import rollout
+from ..core.mppi import MAX_HORIZON, MAX_SAMPLES, MPPI, MPPIConfig
+from ..core.path import TargetState
+from .common import (BASE_FRAME, DIAG_ERROR, DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME,
+                     Counters, GuidanceInputs, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
+                     main_for, set_stamp, yaw_to_quaternion)
+from .virtual_target import path_from_message
+
+LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
+
+
+def mppi_specs() -> list[ParamSpec]:
+    d = MPPIConfig()
+    return [
+        ParamSpec("samples", 4096, "number of sampled control sequences K (structural)", "",
+                  1, MAX_SAMPLES, read_only=True),
+        ParamSpec("horizon", 100, "prediction steps N (structural)", "", 1, MAX_HORIZON, read_only=True),
+        ParamSpec("control_dt", 0.01, "control period and rollout step", "s", 1e-4, 10.0),
+        ParamSpec("lambda", 1000.0, "temperature lambda", "cost", 1e-9, 1e12),
+        ParamSpec("noise_sigma", d.noise_sigma, "std of the sampled lateral acceleration", "m/s^2", 1e-6, 1e4),
+        ParamSpec("nu", d.nu, "exploration variance nu", "", 1e-6, 1e12),
+        ParamSpec("control_weight", d.control_weight, "control cost R", "1/(m/s^2)^2", 0.0, 1e6),
+        ParamSpec("a_max", d.a_max, "lateral-acceleration limit", "m/s^2", 0.01, 1000.0),
+        ParamSpec("iterations", 1, "MPPI updates per control step", "", 1, 100),
+        ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13) or weights "
+                  "(the cost.* weights below)", "", choices=COST_PRESETS),
+        ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", 1e-3, 1e3),
+        ParamSpec("cost.terminal_weight", 0.0, "weight of the last stage cost (phi)", "", 0.0, 1e9),
+        ParamSpec("cost.path_distance", 0.0, "weights: distance to the path", "1/m", 0.0, 1e9),
+        ParamSpec("cost.target_distance", 0.0, "weights: distance to the virtual target", "1/m", 0.0, 1e9),
+        ParamSpec("cost.heading_error", 0.0, "weights: heading error", "1/rad", 0.0, 1e9),
+        ParamSpec("cost.heading_reference", "path", "weights: heading reference", "", choices=HEADING_REFERENCES),
+        ParamSpec("cost.heading_form", "abs", "weights: |e| or e^2", "", choices=HEADING_FORMS),
+        ParamSpec("cost.pursuit_effort", 0.0, "weights: pursuit effort (eq. 12)", "", 0.0, 1e9),
+        ParamSpec("cost.control_effort", 0.0, "weights: a^2", "1/(m/s^2)^2", 0.0, 1e9),
+        ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "", 0.0, 1e12),
+        ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
+                  -1e7, 1e7, ptype=None),
+        ParamSpec("airspeed", 10.0, "airspeed V used in the rollouts", "m/s", 0.1, 1000.0),
+        ParamSpec("look_ahead", 5.0, "look-ahead distance R_la of the virtual target in the rollouts", "m",
+                  1e-3, 1e5),
+        ParamSpec("use_wind_estimate", False, "subscribe wind/estimate and roll out with it (else no wind)",
+                  "", read_only=True),
+        ParamSpec("max_wind", 0.0, "reject wind estimates faster than this (0: the airspeed)", "m/s", 0.0, 1e3),
+        ParamSpec("device", "auto", "compute device: auto (CUDA if usable, else CPU), cpu, cuda", "",
+                  choices=("auto", "cpu", "cuda"), read_only=True),
+        ParamSpec("backend", "array", "array (NumPy/CuPy code path) or kernel (fused CUDA kernel)", "",
+                  choices=("array", "kernel"), read_only=True),
+        ParamSpec("seed", 0, "noise generator seed", "", 0, 2**31 - 1, read_only=True),
+        ParamSpec("publish_candidates", False, "publish ~/candidate_trajectories (when subscribed)", ""),
+        ParamSpec("candidates_count", 32, "rollouts drawn in ~/candidate_trajectories", "", 1, 1000),
+        ParamSpec("map_frame", MAP_FRAME, "frame of odom, path, target and wind", "", read_only=True),
+        ParamSpec("base_frame", BASE_FRAME, "frame of the command", "", read_only=True),
+        ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
+    ]
+
+
+def _fix_zone_spec(specs):
+    for s in specs:
+        if s.name == "cost.keep_out.zones":
+            from rclpy.parameter import Parameter  # noqa: PLC0415
+
+            s.ptype = Parameter.Type.DOUBLE_ARRAY
+    return specs
+
+
+def cost_config(v: dict) -> dict:
+    """The core's cost mapping from the ``cost.*`` parameters."""
+    kind = v["cost.type"]
+    cfg = {"cost": kind, "gain": v["cost.gain"], "terminal_weight": v["cost.terminal_weight"]}
+    if kind == "weights":
+        for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
+            cfg[n] = v[f"cost.{n}"]
+        cfg["heading_error"] = {"weight": v["cost.heading_error"], "reference": v["cost.heading_reference"],
+                                "form": v["cost.heading_form"]}
+        zones = v["cost.keep_out.zones"]
+        if zones:
+            if len(zones) % 3:
+                raise ConfigError(f"cost.keep_out.zones: expected [x, y, r, ...] (a multiple of 3 values), "
+                                  f"got {len(zones)}")
+            cfg["keep_out"] = {"penalty": v["cost.keep_out.penalty"],
+                               "zones": [list(zones[i:i + 3]) for i in range(0, len(zones), 3)]}
+    return cfg
+
+
+def mppi_config(v: dict) -> MPPIConfig:
+    return MPPIConfig(samples=v["samples"], horizon=v["horizon"], control_dt=v["control_dt"],
+                      lambda_=v["lambda"], noise_sigma=v["noise_sigma"], nu=v["nu"],
+                      control_weight=v["control_weight"], a_max=v["a_max"],
+                      iterations=v["iterations"]).validated()
+
+
+class MppiControllerNode(Node):
+    NODE_NAME = "mppi_controller"
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.counters = Counters(self)
+        self.mppi: MPPI | None = None
+        self.config: MPPIConfig | None = None
+        self.cost = None
+        self.path = None
+        self.result_hook = None       # in-process observer: hook(stamp_ns, MPPIResult)
+        self.last_result = None
+        self.solves = 0
+        self._solve_times = []
+        self._accel = 0.0
+        self._last_solve_ns = None
+        self._pending = None          # (ns, inputs) waiting for the path
+        self._seg_hint = 0
+        self._viz_rng = np.random.default_rng(12345)
+        self.params = ParameterSet(self, _fix_zone_spec(mppi_specs()), self._apply)
+        p = self.params
+        self.device = resolve_device(p["device"], log=self.get_logger().info)
+        if p["backend"] == "kernel" and self.device != "cuda":
+            raise ConfigError("backend: 'kernel' needs device cuda (resolved to cpu)")
+        self.inputs = GuidanceInputs(self, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
+                                     p["base_frame"], self._max_wind)
+        self.create_subscription(PathMsg, "path", self._on_path, LATCHED_QOS)
+        self.opt_pub = self.create_publisher(PathMsg, "~/optimal_path", 10)
+        self.cand_pub = self.create_publisher(MarkerArray, "~/candidate_trajectories", 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._last_diag_ns = None
+        self.get_logger().info(f"MPPI K={p['samples']} N={p['horizon']} control_dt={p['control_dt']} s on "
+                               f"{self.device} ({p['backend']}), cost {p['cost.type']}")
+
+    # ---------------------------------------------------------------- parameters
+    def _apply(self, v: dict, changed: set) -> None:
+        config = mppi_config(v)
+        cost = cost_from_config(cost_config(v), v["airspeed"], v["look_ahead"], v["cost.gain"], "cost")
+        if self.mppi is not None:
+            self.mppi.update_config(config, cost)
+            self.mppi.airspeed = v["airspeed"]
+            self.mppi.look_ahead = v["look_ahead"]
+        self.config, self.cost = config, cost
+        self._ctrl_ns = int(round(config.control_dt * 1e9))
+
+    def _max_wind(self) -> float:
+        m = self.params["max_wind"]
+        return m if m > 0 else self.params["airspeed"]
+
+    # ---------------------------------------------------------------- path
+    def _on_path(self, msg: PathMsg) -> None:
+        try:
+            path = path_from_message(msg, self.params["map_frame"], "path")
+        except ConfigError as exc:
+            self.counters.bump("path_rejected", f"{exc}; keeping the current path")
+            return
+        v = self.params
+        self.path = path
+        self._seg_hint = 0
+        if self.mppi is None:
+            self.mppi = MPPI(self.config, self.cost, path, v["airspeed"], v["look_ahead"], device=self.device,
+                             seed=v["seed"], backend=v["backend"])
+        else:
+            self.mppi.set_path(path)
+            self.mppi.reset()
+            self._last_solve_ns = None
+        if self._pending is not None:
+            ns, got = self._pending
+            self._pending = None
+            self.inputs.process(ns, got)
+
+    # ---------------------------------------------------------------- control
+    def _on_inputs(self, ns, pose, target, wind):
+        if self.mppi is None:
+            self._pending = (ns, [pose, target, wind])
+            self.counters.bump("waiting_for_path")
+            return None
+        if self._last_solve_ns is not None and ns - self._last_solve_ns < self._ctrl_ns - 1000:
+            return self._accel  # between control ticks: hold
+        seg, s = self.path.locate(target[0], target[1], hint=self._seg_hint, tol=LOCATE_TOL)
+        self._seg_hint = seg
+        state = np.array(pose, dtype=float)
+        try:
+            res = self.mppi.command(state, TargetState(seg, s), wind)
+        except Exception as exc:  # a device error must not kill the node: hold zero (issue 5)
+            self.counters.bump("solver_error", f"MPPI failed ({type(exc).__name__}: {exc}); commanding zero")
+            self._accel = 0.0
+            return 0.0
+        self._last_solve_ns = ns
+        self._accel = res.accel
+        self.last_result = res
+        self.solves += 1
+        self._solve_times.append(res.solve_time_s)
+        if len(self._solve_times) > 1000:
+            del self._solve_times[:500]
+        if self.result_hook is not None:
+            self.result_hook(ns, res)
+        if self.opt_pub.get_subscription_count():
+            self._publish_optimal(ns, res)
+        if self.params["publish_candidates"] and self.cand_pub.get_subscription_count():
+            self._publish_candidates(ns, state, wind, res)
+        if self._last_diag_ns is None or ns - self._last_diag_ns >= int(self.params["diagnostics_period"] * 1e9):
+            self._last_diag_ns = ns
+            if self.diag_pub.get_subscription_count():
+                self._publish_diagnostics(ns, res)
+        return res.accel
+
+    # ---------------------------------------------------------------- outputs
+    def _publish_optimal(self, ns: int, res) -> None:
+        msg = PathMsg()
+        set_stamp(msg.header.stamp, ns)
+        msg.header.frame_id = self.params["map_frame"]
+        for x, y, psi in res.optimal_trajectory:
+            ps = PoseStamped()
+            ps.header = msg.header
+            ps.pose.position.x = float(x)
+            ps.pose.position.y = float(y)
+            ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
+            msg.poses.append(ps)
+        self.opt_pub.publish(msg)
+
+    def _publish_candidates(self, ns: int, state, wind, res) -> None:
+        """A few rollouts drawn around the updated sequence from the sampling distribution
+        (own generator, so the controller's noise stream is untouched). Illustrative: the
+        core does not hand out the K rollouts it weighted."""
+        c = self.config
+        m = self.params["candidates_count"]
+        u = np.asarray(res.control_sequence, dtype=float)
+        v = np.clip(u[:, None] + c.noise_sigma * self._viz_rng.standard_normal((u.shape[0], m)), -c.a_max, c.a_max)
+        px, py, _ = rollout(float(state[0]), float(state[1]), float(state[2]), v, float(wind[0]), float(wind[1]),
+                            self.mppi.airspeed, c.control_dt)
+        arr = MarkerArray()
+        for j in range(m):
+            mk = Marker()
+            set_stamp(mk.header.stamp, ns)
+            mk.header.frame_id = self.params["map_frame"]
+            mk.ns = "candidates"
+            mk.id = j
+            mk.type = Marker.LINE_STRIP
+            mk.action = Marker.ADD
+            mk.scale.x = 0.05
+            mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.3, 0.6, 1.0, 0.4
+            mk.pose.orientation.w = 1.0
+            mk.points = [Point(x=float(state[0]), y=float(state[1]))] + [
+                Point(x=float(a), y=float(b)) for a, b in zip(px[:, j], py[:, j])]
+            arr.markers.append(mk)
+        self.cand_pub.publish(arr)
+
+    def _publish_diagnostics(self, ns: int, res) -> None:
+        times = self._solve_times
+        values = {"device": self.device, "backend": self.params["backend"], "samples": self.config.samples,
+                  "horizon": self.config.horizon, "solve_time_ms": 1e3 * res.solve_time_s,
+                  "solve_time_mean_ms": 1e3 * sum(times) / len(times), "ess": res.ess,
+                  "min_cost": res.min_cost, "solves": self.solves}
+        values.update(self.inputs.ages())
+        values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
+        level, message = DIAG_OK, "ok"
+        if self.counters.counts.get("solver_error"):
+            level, message = DIAG_ERROR, "solver errors"
+        elif any(k.endswith("_rejected") for k in self.counters.counts):
+            level, message = DIAG_WARN, "inputs rejected"
+        if not math.isfinite(res.min_cost):
+            level, message = DIAG_WARN, "non-finite cost"
+        self.diag_pub.publish(diagnostic_array(self, ns, [diagnostic_status(self, level, message, values)]))
+
+
+main = main_for(MppiControllerNode)
+
+if __name__ == "__main__":
+    main()

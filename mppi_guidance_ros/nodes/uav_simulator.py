@@ -1,0 +1,347 @@
+"""``uav_simulator``: the truth simulator (core :class:`Simulator`) on topics.
+
+Subscribes ``cmd/lateral_accel`` (AccelStamped, ``base_link``, ``accel.linear.y`` = a_yB
+[m/s^2], positive left) and ``guidance/complete`` (Bool, transient-local); publishes
+``odom`` (Odometry: pose in ``map``, child ``base_link``, twist = ground velocity in
+``base_link``), ``wind/true`` (Vector3Stamped in ``map``: velocity of the air mass) and,
+when ``publish_clock`` is set, ``/clock``.
+
+Time is ``steps * sim_dt`` (integer nanoseconds in the stamps). Modes:
+
+``lockstep``
+    After publishing the state of step k (stamp t_k) the simulator waits for a command
+    stamped t_k, then advances one ``sim_dt`` under it. Until the first command ever
+    arrives it republishes the current state every ``command_timeout`` (wall) seconds
+    (late joiners, discovery). After that, a command that does not come within
+    ``command_timeout`` wall seconds is replaced by the last good one (for at most
+    ``command_hold_time`` of sim time, then zero) with a warning. The first state is
+    published once ``odom`` has ``start_subscribers`` subscribers.
+``realtime``
+    A wall timer steps every ``sim_dt / real_time_factor`` with the latest command;
+    a command older than ``command_timeout`` (sim time) is stale: reused for
+    ``command_hold_time``, then zero. The odom -> command latency is measured.
+
+With ``stop_on_complete`` the simulator stops stepping when ``guidance/complete`` is
+true; ``duration`` > 0 stops it at that sim time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+
+from geometry_msgs.msg import AccelStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Bool
+
+from ..core.config import ConfigError
+from ..core.simulator import Simulator
+from ..core.wind import WIND_MODELS, wind_from_config
+from .common import (BASE_FRAME, CLOCK_QOS, DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME,
+                     STREAM_QOS, Counters, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
+                     main_for, set_stamp, stamp_ns, yaw_to_quaternion)
+from diagnostic_msgs.msg import DiagnosticArray
+
+_WIND_KEYS = {"none": (), "constant": ("x", "y"), "sinusoid": ("mean", "amplitude", "frequency", "phase"),
+              "gust": ("mean", "intensity", "f_min", "f_max", "components", "seed")}
+
+
+def simulator_specs() -> list[ParamSpec]:
+    big = 1e7
+    return [
+        ParamSpec("airspeed", 10.0, "airspeed V", "m/s", 0.1, 1000.0),
+        ParamSpec("sim_dt", 0.01, "simulation step", "s", 1e-5, 1.0, read_only=True),
+        ParamSpec("a_max", 30.0, "lateral-acceleration limit; commands are saturated at it", "m/s^2",
+                  0.01, 1000.0),
+        ParamSpec("initial.x", 0.0, "initial east position in map", "m", -big, big, read_only=True),
+        ParamSpec("initial.y", 0.0, "initial north position in map", "m", -big, big, read_only=True),
+        ParamSpec("initial.yaw", 0.0, "initial heading, CCW from east", "rad", -10.0, 10.0, read_only=True),
+        ParamSpec("wind.model", "none", "wind model", "", choices=WIND_MODELS),
+        ParamSpec("wind.x", 0.0, "constant wind, east component", "m/s", -200.0, 200.0),
+        ParamSpec("wind.y", 0.0, "constant wind, north component", "m/s", -200.0, 200.0),
+        ParamSpec("wind.mean", [0.0, 0.0], "sinusoid/gust mean wind [east, north]", "m/s", -200.0, 200.0,
+                  length=2),
+        ParamSpec("wind.amplitude", [0.0, 0.0], "sinusoid amplitude [east, north]", "m/s", -200.0, 200.0,
+                  length=2),
+        ParamSpec("wind.frequency", [0.0, 0.0], "sinusoid frequency [east, north]", "Hz", 0.0, 1000.0,
+                  length=2),
+        ParamSpec("wind.phase", [0.0, 0.0], "sinusoid phase [east, north]", "rad", -100.0, 100.0, length=2),
+        ParamSpec("wind.intensity", 1.0, "gust standard deviation per axis", "m/s", 0.0, 100.0),
+        ParamSpec("wind.f_min", 0.02, "gust lowest frequency", "Hz", 1e-6, 1000.0),
+        ParamSpec("wind.f_max", 2.0, "gust highest frequency", "Hz", 1e-6, 1000.0),
+        ParamSpec("wind.components", 16, "gust sinusoids per axis", "", 1, 4096),
+        ParamSpec("wind.seed", 0, "gust random seed", "", 0, 2**31 - 1),
+        ParamSpec("mode", "lockstep", "lockstep: advance when the command of the step arrived; "
+                  "realtime: step on a wall timer", "", choices=("lockstep", "realtime"), read_only=True),
+        ParamSpec("real_time_factor", 1.0, "realtime mode: sim seconds per wall second", "", 0.01, 100.0),
+        ParamSpec("command_timeout", 1.0, "lockstep: wall time to wait for a step's command; realtime: "
+                  "age after which a command is stale (sim time)", "s", 1e-3, 3600.0),
+        ParamSpec("command_hold_time", 0.5, "how long a stale command is reused before holding zero",
+                  "s", 0.0, 3600.0),
+        ParamSpec("publish_clock", True, "publish /clock (the simulator owns time)", "", read_only=True),
+        ParamSpec("stop_on_complete", True, "stop stepping when guidance/complete is true", ""),
+        ParamSpec("duration", 0.0, "stop at this sim time (0: no limit)", "s", 0.0, 1e7),
+        ParamSpec("start_subscribers", 0, "lockstep: publish the first state once odom has this many "
+                  "subscribers", "", 0, 1000, read_only=True),
+        ParamSpec("map_frame", MAP_FRAME, "world frame (ENU)", ""),
+        ParamSpec("base_frame", BASE_FRAME, "body frame (x forward, y left)", ""),
+        ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (sim time)", "s", 0.01, 3600.0),
+    ]
+
+
+def wind_config(values: dict) -> dict:
+    """The core's wind mapping from the ``wind.*`` parameters of the selected model."""
+    model = values["wind.model"]
+    cfg = {"model": model}
+    for k in _WIND_KEYS[model]:
+        cfg[k] = values[f"wind.{k}"]
+    return cfg
+
+
+class UavSimulatorNode(Node):
+    NODE_NAME = "uav_simulator"
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.counters = Counters(self)
+        self.sim: Simulator | None = None
+        self.finished = False
+        self.completed = False
+        self._accel = 0.0             # command applied over the last step (saturated)
+        self._have_cmd = False        # a command was ever received
+        self._fresh_cmd_step = 0      # step of the last fresh command
+        self._waiting_ticks = 0
+        self._rt_cmd = None           # realtime: (accel, receive step)
+        self._pub_wall = deque(maxlen=256)  # (stamp ns, wall time of publish)
+        self.latencies = deque(maxlen=100000)  # odom -> command [s, wall]
+        self.params = ParameterSet(self, simulator_specs(), self._apply)
+        p = self.params
+        self._dt_ns = int(round(p["sim_dt"] * 1e9))
+        if abs(self._dt_ns / 1e9 - p["sim_dt"]) > 1e-12:
+            raise ConfigError(f"sim_dt: {p['sim_dt']} is not a whole number of nanoseconds")
+        self.mode = p["mode"]
+        self.odom_pub = self.create_publisher(Odometry, "odom", STREAM_QOS)
+        self.wind_pub = self.create_publisher(Vector3Stamped, "wind/true", STREAM_QOS)
+        self.clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if p["publish_clock"] else None
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(AccelStamped, "cmd/lateral_accel", self._on_cmd, STREAM_QOS)
+        self.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
+        self._odom = Odometry()
+        self._wind = Vector3Stamped()
+        self._clock = ClockMsg()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.started = False
+        if self.mode == "lockstep":
+            self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
+            self._watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog, clock=self._steady)
+        else:
+            self._start_timer = None
+            self._step_timer = self.create_timer(p["sim_dt"] / p["real_time_factor"], self._on_rt_tick,
+                                                 clock=self._steady)
+        self._last_diag_step = None
+        self.get_logger().info(f"{self.mode} simulator: V={p['airspeed']} m/s, sim_dt={p['sim_dt']} s, "
+                               f"wind {wind_config(p.values)['model']}")
+
+    # ---------------------------------------------------------------- parameters
+    def _apply(self, v: dict, changed: set) -> None:
+        if not v["wind.f_max"] > v["wind.f_min"]:
+            raise ConfigError(f"wind.f_max: {v['wind.f_max']} must exceed wind.f_min {v['wind.f_min']}")
+        wind = wind_from_config(wind_config(v), "wind")
+        if self.sim is None:
+            self.sim = Simulator(v["airspeed"], v["sim_dt"], (v["initial.x"], v["initial.y"], v["initial.yaw"]),
+                                 wind, v["a_max"])
+            return
+        self.sim.airspeed = v["airspeed"]
+        self.sim.a_max = v["a_max"]
+        self.sim.wind = wind
+        if "real_time_factor" in changed and self.mode == "realtime":
+            self._step_timer.cancel()
+            self._step_timer = self.create_timer(v["sim_dt"] / v["real_time_factor"], self._on_rt_tick,
+                                                 clock=self._steady)
+        if "command_timeout" in changed and self.mode == "lockstep":
+            self._watchdog.cancel()
+            self.params.values["command_timeout"] = v["command_timeout"]
+            self._watchdog = self.create_timer(self._watchdog_period(), self._on_watchdog, clock=self._steady)
+
+    def _watchdog_period(self) -> float:
+        return min(max(self.params["command_timeout"] / 4.0, 1e-3), 0.25)
+
+    # ---------------------------------------------------------------- state
+    @property
+    def step_ns(self) -> int:
+        return self.sim.steps * self._dt_ns
+
+    def publish_state(self) -> None:
+        sim = self.sim
+        ns = sim.steps * self._dt_ns
+        x, y, psi = float(sim.state[0]), float(sim.state[1]), float(sim.state[2])
+        if self.clock_pub is not None:
+            set_stamp(self._clock.clock, ns)
+            self.clock_pub.publish(self._clock)
+        m = self._odom
+        set_stamp(m.header.stamp, ns)
+        m.header.frame_id = self.params["map_frame"]
+        m.child_frame_id = self.params["base_frame"]
+        m.pose.pose.position.x = x
+        m.pose.pose.position.y = y
+        qz, qw = yaw_to_quaternion(psi)
+        m.pose.pose.orientation.z = qz
+        m.pose.pose.orientation.w = qw
+        vx, vy = sim.ground_velocity()
+        c, s = math.cos(psi), math.sin(psi)
+        m.twist.twist.linear.x = c * vx + s * vy      # ground velocity in base_link
+        m.twist.twist.linear.y = -s * vx + c * vy
+        m.twist.twist.angular.z = self._accel / sim.airspeed  # yaw rate over the last step
+        wx, wy = sim.wind(sim.t)
+        w = self._wind
+        w.header.stamp = m.header.stamp
+        w.header.frame_id = m.header.frame_id
+        w.vector.x = float(wx)
+        w.vector.y = float(wy)
+        self._pub_wall.append((ns, time.perf_counter()))
+        self.odom_pub.publish(m)
+        self.wind_pub.publish(w)
+
+    def _advance(self, accel: float) -> None:
+        sim = self.sim
+        a = sim.saturate(accel)
+        if a != accel:
+            self.counters.bump("cmd_saturated")
+        self._accel = a
+        sim.step(a)
+        self._waiting_ticks = 0
+        dur = self.params["duration"]
+        if dur > 0 and sim.steps * sim.sim_dt >= dur - 0.5 * sim.sim_dt:
+            self.finished = True
+        self.publish_state()
+        self._maybe_diagnostics()
+
+    # ---------------------------------------------------------------- inputs
+    def _on_cmd(self, msg: AccelStamped) -> None:
+        a = msg.accel.linear.y
+        if not math.isfinite(a):
+            self.counters.bump("cmd_rejected", f"cmd/lateral_accel: accel.linear.y={a!r} is not finite; ignored")
+            return
+        ns = stamp_ns(msg.header.stamp)
+        for sns, wall in reversed(self._pub_wall):
+            if sns == ns:
+                if not self._have_cmd or ns != self._last_latency_ns:
+                    self.latencies.append(time.perf_counter() - wall)
+                    self._last_latency_ns = ns
+                break
+        if self.finished:
+            return
+        if self.mode == "lockstep":
+            if ns != self.step_ns:
+                self.counters.bump("cmd_other_step")  # duplicates after a republish, late commands
+                return
+            self._have_cmd = True
+            self._fresh_cmd_step = self.sim.steps
+            self._advance(a)
+        else:
+            self._have_cmd = True
+            self._rt_cmd = (a, self.sim.steps)
+
+    _last_latency_ns = None
+
+    def _on_complete(self, msg: Bool) -> None:
+        self.completed = bool(msg.data)
+        if self.completed and self.params["stop_on_complete"] and not self.finished:
+            self.finished = True
+            self.get_logger().info(f"guidance complete: stopped at t={self.sim.t:.3f} s")
+        elif not self.completed and self.finished and self.params["stop_on_complete"]:
+            dur = self.params["duration"]
+            if not (dur > 0 and self.sim.t >= dur - 0.5 * self.sim.sim_dt):
+                self.finished = False  # a new path: fly on
+                if self.mode == "lockstep" and self.started:
+                    self.publish_state()
+
+    # ---------------------------------------------------------------- lockstep
+    def _try_start(self) -> None:
+        need = self.params["start_subscribers"]
+        if need and self.odom_pub.get_subscription_count() < need:
+            return
+        self._start_timer.cancel()
+        self.started = True
+        self.publish_state()
+
+    def _on_watchdog(self) -> None:
+        if not self.started or self.finished:
+            return
+        # Count watchdog ticks without progress: a long callback elsewhere in this process
+        # delays the ticks too, so a command that is already queued is not overtaken.
+        self._waiting_ticks += 1
+        if self._waiting_ticks < 4:
+            return
+        self._waiting_ticks = 0
+        if not self._have_cmd:
+            self.counters.bump("waiting_for_first_command",
+                               f"no command for t={self.sim.t:.3f} s yet: republishing the state")
+            self.publish_state()
+            return
+        self._advance(self._fallback_command("cmd/lateral_accel: no command for "
+                                             f"t={self.sim.t:.3f} s within command_timeout"))
+
+    def _fallback_command(self, why: str) -> float:
+        held = (self.sim.steps - self._fresh_cmd_step) * self.sim.sim_dt
+        if held <= self.params["command_hold_time"]:
+            self.counters.bump("cmd_timeout_reused", f"{why}: reusing the last command {self._accel:.3f} m/s^2")
+            return self._accel
+        self.counters.bump("cmd_timeout_zero", f"{why}: stale for {held:.3f} s, holding zero")
+        return 0.0
+
+    # ---------------------------------------------------------------- realtime
+    def _on_rt_tick(self) -> None:
+        if self.finished:
+            return
+        if not self.started:
+            self.started = True
+            self.publish_state()
+            return
+        if self._rt_cmd is not None:
+            a, step = self._rt_cmd
+            age = (self.sim.steps - step) * self.sim.sim_dt
+            if age <= self.params["command_timeout"]:
+                self._fresh_cmd_step = step
+                self._advance(a)
+                return
+        if not self._have_cmd:
+            self._advance(0.0)
+            return
+        self._advance(self._fallback_command("cmd/lateral_accel: stale command"))
+
+    # ---------------------------------------------------------------- diagnostics
+    def _maybe_diagnostics(self) -> None:
+        period_steps = max(1, int(round(self.params["diagnostics_period"] / self.sim.sim_dt)))
+        if self.sim.steps % period_steps:
+            return
+        if self.diag_pub.get_subscription_count() == 0:
+            return
+        lat = sorted(self.latencies)[-1000:] if self.latencies else []
+        values = {"mode": self.mode, "t": self.sim.t, "steps": self.sim.steps,
+                  "finished": self.finished}
+        if lat:
+            values["latency_median_ms"] = 1e3 * lat[len(lat) // 2]
+        values.update({f"count.{k}": v for k, v in sorted(self.counters.counts.items())})
+        bad = any(k.startswith("cmd_timeout") for k in self.counters.counts)
+        st = diagnostic_status(self, DIAG_WARN if bad else DIAG_OK,
+                               "command timeouts" if bad else "ok", values)
+        self.diag_pub.publish(diagnostic_array(self, self.step_ns, [st]))
+
+    def latency_stats(self) -> dict:
+        """Odom -> command latency (wall) over the run: count, median, p95, max [s]."""
+        lat = sorted(self.latencies)
+        if not lat:
+            return {"count": 0}
+        return {"count": len(lat), "median": lat[len(lat) // 2], "p95": lat[int(0.95 * (len(lat) - 1))],
+                "max": lat[-1]}
+
+
+main = main_for(UavSimulatorNode)
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,191 @@
+"""``virtual_target``: the look-ahead virtual target (core :class:`VirtualTarget`, section 2.2).
+
+The path comes from the ``waypoints`` parameter (flat ``[x0, y0, x1, y1, ...]`` in
+``map``) or at run time from ``waypoints_in`` (nav_msgs/Path, replaces the path and
+restarts the target on its first waypoint). Publishes ``path`` (nav_msgs/Path,
+reliable + transient-local, depth 1), ``virtual_target`` (PointStamped in ``map``,
+stamped with the pose it was computed from) and ``guidance/complete`` (Bool,
+transient-local).
+
+On every odometry message the target runs the identical core update. When the task is
+complete (target on the final waypoint, UAV within the look-ahead distance) the node
+publishes ``guidance/complete = true`` and no more targets, until a new path arrives.
+"""
+
+from __future__ import annotations
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, PoseStamped
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+from std_msgs.msg import Bool
+
+from ..core.config import ConfigError
+from ..core.path import Path, VirtualTarget
+from .common import (DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME, STREAM_QOS, Counters,
+                     ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error,
+                     set_stamp, stamp_ns, yaw_to_quaternion)
+
+# The paper's trapezoid (case studies 4.1-4.3).
+DEFAULT_WAYPOINTS = [0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0]
+
+
+def target_specs() -> list[ParamSpec]:
+    return [
+        ParamSpec("waypoints", list(DEFAULT_WAYPOINTS), "path waypoints in map, flat [x0, y0, x1, y1, ...] "
+                  "(at least 2 waypoints)", "m", -1e7, 1e7, length=-2),
+        ParamSpec("look_ahead", 5.0, "look-ahead distance R_la", "m", 1e-3, 1e5),
+        ParamSpec("map_frame", MAP_FRAME, "frame of the path, odom and the target", ""),
+        ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
+    ]
+
+
+def waypoints_from_flat(flat) -> list[list[float]]:
+    if len(flat) % 2:
+        raise ConfigError(f"waypoints: expected an even number of values, got {len(flat)}")
+    return [[float(flat[i]), float(flat[i + 1])] for i in range(0, len(flat), 2)]
+
+
+def path_message(path: Path, frame: str, stamp) -> PathMsg:
+    """nav_msgs/Path of the waypoints; each pose faces along its outgoing segment."""
+    msg = PathMsg()
+    msg.header.frame_id = frame
+    msg.header.stamp = stamp
+    for i, (x, y) in enumerate(path.waypoints):
+        ps = PoseStamped()
+        ps.header = msg.header
+        ps.pose.position.x = float(x)
+        ps.pose.position.y = float(y)
+        qz, qw = yaw_to_quaternion(float(path.heading[min(i, path.n_segments - 1)]))
+        ps.pose.orientation.z = qz
+        ps.pose.orientation.w = qw
+        msg.poses.append(ps)
+    return msg
+
+
+def path_from_message(msg: PathMsg, frame: str, where: str = "path") -> Path:
+    """Core :class:`Path` from a nav_msgs/Path (raises ConfigError naming the problem)."""
+    if msg.header.frame_id != frame:
+        raise ConfigError(f"{where}: frame_id {msg.header.frame_id!r} is not {frame!r}")
+    for i, ps in enumerate(msg.poses):
+        if ps.header.frame_id not in ("", frame):
+            raise ConfigError(f"{where}.poses[{i}]: frame_id {ps.header.frame_id!r} is not {frame!r}")
+    return Path([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], f"{where}.poses")
+
+
+class VirtualTargetNode(Node):
+    NODE_NAME = "virtual_target"
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.counters = Counters(self)
+        self.target: VirtualTarget | None = None
+        self.complete = False
+        self._last_ns = None
+        self._path_pub = None
+        self.params = ParameterSet(self, target_specs(), self._apply)
+        self._path_pub = self.create_publisher(PathMsg, "path", LATCHED_QOS)
+        self.complete_pub = self.create_publisher(Bool, "guidance/complete", LATCHED_QOS)
+        self.pub = self.create_publisher(PointStamped, "virtual_target", STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(Odometry, "odom", self._on_odom, STREAM_QOS)
+        self.create_subscription(PathMsg, "waypoints_in", self._on_waypoints, LATCHED_QOS)
+        self._msg = PointStamped()
+        self._last_diag_ns = None
+        self._publish_path()
+
+    # ---------------------------------------------------------------- path
+    def _apply(self, v: dict, changed: set) -> None:
+        if "waypoints" in changed:
+            path = Path(waypoints_from_flat(v["waypoints"]), "waypoints")
+        else:
+            path = self.target.path
+        target = VirtualTarget(path, v["look_ahead"])
+        if self.target is not None and "waypoints" not in changed:
+            target.state = self.target.state  # look-ahead change: keep the target where it is
+        self.target = target
+        if "waypoints" in changed and self._path_pub is not None:
+            self._restart()
+
+    def _on_waypoints(self, msg: PathMsg) -> None:
+        try:
+            path = path_from_message(msg, self.params["map_frame"], "waypoints_in")
+        except ConfigError as exc:
+            self.counters.bump("path_rejected", f"{exc}; keeping the current path")
+            return
+        self.target = VirtualTarget(path, self.params["look_ahead"])
+        self._restart()
+
+    def _restart(self) -> None:
+        self._last_ns = None
+        self.complete = False
+        self._publish_path()
+
+    def _publish_path(self) -> None:
+        self._path_pub.publish(path_message(self.target.path, self.params["map_frame"],
+                                            self.get_clock().now().to_msg()))
+        self.complete_pub.publish(Bool(data=self.complete))
+
+    # ---------------------------------------------------------------- target
+    def _on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        x, y = p.x, p.y
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self.counters.bump("odom_rejected", f"odom: pose.position=({x}, {y}) is not finite; ignored")
+            return
+        if msg.header.frame_id != self.params["map_frame"]:
+            self.counters.bump("odom_rejected", f"odom: frame_id {msg.header.frame_id!r} is not "
+                               f"{self.params['map_frame']!r}; ignored")
+            return
+        err = quaternion_error(msg.pose.pose.orientation)
+        if err:
+            self.counters.bump("odom_rejected", f"odom: {err}; ignored")
+            return
+        ns = stamp_ns(msg.header.stamp)
+        if self._last_ns is not None:
+            if ns == self._last_ns:
+                if not self.complete:
+                    self._publish(ns)  # a republished state: same answer, no second update
+                return
+            if ns < self._last_ns:
+                self.counters.bump("odom_stamp_backwards",
+                                   f"odom: stamp {ns} ns is older than the last one {self._last_ns} ns; ignored")
+                return
+        self._last_ns = ns
+        if self.complete:
+            return
+        self.target.update(x, y)
+        if self.target.complete(x, y):
+            self.complete = True
+            self.complete_pub.publish(Bool(data=True))
+            self.get_logger().info(f"guidance complete at t={ns / 1e9:.3f} s")
+            return
+        self._publish(ns)
+
+    def _publish(self, ns: int) -> None:
+        tx, ty = self.target.point
+        m = self._msg
+        set_stamp(m.header.stamp, ns)
+        m.header.frame_id = self.params["map_frame"]
+        m.point.x = tx
+        m.point.y = ty
+        self.pub.publish(m)
+        period = int(self.params["diagnostics_period"] * 1e9)
+        if self._last_diag_ns is None or ns - self._last_diag_ns >= period:
+            self._last_diag_ns = ns
+            if self.diag_pub.get_subscription_count():
+                st = self.target.state
+                values = {"segment": st.seg, "s": st.s, "complete": self.complete}
+                values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
+                bad = bool(self.counters.counts)
+                self.diag_pub.publish(diagnostic_array(self, ns, [diagnostic_status(
+                    self, DIAG_WARN if bad else DIAG_OK, "inputs rejected" if bad else "ok", values)]))
+
+
+main = main_for(VirtualTargetNode)
+
+if __name__ == "__main__":
+    main()

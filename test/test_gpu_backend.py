@@ -1,0 +1,324 @@
+"""GPU MPPI backends (issue 3): the fused CUDA kernel and the CuPy array backend against NumPy.
+
+The CUDA tests skip with the reason from ``cuda_status()`` where CuPy or a CUDA device is
+absent (CI). The device-selection tests at the top run everywhere.
+
+Tolerances: the kernel is float32, the reference float64. Rollout costs agree to a few
+1e-7 relative (host emulation and device); the virtual-target rule has comparisons and a
+square root, so a float32/float64 near-tie can flip a segment switch on a rare sample:
+the cost comparison allows at most 0.2 % of samples outside 5e-5 relative, and the
+update comparisons feed both sides the same costs where the update alone is tested.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core import backend
+from mppi_guidance_ros.core.backend import DeviceError, cuda_status, resolve_device
+from mppi_guidance_ros.core.costs import cost_from_config
+from mppi_guidance_ros.core.dynamics import rollout
+from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
+from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget, advance_target
+
+CUDA_OK, CUDA_REASON = cuda_status()
+needs_cuda = pytest.mark.skipif(not CUDA_OK, reason=f"CUDA backend unavailable: {CUDA_REASON}")
+
+V, R_LA, GAIN = 10.0, 5.0, 2.0
+TRAP = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
+ZIG = Path([[0, 0], [6, 0], [9, 5], [14, 5], [16, 0], [24, 2], [27, 6]])
+FAR = Path(TRAP.waypoints + np.array([1000.0, -2000.0]))
+
+COSTS = {
+    "pursuit": {"cost": "pursuit"},
+    "pursuit_terminal": {"cost": "pursuit", "terminal_weight": 5.0},
+    "complex": {"cost": "complex"},
+    "heading_los_squared": {"cost": "weights", "path_distance": 0.5,
+                            "heading_error": {"weight": 2.0, "reference": "los", "form": "squared"}},
+    "heading_los_abs": {"cost": "weights", "pursuit_effort": 0.5,
+                        "heading_error": {"weight": 1.0, "reference": "los", "form": "abs"}},
+    "heading_path_squared": {"cost": "weights", "target_distance": 0.3,
+                             "heading_error": {"weight": 1.0, "reference": "path", "form": "squared"}},
+    "weights_all": {"cost": "weights", "path_distance": 1.0, "target_distance": 0.2, "pursuit_effort": 0.1,
+                    "control_effort": 0.01, "terminal_weight": 2.0,
+                    "heading_error": {"weight": 0.5, "reference": "path", "form": "abs"},
+                    "keep_out": {"penalty": 500.0, "zones": [[10, 1, 2.0], [25, 12, 3.0], [8, 4, 1.5]]}},
+}
+# (path, state): a corner ahead (segment switches), the end of the path ahead (completion
+# inside the horizon), a zigzag of short segments (several switches), map coordinates far
+# from the origin (float32 must not lose the geometry).
+SCENES = {
+    "corner": (TRAP, (16.0, 0.5, 0.1)),
+    "final": (TRAP, (10.0, 20.5, math.pi - 0.05)),
+    "zigzag": (ZIG, (1.0, 0.2, 0.0)),
+    "far": (FAR, (1016.0, -1999.5, 0.1 + 2 * math.pi)),
+}
+
+
+# -- device selection (runs in CI too) ------------------------------------------------------------
+def test_resolve_device_cuda_raises_device_error_without_cuda(monkeypatch):
+    monkeypatch.setattr(backend, "cuda_status", lambda: (False, "no CUDA device (simulated)"))
+    with pytest.raises(DeviceError, match="'cuda' requested but no CUDA device"):
+        resolve_device("cuda")
+    lines = []
+    assert resolve_device("auto", log=lines.append) == "cpu"
+    assert len(lines) == 1 and "cpu" in lines[0]
+    assert resolve_device("cpu") == "cpu"
+    with pytest.raises(DeviceError, match="unknown value"):
+        resolve_device("gpu")
+
+
+def test_resolve_device_matches_cuda_status():
+    if CUDA_OK:
+        assert resolve_device("cuda") == "cuda"
+    else:
+        with pytest.raises(DeviceError):
+            resolve_device("cuda")
+
+
+def test_kernel_backend_refuses_the_cpu_device():
+    cfg = MPPIConfig(samples=64, horizon=8)
+    with pytest.raises(DeviceError, match="needs device 'cuda'"):
+        MPPI(cfg, cost_from_config("pursuit", V, R_LA, GAIN), TRAP, V, R_LA, device="cpu", backend="kernel")
+
+
+# -- helpers --------------------------------------------------------------------------------------
+def _config(**kw):
+    base = dict(samples=2048, horizon=60, control_dt=0.02, lambda_=1000.0, noise_sigma=10.0, nu=1000.0,
+                control_weight=0.01, a_max=30.0)
+    base.update(kw)
+    return MPPIConfig(**base)
+
+
+def _pair(cost, path, cfg, seed=0, **kernel_kw):
+    """Reference MPPI (NumPy, float64) and kernel MPPI with the same settings."""
+    cm = cost_from_config(cost, V, R_LA, GAIN)
+    ref = MPPI(cfg, cm, path, V, R_LA, device="cpu", seed=seed)
+    ker = MPPI(cfg, cm, path, V, R_LA, device="cuda", seed=seed, backend="kernel")
+    if kernel_kw:
+        from mppi_guidance_ros.core.mppi_cuda import FusedMPPIKernel
+
+        ker._kernel = FusedMPPIKernel(ker, **kernel_kw)
+        ker._kernel.reset()
+    return ref, ker
+
+
+def _f32(a):
+    return np.asarray(a, dtype=np.float32).astype(np.float64)
+
+
+def _inputs(path, state, cfg, rng, u_scale=5.0):
+    target = VirtualTarget(path, R_LA).update(state[0], state[1])
+    u = _f32(rng.normal(0.0, u_scale, cfg.horizon))
+    noise = _f32(rng.normal(0.0, cfg.noise_sigma, (cfg.horizon, cfg.samples)))
+    return target, u, noise
+
+
+def _coverage(path, state, target, wind, u, noise, cfg):
+    """(fraction of samples whose target switched segment, fraction that completed) in the reference."""
+    v = np.clip(noise + u[:, None], -cfg.a_max, cfg.a_max)
+    px, py, _ = rollout(state[0], state[1], state[2], v, wind[0], wind[1], V, cfg.control_dt)
+    pa = path.arrays(np)
+    seg = np.full(cfg.samples, target.seg)
+    s = np.full(cfg.samples, target.s)
+    done = np.zeros(cfg.samples, bool)
+    m = path.n_segments
+    for t in range(cfg.horizon):
+        seg, s = advance_target(pa, px[t], py[t], seg, s, R_LA)
+        fx, fy = path.waypoints[-1]
+        done |= (seg == m - 1) & (s >= path.length[-1]) & ((px[t] - fx) ** 2 + (py[t] - fy) ** 2 <= R_LA ** 2)
+    return float(np.mean(seg > target.seg)), float(np.mean(done))
+
+
+def _assert_costs_close(S_ker, S_ref, rtol=5e-5, max_outliers=0.002):
+    S_ker = np.asarray(S_ker, dtype=np.float64)
+    assert S_ker.shape == S_ref.shape
+    assert np.all(np.isfinite(S_ker))
+    scale = np.abs(S_ref) + 1e-3 * np.mean(np.abs(S_ref))
+    rel = np.abs(S_ker - S_ref) / scale
+    assert np.median(rel) < 2e-6, np.median(rel)
+    assert np.mean(rel > rtol) <= max_outliers, (np.mean(rel > rtol), rel.max())
+
+
+# -- the fused kernel against NumPy ---------------------------------------------------------------
+@needs_cuda
+@pytest.mark.parametrize("scene", sorted(SCENES))
+@pytest.mark.parametrize("cost", sorted(COSTS))
+def test_kernel_rollout_costs_and_update_match_numpy(cost, scene):
+    path, state = SCENES[scene]
+    cfg = _config(control_weight=0.0 if cost == "complex" else 0.01)
+    ref, ker = _pair(COSTS[cost], path, cfg)
+    rng = np.random.default_rng(abs(hash((cost, scene))) % 2**32)
+    target, u, noise = _inputs(path, state, cfg, rng)
+    wind = (1.0, -0.5)
+    S_ref, du = ref.rollout_costs(state, target, wind, u, noise)
+    S_ker = ker._kernel.rollout_costs(state, target, wind, u, noise)
+    _assert_costs_close(S_ker, S_ref)
+    # The update alone, on the same costs: float32 reduction vs float64.
+    u_ref, w = ref.update_sequence(u, du, S_ref)
+    u_ker = ker._kernel.update_sequence(u, noise, S_ref)
+    np.testing.assert_allclose(u_ker, u_ref, rtol=0, atol=2e-4 * cfg.noise_sigma)
+    # The fused iteration (its own float32 costs): same update as NumPy given those costs.
+    S_f, u_f, (mn, mean, ess) = ker._kernel.iterate(state, target, wind, u, noise)
+    S_f = np.asarray(S_f, dtype=np.float64)
+    u_ref_f, w_f = ref.update_sequence(u, du, S_f)
+    np.testing.assert_allclose(u_f, u_ref_f, rtol=0, atol=2e-4 * cfg.noise_sigma)
+    assert math.isclose(mn, S_f.min(), rel_tol=1e-6)
+    assert math.isclose(mean, S_f.mean(), rel_tol=1e-4)
+    assert math.isclose(ess, 1.0 / np.sum(w_f ** 2), rel_tol=1e-3)
+
+
+@needs_cuda
+@pytest.mark.parametrize("scene", ["corner", "final", "zigzag"])
+def test_test_scenes_exercise_segment_switches_and_completion(scene):
+    path, state = SCENES[scene]
+    cfg = _config()
+    target, u, noise = _inputs(path, state, cfg, np.random.default_rng(7))
+    switched, completed = _coverage(path, state, target, (1.0, -0.5), u, noise, cfg)
+    assert switched > 0.2
+    if scene == "final":
+        assert completed > 0.2
+    if scene == "zigzag":  # several switches inside the horizon
+        ref, ker = _pair("complex", path, cfg)
+        S_ref, _ = ref.rollout_costs(state, target, (1.0, -0.5), u, noise)
+        _assert_costs_close(ker._kernel.rollout_costs(state, target, (1.0, -0.5), u, noise), S_ref)
+
+
+@needs_cuda
+def test_kernel_on_cupy_inputs_returns_cupy():
+    import cupy as cp
+
+    path, state = SCENES["corner"]
+    cfg = _config(samples=500, horizon=13)  # sizes that are not multiples of the block or of 4
+    ref, ker = _pair("pursuit", path, cfg)
+    target, u, noise = _inputs(path, state, cfg, np.random.default_rng(3))
+    S = ker._kernel.rollout_costs(state, target, (0.0, 0.0), cp.asarray(u), cp.asarray(noise))
+    assert isinstance(S, cp.ndarray) and S.shape == (cfg.samples,)
+    S_ref, _ = ref.rollout_costs(state, target, (0.0, 0.0), u, noise)
+    _assert_costs_close(S.get(), S_ref)
+
+
+@needs_cuda
+@pytest.mark.parametrize("variant", [{}, {"graph": False}, {"noise": "stored"}, {"block": 256},
+                                     {"fast_math": True}])
+@pytest.mark.parametrize("iterations", [1, 2])
+def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iterations):
+    """command(): Philox noise, fused update, warm-start shift, diagnostics and the prediction."""
+    path, state = SCENES["corner"]
+    cfg = _config(iterations=iterations, samples=3000)
+    ref, ker = _pair("pursuit", path, cfg, seed=11, **variant)
+    k = ker._kernel
+    target = VirtualTarget(path, R_LA).update(state[0], state[1])
+    wind = (0.5, 0.25)
+    u_ref = np.zeros(cfg.horizon)
+    for step in range(3):
+        noises = [k.sample_noise(j).get().astype(np.float64) for j in range(iterations)]
+        for nz in noises:
+            S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
+            u_ref, w = ref.update_sequence(u_ref, du, S_ref)
+        res = ker.command(state, target, wind)
+        tol = 5e-3 * cfg.noise_sigma if variant.get("fast_math") else 2e-3 * cfg.noise_sigma
+        np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=tol)
+        assert res.accel == res.control_sequence[0]
+        assert math.isclose(res.min_cost, S_ref.min(), rel_tol=1e-3)
+        assert math.isclose(res.mean_cost, S_ref.mean(), rel_tol=1e-3)
+        assert math.isclose(res.ess, 1.0 / np.sum(w ** 2), rel_tol=2e-2)
+        assert res.optimal_trajectory.shape == (cfg.horizon + 1, 3)
+        np.testing.assert_allclose(res.optimal_trajectory, ref.predict(state, wind, res.control_sequence))
+        np.testing.assert_allclose(k.u, np.concatenate([res.control_sequence[1:], res.control_sequence[-1:]]),
+                                   atol=1e-6)
+        u_ref = np.concatenate([res.control_sequence[1:], res.control_sequence[-1:]])  # follow the kernel
+        state = tuple(res.optimal_trajectory[5])
+        target = VirtualTarget(path, R_LA).update(state[0], state[1])
+
+
+@needs_cuda
+def test_kernel_noise_is_standard_gaussian_times_sigma_and_changes_every_iteration():
+    cfg = _config(samples=4096, horizon=100, noise_sigma=7.0)
+    _, ker = _pair("pursuit", TRAP, cfg, seed=5)
+    k = ker._kernel
+    a = k.sample_noise(0).get().astype(np.float64)
+    b = k.sample_noise(1).get().astype(np.float64)
+    n = a.size
+    assert abs(a.mean()) < 5 * 7.0 / math.sqrt(n)
+    assert abs(a.std() / 7.0 - 1.0) < 5 / math.sqrt(2 * n)
+    assert abs(np.mean((a / 7.0) ** 4) - 3.0) < 0.05  # Gaussian kurtosis
+    assert abs(np.corrcoef(a.ravel(), b.ravel())[0, 1]) < 5 / math.sqrt(n)
+    assert abs(np.corrcoef(a[0], a[1])[0, 1]) < 5 / math.sqrt(cfg.samples)
+    # Same seed -> same stream; reset() restarts it.
+    _, ker2 = _pair("pursuit", TRAP, cfg, seed=5)
+    np.testing.assert_array_equal(ker2._kernel.sample_noise(0).get(), a.astype(np.float32))
+    _, ker3 = _pair("pursuit", TRAP, cfg, seed=6)
+    assert not np.array_equal(ker3._kernel.sample_noise(0).get(), a.astype(np.float32))
+
+
+@needs_cuda
+def test_kernel_picks_up_update_config_and_set_path():
+    path, state = SCENES["corner"]
+    cfg = _config()
+    ref, ker = _pair("pursuit", path, cfg)
+    target, u, noise = _inputs(path, state, cfg, np.random.default_rng(9))
+    cfg2 = _config(lambda_=50.0, noise_sigma=4.0, control_weight=0.1, a_max=12.0)
+    cost2 = cost_from_config(COSTS["weights_all"], V, R_LA, GAIN)
+    for m in (ref, ker):
+        m.update_config(cfg2, cost2)
+    S_ref, du = ref.rollout_costs(state, target, (0.0, 0.0), u, noise)
+    _assert_costs_close(ker._kernel.rollout_costs(state, target, (0.0, 0.0), u, noise), S_ref)
+    u_ref, _ = ref.update_sequence(u, du, S_ref)
+    np.testing.assert_allclose(ker._kernel.update_sequence(u, noise, S_ref), u_ref, atol=2e-4 * 10)
+    # Mutating the cost object in place is seen too.
+    cost2.target_distance = 3.0
+    S_ref, _ = ref.rollout_costs(state, target, (0.0, 0.0), u, noise)
+    _assert_costs_close(ker._kernel.rollout_costs(state, target, (0.0, 0.0), u, noise), S_ref)
+    # A new path with another number of segments.
+    for m in (ref, ker):
+        m.set_path(ZIG)
+    target = VirtualTarget(ZIG, R_LA).update(1.0, 0.2)
+    S_ref, _ = ref.rollout_costs((1.0, 0.2, 0.0), target, (0.0, 0.0), u, noise)
+    _assert_costs_close(ker._kernel.rollout_costs((1.0, 0.2, 0.0), target, (0.0, 0.0), u, noise), S_ref)
+    # reset() zeroes the sequence and restarts the noise.
+    first = ker._kernel.sample_noise().get()
+    ker.command((1.0, 0.2, 0.0), target, (0.0, 0.0))
+    assert np.any(ker._kernel.u != 0.0)
+    ker.reset()
+    assert np.all(ker._kernel.u == 0.0)
+    np.testing.assert_array_equal(ker._kernel.sample_noise().get(), first)
+
+
+# -- the CuPy array backend (the NumPy code path on CuPy) -----------------------------------------
+@needs_cuda
+@pytest.mark.parametrize("cost", ["pursuit", "complex", "weights_all", "heading_los_squared"])
+def test_cupy_array_backend_matches_numpy(cost):
+    import cupy as cp
+
+    path, state = SCENES["final"]
+    cfg = _config(samples=512, horizon=40)
+    cm = cost_from_config(COSTS[cost], V, R_LA, GAIN)
+    ref = MPPI(cfg, cm, path, V, R_LA, device="cpu")
+    gpu = MPPI(cfg, cm, path, V, R_LA, device="cuda", backend="array")
+    target, u, noise = _inputs(path, state, cfg, np.random.default_rng(2))
+    S_ref, du_ref = ref.rollout_costs(state, target, (1.0, 0.0), u, noise)
+    S_gpu, du_gpu = gpu.rollout_costs(state, target, (1.0, 0.0), cp.asarray(u), cp.asarray(noise))
+    np.testing.assert_allclose(S_gpu.get(), S_ref, rtol=1e-9)
+    u_ref, _ = ref.update_sequence(u, du_ref, S_ref)
+    u_gpu, _ = gpu.update_sequence(cp.asarray(u), du_gpu, S_gpu)
+    np.testing.assert_allclose(u_gpu.get(), u_ref, rtol=1e-9, atol=1e-12)
+    res = gpu.command(state, target, (1.0, 0.0))
+    assert np.isfinite(res.accel) and res.optimal_trajectory.shape == (cfg.horizon + 1, 3)
+
+
+# -- closed loop ----------------------------------------------------------------------------------
+@needs_cuda
+def test_closed_loop_with_the_kernel_completes_the_trapezoid_like_the_cpu():
+    from mppi_guidance_ros.core.runner import run_closed_loop
+    from mppi_guidance_ros.core.scenario import load_scenario
+
+    scn = load_scenario("trapezoid_pursuit", preset="fast")
+    run = scn.run("mppi_lambda_1000")
+    cpu = run_closed_loop(scn, run, device="cpu", seed=0)
+    gpu = run_closed_loop(scn, run, device="cuda", seed=0, backend="kernel")
+    assert cpu.completed and gpu.completed
+    assert abs(gpu.cost_sum - cpu.cost_sum) <= 0.05 * cpu.cost_sum, (gpu.cost_sum, cpu.cost_sum)
+    assert abs(gpu.time_to_complete - cpu.time_to_complete) <= 0.2
+    assert gpu.max_cross_track_error < 1.5 * cpu.max_cross_track_error + 0.2
