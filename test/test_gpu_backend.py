@@ -3,14 +3,17 @@
 The CUDA tests skip with the reason from ``cuda_status()`` where CuPy or a CUDA device is
 absent (CI). The device-selection tests at the top run everywhere.
 
-Tolerances: the kernel is float32, the reference float64. Rollout costs agree to a few
-1e-7 relative (host emulation and device); the virtual-target rule has comparisons and a
-square root, so a float32/float64 near-tie can flip a segment switch on a rare sample:
-the cost comparison allows at most 0.2 % of samples outside 5e-5 relative, and the
-update comparisons feed both sides the same costs where the update alone is tested.
+Tolerances: the kernel is float32, the reference float64. Rollout costs agree to ~1e-7
+relative (median; up to ~1e-5 for LOS-based costs next to the final waypoint, where the
+target is close to the UAV); the virtual-target rule has comparisons and a square root,
+so a float32/float64 near-tie can flip a segment switch on a rare sample: the cost
+comparison allows at most 0.2 % of samples outside 5e-5 relative, and the update
+comparisons feed both sides the same costs where the update alone is tested. Every
+comparison runs for both kernel layouts (one thread per sample, G lanes per sample).
 """
 
 import math
+import zlib
 
 import numpy as np
 import pytest
@@ -49,10 +52,10 @@ COSTS = {
 # inside the horizon), a zigzag of short segments (several switches), map coordinates far
 # from the origin (float32 must not lose the geometry).
 SCENES = {
-    "corner": (TRAP, (16.0, 0.5, 0.1)),
+    "corner": (TRAP, (12.0, 0.3, 0.05)),
     "final": (TRAP, (10.0, 20.5, math.pi - 0.05)),
     "zigzag": (ZIG, (1.0, 0.2, 0.0)),
-    "far": (FAR, (1016.0, -1999.5, 0.1 + 2 * math.pi)),
+    "far": (FAR, (1012.0, -1999.7, 0.05 + 2 * math.pi)),
 }
 
 
@@ -108,15 +111,25 @@ def _f32(a):
     return np.asarray(a, dtype=np.float32).astype(np.float64)
 
 
+def _target(path, state):
+    """The virtual target of a UAV at ``state`` that has been following the path: from the
+    projection of the position onto the path, advanced by the rule (as in the truth loop)."""
+    vt = VirtualTarget(path, R_LA)
+    seg, s = path.locate(state[0], state[1], tol=1e-12)  # the nearest segment
+    vt.state = TargetState(seg, s)
+    return vt.update(state[0], state[1])
+
+
 def _inputs(path, state, cfg, rng, u_scale=5.0):
-    target = VirtualTarget(path, R_LA).update(state[0], state[1])
+    target = _target(path, state)
     u = _f32(rng.normal(0.0, u_scale, cfg.horizon))
     noise = _f32(rng.normal(0.0, cfg.noise_sigma, (cfg.horizon, cfg.samples)))
     return target, u, noise
 
 
 def _coverage(path, state, target, wind, u, noise, cfg):
-    """(fraction of samples whose target switched segment, fraction that completed) in the reference."""
+    """Fractions of the samples whose target switched segment, switched twice or more, and whose
+    task completed inside the horizon (in the reference)."""
     v = np.clip(noise + u[:, None], -cfg.a_max, cfg.a_max)
     px, py, _ = rollout(state[0], state[1], state[2], v, wind[0], wind[1], V, cfg.control_dt)
     pa = path.arrays(np)
@@ -128,7 +141,7 @@ def _coverage(path, state, target, wind, u, noise, cfg):
         seg, s = advance_target(pa, px[t], py[t], seg, s, R_LA)
         fx, fy = path.waypoints[-1]
         done |= (seg == m - 1) & (s >= path.length[-1]) & ((px[t] - fx) ** 2 + (py[t] - fy) ** 2 <= R_LA ** 2)
-    return float(np.mean(seg > target.seg)), float(np.mean(done))
+    return float(np.mean(seg > target.seg)), float(np.mean(seg > target.seg + 1)), float(np.mean(done))
 
 
 def _assert_costs_close(S_ker, S_ref, rtol=5e-5, max_outliers=0.002):
@@ -137,19 +150,21 @@ def _assert_costs_close(S_ker, S_ref, rtol=5e-5, max_outliers=0.002):
     assert np.all(np.isfinite(S_ker))
     scale = np.abs(S_ref) + 1e-3 * np.mean(np.abs(S_ref))
     rel = np.abs(S_ker - S_ref) / scale
-    assert np.median(rel) < 2e-6, np.median(rel)
+    assert np.median(rel) < 1e-5, np.median(rel)
     assert np.mean(rel > rtol) <= max_outliers, (np.mean(rel > rtol), rel.max())
 
 
 # -- the fused kernel against NumPy ---------------------------------------------------------------
 @needs_cuda
+@pytest.mark.parametrize("group", [1, 8, 32])
 @pytest.mark.parametrize("scene", sorted(SCENES))
 @pytest.mark.parametrize("cost", sorted(COSTS))
-def test_kernel_rollout_costs_and_update_match_numpy(cost, scene):
+def test_kernel_rollout_costs_and_update_match_numpy(cost, scene, group):
+    """Both kernel layouts: one thread per sample (group 1) and G lanes per sample."""
     path, state = SCENES[scene]
     cfg = _config(control_weight=0.0 if cost == "complex" else 0.01)
-    ref, ker = _pair(COSTS[cost], path, cfg)
-    rng = np.random.default_rng(abs(hash((cost, scene))) % 2**32)
+    ref, ker = _pair(COSTS[cost], path, cfg, group=group)
+    rng = np.random.default_rng(zlib.crc32(f"{cost}/{scene}".encode()))
     target, u, noise = _inputs(path, state, cfg, rng)
     wind = (1.0, -0.5)
     S_ref, du = ref.rollout_costs(state, target, wind, u, noise)
@@ -169,29 +184,29 @@ def test_kernel_rollout_costs_and_update_match_numpy(cost, scene):
     assert math.isclose(ess, 1.0 / np.sum(w_f ** 2), rel_tol=1e-3)
 
 
-@needs_cuda
-@pytest.mark.parametrize("scene", ["corner", "final", "zigzag"])
+@pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far"])
 def test_test_scenes_exercise_segment_switches_and_completion(scene):
+    """The scenes above cover what they claim (NumPy only: runs in CI too)."""
     path, state = SCENES[scene]
     cfg = _config()
     target, u, noise = _inputs(path, state, cfg, np.random.default_rng(7))
-    switched, completed = _coverage(path, state, target, (1.0, -0.5), u, noise, cfg)
-    assert switched > 0.2
+    switched, twice, completed = _coverage(path, state, target, (1.0, -0.5), u, noise, cfg)
+    if scene in ("corner", "far"):
+        assert switched > 0.3
+    if scene == "zigzag":
+        assert switched > 0.5 and twice > 0.05
     if scene == "final":
-        assert completed > 0.2
-    if scene == "zigzag":  # several switches inside the horizon
-        ref, ker = _pair("complex", path, cfg)
-        S_ref, _ = ref.rollout_costs(state, target, (1.0, -0.5), u, noise)
-        _assert_costs_close(ker._kernel.rollout_costs(state, target, (1.0, -0.5), u, noise), S_ref)
+        assert target.seg == path.n_segments - 1 and completed > 0.3
 
 
 @needs_cuda
-def test_kernel_on_cupy_inputs_returns_cupy():
+@pytest.mark.parametrize("group", [1, 4, 32])
+def test_kernel_on_cupy_inputs_returns_cupy(group):
     import cupy as cp
 
     path, state = SCENES["corner"]
-    cfg = _config(samples=500, horizon=13)  # sizes that are not multiples of the block or of 4
-    ref, ker = _pair("pursuit", path, cfg)
+    cfg = _config(samples=500, horizon=13)  # sizes that are not multiples of the block, of 4 or of G
+    ref, ker = _pair("pursuit", path, cfg, group=group)
     target, u, noise = _inputs(path, state, cfg, np.random.default_rng(3))
     S = ker._kernel.rollout_costs(state, target, (0.0, 0.0), cp.asarray(u), cp.asarray(noise))
     assert isinstance(S, cp.ndarray) and S.shape == (cfg.samples,)
@@ -200,20 +215,24 @@ def test_kernel_on_cupy_inputs_returns_cupy():
 
 
 @needs_cuda
-@pytest.mark.parametrize("variant", [{}, {"graph": False}, {"noise": "stored"}, {"block": 256},
-                                     {"fast_math": True}])
+@pytest.mark.parametrize("variant", [{}, {"graph": False}, {"zero_copy": "none"}, {"zero_copy": "all"},
+                                     {"graph": False, "zero_copy": "none"},
+                                     {"noise": "stored"}, {"block": 256, "group": 1},
+                                     {"fast_math": True}, {"group": 1}, {"group": 4}, {"group": 32}])
 @pytest.mark.parametrize("iterations", [1, 2])
 def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iterations):
-    """command(): Philox noise, fused update, warm-start shift, diagnostics and the prediction."""
+    """command(): Philox noise, fused update, warm-start shift, warm-up iterations on the first
+    step, diagnostics and the prediction; every variant draws the same noise stream."""
     path, state = SCENES["corner"]
-    cfg = _config(iterations=iterations, samples=3000)
+    cfg = _config(iterations=iterations, warmup_iterations=3, samples=3000)
     ref, ker = _pair("pursuit", path, cfg, seed=11, **variant)
     k = ker._kernel
-    target = VirtualTarget(path, R_LA).update(state[0], state[1])
+    target = _target(path, state)
     wind = (0.5, 0.25)
     u_ref = np.zeros(cfg.horizon)
     for step in range(3):
-        noises = [k.sample_noise(j).get().astype(np.float64) for j in range(iterations)]
+        iters = cfg.warmup_iterations if step == 0 else iterations
+        noises = [k.sample_noise(j).get().astype(np.float64) for j in range(iters)]
         for nz in noises:
             S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
             u_ref, w = ref.update_sequence(u_ref, du, S_ref)
@@ -230,7 +249,7 @@ def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iteration
                                    atol=1e-6)
         u_ref = np.concatenate([res.control_sequence[1:], res.control_sequence[-1:]])  # follow the kernel
         state = tuple(res.optimal_trajectory[5])
-        target = VirtualTarget(path, R_LA).update(state[0], state[1])
+        target = _target(path, state)
 
 
 @needs_cuda
@@ -274,7 +293,7 @@ def test_kernel_picks_up_update_config_and_set_path():
     # A new path with another number of segments.
     for m in (ref, ker):
         m.set_path(ZIG)
-    target = VirtualTarget(ZIG, R_LA).update(1.0, 0.2)
+    target = _target(ZIG, (1.0, 0.2))
     S_ref, _ = ref.rollout_costs((1.0, 0.2, 0.0), target, (0.0, 0.0), u, noise)
     _assert_costs_close(ker._kernel.rollout_costs((1.0, 0.2, 0.0), target, (0.0, 0.0), u, noise), S_ref)
     # reset() zeroes the sequence and restarts the noise.

@@ -1,7 +1,6 @@
 """Fused CUDA MPPI iteration (issue 3): one kernel launch per MPPI iteration, float32.
 
-The whole iteration of :class:`mppi_guidance_ros.core.mppi.MPPI` runs in ONE kernel,
-``mppi_iter``, one thread per sample:
+The whole iteration of :class:`mppi_guidance_ros.core.mppi.MPPI` runs in ONE kernel:
 
 1. noise: counter-based Philox4x32-10 + Box-Muller, keyed by ``(seed, iteration)``,
    counter ``(t // 4, k, iteration)`` -- generated in registers, never stored (the
@@ -13,22 +12,33 @@ The whole iteration of :class:`mppi_guidance_ros.core.mppi.MPPI` runs in ONE ker
    mask, the terminal weight and the eq. 8 control terms -> ``S_k``;
 3. weights with the min-cost baseline and the control update, fused as an online
    softmax: each block reduces its own ``min S``, ``sum e``, ``sum e^2``, ``sum S`` and
-   ``P_b[t] = sum_k e_k du_k[t]`` (the noise is regenerated for this second pass, so
-   ``du`` never touches memory); the last block to finish (a ticket counter)
+   ``P_b[t] = sum_k e_k du_k[t]``; the last block to finish (a ticket counter)
    rescales the block partials to the global minimum, writes the new sequence, the
    warm-start shift and the diagnostics (min, mean, ESS).
 
-Per control step the host writes the state/target/wind/iteration (48 bytes, pinned)
-and reads back ``N + 3`` floats; the whole step (copy in, ``iterations`` kernels,
-copy out) is replayed as one CUDA graph. The predicted optimal trajectory is
-computed on the host from those N controls with :meth:`MPPI.predict`.
+Two layouts of the same function (``group`` G, chosen from K and N by :func:`default_group`):
+
+* ``mppi_iter`` (G = 1), one thread per sample, for large K: the noise is regenerated
+  for the update pass, so ``du`` never touches memory;
+* ``mppi_group<G>`` (G = 2 ... 32 lanes per sample), for small K: lanes take G
+  consecutive time steps -- noise, kinematics (segmented warp scans), the first pass
+  of the target rule and the costs run in parallel over time, and only the target's
+  ``(segment, s)`` is carried step by step; ``du`` stays in shared memory.
+
+Per control step the host writes the state/target/wind/iteration (48 bytes, pinned,
+one copy node) and the last kernel writes the ``N + 3`` result floats straight into
+mapped pinned host memory; the step (copy, ``iterations`` kernels) is replayed as one
+CUDA graph. The predicted optimal trajectory is computed on the host from those N
+controls with :meth:`MPPI.predict` (the CPU code, so it is the reference's own).
 
 Geometry is made relative to the UAV's position in float64 at the start of every
 block, so float32 positions stay small whatever the map coordinates.
 
 Interfaces for tests (noise passed in, float32 to tolerance with the float64 NumPy
 backend): :meth:`FusedMPPIKernel.rollout_costs`, :meth:`FusedMPPIKernel.update_sequence`,
-:meth:`FusedMPPIKernel.iterate`, :meth:`FusedMPPIKernel.sample_noise`.
+:meth:`FusedMPPIKernel.iterate`, :meth:`FusedMPPIKernel.sample_noise`. The same source
+compiles as plain C++ without ``__CUDACC__`` (the per-sample device functions), which is
+how the arithmetic can be checked on a machine without a GPU.
 """
 
 from __future__ import annotations
@@ -48,6 +58,8 @@ _LOG = logging.getLogger(__name__)
 TCH = 32          # time steps per shared-memory chunk of the in-block reduction
 MAX_BLOCK = 512   # __launch_bounds__ of mppi_iter
 NOISE_MODES = ("regen", "stored")
+GROUPS = (1, 2, 4, 8, 16, 32)  # lanes per sample (1: one thread per sample)
+ZERO_COPY = ("results", "none", "all")  # what the kernels access in mapped pinned host memory
 
 # Parameter block (one struct, all 4-byte fields: the C layout equals this dtype's).
 PRM_FIELDS = (
@@ -169,15 +181,13 @@ struct Geo {
   }
 };
 
-// One update of the virtual target (path.advance_target, per sample).
-HD void advance_target(const Geo& g, int M, float R2, float px, float py, int& seg, float& s) {
-  bool active = false;
-  for (int pass = 0; pass < M; ++pass) {
+// The target rule after a segment switch: the target sits at s = 0 of `seg` (inside the circle)
+// and keeps moving; at most M - 1 further passes (path.advance_target's loop).
+HD void advance_continue(const Geo& g, int M, float R2, float px, float py, int& seg, float& s) {
+  for (int pass = 1; pass < M; ++pass) {
     const float rx = px - g.Ax[seg], ry = py - g.Ay[seg];
     const float b = rx * g.Dx[seg] + ry * g.Dy[seg];
     const float c = rx * rx + ry * ry - R2;
-    if (pass == 0) active = s * (s - 2.0f * b) + c < 0.0f;
-    if (!active) return;
     const float s_exit = b + sqrtf(fmaxf(b * b - c, 0.0f));
     const float L = g.L[seg];
     s = fminf(fmaxf(s_exit, s), L);
@@ -185,6 +195,21 @@ HD void advance_target(const Geo& g, int M, float R2, float px, float py, int& s
     seg += 1;
     s = 0.0f;
   }
+}
+
+// One update of the virtual target (path.advance_target, per sample).
+HD void advance_target(const Geo& g, int M, float R2, float px, float py, int& seg, float& s) {
+  const float rx = px - g.Ax[seg], ry = py - g.Ay[seg];
+  const float b = rx * g.Dx[seg] + ry * g.Dy[seg];
+  const float c = rx * rx + ry * ry - R2;
+  if (!(s * (s - 2.0f * b) + c < 0.0f)) return;  // outside the circle: the target waits
+  const float s_exit = b + sqrtf(fmaxf(b * b - c, 0.0f));
+  const float L = g.L[seg];
+  s = fminf(fmaxf(s_exit, s), L);
+  if (!(s_exit > L && seg < M - 1)) return;
+  seg += 1;
+  s = 0.0f;
+  advance_continue(g, M, R2, px, py, seg, s);
 }
 
 // Stage cost q (CostModel.stage) at (px, py, psi) with the target (tx, ty) on segment seg.
@@ -315,43 +340,124 @@ __device__ void block_sum3(float& a, float& b, float& c, float* red) {
   c = warp_sum(lane < nw ? red[64 + lane] : 0.0f);
 }
 
+// Geometry relative to the start position (float64 difference, then rounded) into shared memory.
+__device__ void load_geometry(const Prm& P, const double* __restrict__ geo, const Inp* __restrict__ inp,
+                              float* smem) {
+  const int M = P.M, NZ = P.NZ, tid = threadIdx.x, nthr = blockDim.x;
+  const double x0 = inp->x0, y0 = inp->y0;
+  for (int j = tid; j < M; j += nthr) {
+    smem[j] = (float)(geo[j] - x0);
+    smem[M + j] = (float)(geo[M + j] - y0);
+    smem[2 * M + j] = (float)geo[2 * M + j];
+    smem[3 * M + j] = (float)geo[3 * M + j];
+    smem[4 * M + j] = (float)geo[4 * M + j];
+    smem[5 * M + j] = (float)geo[5 * M + j];
+  }
+  for (int j = tid; j < NZ; j += nthr) {
+    smem[6 * M + j] = (float)(geo[6 * M + j] - x0);
+    smem[6 * M + NZ + j] = (float)(geo[6 * M + NZ + j] - y0);
+    smem[6 * M + 2 * NZ + j] = (float)geo[6 * M + 2 * NZ + j];
+  }
+  if (tid == 0) {
+    smem[6 * M + 3 * NZ] = (float)(geo[6 * M + 3 * NZ] - x0);
+    smem[6 * M + 3 * NZ + 1] = (float)(geo[6 * M + 3 * NZ + 1] - y0);
+  }
+}
+
+// Ticket: true in the last block to finish (its partial row and everyone else's are visible).
+__device__ bool last_block(unsigned* counter, int* flag) {
+  __threadfence();
+  __syncthreads();
+  if (threadIdx.x == 0) *flag = (atomicAdd(counter, 1u) == gridDim.x - 1);
+  __syncthreads();
+  const bool last = *flag != 0;
+  if (last) __threadfence();
+  return last;
+}
+
+// The last block: rescale every block's partials to the global min, write u_new (res[0..N)),
+// the diagnostics (res[N..N+3)) and the nominal sequence U (shifted if final_iter).
+// part rows: [min_b, Z_b, Z2_b, sumS_b, P_b[0..N)].  acc: N floats, cred: nwarp * 128 floats of
+// shared memory.
+__device__ void combine(const Prm& P, float* part, unsigned* counter, float* U, float* __restrict__ res,
+                        float* acc, float* cred, float* red, int final_iter) {
+  const int tid = threadIdx.x, nthr = blockDim.x, N = P.N, B = gridDim.x, W = N + 4;
+  float m = MPPI_INF;
+  for (int b = tid; b < B; b += nthr) m = fminf(m, __ldcg(part + (unsigned long long)b * W));
+  m = block_min(m, red);
+  float Z = 0.0f, Z2 = 0.0f, Ss = 0.0f;
+  for (int b = tid; b < B; b += nthr) {
+    float* row = part + (unsigned long long)b * W;
+    const float sc = __expf(-(__ldcg(row) - m) * P.inv_lambda);
+    Z += sc * __ldcg(row + 1);
+    Z2 += sc * sc * __ldcg(row + 2);
+    Ss += __ldcg(row + 3);
+    row[0] = sc;  // the block's scale, read below
+  }
+  block_sum3(Z, Z2, Ss, red);  // (its barriers also publish row[0])
+  // P[t] = sum_b scale_b P_b[t]: warps over rows, lanes over 4 columns each (128 per pass),
+  // register accumulators, then a sum over the warps in shared memory (cred: nwarp * 128).
+  const int lane = tid & 31, warp = tid >> 5, nwarp = nthr >> 5;
+  for (int tc = 0; tc < N; tc += 128) {
+    const int c0 = tc + lane, c1 = c0 + 32, c2 = c0 + 64, c3 = c0 + 96;
+    float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, a3 = 0.0f;
+#pragma unroll 4
+    for (int b = warp; b < B; b += nwarp) {
+      const float* row = part + (unsigned long long)b * W + 4;
+      const float sc = __ldcg(row - 4);
+      if (c0 < N) a0 += sc * __ldcg(row + c0);
+      if (c1 < N) a1 += sc * __ldcg(row + c1);
+      if (c2 < N) a2 += sc * __ldcg(row + c2);
+      if (c3 < N) a3 += sc * __ldcg(row + c3);
+    }
+    cred[warp * 128 + lane] = a0;
+    cred[warp * 128 + lane + 32] = a1;
+    cred[warp * 128 + lane + 64] = a2;
+    cred[warp * 128 + lane + 96] = a3;
+    __syncthreads();
+    for (int c = tid; c < 128 && tc + c < N; c += nthr) {
+      float a = 0.0f;
+      for (int w = 0; w < nwarp; ++w) a += cred[w * 128 + c];
+      acc[tc + c] = a;
+    }
+    __syncthreads();
+  }
+  const float invZ = 1.0f / Z;
+  for (int t = tid; t < N; t += nthr) acc[t] = U[t] + acc[t] * invZ;
+  __syncthreads();
+  for (int t = tid; t < N; t += nthr) {
+    res[t] = acc[t];
+    U[t] = final_iter ? acc[min(t + 1, N - 1)] : acc[t];  // warm start: drop u_0, repeat u_{N-1}
+  }
+  if (tid == 0) {
+    res[N] = m;
+    res[N + 1] = Ss / (float)P.K;
+    res[N + 2] = Z * Z / Z2;
+    *counter = 0u;
+  }
+}
+
+// ---- one thread per sample ------------------------------------------------------------------
 // MODE 0: Philox noise, regenerated for the update pass.  MODE 1: Philox noise, stored in
 // `noise` by the rollout pass and read back.  MODE 2: noise read from `noise` (tests).
 // MODE 3: costs read from `Sin`, noise from `noise` (tests: the update alone).
-// Dynamic shared memory: geometry (gsz floats) | 32 * TCH floats | N floats.
+// Dynamic shared memory: geometry (gsz floats) | 32 * TCH | N (+ pad) | nwarp * 128 floats.
 template <int MODE>
-__global__ void __launch_bounds__(@MAX_BLOCK@) mppi_iter(
-    const Prm* __restrict__ prm, const double* __restrict__ geo, const Inp* __restrict__ inp, float* U,
+__global__ void __launch_bounds__(@MAX_BLOCK@, 1) mppi_iter(
+    const Prm* __restrict__ prm, const double* __restrict__ geo, const Inp* __restrict__ inp_g, float* U,
     float* noise, const float* __restrict__ Sin, float* __restrict__ Sout, float* part, unsigned* counter,
     float* __restrict__ res, int gsz, int it_off, int final_iter) {
   extern __shared__ float smem[];
   __shared__ Prm P;
   __shared__ float red[96];
-  __shared__ int is_last;
+  __shared__ int flag;
+  __shared__ Inp I;  // per-call inputs (may live in mapped host memory: read once per block)
+  const Inp* inp = &I;
   const int tid = threadIdx.x, nthr = blockDim.x;
-  if (tid == 0) P = *prm;
+  if (tid == 0) { P = *prm; I = *inp_g; }
   __syncthreads();
   const int K = P.K, N = P.N, M = P.M, NZ = P.NZ;
-  {  // geometry relative to the start position, in float64 then rounded
-    const double x0 = inp->x0, y0 = inp->y0;
-    for (int j = tid; j < M; j += nthr) {
-      smem[j] = (float)(geo[j] - x0);
-      smem[M + j] = (float)(geo[M + j] - y0);
-      smem[2 * M + j] = (float)geo[2 * M + j];
-      smem[3 * M + j] = (float)geo[3 * M + j];
-      smem[4 * M + j] = (float)geo[4 * M + j];
-      smem[5 * M + j] = (float)geo[5 * M + j];
-    }
-    for (int j = tid; j < NZ; j += nthr) {
-      smem[6 * M + j] = (float)(geo[6 * M + j] - x0);
-      smem[6 * M + NZ + j] = (float)(geo[6 * M + NZ + j] - y0);
-      smem[6 * M + 2 * NZ + j] = (float)geo[6 * M + 2 * NZ + j];
-    }
-    if (tid == 0) {
-      smem[6 * M + 3 * NZ] = (float)(geo[6 * M + 3 * NZ] - x0);
-      smem[6 * M + 3 * NZ + 1] = (float)(geo[6 * M + 3 * NZ + 1] - y0);
-    }
-  }
+  load_geometry(P, geo, inp, smem);
   float* wred = smem + gsz;
   float* acc = wred + 32 * TCH;
   __syncthreads();
@@ -415,50 +521,190 @@ __global__ void __launch_bounds__(@MAX_BLOCK@) mppi_iter(
     }
   }
   if (tid == 0) { prow[0] = mb; prow[1] = Zb; prow[2] = Z2b; prow[3] = Sb; }
+  if (last_block(counter, &flag)) combine(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter);
+}
 
-  // ---- the last block combines the partials ---------------------------------------------
-  __threadfence();
-  __syncthreads();
-  if (tid == 0) is_last = (atomicAdd(counter, 1u) == gridDim.x - 1);
-  __syncthreads();
-  if (!is_last) return;
-  __threadfence();
-  const int B = gridDim.x, W = N + 4;
-  float m = MPPI_INF;
-  for (int b = tid; b < B; b += nthr) m = fminf(m, __ldcg(part + (unsigned long long)b * W));
-  m = block_min(m, red);
-  float Z = 0.0f, Z2 = 0.0f, Ss = 0.0f;
-  for (int b = tid; b < B; b += nthr) {
-    float* row = part + (unsigned long long)b * W;
-    const float sc = __expf(-(__ldcg(row) - m) * P.inv_lambda);
-    Z += sc * __ldcg(row + 1);
-    Z2 += sc * sc * __ldcg(row + 2);
-    Ss += __ldcg(row + 3);
-    row[0] = sc;  // the block's scale, read below
+// ---- G lanes per sample (small K) -----------------------------------------------------------
+// Lanes take G consecutive time steps of one sample: noise, kinematics (segmented warp scans),
+// the speculative first pass of the target rule and the costs run in parallel over time; only
+// the target's state (seg, s) is carried step by step, redundantly on the G lanes, with the
+// full rule where a segment switch happens. du stays in shared memory for the update.
+// MODE 0: Philox noise; 2: noise from `noise`; 3: costs from `Sin`, noise from `noise`.
+// Dynamic shared memory: geometry (gsz) | du (SPB * N) | e (SPB, padded) | N (+ pad) | nwarp * 128.
+template <int G>
+__device__ __forceinline__ float gscan(float x, int lig) {
+#pragma unroll
+  for (int d = 1; d < G; d <<= 1) {
+    const float y = __shfl_up_sync(0xffffffffu, x, d, G);
+    if (lig >= d) x += y;
   }
-  block_sum3(Z, Z2, Ss, red);
-  for (int t = tid; t < N; t += nthr) acc[t] = 0.0f;
+  return x;
+}
+template <int G>
+__device__ __forceinline__ float gsum(float x) {
+#pragma unroll
+  for (int o = G >> 1; o > 0; o >>= 1) x += __shfl_xor_sync(0xffffffffu, x, o, G);
+  return x;
+}
+template <int G>
+__device__ __forceinline__ float gget(float x, int j) { return __shfl_sync(0xffffffffu, x, j, G); }
+
+template <int G, int MODE>
+__global__ void __launch_bounds__(@MAX_BLOCK@, 1) mppi_group(
+    const Prm* __restrict__ prm, const double* __restrict__ geo, const Inp* __restrict__ inp_g, float* U,
+    float* noise, const float* __restrict__ Sin, float* __restrict__ Sout, float* part, unsigned* counter,
+    float* __restrict__ res, int gsz, int it_off, int final_iter) {
+  extern __shared__ float smem[];
+  __shared__ Prm P;
+  __shared__ float red[96];
+  __shared__ int flag;
+  __shared__ Inp I;  // per-call inputs (may live in mapped host memory: read once per block)
+  const Inp* inp = &I;
+  const int tid = threadIdx.x, nthr = blockDim.x;
+  if (tid == 0) { P = *prm; I = *inp_g; }
   __syncthreads();
-  const unsigned tot = (unsigned)B * (unsigned)N;
-  for (unsigned i = tid; i < tot; i += nthr) {
-    const unsigned b = i / (unsigned)N, t = i - b * (unsigned)N;
-    const float* row = part + (unsigned long long)b * W;
-    atomicAdd(&acc[t], __ldcg(row) * __ldcg(row + 4 + t));
+  const int K = P.K, N = P.N, M = P.M, NZ = P.NZ;
+  const int SPB = nthr / G;
+  load_geometry(P, geo, inp, smem);
+  float* dus = smem + gsz;
+  float* es = dus + SPB * N;
+  float* acc = es + SPB + (SPB & 1);
+  __syncthreads();
+  Geo g;
+  g.bind(smem, M, NZ);
+
+  const int lig = tid & (G - 1), grp = tid / G;
+  const int gbase = (tid & 31) & ~(G - 1);
+  const unsigned gmask = (G == 32) ? 0xffffffffu : ((1u << G) - 1u);
+  const int k = blockIdx.x * SPB + grp;
+  const bool valid = k < K;
+  const unsigned it_lo = inp->it_lo + (unsigned)it_off;
+  const unsigned it_hi = inp->it_hi + (it_lo < inp->it_lo ? 1u : 0u);
+  float* mydu = dus + grp * N;
+  const float amax = P.a_max;
+
+  float S = MPPI_INF;
+  if (MODE == 3) {
+    for (int t = lig; t < N; t += G) {
+      const float n = valid ? noise[(unsigned long long)t * K + k] : 0.0f;
+      const float ut = U[t];
+      mydu[t] = valid ? fminf(fmaxf(ut + n, -amax), amax) - ut : 0.0f;
+    }
+    if (valid) S = Sin[k];
+  } else {
+    const float psi0 = inp->psi0, wxdt = inp->wx * P.dt, wydt = inp->wy * P.dt;
+    const float Lend = g.L[M - 1];
+    int seg = inp->seg0;
+    float s = inp->s0;
+    float Hc = 0.0f, Xc = 0.0f, Yc = 0.0f;
+    float qacc = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
+    bool fin = false;
+    for (int c0 = 0; c0 < N; c0 += G) {
+      const int t = c0 + lig;
+      const bool vt = t < N;
+      // noise, the same stream as mppi_iter: counter (t / 4, k, iteration), element t % 4
+      float n;
+      if (MODE == 0) {
+        unsigned o0, o1, o2, o3;
+        philox4x32_10((unsigned)(t >> 2), (unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, o0, o1, o2, o3);
+        float z0, z1;
+        box_muller((t & 2) ? o2 : o0, (t & 2) ? o3 : o1, z0, z1);
+        n = P.sigma * ((t & 1) ? z1 : z0);
+      } else {
+        n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
+      }
+      const float ut = vt ? U[t] : 0.0f;
+      const float v = fminf(fmaxf(ut + n, -amax), amax);
+      const float du = vt ? v - ut : 0.0f;
+      if (vt) mydu[t] = valid ? du : 0.0f;
+      sdu2 += du * du;
+      sudu += ut * du;
+      suu += ut * ut;
+      // exact arc, prefix sums over the chunk
+      const float h = vt ? v * P.dtV : 0.0f;
+      const float Hs = gscan<G>(h, lig) + Hc;
+      const float psi = psi0 + Hs;
+      const float mid = psi - 0.5f * h;
+      float sc;
+      if (fabsf(h) <= 1.0f) {
+        const float x2 = 0.25f * h * h;
+        sc = 1.0f + x2 * (-1.0f / 6.0f + x2 * (1.0f / 120.0f + x2 * (-1.0f / 5040.0f + x2 * (1.0f / 362880.0f))));
+      } else {
+        sc = sinf(0.5f * h) / (0.5f * h);
+      }
+      sc *= P.Vdt;
+      float sn, cs;
+      MPPI_SINCOS(mid, &sn, &cs);
+      const float X = gscan<G>(vt ? sc * cs : 0.0f, lig) + Xc;
+      const float Y = gscan<G>(vt ? sc * sn : 0.0f, lig) + Yc;
+      Hc = gget<G>(Hs, G - 1);
+      Xc = gget<G>(X, G - 1);
+      Yc = gget<G>(Y, G - 1);
+      const float px = X + wxdt * (float)(t + 1), py = Y + wydt * (float)(t + 1);
+      // the first pass of the target rule on the chunk's starting segment, for every step at once
+      const int seg0 = seg;
+      const float rx = px - g.Ax[seg0], ry = py - g.Ay[seg0];
+      const float b = rx * g.Dx[seg0] + ry * g.Dy[seg0];
+      const float c = rx * rx + ry * ry - P.R2;
+      const float se = b + sqrtf(fmaxf(b * b - c, 0.0f));
+      const float L0 = g.L[seg0];
+      int my_seg = seg;
+      float my_s = s;
+      const int cnt = min(G, N - c0);
+#pragma unroll 4
+      for (int j = 0; j < cnt; ++j) {  // the carried target state, step by step
+        const float bj = gget<G>(b, j), cj = gget<G>(c, j), sej = gget<G>(se, j);
+        const float pxj = gget<G>(px, j), pyj = gget<G>(py, j);
+        if (seg == seg0) {
+          if (s * (s - 2.0f * bj) + cj < 0.0f) {
+            s = fminf(fmaxf(sej, s), L0);
+            if (sej > L0 && seg < M - 1) {
+              seg += 1;
+              s = 0.0f;
+              advance_continue(g, M, P.R2, pxj, pyj, seg, s);
+            }
+          }
+        } else {
+          advance_target(g, M, P.R2, pxj, pyj, seg, s);
+        }
+        if (lig == j) { my_seg = seg; my_s = s; }
+      }
+      // costs and the completion mask
+      float q = 0.0f;
+      bool done = false;
+      if (vt) {
+        const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
+        q = stage_cost(P, g, px, py, psi, tx, ty, my_seg, v);
+        const float ex = px - g.fx, ey = py - g.fy;
+        done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
+      }
+      const unsigned bal = (__ballot_sync(0xffffffffu, done) >> gbase) & gmask;
+      const int first = bal ? __ffs(bal) - 1 : G;
+      if (fin || lig >= first) q = 0.0f;
+      fin = fin || bal != 0u;
+      qacc += q;
+      if (t == N - 1) qlast = q;
+    }
+    S = gsum<G>(qacc) + P.w_term * gsum<G>(qlast);
+    if (P.ctrl_w != 0.0f) S += P.ctrl_w * (0.5f * gsum<G>(suu) + P.nu_c * gsum<G>(sdu2) + gsum<G>(sudu));
+    if (!valid) S = MPPI_INF;
+    if (valid && lig == 0) Sout[k] = S;
   }
-  __syncthreads();
-  const float invZ = 1.0f / Z;
-  for (int t = tid; t < N; t += nthr) acc[t] = U[t] + acc[t] * invZ;
-  __syncthreads();
+
+  // ---- block statistics, one value per sample, then P_b[t] from the du tile --------------
+  const float mb = block_min(S, red);
+  const float e = valid ? __expf(-(S - mb) * P.inv_lambda) : 0.0f;
+  float Zb = lig == 0 ? e : 0.0f, Z2b = lig == 0 ? e * e : 0.0f, Sb = (lig == 0 && valid) ? S : 0.0f;
+  if (lig == 0) es[grp] = e;
+  block_sum3(Zb, Z2b, Sb, red);  // (its barriers publish es and the du tile)
+  float* prow = part + (unsigned long long)blockIdx.x * (N + 4);
   for (int t = tid; t < N; t += nthr) {
-    res[t] = acc[t];
-    U[t] = final_iter ? acc[min(t + 1, N - 1)] : acc[t];  // warm start: drop u_0, repeat u_{N-1}
+    float a = 0.0f;
+    for (int i = 0; i < SPB; ++i) a += es[i] * dus[i * N + t];
+    prow[4 + t] = a;
   }
-  if (tid == 0) {
-    res[N] = m;
-    res[N + 1] = Ss / (float)K;
-    res[N + 2] = Z * Z / Z2;
-    *counter = 0u;
-  }
+  if (tid == 0) { prow[0] = mb; prow[1] = Zb; prow[2] = Z2b; prow[3] = Sb; }
+  if (last_block(counter, &flag)) combine(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter);
 }
 
 // The noise that mppi_iter<0/1> draws for iteration inp->it + it_off, as an (N, K) array.
@@ -491,19 +737,29 @@ def _module(fast_math: bool):
     import cupy as cp  # noqa: PLC0415
 
     if fast_math not in _MODULES:
-        opts = ("--std=c++17",) + (("-DMPPI_FAST",) if fast_math else ())
-        _MODULES[fast_math] = cp.RawModule(code=CUDA_SOURCE, options=opts,
-                                           name_expressions=[f"mppi_iter<{m}>" for m in range(4)])
+        opts = ("--std=c++17", "--maxrregcount=128") + (("-DMPPI_FAST",) if fast_math else ())
+        names = ([f"mppi_iter<{m}>" for m in range(4)] + ["gen_noise"]
+                 + [f"mppi_group<{g},{m}>" for g in GROUPS[1:] for m in (0, 2, 3)])
+        _MODULES[fast_math] = cp.RawModule(code=CUDA_SOURCE, options=opts, name_expressions=names)
     return _MODULES[fast_math]
 
 
-def default_block(samples: int) -> int:
-    """Threads per block: small blocks spread small K over more SMs (see docs/PERFORMANCE.md)."""
-    if samples <= 8192:
-        return 64
-    if samples <= 131072:
-        return 128
-    return 256
+def default_group(samples: int, horizon: int) -> int:
+    """Lanes per sample G: the largest power of two <= min(32, N) with K G <= 2^15 (N <= 32) or
+    2^16 (longer horizons) -- the best or within 5 % of the best measured on H100 over
+    K = 128 ... 65536, N = 20 and 100 (docs/PERFORMANCE.md). One thread per sample from K = 65536."""
+    budget = 32768 if horizon <= 32 else 65536
+    g = 1
+    while g < 32 and 2 * g <= horizon and 2 * g * samples <= budget:
+        g *= 2
+    return g
+
+
+def default_block(samples: int, group: int) -> int:
+    """Threads per block (measured, docs/PERFORMANCE.md)."""
+    if group > 1:
+        return 256
+    return 128 if samples < 65536 else 512
 
 
 def _wrap(a: float) -> float:
@@ -546,13 +802,15 @@ class FusedMPPIKernel:
     changes of ``mppi.config`` / ``mppi.cost`` / ``mppi.path`` are picked up at the next call
     (object identity plus the cost's fields are compared, a few microseconds).
 
-    Options (benchmarks): ``block`` threads per block (env ``MPPI_CUDA_BLOCK``), ``graph``
-    (replay each control step as a CUDA graph), ``noise`` ``regen`` | ``stored``,
-    ``fast_math`` (hardware ``sincos`` in the rollout).
+    Options (benchmarks): ``group`` lanes per sample, 1 (one thread per sample) to 32 (env
+    ``MPPI_CUDA_GROUP``); ``block`` threads per block (env ``MPPI_CUDA_BLOCK``); ``graph`` (replay
+    each control step as a CUDA graph); ``zero_copy`` ``results`` | ``none`` | ``all`` (what the
+    kernels access in mapped pinned host memory); ``noise`` ``regen`` | ``stored``
+    (group 1 only); ``fast_math`` (hardware ``sincos`` in the rollout).
     """
 
     def __init__(self, mppi, block: int | None = None, graph: bool = True, noise: str = "regen",
-                 fast_math: bool = False):
+                 fast_math: bool = False, group: int | None = None, zero_copy: str = "results"):
         if mppi.device != "cuda":
             raise DeviceError(f"backend 'kernel' needs device 'cuda', got device {mppi.device!r}")
         import cupy as cp  # noqa: PLC0415
@@ -562,18 +820,32 @@ class FusedMPPIKernel:
         self.cp = cp
         self.mppi = mppi
         self.K, self.N = int(mppi.config.samples), int(mppi.config.horizon)
-        self.block = int(block or int(os.environ.get("MPPI_CUDA_BLOCK", "0") or 0) or default_block(self.K))
+        env_g = int(os.environ.get("MPPI_CUDA_GROUP", "0") or 0)
+        self.group = int(group or env_g or (1 if noise == "stored" else default_group(self.K, self.N)))
+        if self.group not in GROUPS:
+            raise ConfigError(f"group: must be one of {GROUPS}, got {self.group}")
+        if noise == "stored" and self.group != 1:
+            raise ConfigError("noise: 'stored' needs group 1 (one thread per sample)")
+        env_b = int(os.environ.get("MPPI_CUDA_BLOCK", "0") or 0)
+        self.block = int(block or env_b or default_block(self.K, self.group))
         if self.block % 32 or not 32 <= self.block <= MAX_BLOCK:
             raise ConfigError(f"block: must be a multiple of 32 in [32, {MAX_BLOCK}], got {self.block}")
-        self.grid = -(-self.K // self.block)
+        self.spb = self.block // self.group  # samples per block
+        self.grid = -(-self.K // self.spb)
         if self.grid * self.N >= 2 ** 31:
             raise ConfigError(f"samples x horizon too large for the kernel backend ({self.K} x {self.N})")
         self.use_graph = bool(graph)
+        if zero_copy not in ZERO_COPY:
+            raise ConfigError(f"zero_copy: unknown value {zero_copy!r} (expected one of {', '.join(ZERO_COPY)})")
+        self.zero_copy = zero_copy
         self.noise = noise
         self.mode = NOISE_MODES.index(noise)
         self.fast_math = bool(fast_math)
         mod = _module(self.fast_math)
-        self._fn = [mod.get_function(f"mppi_iter<{m}>") for m in range(4)]
+        if self.group == 1:
+            self._fn = {m: mod.get_function(f"mppi_iter<{m}>") for m in range(4)}
+        else:
+            self._fn = {m: mod.get_function(f"mppi_group<{self.group},{m}>") for m in (0, 2, 3)}
         self._fn_noise = mod.get_function("gen_noise")
         self._stream = cp.cuda.Stream(non_blocking=True)
         K, N = self.K, self.N
@@ -591,8 +863,7 @@ class FusedMPPIKernel:
         self._res_mem = cp.cuda.alloc_pinned_memory((N + 4) * 4)
         self._res_host = np.frombuffer(self._res_mem, np.float32, N + 4)
         self._iter = 0
-        self._graph = None
-        self._launch_key = None
+        self._graphs = {}
         self._cfg = self._cost = self._path = self._sig = None
         self._geo = None
         self._gsz = 0
@@ -606,7 +877,7 @@ class FusedMPPIKernel:
         c = m.cost
         return (c.path_distance, c.target_distance, c.heading_error, c.heading_reference, c.heading_form,
                 c.pursuit_effort, c.control_effort, c.terminal_weight, c.keep_out_penalty,
-                id(c.keep_out_zones), len(c.keep_out_zones), c.airspeed, c.look_ahead, c.pursuit_gain,
+                tuple(tuple(z) for z in c.keep_out_zones), c.airspeed, c.look_ahead, c.pursuit_gain,
                 m.airspeed, m.look_ahead, m.seed)
 
     def _sync_config(self):
@@ -624,7 +895,11 @@ class FusedMPPIKernel:
         prm, geo = build_parameters(m)
         geo_zones = int(prm[0]['NZ'])
         gsz = geo.size + (geo.size & 1)
-        smem = 4 * (gsz + 32 * TCH + self.N)
+        tail = self.N + (self.N & 1) + (self.block // 32) * 128  # acc | cred of the combine
+        if self.group == 1:
+            smem = 4 * (gsz + 32 * TCH + tail)
+        else:
+            smem = 4 * (gsz + self.spb * self.N + self.spb + (self.spb & 1) + tail)
         if smem > 200 * 1024:
             raise ConfigError(f"path/keep-out/horizon too large for the kernel backend "
                               f"({path.n_segments} segments, {geo_zones} zones, horizon {self.N})")
@@ -634,44 +909,55 @@ class FusedMPPIKernel:
             if self._cfg is not None and c.a_max != self._cfg.a_max:
                 cp.clip(self._U, -c.a_max, c.a_max, out=self._U)
         if smem > 48 * 1024:
-            for f in self._fn:
+            for f in self._fn.values():
                 f.max_dynamic_shared_size_bytes = smem
         self._stream.synchronize()
         self._gsz, self._smem = gsz, smem
         self._cfg, self._cost, self._path, self._sig = c, m.cost, path, sig
-        self._graph = None  # the geometry buffer moved: capture again
+        self._graphs = {}  # the geometry buffer moved: capture again
 
     # -- launches ----------------------------------------------------------------------------
-    def _launch(self, mode, U, noise, Sin, Sout, res, it_off, final):
+    def _launch(self, mode, U, noise, Sin, Sout, res, it_off, final, inp=None):
         self._fn[mode]((self.grid,), (self.block,),
-                       (self._prm, self._geo, self._inp, U, noise, Sin, Sout, self._part, self._counter, res,
-                        np.int32(self._gsz), np.int32(it_off), np.int32(final)),
+                       (self._prm, self._geo, self._inp if inp is None else inp, U, noise, Sin, Sout, self._part,
+                        self._counter, res, np.int32(self._gsz), np.int32(it_off), np.int32(final)),
                        shared_mem=self._smem)
 
-    def _enqueue_step(self):
-        """Copy the inputs in, run ``iterations`` kernels, copy the result out (on self._stream)."""
+    def step_pointers(self):
+        """(inputs, result) arguments of a control step's kernels: host-mapped or device buffers."""
+        inp = np.uint64(self._inp_mem.ptr) if self.zero_copy == "all" else self._inp
+        res = self._res if self.zero_copy == "none" else np.uint64(self._res_mem.ptr)
+        return inp, res
+
+    def _enqueue_step(self, iters):
+        """One control step on self._stream: the inputs copied in (48 bytes), ``iters`` kernels, the
+        last of which writes the result straight into mapped pinned host memory (``zero_copy``
+        'results'; 'none': a copy node instead; 'all': the kernels also read the inputs there)."""
         rt = self.cp.cuda.runtime
         s = self._stream.ptr
-        rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, INP_DTYPE.itemsize, rt.memcpyHostToDevice, s)
-        iters = self._cfg.iterations
+        inp, res = self.step_pointers()
+        if self.zero_copy != "all":
+            rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, INP_DTYPE.itemsize, rt.memcpyHostToDevice, s)
         for j in range(iters):
-            self._launch(self.mode, self._U, self._noise_buf, self._S, self._S, self._res, j, int(j == iters - 1))
-        rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, (self.N + 4) * 4, rt.memcpyDeviceToHost, s)
+            self._launch(self.mode, self._U, self._noise_buf, self._S, self._S, res, j, int(j == iters - 1), inp)
+        if self.zero_copy == "none":
+            rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, (self.N + 4) * 4, rt.memcpyDeviceToHost, s)
 
-    def _capture(self):
+    def _capture(self, iters):
         st = self._stream
         try:
             with st:
                 st.begin_capture()
                 try:
-                    self._enqueue_step()
+                    self._enqueue_step(iters)
                 finally:
                     graph = st.end_capture()
-            self._graph = graph
+            self._graphs[iters] = graph
+            return graph
         except Exception as exc:  # pragma: no cover - depends on the CUDA/CuPy build
             _LOG.warning("CUDA graph capture failed (%s); launching kernels directly", exc)
             self.use_graph = False
-            self._graph = None
+            return None
 
     def _write_inputs(self, state, target, wind, it):
         self._inp_host[0] = (float(state[0]), float(state[1]), _wrap(float(state[2])), float(target.s),
@@ -692,15 +978,18 @@ class FusedMPPIKernel:
     def launch_step(self, state, target, wind=(0.0, 0.0)):
         """Enqueue one control step (no wait). :meth:`finish_step` waits and reads the result."""
         self._sync_config()
+        c = self._cfg
+        iters = c.warmup_iterations if getattr(self.mppi, "steps", 1) == 0 else c.iterations
         self._write_inputs(state, target, wind, self._iter)
-        self._iter += self._cfg.iterations
-        if self.use_graph and self._graph is None:
-            self._capture()
-        if self.use_graph:
-            self._graph.launch(self._stream)
+        self._iter += iters
+        graph = self._graphs.get(iters) if self.use_graph else None
+        if self.use_graph and graph is None:
+            graph = self._capture(iters)
+        if graph is not None:
+            graph.launch(self._stream)
         else:
             with self._stream:
-                self._enqueue_step()
+                self._enqueue_step(iters)
 
     def finish_step(self):
         self._stream.synchronize()
@@ -709,7 +998,8 @@ class FusedMPPIKernel:
         return seq, float(r[self.N]), float(r[self.N + 1]), float(r[self.N + 2])
 
     def command(self, state, target, wind=(0.0, 0.0)) -> MPPIResult:
-        """One control step: ``iterations`` fused MPPI iterations, then the warm-start shift."""
+        """One control step: ``iterations`` fused MPPI iterations (``warmup_iterations`` on the first
+        step after a reset, as ``MPPI.command``), then the warm-start shift."""
         self.launch_step(state, target, wind)
         seq, mn, mean, ess = self.finish_step()
         traj = self.mppi.predict(state, wind, seq)
@@ -768,7 +1058,9 @@ class FusedMPPIKernel:
         return self._out(res[:self.N], noise_or_du)
 
     def sample_noise(self, it_off: int = 0):
-        """The noise ``(N, K)`` (CuPy) that the next control step's iteration ``it_off`` draws."""
+        """The noise ``(N, K)`` (CuPy) that the next control step's iteration ``it_off`` draws.
+
+        Both kernel layouts (``group``) draw this same stream."""
         cp = self.cp
         self._sync_config()
         from .path import TargetState  # noqa: PLC0415
