@@ -188,7 +188,7 @@ class MPPI:
         fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
         done = (segs == m - 1) & (ss >= pa.length[m - 1]) & (
             (px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
-        if bool(done.any()):
+        if xp is not np or done.any():  # (no device sync on CuPy)
             q = q * (xp.cumsum(done, axis=0) == 0)
         S = q.sum(axis=0)
         if cm.terminal_weight:

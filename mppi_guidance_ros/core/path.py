@@ -156,7 +156,9 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
         s_exit = b + xp.sqrt(xp.maximum(b * b - c, 0.0))
         s_new = xp.where(active, xp.minimum(xp.maximum(s_exit, s_new), length), s_new)
         switch = active & (s_exit > length) & (seg < m - 1)
-        if m == 1 or not bool(switch.any()):
+        # NumPy: stop once no sample switches (usually after one pass). CuPy: run all M
+        # passes rather than wait for the device on every step to test ``any``.
+        if m == 1 or (xp is np and not switch.any()):
             break
         seg = xp.where(switch, seg + 1, seg)
         s_new = xp.where(switch, 0.0, s_new)
