@@ -16,15 +16,22 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 MAP_FRAME = "map"            # REP 105: world-fixed ENU frame
 BASE_FRAME = "base_link"     # REP 103: body frame, x forward, y left, z up
 
-# Streams of the closed loop: reliable, so lockstep never loses a step; depth covers bursts.
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+# Streams of the closed loop: reliable, so lockstep never loses a step; the depth (1 s at 100 Hz)
+# lets an observer outside the loop (a recorder, a logger) lag behind without losing messages.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Subscriptions of a recorder: deeper still (it is not in the lockstep handshake).
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 # Latched state (path, completion): late joiners get the last message.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -38,13 +45,43 @@ NS_PER_S = 1_000_000_000
 
 # --------------------------------------------------------------------------- conversions
 def yaw_to_quaternion(yaw: float) -> tuple[float, float]:
-    """``(z, w)`` of the unit quaternion of a rotation by ``yaw`` [rad] about +z (x = y = 0)."""
+    """``(z, w)`` of the unit quaternion of a rotation by ``yaw`` [rad] about +z (x = y = 0).
+
+    Exactly invertible: starting from the rounded ``(sin(yaw/2), cos(yaw/2))``, ``z`` and
+    ``w`` are nudged by at most 4 ulps each (the norm stays 1 within 3e-16) until
+    :func:`quaternion_to_yaw` gives ``yaw`` back bit for bit. So the heading crosses a
+    topic without rounding, and the ROS engine reproduces the core engine's trajectory
+    exactly (the closed loop amplifies even 1e-16 rad). Any other reader just sees a
+    valid unit quaternion.
+    """
     h = 0.5 * yaw
-    return math.sin(h), math.cos(h)
+    z0, w0 = math.sin(h), math.cos(h)
+    if 2.0 * math.atan2(z0, w0) == yaw:
+        return z0, w0
+    zs, ws = [z0], [w0]
+    a = b = z0
+    c = d = w0
+    for _ in range(4):
+        a, b = math.nextafter(a, -math.inf), math.nextafter(b, math.inf)
+        c, d = math.nextafter(c, -math.inf), math.nextafter(d, math.inf)
+        zs += (a, b)
+        ws += (c, d)
+    for z in zs:
+        for w in ws:
+            if 2.0 * math.atan2(z, w) == yaw:
+                return z, w
+    return z0, w0
 
 
 def quaternion_to_yaw(x: float, y: float, z: float, w: float) -> float:
-    """Yaw [rad] in (-pi, pi] of a quaternion (the rotation about +z of its ZYX Euler angles)."""
+    """Yaw [rad] in [-pi, pi] of a quaternion (the rotation about +z of its ZYX Euler angles).
+
+    For a pure yaw rotation (``x = y = 0``) this is ``2 atan2(z, w)``, the exact inverse of
+    :func:`yaw_to_quaternion`.
+    """
+    if x == 0.0 and y == 0.0:
+        yaw = 2.0 * math.atan2(z, w)
+        return yaw if -math.pi <= yaw <= math.pi else math.remainder(yaw, 2.0 * math.pi)
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
@@ -76,6 +113,65 @@ def ns_to_s(ns: int) -> float:
 
 def s_to_ns(t: float) -> int:
     return int(round(t * 1e9))
+
+
+# --------------------------------------------------------------------------- node base
+class GuidanceNode(Node):
+    """Base of our nodes: endpoints without rclpy's default QoS-event handlers, and a
+    periodic QoS compatibility check instead.
+
+    rclpy attaches two event handlers (incompatible QoS, incompatible type) to every
+    publisher and subscription by default; a SingleThreadedExecutor rebuilds its wait set
+    with all of them on every wake-up, which made a lockstep step ~1.7x slower. Our
+    endpoints are created without them, and every ``qos_check_period`` seconds (steady
+    clock) the node compares each subscription with the publishers on the graph and warns
+    once, naming the topic and the offending publisher, when they cannot match (a
+    best-effort publisher for a reliable subscription, a volatile one for a
+    transient-local subscription) - the case that silently starves a node of data.
+    """
+
+    qos_check_period = 2.0  # [s]
+
+    def __init__(self, node_name: str, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._qos_warned = set()
+        self.create_timer(self.qos_check_period, self._check_qos, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        kwargs.setdefault("event_callbacks", SubscriptionEventCallbacks(use_default_callbacks=False))
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+
+    def _check_qos(self) -> None:
+        for sub in list(self.subscriptions):
+            mine = sub.qos_profile
+            try:
+                infos = self.get_publishers_info_by_topic(sub.topic_name)
+            except Exception:  # noqa: BLE001 - graph query during shutdown
+                return
+            for info in infos:
+                why = qos_mismatch(mine, info.qos_profile)
+                key = (sub.topic_name, info.node_namespace, info.node_name, why)
+                if why and key not in self._qos_warned:
+                    self._qos_warned.add(key)
+                    counters = getattr(self, "counters", None)
+                    if counters is not None:
+                        counters.bump("qos_incompatible")
+                    self.get_logger().warning(
+                        f"{sub.topic_name}: publisher {info.node_namespace.rstrip('/')}/{info.node_name} "
+                        f"offers {why}; this subscription gets nothing from it (QoS incompatible)")
+
+
+def qos_mismatch(sub, pub) -> str | None:
+    """Why a publisher's QoS cannot serve a subscription's, or ``None``."""
+    if sub.reliability == ReliabilityPolicy.RELIABLE and pub.reliability == ReliabilityPolicy.BEST_EFFORT:
+        return "best-effort reliability to a reliable subscription"
+    if sub.durability == DurabilityPolicy.TRANSIENT_LOCAL and pub.durability == DurabilityPolicy.VOLATILE:
+        return "volatile durability to a transient-local subscription"
+    return None
 
 
 # --------------------------------------------------------------------------- parameters
@@ -454,8 +550,8 @@ class GuidanceInputs:
         self._push(2, msg.header.stamp, (x, y))
 
     def _on_complete(self, msg) -> None:
-        self.complete = bool(msg.data)
-        if not self.complete:
+        was, self.complete = self.complete, bool(msg.data)
+        if was and not self.complete:  # a new path after completion: start afresh
             self.sync.clear()
             self.last_ns = None
 

@@ -22,7 +22,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path as PathMsg
-from rclpy.node import Node
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
@@ -31,9 +30,9 @@ from ..core.costs import COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, cost_f
 from ..core.dynamics import rollout
 from ..core.mppi import MAX_HORIZON, MAX_SAMPLES, MPPI, MPPIConfig
 from ..core.path import TargetState
-from .common import (BASE_FRAME, DIAG_ERROR, DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME,
-                     Counters, GuidanceInputs, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
-                     main_for, set_stamp, yaw_to_quaternion)
+from .common import (BASE_FRAME, DIAGNOSTICS_QOS, DIAG_ERROR, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME,
+    Counters, GuidanceInputs, GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
+    main_for, set_stamp, yaw_to_quaternion)
 from .virtual_target import path_from_message
 
 LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
@@ -51,7 +50,9 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("nu", d.nu, "exploration variance nu", "", 1e-6, 1e12),
         ParamSpec("control_weight", d.control_weight, "control cost R", "1/(m/s^2)^2", 0.0, 1e6),
         ParamSpec("a_max", d.a_max, "lateral-acceleration limit", "m/s^2", 0.01, 1000.0),
-        ParamSpec("iterations", 1, "MPPI updates per control step", "", 1, 100),
+        ParamSpec("iterations", d.iterations, "MPPI updates per control step", "", 1, 100),
+        ParamSpec("warmup_iterations", 10, "MPPI updates on the first step after a reset (cold start)", "",
+                  1, 1000),
         ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13) or weights "
                   "(the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", 1e-3, 1e3),
@@ -65,7 +66,7 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("cost.control_effort", 0.0, "weights: a^2", "1/(m/s^2)^2", 0.0, 1e9),
         ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "", 0.0, 1e12),
         ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
-                  -1e7, 1e7, ptype=None),
+                  -1e7, 1e7),
         ParamSpec("airspeed", 10.0, "airspeed V used in the rollouts", "m/s", 0.1, 1000.0),
         ParamSpec("look_ahead", 5.0, "look-ahead distance R_la of the virtual target in the rollouts", "m",
                   1e-3, 1e5),
@@ -83,15 +84,6 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("base_frame", BASE_FRAME, "frame of the command", "", read_only=True),
         ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
     ]
-
-
-def _fix_zone_spec(specs):
-    for s in specs:
-        if s.name == "cost.keep_out.zones":
-            from rclpy.parameter import Parameter  # noqa: PLC0415
-
-            s.ptype = Parameter.Type.DOUBLE_ARRAY
-    return specs
 
 
 def cost_config(v: dict) -> dict:
@@ -113,14 +105,15 @@ def cost_config(v: dict) -> dict:
     return cfg
 
 
+MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML names ('lambda')
+
+
 def mppi_config(v: dict) -> MPPIConfig:
-    return MPPIConfig(samples=v["samples"], horizon=v["horizon"], control_dt=v["control_dt"],
-                      lambda_=v["lambda"], noise_sigma=v["noise_sigma"], nu=v["nu"],
-                      control_weight=v["control_weight"], a_max=v["a_max"],
-                      iterations=v["iterations"]).validated()
+    """Core :class:`MPPIConfig` from the parameters of the same names (validated by the core)."""
+    return MPPIConfig.from_dict({k: v[k] for k in MPPI_KEYS})
 
 
-class MppiControllerNode(Node):
+class MppiControllerNode(GuidanceNode):
     NODE_NAME = "mppi_controller"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
@@ -139,7 +132,7 @@ class MppiControllerNode(Node):
         self._pending = None          # (ns, inputs) waiting for the path
         self._seg_hint = 0
         self._viz_rng = np.random.default_rng(12345)
-        self.params = ParameterSet(self, _fix_zone_spec(mppi_specs()), self._apply)
+        self.params = ParameterSet(self, mppi_specs(), self._apply)
         p = self.params
         self.device = resolve_device(p["device"], log=self.get_logger().info)
         if p["backend"] == "kernel" and self.device != "cuda":

@@ -14,12 +14,11 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 
 from ..core.observer import DisturbanceObserver
-from .common import (DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, MAP_FRAME, STREAM_QOS, Counters, ParamSpec,
-                     ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error,
-                     quaternion_to_yaw, stamp_ns)
+from .common import (DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, MAP_FRAME, STREAM_QOS, Counters, GuidanceNode,
+    ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error, quaternion_to_yaw,
+    stamp_ns)
 
 
 def ndo_specs() -> list[ParamSpec]:
@@ -27,12 +26,15 @@ def ndo_specs() -> list[ParamSpec]:
         ParamSpec("gain_x", 20.0, "observer gain l_x (convergence rate, east)", "1/s", 1e-3, 1e4),
         ParamSpec("gain_y", 20.0, "observer gain l_y (convergence rate, north)", "1/s", 1e-3, 1e4),
         ParamSpec("airspeed", 10.0, "airspeed V of the vehicle", "m/s", 0.1, 1000.0),
+        ParamSpec("stamp_period", 0.0, "if > 0, observation times are snapped to whole multiples of this "
+                  "(set it to the simulator's sim_dt for a time base bit-identical to steps * sim_dt)", "s",
+                  0.0, 10.0),
         ParamSpec("map_frame", MAP_FRAME, "expected frame of odom and of the estimate", ""),
         ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
     ]
 
 
-class NdoEstimatorNode(Node):
+class NdoEstimatorNode(GuidanceNode):
     NODE_NAME = "ndo_estimator"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
@@ -78,9 +80,16 @@ class NdoEstimatorNode(Node):
                 self.counters.bump("odom_stamp_backwards",
                                    f"odom: stamp {ns} ns is older than the last one {self._last_ns} ns; ignored")
                 return
-        self.ndo.update(x, y, quaternion_to_yaw(q.x, q.y, q.z, q.w), ns / 1e9)
+        self.ndo.update(x, y, quaternion_to_yaw(q.x, q.y, q.z, q.w), self._time(ns))
         self._last_ns = ns
         self._publish(ns, msg.header.frame_id)
+
+    def _time(self, ns: int) -> float:
+        period = self.params["stamp_period"]
+        if period > 0:
+            pns = int(round(period * 1e9))
+            return ((ns + pns // 2) // pns) * period
+        return ns / 1e9
 
     def _publish(self, ns: int, frame: str) -> None:
         wx, wy = self.ndo.estimate()

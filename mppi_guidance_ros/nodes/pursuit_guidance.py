@@ -9,11 +9,10 @@ it answers) for every pose whose target has arrived.
 from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 
 from ..core.pursuit import PursuitGuidance
-from .common import (BASE_FRAME, DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, MAP_FRAME, Counters, GuidanceInputs,
-                     ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for)
+from .common import (BASE_FRAME, DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, MAP_FRAME, Counters, GuidanceInputs,
+    GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for)
 
 
 def pursuit_specs() -> list[ParamSpec]:
@@ -28,7 +27,7 @@ def pursuit_specs() -> list[ParamSpec]:
     ]
 
 
-class PursuitGuidanceNode(Node):
+class PursuitGuidanceNode(GuidanceNode):
     NODE_NAME = "pursuit_guidance"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):

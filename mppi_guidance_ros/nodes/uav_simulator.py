@@ -31,20 +31,19 @@ import math
 import time
 from collections import deque
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 
 from ..core.config import ConfigError
 from ..core.simulator import Simulator
 from ..core.wind import WIND_MODELS, wind_from_config
-from .common import (BASE_FRAME, CLOCK_QOS, DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME,
-                     STREAM_QOS, Counters, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
-                     main_for, set_stamp, stamp_ns, yaw_to_quaternion)
-from diagnostic_msgs.msg import DiagnosticArray
+from .common import (BASE_FRAME, CLOCK_QOS, DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME,
+    STREAM_QOS, Counters, GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for,
+    set_stamp, stamp_ns, yaw_to_quaternion)
 
 _WIND_KEYS = {"none": (), "constant": ("x", "y"), "sinusoid": ("mean", "amplitude", "frequency", "phase"),
               "gust": ("mean", "intensity", "f_min", "f_max", "components", "seed")}
@@ -102,7 +101,7 @@ def wind_config(values: dict) -> dict:
     return cfg
 
 
-class UavSimulatorNode(Node):
+class UavSimulatorNode(GuidanceNode):
     NODE_NAME = "uav_simulator"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
@@ -132,7 +131,7 @@ class UavSimulatorNode(Node):
         self.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
         self._odom = Odometry()
         self._wind = Vector3Stamped()
-        self._clock = ClockMsg()
+        self._clock_msg = ClockMsg()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.started = False
         if self.mode == "lockstep":
@@ -142,7 +141,6 @@ class UavSimulatorNode(Node):
             self._start_timer = None
             self._step_timer = self.create_timer(p["sim_dt"] / p["real_time_factor"], self._on_rt_tick,
                                                  clock=self._steady)
-        self._last_diag_step = None
         self.get_logger().info(f"{self.mode} simulator: V={p['airspeed']} m/s, sim_dt={p['sim_dt']} s, "
                                f"wind {wind_config(p.values)['model']}")
 
@@ -170,6 +168,9 @@ class UavSimulatorNode(Node):
     def _watchdog_period(self) -> float:
         return min(max(self.params["command_timeout"] / 4.0, 1e-3), 0.25)
 
+    def _timeout_ticks(self) -> int:
+        return max(2, int(math.ceil(self.params["command_timeout"] / self._watchdog_period() - 1e-9)))
+
     # ---------------------------------------------------------------- state
     @property
     def step_ns(self) -> int:
@@ -180,8 +181,8 @@ class UavSimulatorNode(Node):
         ns = sim.steps * self._dt_ns
         x, y, psi = float(sim.state[0]), float(sim.state[1]), float(sim.state[2])
         if self.clock_pub is not None:
-            set_stamp(self._clock.clock, ns)
-            self.clock_pub.publish(self._clock)
+            set_stamp(self._clock_msg.clock, ns)
+            self.clock_pub.publish(self._clock_msg)
         m = self._odom
         set_stamp(m.header.stamp, ns)
         m.header.frame_id = self.params["map_frame"]
@@ -275,7 +276,7 @@ class UavSimulatorNode(Node):
         # Count watchdog ticks without progress: a long callback elsewhere in this process
         # delays the ticks too, so a command that is already queued is not overtaken.
         self._waiting_ticks += 1
-        if self._waiting_ticks < 4:
+        if self._waiting_ticks < self._timeout_ticks():
             return
         self._waiting_ticks = 0
         if not self._have_cmd:

@@ -20,14 +20,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
-from rclpy.node import Node
 from std_msgs.msg import Bool
 
 from ..core.config import ConfigError
 from ..core.path import Path, VirtualTarget
-from .common import (DIAG_OK, DIAG_WARN, DIAGNOSTICS_QOS, LATCHED_QOS, MAP_FRAME, STREAM_QOS, Counters,
-                     ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error,
-                     set_stamp, stamp_ns, yaw_to_quaternion)
+from .common import (DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME, STREAM_QOS, Counters,
+    GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error,
+    set_stamp, stamp_ns, yaw_to_quaternion)
 
 # The paper's trapezoid (case studies 4.1-4.3).
 DEFAULT_WAYPOINTS = [0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0]
@@ -76,7 +75,7 @@ def path_from_message(msg: PathMsg, frame: str, where: str = "path") -> Path:
     return Path([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], f"{where}.poses")
 
 
-class VirtualTargetNode(Node):
+class VirtualTargetNode(GuidanceNode):
     NODE_NAME = "virtual_target"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):

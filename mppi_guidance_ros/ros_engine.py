@@ -1,0 +1,525 @@
+"""The ``ros`` engine: every run of a scenario flown through the ROS 2 nodes and topics,
+in one process, on one executor, in lockstep sim time, with no launch files.
+
+::
+
+    from mppi_guidance_ros.core import load_scenario
+    from mppi_guidance_ros.ros_engine import InProcessStack, run_scenario_ros
+
+    scn = load_scenario("line_wind", preset="fast")
+    results = run_scenario_ros(scn, device="cpu", seed=0)      # same list[RunResult] as the core
+
+    with InProcessStack(scn, scn.run("mppi_with_ndo")) as stack:  # one run, nodes at hand
+        result = stack.run()
+        stack.nodes["uav_simulator"].latency_stats()
+
+Per run the stack starts, in a fresh ``rclpy.Context`` and a unique namespace (``/clock``
+and ``/diagnostics`` remapped into it, so stacks never cross-talk):
+``virtual_target``, ``ndo_estimator`` (runs with ``wind_estimate: ndo``),
+``mppi_controller`` or ``pursuit_guidance``, a :class:`TopicRecorder`, and
+``uav_simulator`` in ``lockstep`` mode publishing ``/clock`` (every node has
+``use_sim_time``). The closed loop of step k (stamp t_k) is::
+
+    uav_simulator --odom(t_k)--> virtual_target --virtual_target(t_k)--> controller
+                  --odom(t_k)--> ndo_estimator  --wind/estimate(t_k)---> controller
+                  --odom(t_k)------------------------------------------> controller
+    controller --cmd/lateral_accel(t_k)--> uav_simulator: step to t_k+1, publish ...
+
+which is the order of :func:`mppi_guidance_ros.core.runner.run_closed_loop`: the target
+updates from the pose of step k, the NDO has taken that pose, the controller solves on a
+control tick (else holds), the simulator applies the command for one ``sim_dt``. The
+recorder rebuilds each row from the topics (pose, command, true wind, estimate), runs the
+core :class:`VirtualTarget` on the recorded poses for the target column and the
+completion test, and scores with the core :class:`Recorder`. Hence, on the CPU backend,
+the trajectory equals the core engine's to float rounding (the heading travels as a
+quaternion).
+
+Executors: ``events`` (rclpy's EventsExecutor, ~3x faster) is used only because the
+stack spins it from the calling thread, which does everything; ``single``
+(SingleThreadedExecutor) is the conservative choice. ``auto`` picks ``events``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import AccelStamped, Vector3Stamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from .core.path import VirtualTarget
+from .core.runner import Recorder, RunResult
+from .core.scenario import RunSpec, Scenario
+from .nodes.common import RECORD_QOS, GuidanceNode, quaternion_to_yaw
+from .nodes.mppi_controller import MppiControllerNode, mppi_specs
+from .nodes.ndo_estimator import NdoEstimatorNode
+from .nodes.pursuit_guidance import PursuitGuidanceNode
+from .nodes.uav_simulator import UavSimulatorNode
+from .nodes.virtual_target import VirtualTargetNode
+
+EXECUTORS = ("auto", "events", "single")
+_COUNTER = itertools.count()
+
+
+# --------------------------------------------------------------------------- parameters
+def _floats(v):
+    return [float(x) for x in v]
+
+
+def simulator_parameters(scn: Scenario, run: RunSpec, mode: str = "lockstep", real_time_factor: float = 1.0,
+                         command_timeout: float = 10.0, start_subscribers: int = 0) -> dict:
+    """Parameters of ``uav_simulator`` for a scenario run."""
+    p = {"airspeed": float(scn.airspeed), "sim_dt": float(scn.sim_dt), "a_max": float(scn.a_max),
+         "initial.x": float(scn.initial_state[0]), "initial.y": float(scn.initial_state[1]),
+         "initial.yaw": float(scn.initial_state[2]), "mode": mode, "real_time_factor": float(real_time_factor),
+         "command_timeout": float(command_timeout), "duration": float(scn.duration),
+         "start_subscribers": int(start_subscribers)}
+    w = run.wind.describe()
+    p["wind.model"] = w["model"]
+    for k, v in w.items():
+        if k == "model":
+            continue
+        if isinstance(v, (list, tuple)):
+            p[f"wind.{k}"] = _floats(v)
+        elif isinstance(v, bool) or isinstance(v, int) and k in ("components", "seed"):
+            p[f"wind.{k}"] = int(v)
+        else:
+            p[f"wind.{k}"] = float(v)
+    return p
+
+
+def target_parameters(scn: Scenario) -> dict:
+    return {"waypoints": _floats(np.asarray(scn.path.waypoints).ravel()), "look_ahead": float(scn.look_ahead)}
+
+
+def ndo_parameters(scn: Scenario, run: RunSpec) -> dict:
+    return {"gain_x": float(run.ndo_gain[0]), "gain_y": float(run.ndo_gain[1]), "airspeed": float(scn.airspeed),
+            "stamp_period": float(scn.sim_dt)}
+
+
+def cost_parameters(cost) -> dict:
+    """``cost.*`` parameters reproducing a core :class:`CostModel`."""
+    p = {"cost.gain": float(cost.pursuit_gain), "cost.terminal_weight": float(cost.terminal_weight)}
+    if cost.name in ("pursuit", "complex"):
+        p["cost.type"] = cost.name
+        return p
+    p["cost.type"] = "weights"
+    for n in ("path_distance", "target_distance", "heading_error", "pursuit_effort", "control_effort"):
+        p[f"cost.{n}"] = float(getattr(cost, n))
+    p["cost.heading_reference"] = cost.heading_reference
+    p["cost.heading_form"] = cost.heading_form
+    if cost.keep_out_zones:
+        p["cost.keep_out.penalty"] = float(cost.keep_out_penalty)
+        p["cost.keep_out.zones"] = _floats(np.asarray(cost.keep_out_zones, dtype=float).ravel())
+    return p
+
+
+def mppi_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0,
+                    backend: str = "array") -> dict:
+    known = {s.name: s for s in mppi_specs()}
+    p = {}
+    for k, v in run.mppi.to_dict().items():
+        if k not in known:
+            raise ValueError(f"mppi_controller has no parameter for the core's MPPI setting {k!r}")
+        p[k] = int(v) if isinstance(known[k].default, int) and not isinstance(v, bool) else float(v)
+    p.update({"airspeed": float(scn.airspeed), "look_ahead": float(scn.look_ahead),
+              "use_wind_estimate": run.wind_estimate != "none", "device": device, "backend": backend,
+              "seed": int(seed)})
+    p.update(cost_parameters(run.cost))
+    return p
+
+
+def pursuit_parameters(scn: Scenario, run: RunSpec) -> dict:
+    return {"gain": float(run.pursuit_gain), "look_ahead": float(scn.look_ahead), "airspeed": float(scn.airspeed),
+            "a_max": float(scn.a_max)}
+
+
+def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+                    **sim_kw) -> dict:
+    """``{node_name: {param: value}}`` for every node a run needs (also what a params file holds)."""
+    out = {"virtual_target": target_parameters(scn)}
+    if run.wind_estimate == "ndo":
+        out["ndo_estimator"] = ndo_parameters(scn, run)
+    if run.controller == "mppi":
+        out["mppi_controller"] = mppi_parameters(scn, run, device, seed, backend)
+    else:
+        out["pursuit_guidance"] = pursuit_parameters(scn, run)
+    out["uav_simulator"] = simulator_parameters(scn, run, **sim_kw)
+    return out
+
+
+def _overrides(d: dict, use_sim_time: bool = True, lean: bool = False) -> list[Parameter]:
+    ps = [Parameter(k, value=v) for k, v in d.items()]
+    ps.append(Parameter("use_sim_time", value=use_sim_time))
+    if lean:
+        ps.append(Parameter("start_type_description_service", value=False))
+    return ps
+
+
+# --------------------------------------------------------------------------- recorder
+class TopicRecorder(GuidanceNode):
+    """Records one run from the topics and scores it with the core :class:`Recorder`.
+
+    Subscribes ``odom``, ``cmd/lateral_accel``, ``wind/true`` and (``wind_estimate``
+    ``ndo``) ``wind/estimate``. Rows are indexed by step ``k = stamp / sim_dt``. The
+    target column and the completion test come from a core :class:`VirtualTarget` fed
+    with the recorded poses in order (the same update the ``virtual_target`` node runs).
+    The run is over at completion (rows ``0..k_done-1``, as the core engine) or after
+    ``duration``; :attr:`done` turns true once every row up to there is complete.
+    ``strict=False`` (realtime mode) fills a missing command or estimate with the last one.
+    """
+
+    def __init__(self, scn: Scenario, run: RunSpec, node_name: str = "recorder", strict: bool = True,
+                 progress=None, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.scn, self.run_spec, self.strict, self.progress = scn, run, strict, progress
+        self.dt_ns = int(round(scn.sim_dt * 1e9))
+        self.n_steps = int(round(scn.duration / scn.sim_dt))
+        self.target = VirtualTarget(scn.path, scn.look_ahead)
+        self.poses, self.targets, self.cmds, self.winds, self.ests = {}, {}, {}, {}, {}
+        self.mppi = {}                 # k -> MPPIResult (fed by the controller's in-process hook)
+        self.next_k = 0                # next pose the virtual target takes
+        self.k_end = None
+        self.completed = False
+        self.gaps = 0
+        self.last_progress = time.perf_counter()
+        self.create_subscription(Odometry, "odom", self._on_odom, RECORD_QOS)
+        self.create_subscription(AccelStamped, "cmd/lateral_accel", self._on_cmd, RECORD_QOS)
+        self.create_subscription(Vector3Stamped, "wind/true", self._on_wind, RECORD_QOS)
+        if run.wind_estimate == "ndo":
+            self.create_subscription(Vector3Stamped, "wind/estimate", self._on_est, RECORD_QOS)
+        self.done = False
+        self.on_done = None            # called once when the run is complete
+        from rclpy.clock import Clock, ClockType  # noqa: PLC0415
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+    def _set_done(self) -> None:
+        self.done = True
+        if self.on_done is not None:
+            self.on_done()
+
+    def _k(self, stamp) -> int:
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        return (ns + self.dt_ns // 2) // self.dt_ns
+
+    def _on_odom(self, msg: Odometry) -> None:
+        k = self._k(msg.header.stamp)
+        if k < self.next_k or self.k_end is not None:
+            return  # a republished state
+        if k > self.next_k:
+            self.gaps += 1  # lost poses: the target column can't follow; flagged in the result
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        x, y = p.x, p.y
+        self.poses[k] = (x, y, quaternion_to_yaw(q.x, q.y, q.z, q.w))
+        self.next_k = k + 1
+        self.last_progress = time.perf_counter()
+        if k >= self.n_steps:
+            self.k_end = self.n_steps
+        else:
+            ts = self.target.update(x, y)
+            if self.target.complete(x, y):
+                self.k_end, self.completed = k, True
+            else:
+                self.targets[k] = ts
+        if self.progress is not None and k % 50 == 0:
+            self.progress(min(1.0, (k + 1) / max(1, self.n_steps)))
+        self._check()
+
+    def _on_cmd(self, msg: AccelStamped) -> None:
+        self.cmds[self._k(msg.header.stamp)] = msg.accel.linear.y
+        if self.k_end is not None:
+            self._check()
+
+    def _on_wind(self, msg: Vector3Stamped) -> None:
+        self.winds[self._k(msg.header.stamp)] = (msg.vector.x, msg.vector.y)
+        if self.k_end is not None:
+            self._check()
+
+    def _on_est(self, msg: Vector3Stamped) -> None:
+        self.ests[self._k(msg.header.stamp)] = (msg.vector.x, msg.vector.y)
+        if self.k_end is not None:
+            self._check()
+
+    def _estimate(self, k):
+        west = self.run_spec.wind_estimate
+        if west == "truth":
+            return self.winds.get(k)
+        if west == "ndo":
+            return self.ests.get(k)
+        return (0.0, 0.0)
+
+    def missing(self, upto: int | None = None) -> list[str]:
+        """What is still missing for rows ``0..upto-1`` (default: up to the end)."""
+        n = self.k_end if upto is None else upto
+        if n is None:
+            return [f"end of run (last pose k={self.next_k - 1})"]
+        out = []
+        for k in range(n):
+            for name, have in (("odom", k in self.poses), ("cmd", k in self.cmds), ("wind/true", k in self.winds),
+                               ("wind/estimate", self._estimate(k) is not None)):
+                if not have:
+                    out.append(f"{name}@k={k}")
+        return out
+
+    def _check(self) -> None:
+        if self.done or self.k_end is None:
+            return
+        if not self.strict:
+            if all(k in self.poses for k in range(self.k_end)):
+                self._set_done()
+            return
+        n = self.k_end
+        if len(self.cmds) < n or len(self.winds) < n:
+            return
+        if self.run_spec.wind_estimate == "ndo" and len(self.ests) < n:
+            return
+        if not self.missing():
+            self._set_done()
+
+    def on_mppi_result(self, ns: int, res) -> None:
+        """In-process hook of the MPPI node: solve times, ESS and predictions per control call."""
+        self.mppi[(ns + self.dt_ns // 2) // self.dt_ns] = res
+
+    def result(self, wall_time_s: float, keep_predictions: int = 10) -> RunResult:
+        scn, run = self.scn, self.run_spec
+        if self.gaps:
+            self.get_logger().warning(f"{self.gaps} gap(s) in the recorded poses: the target and cost columns "
+                                      "after a gap are approximate")
+        rec = Recorder(scn.score, scn.path)
+        n = self.k_end if self.k_end is not None else self.next_k
+        accel, west = 0.0, (0.0, 0.0)
+        wind = (0.0, 0.0)
+        for k in range(n):
+            if k not in self.poses:
+                continue
+            accel = self.cmds.get(k, accel)
+            accel = max(-scn.a_max, min(scn.a_max, float(accel)))
+            wind = self.winds.get(k, wind)
+            e = self._estimate(k)
+            west = e if e is not None else west
+            rec.record(k * scn.sim_dt, self.poses[k], accel, self.targets[k], wind, west)
+        # Solves at steps the core engine would not reach (after the end) are dropped.
+        for i, k in enumerate(k for k in sorted(self.mppi) if k < n):
+            res = self.mppi[k]
+            rec.mppi_times.append(res.solve_time_s)
+            rec.ess.append(res.ess)
+            if keep_predictions and i % max(1, keep_predictions) == 0:
+                rec.predictions.append((k * scn.sim_dt, res.optimal_trajectory))
+        t_done = self.k_end * scn.sim_dt if self.completed else None
+        return rec.result(run.name, run.controller, self.completed, t_done, wall_time_s)
+
+
+# --------------------------------------------------------------------------- the stack
+class InProcessStack:
+    """The nodes of one scenario run, started in this process on one executor.
+
+    ``InProcessStack(scn, run, device, seed, backend)`` builds the parameter sets from the
+    scenario (:func:`node_parameters`); :meth:`start` creates the context and nodes,
+    :meth:`run` spins until the recorder has the whole run and returns its
+    :class:`RunResult`; :meth:`close` stops everything (also on ``with`` exit). The nodes
+    are in :attr:`nodes` by name (``uav_simulator``, ``virtual_target``, ``ndo_estimator``,
+    ``mppi_controller`` / ``pursuit_guidance``, ``recorder``).
+
+    ``mode='realtime'`` steps the simulator on a wall timer (``real_time_factor``) instead;
+    the recorder then fills missing commands with the last one. ``namespace`` defaults to
+    a unique ``/mppi_engine_<pid>_<n>``. ``executor``: ``auto`` | ``events`` | ``single``.
+    ``lean`` skips the parameter and type-description services (not needed in-process).
+    """
+
+    def __init__(self, scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+                 namespace: str | None = None, executor: str = "auto", mode: str = "lockstep",
+                 real_time_factor: float = 1.0, progress=None, lean: bool = True, domain_id: int | None = None,
+                 stall_timeout: float = 120.0):
+        if executor not in EXECUTORS:
+            raise ValueError(f"executor: unknown value {executor!r} (expected one of {', '.join(EXECUTORS)})")
+        self.scn, self.run_spec = scn, run
+        self.device, self.seed, self.backend = device, seed, backend
+        self.namespace = namespace or f"/mppi_engine_{os.getpid()}_{next(_COUNTER)}"
+        self.executor_kind = "events" if executor == "auto" else executor
+        self.mode = mode
+        self.progress = progress
+        self.lean = lean
+        self.domain_id = domain_id
+        self.stall_timeout = stall_timeout
+        self.n_odom_subscribers = 3 + (run.wind_estimate == "ndo")
+        self.parameters = node_parameters(scn, run, device, seed, backend, mode=mode,
+                                          real_time_factor=real_time_factor,
+                                          start_subscribers=self.n_odom_subscribers)
+        self.context = None
+        self.executor = None
+        self.nodes: dict[str, Node] = {}
+
+    # -- lifecycle -----------------------------------------------------------
+    def start(self) -> "InProcessStack":
+        self.context = rclpy.Context()
+        kw = {} if self.domain_id is None else {"domain_id": self.domain_id}
+        rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO, **kw)
+        ns = self.namespace
+        remap = ["--ros-args", "-r", f"/clock:={ns}/clock", "-r", f"/diagnostics:={ns}/diagnostics"]
+        common = {"context": self.context, "namespace": ns, "use_global_arguments": False}
+        if self.lean:
+            common["start_parameter_services"] = False
+
+        def make(cls, name, extra_remap=()):
+            node = cls(parameter_overrides=_overrides(self.parameters.get(name, {}), lean=self.lean),
+                       cli_args=remap + list(extra_remap), **common)
+            self.nodes[name] = node
+            return node
+
+        try:
+            run = self.run_spec
+            make(VirtualTargetNode, "virtual_target")
+            if run.wind_estimate == "ndo":
+                make(NdoEstimatorNode, "ndo_estimator")
+            if run.controller == "mppi":
+                extra = ["-r", "wind/estimate:=wind/true"] if run.wind_estimate == "truth" else []
+                ctrl = make(MppiControllerNode, "mppi_controller", extra)
+            else:
+                ctrl = make(PursuitGuidanceNode, "pursuit_guidance")
+            rec = TopicRecorder(self.scn, run, strict=self.mode == "lockstep", progress=self.progress,
+                                parameter_overrides=_overrides({}, lean=self.lean), cli_args=remap, **common)
+            self.nodes["recorder"] = rec
+            if isinstance(ctrl, MppiControllerNode):
+                ctrl.result_hook = rec.on_mppi_result
+            make(UavSimulatorNode, "uav_simulator")
+            if self.executor_kind == "events":
+                from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+                self.executor = EventsExecutor(context=self.context)
+            else:
+                self.executor = SingleThreadedExecutor(context=self.context)
+            for node in self.nodes.values():
+                self.executor.add_node(node)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
+        for node in self.nodes.values():
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - best effort teardown
+                pass
+        if self.context is not None:
+            rclpy.try_shutdown(context=self.context)
+            self.context = None
+
+    def __enter__(self):
+        if self.context is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    @property
+    def recorder(self) -> TopicRecorder:
+        return self.nodes["recorder"]
+
+    # -- running -------------------------------------------------------------
+    def spin_until(self, predicate, timeout: float | None = None, poll: float = 0.05) -> bool:
+        """Spin the executor from this thread until ``predicate()`` (or ``timeout`` wall seconds).
+
+        The executor runs natively between polls: a steady-clock timer evaluates the
+        predicate every ``poll`` seconds and wakes the spin when it holds.
+        """
+        from rclpy.task import Future  # noqa: PLC0415
+
+        done = Future()
+        deadline = None if timeout is None else time.perf_counter() + timeout
+
+        def check():
+            if done.done():
+                return
+            try:
+                if predicate():
+                    done.set_result(True)
+                elif deadline is not None and time.perf_counter() > deadline:
+                    done.set_result(False)
+            except BaseException as exc:  # noqa: BLE001 - re-raised below in the caller's thread
+                done.set_exception(exc)
+
+        check()
+        if done.done():
+            return done.result()
+        node = self.recorder
+        timer = node.create_timer(poll, check, clock=node._steady)
+        self._done_future = done
+        try:
+            while not done.done():
+                if not self.context.ok():  # rclpy's signal handler (if installed) shut it down
+                    raise KeyboardInterrupt
+                try:
+                    self.executor.spin_until_future_complete(done, timeout_sec=1.0)
+                except ExternalShutdownException:
+                    raise KeyboardInterrupt from None
+        finally:
+            self._done_future = None
+            node.destroy_timer(timer)
+        return done.result()
+
+    def run(self) -> RunResult:
+        """Fly the run to completion (or ``duration``) and return its :class:`RunResult`."""
+        if self.context is None:
+            self.start()
+        rec = self.recorder
+        wall0 = time.perf_counter()
+        rec.last_progress = wall0
+
+        def finished():
+            if rec.done:
+                return True
+            if time.perf_counter() - rec.last_progress > self.stall_timeout:
+                raise RuntimeError(f"ros engine: run {self.run_spec.name!r} stalled for {self.stall_timeout} s "
+                                   f"at step {rec.next_k}; missing {rec.missing(rec.next_k)[:8]}")
+            return False
+
+        rec.on_done = lambda: self._done_future is not None and not self._done_future.done() and \
+            self._done_future.set_result(True)
+        self.spin_until(finished)
+        wall = time.perf_counter() - wall0
+        if self.progress is not None:
+            self.progress(1.0)
+        return rec.result(wall)
+
+    _done_future = None
+
+
+def run_scenario_ros(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "array", progress=None,
+                     runs=None, executor: str = "auto") -> list[RunResult]:
+    """Every run of a scenario (or those named in ``runs``) through the ROS nodes.
+
+    Same signature and result as :func:`mppi_guidance_ros.core.runner.run_scenario`.
+    """
+    out = []
+    for r in scn.runs:
+        if runs and r.name not in runs:
+            continue
+        cb = (lambda f, name=r.name: progress(name, f)) if progress else None
+        with InProcessStack(scn, r, device=device, seed=seed, backend=backend, executor=executor,
+                            progress=cb) as stack:
+            out.append(stack.run())
+    return out
+
+
+def max_position_difference(a: RunResult, b: RunResult) -> float:
+    """Largest distance [m] between two runs' positions at the same step (inf if lengths differ)."""
+    xa, ya, xb, yb = a.series["x"], a.series["y"], b.series["x"], b.series["y"]
+    if len(xa) != len(xb):
+        return math.inf
+    if not len(xa):
+        return 0.0
+    return float(np.max(np.hypot(xa - xb, ya - yb)))
