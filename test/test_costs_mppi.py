@@ -157,3 +157,17 @@ def test_config_validation_and_runtime_update():
     with pytest.raises(ConfigError, match="structural"):
         m.update_config(replace(m.config, samples=8))
     assert m.config.samples == 256
+
+
+def test_candidate_trajectories_are_the_sampled_rollouts():
+    m = _mppi(K=64, N=10)
+    assert m.candidate_trajectories(8) is None  # not kept unless asked for
+    m.keep_rollouts = True
+    noise = np.random.default_rng(0).normal(0, 10.0, (10, 64))
+    m.rollout_costs((1.0, 2.0, 0.3), TargetState(), (0.5, 0.0), m.u, noise)
+    c = m.candidate_trajectories(8)
+    assert c.shape == (8, 11, 2) and np.all(c[:, 0] == (1.0, 2.0))
+    # Sample 0 is the rollout of its perturbed (saturated) controls.
+    v = np.clip(noise[:, 0], -30.0, 30.0)
+    traj = m.predict((1.0, 2.0, 0.3), (0.5, 0.0), v)
+    np.testing.assert_allclose(c[0], traj[:, :2], atol=1e-12)

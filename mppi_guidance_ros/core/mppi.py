@@ -117,6 +117,8 @@ class MPPI:
         self.xp = array_module(device)
         self.dtype = dtype
         self.seed = int(seed)
+        self.keep_rollouts = False  # set True to keep the last iteration's sampled trajectories
+        self._last_rollout = None
         self._kernel = None
         if backend == "kernel":
             from .mppi_cuda import FusedMPPIKernel  # noqa: PLC0415
@@ -169,6 +171,8 @@ class MPPI:
         px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt,
                               a_bound=c.a_max)
         n, k = v.shape
+        if self.keep_rollouts:
+            self._last_rollout = (x0, y0, px, py)
         # Virtual target inside every rollout (sequential in time, batched over samples).
         seg = xp.full(k, int(target.seg), dtype=xp.int64)
         s = xp.full(k, float(target.s), dtype=self.dtype)
@@ -218,6 +222,24 @@ class MPPI:
         traj[1:, 0], traj[1:, 1], traj[1:, 2] = (to_numpy(a[:, 0]) for a in (x, y, psi))
         del xp
         return traj
+
+    def candidate_trajectories(self, count: int):
+        """Up to ``count`` sampled trajectories of the last iteration, evenly downsampled.
+
+        Returns an array ``(count, N+1, 2)`` of positions (NumPy), or ``None`` when
+        :attr:`keep_rollouts` was off or the backend does not keep its rollouts (the
+        fused kernel never stores them).
+        """
+        if self._last_rollout is None or count <= 0:
+            return None
+        x0, y0, px, py = self._last_rollout
+        k = px.shape[1]
+        idx = self.xp.linspace(0, k - 1, min(int(count), k)).astype(self.xp.int64)
+        out = np.empty((idx.shape[0], px.shape[0] + 1, 2))
+        out[:, 0] = (x0, y0)
+        out[:, 1:, 0] = to_numpy(px[:, idx]).T
+        out[:, 1:, 1] = to_numpy(py[:, idx]).T
+        return out
 
     # -- the control step ------------------------------------------------------
     def command(self, state, target: TargetState, wind=(0.0, 0.0)) -> MPPIResult:

@@ -42,6 +42,19 @@ class DisturbanceObserver:
         self._last = (x, y, psi, t)
 
     @property
+    def last_measurement(self):
+        """``(x, y, psi, t)`` of the last measurement, or ``None`` before the first."""
+        return self._last
+
+    def set_gains(self, gain_x: float, gain_y: float):
+        """Change ``l_x, l_y`` at run time, keeping the current estimate continuous."""
+        est = self.estimate()
+        self.gain = (positive(gain_x, "ndo.gain_x"), positive(gain_y, "ndo.gain_y"))
+        if self._last is not None:
+            x, y, _, _ = self._last
+            self._z = [est[0] - self.gain[0] * x, est[1] - self.gain[1] * y]
+
+    @property
     def initialised(self) -> bool:
         return self._last is not None
 
