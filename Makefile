@@ -60,6 +60,8 @@ build: $(VENV)/.stamp
 
 bench: $(VENV)/.stamp
 	$(VENV)/bin/python benchmarks/bench_mppi.py
+	export ROS_DOMAIN_ID=$$(( RANDOM % 102 )); \
+	$(VENV)/bin/python benchmarks/bench_ros.py
 
 clean:
 	rm -rf build install log .pytest_cache .hypothesis *.egg-info

@@ -12,7 +12,7 @@
 Usage::
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$((RANDOM % 102)) \\
-        .venv/bin/python benchmarks/bench_ros.py [--repeats 5] [--write docs/PERFORMANCE_ROS.md]
+        .venv/bin/python benchmarks/bench_ros.py [--repeats 5] [--write report.md]   (the "ROS overhead" section of docs/PERFORMANCE.md)
 """
 
 from __future__ import annotations

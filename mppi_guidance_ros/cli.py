@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", metavar="NAMES", help="comma-separated subset of the scenario's runs")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--verbose", action="store_true", help="show the ROS nodes' INFO log lines (engine ros)")
     return p
 
 
@@ -75,8 +76,10 @@ def _progress_printer(quiet: bool, after_s: float = 2.0):
 
     def cb(name, frac):
         now = time.perf_counter()
-        if frac <= 0.0 or name not in start:
+        if name not in start or frac < last.get((name, "frac"), 0.0):  # a new run of that name
             start[name] = now
+            last.pop(name, None)
+        last[(name, "frac")] = frac
         if now - start[name] < after_s:
             return
         mark = int(frac * 10 + 1e-9)
@@ -90,10 +93,10 @@ def _progress_printer(quiet: bool, after_s: float = 2.0):
     return cb
 
 
-def format_table(scenario: str, results) -> str:
+def format_table(scenario: str, results, description: str = "") -> str:
     head = (f"{'run':<22s} {'controller':<10s} {'cost sum':>14s} {'done':>5s} {'t_done[s]':>9s} "
             f"{'max XTE[m]':>10s} {'mean XTE[m]':>11s} {'max|a|':>7s} {'ms/iter':>8s}")
-    lines = [f"== {scenario}", head, "-" * len(head)]
+    lines = [f"== {scenario}" + (f": {description}" if description else ""), head, "-" * len(head)]
     for r in results:
         t_done = f"{r.time_to_complete:.2f}" if r.time_to_complete is not None else "-"
         ms = f"{r.mppi_ms_per_iteration:.2f}" if r.mppi_ms_per_iteration is not None else "-"
@@ -124,11 +127,15 @@ def write_outputs(scn, results, out_dir, engine, device, seed, preset, plots=Tru
     return summary
 
 
-def _engine_runner(engine: str):
+def _engine_runner(engine: str, verbose: bool = False):
     if engine == "core":
         return run_scenario
     try:
         from .ros_engine import run_scenario_ros  # noqa: PLC0415
+        import rclpy.logging  # noqa: PLC0415
+
+        if not verbose:  # the nodes' INFO lines are for operators, not for the demo's table
+            rclpy.logging.set_logger_level("", rclpy.logging.LoggingSeverity.WARN)
     except ImportError as exc:
         raise ConfigError(f"--engine: 'ros' needs rclpy and the ROS 2 messages ({exc}); "
                           f"install ROS 2 Jazzy (see README) or pass --engine core") from None
@@ -166,7 +173,7 @@ def main(argv=None) -> int:
             checked = load_scenario(n, preset="paper" if args.preset == "auto" else args.preset)
             for r in runs or ():
                 checked.run(r)  # raises ConfigError naming the unknown run
-        runner = _engine_runner(args.engine)
+        runner = _engine_runner(args.engine, args.verbose)
         device = resolve_device(args.device, log=lambda m: print(m, file=sys.stderr))
         preset = args.preset if args.preset != "auto" else ("paper" if device == "cuda" else "fast")
         backend = args.backend if args.backend != "auto" else ("kernel" if device == "cuda" else "array")
@@ -184,7 +191,7 @@ def main(argv=None) -> int:
             results = runner(scn, device=device, seed=args.seed, backend=backend, progress=progress, runs=runs)
             out_dir = out_root if single else os.path.join(out_root, scn.name)
             write_outputs(scn, results, out_dir, args.engine, device, args.seed, preset, plots=not args.no_plots)
-            print(format_table(scn.name, results))
+            print(format_table(scn.name, results, scn.description))
             print(f"   {time.perf_counter() - t0:.1f} s wall; wrote {out_dir}/summary.json, "
                   f"{len(results)} CSV files" + ("" if args.no_plots else " and PNG plots"))
             index.append({"scenario": scn.name, "dir": os.path.relpath(out_dir, out_root)})
