@@ -22,7 +22,7 @@ from mppi_guidance_ros.core.mppi import MPPI
 from mppi_guidance_ros.core.path import TargetState
 
 
-def bench(K, N, device="cpu", backend="array", iters=200, warmup=20, control_dt=0.05):
+def bench(K, N, device="cpu", backend="auto", iters=200, warmup=20, control_dt=0.05):
     from dataclasses import replace  # noqa: PLC0415
 
     scn = load_scenario("trapezoid_pursuit", preset="paper")
@@ -44,7 +44,7 @@ def bench(K, N, device="cpu", backend="array", iters=200, warmup=20, control_dt=
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"))
-    p.add_argument("--backend", default="array", choices=("array", "kernel"))
+    p.add_argument("--backend", default="auto", choices=("auto", "array", "kernel"))
     p.add_argument("--samples", default="128,1024,4096", help="comma-separated K values")
     p.add_argument("--horizons", default="20,100", help="comma-separated N values")
     p.add_argument("--iters", type=int, default=200)

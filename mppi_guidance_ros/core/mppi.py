@@ -100,12 +100,13 @@ class MPPI:
 
     Parameters are an :class:`MPPIConfig`, a :class:`CostModel`, the :class:`Path`,
     the airspeed [m/s] and look-ahead distance [m] of the virtual target.
-    ``device`` is ``cpu`` or ``cuda`` (resolved already); ``backend`` is ``array``
+    ``device`` is ``cpu`` or ``cuda`` (resolved already); ``backend`` is ``auto`` (the
+    kernel on ``cuda``, the array code path on ``cpu``), ``array``
     (the NumPy/CuPy code path) or ``kernel`` (fused CUDA kernel, cuda only).
     """
 
     def __init__(self, config: MPPIConfig, cost: CostModel, path: Path, airspeed: float,
-                 look_ahead: float, device: str = "cpu", seed: int = 0, backend: str = "array",
+                 look_ahead: float, device: str = "cpu", seed: int = 0, backend: str = "auto",
                  dtype=np.float64):
         self.config = config.validated()
         self.cost = cost
@@ -113,6 +114,8 @@ class MPPI:
         self.airspeed = positive(airspeed, "airspeed")
         self.look_ahead = positive(look_ahead, "look_ahead")
         self.device = device
+        if backend == "auto":
+            backend = "kernel" if device == "cuda" else "array"
         self.backend = backend
         self.xp = array_module(device)
         self.dtype = dtype
@@ -125,7 +128,7 @@ class MPPI:
 
             self._kernel = FusedMPPIKernel(self)
         elif backend != "array":
-            raise ConfigError(f"backend: unknown value {backend!r} (expected 'array' or 'kernel')")
+            raise ConfigError(f"backend: unknown value {backend!r} (expected 'auto', 'array' or 'kernel')")
         self.reset()
 
     # -- state -----------------------------------------------------------------

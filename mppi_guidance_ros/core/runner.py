@@ -91,7 +91,7 @@ class RunResult:
         return {k: getattr(self, k) for k in self.SUMMARY_KEYS}
 
 
-def make_controller(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array"):
+def make_controller(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto"):
     """The controller object of a run: :class:`MPPI` or :class:`PursuitGuidance`."""
     if run.controller == "mppi":
         return MPPI(run.mppi, run.cost, scn.path, scn.airspeed, scn.look_ahead, device=device, seed=seed,
@@ -114,7 +114,7 @@ def compute_command(controller, state, target: TargetState, target_point, wind_e
     return controller.command(state[0], state[1], state[2], target_point[0], target_point[1]), None
 
 
-def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto",
                     progress=None, keep_predictions: int = 10) -> RunResult:
     """Fly one run of a scenario in the core engine and score it."""
     wall0 = time.perf_counter()
@@ -165,7 +165,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     return rec.result(run.name, run.controller, completed, t_done, time.perf_counter() - wall0)
 
 
-def run_scenario(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "array", progress=None,
+def run_scenario(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "auto", progress=None,
                  runs=None) -> list[RunResult]:
     """Every run of a scenario (or those named in ``runs``)."""
     out = []
