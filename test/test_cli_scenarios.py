@@ -153,3 +153,22 @@ def test_not_yaml_and_not_mapping(tmp_path):
     p.write_text("!!python/object/apply:os.system ['echo pwned']\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_scenario(str(p))
+
+
+def test_cli_ros_engine_writes_the_same_data_as_the_core_engine(tmp_path):
+    pytest.importorskip("rclpy")
+    outs = {}
+    for engine in ("core", "ros"):
+        out = tmp_path / engine
+        assert main(["--scenario", "line_wind", "--engine", engine, "--device", "cpu", "--output", str(out),
+                     "--runs", "mppi_with_ndo", "--no-plots", "--quiet"]) == 0
+        outs[engine] = out
+    a, b = (json.loads((outs[e] / "summary.json").read_text()) for e in ("core", "ros"))
+    assert a["engine"] == "core" and b["engine"] == "ros"
+    for s in (a, b):
+        for r in s["runs"]:
+            r.pop("wall_time_s")
+            r.pop("mppi_ms_per_iteration")
+        s.pop("engine")
+    assert a == b
+    assert (outs["core"] / "mppi_with_ndo.csv").read_bytes() == (outs["ros"] / "mppi_with_ndo.csv").read_bytes()
