@@ -5,7 +5,11 @@
     python benchmarks/soak.py --engine ros --sim-minutes 30
 
 Reports resident-memory growth (goal < 10 %), the spread of wall time per sim step
-(median, p95, p99, max) and checks that the sim clock never drifts from steps * sim_dt.
+(median, p95, p99, max: per lap as the lap's mean, and per single step, timed between
+consecutive ``Simulator.step`` calls, which both engines make once per step), and checks
+that the sim clock never drifts from steps * sim_dt (the recorded t_k against k * sim_dt,
+and the simulator's own step counter against its time). The ROS engine starts a fresh
+stack (context, nodes) for every lap, so its memory figure includes node churn.
 """
 
 from __future__ import annotations
@@ -41,13 +45,60 @@ def soak(engine="core", sim_minutes=30.0, scenario="trapezoid_pursuit", run_name
     else:
         def fly(s):
             return run_closed_loop(scn, run, seed=s)
+    from mppi_guidance_ros.core import simulator as simulator_mod  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
     target_s = sim_minutes * 60.0
+
+    # Wall time between consecutive steps of a lap [s], in a buffer allocated up front (a
+    # growing list would itself show up as memory growth: ~40 bytes a step).
+    step_dt = _Buffer(np.full(int(target_s / scn.sim_dt * 1.1) + 10000, 0.0))  # touched: resident now
+    sim_drift = [0.0]   # |sim.t - steps * sim_dt| seen inside the simulator
+    orig_step = simulator_mod.Simulator.step
+    last = [None]
+
+    def timed_step(self, accel):
+        now = time.perf_counter()
+        if last[0] is not None and self.steps > 0:
+            step_dt.append(now - last[0])
+        last[0] = now
+        out = orig_step(self, accel)
+        sim_drift[0] = max(sim_drift[0], abs(self.t - self.steps * self.sim_dt))
+        return out
+
+    simulator_mod.Simulator.step = timed_step
+    try:
+        fly(seed)  # warm-up lap (imports, caches)
+        step_dt.clear()
+        return _laps(fly, scn, seed, target_s, report, step_dt, sim_drift, last, engine, scenario, run_name)
+    finally:
+        simulator_mod.Simulator.step = orig_step
+
+
+class _Buffer:
+    def __init__(self, array):
+        self.a, self.n = array, 0
+
+    def append(self, v):
+        if self.n < self.a.shape[0]:
+            self.a[self.n] = v
+            self.n += 1
+
+    def clear(self):
+        self.n = 0
+
+    def values(self):
+        return self.a[:self.n].tolist()
+
+
+def _laps(fly, scn, seed, target_s, report, step_dt, sim_drift, last, engine, scenario, run_name):
     sim_s, laps, per_step, rss, drift = 0.0, 0, [], [], 0.0
-    fly(seed)  # warm-up lap (imports, caches)
     gc.collect()
     rss0 = rss_mib()
     t_start = time.perf_counter()
     while sim_s < target_s:
+        last[0] = None  # the gap between laps (stack start) is not a step
         r = fly(seed + laps)
         steps = len(r.series["t"])
         # Sim clock against step count: t_k must be exactly k * sim_dt (to rounding).
@@ -68,7 +119,13 @@ def soak(engine="core", sim_minutes=30.0, scenario="trapezoid_pursuit", run_name
            "rss_growth_pct": 100.0 * (rss1 - rss0) / rss0,
            "ms_per_step": {"median": statistics.median(per_step) * 1e3, "p95": q[94] * 1e3, "p99": q[98] * 1e3,
                            "max": max(per_step) * 1e3, "min": min(per_step) * 1e3},
-           "max_clock_drift_s": drift}
+           "max_clock_drift_s": max(drift, sim_drift[0])}
+    dts = step_dt.values()
+    if len(dts) > 2:
+        qs = statistics.quantiles(dts, n=1000, method="inclusive")
+        out["ms_per_single_step"] = {"count": len(dts), "median": statistics.median(dts) * 1e3,
+                                     "p95": qs[949] * 1e3, "p99": qs[989] * 1e3, "p99.9": qs[998] * 1e3,
+                                     "max": max(dts) * 1e3}
     return out
 
 

@@ -34,10 +34,14 @@
     use_wind_estimate: false    # subscribe wind/estimate (read-only)
     max_wind: 0.0               # [m/s] reject faster estimates (0: the airspeed)
     device: auto                # auto | cpu | cuda (read-only)
-    backend: array              # array | kernel (read-only; kernel needs CUDA)
+    backend: auto               # auto (kernel on CUDA, array on the CPU) | array | kernel (read-only)
     seed: 0                     # (read-only)
     publish_candidates: false   # ~/candidate_trajectories when subscribed
     candidates_count: 32
     map_frame: map
     base_frame: base_link
     diagnostics_period: 1.0     # [s]
+    odom_timeout: 0.5           # [s, node clock] no odometry this long: command zero, diagnostics ERROR
+    max_stamp_jump: 10.0        # [s] reject inputs stamped this far ahead (of the last one or the clock)
+    wind_timeout: 0.2           # [s, stamps] poses this long without wind/estimate: stop waiting, use the fallback
+    wind_hold_time: 1.0         # [s, stamps] fallback: the last estimate while younger than this, then no wind

@@ -10,3 +10,4 @@
     stamp_period: 0.01          # [s] snap observation times to multiples of the simulator's sim_dt (0: off)
     map_frame: map
     diagnostics_period: 1.0     # [s]
+    max_stamp_jump: 10.0        # [s] reject odometry stamped this far ahead (of the last one or the clock)

@@ -11,3 +11,5 @@
     map_frame: map
     base_frame: base_link
     diagnostics_period: 1.0     # [s]
+    odom_timeout: 0.5           # [s, node clock] no odometry this long: command zero, diagnostics ERROR
+    max_stamp_jump: 10.0        # [s] reject inputs stamped this far ahead (of the last one or the clock)

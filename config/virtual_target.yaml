@@ -10,3 +10,5 @@
     look_ahead: 5.0             # [m] R_la
     map_frame: map
     diagnostics_period: 1.0     # [s]
+    max_stamp_jump: 10.0        # [s] reject odometry stamped this far ahead (of the last one or the clock)
+    initial_target: auto        # auto | first_waypoint | nearest (auto: nearest only when joining a flight under way)

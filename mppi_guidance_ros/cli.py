@@ -133,13 +133,23 @@ def _engine_runner(engine: str, verbose: bool = False):
     try:
         from .ros_engine import run_scenario_ros  # noqa: PLC0415
         import rclpy.logging  # noqa: PLC0415
-
-        if not verbose:  # the nodes' INFO lines are for operators, not for the demo's table
-            rclpy.logging.set_logger_level("", rclpy.logging.LoggingSeverity.WARN)
     except ImportError as exc:
         raise ConfigError(f"--engine: 'ros' needs rclpy and the ROS 2 messages ({exc}); "
                           f"install ROS 2 Jazzy (see README) or pass --engine core") from None
-    return run_scenario_ros
+    if verbose:
+        return run_scenario_ros
+
+    def quiet_run(*args, **kwargs):
+        """The nodes' INFO lines are for operators, not for the demo's table: WARN and up
+        while the demo flies, then the process's logging level as it was."""
+        before = rclpy.logging.get_logger_level("")
+        rclpy.logging.set_logger_level("", rclpy.logging.LoggingSeverity.WARN)
+        try:
+            return run_scenario_ros(*args, **kwargs)
+        finally:
+            rclpy.logging.set_logger_level("", before)
+
+    return quiet_run
 
 
 def main(argv=None) -> int:

@@ -123,7 +123,7 @@ def cost_parameters(cost) -> dict:
 
 
 def mppi_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0,
-                    backend: str = "array") -> dict:
+                    backend: str = "auto") -> dict:
     known = {s.name: s for s in mppi_specs()}
     p = {}
     for k, v in run.mppi.to_dict().items():
@@ -142,7 +142,7 @@ def pursuit_parameters(scn: Scenario, run: RunSpec) -> dict:
             "a_max": float(scn.a_max)}
 
 
-def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto",
                     **sim_kw) -> dict:
     """``{node_name: {param: value}}`` for every node a run needs (also what a params file holds)."""
     out = {"virtual_target": target_parameters(scn)}
@@ -335,7 +335,7 @@ class InProcessStack:
     ``lean`` skips the parameter and type-description services (not needed in-process).
     """
 
-    def __init__(self, scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "array",
+    def __init__(self, scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto",
                  namespace: str | None = None, executor: str = "auto", mode: str = "lockstep",
                  real_time_factor: float = 1.0, progress=None, lean: bool = True, domain_id: int | None = None,
                  stall_timeout: float = 120.0):
@@ -498,7 +498,7 @@ class InProcessStack:
     _done_future = None
 
 
-def run_scenario_ros(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "array", progress=None,
+def run_scenario_ros(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "auto", progress=None,
                      runs=None, executor: str = "auto") -> list[RunResult]:
     """Every run of a scenario (or those named in ``runs``) through the ROS nodes.
 

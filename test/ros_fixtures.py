@@ -134,8 +134,22 @@ def stop(proc, sig=signal.SIGINT, timeout: float = 10.0) -> int:
     return proc.returncode
 
 
-def colcon_build(tmp, symlink: bool = False) -> str:
-    """``colcon build`` this package (the venv's colcon) into ``tmp``; returns the install base."""
+_BUILDS: dict = {}  # symlink flag -> install base built in this session
+
+
+def colcon_build(tmp, symlink: bool = False, reuse: bool = True) -> str:
+    """``colcon build`` this package (the venv's colcon) into ``tmp``; returns the install base.
+
+    With ``reuse`` a build of the same layout made earlier in this session (by any test
+    module) is returned instead of building again."""
+    if reuse and symlink in _BUILDS and os.path.isdir(_BUILDS[symlink]):
+        return _BUILDS[symlink]
+    install = _colcon_build(tmp, symlink)
+    _BUILDS[symlink] = install
+    return install
+
+
+def _colcon_build(tmp, symlink: bool) -> str:
     build, install = os.path.join(tmp, "build"), os.path.join(tmp, "install")
     cmd = [os.path.join(VENV, "bin", "colcon"), "--log-base", os.path.join(tmp, "log"), "build",
            "--build-base", build, "--install-base", install, "--base-paths", REPO]
@@ -174,3 +188,123 @@ def ros2_run_path(install: str, executable: str, package: str = PACKAGE) -> str:
                 raise AssertionError(f"{package} is indexed at {prefix} but {path} is not an executable file")
             return path
     raise AssertionError(f"package {package!r} not found in the ament index ({prefixes})")
+
+
+# --------------------------------------------------------------------------- messages (reliability tests)
+def make_odom(ns: int, x: float, y: float, yaw: float, frame: str = "map"):
+    """A valid ``nav_msgs/Odometry`` in ``map`` stamped ``ns`` (unit yaw quaternion)."""
+    from nav_msgs.msg import Odometry  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.common import set_stamp, yaw_to_quaternion  # noqa: PLC0415
+
+    m = Odometry()
+    set_stamp(m.header.stamp, ns)
+    m.header.frame_id = frame
+    m.child_frame_id = "base_link"
+    m.pose.pose.position.x, m.pose.pose.position.y = x, y
+    m.pose.pose.orientation.z, m.pose.pose.orientation.w = yaw_to_quaternion(yaw)
+    m.twist.twist.linear.x = 10.0
+    return m
+
+
+def make_point(ns: int, x: float, y: float, frame: str = "map"):
+    from geometry_msgs.msg import PointStamped  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.common import set_stamp  # noqa: PLC0415
+
+    m = PointStamped()
+    set_stamp(m.header.stamp, ns)
+    m.header.frame_id = frame
+    m.point.x, m.point.y = x, y
+    return m
+
+
+def make_vector(ns: int, x: float, y: float, frame: str = "map"):
+    from geometry_msgs.msg import Vector3Stamped  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.common import set_stamp  # noqa: PLC0415
+
+    m = Vector3Stamped()
+    set_stamp(m.header.stamp, ns)
+    m.header.frame_id = frame
+    m.vector.x, m.vector.y = x, y
+    return m
+
+
+def make_accel(ns: int, a: float, frame: str = "base_link"):
+    from geometry_msgs.msg import AccelStamped  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.common import set_stamp  # noqa: PLC0415
+
+    m = AccelStamped()
+    set_stamp(m.header.stamp, ns)
+    m.header.frame_id = frame
+    m.accel.linear.y = a
+    return m
+
+
+def make_path(points, frame: str = "map"):
+    """A ``nav_msgs/Path`` through ``points`` (any points: also invalid ones, for the tests)."""
+    from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
+    from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+
+    msg = PathMsg()
+    msg.header.frame_id = frame
+    for x, y in points:
+        ps = PoseStamped()
+        ps.header.frame_id = frame
+        ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+        ps.pose.orientation.w = 1.0
+        msg.poses.append(ps)
+    return msg
+
+
+def diag_status(arrays: list, node_name: str):
+    """The newest ``DiagnosticStatus`` of ``node_name`` in the received ``DiagnosticArray`` list, or ``None``."""
+    for arr in reversed(arrays):
+        for st in arr.status:
+            if st.name.endswith("/" + node_name) or st.name == node_name:
+                return st
+    return None
+
+
+def diag_values(status) -> dict:
+    """Key -> value of a status ({} for ``None``: nothing received yet)."""
+    return {} if status is None else {kv.key: kv.value for kv in status.values}
+
+
+def diag_message(status) -> str:
+    return "" if status is None else status.message
+
+
+def diag_level(status) -> int:
+    """0 OK, 1 WARN, 2 ERROR, 3 STALE; -1 for ``None`` (nothing received yet)."""
+    if status is None:
+        return -1
+    lv = status.level
+    return lv[0] if isinstance(lv, (bytes, bytearray)) else int(lv)
+
+
+class ControllerRig:
+    """A controller node (``cls``: pursuit or MPPI) with publishers for its inputs, its command
+    and /diagnostics recorded; for MPPI a path (the line to (50, 50)) is delivered first."""
+
+    def __init__(self, h, cls, overrides):
+        from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
+        from geometry_msgs.msg import AccelStamped, PointStamped  # noqa: PLC0415
+        from nav_msgs.msg import Odometry  # noqa: PLC0415
+        from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+
+        from mppi_guidance_ros.nodes.common import LATCHED_QOS, STREAM_QOS  # noqa: PLC0415
+
+        self.node = node = h.add(cls, parameter_overrides=overrides)
+        self.cmds = h.listen(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
+        self.diags = h.listen(DiagnosticArray, "/diagnostics")
+        self.po = h.probe.create_publisher(Odometry, "odom", STREAM_QOS)
+        self.pt = h.probe.create_publisher(PointStamped, "virtual_target", STREAM_QOS)
+        self.pp = h.probe.create_publisher(PathMsg, "path", LATCHED_QOS)
+        h.spin_until(lambda: self.po.get_subscription_count() and self.pt.get_subscription_count()
+                     and node.diag_pub.get_subscription_count(), what="graph")
+        if hasattr(node, "mppi"):
+            self.pp.publish(make_path([(0.0, 0.0), (50.0, 50.0)]))
+            h.spin_until(lambda: node.mppi is not None, what="path")

@@ -96,6 +96,8 @@ class Scenario:
 
 def load_scenario(name_or_path: str, preset: str = "paper") -> Scenario:
     """Load a shipped scenario by name, or a scenario file by path."""
+    if not isinstance(name_or_path, str) or not name_or_path or "\x00" in name_or_path:
+        raise ConfigError(f"scenario: expected a scenario name or a file path, got {name_or_path!r}")
     path = name_or_path
     if not (os.sep in name_or_path or name_or_path.endswith((".yaml", ".yml"))):
         path = os.path.join(scenario_dir(), name_or_path + ".yaml")

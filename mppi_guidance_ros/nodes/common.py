@@ -8,7 +8,9 @@ Nothing here does guidance math; it only converts and checks.
 from __future__ import annotations
 
 import math
+import re
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -131,11 +133,108 @@ class GuidanceNode(Node):
     """
 
     qos_check_period = 2.0  # [s]
+    watchdog_period = 0.05  # [s, steady] staleness checks and the diagnostics fallback
+    diagnostics_fallback = 1.0  # [s, steady] shortest gap before the watchdog publishes diagnostics itself
 
     def __init__(self, node_name: str, **kwargs):
         super().__init__(node_name, **kwargs)
         self._qos_warned = set()
-        self.create_timer(self.qos_check_period, self._check_qos, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.counters = Counters(self)
+        self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.qos_check_period, self._check_qos, clock=self._steady_clock)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._last_diag_ns = None      # stamp of the last data-driven diagnostics
+        self._last_diag_wall = time.monotonic()
+        self._diag_counts = {}         # counters at the last diagnostics (what is new since)
+        self.create_timer(self.watchdog_period, self._on_watchdog_tick, clock=self._steady_clock)
+
+    # -- diagnostics ---------------------------------------------------------
+    def health(self) -> tuple[int, str, dict]:
+        """``(level, message, values)`` of this node's /diagnostics status (nodes extend it)."""
+        return DIAG_OK, "ok", {}
+
+    def publish_diagnostics(self, stamp_ns_: int | None = None) -> None:
+        """One /diagnostics status: the node's :meth:`health`, every counter (``count.*``), and
+        WARN naming the counters of rejected or odd inputs that grew since the last one."""
+        self._last_diag_wall = time.monotonic()
+        if not self.diag_pub.get_subscription_count():
+            self._diag_counts = dict(self.counters.counts)
+            return
+        level, message, values = self.health()
+        grew = [k for k, v in sorted(self.counters.counts.items())
+                if v != self._diag_counts.get(k, 0) and k not in Counters.INFO]
+        self._diag_counts = dict(self.counters.counts)
+        if grew and level < DIAG_WARN:
+            level, message = DIAG_WARN, "inputs rejected or clamped: " + ", ".join(grew)
+        elif grew:
+            message += "; also " + ", ".join(grew)
+        values = dict(values)
+        values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
+        self.diag_pub.publish(diagnostic_array(self, stamp_ns_, [diagnostic_status(self, level, message, values)]))
+
+    def maybe_diagnostics(self, ns: int) -> None:
+        """Data-driven diagnostics: at most one per ``diagnostics_period`` of stamp time."""
+        period = int(self.params["diagnostics_period"] * 1e9)
+        if self._last_diag_ns is None or ns - self._last_diag_ns >= period or ns < self._last_diag_ns:
+            self._last_diag_ns = ns
+            self.publish_diagnostics(ns)
+
+    def _on_watchdog_tick(self) -> None:
+        params = getattr(self, "params", None)
+        if params is None or not self.context.ok():
+            return
+        try:
+            self.watchdog()
+            # No diagnostics for a diagnostics_period (at least 1 s) of wall time (no data, or
+            # only bad data): publish one from here, stamped with the node clock.
+            if time.monotonic() - self._last_diag_wall >= max(params["diagnostics_period"],
+                                                              self.diagnostics_fallback):
+                self.publish_diagnostics(None)
+        except Exception:  # noqa: BLE001
+            if self.context.ok():
+                raise
+            # SIGINT shut the context down under this tick: not an error (exit code 0)
+
+    def watchdog(self) -> None:
+        """Called every ``watchdog_period`` (steady clock); nodes check staleness here."""
+
+    def odom_input(self, msg, last_ns: int | None):
+        """Validate an Odometry message (:func:`odom_error`, then :meth:`check_stamp` against
+        ``last_ns``): ``(stamp ns, 'new' | 'repeat')``, or ``None`` when rejected (counted, warned)."""
+        err = odom_error(msg, self.params["map_frame"])
+        if err:
+            self.counters.bump("odom_rejected", err + "; ignored")
+            return None
+        ns = stamp_ns(msg.header.stamp)
+        verdict = self.check_stamp("odom", ns, last_ns)
+        return None if verdict is None else (ns, verdict)
+
+    def check_stamp(self, name: str, ns: int, last_ns: int | None, allow_old: bool = False) -> str | None:
+        """:func:`stamp_verdict` of an input stamp against the last accepted one and the node
+        clock (``max_stamp_jump``): ``new`` or ``repeat``; ``None`` for a stamp going backwards
+        or jumping ahead, counted (``<name>_stamp_backwards`` / ``_ahead``) and warned."""
+        jump = self.params["max_stamp_jump"]
+        v = stamp_verdict(ns, last_ns, int(jump * 1e9), self.get_clock().now().nanoseconds)
+        if v == "old":
+            if allow_old:
+                return v
+            self.counters.bump(f"{name}_stamp_backwards", f"{name}: header.stamp {ns} ns is older than the last "
+                               f"one {last_ns} ns; ignored")
+            return None
+        if v == "ahead":
+            self.counters.bump(f"{name}_stamp_ahead", f"{name}: header.stamp {ns} ns jumps more than "
+                               f"max_stamp_jump {jump} s ahead; ignored")
+            return None
+        return v
+
+    def warn_unknown_parameters(self) -> None:
+        """A params-file or ``-p`` name that no parameter has (a typo) is ignored by rclpy: say so."""
+        known = set(self._parameters)
+        for name in sorted(getattr(self, "_parameter_overrides", {})):
+            if name not in known and not name.startswith("qos_overrides."):
+                self.counters.bump("parameter_unknown")
+                self.get_logger().warning(f"parameter {name!r} is not a parameter of this node; ignored "
+                                          "(a typo in a params file?)")
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         kwargs.setdefault("event_callbacks", SubscriptionEventCallbacks(use_default_callbacks=False))
@@ -199,6 +298,8 @@ class ParamSpec:
     length: int | None = None
     read_only: bool = False
     ptype: Any = None  # a Parameter.Type; inferred from ``default`` when None
+    pattern: str | None = None  # strings: a regular expression the whole value must match
+    pattern_help: str = ""      # what the pattern means, for the error message
 
     def type_(self):
         if self.ptype is not None:
@@ -225,6 +326,8 @@ class ParamSpec:
         constraints = []
         if self.choices:
             constraints.append("one of: " + ", ".join(self.choices))
+        if self.pattern:
+            constraints.append(self.pattern_help or f"matches {self.pattern}")
         if self.length is not None:
             constraints.append(f"length {self.length}" if self.length > 0
                                else f"non-empty, length a multiple of {-self.length}")
@@ -257,6 +360,8 @@ def check_value(spec: ParamSpec, value) -> str | None:
     elif t == Parameter.Type.STRING:
         if spec.choices and value not in spec.choices:
             return f"{n}: unknown value {value!r} (expected one of {', '.join(spec.choices)})"
+        if spec.pattern and not re.fullmatch(spec.pattern, value):
+            return f"{n}: {value!r} is not {spec.pattern_help or 'a match of ' + spec.pattern}"
     elif t in (Parameter.Type.DOUBLE_ARRAY, Parameter.Type.INTEGER_ARRAY):
         value = list(value if value is not None else [])
         if spec.length is not None:
@@ -270,6 +375,100 @@ def check_value(spec: ParamSpec, value) -> str | None:
                 return f"{n}[{i}]: must be finite, got {v!r}"
             if spec.lo is not None and not spec.lo <= v <= spec.hi:
                 return f"{n}[{i}]: {v!r} is outside [{spec.lo}, {spec.hi}]"
+    return None
+
+
+FRAME_PATTERN = r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*"
+
+
+def frame_spec(name: str, default: str, description: str, read_only: bool = False) -> ParamSpec:
+    """A tf frame name: non-empty, letters, digits, ``_`` and inner ``/`` (REP 103/105 style)."""
+    return ParamSpec(name, default, description, "", read_only=read_only, pattern=FRAME_PATTERN,
+                     pattern_help="a frame name (letters, digits, '_', inner '/'; not empty)")
+
+
+def timeout_specs(use_wind: bool) -> list[ParamSpec]:
+    """Staleness and stamp-sanity parameters of the guidance inputs (both controllers)."""
+    specs = [
+        ParamSpec("odom_timeout", 0.5, "no odometry for this long (node clock): command zero, diagnostics ERROR, "
+                  "until fresh odometry arrives", "s", 1e-3, 3600.0),
+        ParamSpec("max_stamp_jump", 10.0, "reject an input stamped this far ahead of the last accepted one or of "
+                  "the node clock", "s", 1e-3, 1e7),
+    ]
+    if use_wind:
+        specs += [
+            ParamSpec("wind_timeout", 0.2, "stop waiting for wind/estimate once poses spanning this long (stamp "
+                      "time) came without it; then fly on the fallback", "s", 1e-3, 3600.0),
+            ParamSpec("wind_hold_time", 1.0, "fallback: reuse the last estimate while it is younger than this "
+                      "(stamp time), then assume no wind", "s", 0.0, 3600.0),
+        ]
+    return specs
+
+
+def stamp_verdict(ns: int, last_ns: int | None, max_jump_ns: int, now_ns: int = 0) -> str:
+    """``new``, ``repeat`` (same stamp), ``old`` (before the last accepted one) or ``ahead``
+    (more than ``max_jump_ns`` after the last accepted stamp, or after the node clock when
+    that is running)."""
+    if last_ns is not None:
+        if ns == last_ns:
+            return "repeat"
+        if ns < last_ns:
+            return "old"
+        if ns - last_ns > max_jump_ns:
+            return "ahead"
+    if now_ns > 0 and ns - now_ns > max_jump_ns:
+        return "ahead"
+    return "new"
+
+
+def _finite_fields(prefix: str, obj, names) -> str | None:
+    for n in names:
+        v = getattr(obj, n)
+        if not math.isfinite(v):
+            return f"{prefix}.{n}={v!r} is not finite"
+    return None
+
+
+MAX_POSITION = 1e7  # [m] |x|, |y| of any position we take (the waypoint range; far beyond any flight)
+
+
+def _position_error(prefix: str, p) -> str | None:
+    err = _finite_fields(prefix, p, ("x", "y"))
+    if err:
+        return err
+    for n in ("x", "y"):
+        v = getattr(p, n)
+        if abs(v) > MAX_POSITION:
+            return f"{prefix}.{n}={v!r} is beyond {MAX_POSITION:g} m"
+    return None
+
+
+def odom_error(msg, frame: str, where: str = "odom") -> str | None:
+    """Why an Odometry message is unusable (frame, non-finite or absurd position, non-finite
+    velocity, bad quaternion), or ``None``."""
+    if msg.header.frame_id != frame:
+        return f"{where}: header.frame_id {msg.header.frame_id!r} is not {frame!r}"
+    err = _position_error(f"{where}: pose.pose.position", msg.pose.pose.position)
+    if err:
+        return err
+    err = quaternion_error(msg.pose.pose.orientation)
+    if err:
+        return f"{where}: pose.pose.{err}"
+    t = msg.twist.twist
+    return (_finite_fields(f"{where}: twist.twist.linear", t.linear, ("x", "y", "z"))
+            or _finite_fields(f"{where}: twist.twist.angular", t.angular, ("x", "y", "z")))
+
+
+def xy_error(where: str, field: str, v, frame_id: str, frame: str, max_norm: float | None = None) -> str | None:
+    """Why a stamped 2-D point/vector (``v.x, v.y``) is unusable, or ``None``."""
+    if frame_id != frame:
+        return f"{where}: header.frame_id {frame_id!r} is not {frame!r}"
+    err = _finite_fields(f"{where}: {field}", v, ("x", "y")) if max_norm is not None else \
+        _position_error(f"{where}: {field}", v)
+    if err:
+        return err
+    if max_norm is not None and math.hypot(v.x, v.y) > max_norm:
+        return f"{where}: |{field}| = {math.hypot(v.x, v.y):.6g} m/s is above {max_norm:.6g} m/s"
     return None
 
 
@@ -383,6 +582,18 @@ class StampSync:
             del self._slots[k]
         return slot
 
+    def peek(self, ns: int):
+        """The (partial) slot of stamp ``ns`` or ``None``."""
+        return self._slots.get(ns)
+
+    def take(self, ns: int):
+        """Remove and return the slot of ``ns`` (older slots are dropped)."""
+        slot = self._slots.pop(ns)
+        for k in [k for k in self._slots if k < ns]:
+            self.dropped += 1
+            del self._slots[k]
+        return slot
+
     def pending(self):
         """Buffered stamps (oldest first) and their partial slots."""
         return sorted(self._slots.items())
@@ -392,18 +603,27 @@ class StampSync:
 
 
 class Counters:
-    """Named counters of rejected/odd inputs with a throttled warning naming field and value."""
+    """Named counters of rejected/odd inputs, with a warning naming field and value that is
+    throttled per counter (``throttle_s``, steady time): one noisy input cannot hide another."""
+
+    # Counters of normal events (they do not turn /diagnostics to WARN).
+    INFO = frozenset({"waiting_for_path", "waiting_for_first_command", "cmd_other_step", "odom_recovered",
+                      "wind_recovered", "path_received"})
 
     def __init__(self, node, throttle_s: float = 2.0):
         self.node = node
         self.throttle_s = throttle_s
         self.counts: dict[str, int] = {}
+        self._last_warn: dict[str, float] = {}
 
-    def bump(self, key: str, message: str | None = None) -> None:
-        self.counts[key] = self.counts.get(key, 0) + 1
+    def bump(self, key: str, message: str | None = None, level: str = "warning") -> None:
+        n = self.counts[key] = self.counts.get(key, 0) + 1
         if message:
-            self.node.get_logger().warning(f"{message} (x{self.counts[key]})",
-                                           throttle_duration_sec=self.throttle_s)
+            now = time.monotonic()
+            last = self._last_warn.get(key)
+            if last is None or now - last >= self.throttle_s:
+                self._last_warn[key] = now
+                getattr(self.node.get_logger(), level)(f"{message} (x{n})")
 
     def key_values(self) -> list[KeyValue]:
         return [KeyValue(key=f"count.{k}", value=str(v)) for k, v in sorted(self.counts.items())]
@@ -430,9 +650,9 @@ def diagnostic_status(node, level: int, message: str, values: dict) -> Diagnosti
     return st
 
 
-DIAG_OK = DiagnosticStatus.OK
-DIAG_WARN = DiagnosticStatus.WARN
-DIAG_ERROR = DiagnosticStatus.ERROR
+DIAG_OK = 0     # DiagnosticStatus.OK (as an int: levels compare)
+DIAG_WARN = 1   # DiagnosticStatus.WARN
+DIAG_ERROR = 2  # DiagnosticStatus.ERROR
 
 
 # --------------------------------------------------------------------------- main()
@@ -442,7 +662,12 @@ def run_node(node_cls, args=None) -> int:
     Returns the process exit code: 0 after SIGINT / external shutdown, 1 when the node
     refuses to start (bad parameter, unusable device); the reason goes to the log.
     """
-    rclpy.init(args=args)
+    name = getattr(node_cls, "NODE_NAME", node_cls.__name__)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - unparsable --ros-args (e.g. '-p name:=' without a value)
+        print(f"[FATAL] {name}: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        return 1
     node = None
     executor = SingleThreadedExecutor()
     rc = 0
@@ -453,7 +678,6 @@ def run_node(node_cls, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # refuse to start / fatal: say why, exit non-zero
-        name = getattr(node_cls, "NODE_NAME", node_cls.__name__)
         rclpy.logging.get_logger(name).fatal(f"{name}: {type(exc).__name__}: {exc}")
         rc = 1
     finally:
@@ -478,19 +702,35 @@ class GuidanceInputs:
     A command for the pose stamped t is published (stamped t) only once the target and,
     if used, the wind estimate stamped t have arrived as well: the controller always uses
     the target and estimate of the same step as the pose. A repeated stamp republishes the
-    last command; an older stamp is ignored. After ``guidance/complete`` nothing is
-    published until it is cleared. ``on_inputs(ns, pose, target, wind) -> accel | None``
-    is the node's call into the core.
+    last command; an older stamp is ignored (and counted); a stamp more than
+    ``max_stamp_jump`` ahead is rejected. After ``guidance/complete`` nothing is published
+    until it is cleared. ``on_inputs(ns, pose, target, wind) -> accel | None`` is the node's
+    call into the core.
+
+    Staleness (issue 5):
+
+    * odometry: :meth:`watchdog` (steady-clock poll) measures the time since the last
+      accepted odometry on the *node* clock (sim time under ``use_sim_time``, so a lockstep
+      run, whose clock only moves with the odometry, never goes stale). Past
+      ``odom_timeout`` the node commands zero (a zero command stamped with the node clock
+      on every poll), diagnostics go ERROR, until fresh odometry arrives; ``on_recover``
+      is then called (the MPPI controller cold-starts).
+    * wind estimate: decided in stamp time, so lockstep stays deterministic. The node waits
+      for the estimate of a pose's stamp, unless poses spanning ``wind_timeout`` came
+      without any estimate: then it flies on, with the last estimate while it is younger
+      than ``wind_hold_time``, then with no wind, and says so, until an estimate arrives.
     """
 
     def __init__(self, node, on_inputs, use_wind: bool, map_frame: str, base_frame: str,
-                 max_wind: Callable[[], float]):
+                 max_wind: Callable[[], float], on_recover: Callable[[], None] | None = None):
         from geometry_msgs.msg import AccelStamped, PointStamped, Vector3Stamped  # noqa: PLC0415
         from nav_msgs.msg import Odometry  # noqa: PLC0415
         from std_msgs.msg import Bool  # noqa: PLC0415
 
         self.node = node
+        self.params = node.params
         self.on_inputs = on_inputs
+        self.on_recover = on_recover
         self.use_wind = use_wind
         self.map_frame = map_frame
         self.max_wind = max_wind
@@ -499,55 +739,89 @@ class GuidanceInputs:
         self.complete = False
         self.last_ns = None          # stamp of the last published command
         self.last_input_ns = [None, None, None]  # newest accepted stamp per input
+        self.last_rx_ns = [None, None, None]     # node-clock time of the newest accepted message per input
+        self.odom_stale = False
+        self.wind_stale = False
+        self._last_wind = None       # value of the newest accepted estimate
+        self._first_unanswered = None  # first pose stamp after the newest estimate's
+        self._wind_mode = None       # None | "hold" | "zero" while stale (for the log)
         self.pub = node.create_publisher(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
         self._cmd = AccelStamped()
         self._cmd.header.frame_id = base_frame
+        self._zero = AccelStamped()
+        self._zero.header.frame_id = base_frame
         node.create_subscription(Odometry, "odom", self._on_odom, STREAM_QOS)
         node.create_subscription(PointStamped, "virtual_target", self._on_target, STREAM_QOS)
         if use_wind:
             node.create_subscription(Vector3Stamped, "wind/estimate", self._on_wind, STREAM_QOS)
         node.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
 
+    NAMES = ("odom", "virtual_target", "wind_estimate")
+
     # -- inputs --------------------------------------------------------------
+    def _stamp_ok(self, i: int, stamp) -> int | None:
+        """The stamp in ns if it may be used, else ``None`` (counted). A target or estimate
+        older than the newest one may still pair with a pending pose (the sync matches by stamp)."""
+        ns = stamp.sec * NS_PER_S + stamp.nanosec
+        v = self.node.check_stamp(self.NAMES[i], ns, self.last_input_ns[i], allow_old=i > 0)
+        return None if v is None else ns
+
+    def _accept(self, i: int, ns: int) -> None:
+        if self.last_input_ns[i] is None or ns > self.last_input_ns[i]:
+            self.last_input_ns[i] = ns
+        self.last_rx_ns[i] = self.node.get_clock().now().nanoseconds
+
     def _on_odom(self, msg) -> None:
-        p = msg.pose.pose.position
-        x, y = p.x, p.y
-        if not (math.isfinite(x) and math.isfinite(y)):
-            self.counters.bump("odom_rejected", f"odom: pose.position=({x}, {y}) is not finite; ignored")
-            return
-        if msg.header.frame_id != self.map_frame:
-            self.counters.bump("odom_rejected",
-                               f"odom: frame_id {msg.header.frame_id!r} is not {self.map_frame!r}; ignored")
-            return
-        q = msg.pose.pose.orientation
-        err = quaternion_error(q)
+        err = odom_error(msg, self.map_frame)
         if err:
-            self.counters.bump("odom_rejected", f"odom: {err}; ignored")
+            self.counters.bump("odom_rejected", err + "; ignored")
             return
-        self._push(0, msg.header.stamp, (x, y, quaternion_to_yaw(q.x, q.y, q.z, q.w)))
+        ns = self._stamp_ok(0, msg.header.stamp)
+        if ns is None:
+            return
+        self._accept(0, ns)
+        if self.odom_stale:
+            self.odom_stale = False
+            self.counters.bump("odom_recovered")
+            self.node.get_logger().info("odom: fresh odometry again; commanding resumes")
+            if self.on_recover is not None:
+                self.on_recover()
+        if self.use_wind and self._first_unanswered is None and (
+                self.last_input_ns[2] is None or ns > self.last_input_ns[2]):
+            self._first_unanswered = ns
+        q = msg.pose.pose.orientation
+        p = msg.pose.pose.position
+        self._push(0, ns, (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)))
 
     def _on_target(self, msg) -> None:
-        x, y = msg.point.x, msg.point.y
-        if not (math.isfinite(x) and math.isfinite(y)):
-            self.counters.bump("target_rejected", f"virtual_target: point=({x}, {y}) is not finite; ignored")
+        err = xy_error("virtual_target", "point", msg.point, msg.header.frame_id, self.map_frame)
+        if err:
+            self.counters.bump("target_rejected", err + "; ignored")
             return
-        if msg.header.frame_id != self.map_frame:
-            self.counters.bump("target_rejected", f"virtual_target: frame_id {msg.header.frame_id!r} is not "
-                               f"{self.map_frame!r}; ignored")
+        ns = self._stamp_ok(1, msg.header.stamp)
+        if ns is None:
             return
-        self._push(1, msg.header.stamp, (x, y))
+        self._accept(1, ns)
+        self._push(1, ns, (msg.point.x, msg.point.y))
 
     def _on_wind(self, msg) -> None:
-        x, y = msg.vector.x, msg.vector.y
-        if not (math.isfinite(x) and math.isfinite(y)) or math.hypot(x, y) > self.max_wind():
-            self.counters.bump("wind_rejected", f"wind/estimate: vector=({x}, {y}) is not finite or above "
-                               f"{self.max_wind():.3g} m/s; ignored")
+        err = xy_error("wind/estimate", "vector", msg.vector, msg.header.frame_id, self.map_frame, self.max_wind())
+        if err:
+            self.counters.bump("wind_rejected", err + "; ignored")
             return
-        if msg.header.frame_id != self.map_frame:
-            self.counters.bump("wind_rejected", f"wind/estimate: frame_id {msg.header.frame_id!r} is not "
-                               f"{self.map_frame!r}; ignored")
+        ns = self._stamp_ok(2, msg.header.stamp)
+        if ns is None:
             return
-        self._push(2, msg.header.stamp, (x, y))
+        self._accept(2, ns)
+        value = (msg.vector.x, msg.vector.y)
+        self._last_wind = value
+        self._first_unanswered = None
+        if self.wind_stale:
+            self.wind_stale = False
+            self._wind_mode = None
+            self.counters.bump("wind_recovered")
+            self.node.get_logger().info("wind/estimate: estimates arrive again; waiting for them")
+        self._push(2, ns, value)
 
     def _on_complete(self, msg) -> None:
         was, self.complete = self.complete, bool(msg.data)
@@ -555,16 +829,43 @@ class GuidanceInputs:
             self.sync.clear()
             self.last_ns = None
 
-    def _push(self, i: int, stamp, value) -> None:
-        ns = stamp.sec * NS_PER_S + stamp.nanosec
-        self.last_input_ns[i] = ns
+    def _push(self, i: int, ns: int, value) -> None:
         if self.last_ns is not None and ns <= self.last_ns:
             if ns == self.last_ns and i == 0:
                 self.pub.publish(self._cmd)  # a republished state: same command again
             return
         got = self.sync.push(i, ns, value)
+        if got is None and self.use_wind and i < 2:
+            got = self._without_wind(ns)
         if got is not None:
             self.process(ns, got)
+
+    def _without_wind(self, ns: int):
+        """The inputs of stamp ``ns`` with the fallback wind, if the estimate is stale and the
+        pose and target of ``ns`` are in; else ``None``."""
+        slot = self.sync.peek(ns)
+        if slot is None or slot[0] is None or slot[1] is None:
+            return None
+        if not self.wind_stale:
+            f = self._first_unanswered
+            if f is None or ns - f < int(self.params["wind_timeout"] * 1e9):
+                return None
+            self.wind_stale = True
+        last_ns = self.last_input_ns[2]
+        hold = last_ns is not None and ns - last_ns <= int(self.params["wind_hold_time"] * 1e9)
+        mode = "hold" if hold else "zero"
+        wind = self._last_wind if hold else (0.0, 0.0)
+        self.counters.bump(f"wind_stale_{mode}")
+        if mode != self._wind_mode:
+            self._wind_mode = mode
+            since = "ever" if last_ns is None else f"{(ns - last_ns) / 1e9:.3f} s"
+            what = (f"reusing the last estimate ({wind[0]:.3f}, {wind[1]:.3f}) m/s" if hold
+                    else "flying with no wind (0, 0)")
+            self.node.get_logger().warning(f"wind/estimate: none for {since} (wind_timeout "
+                                           f"{self.params['wind_timeout']} s): {what}")
+        slot = self.sync.take(ns)
+        slot[2] = wind
+        return slot
 
     def process(self, ns: int, got) -> bool:
         """Compute and publish the command of stamp ``ns``; False when the node can't yet."""
@@ -573,16 +874,59 @@ class GuidanceInputs:
         accel = self.on_inputs(ns, got[0], got[1], got[2] if self.use_wind else (0.0, 0.0))
         if accel is None:
             return False
+        if not math.isfinite(accel):  # defence in depth: never command a non-finite value
+            self.counters.bump("cmd_nonfinite", f"cmd/lateral_accel: computed {accel!r}; commanding zero",
+                               level="error")
+            accel = 0.0
         m = self._cmd
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(ns, NS_PER_S)
         m.accel.linear.y = float(accel)
         self.pub.publish(m)
         self.last_ns = ns
+        self.node.maybe_diagnostics(ns)
         return True
 
-    def ages(self) -> dict:
-        """Age [s] of the newest odom / target / wind stamps on the node clock."""
+    # -- staleness -----------------------------------------------------------
+    def watchdog(self) -> None:
+        """Odometry staleness on the node clock (called from the node's steady poll)."""
+        rx = self.last_rx_ns[0]
+        if rx is None or self.complete:
+            return
         now = self.node.get_clock().now().nanoseconds
-        names = ("odom", "virtual_target", "wind_estimate")
-        return {f"age.{names[i]}": (now - ns) / 1e9 for i, ns in enumerate(self.last_input_ns)
+        if rx == 0 and now > 0:
+            # received before the clock ran (sim time, no /clock yet): count from now instead
+            # of from time zero, or a node joining a run late would go stale at once
+            self.last_rx_ns[0] = now
+            return
+        age = (now - rx) / 1e9
+        if age <= self.params["odom_timeout"]:
+            return
+        if not self.odom_stale:
+            self.odom_stale = True
+            self.sync.clear()
+            self.node.get_logger().error(f"odom: no odometry for {age:.3f} s (odom_timeout "
+                                         f"{self.params['odom_timeout']} s): commanding zero until fresh "
+                                         "odometry arrives")
+        self.counters.bump("odom_stale")
+        z = self._zero
+        set_stamp(z.header.stamp, now)
+        self.pub.publish(z)
+
+    def health(self) -> tuple[int, str, dict]:
+        values = self.ages()
+        values["wind_mode"] = ("stale: " + (self._wind_mode or "?")) if self.wind_stale else \
+            ("fresh" if self.use_wind else "unused")
+        if self.odom_stale:
+            return DIAG_ERROR, "odometry stale: commanding zero", values
+        if self.last_rx_ns[0] is None:
+            return DIAG_WARN, "no odometry yet", values
+        if self.wind_stale:
+            return DIAG_WARN, f"wind estimate stale: {'last estimate' if self._wind_mode == 'hold' else 'no wind'}", \
+                values
+        return DIAG_OK, "ok", values
+
+    def ages(self) -> dict:
+        """Time [s, node clock] since the newest accepted odom / target / wind message."""
+        now = self.node.get_clock().now().nanoseconds
+        return {f"age.{self.NAMES[i]}": (now - ns) / 1e9 for i, ns in enumerate(self.last_rx_ns)
                 if ns is not None}

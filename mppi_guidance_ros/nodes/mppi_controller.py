@@ -6,12 +6,18 @@ the same stamp have arrived it publishes ``cmd/lateral_accel`` stamped with that
 a new MPPI solution once ``control_dt`` has passed since the last one (the first pose
 solves), otherwise the held command (zero-order hold at the pose rate). Also publishes
 ``~/optimal_path`` (nav_msgs/Path, the predicted trajectory; only when subscribed),
-``~/candidate_trajectories`` (visualization_msgs/MarkerArray; only when
-``publish_candidates`` and subscribed) and ``/diagnostics``.
+``~/candidate_trajectories`` (visualization_msgs/MarkerArray: real sampled rollouts of
+the last MPPI iteration; only when ``publish_candidates`` and subscribed) and
+``/diagnostics``.
 
 Structural sizes (``samples``, ``horizon``), ``device``, ``backend`` and ``seed`` are
 read-only; the tunables (lambda, sigma, nu, weights, limits, control_dt, cost) are
 validated by the core and applied at run time, or refused with the reason.
+
+Faults (issue 5): stale odometry -> zero command and ERROR; stale wind estimate -> last
+estimate, then no wind (see :class:`GuidanceInputs`); an exception in the solver on CUDA
+-> the controller rebuilds MPPI on the CPU (array backend) and carries on; on the CPU ->
+zero command for that pose, diagnostics ERROR, the next control tick tries again.
 """
 
 from __future__ import annotations
@@ -19,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from visualization_msgs.msg import Marker, MarkerArray
@@ -27,12 +32,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
 from ..core.costs import COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, cost_from_config
-from ..core.dynamics import rollout
 from ..core.mppi import MAX_HORIZON, MAX_SAMPLES, MPPI, MPPIConfig
 from ..core.path import TargetState
-from .common import (BASE_FRAME, DIAGNOSTICS_QOS, DIAG_ERROR, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME,
-    Counters, GuidanceInputs, GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status,
-    main_for, set_stamp, yaw_to_quaternion)
+from .common import (BASE_FRAME, DIAG_ERROR, DIAG_WARN, LATCHED_QOS, MAP_FRAME, GuidanceInputs,
+    GuidanceNode, ParamSpec, ParameterSet, frame_spec, main_for, set_stamp, timeout_specs, yaw_to_quaternion)
 from .virtual_target import path_from_message
 
 LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
@@ -75,15 +78,15 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("max_wind", 0.0, "reject wind estimates faster than this (0: the airspeed)", "m/s", 0.0, 1e3),
         ParamSpec("device", "auto", "compute device: auto (CUDA if usable, else CPU), cpu, cuda", "",
                   choices=("auto", "cpu", "cuda"), read_only=True),
-        ParamSpec("backend", "array", "array (NumPy/CuPy code path) or kernel (fused CUDA kernel)", "",
-                  choices=("array", "kernel"), read_only=True),
+        ParamSpec("backend", "auto", "auto (kernel on CUDA, array on the CPU), array (NumPy/CuPy code path) "
+                  "or kernel (fused CUDA kernel)", "", choices=("auto", "array", "kernel"), read_only=True),
         ParamSpec("seed", 0, "noise generator seed", "", 0, 2**31 - 1, read_only=True),
         ParamSpec("publish_candidates", False, "publish ~/candidate_trajectories (when subscribed)", ""),
         ParamSpec("candidates_count", 32, "rollouts drawn in ~/candidate_trajectories", "", 1, 1000),
-        ParamSpec("map_frame", MAP_FRAME, "frame of odom, path, target and wind", "", read_only=True),
-        ParamSpec("base_frame", BASE_FRAME, "frame of the command", "", read_only=True),
+        frame_spec("map_frame", MAP_FRAME, "frame of odom, path, target and wind", read_only=True),
+        frame_spec("base_frame", BASE_FRAME, "frame of the command", read_only=True),
         ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
-    ]
+    ] + timeout_specs(use_wind=True)
 
 
 def cost_config(v: dict) -> dict:
@@ -113,12 +116,20 @@ def mppi_config(v: dict) -> MPPIConfig:
     return MPPIConfig.from_dict({k: v[k] for k in MPPI_KEYS})
 
 
+def resolve_backend(backend: str, device: str) -> str:
+    """``auto`` -> ``kernel`` on CUDA (the array backend on CuPy is ~50x slower), ``array`` on the CPU."""
+    if backend == "auto":
+        return "kernel" if device == "cuda" else "array"
+    if backend == "kernel" and device != "cuda":
+        raise ConfigError(f"backend: 'kernel' needs device cuda (resolved to {device})")
+    return backend
+
+
 class MppiControllerNode(GuidanceNode):
     NODE_NAME = "mppi_controller"
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        self.counters = Counters(self)
         self.mppi: MPPI | None = None
         self.config: MPPIConfig | None = None
         self.cost = None
@@ -131,24 +142,35 @@ class MppiControllerNode(GuidanceNode):
         self._last_solve_ns = None
         self._pending = None          # (ns, inputs) waiting for the path
         self._seg_hint = 0
-        self._viz_rng = np.random.default_rng(12345)
+        self._candidates_note = None  # why ~/candidate_trajectories has nothing (said once)
+        self.device_note = ""         # how the device was chosen, for diagnostics
+        self.fallback_reason = None   # set when a CUDA error moved the controller to the CPU
+        self._solver_failing = False  # the last solve raised (on the CPU): zero command
         self.params = ParameterSet(self, mppi_specs(), self._apply)
+        self.warn_unknown_parameters()
         p = self.params
-        self.device = resolve_device(p["device"], log=self.get_logger().info)
-        if p["backend"] == "kernel" and self.device != "cuda":
-            raise ConfigError("backend: 'kernel' needs device cuda (resolved to cpu)")
+
+        def note(msg):
+            self.device_note = msg
+            self.get_logger().info(msg)
+
+        self.device = resolve_device(p["device"], log=note)
+        if p["device"] == "auto" and self.device == "cpu":
+            self.get_logger().warning(f"{self.device_note}: falling back to the CPU")
+        self.backend = resolve_backend(p["backend"], self.device)
         self.inputs = GuidanceInputs(self, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
-                                     p["base_frame"], self._max_wind)
+                                     p["base_frame"], self._max_wind, on_recover=self._cold_start)
         self.create_subscription(PathMsg, "path", self._on_path, LATCHED_QOS)
         self.opt_pub = self.create_publisher(PathMsg, "~/optimal_path", 10)
         self.cand_pub = self.create_publisher(MarkerArray, "~/candidate_trajectories", 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        self._last_diag_ns = None
         self.get_logger().info(f"MPPI K={p['samples']} N={p['horizon']} control_dt={p['control_dt']} s on "
-                               f"{self.device} ({p['backend']}), cost {p['cost.type']}")
+                               f"{self.device} ({self.backend}), cost {p['cost.type']}")
 
     # ---------------------------------------------------------------- parameters
     def _apply(self, v: dict, changed: set) -> None:
+        if v["candidates_count"] > v["samples"]:
+            raise ConfigError(f"candidates_count: {v['candidates_count']} exceeds samples {v['samples']} "
+                              "(the rollouts drawn are a subset of the samples)")
         config = mppi_config(v)
         cost = cost_from_config(cost_config(v), v["airspeed"], v["look_ahead"], v["cost.gain"], "cost")
         if self.mppi is not None:
@@ -163,26 +185,34 @@ class MppiControllerNode(GuidanceNode):
         return m if m > 0 else self.params["airspeed"]
 
     # ---------------------------------------------------------------- path
+    def _new_mppi(self, path):
+        v = self.params
+        return MPPI(self.config, self.cost, path, v["airspeed"], v["look_ahead"], device=self.device,
+                    seed=v["seed"], backend=self.backend)
+
     def _on_path(self, msg: PathMsg) -> None:
         try:
             path = path_from_message(msg, self.params["map_frame"], "path")
         except ConfigError as exc:
             self.counters.bump("path_rejected", f"{exc}; keeping the current path")
             return
-        v = self.params
         self.path = path
         self._seg_hint = 0
         if self.mppi is None:
-            self.mppi = MPPI(self.config, self.cost, path, v["airspeed"], v["look_ahead"], device=self.device,
-                             seed=v["seed"], backend=v["backend"])
+            self.mppi = self._new_mppi(path)
         else:
             self.mppi.set_path(path)
-            self.mppi.reset()
-            self._last_solve_ns = None
+            self._cold_start()
         if self._pending is not None:
             ns, got = self._pending
             self._pending = None
             self.inputs.process(ns, got)
+
+    def _cold_start(self) -> None:
+        """Forget the warm start (new path, odometry back after a gap): the next pose solves afresh."""
+        if self.mppi is not None:
+            self.mppi.reset()
+        self._last_solve_ns = None
 
     # ---------------------------------------------------------------- control
     def _on_inputs(self, ns, pose, target, wind):
@@ -190,15 +220,15 @@ class MppiControllerNode(GuidanceNode):
             self._pending = (ns, [pose, target, wind])
             self.counters.bump("waiting_for_path")
             return None
-        if self._last_solve_ns is not None and ns - self._last_solve_ns < self._ctrl_ns - 1000:
+        if self._last_solve_ns is not None and 0 <= ns - self._last_solve_ns < self._ctrl_ns - 1000:
             return self._accel  # between control ticks: hold
         seg, s = self.path.locate(target[0], target[1], hint=self._seg_hint, tol=LOCATE_TOL)
         self._seg_hint = seg
         state = np.array(pose, dtype=float)
-        try:
-            res = self.mppi.command(state, TargetState(seg, s), wind)
-        except Exception as exc:  # a device error must not kill the node: hold zero (issue 5)
-            self.counters.bump("solver_error", f"MPPI failed ({type(exc).__name__}: {exc}); commanding zero")
+        want_candidates = bool(self.params["publish_candidates"] and self.cand_pub.get_subscription_count())
+        res = self._solve(state, TargetState(seg, s), wind, want_candidates)
+        self._solver_failing = res is None
+        if res is None:
             self._accel = 0.0
             return 0.0
         self._last_solve_ns = ns
@@ -212,13 +242,34 @@ class MppiControllerNode(GuidanceNode):
             self.result_hook(ns, res)
         if self.opt_pub.get_subscription_count():
             self._publish_optimal(ns, res)
-        if self.params["publish_candidates"] and self.cand_pub.get_subscription_count():
-            self._publish_candidates(ns, state, wind, res)
-        if self._last_diag_ns is None or ns - self._last_diag_ns >= int(self.params["diagnostics_period"] * 1e9):
-            self._last_diag_ns = ns
-            if self.diag_pub.get_subscription_count():
-                self._publish_diagnostics(ns, res)
+        if want_candidates:
+            self._publish_candidates(ns)
         return res.accel
+
+    def _solve(self, state, target, wind, keep_rollouts: bool):
+        """One MPPI step; a solver exception moves a CUDA controller to the CPU (and retries
+        once), and on the CPU gives ``None`` (the caller commands zero)."""
+        self.mppi.keep_rollouts = keep_rollouts
+        try:
+            return self.mppi.command(state, target, wind)
+        except Exception as exc:  # noqa: BLE001 - a device error must not kill the node (issue 5)
+            why = f"{type(exc).__name__}: {exc}"
+            if self.device != "cuda":
+                self.counters.bump("solver_error", f"MPPI failed ({why}); commanding zero", level="error")
+                return None
+            self.counters.bump("solver_error")
+            self.fallback_reason = why
+            self.get_logger().error(f"MPPI failed on {self.device} ({self.backend}): {why}; switching to the CPU "
+                                    "(array backend), cold start")
+            self.device, self.backend = "cpu", "array"
+            try:
+                self.mppi = self._new_mppi(self.path)
+                self.mppi.keep_rollouts = keep_rollouts
+                return self.mppi.command(state, target, wind)
+            except Exception as exc2:  # noqa: BLE001
+                self.counters.bump("solver_error", f"MPPI failed on the CPU too ({type(exc2).__name__}: {exc2}); "
+                                   "commanding zero", level="error")
+                return None
 
     # ---------------------------------------------------------------- outputs
     def _publish_optimal(self, ns: int, res) -> None:
@@ -234,21 +285,23 @@ class MppiControllerNode(GuidanceNode):
             msg.poses.append(ps)
         self.opt_pub.publish(msg)
 
-    def _publish_candidates(self, ns: int, state, wind, res) -> None:
-        """A few rollouts drawn around the updated sequence from the sampling distribution
-        (own generator, so the controller's noise stream is untouched). Illustrative: the
-        core does not hand out the K rollouts it weighted."""
-        c = self.config
-        m = self.params["candidates_count"]
-        u = np.asarray(res.control_sequence, dtype=float)
-        v = np.clip(u[:, None] + c.noise_sigma * self._viz_rng.standard_normal((u.shape[0], m)), -c.a_max, c.a_max)
-        px, py, _ = rollout(float(state[0]), float(state[1]), float(state[2]), v, float(wind[0]), float(wind[1]),
-                            self.mppi.airspeed, c.control_dt)
+    def _publish_candidates(self, ns: int) -> None:
+        """``candidates_count`` of the K rollouts MPPI weighted in its last iteration (evenly
+        downsampled), as LINE_STRIPs. The fused kernel keeps no rollouts: then nothing is
+        published, and the log and diagnostics say why (once)."""
+        traj = self.mppi.candidate_trajectories(self.params["candidates_count"])
+        if traj is None:
+            if self._candidates_note is None:
+                self._candidates_note = (f"the {self.backend} backend keeps no sampled rollouts: "
+                                         "~/candidate_trajectories stays empty (use backend array to see them)")
+                self.get_logger().warning(self._candidates_note)
+            return
         arr = MarkerArray()
-        for j in range(m):
+        frame = self.params["map_frame"]
+        for j in range(traj.shape[0]):
             mk = Marker()
             set_stamp(mk.header.stamp, ns)
-            mk.header.frame_id = self.params["map_frame"]
+            mk.header.frame_id = frame
             mk.ns = "candidates"
             mk.id = j
             mk.type = Marker.LINE_STRIP
@@ -256,27 +309,38 @@ class MppiControllerNode(GuidanceNode):
             mk.scale.x = 0.05
             mk.color.r, mk.color.g, mk.color.b, mk.color.a = 0.3, 0.6, 1.0, 0.4
             mk.pose.orientation.w = 1.0
-            mk.points = [Point(x=float(state[0]), y=float(state[1]))] + [
-                Point(x=float(a), y=float(b)) for a, b in zip(px[:, j], py[:, j])]
+            mk.points = [Point(x=float(a), y=float(b)) for a, b in traj[j]]
             arr.markers.append(mk)
         self.cand_pub.publish(arr)
 
-    def _publish_diagnostics(self, ns: int, res) -> None:
-        times = self._solve_times
-        values = {"device": self.device, "backend": self.params["backend"], "samples": self.config.samples,
-                  "horizon": self.config.horizon, "solve_time_ms": 1e3 * res.solve_time_s,
-                  "solve_time_mean_ms": 1e3 * sum(times) / len(times), "ess": res.ess,
-                  "min_cost": res.min_cost, "solves": self.solves}
-        values.update(self.inputs.ages())
-        values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
-        level, message = DIAG_OK, "ok"
-        if self.counters.counts.get("solver_error"):
-            level, message = DIAG_ERROR, "solver errors"
-        elif any(k.endswith("_rejected") for k in self.counters.counts):
-            level, message = DIAG_WARN, "inputs rejected"
-        if not math.isfinite(res.min_cost):
+    def watchdog(self) -> None:
+        self.inputs.watchdog()
+
+    def health(self):
+        level, message, values = self.inputs.health()
+        values = {"device": self.device, "backend": self.backend, "samples": self.config.samples,
+                  "horizon": self.config.horizon, "solves": self.solves, **values}
+        if self.device_note:
+            values["device_note"] = self.device_note
+        res = self.last_result
+        if res is not None:
+            times = self._solve_times
+            values.update({"solve_time_ms": 1e3 * res.solve_time_s,
+                           "solve_time_mean_ms": 1e3 * sum(times) / len(times), "ess": res.ess,
+                           "min_cost": res.min_cost})
+        if self._candidates_note:
+            values["candidates"] = self._candidates_note
+        if self.fallback_reason:
+            values["fallback_reason"] = self.fallback_reason
+        if self._solver_failing:
+            level, message = DIAG_ERROR, f"solver error: commanding zero; {message}"
+        elif self.fallback_reason and level < DIAG_WARN:
+            level, message = DIAG_WARN, "running on the CPU after a CUDA error"
+        if self.mppi is None and level < DIAG_WARN:
+            level, message = DIAG_WARN, "no path yet"
+        if res is not None and not math.isfinite(res.min_cost) and level < DIAG_WARN:
             level, message = DIAG_WARN, "non-finite cost"
-        self.diag_pub.publish(diagnostic_array(self, ns, [diagnostic_status(self, level, message, values)]))
+        return level, message, values
 
 
 main = main_for(MppiControllerNode)

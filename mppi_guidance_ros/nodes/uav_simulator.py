@@ -31,7 +31,6 @@ import math
 import time
 from collections import deque
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, Vector3Stamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -41,9 +40,8 @@ from std_msgs.msg import Bool
 from ..core.config import ConfigError
 from ..core.simulator import Simulator
 from ..core.wind import WIND_MODELS, wind_from_config
-from .common import (BASE_FRAME, CLOCK_QOS, DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME,
-    STREAM_QOS, Counters, GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for,
-    set_stamp, stamp_ns, yaw_to_quaternion)
+from .common import (BASE_FRAME, CLOCK_QOS, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME, STREAM_QOS, GuidanceNode,
+    ParamSpec, ParameterSet, frame_spec, main_for, set_stamp, stamp_ns, yaw_to_quaternion)
 
 _WIND_KEYS = {"none": (), "constant": ("x", "y"), "sinusoid": ("mean", "amplitude", "frequency", "phase"),
               "gust": ("mean", "intensity", "f_min", "f_max", "components", "seed")}
@@ -86,8 +84,9 @@ def simulator_specs() -> list[ParamSpec]:
         ParamSpec("duration", 0.0, "stop at this sim time (0: no limit)", "s", 0.0, 1e7),
         ParamSpec("start_subscribers", 0, "lockstep: publish the first state once odom has this many "
                   "subscribers", "", 0, 1000, read_only=True),
-        ParamSpec("map_frame", MAP_FRAME, "world frame (ENU)", ""),
-        ParamSpec("base_frame", BASE_FRAME, "body frame (x forward, y left)", ""),
+        frame_spec("map_frame", MAP_FRAME, "world frame (ENU)"),
+        frame_spec("base_frame", BASE_FRAME, "body frame (x forward, y left); commands in another frame "
+                   "(an empty frame_id is accepted) are refused"),
         ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (sim time)", "s", 0.01, 3600.0),
     ]
 
@@ -106,7 +105,6 @@ class UavSimulatorNode(GuidanceNode):
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        self.counters = Counters(self)
         self.sim: Simulator | None = None
         self.finished = False
         self.completed = False
@@ -114,10 +112,12 @@ class UavSimulatorNode(GuidanceNode):
         self._have_cmd = False        # a command was ever received
         self._fresh_cmd_step = 0      # step of the last fresh command
         self._waiting_ticks = 0
+        self._fallback = None         # what the simulator does without a fresh command (diagnostics)
         self._rt_cmd = None           # realtime: (accel, receive step)
         self._pub_wall = deque(maxlen=256)  # (stamp ns, wall time of publish)
         self.latencies = deque(maxlen=100000)  # odom -> command [s, wall]
         self.params = ParameterSet(self, simulator_specs(), self._apply)
+        self.warn_unknown_parameters()
         p = self.params
         self._dt_ns = int(round(p["sim_dt"] * 1e9))
         if abs(self._dt_ns / 1e9 - p["sim_dt"]) > 1e-12:
@@ -126,7 +126,6 @@ class UavSimulatorNode(GuidanceNode):
         self.odom_pub = self.create_publisher(Odometry, "odom", STREAM_QOS)
         self.wind_pub = self.create_publisher(Vector3Stamped, "wind/true", STREAM_QOS)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) if p["publish_clock"] else None
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.create_subscription(AccelStamped, "cmd/lateral_accel", self._on_cmd, STREAM_QOS)
         self.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
         self._odom = Odometry()
@@ -148,6 +147,9 @@ class UavSimulatorNode(GuidanceNode):
     def _apply(self, v: dict, changed: set) -> None:
         if not v["wind.f_max"] > v["wind.f_min"]:
             raise ConfigError(f"wind.f_max: {v['wind.f_max']} must exceed wind.f_min {v['wind.f_min']}")
+        if 0 < v["duration"] < v["sim_dt"]:
+            raise ConfigError(f"duration: {v['duration']} s is shorter than one sim_dt ({v['sim_dt']} s); "
+                              "use 0 for no limit")
         wind = wind_from_config(wind_config(v), "wind")
         if self.sim is None:
             self.sim = Simulator(v["airspeed"], v["sim_dt"], (v["initial.x"], v["initial.y"], v["initial.yaw"]),
@@ -211,7 +213,8 @@ class UavSimulatorNode(GuidanceNode):
         sim = self.sim
         a = sim.saturate(accel)
         if a != accel:
-            self.counters.bump("cmd_saturated")
+            self.counters.bump("cmd_saturated", f"cmd/lateral_accel: accel.linear.y={accel!r} m/s^2 is beyond "
+                               f"a_max {sim.a_max} m/s^2; saturated to {a!r}")
         self._accel = a
         sim.step(a)
         self._waiting_ticks = 0
@@ -226,6 +229,11 @@ class UavSimulatorNode(GuidanceNode):
         a = msg.accel.linear.y
         if not math.isfinite(a):
             self.counters.bump("cmd_rejected", f"cmd/lateral_accel: accel.linear.y={a!r} is not finite; ignored")
+            return
+        frame = msg.header.frame_id
+        if frame not in ("", self.params["base_frame"]):
+            self.counters.bump("cmd_rejected", f"cmd/lateral_accel: header.frame_id {frame!r} is not "
+                               f"{self.params['base_frame']!r}; ignored")
             return
         ns = stamp_ns(msg.header.stamp)
         for sns, wall in reversed(self._pub_wall):
@@ -242,6 +250,7 @@ class UavSimulatorNode(GuidanceNode):
                 return
             self._have_cmd = True
             self._fresh_cmd_step = self.sim.steps
+            self._fallback = None
             self._advance(a)
         else:
             self._have_cmd = True
@@ -290,8 +299,10 @@ class UavSimulatorNode(GuidanceNode):
     def _fallback_command(self, why: str) -> float:
         held = (self.sim.steps - self._fresh_cmd_step) * self.sim.sim_dt
         if held <= self.params["command_hold_time"]:
+            self._fallback = f"reusing the last command {self._accel:.3f} m/s^2 ({held:.3f} s)"
             self.counters.bump("cmd_timeout_reused", f"{why}: reusing the last command {self._accel:.3f} m/s^2")
             return self._accel
+        self._fallback = f"holding zero (stale for {held:.3f} s)"
         self.counters.bump("cmd_timeout_zero", f"{why}: stale for {held:.3f} s, holding zero")
         return 0.0
 
@@ -307,7 +318,8 @@ class UavSimulatorNode(GuidanceNode):
             a, step = self._rt_cmd
             age = (self.sim.steps - step) * self.sim.sim_dt
             if age <= self.params["command_timeout"]:
-                self._fresh_cmd_step = step
+                self._fresh_cmd_step = self.sim.steps  # the hold counts from the last fresh use
+                self._fallback = None
                 self._advance(a)
                 return
         if not self._have_cmd:
@@ -320,18 +332,17 @@ class UavSimulatorNode(GuidanceNode):
         period_steps = max(1, int(round(self.params["diagnostics_period"] / self.sim.sim_dt)))
         if self.sim.steps % period_steps:
             return
-        if self.diag_pub.get_subscription_count() == 0:
-            return
+        self.publish_diagnostics(self.step_ns)
+
+    def health(self):
         lat = sorted(self.latencies)[-1000:] if self.latencies else []
-        values = {"mode": self.mode, "t": self.sim.t, "steps": self.sim.steps,
-                  "finished": self.finished}
+        values = {"mode": self.mode, "t": self.sim.t, "steps": self.sim.steps, "finished": self.finished,
+                  "applied_accel": self._accel}
         if lat:
             values["latency_median_ms"] = 1e3 * lat[len(lat) // 2]
-        values.update({f"count.{k}": v for k, v in sorted(self.counters.counts.items())})
-        bad = any(k.startswith("cmd_timeout") for k in self.counters.counts)
-        st = diagnostic_status(self, DIAG_WARN if bad else DIAG_OK,
-                               "command timeouts" if bad else "ok", values)
-        self.diag_pub.publish(diagnostic_array(self, self.step_ns, [st]))
+        if self._fallback is not None and not self.finished:
+            return DIAG_WARN, f"no fresh command: {self._fallback}", values
+        return DIAG_OK, "ok", values
 
     def latency_stats(self) -> dict:
         """Odom -> command latency (wall) over the run: count, median, p95, max [s]."""

@@ -10,23 +10,26 @@ transient-local).
 On every odometry message the target runs the identical core update. When the task is
 complete (target on the final waypoint, UAV within the look-ahead distance) the node
 publishes ``guidance/complete = true`` and no more targets, until a new path arrives.
+
+Joining a flight under way (``initial_target: auto``, e.g. after a restart): if the first
+pose the node ever gets is stamped after 0 and the UAV is farther than the look-ahead distance from the first
+waypoint, the target starts at the point of the path nearest to the UAV (then runs the
+usual update) instead of waiting on the first waypoint for a UAV that has flown on.
 """
 
 from __future__ import annotations
 
 import math
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from std_msgs.msg import Bool
 
 from ..core.config import ConfigError
-from ..core.path import Path, VirtualTarget
-from .common import (DIAGNOSTICS_QOS, DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME, STREAM_QOS, Counters,
-    GuidanceNode, ParamSpec, ParameterSet, diagnostic_array, diagnostic_status, main_for, quaternion_error,
-    set_stamp, stamp_ns, yaw_to_quaternion)
+from ..core.path import Path, TargetState, VirtualTarget
+from .common import (DIAG_OK, DIAG_WARN, LATCHED_QOS, MAP_FRAME, STREAM_QOS, GuidanceNode, ParamSpec,
+    ParameterSet, MAX_POSITION, frame_spec, main_for, set_stamp, yaw_to_quaternion)
 
 # The paper's trapezoid (case studies 4.1-4.3).
 DEFAULT_WAYPOINTS = [0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0]
@@ -37,8 +40,14 @@ def target_specs() -> list[ParamSpec]:
         ParamSpec("waypoints", list(DEFAULT_WAYPOINTS), "path waypoints in map, flat [x0, y0, x1, y1, ...] "
                   "(at least 2 waypoints)", "m", -1e7, 1e7, length=-2),
         ParamSpec("look_ahead", 5.0, "look-ahead distance R_la", "m", 1e-3, 1e5),
-        ParamSpec("map_frame", MAP_FRAME, "frame of the path, odom and the target", ""),
+        frame_spec("map_frame", MAP_FRAME, "frame of the path, odom and the target"),
         ParamSpec("diagnostics_period", 1.0, "period of /diagnostics (stamp time)", "s", 0.01, 3600.0),
+        ParamSpec("max_stamp_jump", 10.0, "reject odometry stamped this far ahead of the last accepted one or of "
+                  "the node clock", "s", 1e-3, 1e7),
+        ParamSpec("initial_target", "auto", "where the target starts on a (new) path: first_waypoint (the "
+                  "paper's rule), nearest (the path point nearest the first pose), auto (nearest only when "
+                  "joining a flight under way: first pose stamped after 0 and farther than look_ahead from "
+                  "the first waypoint)", "", choices=("auto", "first_waypoint", "nearest")),
     ]
 
 
@@ -68,10 +77,18 @@ def path_message(path: Path, frame: str, stamp) -> PathMsg:
 def path_from_message(msg: PathMsg, frame: str, where: str = "path") -> Path:
     """Core :class:`Path` from a nav_msgs/Path (raises ConfigError naming the problem)."""
     if msg.header.frame_id != frame:
-        raise ConfigError(f"{where}: frame_id {msg.header.frame_id!r} is not {frame!r}")
+        raise ConfigError(f"{where}: header.frame_id {msg.header.frame_id!r} is not {frame!r}")
+    if len(msg.poses) < 2:
+        raise ConfigError(f"{where}.poses: need at least 2 waypoints, got {len(msg.poses)}")
     for i, ps in enumerate(msg.poses):
         if ps.header.frame_id not in ("", frame):
             raise ConfigError(f"{where}.poses[{i}]: frame_id {ps.header.frame_id!r} is not {frame!r}")
+        for axis in ("x", "y"):
+            v = getattr(ps.pose.position, axis)
+            if not math.isfinite(v):
+                raise ConfigError(f"{where}.poses[{i}].pose.position.{axis}={v!r} is not finite")
+            if abs(v) > MAX_POSITION:
+                raise ConfigError(f"{where}.poses[{i}].pose.position.{axis}={v!r} is beyond {MAX_POSITION:g} m")
     return Path([[ps.pose.position.x, ps.pose.position.y] for ps in msg.poses], f"{where}.poses")
 
 
@@ -80,20 +97,19 @@ class VirtualTargetNode(GuidanceNode):
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        self.counters = Counters(self)
         self.target: VirtualTarget | None = None
         self.complete = False
         self._last_ns = None
         self._path_pub = None
+        self._first_pose_ever = True
         self.params = ParameterSet(self, target_specs(), self._apply)
+        self.warn_unknown_parameters()
         self._path_pub = self.create_publisher(PathMsg, "path", LATCHED_QOS)
         self.complete_pub = self.create_publisher(Bool, "guidance/complete", LATCHED_QOS)
         self.pub = self.create_publisher(PointStamped, "virtual_target", STREAM_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.create_subscription(Odometry, "odom", self._on_odom, STREAM_QOS)
         self.create_subscription(PathMsg, "waypoints_in", self._on_waypoints, LATCHED_QOS)
         self._msg = PointStamped()
-        self._last_diag_ns = None
         self._publish_path()
 
     # ---------------------------------------------------------------- path
@@ -128,31 +144,34 @@ class VirtualTargetNode(GuidanceNode):
                                             self.get_clock().now().to_msg()))
         self.complete_pub.publish(Bool(data=self.complete))
 
+    def _initial_state(self, ns: int, x: float, y: float) -> None:
+        """Place the target for the first pose on this path (see ``initial_target``)."""
+        mode = self.params["initial_target"]
+        path = self.target.path
+        first_ever, self._first_pose_ever = self._first_pose_ever, False
+        if mode == "auto":
+            fx, fy = path.waypoints[0]
+            far = math.hypot(x - fx, y - fy) > self.target.look_ahead
+            mode = "nearest" if first_ever and ns > 0 and far else "first_waypoint"
+        if mode == "nearest":
+            seg, s = path.locate(x, y, hint=0, tol=0.0)
+            self.target.state = TargetState(seg, s)
+            self.get_logger().info(f"joining at t={ns / 1e9:.3f} s: target starts at the path point nearest the "
+                                   f"UAV (segment {seg}, s={s:.3f} m)")
+
     # ---------------------------------------------------------------- target
     def _on_odom(self, msg: Odometry) -> None:
-        p = msg.pose.pose.position
-        x, y = p.x, p.y
-        if not (math.isfinite(x) and math.isfinite(y)):
-            self.counters.bump("odom_rejected", f"odom: pose.position=({x}, {y}) is not finite; ignored")
+        got = self.odom_input(msg, self._last_ns)
+        if got is None:
             return
-        if msg.header.frame_id != self.params["map_frame"]:
-            self.counters.bump("odom_rejected", f"odom: frame_id {msg.header.frame_id!r} is not "
-                               f"{self.params['map_frame']!r}; ignored")
+        ns, verdict = got
+        if verdict == "repeat":
+            if not self.complete:
+                self._publish(ns)  # a republished state: same answer, no second update
             return
-        err = quaternion_error(msg.pose.pose.orientation)
-        if err:
-            self.counters.bump("odom_rejected", f"odom: {err}; ignored")
-            return
-        ns = stamp_ns(msg.header.stamp)
-        if self._last_ns is not None:
-            if ns == self._last_ns:
-                if not self.complete:
-                    self._publish(ns)  # a republished state: same answer, no second update
-                return
-            if ns < self._last_ns:
-                self.counters.bump("odom_stamp_backwards",
-                                   f"odom: stamp {ns} ns is older than the last one {self._last_ns} ns; ignored")
-                return
+        x, y = msg.pose.pose.position.x, msg.pose.pose.position.y
+        if self._last_ns is None and not self.complete:
+            self._initial_state(ns, x, y)
         self._last_ns = ns
         if self.complete:
             return
@@ -166,22 +185,24 @@ class VirtualTargetNode(GuidanceNode):
 
     def _publish(self, ns: int) -> None:
         tx, ty = self.target.point
+        if not (math.isfinite(tx) and math.isfinite(ty)):  # defence in depth: inputs are checked already
+            self.counters.bump("target_nonfinite", f"virtual_target: computed point ({tx}, {ty}) is not finite; "
+                               "not published")
+            return
         m = self._msg
         set_stamp(m.header.stamp, ns)
         m.header.frame_id = self.params["map_frame"]
         m.point.x = tx
         m.point.y = ty
         self.pub.publish(m)
-        period = int(self.params["diagnostics_period"] * 1e9)
-        if self._last_diag_ns is None or ns - self._last_diag_ns >= period:
-            self._last_diag_ns = ns
-            if self.diag_pub.get_subscription_count():
-                st = self.target.state
-                values = {"segment": st.seg, "s": st.s, "complete": self.complete}
-                values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
-                bad = bool(self.counters.counts)
-                self.diag_pub.publish(diagnostic_array(self, ns, [diagnostic_status(
-                    self, DIAG_WARN if bad else DIAG_OK, "inputs rejected" if bad else "ok", values)]))
+        self.maybe_diagnostics(ns)
+
+    def health(self):
+        st = self.target.state
+        values = {"segment": st.seg, "s": st.s, "complete": self.complete}
+        if self._last_ns is None and not self.complete:
+            return DIAG_WARN, "no odometry yet", values
+        return DIAG_OK, "ok", values
 
 
 main = main_for(VirtualTargetNode)
