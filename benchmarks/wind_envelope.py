@@ -49,9 +49,11 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "robust"}}},
+    # robust: the cost preset and the two saturated samples (mppi.saturated_samples), as the node ships
+    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
+                                                   "cost": {"cost": "robust"}}},
     # robust plus the corridor wall (20 max(0, d - 1 m)^2), the best of the tuning runs (docs/RESULTS.md)
-    "mppi_robust_corridor": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {
+    "mppi_robust_corridor": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "cost": {
         "cost": "robust", "corridor": {"weight": 20.0, "width": 1.0}}}},
     "pursuit": {"controller": "pursuit"},
     "l1": {"controller": "l1"},

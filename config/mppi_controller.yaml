@@ -19,6 +19,7 @@
     a_max: 30.0                 # [m/s^2]
     iterations: 1               # MPPI updates per control step
     warmup_iterations: 10       # MPPI updates at the first step (cold start)
+    saturated_samples: true     # samples 0 and 1 = constant full-left / full-right turn (strong wind: RESULTS.md)
     cost:
       type: robust              # robust (wind) | pursuit (eq. 12) | complex (eq. 13) | weights (the weights below)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term

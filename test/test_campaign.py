@@ -11,6 +11,7 @@ fused kernel (group 1) bit for bit, and a GPU campaign's flights equal sequentia
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -77,6 +78,19 @@ def test_flights_of_a_wind_campaign_equal_run_closed_loop_to_1e9():
     assert len(rows) == 6 and [r["flight"] for r in rows] == list(range(6))
     # the variations really differ: winds, starts, lambdas
     assert len({round(r["wind_speed"], 6) for r in rows}) == 3 and len({r["lambda"] for r in rows}) == 3
+    _assert_equals_sequential(spec, rows, backend="array")
+
+
+def test_a_campaign_with_saturated_samples_equals_run_closed_loop_to_1e9():
+    """The strong-wind scenario's robust run draws the two saturated samples (mppi.saturated_samples); the
+    batched CPU engine draws them too, and its paper-cost run does not."""
+    spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 2, "master_seed": 3, "duration": 2.0,
+                           "runs": ["mppi_robust", "mppi_paper_cost"], "baseline": "mppi_paper_cost",
+                           "vary": {"initial_state": {"heading_deg": [-30, 30]}, "mppi": {"samples": 128}}})
+    assert [flight_case(spec, 0, r, 0).run.mppi.saturated_samples for r in ("mppi_robust", "mppi_paper_cost")] == [
+        True, False]
+    rows = run_campaign(spec)["rows"]
+    assert len(rows) == 4
     _assert_equals_sequential(spec, rows, backend="array")
 
 
@@ -320,7 +334,8 @@ def test_shipped_campaign_files_validate():
 
 # -- CUDA ------------------------------------------------------------------------------------------
 @needs_cuda
-def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit():
+@pytest.mark.parametrize("saturated", [False, True])
+def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit(saturated):
     from mppi_guidance_ros.core import load_scenario
     from mppi_guidance_ros.core.campaign.batched_cuda import CudaBatchedMPPI
     from mppi_guidance_ros.core.mppi import MPPI
@@ -332,6 +347,7 @@ def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit():
     run = scn.run("mppi_lambda_1000")
     cfgs = [mppi_config(run.mppi, {"lambda": lam, "noise_sigma": sg, "samples": k})
             for lam, sg, k in ((1000.0, 10.0, 4096), (100.0, 6.0, 3000), (5000.0, 14.0, 4096))]
+    cfgs = [dataclasses.replace(c, saturated_samples=saturated) for c in cfgs]
     seeds = [11, 12, 13]
     states = np.array([[12.0, 0.3, 0.05], [26.0, 12.0, 1.1], [25.0, 20.5, 3.1]])
     targets = [TargetState(0, 16.0), TargetState(1, 16.0), TargetState(2, 4.0)]

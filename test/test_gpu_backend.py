@@ -256,6 +256,29 @@ def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iteration
 
 
 @needs_cuda
+@pytest.mark.parametrize("variant", [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"},
+                                     {"noise": "kept"}, {"noise": "regen", "group": 1}])
+def test_kernel_saturated_samples_are_the_full_turns_and_the_step_equals_numpy(variant):
+    """saturated_samples: samples 0 and 1 of the kernel's stream are +-2 a_max at every step (the constant
+    full turns after the clip) in every layout; the rest is the Philox stream; the step equals NumPy's."""
+    path, state = SCENES["corner"]
+    cfg = _config(samples=3000, iterations=1, warmup_iterations=2, saturated_samples=True, lambda_=10.0)
+    ref, ker = _pair("robust", path, cfg, seed=5, **variant)
+    plain = _pair("robust", path, _config(samples=3000), seed=5)[1]
+    target, wind = _target(path, state), (0.5, 0.25)
+    noises = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
+    for nz in noises:
+        np.testing.assert_array_equal(nz[:, :2], np.broadcast_to([60.0, -60.0], (cfg.horizon, 2)))
+    np.testing.assert_array_equal(noises[0][:, 2:], plain._kernel.sample_noise(0).get()[:, 2:])
+    u_ref = np.zeros(cfg.horizon)
+    for nz in noises:
+        S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
+    res = ker.command(state, target, wind)
+    np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=2e-3 * cfg.noise_sigma)
+
+
+@needs_cuda
 def test_kernel_noise_is_standard_gaussian_times_sigma_and_changes_every_iteration():
     cfg = _config(samples=4096, horizon=100, noise_sigma=7.0)
     _, ker = _pair("pursuit", TRAP, cfg, seed=5)

@@ -197,6 +197,58 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     assert np.median(rel) < 1e-5, np.median(rel)
 
 
+_NOISE_HARNESS = r"""
+#include <cstdio>
+#include KERNEL
+// stdin: Prm bytes. stdout: the noise (time-major, N x K) of NoisePhilox as the kernels construct it.
+int main() {
+  Prm P;
+  if (fread(&P, sizeof P, 1, stdin) != 1) return 2;
+  for (int t0 = 0; t0 < P.N; t0 += 4)
+    for (int j = 0; j < 4 && t0 + j < P.N; ++j)
+      for (int k = 0; k < P.K; ++k) {
+        NoisePhilox nph{(unsigned)k, 5u, 0u, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
+        float n[4];
+        nph.get4(t0, n);
+        printf("%.9g\n", n[j]);
+      }
+  return 0;
+}
+"""
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
+@pytest.mark.parametrize("saturated", [False, True])
+def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated):
+    """mppi_fused.cu's noise source on the host: the Philox stream of core.philox for every sample, except
+    that with ``saturated_samples`` samples 0 and 1 are +-2 a_max at every step (core.mppi.saturated_noise),
+    what the jit and array backends draw too."""
+    import numpy as np
+
+    from mppi_guidance_ros.core import load_scenario
+    from mppi_guidance_ros.core.costs import cost_from_config
+    from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, saturated_noise
+    from mppi_guidance_ros.core.philox import noise_np
+
+    scn = load_scenario("trapezoid_pursuit", preset="fast")
+    cfg = MPPIConfig(samples=7, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated)
+    cm = cost_from_config({"cost": "robust"}, scn.airspeed, scn.look_ahead, 2.0)
+    m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
+    prm, _ = mppi_cuda.build_parameters(m)
+    assert int(prm[0]["n_sat"]) == (2 if saturated else 0)
+    src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
+    (tmp_path / "n.cpp").write_text(_NOISE_HARNESS.replace("KERNEL", f'"{src}"'))
+    subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", "-o", str(tmp_path / "n"),
+                    str(tmp_path / "n.cpp")], check=True, capture_output=True, timeout=120)
+    res = subprocess.run([str(tmp_path / "n")], input=prm.tobytes(), capture_output=True, check=True, timeout=60)
+    got = np.array(res.stdout.split(), dtype=np.float64).reshape(cfg.horizon, cfg.samples)
+    want = noise_np(123, 5, cfg.samples, cfg.horizon, cfg.noise_sigma)
+    if saturated:
+        want[:, :2] = saturated_noise(cfg.a_max)
+        np.testing.assert_array_equal(got[:, :2], np.broadcast_to([50.0, -50.0], (cfg.horizon, 2)))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
 def _nvrtc():
     """libnvrtc (the CUDA toolkit's or the nvidia-cuda-nvrtc wheel's), or None."""
     import ctypes  # noqa: PLC0415

@@ -349,3 +349,66 @@ def test_the_demo_strong_wind_scenario_flies_the_robust_cost_and_the_paper_scena
     for name in (n for v in STUDIES.values() for n in v):   # the paper's case studies: eq. 12 / 13 only
         for r in load_scenario(name).runs:
             assert r.cost is None or r.cost.name in ("pursuit", "complex"), (name, r.name)
+
+
+# -- saturated samples (mppi.saturated_samples) ---------------------------------------------------------
+def _sat_mppi(backend, saturated, **kw):
+    cfg = MPPIConfig(**{**dict(samples=64, horizon=20, control_dt=0.05, lambda_=0.01, noise_sigma=1.0,
+                               control_weight=0.0, a_max=30.0, saturated_samples=saturated), **kw})
+    cm = cost_from_config({"cost": "robust"}, V, 5.0, 2.0)
+    return MPPI(cfg, cm, TRAP, V, 5.0, device="cpu", seed=3, backend=backend)
+
+
+def test_saturated_samples_are_the_constant_full_turns():
+    from mppi_guidance_ros.core.mppi import saturated_noise  # noqa: PLC0415
+
+    m = _sat_mppi("array", True)
+    noise = m.sample_noise()
+    np.testing.assert_array_equal(noise[:, :2], np.broadcast_to(saturated_noise(30.0), (20, 2)))
+    assert np.all(np.abs(noise[:, 2:]) < 10.0)   # the others stay Gaussian (sigma 1)
+    u = np.linspace(-30.0, 30.0, 20)             # any nominal within the limit
+    _, du = m.rollout_costs((5.0, 1.0, 0.2), TargetState(0, 6.0), (1.0, -2.0), u, noise)
+    np.testing.assert_allclose(du[:, 0] + u, 30.0)
+    np.testing.assert_allclose(du[:, 1] + u, -30.0)
+    assert np.abs(_sat_mppi("array", False).sample_noise()[:, :2]).max() < 10.0   # off: all Gaussian
+
+
+def test_saturated_samples_find_the_full_turn_that_a_narrow_gaussian_misses():
+    """Heading west at the start of an eastbound leg: only a full turn brings the vehicle back. Sampling
+    with sigma 1 m/s^2 around the zero warm start cannot reach it in one update; with the saturated samples
+    and a small temperature the update takes the full turn (the jit backend too, which draws the same
+    two sequences in its Philox stream)."""
+    state, target = (5.0, 0.0, math.pi - 0.3), TargetState(0, 10.0)   # 17 deg off straight west, tilted left
+    for backend in ("array", "jit"):
+        if backend == "jit":
+            pytest.importorskip("numba")
+        plain = _sat_mppi(backend, False).command(state, target, (0.0, 0.0))
+        sat = _sat_mppi(backend, True).command(state, target, (0.0, 0.0))
+        assert abs(plain.accel) < 5.0, (backend, plain.accel)
+        assert sat.accel < -25.0, (backend, sat.accel)   # the right (clockwise) turn: the shorter way round
+
+
+def test_saturated_samples_jit_equals_numpy_on_the_same_noise():
+    pytest.importorskip("numba")
+    from mppi_guidance_ros.core import philox  # noqa: PLC0415
+    from mppi_guidance_ros.core.mppi import saturated_noise  # noqa: PLC0415
+
+    ref, jit = _sat_mppi("array", True, lambda_=1.0, noise_sigma=10.0), _sat_mppi("jit", True, lambda_=1.0,
+                                                                                  noise_sigma=10.0)
+    state, target, wind = (12.0, 0.3, 0.05), TargetState(0, 15.0), (0.0, 5.0)
+    nz = philox.noise_np(3, 0, 64, 20, 10.0)
+    nz[:, :2] = saturated_noise(30.0)
+    S_ref, du = ref.rollout_costs(state, target, wind, np.zeros(20), nz)
+    u_ref, _ = ref.update_sequence(np.zeros(20), du, S_ref)
+    res = jit.command(state, target, wind)
+    np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=1e-8)
+    assert math.isclose(res.min_cost, S_ref.min(), rel_tol=1e-9)
+
+
+def test_saturated_samples_config_is_validated_by_name():
+    with pytest.raises(ConfigError, match=r"mppi.saturated_samples: must be true or false, got 'yes'"):
+        MPPIConfig(saturated_samples="yes").validated()
+    with pytest.raises(ConfigError, match=r"mppi.saturated_samples: needs samples >= 3.*samples 2"):
+        MPPIConfig(samples=2, saturated_samples=True).validated()
+    assert MPPIConfig.from_dict({"saturated_samples": True}).n_saturated == 2
+    assert MPPIConfig().n_saturated == 0   # off by default: the paper's Algorithm 1

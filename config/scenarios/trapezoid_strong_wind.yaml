@@ -22,6 +22,7 @@ mppi:
   nu: 1000.0
   warmup_iterations: 10
   control_weight: 0.0001
+  saturated_samples: true   # samples 0, 1 = constant full-left / full-right turn (docs/RESULTS.md, "Wind envelope")
   cost: {cost: robust}  # path distance + 0.5 target distance + |course - path angle| + 2 x progress shortfall to the target
 wind: {model: constant, x: 0.0, y: 9.0}   # [m/s] blowing north
 npfg: {period: 1.5, damping: 0.7}
@@ -30,4 +31,4 @@ runs:
   - {name: npfg, controller: npfg, wind_estimate: ndo}
   - {name: l1, controller: l1, wind_estimate: ndo}
   - {name: pursuit, controller: pursuit}
-  - {name: mppi_paper_cost, controller: mppi, wind_estimate: ndo, mppi: {cost: {cost: complex}}}
+  - {name: mppi_paper_cost, controller: mppi, wind_estimate: ndo, mppi: {saturated_samples: false, cost: {cost: complex}}}

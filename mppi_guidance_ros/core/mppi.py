@@ -3,7 +3,9 @@
 One iteration, for K sampled control sequences of N steps of ``control_dt``:
 
 1. ``du ~ N(0, sigma^2)``; perturbed controls ``v = clip(u + du, -a_max, a_max)``;
-   the effective perturbation is ``du = v - u`` (saturation is part of the sample);
+   the effective perturbation is ``du = v - u`` (saturation is part of the sample); with
+   ``saturated_samples`` (not in the paper) samples 0 and 1 are the constant full turns
+   ``v = +-a_max`` instead (:func:`saturated_noise`);
 2. roll out eqs. 1-3 with the wind estimate held over the horizon, advance the
    virtual target along the path inside every rollout (segment switches included);
 3. modified cost-to-go (eqs. 7-8)::
@@ -111,6 +113,19 @@ def prepare_backend(backend: str) -> float:
     return time.perf_counter() - t0
 
 
+def saturated_noise(a_max: float, xp=np, dtype=np.float64):
+    """The noise of the two saturated samples, ``(2,)``: ``+2 a_max`` and ``-2 a_max``.
+
+    With ``v = clip(u + noise, -a_max, a_max)`` and ``|u| <= a_max`` (the update is a weighted mean
+    of clipped samples) they are exactly the constant full-left and full-right turn over the whole
+    horizon, whatever the nominal sequence, so ``du = +-a_max - u``. Every backend draws them in
+    place of the Gaussian noise of samples 0 and 1 (``MPPIConfig.saturated_samples``): the extreme
+    turns are always among the candidates, which a Gaussian around the warm start rarely reaches
+    (issue 14: the turn-direction decision at the trapezoid's 117-degree corner in a strong wind).
+    They are weighted like any other sample (eq. 6, with their control cost)."""
+    return xp.asarray([2.0 * a_max, -2.0 * a_max], dtype=dtype)
+
+
 def missing_features(cost: CostModel, backend: str) -> list:
     """Features of ``cost`` that the fused backend ``backend`` does not implement (sorted)."""
     return sorted(cost.features() - KERNEL_FEATURES.get(backend, frozenset()))
@@ -130,6 +145,12 @@ class MPPIConfig:
     a_max: float = 30.0          # lateral-acceleration limit [m/s^2]
     iterations: int = 1          # MPPI updates per control step
     warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
+    saturated_samples: bool = False  # samples 0 and 1: the constant full-left / full-right turn
+
+    @property
+    def n_saturated(self) -> int:
+        """How many of the K samples are the fixed saturated sequences (0 or 2)."""
+        return 2 if self.saturated_samples else 0
 
     def validated(self, where: str = "mppi") -> "MPPIConfig":
         w = where
@@ -139,6 +160,11 @@ class MPPIConfig:
         positive_int(self.warmup_iterations, f"{w}.warmup_iterations", 1000)
         for n in ("control_dt", "lambda_", "noise_sigma", "nu", "a_max"):
             positive(getattr(self, n), f"{w}.{n.rstrip('_')}")
+        if not isinstance(self.saturated_samples, (bool, np.bool_)):
+            raise ConfigError(f"{w}.saturated_samples: must be true or false, got {self.saturated_samples!r}")
+        if self.saturated_samples and self.samples < 3:
+            raise ConfigError(f"{w}.saturated_samples: needs samples >= 3 (two of them are the saturated "
+                              f"sequences), got samples {self.samples}")
         cw = self.control_weight
         if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not math.isfinite(cw) or cw < 0:
             raise ConfigError(f"{w}.control_weight: must be a finite number >= 0, got {cw!r}")
@@ -148,7 +174,7 @@ class MPPIConfig:
     def from_dict(cls, d: dict, base: "MPPIConfig | None" = None, where: str = "mppi") -> "MPPIConfig":
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
         keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
-                "control_weight", "a_max", "iterations", "warmup_iterations"}
+                "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
         try:
@@ -260,10 +286,13 @@ class MPPI:
 
     # -- the pieces of one iteration (pure functions of their inputs) -----------
     def sample_noise(self):
-        """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous)."""
+        """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous); with
+        ``saturated_samples`` columns 0 and 1 are :func:`saturated_noise` instead."""
         c = self.config
         noise = self.rng.standard_normal((c.horizon, c.samples), dtype=self.dtype)
         noise *= c.noise_sigma
+        if c.saturated_samples:
+            noise[:, :2] = saturated_noise(c.a_max, self.xp, self.dtype)
         return noise
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise):

@@ -82,7 +82,7 @@ PRM_FIELDS = (
     ("inv_lambda", "f4"), ("ctrl_w", "f4"), ("nu_c", "f4"),
     ("w_path", "f4"), ("w_target", "f4"), ("w_head", "f4"), ("head_los", "i4"), ("head_sq", "i4"),
     ("w_purs", "f4"), ("purs_scale", "f4"), ("w_ctrl", "f4"), ("w_term", "f4"), ("ko_pen", "f4"),
-    ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"),
+    ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -228,7 +228,7 @@ def build_parameters(m):
                 purs_scale=cm.pursuit_scale, w_ctrl=cm.control_effort, w_term=cm.terminal_weight,
                 ko_pen=cm.keep_out_penalty if zones else 0.0,
                 head_course=int(cm.heading_reference == "course"), w_prog=cm.progress,
-                prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed)
+                prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed, n_sat=c.n_saturated)
     for k, v in vals.items():
         p[k] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

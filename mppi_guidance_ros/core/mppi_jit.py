@@ -4,7 +4,8 @@ One compiled function per MPPI iteration does what the fused CUDA kernel does, i
 
 1. noise: the kernel's counter-based Philox4x32-10 + Box-Muller stream keyed on
    ``(seed, iteration, sample, step)`` (:mod:`mppi_guidance_ros.core.philox`), so results do not
-   depend on the thread count and CPU and GPU runs of one seed see the same noise;
+   depend on the thread count and CPU and GPU runs of one seed see the same noise (samples 0 and 1
+   are ``+-2 a_max`` with ``saturated_samples``, as in the kernel);
 2. the N-step rollout: exact-arc kinematics with the wind estimate held, the virtual target with
    segment switches (:func:`~mppi_guidance_ros.core.path.advance_target`), every
    :class:`~mppi_guidance_ros.core.costs.CostModel` term, the in-rollout completion mask, the
@@ -86,7 +87,7 @@ FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "
       "w_corr", "corr_d0")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof")
+      "prog_target", "prof", "n_sat")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -241,6 +242,7 @@ if NUMBA_OK:
         ext_noise, store_noise, store_roll = ip[12] != 0, ip[13] != 0, ip[14] != 0
         head_course, prog_target = ip[15] != 0, ip[16] != 0
         do_target, do_update = (ip[17] & 1) == 0, (ip[17] & 2) == 0  # profiling switches (benchmarks)
+        n_sat = ip[18]
         x0, y0, psi0, s0 = fp[0], fp[1], fp[2], fp[3]
         wx, wy, dt, dtV, Vdt, R2, a_max, sigma, lam = fp[4], fp[5], fp[6], fp[7], fp[8], fp[9], fp[10], fp[11], fp[12]
         ctrl_w, nu_c, w_path, w_target, w_head = fp[13], fp[14], fp[15], fp[16], fp[17]
@@ -295,6 +297,10 @@ if NUMBA_OK:
                 for t in range(N):
                     for j in range(nb, LANES):
                         nzb[t * LANES + j] = 0.0
+                for j in range(min(n_sat - k0, nb)):  # the saturated samples (mppi.saturated_noise)
+                    fixed = 2.0 * a_max if k0 + j == 0 else -2.0 * a_max
+                    for t in range(N):
+                        nzb[t * LANES + j] = fixed
                 if store_noise:
                     for t in range(N):
                         for j in range(nb):
@@ -564,7 +570,8 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), ext_noise=int(ext_noise),
                  store_noise=int(store_noise), store_roll=int(store_roll),
                  head_course=int(cm.heading_reference == "course"),
-                 prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0)
+                 prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
+                 n_sat=c.n_saturated)
     for k, v in ivals.items():
         ip[_I[k]] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

@@ -68,8 +68,10 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("iterations", d.iterations, "MPPI updates per control step", "", *lo_hi("iterations")),
         ParamSpec("warmup_iterations", 10, "MPPI updates on the first step after a reset (cold start)", "",
                   *lo_hi("warmup_iterations")),
-        ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13) or weights "
-                  "(the cost.* weights below)", "", choices=COST_PRESETS),
+        ParamSpec("saturated_samples", d.saturated_samples, "samples 0 and 1 are the constant full-left and "
+                  "full-right turn (+-a_max over the horizon) instead of Gaussian draws", ""),
+        ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13), robust (strong "
+                  "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),
         ParamSpec("cost.terminal_weight", 0.0, "weight of the last stage cost (phi)", "", *lo_hi("cost_weight")),
         ParamSpec("cost.path_distance", 0.0, "weights: distance to the path", "1/m", *lo_hi("cost_weight")),

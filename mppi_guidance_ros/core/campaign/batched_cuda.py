@@ -82,10 +82,11 @@ class CudaBatchedMPPI:
             raise DeviceError(f"campaign: the CUDA solver needs a usable device ({reason})")
         c0 = configs[0]
         for c in configs:
-            if (c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max, c.control_weight) != (
-                    c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max, c0.control_weight):
+            if (c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max, c.control_weight,
+                    c.saturated_samples) != (c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations,
+                                             c0.a_max, c0.control_weight, c0.saturated_samples):
                 raise ConfigError("campaign batch: flights of one batch must share horizon, control_dt, iterations, "
-                                  "a_max and control_weight")
+                                  "a_max, control_weight and saturated_samples")
         from .. import mppi as _mppi  # noqa: PLC0415
 
         if hasattr(_mppi, "missing_features") and _mppi.missing_features(cost, "kernel"):

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..dynamics import rollout, step, wrap_angle
+from ..mppi import saturated_noise
 from ..path import advance_target, path_distance
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
 
@@ -135,10 +136,11 @@ class CpuBatchedMPPI:
         c0 = configs[0]
         for c in configs:
             if (c.samples, c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max,
-                    c.control_weight) != (c0.samples, c0.horizon, c0.control_dt, c0.iterations,
-                                          c0.warmup_iterations, c0.a_max, c0.control_weight):
+                    c.control_weight, c.saturated_samples) != (
+                    c0.samples, c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max,
+                    c0.control_weight, c0.saturated_samples):
                 raise ConfigError("campaign batch: flights of one batch must share samples, horizon, control_dt, "
-                                  "iterations, a_max and control_weight")
+                                  "iterations, a_max, control_weight and saturated_samples")
         self.cfg = c0
         self.K, self.N = c0.samples, c0.horizon
         self.lam = np.array([c.lambda_ for c in configs], dtype=float)
@@ -160,6 +162,8 @@ class CpuBatchedMPPI:
         for _ in range(iters):
             noise = np.stack([self.rngs[f].standard_normal((self.N, self.K)) for f in idx], axis=1)  # (N, A, K)
             noise *= self.sigma[idx][None, :, None]
+            if c.saturated_samples:
+                noise[:, :, :2] = saturated_noise(c.a_max)
             S, du = self.rollout_costs(state, seg, s, wind, U, noise, idx)
             w = np.exp(-(S - S.min(axis=1, keepdims=True)) / self.lam[idx][:, None])
             w = w / w.sum(axis=1, keepdims=True)
@@ -299,7 +303,7 @@ def fly_batch(cases, solver_factory=None, progress=None) -> list:
             accel[act] = cmd
         a = np.clip(accel[act], -a_max, a_max)
         accel[act] = a
-        kw = {"wind": (west[:, 0], west[:, 1])} if score_wind else {}
+        kw = {"wind": (wt[:, 0], wt[:, 1])} if score_wind else {}   # the score flies the true wind (Recorder)
         q = score.stage(pa, xa, ya, pa_, tx, ty, sg, a, **kw)
         cost_sum[act] += q
         xte = path_distance(pa, xa, ya)

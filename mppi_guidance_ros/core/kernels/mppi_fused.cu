@@ -102,6 +102,7 @@ struct Prm {
   float w_prog;
   int prog_target;
   float cost_V;
+  int n_sat;
 };
 
 
@@ -138,11 +139,22 @@ HD void box_muller(unsigned a, unsigned b, float& z0, float& z1) {
   z1 = r * sn;
 }
 
-// Noise of sample k, time steps t0..t0+3 (t0 % 4 == 0), already scaled by sigma.
+// The noise of sample k if it is one of the P.n_sat saturated samples (mppi.saturated_noise: +2 a_max
+// for sample 0, -2 a_max for sample 1, every step: the constant full turns after the clip), else 0.
+HD float saturated_noise(const Prm& P, int k) {
+  return k < P.n_sat ? (k == 0 ? 2.0f : -2.0f) * P.a_max : 0.0f;
+}
+
+// Noise of sample k, time steps t0..t0+3 (t0 % 4 == 0), already scaled by sigma (or `fixed`, the
+// saturated samples' constant, where that is not 0).
 struct NoisePhilox {
   unsigned k, it_lo, it_hi, key0, key1;
-  float sigma;
+  float sigma, fixed;
   HD void get4(int t0, float n[4]) const {
+    if (fixed != 0.0f) {
+      n[0] = n[1] = n[2] = n[3] = fixed;
+      return;
+    }
     unsigned o0, o1, o2, o3;
     philox4x32_10((unsigned)(t0 >> 2), k, it_lo, it_hi, key0, key1, o0, o1, o2, o3);
     float z0, z1, z2, z3;
@@ -652,7 +664,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
   const bool valid = k < K;
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
-  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma};
+  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
   NoiseArray nar{noise, K, N, k, valid};
 
   // ---- pass 1: rollout cost -------------------------------------------------------------
@@ -763,6 +775,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         float z0, z1;
         box_muller((t & 2) ? o2 : o0, (t & 2) ? o3 : o1, z0, z1);
         n = P.sigma * ((t & 1) ? z1 : z0);
+        if (k < P.n_sat) n = saturated_noise(P, k);
       } else {
         n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
       }
@@ -868,7 +881,7 @@ extern "C" __global__ void gen_noise(const Prm* __restrict__ prm, const Inp* __r
   if (k >= P.K) return;
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
-  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma};
+  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
   for (int t0 = 0; t0 < P.N; t0 += 4) {
     float n[4];
     nph.get4(t0, n);
