@@ -1,5 +1,5 @@
 # mppi_controller: MPPI guidance (paper Algorithm 1) with the paper's sampling settings (K = 4096, N = 100 at
-# 0.01 s) and the wind-robust cost (cost.type robust, lambda 1: eq. 13 with a course-referenced heading error
+# 0.01 s) and the wind-robust cost (cost.type robust, lambda 1: eq. 13 with the course error against the nearest leg
 # and a progress term; docs/RESULTS.md, "Wind envelope"), flying on the wind estimate.
 # The paper's case study 4.1 instead: cost.type pursuit (eq. 12), lambda 1000; 4.2/4.3: cost.type complex, lambda 1.
 # These sizes hold 100 Hz on a CUDA GPU (fused kernel) and on two CPU cores (JIT backend, numba; docs/PERFORMANCE.md).
@@ -27,7 +27,7 @@
       path_distance: 0.0        # weights only
       target_distance: 0.0
       heading_error: 0.0
-      heading_reference: path   # path | los | course
+      heading_reference: path   # path | los | course | track
       heading_form: abs         # abs | squared
       pursuit_effort: 0.0
       control_effort: 0.0

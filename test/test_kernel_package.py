@@ -147,7 +147,7 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust"])
+@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only"])
 def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- sincos of the heading
     every step with the segment read every step (the default, the GPU-verified kernel), the heading as
@@ -164,7 +164,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     scn = load_scenario("trapezoid_pursuit", preset="paper")
     cfg = MPPIConfig(samples=3000, horizon=100, control_dt=0.01, lambda_=1000.0, noise_sigma=10.0, nu=1000.0,
                      control_weight=0.01, a_max=30.0)
-    cm = cost_from_config({"cost": cost}, scn.airspeed, scn.look_ahead, 2.0)
+    spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
+            else {"cost": cost})   # track_only: the nearest segment is searched for the heading term alone
+    cm = cost_from_config(spec, scn.airspeed, scn.look_ahead, 2.0)
     cm.terminal_weight = 2.0
     ref = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
     rng = np.random.default_rng(4)

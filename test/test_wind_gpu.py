@@ -1,4 +1,4 @@
-"""The fused CUDA kernel's wind terms (course-referenced heading error, progress) against the
+"""The fused CUDA kernel's wind terms (course-referenced heading error, course or track, progress) against the
 float64 NumPy array path; skipped without CUDA."""
 
 import math
@@ -18,6 +18,8 @@ COSTS = {
     "course_squared_progress_path": {"cost": "weights", "path_distance": 1.0, "progress": 3.0,
                                      "heading_error": {"weight": 2.0, "reference": "course", "form": "squared"}},
     "progress_target_only": {"cost": "weights", "progress": {"weight": 1.0, "reference": "target"}},
+    # the track reference without the path-distance term: the kernel finds the nearest segment for it alone
+    "track_only": {"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}},
 }
 
 

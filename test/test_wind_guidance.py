@@ -41,6 +41,25 @@ def test_course_heading_error_is_zero_when_crabbing_along_the_track():
     assert _stage(sq, 25, 10, 1.5, 27, 14, 1, (0.0, 0.0)) == pytest.approx((1.5 - math.atan2(20, 10)) ** 2)
 
 
+def test_track_reference_is_the_course_against_the_nearest_segment_not_the_targets():
+    """Near the (20, 0) corner with the virtual target already on leg 2 (towards (30, 20), 63.4 deg): the
+    ``course`` error is measured against leg 2's direction, ``track`` against leg 1's, the segment the
+    vehicle is nearest to; past the corner (nearest leg 2) both agree. Outside the corner, where both legs
+    are at the waypoint's distance, the later leg is the track."""
+    wind = (0.0, 0.0)
+    leg2 = math.atan2(20.0, 10.0)
+    course = cost_from_config({"heading_error": {"weight": 1.0, "reference": "course"}}, V, 5.0, 2.0)
+    track = cost_from_config({"heading_error": {"weight": 1.0, "reference": "track"}}, V, 5.0, 2.0)
+    assert track.features() == {"heading_error:track"}
+    # flying east on leg 1, 2 m before the corner, target on leg 2
+    assert _stage(course, 18.0, 0.0, 0.0, 21.0, 2.0, 1, wind) == pytest.approx(leg2)
+    assert _stage(track, 18.0, 0.0, 0.0, 21.0, 2.0, 1, wind) == pytest.approx(0.0)
+    # on leg 2, heading along it
+    assert _stage(track, 25.0, 10.0, leg2, 27.0, 14.0, 1, wind) == pytest.approx(0.0)
+    # the outer wedge of the corner (beyond leg 1's end, before leg 2's start): leg 2 is the track
+    assert _stage(track, 21.0, -1.0, leg2, 23.0, 6.0, 1, wind) == pytest.approx(0.0)
+
+
 def test_progress_term_along_track_and_towards_the_target():
     path_ref = cost_from_config({"cost": "weights", "progress": 2.0}, V, 5.0, 2.0)
     tgt_ref = cost_from_config({"cost": "weights", "progress": {"weight": 1.0, "reference": "target"}},
@@ -61,13 +80,13 @@ def test_progress_term_along_track_and_towards_the_target():
 def test_robust_preset_and_the_paper_presets():
     r = cost_from_config("robust", V, 5.0, 2.0)
     assert (r.path_distance, r.target_distance, r.heading_error, r.heading_reference, r.progress,
-            r.progress_reference) == (1.0, ROBUST_PRESET["target_distance"], 1.0, "course",
+            r.progress_reference) == (1.0, ROBUST_PRESET["target_distance"], 1.0, "track",
                                       ROBUST_PRESET["progress"]["weight"], "target")
     assert r.name == "robust"
     over = cost_from_config({"cost": "robust", "progress": {"weight": 3.0}, "heading_error": {"form": "squared"}},
                             V, 5.0, 2.0)
     assert (over.progress, over.progress_reference, over.heading_form, over.heading_reference) == (
-        3.0, "target", "squared", "course")
+        3.0, "target", "squared", "track")
     # The paper's presets are untouched: no wind terms, and no overrides accepted.
     c = cost_from_config("complex", V, 5.0, 2.0)
     assert (c.path_distance, c.target_distance, c.heading_error, c.heading_reference, c.progress) == (
@@ -77,7 +96,7 @@ def test_robust_preset_and_the_paper_presets():
     with pytest.raises(ConfigError, match=r"^cost.progress.reference"):
         cost_from_config({"cost": "robust", "progress": {"reference": "north"}}, V, 5.0, 2.0)
     with pytest.raises(ConfigError, match=r"^cost.heading_error.reference"):
-        cost_from_config({"cost": "weights", "heading_error": {"reference": "track"}}, V, 5.0, 2.0)
+        cost_from_config({"cost": "weights", "heading_error": {"reference": "rail"}}, V, 5.0, 2.0)
 
 
 def test_backend_dispatch_never_drops_a_term(monkeypatch):
@@ -86,14 +105,15 @@ def test_backend_dispatch_never_drops_a_term(monkeypatch):
     robust = cost_from_config("robust", V, 5.0, 2.0)
     assert missing_features(robust, "kernel") == [] and missing_features(robust, "jit") == []
     # A kernel without the wind terms (as the CUDA kernel was before them):
-    old = mppi_mod.KERNEL_FEATURES["kernel"] - {"heading_error:course", "progress", "progress:target"}
+    old = mppi_mod.KERNEL_FEATURES["kernel"] - {"heading_error:course", "heading_error:track", "progress",
+                                                "progress:target"}
     monkeypatch.setitem(mppi_mod.KERNEL_FEATURES, "kernel", old)
-    assert missing_features(robust, "kernel") == ["heading_error:course", "progress:target"]
+    assert missing_features(robust, "kernel") == ["heading_error:track", "progress:target"]
     assert missing_features(cost_from_config("complex", V, 5.0, 2.0), "kernel") == []
     cfg = MPPIConfig(samples=64, horizon=10)
     # Named explicitly, a backend without the terms is refused, naming them (before any CUDA check).
     with pytest.raises(ConfigError, match=r"^backend: 'kernel' does not implement the cost terms "
-                                          r"heading_error:course, progress:target"):
+                                          r"heading_error:track, progress:target"):
         MPPI(cfg, robust, TRAP, V, 5.0, device="cpu", backend="kernel")
     # The array path evaluates every term: a rollout cost equals the stage costs summed by hand.
     m = MPPI(cfg, robust, TRAP, V, 5.0, device="cpu", backend="array")

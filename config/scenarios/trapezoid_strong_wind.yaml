@@ -23,7 +23,7 @@ mppi:
   warmup_iterations: 10
   control_weight: 0.0001
   saturated_samples: true   # samples 0, 1 = constant full-left / full-right turn (docs/RESULTS.md, "Wind envelope")
-  cost: {cost: robust}  # path distance + 0.5 target distance + |course - path angle| + 2 x progress shortfall to the target
+  cost: {cost: robust}  # path distance + 0.5 target distance + |course - nearest leg's angle| + 2 x progress shortfall to the target
 wind: {model: constant, x: 0.0, y: 9.0}   # [m/s] blowing north
 npfg: {period: 1.5, damping: 0.7}
 runs:

@@ -13,7 +13,11 @@ A stage cost is ``sum_i w_i * term_i`` over named terms:
                        *LOS* angle to the target; with ``reference: course`` the error is
                        ``wrap(chi - psi_path)``, ``chi = atan2(V sin psi + w_y, V cos psi + w_x)``
                        the *course* (direction of the predicted ground velocity, eqs. 1-2
-                       with the rollout's wind estimate) against the path direction
+                       with the rollout's wind estimate) against the path direction of the
+                       target's segment; ``reference: track`` is the same course error against
+                       the direction of the segment *nearest to the vehicle* (where the
+                       cross-track error is measured): it does not ask for the next leg's
+                       course as soon as the virtual target has turned a corner, R_la ahead
 ``progress``           ``max(0, 1 - v_g . D / V)`` [-]: the shortfall of the ground speed made
                        good along ``D`` below the airspeed, per step; ``D`` the unit direction
                        of the target's segment (``reference: path``, the along-track ground
@@ -30,9 +34,9 @@ and ``terminal_weight`` multiplies the stage cost of the last rollout state (phi
 Presets: ``pursuit`` (eq. 12) = ``{pursuit_effort: 1}``; ``complex`` (eq. 13) =
 ``{path_distance: 1, target_distance: 0.1, heading_error: {weight: 1, reference: path, form: abs}}``
 (both exactly the paper's); ``robust`` (issue 14, not in the paper) = :data:`ROBUST_PRESET`:
-eq. 13 with the heading error referenced to the *course* and a progress term, so that holding
-the track in a cross wind (a crab angle of ``asin(w / V)``, 64 deg at 0.9 V) costs nothing and
-loitering does.
+eq. 13 with the heading error referenced to the *course* along the nearest segment (``track``)
+and a progress term, so that holding the track in a cross wind (a crab angle of ``asin(w / V)``,
+64 deg at 0.9 V) costs nothing and loitering does.
 
 Heading reference of eq. 13: the **path direction** of the segment that carries the
 virtual target. The paper explains its section 4.2 result by "the drastic change in
@@ -53,14 +57,14 @@ import numpy as np
 from .backend import get_array_module
 from .config import ConfigError, check_keys, choice, non_negative, number
 from .dynamics import wrap_angle
-from .path import PathArrays, path_distance
+from .path import PathArrays, nearest_segment
 
 COST_PRESETS = ("pursuit", "complex", "robust", "weights")
-HEADING_REFERENCES = ("path", "los", "course")
+HEADING_REFERENCES = ("path", "los", "course", "track")
 # The ``robust`` preset (issue 14): weights of the ``weights`` form, tuned on the wind envelope
 # (benchmarks/wind_envelope.py, docs/RESULTS.md).
 ROBUST_PRESET = {"path_distance": 1.0, "target_distance": 0.5,
-                 "heading_error": {"weight": 1.0, "reference": "course", "form": "abs"},
+                 "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
                  "progress": {"weight": 2.0, "reference": "target"}}
 HEADING_FORMS = ("abs", "squared")
 PROGRESS_REFERENCES = ("path", "target")
@@ -106,7 +110,7 @@ class CostModel:
 
     def features(self) -> frozenset:
         """What a backend must implement to evaluate this cost: the term names in use, with
-        the heading error as ``heading_error:<reference>`` (``path``, ``los`` or ``course``), the progress term as
+        the heading error as ``heading_error:<reference>`` (``path``, ``los``, ``course`` or ``track``), the progress term as
         ``progress`` (path reference) or ``progress:target``, and
         ``terminal_weight`` when set. :class:`~mppi_guidance_ros.core.mppi.MPPI` compares this
         with a fused kernel's feature set and runs the array path when the kernel lacks one."""
@@ -143,8 +147,10 @@ class CostModel:
         xp = get_array_module(px)
         cost = xp.zeros_like(px)
         los = None
-        if self.path_distance or self.corridor:
-            d = path_distance(pa, px, py)
+        track = self.heading_error and self.heading_reference == "track"
+        near = None
+        if self.path_distance or self.corridor or track:
+            d, near = nearest_segment(pa, px, py, index=track)
             if self.path_distance:
                 cost = cost + self.path_distance * d
             if self.corridor:
@@ -155,13 +161,13 @@ class CostModel:
         if self.heading_error or self.pursuit_effort:
             los = xp.arctan2(ty - py, tx - px)
         vgx = vgy = None
-        if (self.heading_error and self.heading_reference == "course") or self.progress:
+        if (self.heading_error and self.heading_reference in ("course", "track")) or self.progress:
             wx, wy = wind[0], wind[1]                 # scalars, or arrays per flight (the batched engines)
             vgx = self.airspeed * xp.cos(psi) + wx   # eqs. 1-2: ground velocity
             vgy = self.airspeed * xp.sin(psi) + wy
         if self.heading_error:
-            if self.heading_reference == "course":
-                err = wrap_angle(xp.arctan2(vgy, vgx) - xp.take(pa.heading, seg))
+            if self.heading_reference in ("course", "track"):
+                err = wrap_angle(xp.arctan2(vgy, vgx) - xp.take(pa.heading, near if track else seg))
             else:
                 ref = xp.take(pa.heading, seg) if self.heading_reference == "path" else los
                 err = wrap_angle(psi - ref)

@@ -45,10 +45,10 @@ MAX_HORIZON = 10000
 # kernel adds its feature name here.
 KERNEL_FEATURES = {
     "kernel": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
-                         "heading_error:course", "pursuit_effort", "control_effort", "progress",
+                         "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
                          "progress:target", "keep_out", "terminal_weight"}),
     "jit": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
-                      "heading_error:course", "pursuit_effort", "control_effort", "progress",
+                      "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
                       "progress:target", "keep_out", "terminal_weight", "corridor"}),
 }
 BACKENDS = ("auto", "array", "kernel", "jit")

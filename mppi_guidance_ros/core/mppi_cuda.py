@@ -61,6 +61,7 @@ import numpy as np
 from .backend import DeviceError
 from .config import ConfigError
 from .mppi_result import MPPIResult, predict_trajectory
+from .path import NEAR_TIE_ABS, NEAR_TIE_REL
 
 _LOG = logging.getLogger(__name__)
 
@@ -83,6 +84,7 @@ PRM_FIELDS = (
     ("w_path", "f4"), ("w_target", "f4"), ("w_head", "f4"), ("head_los", "i4"), ("head_sq", "i4"),
     ("w_purs", "f4"), ("purs_scale", "f4"), ("w_ctrl", "f4"), ("w_term", "f4"), ("ko_pen", "f4"),
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
+    ("head_track", "i4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -141,7 +143,8 @@ def prm_struct_fields(src: str) -> list:
 def compile_options(fast_math: bool, defines: tuple = ()) -> tuple:
     """NVRTC options: the compile-time constants the host sizes its buffers with; ``defines``:
     further ``NAME=VALUE`` macros of the source (benchmarks' A/B variants, e.g. ``MPPI_ROT=0``)."""
-    return ("--std=c++17", "--maxrregcount=128", f"-DMPPI_TCH={TCH}", f"-DMPPI_MAX_BLOCK={MAX_BLOCK}") + (
+    return ("--std=c++17", "--maxrregcount=128", f"-DMPPI_TCH={TCH}", f"-DMPPI_MAX_BLOCK={MAX_BLOCK}",
+            f"-DMPPI_NEAR_TIE_REL={NEAR_TIE_REL!r}f", f"-DMPPI_NEAR_TIE_ABS={NEAR_TIE_ABS!r}f") + (
         ("-DMPPI_FAST",) if fast_math else ()) + tuple(f"-D{d}" for d in defines)
 
 
@@ -227,7 +230,8 @@ def build_parameters(m):
                 w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0,
                 purs_scale=cm.pursuit_scale, w_ctrl=cm.control_effort, w_term=cm.terminal_weight,
                 ko_pen=cm.keep_out_penalty if zones else 0.0,
-                head_course=int(cm.heading_reference == "course"), w_prog=cm.progress,
+                head_course=int(cm.heading_reference in ("course", "track")),
+                head_track=int(cm.heading_reference == "track"), w_prog=cm.progress,
                 prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed, n_sat=c.n_saturated)
     for k, v in vals.items():
         p[k] = v

@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from .path import NEAR_TIE_ABS, NEAR_TIE_REL
 from .philox import INV24, M0, M1, MASK32, W0, W1, split64
 
 _LOG = logging.getLogger(__name__)
@@ -87,7 +88,7 @@ FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "
       "w_corr", "corr_d0")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat")
+      "prog_target", "prof", "n_sat", "head_track")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -243,6 +244,7 @@ if NUMBA_OK:
         head_course, prog_target = ip[15] != 0, ip[16] != 0
         do_target, do_update = (ip[17] & 1) == 0, (ip[17] & 2) == 0  # profiling switches (benchmarks)
         n_sat = ip[18]
+        head_track = ip[19] != 0 and fp[17] != 0.0   # with head_course: the nearest segment's direction
         x0, y0, psi0, s0 = fp[0], fp[1], fp[2], fp[3]
         wx, wy, dt, dtV, Vdt, R2, a_max, sigma, lam = fp[4], fp[5], fp[6], fp[7], fp[8], fp[9], fp[10], fp[11], fp[12]
         ctrl_w, nu_c, w_path, w_target, w_head = fp[13], fp[14], fp[15], fp[16], fp[17]
@@ -268,6 +270,7 @@ if NUMBA_OK:
             nzb = np.empty(4 * n4 * LANES)  # the block's noise, time-major
             dub = np.empty(N * LANES)       # and du
             sg = np.full(LANES, seg0)
+            near = np.zeros(LANES, dtype=np.int64)   # the nearest segment (reference track)
             for j in range(LANES):
                 w[_SS * LANES + j] = s0
             # ---- noise (N rows), lanes >= nb get zeros ------------------------------------
@@ -403,7 +406,7 @@ if NUMBA_OK:
                     w[_DX * LANES + j] = (Ax[g] + s * Dx[g]) - w[_PX * LANES + j]
                     w[_DY * LANES + j] = (Ay[g] + s * Dy[g]) - w[_PY * LANES + j]
                     w[_Q * LANES + j] = 0.0
-                if w_path != 0.0 or w_corr != 0.0:
+                if w_path != 0.0 or w_corr != 0.0 or head_track:
                     for j in range(LANES):
                         w[_BEST * LANES + j] = np.inf
                     for i in range(M):
@@ -414,7 +417,10 @@ if NUMBA_OK:
                             sp = min(max(rx * dx_ + ry * dy_, 0.0), li)
                             ex = rx - sp * dx_
                             ey = ry - sp * dy_
-                            w[_BEST * LANES + j] = min(w[_BEST * LANES + j], ex * ex + ey * ey)
+                            d2 = ex * ex + ey * ey
+                            if d2 <= w[_BEST * LANES + j] * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS:
+                                near[j] = i   # the nearest segment, the later on a tie (path.nearest_segment)
+                            w[_BEST * LANES + j] = min(w[_BEST * LANES + j], d2)
                     if w_path != 0.0:
                         for j in range(LANES):
                             w[_Q * LANES + j] = w[_Q * LANES + j] + w_path * math.sqrt(w[_BEST * LANES + j])
@@ -438,7 +444,8 @@ if NUMBA_OK:
                 if w_head != 0.0:
                     for j in range(LANES):
                         if head_course:
-                            err = wrap_angle(atan2(w[_VGY * LANES + j], w[_VGX * LANES + j]) - Hd[sg[j]])
+                            ref = near[j] if head_track else sg[j]
+                            err = wrap_angle(atan2(w[_VGY * LANES + j], w[_VGX * LANES + j]) - Hd[ref])
                         elif head_los:
                             err = wrap_angle(w[_PS * LANES + j] - w[_LOS * LANES + j])
                         else:
@@ -569,7 +576,8 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
                  taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), ext_noise=int(ext_noise),
                  store_noise=int(store_noise), store_roll=int(store_roll),
-                 head_course=int(cm.heading_reference == "course"),
+                 head_course=int(cm.heading_reference in ("course", "track")),
+                 head_track=int(cm.heading_reference == "track"),
                  prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
                  n_sat=c.n_saturated)
     for k, v in ivals.items():

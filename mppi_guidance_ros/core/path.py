@@ -150,15 +150,35 @@ class PathArrays:
 
 def path_distance(pa: PathArrays, px, py):
     """Shortest distance from points ``(px, py)`` to the polyline, elementwise."""
+    return nearest_segment(pa, px, py, index=False)[0]
+
+
+# A later segment is the nearest where its squared distance is within this of the best so far: beyond
+# the end of a segment and before the start of the next (the outer wedge of a corner) both distances
+# are the one to the shared waypoint, and rounding must not pick the segment (float32 kernels, float64
+# NumPy and jit agree up to a measure-zero boundary).
+NEAR_TIE_REL, NEAR_TIE_ABS = 1e-4, 1e-6  # [-], [m^2]
+
+
+def nearest_segment(pa: PathArrays, px, py, index: bool = True):
+    """``(distance, segment)``: the shortest distance from points ``(px, py)`` to the polyline and the
+    segment that has it, elementwise (on a tie, :data:`NEAR_TIE_REL`, the later one: past the end of a
+    segment the next one is the track); with ``index=False`` the segment is ``None`` (not computed)."""
     xp = get_array_module(px)
-    best = None
+    best = seg = None
     for j in range(pa.length.shape[0]):  # M is small; loop keeps memory at O(K N)
         rx = px - pa.start[j, 0]
         ry = py - pa.start[j, 1]
         s = xp.clip(rx * pa.direction[j, 0] + ry * pa.direction[j, 1], 0.0, pa.length[j])
         d2 = (rx - s * pa.direction[j, 0]) ** 2 + (ry - s * pa.direction[j, 1]) ** 2
-        best = d2 if best is None else xp.minimum(best, d2)
-    return xp.sqrt(best)
+        if best is None:
+            best = d2
+            seg = xp.zeros(xp.shape(d2), dtype=xp.int64) if index else None
+        else:
+            if index:
+                seg = xp.where(d2 <= best * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS, j, seg)
+            best = xp.minimum(best, d2)
+    return xp.sqrt(best), seg
 
 
 def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):

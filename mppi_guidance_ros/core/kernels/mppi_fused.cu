@@ -36,6 +36,13 @@
 #define MPPI_T_CTRL 16
 #define MPPI_T_PROG 32
 #define MPPI_T_KO 64
+// The nearest segment's tie rule (core.path.NEAR_TIE_REL / NEAR_TIE_ABS; the host passes its values).
+#ifndef MPPI_NEAR_TIE_REL
+#define MPPI_NEAR_TIE_REL 1e-4f
+#endif
+#ifndef MPPI_NEAR_TIE_ABS
+#define MPPI_NEAR_TIE_ABS 1e-6f
+#endif
 #ifndef MPPI_TERMS
 #define MPPI_TERMS 127
 #endif
@@ -103,6 +110,7 @@ struct Prm {
   int prog_target;
   float cost_V;
   int n_sat;
+  int head_track;  // with head_course: the course against the nearest segment's direction, not seg's
 };
 
 
@@ -261,15 +269,19 @@ template <bool ROT>
 HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, float cpsi, float spsi, float tx,
                     float ty, int seg, float v, float wx, float wy) {
   float q = 0.0f;
-  if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) {
+  const bool track = MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f && P.head_track;
+  int near = 0;  // the nearest segment (the later on a tie: core.path.nearest_segment, NEAR_TIE_*)
+  if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || track) {
     float best = MPPI_INF;
     for (int j = 0; j < P.M; ++j) {
       const float rx = px - g.Ax[j], ry = py - g.Ay[j];
       const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
       const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
-      best = fminf(best, ex * ex + ey * ey);
+      const float d2 = ex * ex + ey * ey;
+      if (d2 <= best * (1.0f + MPPI_NEAR_TIE_REL) + MPPI_NEAR_TIE_ABS) near = j;
+      best = fminf(best, d2);
     }
-    q += P.w_path * sqrtf(best);
+    if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) q += P.w_path * sqrtf(best);
   }
   const float dx = tx - px, dy = ty - py;
   if (MPPI_HAS(MPPI_T_TARGET) && P.w_target != 0.0f) q += P.w_target * sqrtf(dx * dx + dy * dy);
@@ -283,7 +295,7 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
     const float los = ROT ? atan2f(dy * cpsi - dx * spsi, dx * cpsi + dy * spsi) : atan2f(dy, dx);
     if (MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f) {
       float err;
-      if (P.head_course) err = wrap_angle(atan2f(vgy, vgx) - g.H[seg]);
+      if (P.head_course) err = wrap_angle(atan2f(vgy, vgx) - g.H[track ? near : seg]);
       else if (ROT && P.head_los) err = -los;
       else err = wrap_angle(psi - (P.head_los ? los : g.H[seg]));
       q += P.w_head * (P.head_sq ? err * err : fabsf(err));
