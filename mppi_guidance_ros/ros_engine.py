@@ -132,7 +132,8 @@ def mppi_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     for k, v in run.mppi.to_dict().items():
         if k not in known:
             raise ValueError(f"mppi_controller has no parameter for the core's MPPI setting {k!r}")
-        p[k] = int(v) if isinstance(known[k].default, int) and not isinstance(v, bool) else float(v)
+        d = known[k].default
+        p[k] = bool(v) if isinstance(d, bool) else int(v) if isinstance(d, int) else float(v)
     p.update({"airspeed": float(scn.airspeed), "look_ahead": float(scn.look_ahead),
               "use_wind_estimate": run.wind_estimate != "none", "device": device, "backend": backend,
               "seed": int(seed),
