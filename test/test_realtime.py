@@ -199,7 +199,9 @@ def test_adapt_shrinks_the_samples_until_the_deadline_holds(h, policy):
     assert median < 0.02, lat                      # the median command meets control_dt
     assert rate >= 0.3 * 50, rate                  # 50 Hz wanted; a floor for a loaded 2-core machine (load 7 seen)
     vals = diag_values(diag_status(rig.diags, node.get_name()))
-    assert int(vals["samples_active"]) == node.rt.adapter.level[0] and "misses_avoided" in vals
+    # the last /diagnostics names a level the adapter has (the worker may have moved one level since)
+    assert int(vals["samples_active"]) in {k for k, _ in node.rt.adapter.levels} and "misses_avoided" in vals
+    assert int(vals["samples_active"]) <= 1024, vals
 
 
 def test_lockstep_mode_solves_in_the_callback_and_reports_no_latency(h):
