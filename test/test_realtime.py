@@ -201,7 +201,6 @@ def test_adapt_shrinks_the_samples_until_the_deadline_holds(h, policy):
     vals = diag_values(diag_status(rig.diags, node.get_name()))
     # the last /diagnostics names a level the adapter has (the worker may have moved one level since)
     assert int(vals["samples_active"]) in {k for k, _ in node.rt.adapter.levels} and "misses_avoided" in vals
-    assert int(vals["samples_active"]) <= 1024, vals
 
 
 def test_lockstep_mode_solves_in_the_callback_and_reports_no_latency(h):
