@@ -16,7 +16,7 @@ in one process, on one executor, in lockstep sim time, with no launch files.
 Per run the stack starts, in a fresh ``rclpy.Context`` and a unique namespace (``/clock``
 and ``/diagnostics`` remapped into it, so stacks never cross-talk):
 ``virtual_target``, ``ndo_estimator`` (runs with ``wind_estimate: ndo``),
-``mppi_controller`` or ``pursuit_guidance``, a :class:`TopicRecorder`, and
+``mppi_controller``, ``pursuit_guidance``, ``l1_guidance`` or ``npfg_guidance``, a :class:`TopicRecorder`, and
 ``uav_simulator`` in ``lockstep`` mode publishing ``/clock`` (every node has
 ``use_sim_time``). The closed loop of step k (stamp t_k) is::
 
@@ -64,6 +64,8 @@ from .nodes.conventions import RECORD_QOS
 from .nodes.conversions import quaternion_to_yaw
 from .nodes.mppi_controller import MppiControllerNode, mppi_specs
 from .nodes.ndo_estimator import NdoEstimatorNode
+from .nodes.l1_guidance import L1GuidanceNode
+from .nodes.npfg_guidance import NpfgGuidanceNode
 from .nodes.pursuit_guidance import PursuitGuidanceNode
 from .nodes.uav_simulator import UavSimulatorNode
 from .nodes.virtual_target import VirtualTargetNode
@@ -119,6 +121,10 @@ def cost_parameters(cost) -> dict:
         p[f"cost.{n}"] = float(getattr(cost, n))
     p["cost.heading_reference"] = cost.heading_reference
     p["cost.heading_form"] = cost.heading_form
+    p["cost.progress"] = float(cost.progress)
+    p["cost.progress_reference"] = cost.progress_reference
+    p["cost.corridor"] = float(cost.corridor)
+    p["cost.corridor_width"] = float(cost.corridor_width)
     if cost.keep_out_zones:
         p["cost.keep_out.penalty"] = float(cost.keep_out_penalty)
         p["cost.keep_out.zones"] = _floats(np.asarray(cost.keep_out_zones, dtype=float).ravel())
@@ -150,6 +156,26 @@ def pursuit_parameters(scn: Scenario, run: RunSpec) -> dict:
             "a_max": float(scn.a_max)}
 
 
+def _baseline_wind(run: RunSpec) -> dict:
+    # the core engine hands L1 and NPFG every estimate: so does the node here (the limit's top)
+    return {"use_wind_estimate": run.wind_estimate != "none", "max_wind": float(limits.LIMITS["max_wind"][1])}
+
+
+def l1_parameters(scn: Scenario, run: RunSpec) -> dict:
+    return {"gain": float(run.l1.gain), "look_ahead": float(scn.look_ahead), "airspeed": float(scn.airspeed),
+            "a_max": float(scn.a_max), **_baseline_wind(run)}
+
+
+def npfg_parameters(scn: Scenario, run: RunSpec) -> dict:
+    c = run.npfg
+    return {**{k: float(getattr(c, k)) for k in ("period", "damping", "approach_time", "ground_speed_floor",
+                                                 "feasibility_buffer", "min_ground_speed", "track_keeping_speed",
+                                                 "airspeed_max")},
+            "look_ahead": float(scn.look_ahead), "airspeed": float(scn.airspeed), "a_max": float(scn.a_max),
+            **_baseline_wind(run)}
+
+
+
 def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto",
                     **sim_kw) -> dict:
     """``{node_name: {param: value}}`` for every node a run needs (also what a params file holds)."""
@@ -158,6 +184,10 @@ def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
         out["ndo_estimator"] = ndo_parameters(scn, run)
     if run.controller == "mppi":
         out["mppi_controller"] = mppi_parameters(scn, run, device, seed, backend)
+    elif run.controller == "l1":
+        out["l1_guidance"] = l1_parameters(scn, run)
+    elif run.controller == "npfg":
+        out["npfg_guidance"] = npfg_parameters(scn, run)
     else:
         out["pursuit_guidance"] = pursuit_parameters(scn, run)
     out["uav_simulator"] = simulator_parameters(scn, run, **sim_kw)
@@ -443,9 +473,13 @@ class InProcessStack:
             make(VirtualTargetNode, "virtual_target")
             if run.wind_estimate == "ndo":
                 make(NdoEstimatorNode, "ndo_estimator")
+            extra = ["-r", "wind/estimate:=wind/true"] if run.wind_estimate == "truth" else []
             if run.controller == "mppi":
-                extra = ["-r", "wind/estimate:=wind/true"] if run.wind_estimate == "truth" else []
                 ctrl = make(MppiControllerNode, "mppi_controller", extra)
+            elif run.controller == "l1":
+                ctrl = make(L1GuidanceNode, "l1_guidance", extra)
+            elif run.controller == "npfg":
+                ctrl = make(NpfgGuidanceNode, "npfg_guidance", extra)
             else:
                 ctrl = make(PursuitGuidanceNode, "pursuit_guidance")
             rec = TopicRecorder(self.scn, run, strict=self.mode == "lockstep", progress=self.progress,

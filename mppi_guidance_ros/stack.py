@@ -8,7 +8,7 @@
     ros2 run mppi_guidance_ros guidance_stack --keep-running --ros-args -p on_complete:=loiter
 
 The launch-free "whole stack": ``virtual_target``, ``ndo_estimator`` (runs with an NDO),
-``mppi_controller`` or ``pursuit_guidance`` and ``uav_simulator`` (publishing ``/clock``;
+``mppi_controller``, ``pursuit_guidance``, ``l1_guidance`` or ``npfg_guidance`` and ``uav_simulator`` (publishing ``/clock``;
 every node on ``use_sim_time``) are started on one executor in this process, with the
 parameters of the scenario run (:class:`~mppi_guidance_ros.ros_engine.InProcessStack`).
 Unlike the demo's engine they use the real names (``/odom``, ``/path``, ``/clock``,

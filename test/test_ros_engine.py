@@ -56,6 +56,24 @@ def test_ros_engine_equals_core_engine(scenario, runs):
     _same(run_scenario(scn, device="cpu", seed=3, runs=runs), run_scenario_ros(scn, device="cpu", seed=3, runs=runs))
 
 
+def test_ros_engine_flies_the_wind_baselines_and_the_robust_cost_like_the_core():
+    """The strong-wind scenario's robust MPPI (saturated samples, track reference, progress term), NPFG
+    and L1 on the NDO: each run through its own node (l1_guidance, npfg_guidance; an earlier engine flew
+    pursuit_guidance for both and dropped the robust cost's progress term) equals the core engine."""
+    with open(os.path.join(scenario_dir(), "trapezoid_strong_wind.yaml"), encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    data["duration"] = 3.0
+    data["mppi"].update(samples=256)
+    scn = parse_scenario(data, preset="paper")
+    runs = ["mppi_robust", "npfg", "l1"]
+    core, ros = run_scenario(scn, seed=2, runs=runs), run_scenario_ros(scn, seed=2, runs=runs)
+    _same(core, ros)
+    assert len({round(r.cost_sum, 6) for r in core}) == 3   # three different controllers flew
+    assert set(node_parameters(scn, scn.run("l1"))) == {"virtual_target", "ndo_estimator", "l1_guidance",
+                                                         "uav_simulator"}
+    assert node_parameters(scn, scn.run("npfg"))["npfg_guidance"]["period"] == 1.5
+
+
 def _small_scenario(**run):
     """The trapezoid in a gust, small MPPI, wind estimate from the truth (a remapped topic)."""
     with open(os.path.join(scenario_dir(), "trapezoid_wind.yaml"), encoding="utf-8") as fh:
