@@ -334,6 +334,12 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert c.heading_reference == "course"
     res = ctrl.set_parameters([Parameter("cost.progress_reference", value="sideways")])[0]
     assert not res.successful and "cost.progress_reference" in res.reason
+    # the track reference and the saturated samples, at run time; a non-bool is refused by type
+    res = ctrl.set_parameters_atomically([Parameter("cost.heading_reference", value="track"),
+                                          Parameter("saturated_samples", value=True)])
+    assert res.successful and ctrl.mppi.cost.heading_reference == "track" and ctrl.mppi.config.saturated_samples
+    res = ctrl.set_parameters([Parameter("saturated_samples", value=1.0)])[0]
+    assert not res.successful and "type" in res.reason.lower() and ctrl.mppi.config.n_saturated == 2
 
 
 @pytest.mark.skipif(cuda_status()[0], reason="CUDA is usable here")
