@@ -41,6 +41,7 @@ stack spins it from the calling thread, which does everything; ``single``
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import os
@@ -62,9 +63,9 @@ from .core.scenario import RunSpec, Scenario
 from .nodes.base import GuidanceNode
 from .nodes.conventions import RECORD_QOS
 from .nodes.conversions import quaternion_to_yaw
+from .nodes.l1_guidance import L1GuidanceNode
 from .nodes.mppi_controller import MppiControllerNode, mppi_specs
 from .nodes.ndo_estimator import NdoEstimatorNode
-from .nodes.l1_guidance import L1GuidanceNode
 from .nodes.npfg_guidance import NpfgGuidanceNode
 from .nodes.pursuit_guidance import PursuitGuidanceNode
 from .nodes.uav_simulator import UavSimulatorNode
@@ -167,13 +168,15 @@ def l1_parameters(scn: Scenario, run: RunSpec) -> dict:
 
 
 def npfg_parameters(scn: Scenario, run: RunSpec) -> dict:
-    c = run.npfg
-    return {**{k: float(getattr(c, k)) for k in ("period", "damping", "approach_time", "ground_speed_floor",
-                                                 "feasibility_buffer", "min_ground_speed", "track_keeping_speed",
-                                                 "airspeed_max")},
+    # the node's parameters carry the names of the core's NPFGConfig fields
+    return {**{k: float(v) for k, v in dataclasses.asdict(run.npfg).items()},
             "look_ahead": float(scn.look_ahead), "airspeed": float(scn.airspeed), "a_max": float(scn.a_max),
             **_baseline_wind(run)}
 
+
+# The node (name, class) that flies each core controller.
+CONTROLLER_NODES = {"mppi": ("mppi_controller", MppiControllerNode), "l1": ("l1_guidance", L1GuidanceNode),
+                    "npfg": ("npfg_guidance", NpfgGuidanceNode), "pursuit": ("pursuit_guidance", PursuitGuidanceNode)}
 
 
 def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto",
@@ -182,14 +185,9 @@ def node_parameters(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     out = {"virtual_target": target_parameters(scn)}
     if run.wind_estimate == "ndo":
         out["ndo_estimator"] = ndo_parameters(scn, run)
-    if run.controller == "mppi":
-        out["mppi_controller"] = mppi_parameters(scn, run, device, seed, backend)
-    elif run.controller == "l1":
-        out["l1_guidance"] = l1_parameters(scn, run)
-    elif run.controller == "npfg":
-        out["npfg_guidance"] = npfg_parameters(scn, run)
-    else:
-        out["pursuit_guidance"] = pursuit_parameters(scn, run)
+    out[CONTROLLER_NODES[run.controller][0]] = (
+        mppi_parameters(scn, run, device, seed, backend) if run.controller == "mppi" else
+        {"l1": l1_parameters, "npfg": npfg_parameters, "pursuit": pursuit_parameters}[run.controller](scn, run))
     out["uav_simulator"] = simulator_parameters(scn, run, **sim_kw)
     return out
 
@@ -473,15 +471,9 @@ class InProcessStack:
             make(VirtualTargetNode, "virtual_target")
             if run.wind_estimate == "ndo":
                 make(NdoEstimatorNode, "ndo_estimator")
-            extra = ["-r", "wind/estimate:=wind/true"] if run.wind_estimate == "truth" else []
-            if run.controller == "mppi":
-                ctrl = make(MppiControllerNode, "mppi_controller", extra)
-            elif run.controller == "l1":
-                ctrl = make(L1GuidanceNode, "l1_guidance", extra)
-            elif run.controller == "npfg":
-                ctrl = make(NpfgGuidanceNode, "npfg_guidance", extra)
-            else:
-                ctrl = make(PursuitGuidanceNode, "pursuit_guidance")
+            name, cls = CONTROLLER_NODES[run.controller]
+            extra = ["-r", "wind/estimate:=wind/true"] if run.wind_estimate == "truth" else []  # (pursuit: unused)
+            ctrl = make(cls, name, extra)
             rec = TopicRecorder(self.scn, run, strict=self.mode == "lockstep", progress=self.progress,
                                 parameter_overrides=_overrides({}, lean=self.lean), cli_args=remap, **common)
             self.nodes["recorder"] = rec

@@ -418,7 +418,7 @@ if NUMBA_OK:
                             ex = rx - sp * dx_
                             ey = ry - sp * dy_
                             d2 = ex * ex + ey * ey
-                            if d2 <= w[_BEST * LANES + j] * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS:
+                            if head_track and d2 <= w[_BEST * LANES + j] * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS:
                                 near[j] = i   # the nearest segment, the later on a tie (path.nearest_segment)
                             w[_BEST * LANES + j] = min(w[_BEST * LANES + j], d2)
                     if w_path != 0.0:

@@ -278,7 +278,7 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
       const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
       const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
       const float d2 = ex * ex + ey * ey;
-      if (d2 <= best * (1.0f + MPPI_NEAR_TIE_REL) + MPPI_NEAR_TIE_ABS) near = j;
+      if (track && d2 <= best * (1.0f + MPPI_NEAR_TIE_REL) + MPPI_NEAR_TIE_ABS) near = j;
       best = fminf(best, d2);
     }
     if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) q += P.w_path * sqrtf(best);
