@@ -9,8 +9,8 @@ them), all timed in one process, interleaved round by round, medians of CUDA-eve
 
 ``--old DIR``: ``mppi_fused.cu`` / ``mppi_batched.cu`` of an earlier commit: its batched kernel
 (extern "C" ``mppi_batched``, noise regenerated) and its ``mppi_iter<0>`` are timed beside the
-current ones and their results compared bit for bit with the current source's ``MPPI_ROT=0``
-regenerating variant (the same arithmetic, pass 2 now one shared function).
+current ones and their results compared bit for bit with the current source's ``MPPI_ROT=0
+MPPI_SEGREG=0`` regenerating variant (the same arithmetic, pass 2 now one shared function).
 
 Problem: trapezoid, eq. 12 (pursuit) cost, run ``mppi_lambda_1000``, N = 100, a state approaching
 the second corner, (30, 20) (segment switches inside the horizon), per-flight states spread slightly.
@@ -39,9 +39,9 @@ PURSUIT_TERMS = "MPPI_TERMS=24"  # MPPI_T_PURS | MPPI_T_CTRL: the terms eq. 12's
 
 # name: (defines, keep, block, fast_math)
 BATCHED = {
-    "regen_rot0": (("MPPI_ROT=0",), False, 128, False),
+    "regen_rot0": (("MPPI_ROT=0", "MPPI_SEGREG=0"), False, 128, False),
     "regen_rot1": ((), False, 128, False),
-    "keep_rot0": (("MPPI_ROT=0",), True, 128, False),
+    "keep_rot0": (("MPPI_ROT=0", "MPPI_SEGREG=0"), True, 128, False),
     "keep_rot1": ((), True, 128, False),
     "keep_rot1_b64": ((), True, 64, False),
     "keep_rot1_b256": ((), True, 256, False),
@@ -59,8 +59,8 @@ BATCHED = {
                                     False, 128, False),
     "keep_rot1_terms_unroll_fast": ((PURSUIT_TERMS, "MPPI_UNROLL4=1"), True, 128, True),
 }
-# The source's defaults are MPPI_ROT=0, MPPI_SEGREG=0 (the GPU-verified kernel) until these are measured:
-# a "rot1" variant turns both on unless it names them itself.
+# A "rot1" variant names MPPI_ROT=1 and MPPI_SEGREG=1 (the source's defaults since 2026-12-17) unless it
+# names them itself, so the table means the same against an older source.
 for _n, (_d, *_rest) in list(BATCHED.items()):
     if "rot1" in _n:
         _named = {x.split("=")[0] for x in _d}
@@ -75,6 +75,14 @@ def _problem(M, K):
     cfg = mppi_config(run.mppi, {"samples": K})
     st = np.tile([26.0, 12.0, float(scn.path.heading[1])], (M, 1)) + np.linspace(0, 1, M)[:, None] * 0.1
     return scn, run, cfg, st, np.ones(M, int), np.full(M, 16.0), np.zeros((M, 2))
+
+
+def _spread(d, flights):
+    """How far a variant's control sequences are from the reference's: the median |du| and the share of
+    flights whose largest |du| is over 0.1 m/s^2. One flight that takes the other side of a bimodal
+    corner decision after a float32 rounding difference sets the maximum, not the typical difference."""
+    per = np.asarray(d, float).reshape(flights, -1).max(axis=1)
+    return {"median_abs_diff_u": float(np.median(d)), "flights_over_0.1": float(np.mean(per > 0.1))}
 
 
 def _old_batched_fn(old_dir):
@@ -103,12 +111,12 @@ def build_batched(name, M, K, old_dir=None):
     scn, run, cfg, *_ = _problem(M, K)
     if name == "old":
         b = CudaBatchedMPPI([cfg] * M, list(range(M)), run.cost, scn.path, scn.airspeed, scn.look_ahead,
-                            block=128, keep=False, defines=("MPPI_ROT=0",))
+                            block=128, keep=False, defines=("MPPI_ROT=0", "MPPI_SEGREG=0"), specialize=False)
         b._fn = _old_batched_fn(old_dir)
         return b
     defines, keep, block, fast = BATCHED[name]
     return CudaBatchedMPPI([cfg] * M, list(range(M)), run.cost, scn.path, scn.airspeed, scn.look_ahead,
-                           block=block, keep=keep, defines=defines, fast_math=fast)
+                           block=block, keep=keep, defines=defines, fast_math=fast, specialize=False)
 
 
 def batched_ab(names, M, K, rounds, steps, old_dir=None):
@@ -145,7 +153,8 @@ def batched_ab(names, M, K, rounds, steps, old_dir=None):
                     "kernel_ms_min": min(times[n]), "kernel_ms_max": max(times[n]),
                     "sample_steps_per_s": M * K * cfg.horizon / (ms * 1e-3), "registers": objs[n][1],
                     "block": objs[n][0].block, "keep": objs[n][0].keep,
-                    "max_abs_diff_u_vs_" + ref: float(d.max()), "bit_identical_to_" + ref: bool(np.all(d == 0))})
+                    "max_abs_diff_u_vs_" + ref: float(d.max()), "bit_identical_to_" + ref: bool(np.all(d == 0)),
+                    **_spread(d, M)})
     for n in names:
         del objs[n]
     cp.get_default_memory_pool().free_all_blocks()
@@ -169,7 +178,7 @@ def single_ab(K, rounds, steps, old_dir=None):
         scn, m = make(K, 100, group=1, **kw)
         k = m._kernel
         if n.startswith("old"):
-            k._fn = dict(k._fn, **{0: _old_iter_fn(old_dir)})
+            k._fn = {**k._fn, 0: _old_iter_fn(old_dir)}
             k._graphs = {}
         state, target = _state(scn)
         for _ in range(4):
@@ -194,7 +203,8 @@ def single_ab(K, rounds, steps, old_dir=None):
         ms = statistics.median(times[n])
         d = np.abs(seqs[n] - seqs[ref])
         out.append({"variant": n, "K": K, "N": 100, "step_ms_median": ms, "sample_steps_per_s": K * 100 / (ms * 1e-3),
-                    "max_abs_diff_u_vs_" + ref: float(d.max()), "bit_identical_to_" + ref: bool(np.all(d == 0))})
+                    "max_abs_diff_u_vs_" + ref: float(d.max()), "bit_identical_to_" + ref: bool(np.all(d == 0)),
+                    **_spread(d, 1)})
     return out
 
 
@@ -222,14 +232,14 @@ def main():
     names = a.variants.split(",") if a.variants else list(QUICK if a.quick else BATCHED)
     if a.old:
         names = ["old"] + names
-    res["batched"] = batched_ab(names, 1024, 4096, a.rounds, 4)
+    res["batched"] = batched_ab(names, 1024, 4096, a.rounds, 4, a.old)
     for r in res["batched"]:
         print(json.dumps(r), flush=True)
     if a.batched_only:
         res["batched_256"], res["single"] = [], []
     else:
         res["batched_256"] = batched_ab(list(dict.fromkeys(names[:2] + ["keep_rot1", "keep_rot1_terms"])), 256, 4096,
-                                        a.rounds, 8)
+                                        a.rounds, 8, a.old)
         res["single"] = single_ab(1 << 20, a.rounds, 10, a.old)
     for r in res["single"]:
         print(json.dumps(r), flush=True)
@@ -240,7 +250,8 @@ def main():
         for r in res[key]:
             extra = [v for k, v in r.items() if k.startswith("max_abs_diff")][0]
             print(f"{key:12s} {r['variant']:28s} M={r['M']:5d} {r['kernel_ms_median']:8.3f} ms  "
-                  f"{r['sample_steps_per_s']:.3g} ss/s  regs {r['registers']:4d}  du_max {extra:.2e}")
+                  f"{r['sample_steps_per_s']:.3g} ss/s  regs {r['registers']:4d}  du_max {extra:.2e}  "
+                  f"du_median {r['median_abs_diff_u']:.1e}  flights>0.1 {r['flights_over_0.1']:.3f}")
     for r in res["single"]:
         extra = [v for k, v in r.items() if k.startswith("max_abs_diff")][0]
         print(f"single       {r['variant']:28s} K={r['K']} {r['step_ms_median']:8.3f} ms  {r['sample_steps_per_s']:.3g} "

@@ -385,7 +385,8 @@ def test_batched_kernel_update_forms_and_term_mask_agree():
     st = np.array([[26.0, 12.0, 1.1], [12.0, 0.3, 0.05]])
     seg, s, w = np.array([1, 0]), np.array([16.0, 16.0]), np.array([[0.0, 0.0], [0.5, -0.3]])
     out = {}
-    for name, kw in (("kept", dict(keep=True)), ("regen", dict(keep=False)), ("mask", dict(keep=True, specialize=True))):
+    for name, kw in (("kept", dict(keep=True, specialize=False)), ("regen", dict(keep=False, specialize=False)),
+                     ("mask", dict(keep=True, specialize=True))):
         b = CudaBatchedMPPI(cfgs, [5, 6], run.cost, scn.path, scn.airspeed, scn.look_ahead, block=128, **kw)
         assert b.keep == kw["keep"]
         for step in range(3):

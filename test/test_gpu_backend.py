@@ -221,7 +221,8 @@ def test_kernel_on_cupy_inputs_returns_cupy(group):
                                      {"fast_math": True}, {"group": 1}, {"group": 4}, {"group": 32},
                                      {"noise": "kept"}, {"noise": "kept", "block": 256},
                                      {"noise": "regen", "group": 1},
-                                     {"group": 1, "defines": ("MPPI_ROT=1", "MPPI_SEGREG=1")}])
+                                     {"group": 1, "defines": ("MPPI_ROT=0", "MPPI_SEGREG=0")},
+                                     {"defines": ("MPPI_ROT=0", "MPPI_SEGREG=0")}])
 @pytest.mark.parametrize("iterations", [1, 2])
 def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iterations):
     """command(): Philox noise, fused update, warm-start shift, warm-up iterations on the first

@@ -149,11 +149,11 @@ int main() {
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only"])
 def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
-    """The rollout of mppi_fused.cu compiled on the host, in its three forms -- sincos of the heading
-    every step with the segment read every step (the default, the GPU-verified kernel), the heading as
-    a unit vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers
-    (MPPI_SEGREG=1), and the segment cache alone -- against the float64 NumPy rollout costs on the same
-    noise; the segment cache changes no bit."""
+    """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
+    vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
+    the source's defaults), the segment read every step (MPPI_SEGREG=0), and sincos of the heading
+    every step with the segment read every step (MPPI_ROT=0 MPPI_SEGREG=0, the earlier kernel) --
+    against the float64 NumPy rollout costs on the same noise; the segment cache changes no bit."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
@@ -182,8 +182,7 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
     (tmp_path / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     out = {}
-    for name, flags in (("default", ["-DMPPI_ROT=1", "-DMPPI_SEGREG=1"]), ("segreg0", ["-DMPPI_ROT=1"]),
-                        ("rot0", [])):
+    for name, flags in (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]), ("rot0", ["-DMPPI_ROT=0", "-DMPPI_SEGREG=0"])):
         exe = tmp_path / name
         subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", *flags, "-o", str(exe),
                         str(tmp_path / "h.cpp")], check=True, capture_output=True, timeout=120)

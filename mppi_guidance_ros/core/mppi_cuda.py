@@ -69,10 +69,10 @@ TCH = 32          # time steps per shared-memory chunk of the in-block reduction
 MAX_BLOCK = 512   # __launch_bounds__ of mppi_iter
 NOISE_MODES = ("auto", "regen", "stored", "kept")
 _MODE_OF = {"regen": 0, "stored": 1, "kept": 4}  # mppi_iter<MODE>
-# "auto" keeps du in shared memory where a block needs at most this much of it. 0: never (the kept
-# update has not yet run on a device: bench_kernel_variants.py measures it; set e.g. 160 KiB once it
-# passes the GPU tests and measures faster). MPPI_CUDA_KEPT_SMEM overrides it (bytes).
-KEPT_SMEM_MAX = int(os.environ.get("MPPI_CUDA_KEPT_SMEM", "0") or 0)
+# "auto" keeps du in shared memory where a block needs at most this much of it (the kept update: -24 %
+# batched step time against regenerating the noise on an H100, bench_kernel_variants.py,
+# docs/PERFORMANCE.md). MPPI_CUDA_KEPT_SMEM overrides it (bytes; 0: always regenerate).
+KEPT_SMEM_MAX = int(os.environ.get("MPPI_CUDA_KEPT_SMEM", str(160 * 1024)) or 0)
 GROUPS = (1, 2, 4, 8, 16, 32)  # lanes per sample (1: one thread per sample)
 ZERO_COPY = ("results", "none", "all")  # what the kernels access in mapped pinned host memory
 

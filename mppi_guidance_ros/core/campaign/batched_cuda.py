@@ -66,13 +66,13 @@ class CudaBatchedMPPI:
     weight are the batch's. ``block`` threads per block (default: as the single-flight kernel).
     ``keep``: du kept in shared memory for the update pass (None: where it needs at most
     ``KEPT_SMEM_MAX`` bytes per block, as the single-flight kernel's ``noise='auto'``).
-    ``specialize``: compile the kernel with only the cost's terms (``MPPI_TERMS``; one compile per
-    set of terms). ``defines``, ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``).
+    ``specialize`` (default): compile the kernel with only the cost's terms (``MPPI_TERMS``; one
+    compile per set of terms; -12 % step time for eq. 12's cost on an H100). ``defines``, ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``).
     """
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float, block: int | None = None,
                  keep: bool | None = None, defines: tuple = (), fast_math: bool = False,
-                 specialize: bool = False):
+                 specialize: bool = True):
         import cupy as cp  # noqa: PLC0415
 
         from ..backend import cuda_status  # noqa: PLC0415

@@ -12,19 +12,19 @@
 //                   MPPI_MAX_BLOCK, 1; a register cap for A/B variants: blocks must not exceed LB_THREADS)
 //   MPPI_FAST       hardware sincos in the rollout (fast_math)
 //   MPPI_ROT        1: the rollout carries the heading as a unit vector, turned by angle addition
-//                   each step (no sincos of the heading; LOS angles as atan2 of the heading frame);
-//                   0 (default until it has run and been timed on a GPU): sincos of the arc's mid
-//                   heading every step (the kernel the GPU tests and benchmarks verified)
+//                   each step (no sincos of the heading; LOS angles as atan2 of the heading frame;
+//                   the default: 24 % less batched step time on an H100, docs/PERFORMANCE.md);
+//                   0: sincos of the arc's mid heading every step (the earlier kernel, for A/B)
 //   MPPI_SEGREG     1: the rollout holds the target's segment (start, direction, length) in registers,
-//                   reloaded from shared memory on a switch only; 0 (default, as MPPI_ROT): read every step
+//                   reloaded from shared memory on a switch only (default); 0: read every step
 //   MPPI_UNROLL4    1: the rollout loop unrolled by the four steps of one noise draw (A/B)
 //   MPPI_TERMS      bit mask of the cost terms compiled in (MPPI_T_* below; default: all); a term
 //                   outside the mask is never evaluated, whatever its weight
 #ifndef MPPI_ROT
-#define MPPI_ROT 0
+#define MPPI_ROT 1
 #endif
 #ifndef MPPI_SEGREG
-#define MPPI_SEGREG 0
+#define MPPI_SEGREG 1
 #endif
 #ifndef MPPI_UNROLL4
 #define MPPI_UNROLL4 0
