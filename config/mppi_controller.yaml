@@ -24,6 +24,7 @@
       type: robust              # robust (wind) | pursuit (eq. 12) | complex (eq. 13) | weights (the weights below)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term
       terminal_weight: 0.0
+      completion: preset        # after a rollout completes the task: stop (paper) | hold (its last cost repeats) | preset (robust: hold)
       path_distance: 0.0        # weights only
       target_distance: 0.0
       heading_error: 0.0

@@ -113,7 +113,8 @@ def ndo_parameters(scn: Scenario, run: RunSpec) -> dict:
 
 def cost_parameters(cost) -> dict:
     """``cost.*`` parameters reproducing a core :class:`CostModel`."""
-    p = {"cost.gain": float(cost.pursuit_gain), "cost.terminal_weight": float(cost.terminal_weight)}
+    p = {"cost.gain": float(cost.pursuit_gain), "cost.terminal_weight": float(cost.terminal_weight),
+         "cost.completion": cost.completion}
     if cost.name in ("pursuit", "complex"):
         p["cost.type"] = cost.name
         return p

@@ -53,11 +53,66 @@ def test_weighted_terms_los_squared_control_and_keep_out():
     ({"cost": "weights", "heading_error": {"reference": "north"}}, "cost.heading_error.reference"),
     ({"cost": "pursuit", "bogus": 1}, "cost: unknown key"),
     ({"cost": "weights", "keep_out": {"zones": [[0, 0, -1]]}}, "cost.keep_out.zones[0]"),
+    ({"cost": "robust", "completion": "pause"}, "cost.completion"),
 ])
 def test_bad_cost_config(cfg, field):
     with pytest.raises(ConfigError) as e:
         cost_from_config(cfg, 10.0, 5.0, 2.0)
     assert str(e.value).startswith(field)
+
+
+def test_completion_stop_ends_the_costs_and_hold_repeats_the_completing_step():
+    """Three samples, five steps: sample 0 completes at step 2, sample 1 at step 4, sample 2 never."""
+    q = np.array([[1.0, 10.0, 100.0], [2.0, 20.0, 200.0], [3.0, 30.0, 300.0], [4.0, 40.0, 400.0],
+                  [5.0, 50.0, 500.0]])
+    done = np.zeros_like(q, dtype=bool)
+    done[2:, 0] = True          # stays inside: done from its completing step on
+    done[4, 1] = True
+    stop = cost_from_config({"cost": "robust", "completion": "stop"}, 10.0, 5.0, 2.0).complete_mask(q, done)
+    hold = cost_from_config({"cost": "robust"}, 10.0, 5.0, 2.0).complete_mask(q, done)
+    np.testing.assert_array_equal(stop[:, 0], [1, 2, 0, 0, 0])
+    np.testing.assert_array_equal(hold[:, 0], [1, 2, 3, 3, 3])
+    np.testing.assert_array_equal(stop[:, 1], [10, 20, 30, 40, 0])
+    np.testing.assert_array_equal(hold[:, 1], [10, 20, 30, 40, 50])
+    np.testing.assert_array_equal(stop[:, 2], q[:, 2])
+    np.testing.assert_array_equal(hold[:, 2], q[:, 2])
+    # a step that leaves the circle again after completing is still done (the first completion counts)
+    done[3, 0] = False
+    np.testing.assert_array_equal(hold[:, 0], cost_from_config({"cost": "robust"}, 10.0, 5.0, 2.0)
+                                  .complete_mask(q, done)[:, 0])
+    # the presets: the paper's stop, robust holds; describe() names a rule that is not the preset's
+    for kind, rule in (("pursuit", "stop"), ("complex", "stop"), ("robust", "hold")):
+        cm = cost_from_config(kind, 10.0, 5.0, 2.0)
+        assert cm.completion == rule and "completion" not in cm.describe()
+        assert ("completion:hold" in cm.features()) == (rule == "hold")
+    assert cost_from_config({"cost": "complex", "completion": "hold"}, 10.0, 5.0, 2.0).describe()["completion"] == "hold"
+
+
+def test_completion_hold_charges_a_sideways_entry_into_the_final_circle():
+    """The end of the mission (RESULTS.md): two rollouts reach the final waypoint's R_la circle, one
+    along the last leg after 10 steps, one at once, sideways, 4 m off the line on a course 60 degrees
+    off the leg's. With stop the sideways one costs nothing (its costs end at its first step); with
+    hold it pays its off-line state for the whole horizon and the one on the line wins."""
+    path = Path([[0.0, 0.0], [20.0, 0.0]])
+    pa = path.arrays(np)
+    n = 20
+    t = np.arange(n)
+    # on the line: x from 10 at 0.5 m per step, done once within 5 m of (20, 0)
+    x_on, y_on = 10.0 + 0.5 * (t + 1), np.zeros(n)
+    # sideways: inside the circle from its first step, 4 m left of the line
+    x_sw, y_sw = 16.6 + 0.5 * (t + 1), np.full(n, 4.0)
+    px, py = np.stack([x_on, x_sw], 1), np.stack([y_on, y_sw], 1)
+    psi = np.stack([np.zeros(n), np.full(n, math.radians(-60.0))], 1)
+    seg, tx, ty = np.zeros((n, 2), np.int64), np.full((n, 2), 20.0), np.zeros((n, 2))
+    done = (px - 20.0) ** 2 + py ** 2 <= 25.0
+    assert np.argmax(done[:, 1]) == 0 and np.argmax(done[:, 0]) == 9
+    totals = {}
+    for rule in ("stop", "hold"):
+        cm = cost_from_config({"cost": "robust", "completion": rule}, 10.0, 5.0, 2.0)
+        q = cm.stage(pa, px, py, psi, tx, ty, seg, np.zeros((n, 2)))
+        totals[rule] = cm.complete_mask(q, done).sum(axis=0)
+    assert totals["stop"][1] < totals["stop"][0]
+    assert totals["hold"][0] < totals["hold"][1]
 
 
 def _mppi(cost="pursuit", K=256, N=30, seed=0, **kw):

@@ -36,6 +36,8 @@ FAR = Path(TRAP.waypoints + np.array([1000.0, -2000.0]))
 COSTS = {
     "pursuit": {"cost": "pursuit"},
     "pursuit_terminal": {"cost": "pursuit", "terminal_weight": 5.0},
+    # completion "hold" (the completing step's cost repeats): the G-lane layout hands it across lanes
+    "pursuit_terminal_hold": {"cost": "pursuit", "terminal_weight": 5.0, "completion": "hold"},
     "complex": {"cost": "complex"},
     "heading_los_squared": {"cost": "weights", "path_distance": 0.5,
                             "heading_error": {"weight": 2.0, "reference": "los", "form": "squared"}},

@@ -58,6 +58,9 @@ _EXTRA = {
     # the corridor wall alone (no path_distance: the distance is computed for it) and with it
     "corridor_only": {"cost": "weights", "target_distance": 0.1, "corridor": {"weight": 20.0, "width": 0.25}},
     "robust_corridor": {"cost": "robust", "corridor": {"weight": 5.0, "width": 0.5}},
+    # the completion rule: robust holds the completing step's cost by default; stop and hold elsewhere
+    "robust_stop": {"cost": "robust", "completion": "stop"},
+    "complex_hold_terminal": {"cost": "complex", "completion": "hold", "terminal_weight": 3.0},
 }
 for _name, _cfg in _EXTRA.items():
     try:

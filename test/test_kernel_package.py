@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import ast
+import math
 import os
 import shutil
 import subprocess
@@ -147,13 +148,15 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only"])
+@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final"])
 def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
     the source's defaults), the segment read every step (MPPI_SEGREG=0), and sincos of the heading
     every step with the segment read every step (MPPI_ROT=0 MPPI_SEGREG=0, the earlier kernel) --
-    against the float64 NumPy rollout costs on the same noise; the segment cache changes no bit."""
+    against the float64 NumPy rollout costs on the same noise; the segment cache changes no bit.
+    ``*_final``: the last leg's end inside the horizon, so most rollouts complete the task (the robust
+    preset's completion "hold", and "stop")."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
@@ -165,16 +168,20 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     cfg = MPPIConfig(samples=3000, horizon=100, control_dt=0.01, lambda_=1000.0, noise_sigma=10.0, nu=1000.0,
                      control_weight=0.01, a_max=30.0)
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
-            else {"cost": cost})   # track_only: the nearest segment is searched for the heading term alone
+            else {"cost": "robust"} if cost == "robust_final" else {"cost": "robust", "completion": "stop"}
+            if cost == "stop_final" else {"cost": cost})   # track_only: the nearest segment for the heading alone
     cm = cost_from_config(spec, scn.airspeed, scn.look_ahead, 2.0)
     cm.terminal_weight = 2.0
     ref = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
     rng = np.random.default_rng(4)
     state, target, wind = (26.0, 12.0, 2.0344), TargetState(1, 16.0), (0.5, -0.3)
+    if cost.endswith("_final"):  # 9 m before the final waypoint (0, 20), the target on the last leg's end
+        state, target = (9.0, 20.4, math.pi - 0.05), TargetState(2, scn.path.length[2])
     u = rng.normal(0.0, 5.0, cfg.horizon).astype(np.float32).astype(np.float64)
     noise = rng.normal(0.0, 10.0, (cfg.horizon, cfg.samples)).astype(np.float32).astype(np.float64)
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_cuda.build_parameters(ref)
+    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final"))
     inp = np.zeros(1, mppi_cuda.INP_DTYPE)
     inp[0] = (state[0], state[1], state[2], target.s, wind[0], wind[1], target.seg, 0, 0, 0)
     blob = (prm.tobytes() + np.int32(geo.size).tobytes() + geo.astype(np.float64).tobytes() + inp.tobytes()

@@ -20,6 +20,9 @@ COSTS = {
     "progress_target_only": {"cost": "weights", "progress": {"weight": 1.0, "reference": "target"}},
     # the track reference without the path-distance term: the kernel finds the nearest segment for it alone
     "track_only": {"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}},
+    # the completion rule (the "final" scene completes inside the horizon): robust holds by default
+    "robust_stop": {"cost": "robust", "completion": "stop"},
+    "complex_hold_terminal": {"cost": "complex", "completion": "hold", "terminal_weight": 3.0},
 }
 
 

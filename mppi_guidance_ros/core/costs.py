@@ -31,6 +31,14 @@ A stage cost is ``sum_i w_i * term_i`` over named terms:
 
 and ``terminal_weight`` multiplies the stage cost of the last rollout state (phi of eq. 5).
 
+``completion`` says what a rollout costs once it completes the task inside the horizon (the
+virtual target on the final waypoint and the vehicle within R_la of it): ``stop`` (the paper's
+presets and ``weights``) ends its costs there, as the truth loop ends the run; ``hold`` (the
+``robust`` preset) charges the completing step's stage cost for every remaining step (the
+final state absorbing), so a rollout that reaches the R_la circle sideways, off the line or
+heading away pays for the state it stops in, and the quickest entry no longer wins by
+zeroing the rest of its horizon (docs/RESULTS.md, "End of the mission").
+
 Presets: ``pursuit`` (eq. 12) = ``{pursuit_effort: 1}``; ``complex`` (eq. 13) =
 ``{path_distance: 1, target_distance: 0.1, heading_error: {weight: 1, reference: path, form: abs}}``
 (both exactly the paper's); ``robust`` (issue 14, not in the paper) = :data:`ROBUST_PRESET`:
@@ -67,6 +75,9 @@ ROBUST_PRESET = {"path_distance": 1.0, "target_distance": 0.5,
                  "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
                  "progress": {"weight": 2.0, "reference": "target"}}
 HEADING_FORMS = ("abs", "squared")
+COMPLETIONS = ("stop", "hold")
+# The completion rule of each preset when the configuration names none (``completion`` above).
+PRESET_COMPLETION = {"pursuit": "stop", "complex": "stop", "weights": "stop", "robust": "hold"}
 PROGRESS_REFERENCES = ("path", "target")
 
 
@@ -86,6 +97,7 @@ class CostModel:
     progress: float = 0.0
     progress_reference: str = "path"
     terminal_weight: float = 0.0
+    completion: str = "stop"  # stop | hold: a rollout's costs after it completes the task (see above)
     keep_out_penalty: float = 0.0
     keep_out_zones: list = field(default_factory=list)  # [(x, y, r), ...]
     # Parameters of the pursuit-effort term (eq. 12).
@@ -119,13 +131,28 @@ class CostModel:
                for n in self.term_names()}
         if self.terminal_weight:
             out.add("terminal_weight")
+        if self.completion != "stop":
+            out.add("completion:" + self.completion)
         return frozenset(out)
+
+    def complete_mask(self, q, done, xp=np):
+        """Stage costs ``q`` (N, ...) after the in-rollout completion rule, ``done`` (N, ...) the
+        steps at which the task is complete: ``stop`` zeroes the completing step and all later
+        ones; ``hold`` keeps the completing step's cost and repeats it for the later ones."""
+        after = xp.cumsum(done, axis=0) > 0
+        if self.completion == "stop":
+            return q * ~after
+        first = xp.argmax(done, axis=0)[None]  # the completing step (0 where never: masked off)
+        held = xp.take_along_axis(q, first, axis=0)
+        return xp.where(after, held, q)
 
     def describe(self) -> dict:
         d = {"cost": self.name}
         for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort", "terminal_weight"):
             if getattr(self, n):
                 d[n] = getattr(self, n)
+        if self.completion != PRESET_COMPLETION.get(self.name, "stop"):
+            d["completion"] = self.completion
         if self.corridor:
             d["corridor"] = {"weight": self.corridor, "width": self.corridor_width}
         if self.heading_error:
@@ -208,13 +235,14 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
     if not isinstance(cfg, dict):
         raise ConfigError(f"{where}: expected a mapping like {{cost: pursuit}}, got {cfg!r}")
     kind = choice(cfg.get("cost", "weights"), COST_PRESETS, f"{where}.cost")
-    common = {"gain", "terminal_weight"}
+    common = {"gain", "terminal_weight", "completion"}
     gain = cfg.get("gain", pursuit_gain)
     gain = number(gain, f"{where}.gain")
     if not (gain > 0 and math.isfinite(gain)):
         raise ConfigError(f"{where}.gain: must be > 0, got {gain!r}")
     base = dict(airspeed=airspeed, look_ahead=look_ahead, pursuit_gain=gain, name=kind)
     term = non_negative(cfg.get("terminal_weight", 0.0), f"{where}.terminal_weight")
+    base["completion"] = choice(cfg.get("completion", PRESET_COMPLETION[kind]), COMPLETIONS, f"{where}.completion")
     if kind == "pursuit":
         check_keys(cfg, {"cost"} | common, where)
         return CostModel(pursuit_effort=1.0, terminal_weight=term, **base)

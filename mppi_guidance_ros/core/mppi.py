@@ -46,10 +46,10 @@ MAX_HORIZON = 10000
 KERNEL_FEATURES = {
     "kernel": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
                          "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                         "progress:target", "keep_out", "terminal_weight"}),
+                         "progress:target", "keep_out", "terminal_weight", "completion:hold"}),
     "jit": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
                       "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                      "progress:target", "keep_out", "terminal_weight", "corridor"}),
+                      "progress:target", "keep_out", "terminal_weight", "corridor", "completion:hold"}),
 }
 BACKENDS = ("auto", "array", "kernel", "jit")
 _LOG = logging.getLogger(__name__)
@@ -321,14 +321,14 @@ class MPPI:
         ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
         q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(float(wind[0]), float(wind[1])))  # (N, K)
         # Task completion inside the rollout: once the target sits on the final waypoint
-        # and the UAV is within R_la of it, the task is over and costs stop (as in the
-        # truth loop, which ends the run there).
+        # and the UAV is within R_la of it, the task is over: costs stop there (as in the
+        # truth loop, which ends the run there) or hold the completing step's (cost.completion).
         m = pa.length.shape[0]
         fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
         done = (segs == m - 1) & (ss >= pa.length[m - 1]) & (
             (px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
         if xp is not np or done.any():  # (no device sync on CuPy)
-            q = q * (xp.cumsum(done, axis=0) == 0)
+            q = cm.complete_mask(q, done, xp)
         S = q.sum(axis=0)
         if cm.terminal_weight:
             S = S + cm.terminal_weight * q[-1]

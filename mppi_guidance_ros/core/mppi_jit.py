@@ -88,7 +88,7 @@ FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "
       "w_corr", "corr_d0")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat", "head_track")
+      "prog_target", "prof", "n_sat", "head_track", "hold")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -229,8 +229,8 @@ if NUMBA_OK:
 
     # Rows of a block's scratch vector (each LANES long); the noise and du follow.
     (_X, _Y, _HS, _SS, _SDU2, _SUDU, _ACC, _QL, _PX, _PY, _PS, _VV, _Q, _BEST, _DX, _DY, _LOS, _VGX, _VGY,
-     _FIN, _SW, _E, _R0, _R1) = range(24)
-    _NROWS = 24
+     _FIN, _SW, _E, _R0, _R1, _QH) = range(25)
+    _NROWS = 25
 
     @njit(nogil=True, cache=True, error_model="numpy")
     def _blocks(fp, ip, geo, u, ext, S, part, noise_out, roll_x, roll_y, b_first, b_end):
@@ -245,6 +245,7 @@ if NUMBA_OK:
         do_target, do_update = (ip[17] & 1) == 0, (ip[17] & 2) == 0  # profiling switches (benchmarks)
         n_sat = ip[18]
         head_track = ip[19] != 0 and fp[17] != 0.0   # with head_course: the nearest segment's direction
+        hold = ip[20] != 0  # completion "hold": the completing step's cost repeats (else costs stop)
         x0, y0, psi0, s0 = fp[0], fp[1], fp[2], fp[3]
         wx, wy, dt, dtV, Vdt, R2, a_max, sigma, lam = fp[4], fp[5], fp[6], fp[7], fp[8], fp[9], fp[10], fp[11], fp[12]
         ctrl_w, nu_c, w_path, w_target, w_head = fp[13], fp[14], fp[15], fp[16], fp[17]
@@ -479,14 +480,20 @@ if NUMBA_OK:
                             ex = w[_PX * LANES + j] - zx
                             ey = w[_PY * LANES + j] - zy
                             w[_Q * LANES + j] = w[_Q * LANES + j] + (ko_pen if ex * ex + ey * ey < zr2 else 0.0)
-                # ---- completion inside the rollout: costs stop from the first completed step ---
+                # ---- completion inside the rollout: from the first completed step the costs stop
+                # (or, with hold, the completing step's cost repeats) -----------------------------
                 for j in range(LANES):
                     ex = w[_PX * LANES + j] - fx
                     ey = w[_PY * LANES + j] - fy
                     done = (sg[j] == M - 1) & (w[_SS * LANES + j] >= Lend) & (ex * ex + ey * ey <= R2)
-                    f = (w[_FIN * LANES + j] != 0.0) | done
-                    w[_FIN * LANES + j] = 1.0 if f else 0.0
-                    q = 0.0 if f else w[_Q * LANES + j]
+                    if w[_FIN * LANES + j] != 0.0:
+                        q = w[_QH * LANES + j]
+                    elif done:
+                        w[_FIN * LANES + j] = 1.0
+                        q = w[_Q * LANES + j] if hold else 0.0
+                        w[_QH * LANES + j] = q
+                    else:
+                        q = w[_Q * LANES + j]
                     w[_ACC * LANES + j] += q
                     w[_QL * LANES + j] = q
                 if store_roll:
@@ -579,7 +586,7 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  head_course=int(cm.heading_reference in ("course", "track")),
                  head_track=int(cm.heading_reference == "track"),
                  prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                 n_sat=c.n_saturated)
+                 n_sat=c.n_saturated, hold=int(getattr(cm, "completion", "stop") == "hold"))
     for k, v in ivals.items():
         ip[_I[k]] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

@@ -32,7 +32,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
-from ..core.costs import COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES, cost_from_config
+from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
+                          cost_from_config)
 from ..core.limits import check_mppi_memory, lo_hi
 from ..core.mppi import MPPI, MPPIConfig, prepare_backend
 from ..core.path import TargetTracker
@@ -74,6 +75,9 @@ def mppi_specs() -> list[ParamSpec]:
                   "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),
         ParamSpec("cost.terminal_weight", 0.0, "weight of the last stage cost (phi)", "", *lo_hi("cost_weight")),
+        ParamSpec("cost.completion", "preset", "a rollout's costs once it completes the task inside the horizon: "
+                  "stop (the paper's), hold (the completing step's cost repeats) or preset (robust: hold; "
+                  "pursuit, complex, weights: stop)", "", choices=("preset",) + COMPLETIONS),
         ParamSpec("cost.path_distance", 0.0, "weights: distance to the path", "1/m", *lo_hi("cost_weight")),
         ParamSpec("cost.target_distance", 0.0, "weights: distance to the virtual target", "1/m", *lo_hi("cost_weight")),
         ParamSpec("cost.heading_error", 0.0, "weights: heading error", "1/rad", *lo_hi("cost_weight")),
@@ -117,6 +121,8 @@ def cost_config(v: dict) -> dict:
     """The core's cost mapping from the ``cost.*`` parameters."""
     kind = v["cost.type"]
     cfg = {"cost": kind, "gain": v["cost.gain"], "terminal_weight": v["cost.terminal_weight"]}
+    if v["cost.completion"] != "preset":
+        cfg["completion"] = v["cost.completion"]
     if kind == "weights":
         for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
             cfg[n] = v[f"cost.{n}"]

@@ -199,7 +199,7 @@ class CpuBatchedMPPI:
         fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
         done = (segs == m - 1) & (ss >= pa.length[m - 1]) & ((px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
         if done.any():
-            q = q * (np.cumsum(done, axis=0) == 0)
+            q = cm.complete_mask(q, done)
         S = q.sum(axis=0)
         if cm.terminal_weight:
             S = S + cm.terminal_weight * q[-1]

@@ -111,6 +111,7 @@ struct Prm {
   float cost_V;
   int n_sat;
   int head_track;  // with head_course: the course against the nearest segment's direction, not seg's
+  int hold;        // completion "hold": after the task completes the completing step's cost repeats
 };
 
 
@@ -335,6 +336,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   const float Lend = g.L[M - 1];
   const float wxdt = wx * P.dt, wydt = wy * P.dt;
   float X = 0.0f, Y = 0.0f, Hs = 0.0f, S = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
+  float qh = 0.0f;  // the completing step's cost (completion "hold")
   bool fin = false;
   float n[4] = {0.0f, 0.0f, 0.0f, 0.0f};
   float ch = 1.0f, sh = 0.0f;  // MPPI_ROT: the heading's unit vector (cos psi, sin psi)
@@ -403,11 +405,15 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy);
       const float ex = px - g.fx, ey = py - g.fy;
       if (seg == M - 1 && s >= Lend && ex * ex + ey * ey <= P.R2) {  // task complete: costs stop
-        fin = true;
-        q = 0.0f;
+        fin = true;                                                    // (or hold this step's)
+        if (!P.hold) q = 0.0f;
+        qh = q;
       }
       S += q;
       if (t == N - 1) qlast = q;
+    } else if (P.hold) {
+      S += qh;
+      if (t == N - 1) qlast = qh;
     }
   };
 #if MPPI_UNROLL4
@@ -774,7 +780,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     int seg = inp->seg0;
     float s = inp->s0;
     float Hc = 0.0f, Xc = 0.0f, Yc = 0.0f;
-    float qacc = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
+    float qacc = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f, qh = 0.0f;
     bool fin = false;
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
@@ -858,7 +864,12 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       }
       const unsigned bal = (__ballot_sync(0xffffffffu, done) >> gbase) & gmask;
       const int first = bal ? __ffs(bal) - 1 : G;
-      if (fin || lig >= first) q = 0.0f;
+      // completion "hold": the completing lane's cost, for the lanes after it and the later chunks
+      const float qf = P.hold ? __shfl_sync(0xffffffffu, q, gbase + (bal ? first : lig)) : 0.0f;  // (P uniform)
+      if (fin) q = P.hold ? qh : 0.0f;
+      else if (lig >= first) q = P.hold ? qf : 0.0f;
+      if (!vt) q = 0.0f;
+      if (!fin && bal) qh = qf;
       fin = fin || bal != 0u;
       qacc += q;
       if (t == N - 1) qlast = q;
