@@ -128,10 +128,13 @@ class GuidanceInputs:
         self.answered = 0            # commands published for poses
         self.latency_other_base = 0  # commands whose pose is more than max_stamp_jump behind the node clock
         self._last_tick = None       # steady time of the last watchdog poll
-        # Lockstep detection (mode auto under sim time): in lockstep the simulator's clock cannot
-        # pass a pose before its command went out; a command answering a pose older than the node
-        # clock means the odometry source does not wait for the commands.
+        # Lockstep detection (mode auto under sim time): a lockstep simulator's clock passes a pose
+        # before its command went out only after its ``command_timeout`` (an input of the pose came
+        # late: a target node or estimator down or restarting), and it then waits at its new step
+        # while the late poses are answered. A second late command after the node clock moved on
+        # meanwhile means the odometry source does not wait for the commands (_check_lockstep).
         self.on_not_lockstep = None  # callable(reason), set by a node that wants to know
+        self._late_clock = None      # node clock at the last late command (None: the last one was on time)
         self.pub = node.create_publisher(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
         self._cmd = AccelStamped()
         self._cmd.header.frame_id = base_frame
@@ -170,6 +173,7 @@ class GuidanceInputs:
         self.sync.clear()
         self._latest = None
         self.last_ns = None
+        self._late_clock = None
         self.last_input_ns = [None, None, None]
         self._last_wind = None
         self._first_unanswered = None
@@ -326,11 +330,26 @@ class GuidanceInputs:
             self.latency_other_base += 1  # stamps of another time base than the node clock: no latency
         else:
             self.latency.add(max(0, lat) / 1e9)
-            if lat > 0 and self.on_not_lockstep is not None:
-                cb, self.on_not_lockstep = self.on_not_lockstep, None
-                cb(f"the command for the pose stamped {ns / 1e9:.3f} s went out {lat / 1e6:.1f} ms after it "
-                   "(node clock)")
+            if self.on_not_lockstep is not None:
+                self._check_lockstep(ns, lat)
         self.node.maybe_diagnostics(ns)
+
+    def _check_lockstep(self, ns: int, lat: int) -> None:
+        """Mode auto under sim time: a command that goes out after the node clock passed its pose,
+        twice in a row with the clock moved on in between, means the odometry source does not wait
+        for the commands. One late command alone does not: a lockstep simulator that reused its last
+        command after ``command_timeout`` (an input of the pose came late: a restarted target node
+        or estimator) waits at its step while the late poses are answered."""
+        if lat <= 0:
+            self._late_clock = None
+            return
+        now = ns + lat
+        prev, self._late_clock = self._late_clock, now
+        if prev is None or now <= prev:
+            return
+        cb, self.on_not_lockstep = self.on_not_lockstep, None
+        cb(f"the command for the pose stamped {ns / 1e9:.3f} s went out {lat / 1e6:.1f} ms after it (node clock), "
+           f"and the clock moved on by {(now - prev) / 1e6:.1f} ms since the previous late command")
 
     # -- staleness -----------------------------------------------------------
     def watchdog(self) -> None:
