@@ -9,8 +9,9 @@ them), all timed in one process, interleaved round by round, medians of CUDA-eve
 
 ``--old DIR``: ``mppi_fused.cu`` / ``mppi_batched.cu`` of an earlier commit: its batched kernel
 (extern "C" ``mppi_batched``, noise regenerated) and its ``mppi_iter<0>`` are timed beside the
-current ones and their results compared bit for bit with the current source's ``MPPI_ROT=0
-MPPI_SEGREG=0`` regenerating variant (the same arithmetic, pass 2 now one shared function).
+current ones and their results compared with the current source's ``MPPI_ROT=0 MPPI_SEGREG=0``
+regenerating variant (bit-identical up to a916cd2's successors; since the saturated samples, the
+``track`` reference and the term-mask guards they differ by float32 rounding).
 
 Problem: trapezoid, eq. 12 (pursuit) cost, run ``mppi_lambda_1000``, N = 100, a state approaching
 the second corner, (30, 20) (segment switches inside the horizon), per-flight states spread slightly.
