@@ -85,7 +85,8 @@ def test_completion_stop_ends_the_costs_and_hold_repeats_the_completing_step():
         cm = cost_from_config(kind, 10.0, 5.0, 2.0)
         assert cm.completion == rule and "completion" not in cm.describe()
         assert ("completion:hold" in cm.features()) == (rule == "hold")
-    assert cost_from_config({"cost": "complex", "completion": "hold"}, 10.0, 5.0, 2.0).describe()["completion"] == "hold"
+    held = cost_from_config({"cost": "complex", "completion": "hold"}, 10.0, 5.0, 2.0)
+    assert held.describe()["completion"] == "hold"
 
 
 def test_completion_hold_charges_a_sideways_entry_into_the_final_circle():

@@ -189,7 +189,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
     (tmp_path / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     out = {}
-    for name, flags in (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]), ("rot0", ["-DMPPI_ROT=0", "-DMPPI_SEGREG=0"])):
+    for name, flags in (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]),
+                        ("rot0", ["-DMPPI_ROT=0", "-DMPPI_SEGREG=0"])):
         exe = tmp_path / name
         subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", *flags, "-o", str(exe),
                         str(tmp_path / "h.cpp")], check=True, capture_output=True, timeout=120)

@@ -586,7 +586,7 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  head_course=int(cm.heading_reference in ("course", "track")),
                  head_track=int(cm.heading_reference == "track"),
                  prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                 n_sat=c.n_saturated, hold=int(getattr(cm, "completion", "stop") == "hold"))
+                 n_sat=c.n_saturated, hold=int(cm.completion == "hold"))
     for k, v in ivals.items():
         ip[_I[k]] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

@@ -67,7 +67,8 @@ class CudaBatchedMPPI:
     ``keep``: du kept in shared memory for the update pass (None: where it needs at most
     ``KEPT_SMEM_MAX`` bytes per block, as the single-flight kernel's ``noise='auto'``).
     ``specialize`` (default): compile the kernel with only the cost's terms (``MPPI_TERMS``; one
-    compile per set of terms; -12 % step time for eq. 12's cost on an H100). ``defines``, ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``).
+    compile per set of terms; -12 % step time for eq. 12's cost on an H100). ``defines``,
+    ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``).
     """
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float, block: int | None = None,
