@@ -1,0 +1,218 @@
+"""The smallest max cross-track error any controller can fly on a mission: minimax dynamic programming.
+
+The model the wind envelope flies (eqs. 1-3: constant airspeed ``V``, lateral acceleration
+``|a| <= a_max``, so a heading rate of at most ``a_max / V``, constant wind ``w``), from the
+scenario's initial state, along its polyline, until the vehicle reaches an exit set (the
+trapezoid: ``along`` metres of the last leg flown; the line: the first ``along`` metres). The
+value of a state is the least, over control histories that reach the exit, of the largest
+distance to the polyline on the way::
+
+    J(s) = min_u max(d(s), J(f(s, u)))      (J = d on the exit set, +inf outside the grid)
+
+computed by value iteration on a grid over ``(x, y, psi)`` (semi-Lagrangian: bilinear in ``x, y``;
+the controls ``a in {-a_max, -a_max/2, 0, a_max/2, a_max}`` turn the heading by a whole number of
+heading cells per step, so ``psi`` needs no interpolation: the step is ``dt = 2 dpsi V / a_max``).
+Every flown trajectory of the model that reaches the exit is a candidate of the minimum, so
+``J(start)`` estimates the **best possible** max cross-track error of the mission up to the exit:
+no controller of this model does better. It is a numerical estimate, not a proof: the grid
+interpolation errs either way, so the script reports it at two or more resolutions
+(``--cells``) and the values should agree to about a cell; and every controller's flown max
+XTE in ``docs/results/wind_envelope/envelope.csv`` must be >= it (checked and printed).
+
+Usage (NumPy; CuPy when ``--device cuda`` and a GPU is there)::
+
+    python benchmarks/minimax_bound.py --cases trapezoid:0.7:90,line:0:0 --cells 0.2,0.1 \\
+        --out docs/results/wind_envelope/minimax_bound.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from mppi_guidance_ros.core.backend import array_module, to_numpy  # noqa: E402
+from mppi_guidance_ros.core.path import Path  # noqa: E402
+
+V, A_MAX = 10.0, 30.0
+BIG = 1e3  # "unreachable" (finite, so that bilinear weights of 0 stay exact)
+MISSIONS = {
+    # waypoints, initial (x, y, psi), exit: (kind, value)
+    "trapezoid": ([[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]], (0.0, 0.0, 0.0), 15.0),
+    "line": ([[0.0, 0.0], [20.0, 20.0]], (0.0, 0.0, 0.0), 15.0),
+}
+
+
+def exit_mask(name, path, X, Y):
+    """The exit set on the grid: the trapezoid's last leg flown ``along`` m (x <= 30 - along, within
+    5 m of the leg); the line's first ``along`` m (arc >= along)."""
+    wps, _, along = MISSIONS[name]
+    if name == "trapezoid":
+        return (X <= wps[2][0] - along) & (np.abs(Y - wps[3][1]) <= 5.0)
+    d = np.array(wps[1]) - np.array(wps[0])
+    d = d / np.linalg.norm(d)
+    return (X - wps[0][0]) * d[0] + (Y - wps[0][1]) * d[1] >= along
+
+
+def envelope_duration(name, lam):
+    """The flight time ``benchmarks/wind_envelope.py`` allows a constant-wind case:
+    ``min(150 s, 20 s + 2 L / (V (1 - lambda)))``, ``L`` the scenario path's length (the line: 70.7 m)."""
+    length = {"trapezoid": 20.0 + math.hypot(10.0, 20.0) + 30.0, "line": math.hypot(50.0, 50.0)}[name]
+    return min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam)))
+
+
+def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=None, settle_time=20.0, tol=1e-5):
+    """``(J at the start, iterations, seconds)`` for one mission and constant wind.
+
+    Iteration ``n`` gives the best over trajectories that reach the exit within ``n`` steps, so the
+    value only falls as ``n`` grows; it stops when the grid has converged, when the start's value
+    has not moved for ``settle_time`` seconds of flight, or after ``max_time`` seconds of flight (by
+    default the case's duration in the wind envelope: a slower trajectory is not a completion there)."""
+    wps, (x0, y0, psi0), _ = MISSIONS[name]
+    max_time = envelope_duration(name, lam) if max_time is None else max_time
+    path = Path(wps)
+    w = lam * V
+    wx, wy = w * math.cos(math.radians(dir_deg)), w * math.sin(math.radians(dir_deg))
+    pts = np.array(wps)
+    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    xs = np.arange(lo[0], hi[0] + 0.5 * cell, cell)
+    ys = np.arange(lo[1], hi[1] + 0.5 * cell, cell)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
+    ex = exit_mask(name, path, X, Y)
+    P = int(round(360.0 / dpsi_deg))
+    dpsi = 2 * math.pi / P
+    dt = 2 * dpsi * V / A_MAX          # a_max turns two heading cells per step
+    psis = np.arange(P) * dpsi
+    moves = []                          # (heading-cell shift, (P,) x shift, (P,) y shift) in cells
+    for m in (-2, -1, 0, 1, 2):
+        om = m * dpsi / dt
+        p1 = psis + m * dpsi
+        if m == 0:
+            dx = V * np.cos(psis) * dt
+            dy = V * np.sin(psis) * dt
+        else:
+            dx = (V / om) * (np.sin(p1) - np.sin(psis))
+            dy = -(V / om) * (np.cos(p1) - np.cos(psis))
+        moves.append((m, (dx + wx * dt) / cell, (dy + wy * dt) / cell))
+    B = int(math.ceil((V + w) * dt / cell)) + 2
+    nx, ny = X.shape
+    dg = xp.asarray(d)
+    exg = xp.asarray(ex)
+    J = xp.full((P, nx, ny), BIG)
+    J[:, exg] = dg[exg]
+    Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
+    k0 = int(round(psi0 / dpsi)) % P   # the start: bilinear in x, y at its heading cell (psi0 on the grid)
+    fi, fj = (x0 - xs[0]) / cell, (y0 - ys[0]) / cell
+    i, j = int(math.floor(fi)), int(math.floor(fj))
+    a_, b_ = fi - i, fj - j
+
+    def at_start(Jg):
+        c = to_numpy(Jg[k0, i:i + 2, j:j + 2])
+        return float((1 - a_) * (1 - b_) * c[0, 0] + a_ * (1 - b_) * c[1, 0] + (1 - a_) * b_ * c[0, 1] + a_ * b_ * c[1, 1])
+
+    t0 = time.perf_counter()
+    it, last, since = 0, BIG, 0
+    for it in range(1, int(max_time / dt) + 1):
+        Jp[:, B:B + nx, B:B + ny] = J
+        best = xp.full((P, nx, ny), BIG)
+        for m, ax, ay in moves:
+            for k in range(P):
+                k1 = (k + m) % P
+                i0, j0 = int(math.floor(ax[k])), int(math.floor(ay[k]))
+                fx, fy = ax[k] - i0, ay[k] - j0
+                a, b = B + i0, B + j0
+                src = Jp[k1]
+                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
+                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
+                xp.minimum(best[k], v, out=best[k])
+        new = xp.maximum(dg[None], best)
+        new = xp.where(exg[None], dg[None], new)
+        new = xp.minimum(new, BIG)
+        change = float(xp.abs(new - J).max())
+        J = new
+        js = at_start(J)
+        since = 0 if js < last - tol else since + 1
+        last = js
+        if change < tol or (js < BIG and since * dt >= settle_time):
+            break
+    return at_start(J), it, time.perf_counter() - t0
+
+
+def _job(job):
+    (name, lam, dd), cell, dpsi, device = job
+    return solve(name, lam, dd, cell, dpsi, xp=array_module(device))
+
+
+def flown(csv_path):
+    """``{(path, lam, dir): {controller: max_xte}}`` of the completed constant-wind runs."""
+    out = {}
+    if not os.path.exists(csv_path):
+        return out
+    for r in csv.DictReader(open(csv_path, encoding="utf-8")):
+        if r["kind"] == "constant" and r["completed"] == "True":
+            out.setdefault((r["path"], float(r["lam"]), int(r["dir_deg"])), {})[r["controller"]] = float(r["max_xte"])
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", default="line:0:0,trapezoid:0:0,trapezoid:0.7:90",
+                    help="comma-separated path:lambda:direction_deg (constant wind lambda V towards direction)")
+    ap.add_argument("--cells", default="0.2,0.1", help="grid cells [m] to compare, comma-separated")
+    ap.add_argument("--dpsi", type=float, default=5.0, help="heading cell [deg]")
+    ap.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    ap.add_argument("--jobs", type=int, default=1, help="cases in parallel (CPU processes)")
+    ap.add_argument("--envelope", default=os.path.join(os.path.dirname(HERE), "docs", "results", "wind_envelope",
+                                                        "envelope.csv"))
+    ap.add_argument("--out", default=None, help="write the results as JSON here")
+    a = ap.parse_args(argv)
+    ref = flown(a.envelope)
+    cases = []
+    for c in a.cases.split(","):
+        name, lam, dd = c.split(":")
+        if name not in MISSIONS:
+            ap.error(f"--cases: unknown path {name!r} in {c!r} (expected one of {', '.join(MISSIONS)})")
+        cases.append((name, float(lam), int(dd)))
+    jobs = [(c, float(cell), a.dpsi, a.device) for c in cases for cell in a.cells.split(",")]
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            done = list(ex.map(_job, jobs))
+    else:
+        done = [_job(j) for j in jobs]
+    rows = []
+    for (name, lam, dd) in cases:
+        row = {"path": name, "lam": lam, "dir_deg": dd, "bound": {}, "iterations": {}, "seconds": {}}
+        for (c, cell, _, _), (j, it, sec) in zip(jobs, done):
+            if c == (name, lam, dd):
+                row["bound"][str(cell)], row["iterations"][str(cell)], row["seconds"][str(cell)] = j, it, round(sec, 1)
+                print(f"{name} {lam:.1f} V towards {dd:3d} deg, cell {cell} m, dpsi {a.dpsi} deg: "
+                      f"best max XTE {j:.3f} m ({it} iterations, {sec:.0f} s)", flush=True)
+        row["flown"] = ref.get((name, lam, dd), {})
+        lowest = min(row["bound"].values())
+        below = {k: v for k, v in row["flown"].items() if v < lowest - 0.05}
+        if below:
+            print(f"  CHECK: flown below the bound by more than 5 cm: {below}")
+        if row["flown"]:
+            print("  flown: " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(row["flown"].items(), key=lambda kv: kv[1])))
+        rows.append(row)
+    if a.out:
+        with open(a.out, "w", encoding="utf-8") as fh:
+            json.dump({"machine": platform.machine(), "python": platform.python_version(), "device": a.device,
+                       "dpsi_deg": a.dpsi, "exit": "trapezoid: 15 m flown along the last leg; line: the first 15 m",
+                       "cases": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
