@@ -13,11 +13,14 @@ computed by value iteration on a grid over ``(x, y, psi)`` (semi-Lagrangian: bil
 the controls ``a in {-a_max, -a_max/2, 0, a_max/2, a_max}`` turn the heading by a whole number of
 heading cells per step, so ``psi`` needs no interpolation: the step is ``dt = 2 dpsi V / a_max``).
 Every flown trajectory of the model that reaches the exit is a candidate of the minimum, so
-``J(start)`` estimates the **best possible** max cross-track error of the mission up to the exit:
-no controller of this model does better. It is a numerical estimate, not a proof: the grid
-interpolation errs either way, so the script reports it at two or more resolutions
-(``--cells``) and the values should agree to about a cell; and every controller's flown max
-XTE in ``docs/results/wind_envelope/envelope.csv`` must be >= it (checked and printed).
+``J(start)`` estimates the **best possible** max cross-track error of the mission up to the exit,
+the one no controller of this model can beat. It is a numerical estimate, not a proof: the grid
+interpolation errs by up to about a cell either way (``--cells`` compares resolutions). The flight
+that follows the value function (:func:`greedy_flight`, flown exactly, the grid only picks its
+controls) is an **achievable** trajectory: its max distance is an upper bound on the best, and
+where it is below a goal the goal is within reach of some controller. Every flown max XTE in
+``docs/results/wind_envelope/envelope.csv`` is checked against ``J`` (printed where one is lower
+by more than a cell).
 
 Usage (NumPy; CuPy when ``--device cuda`` and a GPU is there)::
 
@@ -72,8 +75,10 @@ def envelope_duration(name, lam):
     return min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam)))
 
 
-def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=None, settle_time=20.0, tol=1e-5):
-    """``(J at the start, iterations, seconds)`` for one mission and constant wind.
+def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=None, settle_time=20.0, tol=1e-5,
+          trajectory=False):
+    """``(J at the start, iterations, seconds)`` for one mission and constant wind; with ``trajectory``
+    a fourth item, the flight that follows the value function from the start (:func:`greedy_flight`).
 
     Iteration ``n`` gives the best over trajectories that reach the exit within ``n`` steps, so the
     value only falls as ``n`` grows; it stops when the grid has converged, when the start's value
@@ -113,6 +118,10 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
     J = xp.full((P, nx, ny), BIG)
     J[:, exg] = dg[exg]
     Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
+    # The iteration at which each state's value last fell: the steps of the quickest flight that
+    # gets (about) that value. The greedy flight breaks ties of value by it, so it makes progress:
+    # a minimax value alone does not charge for time, and flying on would tie with loitering.
+    T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
     k0 = int(round(psi0 / dpsi)) % P   # the start: bilinear in x, y at its heading cell (psi0 on the grid)
     fi, fj = (x0 - xs[0]) / cell, (y0 - ys[0]) / cell
     i, j = int(math.floor(fi)), int(math.floor(fj))
@@ -141,18 +150,117 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
         new = xp.where(exg[None], dg[None], new)
         new = xp.minimum(new, BIG)
         change = float(xp.abs(new - J).max())
+        T = xp.where(new < J - 1e-4, it, T)
         J = new
         js = at_start(J)
         since = 0 if js < last - tol else since + 1
         last = js
         if change < tol or (js < BIG and since * dt >= settle_time):
             break
-    return at_start(J), it, time.perf_counter() - t0
+    out = (at_start(J), it, time.perf_counter() - t0)
+    if trajectory:
+        out = out + (greedy_flight(to_numpy(J), to_numpy(T), xs, ys, dpsi, dt, moves, cell, (x0, y0, k0), ex, path, max_time, (wx, wy)),)
+    return out
+
+
+def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time, wind, tie=0.01):
+    """The flight that takes, at every step, the control whose next state has the least value
+    (among those within ``tie`` [m] of it, the one whose value was reached in the fewest steps, ``T``):
+    rows ``(t, x, y, psi, a, d)`` until the exit set (or ``max_time``), ``d`` the largest distance
+    to the path over the step's arc. It is flown exactly (the grid only chooses the controls), so
+    its max ``d`` is achievable: an upper bound on the best, which ``J(start)`` estimates to about
+    a grid cell either way."""
+    x, y, k = start
+    P = J.shape[0]
+    rows = []
+
+    def value(kk, px, py):
+        fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
+        i, j = int(math.floor(fi)), int(math.floor(fj))
+        if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
+            return BIG
+        a, b = fi - i, fj - j
+        c = J[kk, i:i + 2, j:j + 2]
+        return (1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1]
+
+    def steps(kk, px, py):
+        i, j = int(math.floor((px - xs[0]) / cell)), int(math.floor((py - ys[0]) / cell))
+        if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
+            return 1 << 30
+        return int(T[kk, i:i + 2, j:j + 2].max())
+
+    for n in range(int(max_time / dt) + 1):
+        d = float(path.distance(np.array([x]), np.array([y]))[0])
+        fi, fj = int(round((x - xs[0]) / cell)), int(round((y - ys[0]) / cell))
+        if 0 <= fi < len(xs) and 0 <= fj < len(ys) and ex[fi, fj]:
+            rows.append((n * dt, x, y, k * dpsi, 0.0, d))
+            break
+        cand = []
+        for m, ax, ay in moves:
+            nx_, ny_ = x + ax[k] * cell, y + ay[k] * cell
+            cand.append((value((k + m) % P, nx_, ny_), steps((k + m) % P, nx_, ny_), m, nx_, ny_))
+        vmin = min(c[0] for c in cand)
+        _, _, m, nx_, ny_ = min((c for c in cand if c[0] <= vmin + tie), key=lambda c: (c[1], c[0]))
+        # the largest distance along the step's arc (10 points), not only at its ends
+        f = np.linspace(0.1, 1.0, 10)
+        p0, p1 = k * dpsi, k * dpsi + m * dpsi * f
+        if m:
+            om = m * dpsi / dt
+            ax_ = x + (V / om) * (np.sin(p1) - np.sin(p0)) + wind[0] * dt * f
+            ay_ = y - (V / om) * (np.cos(p1) - np.cos(p0)) + wind[1] * dt * f
+        else:
+            ax_ = x + (V * math.cos(p0) + wind[0]) * dt * f
+            ay_ = y + (V * math.sin(p0) + wind[1]) * dt * f
+        d = max(d, float(path.distance(ax_, ay_).max()))
+        rows.append((n * dt, x, y, k * dpsi, m * dpsi * V / dt, d))
+        x, y, k = nx_, ny_, (k + m) % P
+    return np.array(rows)
+
+
+def figure(cases, cell, dpsi, path_png):
+    """One panel per case: the value function's flight (achievable, see :func:`greedy_flight`) against
+    MPPI ``robust`` and NPFG as the wind envelope flies them, near the trapezoid's (30, 20) corner."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import wind_envelope as we  # noqa: PLC0415
+
+    fig, axes = plt.subplots(1, len(cases), figsize=(4.6 * len(cases), 4.4), squeeze=False)
+    for ax, (name, lam, dd) in zip(axes[0], cases):
+        j, _, _, tr = solve(name, lam, dd, cell, dpsi, trajectory=True)
+        th = math.radians(dd)
+        case = dict(path=name, kind="constant", lam=lam, dir_deg=dd,
+                    wind={"model": "constant", "x": lam * V * math.cos(th), "y": lam * V * math.sin(th)})
+        scn = we.case_scenario(case, ("mppi_robust", "npfg"))
+        wps = np.array(MISSIONS[name][0])
+        ax.plot(wps[:, 0], wps[:, 1], "k-", lw=1, label="path")
+        ax.plot(tr[:, 1], tr[:, 2], "g-", lw=2, label=f"best possible (max {tr[:, 5].max():.2f} m)")
+        for run, col in zip(scn.runs, ("C0", "C3")):
+            r, _ = we.fly(scn, run)
+            ax.plot(r.series["x"], r.series["y"], col, lw=1.2, label=f"{run.name} (max {r.max_cross_track_error:.2f} m)")
+        if lam > 0:
+            ax.annotate("", xy=(8 + 3 * math.cos(th), 10 + 3 * math.sin(th)), xytext=(8, 10),
+                        arrowprops=dict(arrowstyle="->", color="0.4"))
+            ax.text(8, 8.5, f"wind {lam:.1f} V", color="0.4", ha="center", fontsize=8)
+        ax.set_title(f"{name}, wind {lam:.1f} V towards {dd} deg (J = {j:.2f} m)", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlim(-3, 38)
+        ax.set_ylim(-5, 27)
+        ax.set_xlabel("x (east) [m]")
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0][0].set_ylabel("y (north) [m]")
+    fig.tight_layout()
+    fig.savefig(path_png, dpi=110)
+    print(f"wrote {path_png}")
 
 
 def _job(job):
     (name, lam, dd), cell, dpsi, device = job
-    return solve(name, lam, dd, cell, dpsi, xp=array_module(device))
+    j, it, sec, flight = solve(name, lam, dd, cell, dpsi, xp=array_module(device), trajectory=True)
+    last = flight[-1]
+    reached = bool(exit_mask(name, None, np.array([last[1]]), np.array([last[2]]))[0])
+    return j, it, sec, float(flight[:, 5].max()), float(last[0]), reached
 
 
 def flown(csv_path):
@@ -177,6 +285,8 @@ def main(argv=None):
     ap.add_argument("--envelope", default=os.path.join(os.path.dirname(HERE), "docs", "results", "wind_envelope",
                                                         "envelope.csv"))
     ap.add_argument("--out", default=None, help="write the results as JSON here")
+    ap.add_argument("--figure", default=None, help="also draw the best flights against MPPI robust and NPFG "
+                    "(first cell of --cells; trapezoid cases) into this PNG")
     a = ap.parse_args(argv)
     ref = flown(a.envelope)
     cases = []
@@ -193,20 +303,29 @@ def main(argv=None):
         done = [_job(j) for j in jobs]
     rows = []
     for (name, lam, dd) in cases:
-        row = {"path": name, "lam": lam, "dir_deg": dd, "bound": {}, "iterations": {}, "seconds": {}}
-        for (c, cell, _, _), (j, it, sec) in zip(jobs, done):
+        row = {"path": name, "lam": lam, "dir_deg": dd, "bound": {}, "achievable": {}, "flight_time": {},
+               "flight_reached_exit": {}, "iterations": {}, "seconds": {}}
+        for (c, cell, _, _), (j, it, sec, ach, tf, reached) in zip(jobs, done):
             if c == (name, lam, dd):
-                row["bound"][str(cell)], row["iterations"][str(cell)], row["seconds"][str(cell)] = j, it, round(sec, 1)
-                print(f"{name} {lam:.1f} V towards {dd:3d} deg, cell {cell} m, dpsi {a.dpsi} deg: "
-                      f"best max XTE {j:.3f} m ({it} iterations, {sec:.0f} s)", flush=True)
+                key = str(cell)
+                row["bound"][key], row["achievable"][key], row["flight_time"][key] = j, ach, round(tf, 2)
+                row["flight_reached_exit"][key] = reached
+                if not reached:
+                    row["achievable"][key] = None  # not a completed flight: no upper bound
+                row["iterations"][key], row["seconds"][key] = it, round(sec, 1)
+                print(f"{name} {lam:.1f} V towards {dd:3d} deg, cell {cell} m, dpsi {a.dpsi} deg: best max XTE "
+                      f"{j:.3f} m, its flight {ach:.3f} m in {tf:.1f} s{'' if reached else ' (DID NOT REACH THE EXIT)'} "
+                      f"({it} iterations, {sec:.0f} s)", flush=True)
         row["flown"] = ref.get((name, lam, dd), {})
-        lowest = min(row["bound"].values())
-        below = {k: v for k, v in row["flown"].items() if v < lowest - 0.05}
+        tol = max(float(c) for c in row["bound"])
+        below = {k: v for k, v in row["flown"].items() if v < min(row["bound"].values()) - tol}
         if below:
-            print(f"  CHECK: flown below the bound by more than 5 cm: {below}")
+            print(f"  CHECK: flown below the bound by more than a cell: {below}")
         if row["flown"]:
             print("  flown: " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(row["flown"].items(), key=lambda kv: kv[1])))
         rows.append(row)
+    if a.figure:
+        figure([c for c in cases if c[0] == "trapezoid"], float(a.cells.split(",")[0]), a.dpsi, a.figure)
     if a.out:
         with open(a.out, "w", encoding="utf-8") as fh:
             json.dump({"machine": platform.machine(), "python": platform.python_version(), "device": a.device,

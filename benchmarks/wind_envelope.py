@@ -80,7 +80,9 @@ def cases(directions: int):
     return out
 
 
-def run_case(case):
+def case_scenario(case, controllers=None):
+    """The scenario of one case: the path's scenario file with the case's wind and duration and one
+    run per controller (``controllers``: names of :data:`CONTROLLERS`, all by default)."""
     with open(os.path.join(scenario_dir(), PATHS[case["path"]] + ".yaml"), encoding="utf-8") as fh:
         data = yaml.safe_load(fh)
     d = copy.deepcopy(data)
@@ -88,17 +90,27 @@ def run_case(case):
     lam_eff = min(case["lam"] + (0.15 if case["kind"] == "gust" else 0.0), 0.95)
     d["duration"] = min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam_eff)))
     d["wind"] = case["wind"]
-    d["runs"] = [{"name": n, "wind_estimate": "ndo", **copy.deepcopy(c)} for n, c in CONTROLLERS.items()]
-    scn = parse_scenario(d, "fast")
+    d["runs"] = [{"name": n, "wind_estimate": "ndo", **copy.deepcopy(c)} for n, c in CONTROLLERS.items()
+                 if controllers is None or n in controllers]
+    return parse_scenario(d, "fast")
+
+
+def fly(scn, run):
+    """``(RunResult, StallWatchdog)`` of one run of a case, as the study flies it."""
+    wd = StallWatchdog(STALL)
+    return run_closed_loop(scn, run, device="cpu", seed=0, backend="auto", keep_predictions=0, watchdog=wd), wd
+
+
+def run_case(case):
+    scn = case_scenario(case)
     rows = []
     for run in scn.runs:
-        wd = StallWatchdog(STALL)
-        r = run_closed_loop(scn, run, device="cpu", seed=0, backend="auto", keep_predictions=0, watchdog=wd)
+        r, wd = fly(scn, run)
         rows.append(dict(case, controller=run.name, completed=r.completed,
                          stalled=(not r.completed and wd.status.level >= 2),
                          time_to_complete=r.time_to_complete, max_xte=r.max_cross_track_error,
                          mean_xte=r.mean_cross_track_error, wall_s=r.wall_time_s,
-                         duration=d["duration"], wind=json.dumps(case["wind"])))
+                         duration=scn.duration, wind=json.dumps(case["wind"])))
     return rows
 
 
