@@ -263,6 +263,37 @@ def _job(job):
     return j, it, sec, float(flight[:, 5].max()), float(last[0]), reached
 
 
+def full_left_turn_peak(wx, wy, dt=2e-5, t_end=1.5):
+    """The line's start-up in closed form (integrated finely): the largest distance from the line
+    y = x of the flight from (0, 0), heading east (45 deg right of the line), that turns left at
+    ``a_max`` from the first instant in the constant wind ``(w_x, w_y)``, until the distance stops
+    growing. Where the start-up is the largest excursion of the mission (winds that blow the vehicle
+    off the line or along it: towards 270, 315 and 0 deg), this is the best possible max XTE: any
+    later or gentler turn lets it run further off."""
+    x = y = psi = 0.0
+    peak = 0.0
+    for _ in range(int(t_end / dt)):
+        x += (V * math.cos(psi) + wx) * dt
+        y += (V * math.sin(psi) + wy) * dt
+        psi += A_MAX / V * dt
+        d = abs(x - y) / math.sqrt(2.0)
+        if d < peak - 1e-3:
+            break
+        peak = max(peak, d)
+    return peak
+
+
+def line_start_up(ref):
+    """Rows ``(lam, dir, best, {controller: flown max XTE})`` for the line's start-up cases."""
+    out = []
+    for lam in [round(0.1 * i, 1) for i in range(10)]:
+        for dd in ([0] if lam == 0 else [0, 270, 315]):
+            th = math.radians(dd)
+            best = full_left_turn_peak(lam * V * math.cos(th), lam * V * math.sin(th))
+            out.append({"lam": lam, "dir_deg": dd, "best": best, "flown": ref.get(("line", lam, dd), {})})
+    return out
+
+
 def flown(csv_path):
     """``{(path, lam, dir): {controller: max_xte}}`` of the completed constant-wind runs."""
     out = {}
@@ -287,8 +318,21 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     ap.add_argument("--figure", default=None, help="also draw the best flights against MPPI robust and NPFG "
                     "(first cell of --cells; trapezoid cases) into this PNG")
+    ap.add_argument("--line-start-up", action="store_true",
+                    help="only the line's start-up cases, in closed form (full_left_turn_peak), against the envelope")
     a = ap.parse_args(argv)
     ref = flown(a.envelope)
+    if a.line_start_up:
+        rows = line_start_up(ref)
+        for r in rows:
+            f = r["flown"]
+            print(f"line {r['lam']:.1f} V towards {r['dir_deg']:3d} deg: best {r['best']:.4f} m; " + ", ".join(
+                f"{k} +{1e3 * (v - r['best']):.1f} mm" for k, v in sorted(f.items(), key=lambda kv: kv[1])))
+        if a.out:
+            with open(a.out, "w", encoding="utf-8") as fh:
+                json.dump({"what": "line start-up: best possible max XTE (full left turn from t = 0) against the "
+                           "envelope's flown max XTE", "cases": rows}, fh, indent=1)
+        return
     cases = []
     for c in a.cases.split(","):
         name, lam, dd = c.split(":")

@@ -21,22 +21,7 @@ import minimax_bound as mb  # noqa: E402
 
 V, A = mb.V, mb.A_MAX
 R = V * V / A
-
-
-def full_left_turn_peak(wx, wy, dt=1e-4, t_end=1.5):
-    """The largest distance from the line y = x of the flight from (0, 0), heading east, turning
-    left at a_max in the wind (w_x, w_y), until its distance stops growing."""
-    x = y = psi = 0.0
-    peak = 0.0
-    for _ in range(int(t_end / dt)):
-        x += (V * math.cos(psi) + wx) * dt
-        y += (V * math.sin(psi) + wy) * dt
-        psi += A / V * dt
-        d = abs(x - y) / math.sqrt(2.0)
-        if d < peak - 1e-3:
-            break
-        peak = max(peak, d)
-    return peak
+full_left_turn_peak = mb.full_left_turn_peak
 
 
 def test_line_start_up_in_still_air_is_the_turning_circle():
