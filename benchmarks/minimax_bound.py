@@ -129,7 +129,8 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
 
     def at_start(Jg):
         c = to_numpy(Jg[k0, i:i + 2, j:j + 2])
-        return float((1 - a_) * (1 - b_) * c[0, 0] + a_ * (1 - b_) * c[1, 0] + (1 - a_) * b_ * c[0, 1] + a_ * b_ * c[1, 1])
+        return float((1 - a_) * (1 - b_) * c[0, 0] + a_ * (1 - b_) * c[1, 0]
+                     + (1 - a_) * b_ * c[0, 1] + a_ * b_ * c[1, 1])
 
     t0 = time.perf_counter()
     it, last, since = 0, BIG, 0
@@ -143,8 +144,10 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
                 fx, fy = ax[k] - i0, ay[k] - j0
                 a, b = B + i0, B + j0
                 src = Jp[k1]
-                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
-                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
+                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] \
+                    + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
+                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
+                    + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
                 xp.minimum(best[k], v, out=best[k])
         new = xp.maximum(dg[None], best)
         new = xp.where(exg[None], dg[None], new)
@@ -159,13 +162,15 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
             break
     out = (at_start(J), it, time.perf_counter() - t0)
     if trajectory:
-        out = out + (greedy_flight(to_numpy(J), to_numpy(T), xs, ys, dpsi, dt, moves, cell, (x0, y0, k0), ex, path, max_time, (wx, wy)),)
+        out = out + (greedy_flight(to_numpy(J), to_numpy(T), xs, ys, dpsi, dt, moves, cell, (x0, y0, k0), ex, path,
+                                   max_time, (wx, wy), out[0]),)
     return out
 
 
-def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time, wind, tie=0.01):
-    """The flight that takes, at every step, the control whose next state has the least value
-    (among those within ``tie`` [m] of it, the one whose value was reached in the fewest steps, ``T``):
+def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time, wind, promise, tie=0.01):
+    """The flight that takes, at every step, of the controls whose next state's value is at most
+    ``promise`` (the start's value; or the least value, if larger) plus ``tie`` [m], the one whose
+    value was reached in the fewest steps (``T``: the quickest to the exit that keeps the promise):
     rows ``(t, x, y, psi, a, d)`` until the exit set (or ``max_time``), ``d`` the largest distance
     to the path over the step's arc. It is flown exactly (the grid only chooses the controls), so
     its max ``d`` is achievable: an upper bound on the best, which ``J(start)`` estimates to about
@@ -199,8 +204,10 @@ def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time
         for m, ax, ay in moves:
             nx_, ny_ = x + ax[k] * cell, y + ay[k] * cell
             cand.append((value((k + m) % P, nx_, ny_), steps((k + m) % P, nx_, ny_), m, nx_, ny_))
-        vmin = min(c[0] for c in cand)
-        _, _, m, nx_, ny_ = min((c for c in cand if c[0] <= vmin + tie), key=lambda c: (c[1], c[0]))
+        # any next state whose value stays within the start's (the promised maximum) keeps the promise;
+        # of those, the quickest to the exit
+        limit = max(min(c[0] for c in cand), promise) + tie
+        _, _, m, nx_, ny_ = min((c for c in cand if c[0] <= limit), key=lambda c: (c[1], c[0]))
         # the largest distance along the step's arc (10 points), not only at its ends
         f = np.linspace(0.1, 1.0, 10)
         p0, p1 = k * dpsi, k * dpsi + m * dpsi * f
@@ -235,10 +242,11 @@ def figure(cases, cell, dpsi, path_png):
         scn = we.case_scenario(case, ("mppi_robust", "npfg"))
         wps = np.array(MISSIONS[name][0])
         ax.plot(wps[:, 0], wps[:, 1], "k-", lw=1, label="path")
-        ax.plot(tr[:, 1], tr[:, 2], "g-", lw=2, label=f"best possible (max {tr[:, 5].max():.2f} m)")
+        ax.plot(tr[:, 1], tr[:, 2], "g-", lw=2, label=f"DP flight, achievable (max {tr[:, 5].max():.2f} m)")
         for run, col in zip(scn.runs, ("C0", "C3")):
             r, _ = we.fly(scn, run)
-            ax.plot(r.series["x"], r.series["y"], col, lw=1.2, label=f"{run.name} (max {r.max_cross_track_error:.2f} m)")
+            ax.plot(r.series["x"], r.series["y"], col, lw=1.2,
+                    label=f"{run.name} (max {r.max_cross_track_error:.2f} m)")
         if lam > 0:
             ax.annotate("", xy=(8 + 3 * math.cos(th), 10 + 3 * math.sin(th)), xytext=(8, 10),
                         arrowprops=dict(arrowstyle="->", color="0.4"))
@@ -358,7 +366,8 @@ def main(argv=None):
                     row["achievable"][key] = None  # not a completed flight: no upper bound
                 row["iterations"][key], row["seconds"][key] = it, round(sec, 1)
                 print(f"{name} {lam:.1f} V towards {dd:3d} deg, cell {cell} m, dpsi {a.dpsi} deg: best max XTE "
-                      f"{j:.3f} m, its flight {ach:.3f} m in {tf:.1f} s{'' if reached else ' (DID NOT REACH THE EXIT)'} "
+                      f"{j:.3f} m, its flight {ach:.3f} m in {tf:.1f} s"
+                      f"{'' if reached else ' (DID NOT REACH THE EXIT)'} "
                       f"({it} iterations, {sec:.0f} s)", flush=True)
         row["flown"] = ref.get((name, lam, dd), {})
         tol = max(float(c) for c in row["bound"])
@@ -366,7 +375,8 @@ def main(argv=None):
         if below:
             print(f"  CHECK: flown below the bound by more than a cell: {below}")
         if row["flown"]:
-            print("  flown: " + ", ".join(f"{k} {v:.2f}" for k, v in sorted(row["flown"].items(), key=lambda kv: kv[1])))
+            order = sorted(row["flown"].items(), key=lambda kv: kv[1])
+            print("  flown: " + ", ".join(f"{k} {v:.2f}" for k, v in order))
         rows.append(row)
     if a.figure:
         figure([c for c in cases if c[0] == "trapezoid"], float(a.cells.split(",")[0]), a.dpsi, a.figure)
