@@ -46,7 +46,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from mppi_guidance_ros.core.backend import array_module, to_numpy  # noqa: E402
+from mppi_guidance_ros.core.dynamics import step  # noqa: E402
 from mppi_guidance_ros.core.path import Path  # noqa: E402
+import wind_envelope as we  # noqa: E402
 
 V, A_MAX = 10.0, 30.0
 BIG = 1e3  # "unreachable" (finite, so that bilinear weights of 0 stay exact)
@@ -57,7 +59,7 @@ MISSIONS = {
 }
 
 
-def exit_mask(name, path, X, Y):
+def exit_mask(name, X, Y):
     """The exit set on the grid: the trapezoid's last leg flown ``along`` m (x <= 30 - along, within
     5 m of the leg); the line's first ``along`` m (arc >= along)."""
     wps, _, along = MISSIONS[name]
@@ -69,10 +71,20 @@ def exit_mask(name, path, X, Y):
 
 
 def envelope_duration(name, lam):
-    """The flight time ``benchmarks/wind_envelope.py`` allows a constant-wind case:
-    ``min(150 s, 20 s + 2 L / (V (1 - lambda)))``, ``L`` the scenario path's length (the line: 70.7 m)."""
-    length = {"trapezoid": 20.0 + math.hypot(10.0, 20.0) + 30.0, "line": math.hypot(50.0, 50.0)}[name]
-    return min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam)))
+    """The flight time ``benchmarks/wind_envelope.py`` allows the constant-wind case (its scenario
+    file's path, not the shorter line of :data:`MISSIONS`)."""
+    return we.case_duration(we.scenario_data(name)["waypoints"], lam)
+
+
+def bilinear(Jk, xs, ys, cell, px, py):
+    """``Jk`` (nx, ny) at the point ``(px, py)``, bilinear; :data:`BIG` off the grid."""
+    fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
+    i, j = int(math.floor(fi)), int(math.floor(fj))
+    if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
+        return BIG
+    a, b = fi - i, fj - j
+    c = to_numpy(Jk[i:i + 2, j:j + 2])
+    return float((1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1])
 
 
 def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=None, settle_time=20.0, tol=1e-5,
@@ -95,22 +107,15 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
     ys = np.arange(lo[1], hi[1] + 0.5 * cell, cell)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
-    ex = exit_mask(name, path, X, Y)
+    ex = exit_mask(name, X, Y)
     P = int(round(360.0 / dpsi_deg))
     dpsi = 2 * math.pi / P
     dt = 2 * dpsi * V / A_MAX          # a_max turns two heading cells per step
     psis = np.arange(P) * dpsi
     moves = []                          # (heading-cell shift, (P,) x shift, (P,) y shift) in cells
-    for m in (-2, -1, 0, 1, 2):
-        om = m * dpsi / dt
-        p1 = psis + m * dpsi
-        if m == 0:
-            dx = V * np.cos(psis) * dt
-            dy = V * np.sin(psis) * dt
-        else:
-            dx = (V / om) * (np.sin(p1) - np.sin(psis))
-            dy = -(V / om) * (np.cos(p1) - np.cos(psis))
-        moves.append((m, (dx + wx * dt) / cell, (dy + wy * dt) / cell))
+    for m in (-2, -1, 0, 1, 2):   # the exact-arc step of the study's model (core.dynamics.step)
+        dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * A_MAX / 2, wx, wy, V, dt)
+        moves.append((m, dx / cell, dy / cell))
     B = int(math.ceil((V + w) * dt / cell)) + 2
     nx, ny = X.shape
     dg = xp.asarray(d)
@@ -122,15 +127,10 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
     # gets (about) that value. The greedy flight breaks ties of value by it, so it makes progress:
     # a minimax value alone does not charge for time, and flying on would tie with loitering.
     T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
-    k0 = int(round(psi0 / dpsi)) % P   # the start: bilinear in x, y at its heading cell (psi0 on the grid)
-    fi, fj = (x0 - xs[0]) / cell, (y0 - ys[0]) / cell
-    i, j = int(math.floor(fi)), int(math.floor(fj))
-    a_, b_ = fi - i, fj - j
+    k0 = int(round(psi0 / dpsi)) % P   # the start's heading cell (psi0 is on the grid)
 
     def at_start(Jg):
-        c = to_numpy(Jg[k0, i:i + 2, j:j + 2])
-        return float((1 - a_) * (1 - b_) * c[0, 0] + a_ * (1 - b_) * c[1, 0]
-                     + (1 - a_) * b_ * c[0, 1] + a_ * b_ * c[1, 1])
+        return bilinear(Jg[k0], xs, ys, cell, x0, y0)
 
     t0 = time.perf_counter()
     it, last, since = 0, BIG, 0
@@ -179,15 +179,6 @@ def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time
     P = J.shape[0]
     rows = []
 
-    def value(kk, px, py):
-        fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
-        i, j = int(math.floor(fi)), int(math.floor(fj))
-        if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
-            return BIG
-        a, b = fi - i, fj - j
-        c = J[kk, i:i + 2, j:j + 2]
-        return (1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1]
-
     def steps(kk, px, py):
         i, j = int(math.floor((px - xs[0]) / cell)), int(math.floor((py - ys[0]) / cell))
         if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
@@ -203,21 +194,14 @@ def greedy_flight(J, T, xs, ys, dpsi, dt, moves, cell, start, ex, path, max_time
         cand = []
         for m, ax, ay in moves:
             nx_, ny_ = x + ax[k] * cell, y + ay[k] * cell
-            cand.append((value((k + m) % P, nx_, ny_), steps((k + m) % P, nx_, ny_), m, nx_, ny_))
+            cand.append((bilinear(J[(k + m) % P], xs, ys, cell, nx_, ny_), steps((k + m) % P, nx_, ny_), m, nx_, ny_))
         # any next state whose value stays within the start's (the promised maximum) keeps the promise;
         # of those, the quickest to the exit
         limit = max(min(c[0] for c in cand), promise) + tie
         _, _, m, nx_, ny_ = min((c for c in cand if c[0] <= limit), key=lambda c: (c[1], c[0]))
         # the largest distance along the step's arc (10 points), not only at its ends
         f = np.linspace(0.1, 1.0, 10)
-        p0, p1 = k * dpsi, k * dpsi + m * dpsi * f
-        if m:
-            om = m * dpsi / dt
-            ax_ = x + (V / om) * (np.sin(p1) - np.sin(p0)) + wind[0] * dt * f
-            ay_ = y - (V / om) * (np.cos(p1) - np.cos(p0)) + wind[1] * dt * f
-        else:
-            ax_ = x + (V * math.cos(p0) + wind[0]) * dt * f
-            ay_ = y + (V * math.sin(p0) + wind[1]) * dt * f
+        ax_, ay_, _ = step(np.full(10, x), np.full(10, y), k * dpsi, m * A_MAX / 2, wind[0], wind[1], V, dt * f)
         d = max(d, float(path.distance(ax_, ay_).max()))
         rows.append((n * dt, x, y, k * dpsi, m * dpsi * V / dt, d))
         x, y, k = nx_, ny_, (k + m) % P
@@ -231,7 +215,6 @@ def figure(cases, cell, dpsi, path_png):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
-    import wind_envelope as we  # noqa: PLC0415
 
     fig, axes = plt.subplots(1, len(cases), figsize=(4.6 * len(cases), 4.4), squeeze=False)
     for ax, (name, lam, dd) in zip(axes[0], cases):
@@ -267,7 +250,7 @@ def _job(job):
     (name, lam, dd), cell, dpsi, device = job
     j, it, sec, flight = solve(name, lam, dd, cell, dpsi, xp=array_module(device), trajectory=True)
     last = flight[-1]
-    reached = bool(exit_mask(name, None, np.array([last[1]]), np.array([last[2]]))[0])
+    reached = bool(exit_mask(name, np.array([last[1]]), np.array([last[2]]))[0])
     return j, it, sec, float(flight[:, 5].max()), float(last[0]), reached
 
 

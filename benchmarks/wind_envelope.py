@@ -80,15 +80,25 @@ def cases(directions: int):
     return out
 
 
+def scenario_data(path):
+    """The scenario file of ``path`` (``trapezoid`` or ``line``), as a mapping."""
+    with open(os.path.join(scenario_dir(), PATHS[path] + ".yaml"), encoding="utf-8") as fh:
+        return yaml.safe_load(fh)
+
+
+def case_duration(waypoints, lam, kind="constant"):
+    """A case's flight time [s]: ``min(150, 20 + 2 L / (V (1 - lambda)))``, ``L`` the path's length
+    (gusts count as 0.15 more wind, at most 0.95)."""
+    length = sum(math.dist(a, b) for a, b in zip(waypoints[:-1], waypoints[1:]))
+    lam_eff = min(lam + (0.15 if kind == "gust" else 0.0), 0.95)
+    return min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam_eff)))
+
+
 def case_scenario(case, controllers=None):
     """The scenario of one case: the path's scenario file with the case's wind and duration and one
     run per controller (``controllers``: names of :data:`CONTROLLERS`, all by default)."""
-    with open(os.path.join(scenario_dir(), PATHS[case["path"]] + ".yaml"), encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
-    d = copy.deepcopy(data)
-    length = sum(math.dist(a, b) for a, b in zip(d["waypoints"][:-1], d["waypoints"][1:]))
-    lam_eff = min(case["lam"] + (0.15 if case["kind"] == "gust" else 0.0), 0.95)
-    d["duration"] = min(150.0, 20.0 + 2.0 * length / (V * (1.0 - lam_eff)))
+    d = scenario_data(case["path"])
+    d["duration"] = case_duration(d["waypoints"], case["lam"], case["kind"])
     d["wind"] = case["wind"]
     d["runs"] = [{"name": n, "wind_estimate": "ndo", **copy.deepcopy(c)} for n, c in CONTROLLERS.items()
                  if controllers is None or n in controllers]
