@@ -46,12 +46,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from mppi_guidance_ros.core.backend import array_module, to_numpy  # noqa: E402
+from mppi_guidance_ros.core.cost_to_go import bilinear, minimax_value  # noqa: E402
 from mppi_guidance_ros.core.dynamics import step  # noqa: E402
 from mppi_guidance_ros.core.path import Path  # noqa: E402
 import wind_envelope as we  # noqa: E402
 
 V, A_MAX = 10.0, 30.0
-BIG = 1e3  # "unreachable" (finite, so that bilinear weights of 0 stay exact)
 MISSIONS = {
     # waypoints, initial (x, y, psi), exit: (kind, value)
     "trapezoid": ([[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]], (0.0, 0.0, 0.0), 15.0),
@@ -76,17 +76,6 @@ def envelope_duration(name, lam):
     return we.case_duration(we.scenario_data(name)["waypoints"], lam)
 
 
-def bilinear(Jk, xs, ys, cell, px, py):
-    """``Jk`` (nx, ny) at the point ``(px, py)``, bilinear; :data:`BIG` off the grid."""
-    fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
-    i, j = int(math.floor(fi)), int(math.floor(fj))
-    if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
-        return BIG
-    a, b = fi - i, fj - j
-    c = to_numpy(Jk[i:i + 2, j:j + 2])
-    return float((1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1])
-
-
 def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=None, settle_time=20.0, tol=1e-5,
           trajectory=False):
     """``(J at the start, iterations, seconds)`` for one mission and constant wind; with ``trajectory``
@@ -100,70 +89,16 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
     max_time = envelope_duration(name, lam) if max_time is None else max_time
     path = Path(wps)
     w = lam * V
-    wx, wy = w * math.cos(math.radians(dir_deg)), w * math.sin(math.radians(dir_deg))
-    pts = np.array(wps)
-    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
-    xs = np.arange(lo[0], hi[0] + 0.5 * cell, cell)
-    ys = np.arange(lo[1], hi[1] + 0.5 * cell, cell)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
-    ex = exit_mask(name, X, Y)
-    P = int(round(360.0 / dpsi_deg))
-    dpsi = 2 * math.pi / P
-    dt = 2 * dpsi * V / A_MAX          # a_max turns two heading cells per step
-    psis = np.arange(P) * dpsi
-    moves = []                          # (heading-cell shift, (P,) x shift, (P,) y shift) in cells
-    for m in (-2, -1, 0, 1, 2):   # the exact-arc step of the study's model (core.dynamics.step)
-        dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * A_MAX / 2, wx, wy, V, dt)
-        moves.append((m, dx / cell, dy / cell))
-    B = int(math.ceil((V + w) * dt / cell)) + 2
-    nx, ny = X.shape
-    dg = xp.asarray(d)
-    exg = xp.asarray(ex)
-    J = xp.full((P, nx, ny), BIG)
-    J[:, exg] = dg[exg]
-    Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
-    # The iteration at which each state's value last fell: the steps of the quickest flight that
-    # gets (about) that value. The greedy flight breaks ties of value by it, so it makes progress:
-    # a minimax value alone does not charge for time, and flying on would tie with loitering.
-    T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
-    k0 = int(round(psi0 / dpsi)) % P   # the start's heading cell (psi0 is on the grid)
-
-    def at_start(Jg):
-        return bilinear(Jg[k0], xs, ys, cell, x0, y0)
-
-    t0 = time.perf_counter()
-    it, last, since = 0, BIG, 0
-    for it in range(1, int(max_time / dt) + 1):
-        Jp[:, B:B + nx, B:B + ny] = J
-        best = xp.full((P, nx, ny), BIG)
-        for m, ax, ay in moves:
-            for k in range(P):
-                k1 = (k + m) % P
-                i0, j0 = int(math.floor(ax[k])), int(math.floor(ay[k]))
-                fx, fy = ax[k] - i0, ay[k] - j0
-                a, b = B + i0, B + j0
-                src = Jp[k1]
-                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] \
-                    + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
-                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
-                    + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
-                xp.minimum(best[k], v, out=best[k])
-        new = xp.maximum(dg[None], best)
-        new = xp.where(exg[None], dg[None], new)
-        new = xp.minimum(new, BIG)
-        change = float(xp.abs(new - J).max())
-        T = xp.where(new < J - 1e-4, it, T)
-        J = new
-        js = at_start(J)
-        since = 0 if js < last - tol else since + 1
-        last = js
-        if change < tol or (js < BIG and since * dt >= settle_time):
-            break
-    out = (at_start(J), it, time.perf_counter() - t0)
+    wind = (w * math.cos(math.radians(dir_deg)), w * math.sin(math.radians(dir_deg)))
+    sol = minimax_value(path, wind, V, A_MAX, lambda X, Y: exit_mask(name, X, Y), cell, dpsi_deg, margin,
+                        time_weight=0.0, max_time=max_time, tol=tol, xp=xp, watch=(x0, y0, psi0),
+                        settle_time=settle_time)
+    k0 = int(round(psi0 / sol.dpsi)) % sol.J.shape[0]   # the start's heading cell (psi0 is on the grid)
+    out = (bilinear(sol.J[k0], sol.xs, sol.ys, cell, x0, y0), sol.iterations, sol.seconds)
     if trajectory:
-        out = out + (greedy_flight(to_numpy(J), to_numpy(T), xs, ys, dpsi, dt, moves, cell, (x0, y0, k0), ex, path,
-                                   max_time, (wx, wy), out[0]),)
+        X, Y = np.meshgrid(sol.xs, sol.ys, indexing="ij")
+        out = out + (greedy_flight(to_numpy(sol.J), to_numpy(sol.T), sol.xs, sol.ys, sol.dpsi, sol.dt, sol.moves,
+                                   cell, (x0, y0, k0), exit_mask(name, X, Y), path, max_time, wind, out[0]),)
     return out
 
 

@@ -31,6 +31,17 @@ A stage cost is ``sum_i w_i * term_i`` over named terms:
 
 and ``terminal_weight`` multiplies the stage cost of the last rollout state (phi of eq. 5).
 
+One term prices a whole rollout rather than its steps: ``cost_to_go`` (issue 14, not in the paper)
+adds ``w N max(max_t d_t, J(x_N))``, ``d_t`` the path distance of step ``t`` (up to the completing
+step), ``J`` the minimax cost-to-go of the path in the wind estimate
+(:mod:`~mppi_guidance_ros.core.cost_to_go`: the least largest path distance still to come, plus a
+small charge per second to the end) at the rollout's last state (zero once the rollout has completed
+the mission). It prices the peak of the mission, which the goal measures and a sum of stage costs
+does not, and it sees past the horizon: the swing-out before a sharp corner in a tail wind.
+``{cost_to_go: {weight: w, cell: 0.4, heading_cell: 10, ...}}`` (the grid's settings:
+:class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`); the term is off until a grid for
+the current path and wind is ready (``MPPI.cost_to_go``).
+
 ``completion`` says what a rollout costs once it completes the task inside the horizon (the
 virtual target on the final waypoint and the vehicle within R_la of it): ``stop`` (the paper's
 presets and ``weights``) ends its costs there, as the truth loop ends the run; ``hold`` (the
@@ -64,6 +75,7 @@ import numpy as np
 
 from .backend import get_array_module
 from .config import ConfigError, check_keys, choice, non_negative, number
+from .cost_to_go import CostToGoSettings
 from .dynamics import wrap_angle
 from .path import PathArrays, nearest_segment
 
@@ -100,6 +112,8 @@ class CostModel:
     completion: str = "stop"  # stop | hold: a rollout's costs after it completes the task (see above)
     keep_out_penalty: float = 0.0
     keep_out_zones: list = field(default_factory=list)  # [(x, y, r), ...]
+    cost_to_go: float = 0.0  # weight of w N max(peak distance, J(x_N)) (see above)
+    cost_to_go_settings: CostToGoSettings = field(default_factory=CostToGoSettings)
     # Parameters of the pursuit-effort term (eq. 12).
     airspeed: float = 1.0
     look_ahead: float = 1.0
@@ -117,7 +131,7 @@ class CostModel:
 
     def term_names(self):
         return [n for n in ("path_distance", "corridor", "target_distance", "heading_error", "pursuit_effort",
-                            "control_effort", "progress") if getattr(self, n) != 0.0] + (
+                            "control_effort", "progress", "cost_to_go") if getattr(self, n) != 0.0] + (
             ["keep_out"] if self.keep_out_penalty and self.keep_out_zones else [])
 
     def features(self) -> frozenset:
@@ -160,6 +174,8 @@ class CostModel:
                                   "form": self.heading_form}
         if self.progress:
             d["progress"] = {"weight": self.progress, "reference": self.progress_reference}
+        if self.cost_to_go:
+            d["cost_to_go"] = {"weight": self.cost_to_go, **self.cost_to_go_settings.to_dict()}
         if self.keep_out_zones:
             d["keep_out"] = {"penalty": self.keep_out_penalty, "zones": [list(z) for z in self.keep_out_zones]}
         return d
@@ -219,7 +235,7 @@ class CostModel:
 
 
 _WEIGHT_KEYS = {"path_distance", "corridor", "target_distance", "heading_error", "pursuit_effort",
-                "control_effort", "progress", "terminal_weight", "keep_out"}
+                "control_effort", "progress", "terminal_weight", "keep_out", "cost_to_go"}
 
 
 def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: float,
@@ -253,7 +269,7 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
     check_keys(cfg, {"cost"} | common | _WEIGHT_KEYS, where)
     if kind == "robust":
         over = {k: v for k, v in cfg.items() if k in _WEIGHT_KEYS}
-        for key in ("heading_error", "progress", "corridor"):
+        for key in ("heading_error", "progress", "corridor", "cost_to_go"):
             if isinstance(over.get(key), dict) and isinstance(ROBUST_PRESET.get(key), dict):
                 over[key] = {**ROBUST_PRESET[key], **over[key]}
         cfg = {**cfg, **ROBUST_PRESET, **over}
@@ -284,6 +300,12 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
                                           f"{where}.progress.reference")
     else:
         kw["progress"] = non_negative(pr, f"{where}.progress")
+    ctg = cfg.get("cost_to_go", 0.0)
+    if isinstance(ctg, dict):
+        kw["cost_to_go"] = non_negative(ctg.get("weight", 1.0), f"{where}.cost_to_go.weight")
+        kw["cost_to_go_settings"] = CostToGoSettings.from_dict(ctg, f"{where}.cost_to_go")
+    else:
+        kw["cost_to_go"] = non_negative(ctg, f"{where}.cost_to_go")
     ko = cfg.get("keep_out")
     if ko is not None:
         if not isinstance(ko, dict):

@@ -31,10 +31,11 @@ import numpy as np
 
 from .backend import array_module, get_array_module, to_numpy
 from .config import ConfigError, check_keys, positive, positive_int
+from .cost_to_go import ValueProvider
 from .costs import CostModel
 from .dynamics import rollout
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
-from .path import Path, TargetState, advance_target
+from .path import Path, TargetState, advance_target, nearest_segment
 
 MAX_SAMPLES = 1 << 24
 MAX_HORIZON = 10000
@@ -49,7 +50,8 @@ KERNEL_FEATURES = {
                          "progress:target", "keep_out", "terminal_weight", "completion:hold"}),
     "jit": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
                       "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                      "progress:target", "keep_out", "terminal_weight", "corridor", "completion:hold"}),
+                      "progress:target", "keep_out", "terminal_weight", "corridor", "completion:hold",
+                      "cost_to_go"}),
 }
 BACKENDS = ("auto", "array", "kernel", "jit")
 _LOG = logging.getLogger(__name__)
@@ -199,11 +201,17 @@ class MPPI:
     path: :func:`auto_backend`), ``array`` (the NumPy/CuPy code path), ``kernel`` (fused
     CUDA kernel, cuda only) or ``jit`` (fused parallel CPU kernel, Numba, cpu only; it is
     compiled, or loaded from the cache, here).
+
+    With the ``cost_to_go`` term, :attr:`cost_to_go` (a
+    :class:`~mppi_guidance_ros.core.cost_to_go.ValueProvider`) keeps its grid for the path and
+    the wind estimate of each :meth:`command`; ``cost_to_go_mode`` is ``lockstep`` (the grid is
+    used ``delay`` seconds of ``now`` after its request; the scenario runner) or ``worker`` (a
+    worker process computes it; the nodes).
     """
 
     def __init__(self, config: MPPIConfig, cost: CostModel, path: Path, airspeed: float,
                  look_ahead: float, device: str = "cpu", seed: int = 0, backend: str = "auto",
-                 dtype=np.float64):
+                 dtype=np.float64, cost_to_go_mode: str = "lockstep"):
         self.config = config.validated()
         self.cost = cost
         self.path = path
@@ -229,6 +237,10 @@ class MPPI:
         self.seed = int(seed)
         self.keep_rollouts = False  # set True to keep the last iteration's sampled trajectories
         self._last_rollout = None
+        self.cost_to_go_mode = cost_to_go_mode
+        self.cost_to_go = None   # the ValueProvider of the cost_to_go term (None without the term)
+        self.value_grid = None   # the grid the next iteration uses (set by command from cost_to_go)
+        self._make_provider()
         self._kernel = None
         self._jit = None
         if backend == "kernel":
@@ -240,6 +252,24 @@ class MPPI:
 
             self._jit = JitMPPI(self)  # compiles (or loads from the cache) before the first pose
         self.reset()
+
+    def _make_provider(self):
+        cm = self.cost
+        want = cm.cost_to_go_settings if cm.cost_to_go else None
+        have = self.cost_to_go.settings if self.cost_to_go is not None else None
+        if want == have and (want is None or (self.cost_to_go.a_max, self.cost_to_go.airspeed) ==
+                             (self.config.a_max, self.airspeed)):
+            return
+        if self.cost_to_go is not None:
+            self.cost_to_go.close()
+        self.cost_to_go = None if want is None else ValueProvider(want, self.airspeed, self.config.a_max,
+                                                                  self.look_ahead, self.cost_to_go_mode)
+        self.value_grid = None
+
+    def close(self):
+        """Stop the cost-to-go worker, if there is one."""
+        if self.cost_to_go is not None:
+            self.cost_to_go.close()
 
     # -- state -----------------------------------------------------------------
     def reset(self):
@@ -282,6 +312,7 @@ class MPPI:
                 self.rng = self.xp.random.default_rng(self.seed + self.steps)
                 _LOG.warning("MPPI: %s", self.fallback_reason)
             self.cost = cost
+        self._make_provider()
         self.u = self.xp.clip(self.u, -config.a_max, config.a_max)
 
     # -- the pieces of one iteration (pure functions of their inputs) -----------
@@ -332,10 +363,22 @@ class MPPI:
         S = q.sum(axis=0)
         if cm.terminal_weight:
             S = S + cm.terminal_weight * q[-1]
+        if cm.cost_to_go and self.value_grid is not None:
+            S = S + cm.cost_to_go * n * self.peak_to_go(pa, px, py, psi, done)
         r = c.control_weight
         if r:
             S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=0) + u @ du)
         return S, du
+
+    def peak_to_go(self, pa, px, py, psi, done):
+        """``max(max_t d_t, J(x_N))`` per rollout (K,): the path distance's peak up to the completing
+        step, or the cost-to-go of the last state where the rollout has not completed the mission."""
+        xp = get_array_module(px)
+        d = nearest_segment(pa, px, py, index=False)[0]
+        before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
+        peak = (d * before).max(axis=0)
+        jn = self.value_grid.lookup(px[-1], py[-1], psi[-1])
+        return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
 
     def weights(self, S):
         xp = get_array_module(S)
@@ -370,9 +413,13 @@ class MPPI:
         return out
 
     # -- the control step ------------------------------------------------------
-    def command(self, state, target: TargetState, wind=(0.0, 0.0)) -> MPPIResult:
-        """One control step of Algorithm 1 from ``state = (x, y, psi)``."""
+    def command(self, state, target: TargetState, wind=(0.0, 0.0), now: float | None = None) -> MPPIResult:
+        """One control step of Algorithm 1 from ``state = (x, y, psi)``; ``now`` [s] is the clock of the
+        cost-to-go grid's delay (by default the control steps times ``control_dt``)."""
         t0 = time.perf_counter()
+        if self.cost_to_go is not None:
+            now = self.steps * self.config.control_dt if now is None else now
+            self.value_grid = self.cost_to_go.update(self.path.waypoints, wind, now)
         if self._kernel is not None:
             res = self._kernel.command(state, target, wind)
         elif self._jit is not None:

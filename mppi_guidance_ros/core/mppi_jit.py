@@ -85,10 +85,10 @@ def numba_status() -> tuple[bool, str]:
 # Parameter vectors (one float64 and one int64 array: one compiled signature for everything).
 FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "sigma", "lam", "ctrl_w",
       "nu_c", "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
-      "w_corr", "corr_d0")
+      "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat", "head_track", "hold")
+      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -229,11 +229,38 @@ if NUMBA_OK:
 
     # Rows of a block's scratch vector (each LANES long); the noise and du follow.
     (_X, _Y, _HS, _SS, _SDU2, _SUDU, _ACC, _QL, _PX, _PY, _PS, _VV, _Q, _BEST, _DX, _DY, _LOS, _VGX, _VGY,
-     _FIN, _SW, _E, _R0, _R1, _QH) = range(25)
-    _NROWS = 25
+     _FIN, _SW, _E, _R0, _R1, _QH, _PK) = range(26)
+    _NROWS = 26
+
+    @_inline
+    def value_at(vg, x, y, psi, gx0, gy0, ginv, P, nx, ny, cap):
+        """The cost-to-go grid at one state (``cost_to_go.ValueGrid.lookup``)."""
+        fi = (x - gx0) * ginv
+        fj = (y - gy0) * ginv
+        if not (fi >= 0.0 and fi <= nx - 1 and fj >= 0.0 and fj <= ny - 1):
+            return cap
+        fi = min(fi, nx - 1.000001)
+        fj = min(fj, ny - 1.000001)
+        i = np.int64(fi)
+        j = np.int64(fj)
+        a = fi - i
+        b = fj - j
+        tp = 2.0 * math.pi
+        fk = (psi - tp * math.floor(psi / tp)) * (P / tp)
+        kf = math.floor(fk)
+        c = fk - kf
+        k = np.int64(kf) % P
+        v = 0.0
+        for h in range(2):
+            kk = (k + h) % P
+            base = kk * (nx * ny) + i * ny + j
+            pl = ((1 - a) * (1 - b) * vg[base] + a * (1 - b) * vg[base + ny] + (1 - a) * b * vg[base + 1]
+                  + a * b * vg[base + ny + 1])
+            v += (1.0 - c) * pl if h == 0 else c * pl
+        return v
 
     @njit(nogil=True, cache=True, error_model="numpy")
-    def _blocks(fp, ip, geo, u, ext, S, part, noise_out, roll_x, roll_y, b_first, b_end):
+    def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first, b_end):
         """Blocks ``b_first .. b_end - 1`` of one fused MPPI iteration: writes their samples' S and
         their rows of the block partials ``part`` (nblk, N + 4). Releases the GIL."""
         K, N, M, NZ = ip[0], ip[1], ip[2], ip[3]
@@ -252,6 +279,9 @@ if NUMBA_OK:
         w_purs, purs_scale, w_ctrl, w_term, ko_pen = fp[18], fp[19], fp[20], fp[21], fp[22]
         w_prog, cost_V = fp[23], fp[24]
         w_corr, corr_d0 = fp[25], fp[26]
+        w_ctg, gx0, gy0, ginv, gcap = fp[27], fp[28], fp[29], fp[30], fp[31]
+        gP, gnx, gny = ip[21], ip[22], ip[23]
+        ctg = w_ctg != 0.0   # the cost-to-go term (a grid is ready): w N max(peak d, J(x_N))
         Ax, Ay, Dx, Dy, Lg, Hd = geo[0:M], geo[M:2 * M], geo[2 * M:3 * M], geo[3 * M:4 * M], geo[4 * M:5 * M], \
             geo[5 * M:6 * M]
         Zx, Zy, Zr2 = geo[6 * M:6 * M + NZ], geo[6 * M + NZ:6 * M + 2 * NZ], geo[6 * M + 2 * NZ:6 * M + 3 * NZ]
@@ -407,7 +437,7 @@ if NUMBA_OK:
                     w[_DX * LANES + j] = (Ax[g] + s * Dx[g]) - w[_PX * LANES + j]
                     w[_DY * LANES + j] = (Ay[g] + s * Dy[g]) - w[_PY * LANES + j]
                     w[_Q * LANES + j] = 0.0
-                if w_path != 0.0 or w_corr != 0.0 or head_track:
+                if w_path != 0.0 or w_corr != 0.0 or head_track or ctg:
                     for j in range(LANES):
                         w[_BEST * LANES + j] = np.inf
                     for i in range(M):
@@ -486,6 +516,8 @@ if NUMBA_OK:
                     ex = w[_PX * LANES + j] - fx
                     ey = w[_PY * LANES + j] - fy
                     done = (sg[j] == M - 1) & (w[_SS * LANES + j] >= Lend) & (ex * ex + ey * ey <= R2)
+                    if ctg and w[_FIN * LANES + j] == 0.0:  # the peak, up to the completing step
+                        w[_PK * LANES + j] = max(w[_PK * LANES + j], math.sqrt(w[_BEST * LANES + j]))
                     if w[_FIN * LANES + j] != 0.0:
                         q = w[_QH * LANES + j]
                     elif done:
@@ -508,6 +540,12 @@ if NUMBA_OK:
                     Sj = Sj + w_term * w[_QL * LANES + j]
                 if ctrl_w != 0.0:
                     Sj = Sj + ctrl_w * (0.5 * uu + nu_c * w[_SDU2 * LANES + j] + w[_SUDU * LANES + j])
+                if ctg:
+                    pk = w[_PK * LANES + j]
+                    if w[_FIN * LANES + j] == 0.0:
+                        pk = max(pk, value_at(vg, w[_PX * LANES + j], w[_PY * LANES + j], w[_PS * LANES + j],
+                                              gx0, gy0, ginv, gP, gnx, gny, gcap))
+                    Sj = Sj + (w_ctg * N) * pk
                 w[_ACC * LANES + j] = Sj
                 S[k0 + j] = Sj
                 mb = min(mb, Sj)
@@ -597,6 +635,7 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
 
 
 _DUMMY2 = np.zeros((1, 1))
+_DUMMY1 = np.zeros(1)
 _COMPILE_S = None
 
 
@@ -700,11 +739,11 @@ def _pool(threads: int) -> _Pool:
         return _POOLS[threads]
 
 
-def run_iteration(fp, ip, geo, u, ext, S, part, noise_out, roll_x, roll_y, threads: int | None = None):
+def run_iteration(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, threads: int | None = None):
     """The fused iteration's block loop on ``threads`` threads (the caller's included); the result
     does not depend on the thread count (each block writes its own row, the combine is serial)."""
     nblk = (int(ip[0]) + LANES - 1) // LANES
-    _pool(threads or default_threads()).run((fp, ip, geo, u, ext, S, part, noise_out, roll_x, roll_y), nblk,
+    _pool(threads or default_threads()).run((fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y), nblk,
                                             int(ip[1]))
 
 
@@ -721,7 +760,7 @@ def compile_kernel() -> float:
         ip[_I["K"]], ip[_I["N"]], ip[_I["M"]] = 1, 1, 1
         geo = np.array([0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0])
         part = np.zeros((1, 5))
-        _blocks(fp, ip, geo, np.zeros(1), _DUMMY2, np.zeros(1), part, _DUMMY2, _DUMMY2, _DUMMY2, 0, 1)
+        _blocks(fp, ip, geo, _DUMMY1, np.zeros(1), _DUMMY2, np.zeros(1), part, _DUMMY2, _DUMMY2, _DUMMY2, 0, 1)
         _combine(part, np.zeros(1), 1.0, 1, np.zeros(1), np.zeros(3))
         _COMPILE_S = time.perf_counter() - t0
         _LOG.debug("mppi_jit: compiled/loaded in %.2f s (cache %s)", _COMPILE_S, os.environ.get("NUMBA_CACHE_DIR"))
@@ -773,6 +812,15 @@ class JitMPPI:
         it_lo, it_hi = split64(iteration)
         ip[4], ip[7], ip[8] = int(target.seg), it_lo, it_hi
         ip[12], ip[13], ip[14] = int(ext_noise), int(store_noise), int(store_roll)
+        g = m.value_grid if m.cost.cost_to_go else None
+        if g is None:
+            fp[_F["w_ctg"]] = 0.0
+            self._vg = _DUMMY1
+        else:
+            fp[_F["w_ctg"]], fp[_F["g_x0"]], fp[_F["g_y0"]] = m.cost.cost_to_go, g.x0, g.y0
+            fp[_F["g_inv"]], fp[_F["g_cap"]] = 1.0 / g.cell, g.cap
+            ip[_I["g_P"]], ip[_I["g_nx"]], ip[_I["g_ny"]] = g.shape
+            self._vg = g.flat(np, np.float64)
         return fp, ip, self._geo
 
     def set_path(self, path):
@@ -794,7 +842,8 @@ class JitMPPI:
             raise ValueError(f"noise: expected shape {(m.config.horizon, m.config.samples)}, got {ext.shape}")
         u = np.ascontiguousarray(u, dtype=np.float64)
         rx, ry = (_DUMMY2, _DUMMY2) if rollouts is None else rollouts
-        run_iteration(fp, ip, geo, u, ext, self._S, self._part, _DUMMY2 if noise_out is None else noise_out, rx, ry,
+        run_iteration(fp, ip, geo, self._vg, u, ext, self._S, self._part, _DUMMY2 if noise_out is None else noise_out,
+                      rx, ry,
                       self.threads)
         u_new = np.empty_like(u)
         _combine(self._part, u, m.config.lambda_, m.config.samples, u_new, self._stats)
@@ -828,7 +877,7 @@ class JitMPPI:
                 rollouts = (np.empty((N, K)), np.empty((N, K)))
             fp, ip, geo = self._params(state, target, wind, self._iter, store_roll=rollouts is not None)
             rx, ry = (_DUMMY2, _DUMMY2) if rollouts is None else rollouts
-            run_iteration(fp, ip, geo, u, _DUMMY2, self._S, self._part, _DUMMY2, rx, ry, self.threads)
+            run_iteration(fp, ip, geo, self._vg, u, _DUMMY2, self._S, self._part, _DUMMY2, rx, ry, self.threads)
             u_new = np.empty(N)
             _combine(self._part, u, c.lambda_, K, u_new, self._stats)
             u = u_new

@@ -1,0 +1,428 @@
+"""The minimax cost-to-go of a path in a constant wind: the largest path distance still to come, at best.
+
+MPPI minimises a sum of stage costs over a short horizon; the wind envelope's goal is the
+*largest* cross-track error of a mission, and at a sharp corner in a strong tail wind the flight
+that keeps it small swings out *before* the corner, further ahead than a 1-s horizon sees
+(docs/RESULTS.md, "The best possible max XTE of every case"). This module computes, for the study's
+model (eqs. 1-3: airspeed ``V``, ``|a| <= a_max``, the wind held constant, the exact-arc step of
+:func:`~mppi_guidance_ros.core.dynamics.step`), the value of every state ``s = (x, y, psi)`` on a
+grid::
+
+    J(s) = min_a [ max(d(s), J(f(s, a))) + epsilon dt ]     (J = d on the exit set)
+
+by value iteration: ``d`` the distance to the polyline, ``f`` one step of ``dt`` under a constant
+lateral acceleration ``a in {-a_max, -a_max/2, 0, a_max/2, a_max}``, ``epsilon`` [m/s] a time weight.
+With ``epsilon = 0`` ``J(s)`` is the least, over all control histories that reach the exit, of the
+largest distance to the path on the way (``benchmarks/minimax_bound.py``'s bound); ``epsilon > 0``
+adds ``epsilon`` metres per second of flight to the exit, so that a flight that loops instead of
+reaching the exit cannot keep a low value (the bilinear interpolation of a semi-Lagrangian scheme
+lets values leak around loops; a value that charges for time is not fooled by them).
+
+The grid is semi-Lagrangian: bilinear in ``x, y``; the step is ``dt = 2 dpsi V / a_max`` so that
+every control turns the heading by a whole number of heading cells and ``psi`` needs no
+interpolation. Outside the grid, and where no flight reaches the exit, the value is
+:attr:`ValueGrid.cap` (the grid's margin: a flight that leaves the grid is at least that far off).
+
+The MPPI cost term ``cost_to_go`` (:mod:`~mppi_guidance_ros.core.costs`) adds to every rollout
+``w N max(max_t d(x_t), J(x_N))``: the largest distance the rollout reaches, or the best it can
+still do from its last state, whichever is worse. :class:`ValueProvider` keeps the grid for the
+current path and wind estimate and recomputes it (after a modelled delay in the lockstep runner, in
+a worker process in the nodes) when either moves.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backend import get_array_module
+from .config import ConfigError, check_keys, non_negative, number, positive
+from .dynamics import step
+
+BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
+CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a_max / 2)
+
+
+@dataclass(frozen=True)
+class CostToGoSettings:
+    """The ``cost_to_go`` term's grid (units in brackets); see the module docstring."""
+
+    cell: float = 0.4            # [m] grid cell in x and y
+    heading_cell: float = 10.0   # [deg] grid cell in heading (360 / heading_cell cells)
+    margin: float = 6.0          # [m] the grid extends this far beyond the path's bounding box
+    time_weight: float = 0.2     # epsilon [m/s]: metres of value per second of flight to the exit
+    wind_tolerance: float = 0.5  # [m/s] recompute when the wind estimate moves this far
+    max_cells: int = 4_000_000   # the largest grid (x cells * y cells * heading cells) it computes
+    max_time: float = 120.0      # [s] of flight: the value iteration's limit
+    delay: float = 3.0           # [s] lockstep runner: a grid is used this long after its request
+    settle: float = 0.25         # [s] request once the estimate has held within wind_tolerance / 2 this long
+
+    KEYS = ("weight", "cell", "heading_cell", "margin", "time_weight", "wind_tolerance", "max_cells",
+            "max_time", "delay", "settle")
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str) -> "CostToGoSettings":
+        check_keys(d, set(cls.KEYS), where)
+        kw = {}
+        for k in ("cell", "heading_cell", "margin", "max_time"):
+            if k in d:
+                kw[k] = positive(d[k], f"{where}.{k}")
+        for k in ("time_weight", "wind_tolerance", "delay", "settle"):
+            if k in d:
+                kw[k] = non_negative(d[k], f"{where}.{k}")
+        if "max_cells" in d:
+            v = number(d["max_cells"], f"{where}.max_cells")
+            if not (v >= 1000 and float(v).is_integer()):
+                raise ConfigError(f"{where}.max_cells: must be an integer >= 1000, got {d['max_cells']!r}")
+            kw["max_cells"] = int(v)
+        s = cls(**kw)
+        p = 360.0 / s.heading_cell
+        if abs(p - round(p)) > 1e-9 or round(p) < 8:
+            raise ConfigError(f"{where}.heading_cell: must divide 360 deg into at least 8 cells, "
+                              f"got {s.heading_cell!r}")
+        return s
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.KEYS if k != "weight"}
+
+
+@dataclass
+class ValueSolution:
+    """What :func:`minimax_value` computes: ``J`` (P, nx, ny) over ``xs`` x ``ys`` x ``P`` headings
+    (cell ``k`` is ``psi = k dpsi``), ``T`` the iteration at which each value last fell (the steps of
+    the quickest flight that gets about that value), the step ``dt`` and the controls' moves
+    ``[(cells turned, x shift (P,), y shift (P,)) in cells]``."""
+
+    J: object
+    T: object
+    xs: np.ndarray
+    ys: np.ndarray
+    dpsi: float
+    dt: float
+    moves: list
+    iterations: int
+    seconds: float
+    converged: bool
+
+
+def grid_shape(path, settings: CostToGoSettings):
+    """``(P, nx, ny)`` of the grid for ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`)."""
+    lo = path.waypoints.min(axis=0) - settings.margin
+    hi = path.waypoints.max(axis=0) + settings.margin
+    n = np.floor((hi - lo) / settings.cell + 0.5).astype(int) + 1
+    return int(round(360.0 / settings.heading_cell)), int(n[0]), int(n[1])
+
+
+def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
+                  margin: float, time_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
+                  xp=np, watch=None, settle_time=None) -> ValueSolution:
+    """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
+
+    ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
+    holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
+    when no value moves by more than ``tol``, after ``max_time`` seconds of flight, or (``watch`` a
+    state ``(x, y, psi)`` on the heading grid and ``settle_time`` [s]) when that state's value has
+    not moved for ``settle_time`` seconds of flight."""
+    t0 = time.perf_counter()
+    wx, wy = float(wind[0]), float(wind[1])
+    lo = path.waypoints.min(axis=0) - margin
+    hi = path.waypoints.max(axis=0) + margin
+    xs = np.arange(lo[0], hi[0] + 0.5 * cell, cell)
+    ys = np.arange(lo[1], hi[1] + 0.5 * cell, cell)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
+    ex = np.asarray(exit_mask(X, Y), dtype=bool)
+    P = int(round(360.0 / heading_cell_deg))
+    dpsi = 2 * math.pi / P
+    dt = 2 * dpsi * airspeed / a_max          # a_max turns two heading cells per step
+    psis = np.arange(P) * dpsi
+    moves = []
+    for m in CONTROLS:
+        dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * a_max / 2, wx, wy, airspeed, dt)
+        moves.append((m, dx / cell, dy / cell))
+    B = int(math.ceil((airspeed + math.hypot(wx, wy)) * dt / cell)) + 2
+    nx, ny = X.shape
+    dg = xp.asarray(d)
+    exg = xp.asarray(ex)
+    J = xp.full((P, nx, ny), BIG)
+    J[:, exg] = dg[exg]
+    Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
+    T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
+    eps_dt = time_weight * dt
+    k0 = None
+    if watch is not None:
+        k0 = int(round(watch[2] / dpsi)) % P
+    it, last, since, converged = 0, BIG, 0, False
+    for it in range(1, int(max_time / dt) + 1):
+        Jp[:, B:B + nx, B:B + ny] = J
+        best = xp.full((P, nx, ny), BIG)
+        for m, ax, ay in moves:
+            for k in range(P):
+                i0, j0 = int(math.floor(ax[k])), int(math.floor(ay[k]))
+                fx, fy = ax[k] - i0, ay[k] - j0
+                a, b = B + i0, B + j0
+                src = Jp[(k + m) % P]
+                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] \
+                    + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
+                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
+                    + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
+                xp.minimum(best[k], v, out=best[k])
+        new = xp.maximum(dg[None], best)
+        if eps_dt:
+            new = new + eps_dt
+        new = xp.where(exg[None], dg[None], new)
+        new = xp.minimum(new, BIG)
+        change = float(xp.abs(new - J).max())
+        T = xp.where(new < J - 1e-4, it, T)
+        J = new
+        if change < tol:
+            converged = True
+            break
+        if k0 is not None and settle_time is not None:
+            js = bilinear(J[k0], xs, ys, cell, watch[0], watch[1])
+            since = 0 if js < last - tol else since + 1
+            last = js
+            if js < BIG and since * dt >= settle_time:
+                break
+    return ValueSolution(J, T, xs, ys, dpsi, dt, moves, it, time.perf_counter() - t0, converged)
+
+
+def bilinear(Jk, xs, ys, cell, px, py):
+    """``Jk`` (nx, ny) at one point ``(px, py)``, bilinear; :data:`BIG` off the grid."""
+    fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
+    i, j = int(math.floor(fi)), int(math.floor(fj))
+    if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
+        return BIG
+    a, b = fi - i, fj - j
+    c = np.asarray(Jk[i:i + 2, j:j + 2].get() if hasattr(Jk, "get") else Jk[i:i + 2, j:j + 2])
+    return float((1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1])
+
+
+@dataclass
+class ValueGrid:
+    """A cost-to-go grid ready for lookups: ``J`` (P, nx, ny) with unreachable values replaced by
+    ``cap``; the grid's origin ``(x0, y0)``, ``cell`` [m], ``P`` heading cells; the ``wind`` and path
+    it was computed for; how long it took."""
+
+    J: object
+    x0: float
+    y0: float
+    cell: float
+    P: int
+    cap: float
+    wind: tuple
+    waypoints: np.ndarray
+    iterations: int
+    seconds: float
+    converged: bool
+
+    @property
+    def shape(self):
+        return tuple(int(n) for n in self.J.shape)
+
+    def flat(self, xp=np, dtype=np.float64):
+        """``J`` as a contiguous 1-D array of ``xp`` (the fused backends' layout: heading, x, y)."""
+        key = (xp.__name__, np.dtype(dtype).str)
+        cache = self.__dict__.setdefault("_flat", {})
+        if key not in cache:
+            cache[key] = xp.ascontiguousarray(xp.asarray(self.J, dtype=dtype).ravel())
+        return cache[key]
+
+    def lookup(self, px, py, psi):
+        """``J`` at states ``(px, py, psi)`` (any broadcastable shapes; NumPy or CuPy): bilinear in
+        ``x, y``, linear in ``psi``; :attr:`cap` outside the grid."""
+        xp = get_array_module(px)
+        J = self.flat(xp, px.dtype if hasattr(px, "dtype") else np.float64)
+        P, nx, ny = self.shape
+        fi = (px - self.x0) / self.cell
+        fj = (py - self.y0) / self.cell
+        inside = (fi >= 0) & (fi <= nx - 1) & (fj >= 0) & (fj <= ny - 1)
+        fi = xp.clip(fi, 0.0, nx - 1.000001)
+        fj = xp.clip(fj, 0.0, ny - 1.000001)
+        i = fi.astype(xp.int64)
+        j = fj.astype(xp.int64)
+        a = fi - i
+        b = fj - j
+        fk = xp.mod(psi, 2 * math.pi) * (P / (2 * math.pi))
+        k = xp.floor(fk)
+        c = fk - k
+        k = k.astype(xp.int64) % P
+        k1 = (k + 1) % P
+
+        def plane(kk):
+            base = kk * (nx * ny) + i * ny + j
+            return ((1 - a) * (1 - b) * xp.take(J, base) + a * (1 - b) * xp.take(J, base + ny)
+                    + (1 - a) * b * xp.take(J, base + 1) + a * b * xp.take(J, base + ny + 1))
+
+        v = (1 - c) * plane(k) + c * plane(k1)
+        return xp.where(inside, v, self.cap)
+
+
+def final_circle(path, radius: float):
+    """The exit set of a mission: within ``radius`` (the look-ahead, the completion rule of
+    :mod:`~mppi_guidance_ros.core.path`) of the final waypoint."""
+    fx, fy = (float(v) for v in path.waypoints[-1])
+
+    def mask(X, Y):
+        return (X - fx) ** 2 + (Y - fy) ** 2 <= radius * radius
+
+    return mask
+
+
+def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, settings: CostToGoSettings,
+               xp=np) -> ValueGrid:
+    """The cost-to-go grid of ``path`` in ``wind`` for the MPPI term (exit: the final waypoint's
+    look-ahead circle). Raises :class:`ConfigError` where the grid would exceed ``max_cells``."""
+    P, nx, ny = grid_shape(path, settings)
+    if P * nx * ny > settings.max_cells:
+        raise ConfigError(f"cost_to_go: the path's grid needs {P * nx * ny} cells ({nx} x {ny} x {P} at "
+                          f"{settings.cell} m, {settings.heading_cell} deg), more than max_cells "
+                          f"{settings.max_cells}; raise cost_to_go.cell or max_cells")
+    sol = minimax_value(path, wind, airspeed, a_max, final_circle(path, look_ahead), settings.cell,
+                        settings.heading_cell, settings.margin, settings.time_weight, settings.max_time,
+                        tol=1e-4, xp=xp)
+    J = sol.J
+    cap = float(settings.margin)
+    J = xp.where(J >= BIG, cap, xp.minimum(J, BIG)).astype(xp.float32)
+    return ValueGrid(J, float(sol.xs[0]), float(sol.ys[0]), settings.cell, J.shape[0], cap,
+                     (float(wind[0]), float(wind[1])), path.waypoints.copy(), sol.iterations, sol.seconds,
+                     sol.converged)
+
+
+def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
+    """Worker-process entry of :class:`ValueProvider` (NumPy; the grid comes back pickled)."""
+    from .path import Path  # noqa: PLC0415
+
+    return value_grid(Path(waypoints), wind, airspeed, a_max, look_ahead, settings)
+
+
+class ValueProvider:
+    """The cost-to-go grid for the current path and wind estimate, recomputed when either moves.
+
+    A grid is requested when the path differs from the grid's, or the wind estimate is more than
+    ``wind_tolerance`` from the grid's wind *and* has held within ``wind_tolerance / 2`` for
+    ``settle`` seconds (an observer converging from zero is not asked for a grid of every value it
+    passes) or has been off for ``4 settle`` seconds (a gusty estimate that never holds still).
+
+    ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
+    (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
+    computes it in a separate process (``concurrent.futures``, spawn) and hands it out when done, so
+    that the control loop never waits on it. One request is in flight at a time. :meth:`status` says
+    which grid is in use, for which wind, and why there is none."""
+
+    def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
+                 mode: str = "lockstep"):
+        if mode not in ("lockstep", "worker"):
+            raise ConfigError(f"cost_to_go mode: expected lockstep or worker, got {mode!r}")
+        self.settings = settings
+        self.airspeed, self.a_max, self.look_ahead = float(airspeed), float(a_max), float(look_ahead)
+        self.mode = mode
+        self.grid = None          # the grid in use
+        self.error = None         # why the last request failed (a ConfigError's text), if it did
+        self._pending = None      # (ready_time or future, waypoints, wind)
+        self._executor = None
+        self.requests = 0
+        self._anchor = None       # (wind, since): the estimate's recent value and since when it held
+        self._off_since = None    # when the estimate first differed from the grid's by > tolerance
+
+    def _stale(self, waypoints, wind, ref) -> bool:
+        if ref is None:
+            return True
+        ref_wp, ref_wind = ref
+        if ref_wp.shape != waypoints.shape or not np.array_equal(ref_wp, waypoints):
+            return True
+        return math.hypot(wind[0] - ref_wind[0], wind[1] - ref_wind[1]) > self.settings.wind_tolerance
+
+    def update(self, waypoints, wind, now: float):
+        """Call once per control step with the path's waypoints, the wind estimate and the time [s];
+        returns the grid to use (or ``None``)."""
+        waypoints = np.asarray(waypoints, dtype=float)
+        wind = (float(wind[0]), float(wind[1]))
+        if self._pending is not None:
+            when, wp, w = self._pending
+            if self.mode == "lockstep":
+                if now >= when[0]:
+                    self._install(when[1], wp, w)
+            elif when.done():
+                self._install_future(when, wp, w)
+        st = self.settings
+        if self._anchor is None or math.hypot(wind[0] - self._anchor[0][0],
+                                              wind[1] - self._anchor[0][1]) > 0.5 * st.wind_tolerance:
+            self._anchor = (wind, now)
+        if self._pending is None:
+            current = None if self.grid is None else (self.grid.waypoints, self.grid.wind)
+            if self.error is not None:
+                current = self.error[1]
+            if not self._stale(waypoints, wind, current):
+                self._off_since = None
+            else:
+                new_path = current is None or not np.array_equal(current[0], waypoints)
+                if self._off_since is None:
+                    self._off_since = now
+                held = now - self._anchor[1] >= st.settle
+                if held or now - self._off_since >= 4 * st.settle or (new_path and current is not None):
+                    self._off_since = None
+                    self._request(waypoints, wind, now)
+        if self.grid is not None and not np.array_equal(self.grid.waypoints, waypoints):
+            return None  # a grid of another path prices nothing useful
+        return self.grid
+
+    def _request(self, waypoints, wind, now):
+        self.requests += 1
+        if self.mode == "lockstep":
+            try:
+                from .path import Path  # noqa: PLC0415
+
+                g = value_grid(Path(waypoints), wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+            except ConfigError as exc:
+                g = exc
+            self._pending = ((now + self.settings.delay, g), waypoints, wind)
+            if self.settings.delay <= 0:
+                self._install(g, waypoints, wind)
+            return
+        if self._executor is None:
+            import multiprocessing  # noqa: PLC0415
+            from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
+
+            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        fut = self._executor.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead,
+                                    self.settings)
+        self._pending = (fut, waypoints, wind)
+
+    def _install_future(self, fut, wp, w):
+        try:
+            g = fut.result()
+        except ConfigError as exc:
+            g = exc
+        except Exception as exc:  # a worker that died: say so, keep flying without the term
+            g = ConfigError(f"cost_to_go: the worker failed ({type(exc).__name__}: {exc})")
+        self._install(g, wp, w)
+
+    def _install(self, g, wp, w):
+        self._pending = None
+        if isinstance(g, ConfigError):
+            self.error = (str(g), (wp, w))
+            self.grid = None
+        else:
+            self.error = None
+            self.grid = g
+
+    def status(self) -> tuple[str, str]:
+        """``(level, message)``: ``ok``, ``computing`` (no grid yet, or a new one on the way) or ``off``
+        (the last request failed: the message says why)."""
+        if self.error is not None:
+            return "off", self.error[0]
+        if self.grid is None:
+            return "computing", "cost-to-go: computing the first grid (the term is off until it is ready)"
+        g = self.grid
+        msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
+               f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")
+        return ("computing" if self._pending is not None else "ok"), msg
+
+    def close(self):
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
