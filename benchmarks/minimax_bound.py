@@ -91,7 +91,7 @@ def solve(name, lam, dir_deg, cell, dpsi_deg=5.0, margin=6.0, xp=np, max_time=No
     w = lam * V
     wind = (w * math.cos(math.radians(dir_deg)), w * math.sin(math.radians(dir_deg)))
     sol = minimax_value(path, wind, V, A_MAX, lambda X, Y: exit_mask(name, X, Y), cell, dpsi_deg, margin,
-                        time_weight=0.0, max_time=max_time, tol=tol, xp=xp, watch=(x0, y0, psi0),
+                        distance_weight=0.0, max_time=max_time, tol=tol, xp=xp, watch=(x0, y0, psi0),
                         settle_time=settle_time)
     k0 = int(round(psi0 / sol.dpsi)) % sol.J.shape[0]   # the start's heading cell (psi0 is on the grid)
     out = (bilinear(sol.J[k0], sol.xs, sol.ys, cell, x0, y0), sol.iterations, sol.seconds)

@@ -9,9 +9,10 @@ CPU, wind estimate from the NDO for every controller (pursuit ignores it). Winds
 * gusts (:class:`~mppi_guidance_ros.core.wind.GustWind`): mean 0.6 V towards 0, 90, 180, 270
   deg, intensity 1.5 m/s per axis, 0.02-2 Hz, seed = direction index.
 
-Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust``
-(lambda 1), MPPI ``robust`` plus a corridor wall (``corridor: {weight: 20, width: 1}``), pursuit
-(eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
+Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust`` as the node
+ships it (lambda 1: the ``robust`` preset plus the minimax cost-to-go term ``cost_to_go: {weight: 3}``,
+whose grid the lockstep runner hands out 1 s after it is requested, ``core/cost_to_go.py``), the
+``robust`` preset's stage costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
 (capped at 150 s), and a stall watchdog ends a run whose virtual target advances less than
 0.3 m/s for 15 s (after a 5 s window): a stalled run counts as not completed.
 
@@ -49,12 +50,13 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    # robust: the cost preset and the two saturated samples (mppi.saturated_samples), as the node ships
+    # robust as the node ships it: the cost preset, the cost-to-go term (core/cost_to_go.py) and the two
+    # saturated samples (mppi.saturated_samples)
     "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
-                                                   "cost": {"cost": "robust"}}},
-    # robust plus the corridor wall (20 max(0, d - 1 m)^2), the best of the tuning runs (docs/RESULTS.md)
-    "mppi_robust_corridor": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "cost": {
-        "cost": "robust", "corridor": {"weight": 20.0, "width": 1.0}}}},
+                                                   "cost": {"cost": "robust", "cost_to_go": {"weight": 3.0}}}},
+    # the robust preset's stage costs alone (without the cost-to-go term): the shipped robust until 2026-12-17
+    "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
+                                                         "cost": {"cost": "robust"}}},
     "pursuit": {"controller": "pursuit"},
     "l1": {"controller": "l1"},
     "npfg": {"controller": "npfg"},
@@ -116,11 +118,14 @@ def run_case(case):
     rows = []
     for run in scn.runs:
         r, wd = fly(scn, run)
+        ctg = r.cost_to_go or {}
         rows.append(dict(case, controller=run.name, completed=r.completed,
                          stalled=(not r.completed and wd.status.level >= 2),
                          time_to_complete=r.time_to_complete, max_xte=r.max_cross_track_error,
                          mean_xte=r.mean_cross_track_error, wall_s=r.wall_time_s,
-                         duration=scn.duration, wind=json.dumps(case["wind"])))
+                         duration=scn.duration, wind=json.dumps(case["wind"]),
+                         grid_s=max(ctg.get("seconds") or [0.0]), grids=len(ctg.get("seconds", [])),
+                         suspensions=ctg.get("suspensions", 0)))
     return rows
 
 
@@ -133,7 +138,7 @@ def evaluate(rows):
     for c in CONTROLLERS:
         cr = [r for r in rows if r["controller"] == c]
         out[f"{c}_completed"] = f"{sum(r['completed'] for r in cr)}/{len(cr)}"
-    for c, tag in (("mppi_robust", "robust"), ("mppi_robust_corridor", "robust_corridor")):
+    for c, tag in (("mppi_robust", "robust"), ("mppi_robust_stage", "robust_stage")):
         if c not in CONTROLLERS:
             continue
         rob = [r for r in rows if r["controller"] == c]
@@ -239,7 +244,7 @@ def main(argv=None):
     wall = time.perf_counter() - t0
     print()
     keys = ["path", "kind", "lam", "dir_deg", "controller", "completed", "stalled", "time_to_complete", "max_xte",
-            "mean_xte", "wall_s", "duration", "wind"]
+            "mean_xte", "wall_s", "duration", "wind", "grid_s", "grids", "suspensions"]
     with open(csv_path, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()

@@ -130,6 +130,15 @@ def cost_parameters(cost) -> dict:
     if cost.keep_out_zones:
         p["cost.keep_out.penalty"] = float(cost.keep_out_penalty)
         p["cost.keep_out.zones"] = _floats(np.asarray(cost.keep_out_zones, dtype=float).ravel())
+    if cost.cost_to_go:
+        # the node computes the grid in a worker process (real time): the run is not step-for-step the
+        # core engine's, which hands the grid out a fixed delay after its request
+        st = cost.cost_to_go_settings
+        p.update({"cost.cost_to_go": float(cost.cost_to_go), "cost.cost_to_go_cell": float(st.cell),
+                  "cost.cost_to_go_heading_cell": float(st.heading_cell),
+                  "cost.cost_to_go_distance_weight": float(st.distance_weight),
+                  "cost.cost_to_go_wind_tolerance": float(st.wind_tolerance),
+                  "cost.cost_to_go_max_cells": int(st.max_cells)})
     return p
 
 

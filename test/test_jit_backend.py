@@ -127,6 +127,27 @@ def test_jit_costs_and_update_equal_numpy_for_the_same_noise(cost, scene):
 
 
 @pytest.mark.parametrize("scene", sorted(SCENES))
+def test_jit_cost_to_go_term_equals_numpy_for_the_same_noise_and_grid(scene):
+    """The cost_to_go term (the rollout's peak distance up to completion, or the grid's value at its
+    last state) on a coarse grid of the scene's path in the wind: the jit's costs are the NumPy
+    path's; the term moves the costs (it is on) and is zero for the rollouts that complete."""
+    from mppi_guidance_ros.core.cost_to_go import CostToGoSettings, value_grid  # noqa: PLC0415
+
+    path, state = SCENES[scene]
+    cfg = _config()
+    ref, jit = _pair({"cost": "robust", "cost_to_go": {"weight": 2.0}}, path, cfg)
+    assert jit.backend == "jit"
+    grid = value_grid(path, WIND, V, cfg.a_max, R_LA, CostToGoSettings(cell=1.0, heading_cell=30.0, margin=4.0))
+    target, u, noise = _inputs(path, state, cfg, np.random.default_rng(zlib.crc32(scene.encode())))
+    S_off = jit._jit.iterate(state, target, WIND, u, noise)[0]
+    ref.value_grid = jit.value_grid = grid
+    S_ref, _ = ref.rollout_costs(state, target, WIND, u, noise)
+    S = jit._jit.iterate(state, target, WIND, u, noise)[0]
+    assert _rel(S, S_ref) < 1e-9
+    assert np.all(S > S_off)
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
 def test_the_scenes_switch_segments_and_complete_inside_the_horizon(scene):
     """What the comparison above covers (NumPy reference): switches, double switches, completion."""
     path, state = SCENES[scene]

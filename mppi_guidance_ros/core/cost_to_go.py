@@ -8,15 +8,19 @@ model (eqs. 1-3: airspeed ``V``, ``|a| <= a_max``, the wind held constant, the e
 :func:`~mppi_guidance_ros.core.dynamics.step`), the value of every state ``s = (x, y, psi)`` on a
 grid::
 
-    J(s) = min_a [ max(d(s), J(f(s, a))) + epsilon dt ]     (J = d on the exit set)
+    J(s) = min_a [ max(d(s), J(f(s, a))) + epsilon |v_g| dt ]     (J = d on the exit set)
 
 by value iteration: ``d`` the distance to the polyline, ``f`` one step of ``dt`` under a constant
-lateral acceleration ``a in {-a_max, -a_max/2, 0, a_max/2, a_max}``, ``epsilon`` [m/s] a time weight.
-With ``epsilon = 0`` ``J(s)`` is the least, over all control histories that reach the exit, of the
-largest distance to the path on the way (``benchmarks/minimax_bound.py``'s bound); ``epsilon > 0``
-adds ``epsilon`` metres per second of flight to the exit, so that a flight that loops instead of
-reaching the exit cannot keep a low value (the bilinear interpolation of a semi-Lagrangian scheme
-lets values leak around loops; a value that charges for time is not fooled by them).
+lateral acceleration ``a in {-a_max, -a_max/2, 0, a_max/2, a_max}``, ``|v_g|`` the ground speed and
+``epsilon`` [-] a distance weight. With ``epsilon = 0`` ``J(s)`` is the least, over all control
+histories that reach the exit, of the largest distance to the path on the way
+(``benchmarks/minimax_bound.py``'s bound); ``epsilon > 0`` charges ``epsilon`` metres of value per
+metre flown over the ground, so that a flight that loops instead of reaching the exit cannot keep a
+low value (the bilinear interpolation of a semi-Lagrangian scheme lets values leak around loops; a
+value that charges for the way is not fooled by them). Unrolled, ``J = max_k (d_k + epsilon s_k)``
+over the flight's steps, ``s_k`` the ground distance flown to step ``k``: the charge is hidden
+below a larger distance, so it is kept small, and per metre rather than per second (a charge per
+second would dominate a slow flight into a head wind: 20 s of flight at 0.2 m/s is 4 m).
 
 The grid is semi-Lagrangian: bilinear in ``x, y``; the step is ``dt = 2 dpsi V / a_max`` so that
 every control turns the heading by a whole number of heading cells and ``psi`` needs no
@@ -50,27 +54,30 @@ CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a
 class CostToGoSettings:
     """The ``cost_to_go`` term's grid (units in brackets); see the module docstring."""
 
-    cell: float = 0.4            # [m] grid cell in x and y
-    heading_cell: float = 10.0   # [deg] grid cell in heading (360 / heading_cell cells)
+    cell: float = 0.5            # [m] grid cell in x and y
+    heading_cell: float = 15.0   # [deg] grid cell in heading (360 / heading_cell cells)
     margin: float = 6.0          # [m] the grid extends this far beyond the path's bounding box
-    time_weight: float = 0.2     # epsilon [m/s]: metres of value per second of flight to the exit
+    distance_weight: float = 0.04  # epsilon [-]: metres of value per metre flown over the ground to the exit
     wind_tolerance: float = 0.5  # [m/s] recompute when the wind estimate moves this far
     max_cells: int = 4_000_000   # the largest grid (x cells * y cells * heading cells) it computes
     max_time: float = 120.0      # [s] of flight: the value iteration's limit
-    delay: float = 3.0           # [s] lockstep runner: a grid is used this long after its request
+    delay: float = 1.0           # [s] lockstep runner: a grid is used this long after its request
     settle: float = 0.25         # [s] request once the estimate has held within wind_tolerance / 2 this long
+    stall_window: float = 3.0    # [s] the term is suspended when the target advanced less than
+    stall_rate: float = 0.3      # [m/s] this times stall_window over the last stall_window (0: never)
+    stall_hold: float = 5.0      # [s] for this long (the robust stage costs alone then fly)
 
-    KEYS = ("weight", "cell", "heading_cell", "margin", "time_weight", "wind_tolerance", "max_cells",
-            "max_time", "delay", "settle")
+    KEYS = ("weight", "cell", "heading_cell", "margin", "distance_weight", "wind_tolerance", "max_cells",
+            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold")
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> "CostToGoSettings":
         check_keys(d, set(cls.KEYS), where)
         kw = {}
-        for k in ("cell", "heading_cell", "margin", "max_time"):
+        for k in ("cell", "heading_cell", "margin", "max_time", "stall_window"):
             if k in d:
                 kw[k] = positive(d[k], f"{where}.{k}")
-        for k in ("time_weight", "wind_tolerance", "delay", "settle"):
+        for k in ("distance_weight", "wind_tolerance", "delay", "settle", "stall_rate", "stall_hold"):
             if k in d:
                 kw[k] = non_negative(d[k], f"{where}.{k}")
         if "max_cells" in d:
@@ -117,7 +124,7 @@ def grid_shape(path, settings: CostToGoSettings):
 
 
 def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
-                  margin: float, time_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
+                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
                   xp=np, watch=None, settle_time=None) -> ValueSolution:
     """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
 
@@ -151,7 +158,9 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
     J[:, exg] = dg[exg]
     Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
     T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
-    eps_dt = time_weight * dt
+    # the charge of one step: epsilon times the ground distance flown (heading cell k, constant wind)
+    vg = np.hypot(airspeed * np.cos(psis) + wx, airspeed * np.sin(psis) + wy)
+    eps_dt = xp.asarray((distance_weight * dt) * vg)[:, None, None] if distance_weight else None
     k0 = None
     if watch is not None:
         k0 = int(round(watch[2] / dpsi)) % P
@@ -171,7 +180,7 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
                     + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
                 xp.minimum(best[k], v, out=best[k])
         new = xp.maximum(dg[None], best)
-        if eps_dt:
+        if eps_dt is not None:
             new = new + eps_dt
         new = xp.where(exg[None], dg[None], new)
         new = xp.minimum(new, BIG)
@@ -235,7 +244,8 @@ class ValueGrid:
         """``J`` at states ``(px, py, psi)`` (any broadcastable shapes; NumPy or CuPy): bilinear in
         ``x, y``, linear in ``psi``; :attr:`cap` outside the grid."""
         xp = get_array_module(px)
-        J = self.flat(xp, px.dtype if hasattr(px, "dtype") else np.float64)
+        dt = getattr(px, "dtype", None)
+        J = self.flat(xp, dt if dt is not None and np.issubdtype(dt, np.floating) else np.float64)
         P, nx, ny = self.shape
         fi = (px - self.x0) / self.cell
         fj = (py - self.y0) / self.cell
@@ -282,7 +292,7 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                           f"{settings.cell} m, {settings.heading_cell} deg), more than max_cells "
                           f"{settings.max_cells}; raise cost_to_go.cell or max_cells")
     sol = minimax_value(path, wind, airspeed, a_max, final_circle(path, look_ahead), settings.cell,
-                        settings.heading_cell, settings.margin, settings.time_weight, settings.max_time,
+                        settings.heading_cell, settings.margin, settings.distance_weight, settings.max_time,
                         tol=1e-4, xp=xp)
     J = sol.J
     cap = float(settings.margin)
@@ -307,6 +317,13 @@ class ValueProvider:
     ``settle`` seconds (an observer converging from zero is not asked for a grid of every value it
     passes) or has been off for ``4 settle`` seconds (a gusty estimate that never holds still).
 
+    The term is suspended (:meth:`update` gives ``None``) for ``stall_hold`` seconds when the virtual
+    target has advanced less than ``stall_rate * stall_window`` metres along the path over the last
+    ``stall_window`` seconds: where the grid promises a manoeuvre that no sampled rollout finds (its
+    interpolation is optimistic by about a cell), the vehicle would wait for it; without the term the
+    stage costs' progress term moves it on (the wind envelope's trapezoid at 0.9 V towards 180 deg
+    hovered at the last corner otherwise).
+
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
     computes it in a separate process (``concurrent.futures``, spawn) and hands it out when done, so
@@ -327,6 +344,10 @@ class ValueProvider:
         self.requests = 0
         self._anchor = None       # (wind, since): the estimate's recent value and since when it held
         self._off_since = None    # when the estimate first differed from the grid's by > tolerance
+        self._progress = []       # (time, arc length of the target) over the last stall_window
+        self.suspended_until = None
+        self.suspensions = 0
+        self.seconds, self.iterations = [], []   # of the grids computed
 
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
@@ -336,9 +357,9 @@ class ValueProvider:
             return True
         return math.hypot(wind[0] - ref_wind[0], wind[1] - ref_wind[1]) > self.settings.wind_tolerance
 
-    def update(self, waypoints, wind, now: float):
-        """Call once per control step with the path's waypoints, the wind estimate and the time [s];
-        returns the grid to use (or ``None``)."""
+    def update(self, waypoints, wind, now: float, arc: float | None = None):
+        """Call once per control step with the path's waypoints, the wind estimate, the time [s] and the
+        virtual target's arc length along the path [m]; returns the grid to use (or ``None``)."""
         waypoints = np.asarray(waypoints, dtype=float)
         wind = (float(wind[0]), float(wind[1]))
         if self._pending is not None:
@@ -367,8 +388,31 @@ class ValueProvider:
                     self._off_since = None
                     self._request(waypoints, wind, now)
         if self.grid is not None and not np.array_equal(self.grid.waypoints, waypoints):
+            self._progress = []
             return None  # a grid of another path prices nothing useful
+        if arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
+            return None
         return self.grid
+
+    def _stalled(self, now, arc) -> bool:
+        st = self.settings
+        if self.suspended_until is not None:
+            if now < self.suspended_until:
+                return True
+            self.suspended_until = None
+            self._progress = []
+        pr = self._progress
+        if pr and (now < pr[-1][0] or arc < pr[-1][1] - 1e-9):
+            pr.clear()   # a clock or a target that went back (a reset, a new mission): start again
+        pr.append((now, arc))
+        while len(pr) > 2 and pr[1][0] <= now - st.stall_window:
+            pr.pop(0)
+        if self.grid is not None and now - pr[0][0] >= st.stall_window and \
+                arc - pr[0][1] < st.stall_rate * (now - pr[0][0]):
+            self.suspended_until = now + st.stall_hold
+            self.suspensions += 1
+            return True
+        return False
 
     def _request(self, waypoints, wind, now):
         self.requests += 1
@@ -409,18 +453,30 @@ class ValueProvider:
         else:
             self.error = None
             self.grid = g
+            self.seconds.append(g.seconds)
+            self.iterations.append(g.iterations)
 
     def status(self) -> tuple[str, str]:
-        """``(level, message)``: ``ok``, ``computing`` (no grid yet, or a new one on the way) or ``off``
-        (the last request failed: the message says why)."""
+        """``(level, message)``: ``ok``, ``computing`` (no grid yet, or a new one on the way),
+        ``suspended`` (no progress: see the class docstring) or ``off`` (the last request failed: the
+        message says why)."""
         if self.error is not None:
             return "off", self.error[0]
         if self.grid is None:
             return "computing", "cost-to-go: computing the first grid (the term is off until it is ready)"
+        if self.suspended_until is not None:
+            return "suspended", (f"cost-to-go: suspended for {self.settings.stall_hold:g} s (the target advanced "
+                                 f"less than {self.settings.stall_rate:g} m/s over {self.settings.stall_window:g} s; "
+                                 f"{self.suspensions} times so far)")
         g = self.grid
         msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
                f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")
         return ("computing" if self._pending is not None else "ok"), msg
+
+    def report(self) -> dict:
+        """What the provider did: requests, suspensions and each grid's compute seconds and iterations."""
+        return {"requests": self.requests, "suspensions": self.suspensions,
+                "seconds": [round(t, 3) for t in self.seconds], "iterations": list(self.iterations)}
 
     def close(self):
         if self._executor is not None:

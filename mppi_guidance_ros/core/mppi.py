@@ -198,7 +198,8 @@ class MPPI:
     the airspeed [m/s] and look-ahead distance [m] of the virtual target.
     ``device`` is ``cpu`` or ``cuda`` (resolved already); ``backend`` is ``auto`` (the
     kernel on ``cuda``; on ``cpu`` the JIT backend when Numba imports, else the array code
-    path: :func:`auto_backend`), ``array`` (the NumPy/CuPy code path), ``kernel`` (fused
+    path: :func:`auto_backend`; where the fused backend lacks a term of the cost, the JIT
+    backend on the CPU if it has them, else the array path, with :attr:`fallback_reason`), ``array`` (the NumPy/CuPy code path), ``kernel`` (fused
     CUDA kernel, cuda only) or ``jit`` (fused parallel CPU kernel, Numba, cpu only; it is
     compiled, or loaded from the cache, here).
 
@@ -224,14 +225,22 @@ class MPPI:
         if backend == "auto":
             backend = auto_backend(device)
             if backend != "array" and missing_features(cost, backend):
-                self.fallback_reason = (f"cost terms {', '.join(missing_features(cost, backend))} are not in "
-                                        f"the {backend} backend; using the array path")
-                backend = "array"
+                why = f"cost terms {', '.join(missing_features(cost, backend))} are not in the {backend} backend"
+                from .mppi_jit import numba_status  # noqa: PLC0415
+
+                if backend == "kernel" and not missing_features(cost, "jit") and numba_status()[0]:
+                    # the fused CPU backend has them: faster than the array path's many small GPU kernels
+                    self.fallback_reason = why + "; using the CPU jit backend"
+                    backend, device = "jit", "cpu"
+                else:
+                    self.fallback_reason = why + "; using the array path"
+                    backend = "array"
                 _LOG.info("MPPI: %s", self.fallback_reason)
         elif backend in KERNEL_FEATURES and missing_features(cost, backend):
             raise ConfigError(f"backend: {backend!r} does not implement the cost terms "
                               f"{', '.join(missing_features(cost, backend))} (use backend 'auto' or 'array')")
         self.backend = backend
+        self.device = device
         self.xp = array_module(device)
         self.dtype = dtype
         self.seed = int(seed)
@@ -419,7 +428,8 @@ class MPPI:
         t0 = time.perf_counter()
         if self.cost_to_go is not None:
             now = self.steps * self.config.control_dt if now is None else now
-            self.value_grid = self.cost_to_go.update(self.path.waypoints, wind, now)
+            arc = float(self.path.arc_start[int(target.seg)]) + float(target.s)
+            self.value_grid = self.cost_to_go.update(self.path.waypoints, wind, now, arc)
         if self._kernel is not None:
             res = self._kernel.command(state, target, wind)
         elif self._jit is not None:

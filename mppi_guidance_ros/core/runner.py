@@ -117,6 +117,7 @@ class RunResult:
     series: dict = field(repr=False, default_factory=dict)
     ess: np.ndarray = field(repr=False, default=None)
     predictions: list = field(repr=False, default_factory=list)
+    cost_to_go: dict | None = field(repr=False, default=None)  # the grids of the cost_to_go term, if any
 
     SUMMARY_KEYS = ("name", "controller", "cost_sum", "completed", "time_to_complete", "max_cross_track_error",
                     "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration")
@@ -211,7 +212,10 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
             progress((k + 1) / n_steps)
     if progress is not None:
         progress(1.0)
-    return rec.result(run.name, run.controller, completed, t_done, time.perf_counter() - wall0)
+    res = rec.result(run.name, run.controller, completed, t_done, time.perf_counter() - wall0)
+    if isinstance(controller, MPPI) and controller.cost_to_go is not None:
+        res.cost_to_go = controller.cost_to_go.report()
+    return res
 
 
 def run_scenario(scn: Scenario, device: str = "cpu", seed: int = 0, backend: str = "auto", progress=None,

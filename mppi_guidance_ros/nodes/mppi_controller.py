@@ -92,6 +92,19 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("cost.corridor", 0.0, "weights: w max(0, d - corridor_width)^2 beyond a half-width around "
                   "the path", "1/m^2", *lo_hi("cost_weight")),
         ParamSpec("cost.corridor_width", 1.0, "weights: the corridor's half-width", "m", *lo_hi("cost_weight")),
+        ParamSpec("cost.cost_to_go", 0.0, "robust and weights (the paper presets take none): weight w of the "
+                  "minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
+                  "process for the path and the wind estimate, and the term is off until it is ready (0: off)", "1/m",
+                  0.0, 1e6),
+        ParamSpec("cost.cost_to_go_cell", 0.5, "cost-to-go grid cell in x and y", "m", 0.05, 100.0),
+        ParamSpec("cost.cost_to_go_heading_cell", 15.0, "cost-to-go grid cell in heading (must divide 360 into "
+                  ">= 8 cells)", "deg", 1.0, 45.0),
+        ParamSpec("cost.cost_to_go_distance_weight", 0.04, "cost-to-go: metres of value per metre flown over the "
+                  "ground to the end (keeps a loop from looking free)", "", 0.0, 10.0),
+        ParamSpec("cost.cost_to_go_wind_tolerance", 0.5, "cost-to-go: recompute the grid when the wind estimate "
+                  "moves this far", "m/s", 0.0, 100.0),
+        ParamSpec("cost.cost_to_go_max_cells", 4_000_000, "cost-to-go: the largest grid (x * y * heading cells); "
+                  "a larger path leaves the term off, with a WARN", "", 1000, 1 << 30),
         ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "",
                   *lo_hi("keep_out_penalty")),
         ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
@@ -131,13 +144,27 @@ def cost_config(v: dict) -> dict:
         cfg["progress"] = {"weight": v["cost.progress"], "reference": v["cost.progress_reference"]}
         cfg["corridor"] = {"weight": v["cost.corridor"], "width": v["cost.corridor_width"]}
         zones = v["cost.keep_out.zones"]
+        cfg.update(_cost_to_go(v))
         if zones:
             if len(zones) % 3:
                 raise ConfigError(f"cost.keep_out.zones: expected [x, y, r, ...] (a multiple of 3 values), "
                                   f"got {len(zones)}")
             cfg["keep_out"] = {"penalty": v["cost.keep_out.penalty"],
                                "zones": [list(zones[i:i + 3]) for i in range(0, len(zones), 3)]}
+    elif kind == "robust":
+        cfg.update(_cost_to_go(v))
     return cfg
+
+
+def _cost_to_go(v: dict) -> dict:
+    """The ``cost_to_go`` entry of the core's cost mapping (none when its weight is 0)."""
+    if not v["cost.cost_to_go"]:
+        return {}
+    return {"cost_to_go": {"weight": v["cost.cost_to_go"], "cell": v["cost.cost_to_go_cell"],
+                           "heading_cell": v["cost.cost_to_go_heading_cell"],
+                           "distance_weight": v["cost.cost_to_go_distance_weight"],
+                           "wind_tolerance": v["cost.cost_to_go_wind_tolerance"],
+                           "max_cells": v["cost.cost_to_go_max_cells"]}}
 
 
 MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML names ('lambda')
@@ -254,8 +281,11 @@ class MppiControllerNode(GuidanceNode):
     # ---------------------------------------------------------------- path
     def _new_mppi(self, path):
         v = self.params
-        return MPPI(self.config, self.cost, path, v["airspeed"], v["look_ahead"], device=self.device,
-                    seed=v["seed"], backend=self.backend)
+        m = MPPI(self.config, self.cost, path, v["airspeed"], v["look_ahead"], device=self.device,
+                 seed=v["seed"], backend=self.backend, cost_to_go_mode="worker")
+        if m.backend != self.backend and m.fallback_reason:  # auto: a cost term the fused backend lacks
+            self.get_logger().warning(f"MPPI: {m.fallback_reason}")
+        return m
 
     def _on_path(self, msg) -> None:
         """A new path (serialized: its size is checked before it is read). Refused, with the
@@ -359,7 +389,7 @@ class MppiControllerNode(GuidanceNode):
         once), and on the CPU gives ``None`` (the caller commands zero)."""
         self.mppi.keep_rollouts = keep_rollouts
         try:
-            return self.mppi.command(state, target, wind)
+            return self.mppi.command(state, target, wind, now=self.get_clock().now().nanoseconds * 1e-9)
         except Exception as exc:  # noqa: BLE001 - a device error must not kill the node
             why = f"{type(exc).__name__}: {exc}"
             if self.device != "cuda":
@@ -467,13 +497,17 @@ class MppiControllerNode(GuidanceNode):
     def destroy_node(self):
         if self.rt is not None:
             self.rt.stop()
+        if self.mppi is not None:
+            self.mppi.close()
         if getattr(self, "fleet", None) is not None:
             self.fleet.stop()
         return super().destroy_node()
 
     def health(self):
         level, message, values = self.inputs.health()
-        values = {"device": self.device, "backend": self.backend, "samples": self.config.samples,
+        m = self.mppi
+        values = {"device": m.device if m is not None else self.device,
+                  "backend": m.backend if m is not None else self.backend, "samples": self.config.samples,
                   "horizon": self.config.horizon, "solves": self.solves, **values}
         if self.device_note:
             values["device_note"] = self.device_note
@@ -487,12 +521,20 @@ class MppiControllerNode(GuidanceNode):
             values["candidates"] = self._candidates_note
         if self.fallback_reason:
             values["fallback_reason"] = self.fallback_reason
+        ctg = self.mppi.cost_to_go if self.mppi is not None else None
+        if ctg is not None:
+            ctg_level, ctg_msg = ctg.status()
+            values["cost_to_go"] = ctg_msg
+        if self.mppi is not None and self.mppi.fallback_reason and "fallback_reason" not in values:
+            values["fallback_reason"] = self.mppi.fallback_reason
         if self._solver_failing:
             level, message = DIAG_ERROR, f"solver error: commanding zero; {message}"
         elif self.fallback_reason and level < DIAG_WARN:
             level, message = DIAG_WARN, "running on the CPU after a CUDA error"
         if self.mppi is None and level < DIAG_WARN:
             level, message = DIAG_WARN, "no path yet"
+        if ctg is not None and ctg_level == "off" and level < DIAG_WARN:
+            level, message = DIAG_WARN, ctg_msg + " (flying without the term)"
         if res is not None and not math.isfinite(res.min_cost) and level < DIAG_WARN:
             level, message = DIAG_WARN, "non-finite cost"
         values.update(self.rt.values())

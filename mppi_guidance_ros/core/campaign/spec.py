@@ -267,6 +267,10 @@ def parse_campaign(data) -> CampaignSpec:
         if runs[-1].controller not in BATCHED_CONTROLLERS:
             raise ConfigError(f"runs[{i}]: run {rn!r} uses controller {runs[-1].controller!r}; the campaign engine "
                               f"flies {', '.join(BATCHED_CONTROLLERS)}")
+        if runs[-1].controller == "mppi" and runs[-1].cost.cost_to_go:
+            raise ConfigError(f"runs[{i}]: run {rn!r} uses the cost_to_go term, which the campaign engines do not "
+                              "implement (a grid per flight and wind estimate); fly it with the scenario runner "
+                              "or the nodes")
     baseline = data.get("baseline")
     if baseline is not None and baseline not in run_names:
         raise ConfigError(f"baseline: {baseline!r} is not one of the runs ({', '.join(run_names)})")

@@ -1,0 +1,207 @@
+"""The minimax cost-to-go (core/cost_to_go.py) and the MPPI term that uses it.
+
+Analytic values on a straight path: a vehicle on the line, heading along it, flies straight at no
+distance, so its value is the distance weight times the ground distance to the final circle; one
+off the line, heading along it, can only come back, so its value is its own distance (the charge
+per metre is hidden below it: J = max_k (d_k + epsilon s_k)), within a step of the grid. The lookup interpolates and caps; the provider hands a grid out only
+after its modelled delay, asks for a new one when the path changes or the wind estimate moves and
+holds, and says why there is none. The term itself is ``w N max(peak, J(x_N))`` per rollout.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.cost_to_go import (CostToGoSettings, ValueGrid, ValueProvider, final_circle,
+                                               minimax_value, value_grid)
+from mppi_guidance_ros.core.costs import cost_from_config
+from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
+from mppi_guidance_ros.core.path import Path, TargetState
+
+V, A, R_LA = 10.0, 30.0, 5.0
+LINE = Path([[0.0, 0.0], [40.0, 0.0]])
+EPS = 0.02
+FAST = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, distance_weight=EPS, delay=1.0, settle=0.25)
+
+
+@pytest.fixture(scope="module")
+def line_grid():
+    return value_grid(LINE, (0.0, 0.0), V, A, R_LA, FAST)
+
+
+def test_on_the_line_heading_along_it_the_value_is_the_distance_charge_to_the_final_circle(line_grid):
+    g = line_grid
+    assert g.converged and g.shape == (36, 97, 17)
+    step = V * 2 * math.radians(10.0) * V / A   # the ground distance of one step
+    for x in (5.0, 10.0, 20.0):
+        j = float(g.lookup(np.array([x]), np.array([0.0]), np.array([0.0]))[0])
+        assert j == pytest.approx(EPS * (40.0 - R_LA - x), abs=EPS * step + 1e-6)
+    # heading the other way it must turn round first, at least a turning radius off the line
+    back = float(g.lookup(np.array([10.0]), np.array([0.0]), np.array([math.pi]))[0])
+    assert back > 0.9 * V * V / A
+
+
+def test_off_the_line_the_value_is_at_least_the_distance_and_about_it(line_grid):
+    for y in (1.0, -2.0, 3.0):
+        j = float(line_grid.lookup(np.array([10.0]), np.array([y]), np.array([0.0]))[0])
+        assert j >= abs(y) - 0.05                       # the peak is at least where it is now
+        assert j <= abs(y) + 0.15                       # turning back costs nothing above it
+
+
+def test_lookup_interpolates_in_heading_and_caps_outside_the_grid(line_grid):
+    g = line_grid
+    x, y = np.array([12.0]), np.array([1.5])
+    a = g.lookup(x, y, np.array([math.radians(10.0)]))
+    b = g.lookup(x, y, np.array([math.radians(20.0)]))
+    mid = g.lookup(x, y, np.array([math.radians(15.0)]))
+    assert float(mid[0]) == pytest.approx(0.5 * float(a[0] + b[0]), rel=1e-6)
+    # a full turn of heading is the same state
+    np.testing.assert_allclose(g.lookup(x, y, np.array([math.radians(15.0) + 4 * math.pi])), mid, rtol=1e-9)
+    far = g.lookup(np.array([-50.0, 12.0]), np.array([0.0, 40.0]), np.array([0.0, 0.0]))
+    assert np.all(far == g.cap) and g.cap == FAST.margin
+
+
+def test_distance_weight_zero_is_the_pure_minimax_bound():
+    """Without the distance weight, a state on the line heading along it is worth 0 (nothing ever goes
+    above the distance it has); with the weight it is worth the ground distance to the exit."""
+    ex = final_circle(LINE, R_LA)
+    pure = minimax_value(LINE, (0.0, 0.0), V, A, ex, 0.5, 10.0, 4.0, distance_weight=0.0, max_time=20.0)
+    charged = minimax_value(LINE, (0.0, 0.0), V, A, ex, 0.5, 10.0, 4.0, distance_weight=EPS, max_time=20.0)
+    i, j = int(round((10.0 - pure.xs[0]) / 0.5)), int(round((0.0 - pure.ys[0]) / 0.5))
+    assert float(pure.J[0, i, j]) == pytest.approx(0.0, abs=1e-9)
+    assert float(charged.J[0, i, j]) == pytest.approx(EPS * 25.0, abs=0.03)
+
+
+def test_the_term_is_w_n_times_the_larger_of_the_peak_and_the_value_at_the_end():
+    """A grid of constant value c: rollouts whose peak distance is below c pay w N c; above it,
+    their peak."""
+    P, nx, ny = 36, 121, 31
+    grid = ValueGrid(np.full((P, nx, ny), 0.7, dtype=np.float32), -10.0, -7.5, 0.5, P, 5.0, (0.0, 0.0),
+                     LINE.waypoints.copy(), 1, 0.0, True)
+    cfg = MPPIConfig(samples=5, horizon=4, control_dt=0.05, lambda_=1.0)
+    cm = cost_from_config({"cost": "weights", "control_effort": 0.0, "path_distance": 1e-9,
+                           "cost_to_go": {"weight": 2.0}}, V, R_LA, 1.0)
+    m = MPPI(cfg, cm, LINE, V, R_LA, backend="array")
+    m.value_grid = grid
+    state, tgt = (10.0, 0.3, 0.0), TargetState(0, 15.0)
+    noise = np.zeros((4, 5))
+    noise[:, 1] = 30.0   # turns left, away from the line: the peak exceeds 0.7
+    S, _ = m.rollout_costs(state, tgt, (0.0, 0.0), np.zeros(4), noise)
+    m.value_grid = None
+    S0, _ = m.rollout_costs(state, tgt, (0.0, 0.0), np.zeros(4), noise)
+    extra = S - S0
+    assert extra[0] == pytest.approx(2.0 * 4 * 0.7, rel=1e-6)            # straight at 0.3 m: the value
+    from mppi_guidance_ros.core.dynamics import rollout
+    px, py, _ = rollout(10.0, 0.3, 0.0, noise[:, 1:2], 0.0, 0.0, V, 0.05)
+    assert float(py.max()) > 0.7
+    assert extra[1] == pytest.approx(2.0 * 4 * float(np.abs(py).max()), rel=1e-6)  # its peak
+
+
+def test_the_provider_hands_a_grid_out_after_its_delay_and_follows_the_wind():
+    p = ValueProvider(FAST, V, A, R_LA, mode="lockstep")
+    wp = LINE.waypoints
+    assert p.update(wp, (0.0, 0.0), 0.0) is None and p.status()[0] == "computing"
+    # the estimate has held since t = 0: requested at 0.25 s, ready at 1.25 s
+    assert p.update(wp, (0.0, 0.0), 0.25) is None and p.requests == 1
+    assert p.update(wp, (0.0, 0.0), 1.2) is None
+    g = p.update(wp, (0.0, 0.0), 1.25)
+    assert g is not None and g.wind == (0.0, 0.0) and p.status()[0] == "ok"
+    # a small change of the estimate asks for nothing; a large one, once it has held, does
+    assert p.update(wp, (0.3, 0.0), 1.3) is g and p.requests == 1
+    p.update(wp, (3.0, 0.0), 1.4)
+    assert p.requests == 1                       # not held yet
+    p.update(wp, (3.0, 0.0), 1.65)
+    assert p.requests == 2 and p.update(wp, (3.0, 0.0), 2.0) is g   # the old grid until the new one
+    g2 = p.update(wp, (3.0, 0.0), 2.7)
+    assert g2 is not g and g2.wind == (3.0, 0.0)
+    # another path: the old grid is not used for it
+    other = np.array([[0.0, 0.0], [0.0, 30.0]])
+    assert p.update(other, (3.0, 0.0), 2.8) is None and p.requests == 3
+
+
+def test_a_gusty_estimate_that_never_holds_still_gets_a_grid_after_four_settle_times():
+    p = ValueProvider(FAST, V, A, R_LA, mode="lockstep")
+    rng = np.random.default_rng(0)
+    t = 0.0
+    while p.requests == 0 and t < 5.0:
+        w = (3.0 + 2.0 * rng.standard_normal(), 2.0 * rng.standard_normal())
+        p.update(LINE.waypoints, w, t)
+        t += 0.05
+    assert p.requests == 1 and t <= 4 * FAST.settle + 0.11
+
+
+def test_a_path_too_large_for_the_grid_is_refused_with_the_numbers_and_the_term_stays_off():
+    big = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, max_cells=10_000, delay=0.0)
+    with pytest.raises(ConfigError, match="max_cells 10000"):
+        value_grid(LINE, (0.0, 0.0), V, A, R_LA, big)
+    p = ValueProvider(big, V, A, R_LA)
+    assert p.update(LINE.waypoints, (0.0, 0.0), 1.0) is None
+    assert p.update(LINE.waypoints, (0.0, 0.0), 1.3) is None and p.requests == 1
+    level, msg = p.status()
+    assert level == "off" and "max_cells" in msg and "97 x 17 x 36" in msg
+    # it does not ask again for the same path and wind
+    p.update(LINE.waypoints, (0.0, 0.0), 2.0)
+    p.update(LINE.waypoints, (0.0, 0.0), 3.0)
+    assert p.requests == 1
+
+
+@pytest.mark.parametrize("bad, field", [({"heading_cell": 7.0}, "heading_cell"), ({"cell": 0.0}, "cell"),
+                                        ({"weight": -1.0}, "weight"), ({"max_cells": 12.5}, "max_cells"),
+                                        ({"delay": float("nan")}, "delay"), ({"bogus": 1}, "bogus")])
+def test_bad_settings_are_refused_naming_the_field(bad, field):
+    with pytest.raises(ConfigError, match=f"cost.cost_to_go.*{field}|{field}.*cost.cost_to_go"):
+        cost_from_config({"cost": "robust", "cost_to_go": {"weight": 1.0, **bad}}, V, R_LA, 1.0)
+
+
+def test_cost_to_go_through_the_robust_preset_keeps_the_presets_other_terms():
+    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "cell": 0.5}}, V, R_LA, 1.0)
+    assert cm.cost_to_go == 3.0 and cm.cost_to_go_settings.cell == 0.5 and cm.progress == 2.0
+    assert "cost_to_go" in cm.features() and cm.describe()["cost_to_go"]["weight"] == 3.0
+
+
+def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back():
+    st = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, delay=0.0, stall_window=3.0, stall_rate=0.3,
+                          stall_hold=5.0)
+    p = ValueProvider(st, V, A, R_LA)
+    wp, t, arc = LINE.waypoints, 0.0, 0.0
+    while t < 2.0:                       # flying on at 5 m/s: the grid is in use
+        g = p.update(wp, (0.0, 0.0), t, arc)
+        t, arc = t + 0.05, arc + 0.25
+    assert g is not None and p.suspensions == 0
+    hover_from = t
+    while p.suspensions == 0 and t < 10.0:   # the target waits
+        g = p.update(wp, (0.0, 0.0), t, arc)
+        t += 0.05
+    # suspended once the last 3 s hold less than 0.9 m of progress (the 3 s before the hover had
+    # 5 m/s, so it takes a little longer than the hover's first 3 s)
+    assert g is None and p.suspensions == 1 and hover_from + 2.0 < t < hover_from + 3.2
+    assert p.status()[0] == "suspended" and "0.3 m/s over 3 s" in p.status()[1]
+    t_susp = t
+    while t < t_susp + 4.9:               # moving again does not end the hold early
+        assert p.update(wp, (0.0, 0.0), t, arc) is None
+        t, arc = t + 0.05, arc + 0.25
+    t += 0.2
+    assert p.update(wp, (0.0, 0.0), t, arc) is g or p.update(wp, (0.0, 0.0), t, arc) is not None
+    assert p.status()[0] == "ok"
+
+
+def test_the_runner_reports_what_the_provider_did():
+    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
+    from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
+
+    scn = load_scenario("trapezoid_strong_wind", "fast")
+    run = scn.run("mppi_robust_ctg")
+    assert run.cost.cost_to_go > 0   # the strong-wind demo flies it
+    res = run_closed_loop(scn, run, device="cpu", backend="array", keep_predictions=0)
+    rep = res.cost_to_go
+    assert res.completed and rep["requests"] >= 1 and len(rep["seconds"]) >= 1 and rep["suspensions"] == 0
+
+
+def test_the_campaign_engines_refuse_the_term_by_name():
+    from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
+
+    with pytest.raises(ConfigError, match="runs.1.: run 'mppi_robust_ctg' uses the cost_to_go term"):
+        parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "master_seed": 1, "duration": 1.0,
+                        "runs": ["mppi_robust", "mppi_robust_ctg"], "baseline": "mppi_robust"})
