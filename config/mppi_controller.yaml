@@ -1,6 +1,6 @@
 # mppi_controller: MPPI guidance (paper Algorithm 1) with the paper's sampling settings (K = 4096, N = 100 at
 # 0.01 s) and the wind-robust cost (cost.type robust, lambda 1: eq. 13 with the course error against the nearest leg
-# and a progress term; docs/RESULTS.md, "Wind envelope"), flying on the wind estimate.
+# and a progress term, plus the minimax cost-to-go; docs/RESULTS.md, "Wind envelope"), flying on the wind estimate.
 # The paper's case study 4.1 instead: cost.type pursuit (eq. 12), lambda 1000; 4.2/4.3: cost.type complex, lambda 1.
 # These sizes hold 100 Hz on a CUDA GPU (fused kernel) and on two CPU cores (JIT backend, numba; docs/PERFORMANCE.md).
 # Use:  ros2 run mppi_guidance_ros mppi_controller --ros-args --params-file config/mppi_controller.yaml
@@ -36,6 +36,13 @@
       progress_reference: path  # path | target
       corridor: 0.0             # [1/m^2] w max(0, d - corridor_width)^2 (see docs/RESULTS.md "Wind envelope")
       corridor_width: 1.0       # [m]
+      cost_to_go: 3.0           # robust / weights: w N max(peak path distance, J(x_N)), J the minimax cost-to-go of
+                                #   the path in the wind estimate (a worker process computes its grid; 0: off)
+      cost_to_go_cell: 0.5      # [m] its grid cell in x and y
+      cost_to_go_heading_cell: 15.0   # [deg] its grid cell in heading
+      cost_to_go_distance_weight: 0.04   # metres of value per metre flown to the end
+      cost_to_go_wind_tolerance: 0.5     # [m/s] recompute the grid when the wind estimate moves this far
+      cost_to_go_max_cells: 1000000      # a larger path's grid is not computed (WARN, flying without the term)
       keep_out:
         penalty: 10000.0        # cost per step inside a zone; zones: [x, y, r, ...] (none by default)
     airspeed: 10.0              # [m/s] V in the rollouts

@@ -115,6 +115,7 @@ def cost_parameters(cost) -> dict:
     """``cost.*`` parameters reproducing a core :class:`CostModel`."""
     p = {"cost.gain": float(cost.pursuit_gain), "cost.terminal_weight": float(cost.terminal_weight),
          "cost.completion": cost.completion}
+    p["cost.cost_to_go"] = float(cost.cost_to_go)   # (0 unless the run has it: the shipped file's is not the run's)
     if cost.name in ("pursuit", "complex"):
         p["cost.type"] = cost.name
         return p
@@ -134,7 +135,7 @@ def cost_parameters(cost) -> dict:
         # the node computes the grid in a worker process (real time): the run is not step-for-step the
         # core engine's, which hands the grid out a fixed delay after its request
         st = cost.cost_to_go_settings
-        p.update({"cost.cost_to_go": float(cost.cost_to_go), "cost.cost_to_go_cell": float(st.cell),
+        p.update({"cost.cost_to_go_cell": float(st.cell),
                   "cost.cost_to_go_heading_cell": float(st.heading_cell),
                   "cost.cost_to_go_distance_weight": float(st.distance_weight),
                   "cost.cost_to_go_wind_tolerance": float(st.wind_tolerance),

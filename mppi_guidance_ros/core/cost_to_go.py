@@ -59,7 +59,7 @@ class CostToGoSettings:
     margin: float = 6.0          # [m] the grid extends this far beyond the path's bounding box
     distance_weight: float = 0.04  # epsilon [-]: metres of value per metre flown over the ground to the exit
     wind_tolerance: float = 0.5  # [m/s] recompute when the wind estimate moves this far
-    max_cells: int = 4_000_000   # the largest grid (x cells * y cells * heading cells) it computes
+    max_cells: int = 1_000_000   # the largest grid (x cells * y cells * heading cells) it computes
     max_time: float = 120.0      # [s] of flight: the value iteration's limit
     delay: float = 1.0           # [s] lockstep runner: a grid is used this long after its request
     settle: float = 0.25         # [s] request once the estimate has held within wind_tolerance / 2 this long

@@ -320,6 +320,9 @@ class FleetControl:
         if self.device == "cuda" and backend not in ("auto", "kernel"):
             raise ConfigError(f"backend: fleet mode on CUDA runs the batched fused kernel; {p['backend']!r} is not "
                               "supported (use auto or kernel)")
+        if node.cost.cost_to_go:
+            raise ConfigError(f"cost.cost_to_go: fleet mode does not fly the cost-to-go term (one grid per vehicle "
+                              f"and wind estimate), got {node.cost.cost_to_go!r}; set it to 0")
         if self.device == "cuda":
             from ..core.mppi import missing_features  # noqa: PLC0415
 

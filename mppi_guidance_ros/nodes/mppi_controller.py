@@ -103,7 +103,7 @@ def mppi_specs() -> list[ParamSpec]:
                   "ground to the end (keeps a loop from looking free)", "", 0.0, 10.0),
         ParamSpec("cost.cost_to_go_wind_tolerance", 0.5, "cost-to-go: recompute the grid when the wind estimate "
                   "moves this far", "m/s", 0.0, 100.0),
-        ParamSpec("cost.cost_to_go_max_cells", 4_000_000, "cost-to-go: the largest grid (x * y * heading cells); "
+        ParamSpec("cost.cost_to_go_max_cells", 1_000_000, "cost-to-go: the largest grid (x * y * heading cells); "
                   "a larger path leaves the term off, with a WARN", "", 1000, 1 << 30),
         ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "",
                   *lo_hi("keep_out_penalty")),
