@@ -57,6 +57,7 @@ CONFIGS = {
     # variants, for comparisons in the same run (--configs)
     "shipped_nocomp": {"latency_compensation": False},
     "adapt_nocomp": {"deadline_policy": "adapt", "latency_compensation": False},
+    "shipped_noctg": {"cost.cost_to_go": 0.0},   # the shipped file without the cost-to-go term
 }
 
 

@@ -172,3 +172,46 @@ def test_l1_and_npfg_publish_setpoints_when_asked(h, cls):
     assert a != 0.0
     assert rates[0].twist.angular.z == pytest.approx(a / 10.0, rel=1e-12)
     assert banks[0].data == pytest.approx(math.atan(a / 9.80665), rel=1e-12)
+
+
+# --------------------------------------------------------------------------- the cost-to-go term in the node
+@pytest.mark.parametrize("max_cells", [1_000_000, 5_000])
+def test_mppi_node_computes_the_cost_to_go_grid_in_a_worker_and_reports_it(h, max_cells):
+    """The node's grid comes from a worker process (the control loop does not wait for it); /diagnostics
+    says which grid is in use, and WARNs when the path's grid is larger than the limit (the node then
+    flies without the term)."""
+    import time  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
+
+    node = h.add(MppiControllerNode, parameter_overrides=params(**{
+        "samples": 64, "horizon": 10, "control_dt": 0.05, "lambda": 1.0, "warmup_iterations": 1,
+        "use_wind_estimate": True, "backend": "array", "cost.type": "robust", "cost.cost_to_go": 3.0,
+        "cost.cost_to_go_max_cells": max_cells}))
+    cmds, po, pt, pw, pp = _wire(h, node)
+    pp.publish(make_path([(0.0, 0.0), (20.0, 0.0), (30.0, 20.0), (0.0, 20.0)]))
+    h.spin_until(lambda: node.path is not None, what="path")
+    t0 = time.monotonic()
+    k = 0
+
+    def fly_until(pred, what):
+        nonlocal k
+        while not pred():
+            assert time.monotonic() - t0 < 30.0, what
+            ns = k * 50_000_000
+            po.publish(make_odom(ns, 1.0 + 0.5 * k * 0.05, 0.0, 0.0))
+            pt.publish(make_point(ns, 6.0 + 0.5 * k * 0.05, 0.0))
+            pw.publish(make_vector(ns, 0.0, 3.0))
+            h.spin_for(0.05)
+            k += 1
+
+    fly_until(lambda: len(cmds) >= 3, "commands")
+    if max_cells >= 1_000_000:
+        fly_until(lambda: "grid for wind (0.00, 3.00)" in node.health()[2].get("cost_to_go", ""), "the grid")
+        level, _, values = node.health()
+        assert level == 0 and node.mppi.value_grid is not None
+    else:
+        fly_until(lambda: node.health()[0] >= 1 and "max_cells" in node.health()[1], "the WARN")
+        level, message, values = node.health()
+        assert "more than max_cells 5000" in message and "flying without the term" in message
+        assert node.mppi.value_grid is None and len(cmds) >= 3
