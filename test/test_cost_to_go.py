@@ -220,3 +220,25 @@ def test_auto_on_cuda_flies_the_term_on_the_cpu_jit_and_says_so():
     plain = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cost_from_config("robust", V, R_LA, 1.0), LINE, V,
                  R_LA, device="cuda", backend="auto")
     assert plain.backend == "kernel" and plain.fallback_reason is None
+
+
+def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
+    import time  # noqa: PLC0415
+
+    p = ValueProvider(FAST, V, A, R_LA, mode="worker")
+    try:
+        procs = list(p._executor._processes.values())
+        assert procs and all(pr.pid != 0 for pr in procs)
+        t0, t, g = time.monotonic(), 0.0, None
+        while g is None and time.monotonic() - t0 < 30.0:
+            g = p.update(LINE.waypoints, (1.0, 0.0), t)   # the caller's clock: it never waits
+            t += 0.05
+            time.sleep(0.02)
+        assert g is not None and g.wind == (1.0, 0.0) and p.status()[0] == "ok"
+        ref = value_grid(LINE, (1.0, 0.0), V, A, R_LA, FAST)
+        np.testing.assert_array_equal(g.J, ref.J)
+    finally:
+        p.close()
+    for pr in procs:
+        pr.join(5.0)
+        assert not pr.is_alive()

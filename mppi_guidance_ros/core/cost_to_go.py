@@ -37,6 +37,7 @@ a worker process in the nodes) when either moves.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -302,6 +303,24 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                      sol.converged)
 
 
+def _worker_init():
+    """The worker process yields the CPU to the control loop (the grid may be late; a solve may not),
+    and leaves Ctrl-C to its parent (a SIGINT to the node's process group must not print the worker's
+    traceback; the parent's shutdown stops it, :meth:`ValueProvider.close`)."""
+    import signal  # noqa: PLC0415
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(10)
+    except (AttributeError, OSError):  # pragma: no cover - not POSIX, or not allowed
+        pass
+
+
+def _warm_up():
+    """The first job of a new worker: the imports, before any grid is asked for."""
+    return True
+
+
 def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
     """Worker-process entry of :class:`ValueProvider` (NumPy; the grid comes back pickled)."""
     from .path import Path  # noqa: PLC0415
@@ -327,7 +346,8 @@ class ValueProvider:
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
     computes it in a separate process (``concurrent.futures``, spawn) and hands it out when done, so
-    that the control loop never waits on it. One request is in flight at a time. :meth:`status` says
+    that the control loop never waits on it (the worker runs at a lower priority, ``nice`` 10, and is
+    started with the provider). One request is in flight at a time. :meth:`status` says
     which grid is in use, for which wind, and why there is none."""
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
@@ -348,6 +368,16 @@ class ValueProvider:
         self.suspended_until = None
         self.suspensions = 0
         self.seconds, self.iterations = [], []   # of the grids computed
+        if mode == "worker":
+            self._start_worker()
+
+    def _start_worker(self):
+        import multiprocessing  # noqa: PLC0415
+        from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
+
+        self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_worker_init)
+        self._executor.submit(_warm_up)   # spawn and import now, not at the first request
 
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
@@ -428,10 +458,7 @@ class ValueProvider:
                 self._install(g, waypoints, wind)
             return
         if self._executor is None:
-            import multiprocessing  # noqa: PLC0415
-            from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
-
-            self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            self._start_worker()
         fut = self._executor.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead,
                                     self.settings)
         self._pending = (fut, waypoints, wind)
@@ -479,6 +506,13 @@ class ValueProvider:
                 "seconds": [round(t, 3) for t in self.seconds], "iterations": list(self.iterations)}
 
     def close(self):
+        """Stop the worker now: a grid still being computed is dropped (a large one takes long, and a node
+        that shuts down must not wait for it)."""
         if self._executor is not None:
+            procs = list(getattr(self._executor, "_processes", {}).values())
             self._executor.shutdown(wait=False, cancel_futures=True)
+            for pr in procs:
+                if pr.is_alive():
+                    pr.terminate()
             self._executor = None
+            self._pending = None
