@@ -10,7 +10,8 @@ CPU, wind estimate from the NDO for every controller (pursuit ignores it). Winds
   deg, intensity 1.5 m/s per axis, 0.02-2 Hz, seed = direction index.
 
 Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust`` as the node
-ships it (lambda 1: the ``robust`` preset plus the minimax cost-to-go term ``cost_to_go: {weight: 3}``,
+ships it (lambda 1: the ``robust`` preset with the progress weight 1, plus the minimax cost-to-go term
+``cost_to_go: {weight: 3}``,
 whose grid the lockstep runner hands out 1 s after it is requested, ``core/cost_to_go.py``), the
 ``robust`` preset's stage costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
 (capped at 150 s), and a stall watchdog ends a run whose virtual target advances less than
@@ -50,10 +51,11 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    # robust as the node ships it: the cost preset, the cost-to-go term (core/cost_to_go.py) and the two
-    # saturated samples (mppi.saturated_samples)
-    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
-                                                   "cost": {"cost": "robust", "cost_to_go": {"weight": 3.0}}}},
+    # robust as the node ships it: the cost preset's terms with progress along the path, weight 1 (not towards the
+    # target, weight 2), the cost-to-go
+    # term (core/cost_to_go.py) and the two saturated samples (mppi.saturated_samples)
+    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "cost": {
+        "cost": "robust", "progress": {"weight": 1.0, "reference": "path"}, "cost_to_go": {"weight": 3.0}}}},
     # the robust preset's stage costs alone (without the cost-to-go term): the shipped robust until 2026-12-17
     "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
                                                          "cost": {"cost": "robust"}}},

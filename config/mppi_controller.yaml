@@ -1,6 +1,8 @@
 # mppi_controller: MPPI guidance (paper Algorithm 1) with the paper's sampling settings (K = 4096, N = 100 at
-# 0.01 s) and the wind-robust cost (cost.type robust, lambda 1: eq. 13 with the course error against the nearest leg
-# and a progress term, plus the minimax cost-to-go; docs/RESULTS.md, "Wind envelope"), flying on the wind estimate.
+# 0.01 s) and the wind-robust cost, flying on the wind estimate (lambda 1; docs/RESULTS.md, "Wind envelope" and
+# "The minimax cost-to-go"): cost.type weights spelling out the robust preset's terms (path distance, 0.5 x target
+# distance, |course - nearest leg's angle|, the completion hold) with the progress shortfall along the path at weight 1
+# (the preset's: towards the target, 2), plus the minimax cost-to-go (weight 3). cost.type robust is the preset alone.
 # The paper's case study 4.1 instead: cost.type pursuit (eq. 12), lambda 1000; 4.2/4.3: cost.type complex, lambda 1.
 # These sizes hold 100 Hz on a CUDA GPU (fused kernel) and on two CPU cores (JIT backend, numba; docs/PERFORMANCE.md).
 # Use:  ros2 run mppi_guidance_ros mppi_controller --ros-args --params-file config/mppi_controller.yaml
@@ -21,22 +23,22 @@
     warmup_iterations: 10       # MPPI updates at the first step (cold start)
     saturated_samples: true     # samples 0 and 1 = constant full-left / full-right turn (strong wind: RESULTS.md)
     cost:
-      type: robust              # robust (wind) | pursuit (eq. 12) | complex (eq. 13) | weights (the weights below)
+      type: weights             # weights (the weights below) | robust (the preset) | pursuit (eq. 12) | complex (eq. 13)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term
       terminal_weight: 0.0
-      completion: preset        # after a rollout completes the task: stop (paper) | hold (its last cost repeats) | preset (robust: hold)
-      path_distance: 0.0        # weights only
-      target_distance: 0.0
-      heading_error: 0.0
-      heading_reference: path   # path | los | course | track
+      completion: hold          # after a rollout completes the task: stop (paper) | hold (its last cost repeats) | preset (robust: hold)
+      path_distance: 1.0        # weights only
+      target_distance: 0.5
+      heading_error: 1.0
+      heading_reference: track  # path | los | course | track (the course against the nearest leg)
       heading_form: abs         # abs | squared
       pursuit_effort: 0.0
       control_effort: 0.0
-      progress: 0.0             # shortfall of the along-track (or towards-target) ground speed
+      progress: 1.0             # shortfall of the along-track (or towards-target) ground speed
       progress_reference: path  # path | target
       corridor: 0.0             # [1/m^2] w max(0, d - corridor_width)^2 (see docs/RESULTS.md "Wind envelope")
       corridor_width: 1.0       # [m]
-      cost_to_go: 3.0           # robust / weights: w N max(peak path distance, J(x_N)), J the minimax cost-to-go of
+      cost_to_go: 3.0           # weights / robust: w N max(peak path distance, J(x_N)), J the minimax cost-to-go of
                                 #   the path in the wind estimate (a worker process computes its grid; 0: off)
       cost_to_go_cell: 0.5      # [m] its grid cell in x and y
       cost_to_go_heading_cell: 15.0   # [deg] its grid cell in heading

@@ -242,3 +242,37 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
     for pr in procs:
         pr.join(5.0)
         assert not pr.is_alive()
+
+
+def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
+    """config/mppi_controller.yaml spells out, as cost.type weights, the cost of the study's MPPI robust
+    (the robust preset's terms with progress along the path at weight 1, plus the cost-to-go)."""
+    import os  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    import yaml  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.mppi_controller import cost_config, mppi_specs  # noqa: PLC0415
+
+    repo = os.path.join(os.path.dirname(__file__), "..")
+    sys.path.insert(0, os.path.join(repo, "benchmarks"))
+    import wind_envelope as we  # noqa: PLC0415
+
+    with open(os.path.join(repo, "config", "mppi_controller.yaml"), encoding="utf-8") as fh:
+        body = next(iter(yaml.safe_load(fh).values()))["ros__parameters"]
+    flat = {}
+
+    def walk(prefix, v):
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(f"{prefix}.{k}" if prefix else k, x)
+        else:
+            flat[prefix] = v
+
+    walk("", body)
+    values = {s.name: s.default for s in mppi_specs()}
+    values.update(flat)
+    shipped = vars(cost_from_config(cost_config(values), V, R_LA, values["cost.gain"])).copy()
+    study = vars(cost_from_config(we.CONTROLLERS["mppi_robust"]["mppi"]["cost"], V, R_LA, 2.0)).copy()
+    assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
+    assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
