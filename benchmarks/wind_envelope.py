@@ -10,10 +10,10 @@ CPU, wind estimate from the NDO for every controller (pursuit ignores it). Winds
   deg, intensity 1.5 m/s per axis, 0.02-2 Hz, seed = direction index.
 
 Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust`` as the node
-ships it (lambda 1: the ``robust`` preset with the progress weight 1, plus the minimax cost-to-go term
-``cost_to_go: {weight: 3}``,
-whose grid the lockstep runner hands out 1 s after it is requested, ``core/cost_to_go.py``), the
-``robust`` preset's stage costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
+ships it (lambda 1: the ``robust`` preset's terms with the progress shortfall along the path at
+weight 1, plus the minimax cost-to-go term ``cost_to_go: {weight: 3}``, whose grid the lockstep
+runner hands out 1 s after it is requested, ``core/cost_to_go.py``), the ``robust`` preset's stage
+costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
 (capped at 150 s), and a stall watchdog ends a run whose virtual target advances less than
 0.3 m/s for 15 s (after a 5 s window): a stalled run counts as not completed.
 

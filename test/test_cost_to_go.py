@@ -3,9 +3,9 @@
 Analytic values on a straight path: a vehicle on the line, heading along it, flies straight at no
 distance, so its value is the distance weight times the ground distance to the final circle; one
 off the line, heading along it, can only come back, so its value is its own distance (the charge
-per metre is hidden below it: J = max_k (d_k + epsilon s_k)), within a step of the grid. The lookup interpolates and caps; the provider hands a grid out only
-after its modelled delay, asks for a new one when the path changes or the wind estimate moves and
-holds, and says why there is none. The term itself is ``w N max(peak, J(x_N))`` per rollout.
+per metre is hidden below it: J = max_k (d_k + epsilon s_k)), within a step of the grid. The lookup
+interpolates and caps; the provider hands a grid out only after its modelled delay, asks for a new
+one when the path changes or the wind estimate moves and holds, and says why there is none. The term itself is ``w N max(peak, J(x_N))`` per rollout.
 """
 
 import math

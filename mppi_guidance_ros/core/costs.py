@@ -35,10 +35,10 @@ One term prices a whole rollout rather than its steps: ``cost_to_go`` (issue 14,
 adds ``w N max(max_t d_t, J(x_N))``, ``d_t`` the path distance of step ``t`` (up to the completing
 step), ``J`` the minimax cost-to-go of the path in the wind estimate
 (:mod:`~mppi_guidance_ros.core.cost_to_go`: the least largest path distance still to come, plus a
-small charge per second to the end) at the rollout's last state (zero once the rollout has completed
-the mission). It prices the peak of the mission, which the goal measures and a sum of stage costs
+small charge per metre flown to the end) at the rollout's last state (zero once the rollout has
+completed the mission). It prices the peak of the mission, which the goal measures and a sum of stage costs
 does not, and it sees past the horizon: the swing-out before a sharp corner in a tail wind.
-``{cost_to_go: {weight: w, cell: 0.4, heading_cell: 10, ...}}`` (the grid's settings:
+``{cost_to_go: {weight: w, cell: 0.5, heading_cell: 15, ...}}`` (the grid's settings:
 :class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`); the term is off until a grid for
 the current path and wind is ready (``MPPI.cost_to_go``).
 

@@ -199,8 +199,8 @@ class MPPI:
     ``device`` is ``cpu`` or ``cuda`` (resolved already); ``backend`` is ``auto`` (the
     kernel on ``cuda``; on ``cpu`` the JIT backend when Numba imports, else the array code
     path: :func:`auto_backend`; where the fused backend lacks a term of the cost, the JIT
-    backend on the CPU if it has them, else the array path, with :attr:`fallback_reason`), ``array`` (the NumPy/CuPy code path), ``kernel`` (fused
-    CUDA kernel, cuda only) or ``jit`` (fused parallel CPU kernel, Numba, cpu only; it is
+    backend on the CPU if it has them, else the array path, with :attr:`fallback_reason`),
+    ``array`` (the NumPy/CuPy code path), ``kernel`` (fused CUDA kernel, cuda only) or ``jit`` (fused parallel CPU kernel, Numba, cpu only; it is
     compiled, or loaded from the cache, here).
 
     With the ``cost_to_go`` term, :attr:`cost_to_go` (a
