@@ -276,3 +276,11 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     study = vars(cost_from_config(we.CONTROLLERS["mppi_robust"]["mppi"]["cost"], V, R_LA, 2.0)).copy()
     assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
     assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
+
+
+def test_a_number_overriding_a_robust_term_is_its_weight_and_keeps_the_presets_reference():
+    a = cost_from_config({"cost": "robust", "progress": 1.0}, V, R_LA, 1.0)
+    b = cost_from_config({"cost": "robust", "progress": {"weight": 1.0}}, V, R_LA, 1.0)
+    assert (a.progress, a.progress_reference) == (b.progress, b.progress_reference) == (1.0, "target")
+    h = cost_from_config({"cost": "robust", "heading_error": 2.0}, V, R_LA, 1.0)
+    assert (h.heading_error, h.heading_reference, h.heading_form) == (2.0, "track", "abs")

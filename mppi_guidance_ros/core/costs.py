@@ -244,7 +244,9 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
 
     ``gain`` in the mapping overrides ``pursuit_gain`` for the pursuit-effort term. ``robust``
     takes the ``weights`` keys as overrides of :data:`ROBUST_PRESET` (e.g.
-    ``{cost: robust, progress: 2}``); ``pursuit`` and ``complex`` take none (they are the paper's).
+    ``{cost: robust, progress: 2}``: a number is the term's weight, a mapping is merged into the
+    preset's, so the preset's reference and form stay unless named); ``pursuit`` and ``complex`` take
+    none (they are the paper's).
     """
     if isinstance(cfg, str):
         cfg = {"cost": cfg}
@@ -270,8 +272,13 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
     if kind == "robust":
         over = {k: v for k, v in cfg.items() if k in _WEIGHT_KEYS}
         for key in ("heading_error", "progress", "corridor", "cost_to_go"):
-            if isinstance(over.get(key), dict) and isinstance(ROBUST_PRESET.get(key), dict):
-                over[key] = {**ROBUST_PRESET[key], **over[key]}
+            base_term = ROBUST_PRESET.get(key)
+            if isinstance(base_term, dict) and isinstance(over.get(key), dict):
+                over[key] = {**base_term, **over[key]}
+            elif isinstance(base_term, dict) and key in over and not isinstance(over[key], dict):
+                # a number is the term's weight: the preset's reference and form stay (``progress: 1``
+                # must not silently measure progress along the path instead of towards the target)
+                over[key] = {**base_term, "weight": over[key]}
         cfg = {**cfg, **ROBUST_PRESET, **over}
     kw = {}
     for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
