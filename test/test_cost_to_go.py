@@ -239,9 +239,19 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
         np.testing.assert_array_equal(g.J, ref.J)
     finally:
         p.close()
-    for pr in procs:
-        pr.join(5.0)
-        assert not pr.is_alive()
+    # Whether the process is gone, from the OS: the executor's own thread reaps it, and a second waiter
+    # (Process.join here) can lose that race and then report a dead process as alive.
+    def gone(pid):
+        try:
+            with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
+                return fh.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+        except (FileNotFoundError, ProcessLookupError):   # reaped (also between the open and the read)
+            return True
+
+    deadline = time.monotonic() + 5.0
+    while not all(gone(pr.pid) for pr in procs) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert all(gone(pr.pid) for pr in procs)
 
 
 def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .backend import get_array_module
+from .backend import get_array_module, to_numpy
 from .config import ConfigError, check_keys, non_negative, number, positive
 from .dynamics import step
 
@@ -116,12 +116,17 @@ class ValueSolution:
     converged: bool
 
 
+def grid_axes(path, cell: float, margin: float):
+    """The grid's points ``(xs, ys)``: the path's bounding box plus ``margin`` [m], every ``cell`` [m]."""
+    lo = path.waypoints.min(axis=0) - margin
+    hi = path.waypoints.max(axis=0) + margin
+    return np.arange(lo[0], hi[0] + 0.5 * cell, cell), np.arange(lo[1], hi[1] + 0.5 * cell, cell)
+
+
 def grid_shape(path, settings: CostToGoSettings):
     """``(P, nx, ny)`` of the grid for ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`)."""
-    lo = path.waypoints.min(axis=0) - settings.margin
-    hi = path.waypoints.max(axis=0) + settings.margin
-    n = np.floor((hi - lo) / settings.cell + 0.5).astype(int) + 1
-    return int(round(360.0 / settings.heading_cell)), int(n[0]), int(n[1])
+    xs, ys = grid_axes(path, settings.cell, settings.margin)
+    return int(round(360.0 / settings.heading_cell)), len(xs), len(ys)
 
 
 def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
@@ -136,10 +141,7 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
     not moved for ``settle_time`` seconds of flight."""
     t0 = time.perf_counter()
     wx, wy = float(wind[0]), float(wind[1])
-    lo = path.waypoints.min(axis=0) - margin
-    hi = path.waypoints.max(axis=0) + margin
-    xs = np.arange(lo[0], hi[0] + 0.5 * cell, cell)
-    ys = np.arange(lo[1], hi[1] + 0.5 * cell, cell)
+    xs, ys = grid_axes(path, cell, margin)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
     ex = np.asarray(exit_mask(X, Y), dtype=bool)
@@ -207,7 +209,7 @@ def bilinear(Jk, xs, ys, cell, px, py):
     if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
         return BIG
     a, b = fi - i, fj - j
-    c = np.asarray(Jk[i:i + 2, j:j + 2].get() if hasattr(Jk, "get") else Jk[i:i + 2, j:j + 2])
+    c = to_numpy(Jk[i:i + 2, j:j + 2])
     return float((1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1])
 
 
@@ -297,7 +299,7 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                         tol=1e-4, xp=xp)
     J = sol.J
     cap = float(settings.margin)
-    J = xp.where(J >= BIG, cap, xp.minimum(J, BIG)).astype(xp.float32)
+    J = xp.where(J >= BIG, cap, J).astype(xp.float32)   # (the iteration keeps J <= BIG)
     return ValueGrid(J, float(sol.xs[0]), float(sol.ys[0]), settings.cell, J.shape[0], cap,
                      (float(wind[0]), float(wind[1])), path.waypoints.copy(), sol.iterations, sol.seconds,
                      sol.converged)
@@ -322,7 +324,8 @@ def _warm_up():
 
 
 def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
-    """Worker-process entry of :class:`ValueProvider` (NumPy; the grid comes back pickled)."""
+    """One grid of :class:`ValueProvider` (NumPy): in its worker process (the grid comes back pickled), or
+    in the caller's in lockstep mode."""
     from .path import Path  # noqa: PLC0415
 
     return value_grid(Path(waypoints), wind, airspeed, a_max, look_ahead, settings)
@@ -448,9 +451,7 @@ class ValueProvider:
         self.requests += 1
         if self.mode == "lockstep":
             try:
-                from .path import Path  # noqa: PLC0415
-
-                g = value_grid(Path(waypoints), wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+                g = _solve_job(waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
             except ConfigError as exc:
                 g = exc
             self._pending = ((now + self.settings.delay, g), waypoints, wind)
@@ -512,7 +513,9 @@ class ValueProvider:
             procs = list(getattr(self._executor, "_processes", {}).values())
             self._executor.shutdown(wait=False, cancel_futures=True)
             for pr in procs:
-                if pr.is_alive():
+                try:
                     pr.terminate()
+                except (ProcessLookupError, ValueError):  # gone already (the executor reaped it) or closed
+                    pass
             self._executor = None
             self._pending = None
