@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mppi_guidance_ros.core.config import ConfigError
-from mppi_guidance_ros.core.cost_to_go import (CostToGoSettings, ValueGrid, ValueProvider, final_circle,
+from mppi_guidance_ros.core.cost_to_go import (PEAK_ONLY, CostToGoSettings, ValueGrid, ValueProvider, final_circle,
                                                minimax_value, value_grid)
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
@@ -89,6 +89,8 @@ def test_the_term_is_w_n_times_the_larger_of_the_peak_and_the_value_at_the_end()
     noise = np.zeros((4, 5))
     noise[:, 1] = 30.0   # turns left, away from the line: the peak exceeds 0.7
     S, _ = m.rollout_costs(state, tgt, (0.0, 0.0), np.zeros(4), noise)
+    m.value_grid = PEAK_ONLY
+    Sp, _ = m.rollout_costs(state, tgt, (0.0, 0.0), np.zeros(4), noise)
     m.value_grid = None
     S0, _ = m.rollout_costs(state, tgt, (0.0, 0.0), np.zeros(4), noise)
     extra = S - S0
@@ -97,15 +99,20 @@ def test_the_term_is_w_n_times_the_larger_of_the_peak_and_the_value_at_the_end()
     px, py, _ = rollout(10.0, 0.3, 0.0, noise[:, 1:2], 0.0, 0.0, V, 0.05)
     assert float(py.max()) > 0.7
     assert extra[1] == pytest.approx(2.0 * 4 * float(np.abs(py).max()), rel=1e-6)  # its peak
+    # before a grid (PEAK_ONLY, J = 0): the peak alone, 0.3 m for the straight rollout
+    assert (Sp - S0)[0] == pytest.approx(2.0 * 4 * 0.3, rel=1e-6)
+    assert (Sp - S0)[1] == pytest.approx(extra[1], rel=1e-9)
 
 
 def test_the_provider_hands_a_grid_out_after_its_delay_and_follows_the_wind():
     p = ValueProvider(FAST, V, A, R_LA, mode="lockstep")
     wp = LINE.waypoints
-    assert p.update(wp, (0.0, 0.0), 0.0) is None and p.status()[0] == "computing"
+    # until the path's first grid is ready: the peak alone
+    assert p.update(wp, (0.0, 0.0), 0.0) is PEAK_ONLY and p.status()[0] == "computing"
+    assert "peak" in p.status()[1]
     # the estimate has held since t = 0: requested at 0.25 s, ready at 1.25 s
-    assert p.update(wp, (0.0, 0.0), 0.25) is None and p.requests == 1
-    assert p.update(wp, (0.0, 0.0), 1.2) is None
+    assert p.update(wp, (0.0, 0.0), 0.25) is PEAK_ONLY and p.requests == 1
+    assert p.update(wp, (0.0, 0.0), 1.2) is PEAK_ONLY
     g = p.update(wp, (0.0, 0.0), 1.25)
     assert g is not None and g.wind == (0.0, 0.0) and p.status()[0] == "ok"
     # a small change of the estimate asks for nothing; a large one, once it has held, does
@@ -116,9 +123,10 @@ def test_the_provider_hands_a_grid_out_after_its_delay_and_follows_the_wind():
     assert p.requests == 2 and p.update(wp, (3.0, 0.0), 2.0) is g   # the old grid until the new one
     g2 = p.update(wp, (3.0, 0.0), 2.7)
     assert g2 is not g and g2.wind == (3.0, 0.0)
-    # another path: the old grid is not used for it
+    # another path: the old grid is not used for it (the peak alone until its own grid is ready)
     other = np.array([[0.0, 0.0], [0.0, 30.0]])
-    assert p.update(other, (3.0, 0.0), 2.8) is None and p.requests == 3
+    assert p.update(other, (3.0, 0.0), 2.8) is PEAK_ONLY and p.requests == 3
+    assert p.status()[0] == "computing"
 
 
 def test_a_gusty_estimate_that_never_holds_still_gets_a_grid_after_four_settle_times():
@@ -137,7 +145,7 @@ def test_a_path_too_large_for_the_grid_is_refused_with_the_numbers_and_the_term_
     with pytest.raises(ConfigError, match="max_cells 10000"):
         value_grid(LINE, (0.0, 0.0), V, A, R_LA, big)
     p = ValueProvider(big, V, A, R_LA)
-    assert p.update(LINE.waypoints, (0.0, 0.0), 1.0) is None
+    assert p.update(LINE.waypoints, (0.0, 0.0), 1.0) is PEAK_ONLY    # not refused yet
     assert p.update(LINE.waypoints, (0.0, 0.0), 1.3) is None and p.requests == 1
     level, msg = p.status()
     assert level == "off" and "max_cells" in msg and "97 x 17 x 36" in msg
@@ -187,6 +195,20 @@ def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back
     assert p.status()[0] == "ok"
 
 
+def test_the_peak_alone_is_suspended_too_when_the_target_waits():
+    """Before the path's first grid (a 20-s delay here) the term is the peak alone; a target that
+    does not move for the stall window switches it off like a grid."""
+    st = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, delay=20.0, stall_window=3.0, stall_rate=0.3,
+                          stall_hold=5.0)
+    p = ValueProvider(st, V, A, R_LA)
+    t, terms = 0.0, []
+    while t < 4.0:
+        terms.append((t, p.update(LINE.waypoints, (0.0, 0.0), t, 0.0)))
+        t += 0.05
+    assert all(g is PEAK_ONLY for tt, g in terms if tt < 2.9)
+    assert terms[-1][1] is None and p.suspensions == 1 and p.status()[0] == "suspended"
+
+
 def test_the_runner_reports_what_the_provider_did():
     from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
     from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
@@ -196,7 +218,8 @@ def test_the_runner_reports_what_the_provider_did():
     assert run.cost.cost_to_go > 0   # the strong-wind demo flies it
     res = run_closed_loop(scn, run, device="cpu", backend="array", keep_predictions=0)
     rep = res.cost_to_go
-    assert res.completed and rep["requests"] >= 1 and len(rep["seconds"]) >= 1 and rep["suspensions"] == 0
+    assert res.completed and rep["requests"] >= 1 and len(rep["seconds"]) == len(rep["iterations"]) >= 1
+    assert all(0.0 < t < 60.0 for t in rep["seconds"]) and isinstance(rep["suspensions"], int)
 
 
 def test_the_campaign_engines_refuse_the_term_by_name():
@@ -230,11 +253,11 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
         procs = list(p._executor._processes.values())
         assert procs and all(pr.pid != 0 for pr in procs)
         t0, t, g = time.monotonic(), 0.0, None
-        while g is None and time.monotonic() - t0 < 30.0:
+        while (g is None or g is PEAK_ONLY) and time.monotonic() - t0 < 30.0:
             g = p.update(LINE.waypoints, (1.0, 0.0), t)   # the caller's clock: it never waits
             t += 0.05
             time.sleep(0.02)
-        assert g is not None and g.wind == (1.0, 0.0) and p.status()[0] == "ok"
+        assert g is not None and g is not PEAK_ONLY and g.wind == (1.0, 0.0) and p.status()[0] == "ok"
         ref = value_grid(LINE, (1.0, 0.0), V, A, R_LA, FAST)
         np.testing.assert_array_equal(g.J, ref.J)
     finally:

@@ -129,9 +129,9 @@ def test_jit_costs_and_update_equal_numpy_for_the_same_noise(cost, scene):
 @pytest.mark.parametrize("scene", sorted(SCENES))
 def test_jit_cost_to_go_term_equals_numpy_for_the_same_noise_and_grid(scene):
     """The cost_to_go term (the rollout's peak distance up to completion, or the grid's value at its
-    last state) on a coarse grid of the scene's path in the wind: the jit's costs are the NumPy
-    path's; the term moves the costs (it is on) and is zero for the rollouts that complete."""
-    from mppi_guidance_ros.core.cost_to_go import CostToGoSettings, value_grid  # noqa: PLC0415
+    last state) on a coarse grid of the scene's path in the wind, and the peak alone before a grid
+    (PEAK_ONLY): the jit's costs are the NumPy path's; the term moves the costs (it is on)."""
+    from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid  # noqa: PLC0415
 
     path, state = SCENES[scene]
     cfg = _config()
@@ -145,6 +145,12 @@ def test_jit_cost_to_go_term_equals_numpy_for_the_same_noise_and_grid(scene):
     S = jit._jit.iterate(state, target, WIND, u, noise)[0]
     assert _rel(S, S_ref) < 1e-9
     assert np.all(S > S_off)
+    # before the path's first grid: the peak alone (J = 0), the same in both
+    ref.value_grid = jit.value_grid = PEAK_ONLY
+    S_ref, _ = ref.rollout_costs(state, target, WIND, u, noise)
+    S_peak = jit._jit.iterate(state, target, WIND, u, noise)[0]
+    assert _rel(S_peak, S_ref) < 1e-9
+    assert np.all(S_peak >= S_off) and np.any(S_peak > S_off) and np.all(S_peak <= S)
 
 
 @pytest.mark.parametrize("scene", sorted(SCENES))

@@ -31,7 +31,9 @@ The MPPI cost term ``cost_to_go`` (:mod:`~mppi_guidance_ros.core.costs`) adds to
 ``w N max(max_t d(x_t), J(x_N))``: the largest distance the rollout reaches, or the best it can
 still do from its last state, whichever is worse. :class:`ValueProvider` keeps the grid for the
 current path and wind estimate and recomputes it (after a modelled delay in the lockstep runner, in
-a worker process in the nodes) when either moves.
+a worker process in the nodes) when either moves. Until the path's first grid is ready the term
+prices the rollout's peak alone (:data:`PEAK_ONLY`, ``J = 0``): a mission's start-up transient is
+over before any grid arrives, and its peak is inside the horizon.
 """
 
 from __future__ import annotations
@@ -274,6 +276,21 @@ class ValueGrid:
         return xp.where(inside, v, self.cap)
 
 
+class PeakOnly:
+    """The term's stand-in while the path's first grid is computed: ``J = 0`` everywhere, so that the
+    term is ``w N max_t d_t``, the largest path distance of the rollout itself (up to completion).
+    Backends recognise the one instance, :data:`PEAK_ONLY`."""
+
+    def lookup(self, px, py, psi):
+        return get_array_module(px).zeros_like(px)
+
+    def __repr__(self):
+        return "PEAK_ONLY"
+
+
+PEAK_ONLY = PeakOnly()
+
+
 def final_circle(path, radius: float):
     """The exit set of a mission: within ``radius`` (the look-ahead, the completion rule of
     :mod:`~mppi_guidance_ros.core.path`) of the final waypoint."""
@@ -360,7 +377,8 @@ class ValueProvider:
         self.settings = settings
         self.airspeed, self.a_max, self.look_ahead = float(airspeed), float(a_max), float(look_ahead)
         self.mode = mode
-        self.grid = None          # the grid in use
+        self.grid = None          # the last grid computed
+        self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.error = None         # why the last request failed (a ConfigError's text), if it did
         self._pending = None      # (ready_time or future, waypoints, wind)
         self._executor = None
@@ -392,7 +410,9 @@ class ValueProvider:
 
     def update(self, waypoints, wind, now: float, arc: float | None = None):
         """Call once per control step with the path's waypoints, the wind estimate, the time [s] and the
-        virtual target's arc length along the path [m]; returns the grid to use (or ``None``)."""
+        virtual target's arc length along the path [m]; returns the grid to use, :data:`PEAK_ONLY` while
+        the path's first grid is computed, or ``None`` (the term is off: suspended, or the grid was
+        refused)."""
         waypoints = np.asarray(waypoints, dtype=float)
         wind = (float(wind[0]), float(wind[1]))
         if self._pending is not None:
@@ -420,12 +440,19 @@ class ValueProvider:
                 if held or now - self._off_since >= 4 * st.settle or (new_path and current is not None):
                     self._off_since = None
                     self._request(waypoints, wind, now)
-        if self.grid is not None and not np.array_equal(self.grid.waypoints, waypoints):
-            self._progress = []
-            return None  # a grid of another path prices nothing useful
-        if arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
-            return None
-        return self.grid
+        ours = self.grid is not None and np.array_equal(self.grid.waypoints, waypoints)
+        if self.grid is not None and not ours:
+            self._progress = []  # a grid of another path prices nothing useful
+        if ours:
+            term = self.grid
+        elif self.error is None:
+            term = PEAK_ONLY     # this path's first grid is on the way
+        else:
+            term = None          # the path's grid was refused: the term is off (status says why)
+        if term is not None and arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
+            term = None
+        self.term = term
+        return term
 
     def _stalled(self, now, arc) -> bool:
         st = self.settings
@@ -440,7 +467,7 @@ class ValueProvider:
         pr.append((now, arc))
         while len(pr) > 2 and pr[1][0] <= now - st.stall_window:
             pr.pop(0)
-        if self.grid is not None and now - pr[0][0] >= st.stall_window and \
+        if now - pr[0][0] >= st.stall_window and \
                 arc - pr[0][1] < st.stall_rate * (now - pr[0][0]):
             self.suspended_until = now + st.stall_hold
             self.suspensions += 1
@@ -485,17 +512,19 @@ class ValueProvider:
             self.iterations.append(g.iterations)
 
     def status(self) -> tuple[str, str]:
-        """``(level, message)``: ``ok``, ``computing`` (no grid yet, or a new one on the way),
+        """``(level, message)``: ``ok``, ``computing`` (no grid for the path yet: the peak alone; or a
+        new one on the way),
         ``suspended`` (no progress: see the class docstring) or ``off`` (the last request failed: the
         message says why)."""
         if self.error is not None:
             return "off", self.error[0]
-        if self.grid is None:
-            return "computing", "cost-to-go: computing the first grid (the term is off until it is ready)"
         if self.suspended_until is not None:
             return "suspended", (f"cost-to-go: suspended for {self.settings.stall_hold:g} s (the target advanced "
                                  f"less than {self.settings.stall_rate:g} m/s over {self.settings.stall_window:g} s; "
                                  f"{self.suspensions} times so far)")
+        if self.grid is None or self.term is PEAK_ONLY:
+            return "computing", ("cost-to-go: computing the path's grid (until it is ready the term prices "
+                                 "the rollouts' peak path distance alone)")
         g = self.grid
         msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
                f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")

@@ -39,8 +39,8 @@ small charge per metre flown to the end) at the rollout's last state (zero once 
 completed the mission). It prices the peak of the mission, which the goal measures and a sum of stage costs
 does not, and it sees past the horizon: the swing-out before a sharp corner in a tail wind.
 ``{cost_to_go: {weight: w, cell: 0.5, heading_cell: 15, ...}}`` (the grid's settings:
-:class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`); the term is off until a grid for
-the current path and wind is ready (``MPPI.cost_to_go``).
+:class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`); until a grid for the
+current path is ready the term prices the rollout's peak alone (``J = 0``, ``MPPI.cost_to_go``).
 
 ``completion`` says what a rollout costs once it completes the task inside the horizon (the
 virtual target on the final waypoint and the vehicle within R_la of it): ``stop`` (the paper's

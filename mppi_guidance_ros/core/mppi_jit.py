@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from .cost_to_go import PEAK_ONLY
 from .path import NEAR_TIE_ABS, NEAR_TIE_REL
 from .philox import INV24, M0, M1, MASK32, W0, W1, split64
 
@@ -281,7 +282,7 @@ if NUMBA_OK:
         w_corr, corr_d0 = fp[25], fp[26]
         w_ctg, gx0, gy0, ginv, gcap = fp[27], fp[28], fp[29], fp[30], fp[31]
         gP, gnx, gny = ip[21], ip[22], ip[23]
-        ctg = w_ctg != 0.0   # the cost-to-go term (a grid is ready): w N max(peak d, J(x_N))
+        ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
         Ax, Ay, Dx, Dy, Lg, Hd = geo[0:M], geo[M:2 * M], geo[2 * M:3 * M], geo[3 * M:4 * M], geo[4 * M:5 * M], \
             geo[5 * M:6 * M]
         Zx, Zy, Zr2 = geo[6 * M:6 * M + NZ], geo[6 * M + NZ:6 * M + 2 * NZ], geo[6 * M + 2 * NZ:6 * M + 3 * NZ]
@@ -542,7 +543,7 @@ if NUMBA_OK:
                     Sj = Sj + ctrl_w * (0.5 * uu + nu_c * w[_SDU2 * LANES + j] + w[_SUDU * LANES + j])
                 if ctg:
                     pk = w[_PK * LANES + j]
-                    if w[_FIN * LANES + j] == 0.0:
+                    if w[_FIN * LANES + j] == 0.0 and gnx > 0:
                         pk = max(pk, value_at(vg, w[_PX * LANES + j], w[_PY * LANES + j], w[_PS * LANES + j],
                                               gx0, gy0, ginv, gP, gnx, gny, gcap))
                     Sj = Sj + (w_ctg * N) * pk
@@ -813,8 +814,10 @@ class JitMPPI:
         ip[4], ip[7], ip[8] = int(target.seg), it_lo, it_hi
         ip[12], ip[13], ip[14] = int(ext_noise), int(store_noise), int(store_roll)
         g = m.value_grid if m.cost.cost_to_go else None
-        if g is None:
-            fp[_F["w_ctg"]] = 0.0
+        if g is None or g is PEAK_ONLY:
+            # no term, or the peak alone (J = 0: no grid, g_nx = 0) while the path's first grid is computed
+            fp[_F["w_ctg"]] = 0.0 if g is None else m.cost.cost_to_go
+            ip[_I["g_nx"]] = 0
             self._vg = _DUMMY1
         else:
             fp[_F["w_ctg"]], fp[_F["g_x0"]], fp[_F["g_y0"]] = m.cost.cost_to_go, g.x0, g.y0

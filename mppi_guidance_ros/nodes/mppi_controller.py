@@ -94,7 +94,8 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("cost.corridor_width", 1.0, "weights: the corridor's half-width", "m", *lo_hi("cost_weight")),
         ParamSpec("cost.cost_to_go", 0.0, "robust and weights (the paper presets take none): weight w of the "
                   "minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
-                  "process for the path and the wind estimate, and the term is off until it is ready (0: off)", "1/m",
+                  "process for the path and the wind estimate; until it is ready the term prices the rollouts' peak "
+                  "path distance alone (0: off)", "1/m",
                   0.0, 1e6),
         ParamSpec("cost.cost_to_go_cell", 0.5, "cost-to-go grid cell in x and y", "m", 0.05, 100.0),
         ParamSpec("cost.cost_to_go_heading_cell", 15.0, "cost-to-go grid cell in heading (must divide 360 into "
