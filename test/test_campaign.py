@@ -94,6 +94,36 @@ def test_a_campaign_with_saturated_samples_equals_run_closed_loop_to_1e9():
     _assert_equals_sequential(spec, rows, backend="array")
 
 
+def test_the_cpu_batch_draws_the_saturated_prefixes_like_the_single_flight_array_path():
+    """Two flights of one batch with saturated samples and prefixes (mppi.saturated_columns) command what
+    two single MPPI array-path controllers of the same seeds command, step after step."""
+    import dataclasses  # noqa: PLC0415
+
+    from mppi_guidance_ros.core import load_scenario  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
+    from mppi_guidance_ros.core.mppi import MPPI  # noqa: PLC0415
+    from mppi_guidance_ros.core.path import TargetState  # noqa: PLC0415
+
+    scn = load_scenario("trapezoid_strong_wind", preset="fast")
+    run = scn.run("mppi_robust")
+    cfgs = [dataclasses.replace(run.mppi, samples=96, saturated_samples=True, saturated_prefixes=3, lambda_=lam)
+            for lam in (0.2, 1.0)]
+    seeds = [4, 9]
+    b = CpuBatchedMPPI(cfgs, seeds, run.cost, scn.path, scn.airspeed, scn.look_ahead)
+    singles = [MPPI(c, run.cost, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=sd, backend="array")
+               for c, sd in zip(cfgs, seeds)]
+    states = np.array([[3.0, 1.0, 0.3], [28.0, 18.0, 1.2]])
+    targets = [TargetState(0, 8.0), TargetState(1, 20.0)]
+    wind = np.array([[0.0, 9.0], [-6.0, 0.0]])
+    for step in range(3):
+        st = states + 0.2 * step
+        acc, _ = b.command(np.array([0, 1]), st, np.array([t.seg for t in targets]),
+                           np.array([t.s for t in targets]), wind, first=step == 0)
+        for f in (0, 1):
+            r = singles[f].command(tuple(st[f]), targets[f], tuple(wind[f]))
+            assert acc[f] == pytest.approx(r.accel, rel=1e-9, abs=1e-9), (step, f, acc[f], r.accel)
+
+
 def test_line_campaign_with_sweep_pursuit_and_completions_equals_run_closed_loop(line_result):
     spec, res = line_result
     rows = res["rows"]
@@ -334,8 +364,8 @@ def test_shipped_campaign_files_validate():
 
 # -- CUDA ------------------------------------------------------------------------------------------
 @needs_cuda
-@pytest.mark.parametrize("saturated", [False, True])
-def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit(saturated):
+@pytest.mark.parametrize("saturated, prefixes", [(False, 0), (True, 0), (True, 3)])
+def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit(saturated, prefixes):
     from mppi_guidance_ros.core import load_scenario
     from mppi_guidance_ros.core.campaign.batched_cuda import CudaBatchedMPPI
     from mppi_guidance_ros.core.mppi import MPPI
@@ -347,7 +377,7 @@ def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit(saturat
     run = scn.run("mppi_lambda_1000")
     cfgs = [mppi_config(run.mppi, {"lambda": lam, "noise_sigma": sg, "samples": k})
             for lam, sg, k in ((1000.0, 10.0, 4096), (100.0, 6.0, 3000), (5000.0, 14.0, 4096))]
-    cfgs = [dataclasses.replace(c, saturated_samples=saturated) for c in cfgs]
+    cfgs = [dataclasses.replace(c, saturated_samples=saturated, saturated_prefixes=prefixes) for c in cfgs]
     seeds = [11, 12, 13]
     states = np.array([[12.0, 0.3, 0.05], [26.0, 12.0, 1.1], [25.0, 20.5, 3.1]])
     targets = [TargetState(0, 16.0), TargetState(1, 16.0), TargetState(2, 4.0)]

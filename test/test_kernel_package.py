@@ -216,7 +216,8 @@ int main() {
   for (int t0 = 0; t0 < P.N; t0 += 4)
     for (int j = 0; j < 4 && t0 + j < P.N; ++j)
       for (int k = 0; k < P.K; ++k) {
-        NoisePhilox nph{(unsigned)k, 5u, 0u, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
+        NoisePhilox nph{(unsigned)k, 5u, 0u, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
+                        saturated_steps(P, k)};
         float n[4];
         nph.get4(t0, n);
         printf("%.9g\n", n[j]);
@@ -227,24 +228,26 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("saturated", [False, True])
-def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated):
+@pytest.mark.parametrize("saturated, prefixes", [(False, 0), (True, 0), (True, 2), (False, 1)])
+def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated, prefixes):
     """mppi_fused.cu's noise source on the host: the Philox stream of core.philox for every sample, except
-    that with ``saturated_samples`` samples 0 and 1 are +-2 a_max at every step (core.mppi.saturated_noise),
-    what the jit and array backends draw too."""
+    that with ``saturated_samples`` samples 0 and 1 are +-2 a_max at every step and with ``saturated_prefixes``
+    the next pairs are +-2 a_max for their first j N // (P + 1) steps and 0 after them
+    (core.mppi.saturated_columns), what the jit and array backends draw too."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
     from mppi_guidance_ros.core.costs import cost_from_config
-    from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, saturated_noise
+    from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, saturated_columns
     from mppi_guidance_ros.core.philox import noise_np
 
     scn = load_scenario("trapezoid_pursuit", preset="fast")
-    cfg = MPPIConfig(samples=7, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated)
+    cfg = MPPIConfig(samples=9, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated,
+                     saturated_prefixes=prefixes)
     cm = cost_from_config({"cost": "robust"}, scn.airspeed, scn.look_ahead, 2.0)
     m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
     prm, _ = mppi_cuda.build_parameters(m)
-    assert int(prm[0]["n_sat"]) == (2 if saturated else 0)
+    assert int(prm[0]["n_sat"]) == (2 if saturated else 0) and int(prm[0]["n_pre"]) == prefixes
     src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
     (tmp_path / "n.cpp").write_text(_NOISE_HARNESS.replace("KERNEL", f'"{src}"'))
     subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", "-o", str(tmp_path / "n"),
@@ -252,9 +255,15 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
     res = subprocess.run([str(tmp_path / "n")], input=prm.tobytes(), capture_output=True, check=True, timeout=60)
     got = np.array(res.stdout.split(), dtype=np.float64).reshape(cfg.horizon, cfg.samples)
     want = noise_np(123, 5, cfg.samples, cfg.horizon, cfg.noise_sigma)
+    n = cfg.n_saturated
+    want[:, :n] = saturated_columns(cfg)
     if saturated:
-        want[:, :2] = saturated_noise(cfg.a_max)
         np.testing.assert_array_equal(got[:, :2], np.broadcast_to([50.0, -50.0], (cfg.horizon, 2)))
+    if prefixes:   # the first pair: 10 // (P + 1) steps of the full turn, then nothing (the nominal)
+        steps = 10 // (prefixes + 1)
+        k = 2 if saturated else 0
+        np.testing.assert_array_equal(got[:, k], [50.0] * steps + [0.0] * (10 - steps))
+        np.testing.assert_array_equal(got[:, k + 1], [-50.0] * steps + [0.0] * (10 - steps))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 

@@ -340,6 +340,11 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert res.successful and ctrl.mppi.cost.heading_reference == "track" and ctrl.mppi.config.saturated_samples
     res = ctrl.set_parameters([Parameter("saturated_samples", value=1.0)])[0]
     assert not res.successful and "type" in res.reason.lower() and ctrl.mppi.config.n_saturated == 2
+    # the saturated prefixes too; beyond the range, refused with it
+    assert ctrl.set_parameters([Parameter("saturated_prefixes", value=3)])[0].successful
+    assert ctrl.mppi.config.saturated_prefixes == 3 and ctrl.mppi.config.n_saturated == 8
+    res = ctrl.set_parameters([Parameter("saturated_prefixes", value=40)])[0]
+    assert not res.successful and ctrl.mppi.config.saturated_prefixes == 3
     # the completion rule: the preset's (weights: stop), then hold at run time; a bad value is refused
     assert ctrl.mppi.cost.completion == "stop"
     assert ctrl.set_parameters([Parameter("cost.completion", value="hold")])[0].successful

@@ -408,16 +408,20 @@ def test_saturated_samples_find_the_full_turn_that_a_narrow_gaussian_misses():
         assert sat.accel < -25.0, (backend, sat.accel)   # the right (clockwise) turn: the shorter way round
 
 
-def test_saturated_samples_jit_equals_numpy_on_the_same_noise():
+@pytest.mark.parametrize("saturated, prefixes", [(True, 0), (True, 3), (False, 2)])
+def test_saturated_samples_jit_equals_numpy_on_the_same_noise(saturated, prefixes):
+    """The jit draws the saturated samples (and prefixes) in its Philox stream: its first command sequence
+    is the array path's on that stream with saturated_columns in front."""
     pytest.importorskip("numba")
     from mppi_guidance_ros.core import philox  # noqa: PLC0415
-    from mppi_guidance_ros.core.mppi import saturated_noise  # noqa: PLC0415
+    from mppi_guidance_ros.core.mppi import saturated_columns  # noqa: PLC0415
 
-    ref, jit = _sat_mppi("array", True, lambda_=1.0, noise_sigma=10.0), _sat_mppi("jit", True, lambda_=1.0,
-                                                                                  noise_sigma=10.0)
+    kw = dict(lambda_=1.0, noise_sigma=10.0, saturated_prefixes=prefixes, warmup_iterations=1)
+    ref, jit = _sat_mppi("array", saturated, **kw), _sat_mppi("jit", saturated, **kw)
     state, target, wind = (12.0, 0.3, 0.05), TargetState(0, 15.0), (0.0, 5.0)
     nz = philox.noise_np(3, 0, 64, 20, 10.0)
-    nz[:, :2] = saturated_noise(30.0)
+    n = ref.config.n_saturated
+    nz[:, :n] = saturated_columns(ref.config)
     S_ref, du = ref.rollout_costs(state, target, wind, np.zeros(20), nz)
     u_ref, _ = ref.update_sequence(np.zeros(20), du, S_ref)
     res = jit.command(state, target, wind)
@@ -432,3 +436,66 @@ def test_saturated_samples_config_is_validated_by_name():
         MPPIConfig(samples=2, saturated_samples=True).validated()
     assert MPPIConfig.from_dict({"saturated_samples": True}).n_saturated == 2
     assert MPPIConfig().n_saturated == 0   # off by default: the paper's Algorithm 1
+
+
+# -- saturated prefixes (mppi.saturated_prefixes) ---------------------------------------------------------
+def test_saturated_prefixes_are_full_turns_for_part_of_the_horizon_then_the_plan():
+    """P = 3 at N = 20: after the two constant full turns, pairs (left, right) hold the full turn for
+    5, 10 and 15 steps and then fly the nominal sequence, whatever it is."""
+    from mppi_guidance_ros.core.mppi import saturated_columns, saturated_prefix_length  # noqa: PLC0415
+
+    assert [saturated_prefix_length(j, 3, 20) for j in (1, 2, 3)] == [5, 10, 15]
+    assert [saturated_prefix_length(j, 3, 100) for j in (1, 2, 3)] == [25, 50, 75]
+    m = _sat_mppi("array", True, saturated_prefixes=3)
+    assert m.config.n_saturated == 8
+    cols = saturated_columns(m.config)
+    noise = m.sample_noise()
+    np.testing.assert_array_equal(noise[:, :8], cols)
+    assert np.all(np.abs(noise[:, 8:]) < 10.0)
+    u = np.linspace(-30.0, 30.0, 20)
+    _, du = m.rollout_costs((5.0, 1.0, 0.2), TargetState(0, 6.0), (1.0, -2.0), u, noise)
+    v = du + u[:, None]
+    np.testing.assert_allclose(v[:, 0], 30.0)
+    np.testing.assert_allclose(v[:, 1], -30.0)
+    for j, steps in ((1, 5), (2, 10), (3, 15)):
+        left, right = v[:, 2 * j], v[:, 2 * j + 1]
+        np.testing.assert_allclose(left[:steps], 30.0)
+        np.testing.assert_allclose(right[:steps], -30.0)
+        np.testing.assert_allclose(left[steps:], u[steps:])    # then the plan
+        np.testing.assert_allclose(right[steps:], u[steps:])
+    # without the full turns the prefixes come first
+    alone = _sat_mppi("array", False, saturated_prefixes=2)
+    assert alone.config.n_saturated == 4
+    np.testing.assert_array_equal(saturated_columns(alone.config)[:, 0], [60.0] * 6 + [0.0] * 14)
+
+
+def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_misses():
+    """The wind envelope's trapezoid at 0.9 V towards 180 deg, hovering at the (30, 20) corner into the tail
+    wind of the last leg (a closed-loop failure: RESULTS.md, "Saturated prefixes"): a right turn for half the
+    horizon is the cheapest rollout, but the Gaussian samples that come near it turn both ways and their
+    weighted mean flies neither, from a straight plan or a plan that starts a left turn. With the prefixes the
+    best sample is the 10-step right turn and one update commits it."""
+    from mppi_guidance_ros.core.cost_to_go import value_grid  # noqa: PLC0415
+    from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
+
+    scn = load_scenario("trapezoid_strong_wind", "fast")
+    run = scn.run("mppi_robust_ctg")
+    wind = (-9.0, 0.0)
+    state, target = (30.9, 19.7, math.radians(20.0)), TargetState(2, 30.0 - 24.4)
+    grid = value_grid(scn.path, wind, scn.airspeed, 30.0, scn.look_ahead, run.cost.cost_to_go_settings)
+    for plan in (np.zeros(20), np.r_[np.full(5, 20.0), np.zeros(15)]):
+        for seed in (0, 1):
+            first = {}
+            for prefixes in (0, 3):
+                cfg = MPPIConfig(samples=1024, horizon=20, control_dt=0.05, lambda_=0.2, noise_sigma=10.0,
+                                 control_weight=1e-4, a_max=30.0, saturated_samples=True,
+                                 saturated_prefixes=prefixes)
+                m = MPPI(cfg, run.cost, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=seed,
+                         backend="array")
+                m.value_grid = grid
+                S, du = m.rollout_costs(state, target, wind, plan, m.sample_noise())
+                if prefixes:
+                    assert int(np.argmin(S)) == 5   # the pair j = 2 (10 steps), right
+                first[prefixes] = m.update_sequence(plan, du, S)[0][:5]
+            assert np.all(first[3] < -29.0), first[3]           # committed: the full right turn
+            assert abs(first[0].mean()) < 20.0, first[0]          # without: neither turn

@@ -5,7 +5,9 @@ One iteration, for K sampled control sequences of N steps of ``control_dt``:
 1. ``du ~ N(0, sigma^2)``; perturbed controls ``v = clip(u + du, -a_max, a_max)``;
    the effective perturbation is ``du = v - u`` (saturation is part of the sample); with
    ``saturated_samples`` (not in the paper) samples 0 and 1 are the constant full turns
-   ``v = +-a_max`` instead (:func:`saturated_noise`);
+   ``v = +-a_max`` instead (:func:`saturated_noise`), and with ``saturated_prefixes`` P the next
+   2 P samples are full turns for the first ``j N // (P + 1)`` steps, then the nominal sequence
+   (:func:`saturated_columns`);
 2. roll out eqs. 1-3 with the wind estimate held over the horizon, advance the
    virtual target along the path inside every rollout (segment switches included);
 3. modified cost-to-go (eqs. 7-8)::
@@ -39,6 +41,7 @@ from .path import Path, TargetState, advance_target, nearest_segment
 
 MAX_SAMPLES = 1 << 24
 MAX_HORIZON = 10000
+MAX_PREFIXES = 16
 
 # Cost features (:meth:`CostModel.features`) each fused-kernel backend implements. A cost that
 # uses anything else runs on the array path (backend ``auto``) or is refused (backend named
@@ -128,6 +131,42 @@ def saturated_noise(a_max: float, xp=np, dtype=np.float64):
     return xp.asarray([2.0 * a_max, -2.0 * a_max], dtype=dtype)
 
 
+def saturated_prefix_length(j: int, prefixes: int, horizon: int) -> int:
+    """Steps of full turn of the ``j``-th (1-based) pair of ``prefixes`` saturated prefixes:
+    ``j N // (P + 1)`` (N = 20, P = 3: 5, 10 and 15 steps)."""
+    return (j * horizon) // (prefixes + 1)
+
+
+def saturated_columns(config: "MPPIConfig", xp=np, dtype=np.float64):
+    """The noise ``(N, n)`` of the ``n = config.n_saturated`` deterministic samples, which every
+    backend draws in place of the Gaussian noise of samples ``0 .. n - 1``:
+
+    * ``saturated_samples``: samples 0 and 1, :func:`saturated_noise` at every step (the constant
+      full-left and full-right turn);
+    * ``saturated_prefixes`` P: the next 2 P samples, pairs ``j = 1 .. P``: ``+2 a_max`` (left, the
+      even one) or ``-2 a_max`` for the first :func:`saturated_prefix_length` steps and 0 after
+      them: a full turn *now*, then the current plan. The clip makes the prefix exactly
+      ``+-a_max`` whatever the nominal.
+
+    A Gaussian around a warm start that hesitates between the two turns (a strong tail wind at a
+    sharp corner: the weighted mean of left and right turns flies neither, RESULTS.md "Saturated
+    prefixes") almost never holds a full turn for a part of the horizon and then lets go; these
+    samples put the committed turns among the candidates, weighted like every other sample."""
+    N, n = config.horizon, config.n_saturated
+    out = np.zeros((N, n))
+    k = 0
+    if config.saturated_samples:
+        out[:, :2] = saturated_noise(config.a_max)
+        k = 2
+    P = config.saturated_prefixes
+    for j in range(1, P + 1):
+        m = saturated_prefix_length(j, P, N)
+        out[:m, k] = 2.0 * config.a_max
+        out[:m, k + 1] = -2.0 * config.a_max
+        k += 2
+    return xp.asarray(out, dtype=dtype)
+
+
 def missing_features(cost: CostModel, backend: str) -> list:
     """Features of ``cost`` that the fused backend ``backend`` does not implement (sorted)."""
     return sorted(cost.features() - KERNEL_FEATURES.get(backend, frozenset()))
@@ -148,11 +187,13 @@ class MPPIConfig:
     iterations: int = 1          # MPPI updates per control step
     warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
     saturated_samples: bool = False  # samples 0 and 1: the constant full-left / full-right turn
+    saturated_prefixes: int = 0  # P: 2 P more samples, full turns for j N // (P + 1) steps, then the nominal
 
     @property
     def n_saturated(self) -> int:
-        """How many of the K samples are the fixed saturated sequences (0 or 2)."""
-        return 2 if self.saturated_samples else 0
+        """How many of the K samples are deterministic (:func:`saturated_columns`): 2 with
+        ``saturated_samples``, plus 2 per saturated prefix."""
+        return (2 if self.saturated_samples else 0) + 2 * self.saturated_prefixes
 
     def validated(self, where: str = "mppi") -> "MPPIConfig":
         w = where
@@ -164,9 +205,16 @@ class MPPIConfig:
             positive(getattr(self, n), f"{w}.{n.rstrip('_')}")
         if not isinstance(self.saturated_samples, (bool, np.bool_)):
             raise ConfigError(f"{w}.saturated_samples: must be true or false, got {self.saturated_samples!r}")
-        if self.saturated_samples and self.samples < 3:
-            raise ConfigError(f"{w}.saturated_samples: needs samples >= 3 (two of them are the saturated "
-                              f"sequences), got samples {self.samples}")
+        sp = self.saturated_prefixes
+        if isinstance(sp, bool) or not isinstance(sp, (int, np.integer)) or not 0 <= sp <= MAX_PREFIXES:
+            raise ConfigError(f"{w}.saturated_prefixes: must be an integer in [0, {MAX_PREFIXES}], got {sp!r}")
+        if sp and self.horizon < sp + 1:
+            raise ConfigError(f"{w}.saturated_prefixes: {sp} prefixes need horizon >= {sp + 1} (each at least "
+                              f"one step, all different), got horizon {self.horizon}")
+        if self.n_saturated and self.samples < self.n_saturated + 1:
+            which = "saturated_samples" if not sp else "saturated_prefixes"
+            raise ConfigError(f"{w}.{which}: needs samples >= {self.n_saturated + 1} ({self.n_saturated} of them "
+                              f"are the saturated sequences), got samples {self.samples}")
         cw = self.control_weight
         if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not math.isfinite(cw) or cw < 0:
             raise ConfigError(f"{w}.control_weight: must be a finite number >= 0, got {cw!r}")
@@ -176,7 +224,8 @@ class MPPIConfig:
     def from_dict(cls, d: dict, base: "MPPIConfig | None" = None, where: str = "mppi") -> "MPPIConfig":
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
         keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
-                "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples"}
+                "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples",
+                "saturated_prefixes"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
         try:
@@ -327,12 +376,13 @@ class MPPI:
     # -- the pieces of one iteration (pure functions of their inputs) -----------
     def sample_noise(self):
         """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous); with
-        ``saturated_samples`` columns 0 and 1 are :func:`saturated_noise` instead."""
+        ``saturated_samples`` / ``saturated_prefixes`` the first ``n_saturated`` columns are
+        :func:`saturated_columns` instead."""
         c = self.config
         noise = self.rng.standard_normal((c.horizon, c.samples), dtype=self.dtype)
         noise *= c.noise_sigma
-        if c.saturated_samples:
-            noise[:, :2] = saturated_noise(c.a_max, self.xp, self.dtype)
+        if c.n_saturated:
+            noise[:, :c.n_saturated] = saturated_columns(c, self.xp, self.dtype)
         return noise
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise):

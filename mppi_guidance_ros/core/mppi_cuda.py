@@ -84,7 +84,7 @@ PRM_FIELDS = (
     ("w_path", "f4"), ("w_target", "f4"), ("w_head", "f4"), ("head_los", "i4"), ("head_sq", "i4"),
     ("w_purs", "f4"), ("purs_scale", "f4"), ("w_ctrl", "f4"), ("w_term", "f4"), ("ko_pen", "f4"),
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
-    ("head_track", "i4"), ("hold", "i4"),
+    ("head_track", "i4"), ("hold", "i4"), ("n_pre", "i4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -232,7 +232,8 @@ def build_parameters(m):
                 ko_pen=cm.keep_out_penalty if zones else 0.0,
                 head_course=int(cm.heading_reference in ("course", "track")),
                 head_track=int(cm.heading_reference == "track"), w_prog=cm.progress,
-                prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed, n_sat=c.n_saturated,
+                prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed,
+                n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
                 hold=int(cm.completion == "hold"))
     for k, v in vals.items():
         p[k] = v

@@ -5,7 +5,8 @@ One compiled function per MPPI iteration does what the fused CUDA kernel does, i
 1. noise: the kernel's counter-based Philox4x32-10 + Box-Muller stream keyed on
    ``(seed, iteration, sample, step)`` (:mod:`mppi_guidance_ros.core.philox`), so results do not
    depend on the thread count and CPU and GPU runs of one seed see the same noise (samples 0 and 1
-   are ``+-2 a_max`` with ``saturated_samples``, as in the kernel);
+   are ``+-2 a_max`` with ``saturated_samples``, and the prefix pairs of ``saturated_prefixes``
+   follow, as in the kernel: ``mppi.saturated_columns``);
 2. the N-step rollout: exact-arc kinematics with the wind estimate held, the virtual target with
    segment switches (:func:`~mppi_guidance_ros.core.path.advance_target`), every
    :class:`~mppi_guidance_ros.core.costs.CostModel` term, the in-rollout completion mask, the
@@ -89,7 +90,7 @@ FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "
       "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny")
+      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny", "n_pre")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -271,7 +272,7 @@ if NUMBA_OK:
         ext_noise, store_noise, store_roll = ip[12] != 0, ip[13] != 0, ip[14] != 0
         head_course, prog_target = ip[15] != 0, ip[16] != 0
         do_target, do_update = (ip[17] & 1) == 0, (ip[17] & 2) == 0  # profiling switches (benchmarks)
-        n_sat = ip[18]
+        n_sat, n_pre = ip[18], ip[24]   # the saturated samples: full turns, prefix pairs (mppi.saturated_columns)
         head_track = ip[19] != 0 and fp[17] != 0.0   # with head_course: the nearest segment's direction
         hold = ip[20] != 0  # completion "hold": the completing step's cost repeats (else costs stop)
         x0, y0, psi0, s0 = fp[0], fp[1], fp[2], fp[3]
@@ -332,10 +333,16 @@ if NUMBA_OK:
                 for t in range(N):
                     for j in range(nb, LANES):
                         nzb[t * LANES + j] = 0.0
-                for j in range(min(n_sat - k0, nb)):  # the saturated samples (mppi.saturated_noise)
-                    fixed = 2.0 * a_max if k0 + j == 0 else -2.0 * a_max
+                for j in range(min(n_sat + 2 * n_pre - k0, nb)):  # the saturated samples (mppi.saturated_columns)
+                    kk = k0 + j
+                    if kk < n_sat:
+                        fixed, length = (2.0 * a_max if kk == 0 else -2.0 * a_max), N
+                    else:
+                        i = kk - n_sat
+                        fixed = 2.0 * a_max if i % 2 == 0 else -2.0 * a_max
+                        length = ((i // 2 + 1) * N) // (n_pre + 1)   # mppi.saturated_prefix_length
                     for t in range(N):
-                        nzb[t * LANES + j] = fixed
+                        nzb[t * LANES + j] = fixed if t < length else 0.0
                 if store_noise:
                     for t in range(N):
                         for j in range(nb):
@@ -625,7 +632,7 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  head_course=int(cm.heading_reference in ("course", "track")),
                  head_track=int(cm.heading_reference == "track"),
                  prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                 n_sat=c.n_saturated, hold=int(cm.completion == "hold"))
+                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"))
     for k, v in ivals.items():
         ip[_I[k]] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

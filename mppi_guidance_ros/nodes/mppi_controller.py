@@ -35,7 +35,7 @@ from ..core.config import ConfigError
 from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
                           cost_from_config)
 from ..core.limits import check_mppi_memory, lo_hi
-from ..core.mppi import MPPI, MPPIConfig, prepare_backend
+from ..core.mppi import MAX_PREFIXES, MPPI, MPPIConfig, prepare_backend
 from ..core.path import TargetTracker
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, MAP_FRAME
@@ -71,6 +71,9 @@ def mppi_specs() -> list[ParamSpec]:
                   *lo_hi("warmup_iterations")),
         ParamSpec("saturated_samples", d.saturated_samples, "samples 0 and 1 are the constant full-left and "
                   "full-right turn (+-a_max over the horizon) instead of Gaussian draws", ""),
+        ParamSpec("saturated_prefixes", d.saturated_prefixes, "P: 2 P more deterministic samples after those, "
+                  "the full-left and full-right turn for the first j N // (P + 1) steps (j = 1 .. P), then the "
+                  "current plan (0: none)", "", 0, MAX_PREFIXES),
         ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13), robust (strong "
                   "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),

@@ -84,10 +84,11 @@ class CudaBatchedMPPI:
         c0 = configs[0]
         for c in configs:
             if (c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max, c.control_weight,
-                    c.saturated_samples) != (c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations,
-                                             c0.a_max, c0.control_weight, c0.saturated_samples):
+                    c.saturated_samples, c.saturated_prefixes) != (
+                    c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max, c0.control_weight,
+                    c0.saturated_samples, c0.saturated_prefixes):
                 raise ConfigError("campaign batch: flights of one batch must share horizon, control_dt, iterations, "
-                                  "a_max, control_weight and saturated_samples")
+                                  "a_max, control_weight, saturated_samples and saturated_prefixes")
         from .. import mppi as _mppi  # noqa: PLC0415
 
         if hasattr(_mppi, "missing_features") and _mppi.missing_features(cost, "kernel"):

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..config import ConfigError
 from ..dynamics import rollout, step, wrap_angle
-from ..mppi import saturated_noise
+from ..mppi import saturated_columns
 from ..path import advance_target, path_distance
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
 
@@ -136,11 +136,11 @@ class CpuBatchedMPPI:
         c0 = configs[0]
         for c in configs:
             if (c.samples, c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max,
-                    c.control_weight, c.saturated_samples) != (
+                    c.control_weight, c.saturated_samples, c.saturated_prefixes) != (
                     c0.samples, c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max,
-                    c0.control_weight, c0.saturated_samples):
+                    c0.control_weight, c0.saturated_samples, c0.saturated_prefixes):
                 raise ConfigError("campaign batch: flights of one batch must share samples, horizon, control_dt, "
-                                  "iterations, a_max, control_weight and saturated_samples")
+                                  "iterations, a_max, control_weight, saturated_samples and saturated_prefixes")
         self.cfg = c0
         self.K, self.N = c0.samples, c0.horizon
         self.lam = np.array([c.lambda_ for c in configs], dtype=float)
@@ -162,8 +162,8 @@ class CpuBatchedMPPI:
         for _ in range(iters):
             noise = np.stack([self.rngs[f].standard_normal((self.N, self.K)) for f in idx], axis=1)  # (N, A, K)
             noise *= self.sigma[idx][None, :, None]
-            if c.saturated_samples:
-                noise[:, :, :2] = saturated_noise(c.a_max)
+            if c.n_saturated:
+                noise[:, :, :c.n_saturated] = saturated_columns(c)[:, None, :]
             S, du = self.rollout_costs(state, seg, s, wind, U, noise, idx)
             w = np.exp(-(S - S.min(axis=1, keepdims=True)) / self.lam[idx][:, None])
             w = w / w.sum(axis=1, keepdims=True)

@@ -71,7 +71,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   const bool valid = k < K;
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
-  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
+  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
+                  saturated_steps(P, k)};
 
   // ---- pass 1: rollout cost -------------------------------------------------------------
   float S = MPPI_INF;

@@ -112,6 +112,7 @@ struct Prm {
   int n_sat;
   int head_track;  // with head_course: the course against the nearest segment's direction, not seg's
   int hold;        // completion "hold": after the task completes the completing step's cost repeats
+  int n_pre;       // saturated prefix pairs after the n_sat full turns (mppi.saturated_columns)
 };
 
 
@@ -148,20 +149,32 @@ HD void box_muller(unsigned a, unsigned b, float& z0, float& z1) {
   z1 = r * sn;
 }
 
-// The noise of sample k if it is one of the P.n_sat saturated samples (mppi.saturated_noise: +2 a_max
-// for sample 0, -2 a_max for sample 1, every step: the constant full turns after the clip), else 0.
+// The noise of sample k if it is one of the deterministic samples (mppi.saturated_columns), else 0: the
+// P.n_sat full turns (+2 a_max for sample 0, -2 a_max for sample 1: the constant full turns after the
+// clip), then P.n_pre pairs of prefixes (+2 a_max for the even one, -2 a_max for the odd one).
 HD float saturated_noise(const Prm& P, int k) {
-  return k < P.n_sat ? (k == 0 ? 2.0f : -2.0f) * P.a_max : 0.0f;
+  if (k < P.n_sat) return (k == 0 ? 2.0f : -2.0f) * P.a_max;
+  const int i = k - P.n_sat;
+  return i < 2 * P.n_pre ? ((i & 1) ? -2.0f : 2.0f) * P.a_max : 0.0f;
+}
+// For how many steps sample k holds saturated_noise (then its noise is 0: the nominal): N for the full
+// turns, j N / (n_pre + 1) for the prefix pair j = 1 .. n_pre (mppi.saturated_prefix_length), else 0.
+HD int saturated_steps(const Prm& P, int k) {
+  if (k < P.n_sat) return P.N;
+  const int i = k - P.n_sat;
+  return i < 2 * P.n_pre ? (((i >> 1) + 1) * P.N) / (P.n_pre + 1) : 0;
 }
 
 // Noise of sample k, time steps t0..t0+3 (t0 % 4 == 0), already scaled by sigma (or `fixed`, the
-// saturated samples' constant, where that is not 0).
+// saturated samples' constant, where that is not 0, for the first `fixed_n` steps and 0 after them).
 struct NoisePhilox {
   unsigned k, it_lo, it_hi, key0, key1;
   float sigma, fixed;
+  int fixed_n;
   HD void get4(int t0, float n[4]) const {
     if (fixed != 0.0f) {
-      n[0] = n[1] = n[2] = n[3] = fixed;
+#pragma unroll
+      for (int j = 0; j < 4; ++j) n[j] = t0 + j < fixed_n ? fixed : 0.0f;
       return;
     }
     unsigned o0, o1, o2, o3;
@@ -682,7 +695,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
   const bool valid = k < K;
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
-  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
+  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
+                  saturated_steps(P, k)};
   NoiseArray nar{noise, K, N, k, valid};
 
   // ---- pass 1: rollout cost -------------------------------------------------------------
@@ -793,7 +807,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         float z0, z1;
         box_muller((t & 2) ? o2 : o0, (t & 2) ? o3 : o1, z0, z1);
         n = P.sigma * ((t & 1) ? z1 : z0);
-        if (k < P.n_sat) n = saturated_noise(P, k);
+        if (k < P.n_sat + 2 * P.n_pre) n = t < saturated_steps(P, k) ? saturated_noise(P, k) : 0.0f;
       } else {
         n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
       }
@@ -904,7 +918,8 @@ extern "C" __global__ void gen_noise(const Prm* __restrict__ prm, const Inp* __r
   if (k >= P.K) return;
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
-  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k)};
+  NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
+                  saturated_steps(P, k)};
   for (int t0 = 0; t0 < P.N; t0 += 4) {
     float n[4];
     nph.get4(t0, n);
