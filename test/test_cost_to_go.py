@@ -230,16 +230,15 @@ def test_the_campaign_engines_refuse_the_term_by_name():
                         "runs": ["mppi_robust", "mppi_robust_ctg"], "baseline": "mppi_robust"})
 
 
-def test_auto_on_cuda_flies_the_term_on_the_cpu_jit_and_says_so():
+def test_auto_on_cuda_flies_the_term_in_the_kernel():
     from mppi_guidance_ros.core.backend import cuda_status  # noqa: PLC0415
-    from mppi_guidance_ros.core.mppi_jit import numba_status  # noqa: PLC0415
 
     ok, why = cuda_status()
-    if not ok or not numba_status()[0]:
-        pytest.skip(f"needs CUDA and numba: {why}")
+    if not ok:
+        pytest.skip(f"needs CUDA: {why}")
     cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0}}, V, R_LA, 1.0)
     m = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cm, LINE, V, R_LA, device="cuda", backend="auto")
-    assert (m.backend, m.device) == ("jit", "cpu") and "cost_to_go" in m.fallback_reason
+    assert (m.backend, m.device) == ("kernel", "cuda") and m.fallback_reason is None
     plain = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cost_from_config("robust", V, R_LA, 1.0), LINE, V,
                  R_LA, device="cuda", backend="auto")
     assert plain.backend == "kernel" and plain.fallback_reason is None

@@ -259,6 +259,73 @@ def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iteration
 
 
 @needs_cuda
+@pytest.mark.parametrize("group", [1, 8, 32])
+@pytest.mark.parametrize("scene", sorted(SCENES))
+@pytest.mark.parametrize("grid", ["grid", "peak_only"])
+def test_kernel_cost_to_go_term_matches_numpy(grid, scene, group):
+    """The cost_to_go term in both kernel layouts against the float64 array path on the same noise: with a
+    coarse grid of the scene's path in the wind (the peak up to completion, or J at the last state) and before
+    a grid (PEAK_ONLY: the peak alone); the term is on (the costs move)."""
+    from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
+
+    path, state = SCENES[scene]
+    cfg = _config()
+    spec = {"cost": "robust", "cost_to_go": {"weight": 2.0}}
+    ref, ker = _pair(spec, path, cfg, group=group)
+    rng = np.random.default_rng(zlib.crc32(f"ctg/{scene}".encode()))
+    target, u, noise = _inputs(path, state, cfg, rng)
+    wind = (1.0, -0.5)
+    S_off = np.asarray(ker._kernel.rollout_costs(state, target, wind, u, noise), dtype=np.float64)
+    g = PEAK_ONLY if grid == "peak_only" else value_grid(path, wind, V, cfg.a_max, R_LA,
+                                                          CostToGoSettings(cell=1.0, heading_cell=30.0, margin=4.0))
+    ref.value_grid = ker.value_grid = g
+    S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
+    S_ker = ker._kernel.rollout_costs(state, target, wind, u, noise)
+    _assert_costs_close(S_ker, S_ref)
+    assert np.mean(np.asarray(S_ker) > S_off + 1e-3) > 0.5
+
+
+@needs_cuda
+def test_auto_on_cuda_flies_the_cost_to_go_term_in_the_kernel():
+    from mppi_guidance_ros.core.backend import cuda_status
+
+    assert cuda_status()[0]
+    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0}}, V, R_LA, GAIN)
+    path, state = SCENES["corner"]
+    m = MPPI(_config(samples=256), cm, path, V, R_LA, device="cuda", backend="auto")
+    assert m.backend == "kernel" and m.fallback_reason is None
+    res = m.command(state, _target(path, state), (1.0, 0.0))
+    assert np.isfinite(res.accel) and m.value_grid is not None   # PEAK_ONLY until the grid (lockstep delay)
+
+
+@needs_cuda
+@pytest.mark.parametrize("variant", [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"},
+                                     {"noise": "kept"}, {"noise": "regen", "group": 1}])
+def test_kernel_saturated_prefixes_are_drawn_in_every_layout_and_the_step_equals_numpy(variant):
+    """saturated_prefixes 3 after the two full turns: the kernel's stream has mppi.saturated_columns in
+    columns 0-7 (the prefixes: +-2 a_max for 5, 10, 15 steps of N = 20, then 0), the Philox stream after
+    them; the step equals NumPy's on that noise."""
+    from mppi_guidance_ros.core.mppi import saturated_columns
+
+    path, state = SCENES["corner"]
+    cfg = _config(samples=3000, horizon=20, iterations=1, warmup_iterations=2, saturated_samples=True,
+                  saturated_prefixes=3, lambda_=10.0)
+    ref, ker = _pair("robust", path, cfg, seed=5, **variant)
+    plain = _pair("robust", path, _config(samples=3000, horizon=20), seed=5)[1]
+    target, wind = _target(path, state), (0.5, 0.25)
+    noises = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
+    for nz in noises:
+        np.testing.assert_array_equal(nz[:, :8], saturated_columns(cfg))
+    np.testing.assert_array_equal(noises[0][:, 8:], plain._kernel.sample_noise(0).get()[:, 8:])
+    u_ref = np.zeros(cfg.horizon)
+    for nz in noises:
+        S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
+    res = ker.command(state, target, wind)
+    np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=2e-3 * cfg.noise_sigma)
+
+
+@needs_cuda
 @pytest.mark.parametrize("variant", [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"},
                                      {"noise": "kept"}, {"noise": "regen", "group": 1}])
 def test_kernel_saturated_samples_are_the_full_turns_and_the_step_equals_numpy(variant):

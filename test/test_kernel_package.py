@@ -118,6 +118,7 @@ _HARNESS = r"""
 #include <vector>
 #include KERNEL
 // stdin: Prm bytes | int ngeo | ngeo doubles | Inp bytes | N floats U | N*K floats noise (time-major)
+//        | int nvg | nvg floats (the cost-to-go grid)
 int main() {
   Prm P; Inp I; int ngeo;
   if (fread(&P, sizeof P, 1, stdin) != 1 || fread(&ngeo, 4, 1, stdin) != 1) return 2;
@@ -126,8 +127,12 @@ int main() {
   std::vector<float> U(P.N), noise((size_t)P.N * P.K);
   if (fread(U.data(), 4, P.N, stdin) != (size_t)P.N || fread(noise.data(), 4, noise.size(), stdin) != noise.size())
     return 2;
+  int nvg;
+  if (fread(&nvg, 4, 1, stdin) != 1) return 2;
+  std::vector<float> vg(nvg > 0 ? nvg : 1);
+  if (nvg > 0 && fread(vg.data(), 4, nvg, stdin) != (size_t)nvg) return 2;
   const int M = P.M, NZ = P.NZ;
-  std::vector<float> g(6 * M + 3 * NZ + 2);  // load_geometry's layout, relative to (x0, y0)
+  std::vector<float> g(6 * M + 3 * NZ + 4);  // load_geometry's layout, relative to (x0, y0)
   for (int j = 0; j < M; ++j) {
     g[j] = (float)(gd[j] - I.x0); g[M + j] = (float)(gd[M + j] - I.y0);
     for (int r = 2; r < 6; ++r) g[r * M + j] = (float)gd[r * M + j];
@@ -137,10 +142,12 @@ int main() {
     g[6 * M + 2 * NZ + j] = (float)gd[6 * M + 2 * NZ + j];
   }
   g[6 * M + 3 * NZ] = (float)(gd[6 * M + 3 * NZ] - I.x0); g[6 * M + 3 * NZ + 1] = (float)(gd[6 * M + 3 * NZ + 1] - I.y0);
+  g[6 * M + 3 * NZ + 2] = (float)(gd[6 * M + 3 * NZ + 2] - I.x0); g[6 * M + 3 * NZ + 3] = (float)(gd[6 * M + 3 * NZ + 3] - I.y0);
   Geo geo; geo.bind(g.data(), M, NZ);
   for (int k = 0; k < P.K; ++k) {
     NoiseArray na{noise.data(), P.K, P.N, k, true};
-    printf("%.9g\n", rollout_sample(P, geo, U.data(), I.psi0, I.wx, I.wy, I.seg0, I.s0, na, (float*)0, k));
+    printf("%.9g\n", rollout_sample(P, geo, U.data(), I.psi0, I.wx, I.wy, I.seg0, I.s0, na, (float*)0, k, (float*)0, 0,
+                                    vg.data()));
   }
   return 0;
 }
@@ -148,7 +155,8 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final"])
+@pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
+                                  "ctg", "ctg_peak", "ctg_final"])
 def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
@@ -156,7 +164,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     every step with the segment read every step (MPPI_ROT=0 MPPI_SEGREG=0, the earlier kernel) --
     against the float64 NumPy rollout costs on the same noise; the segment cache changes no bit.
     ``*_final``: the last leg's end inside the horizon, so most rollouts complete the task (the robust
-    preset's completion "hold", and "stop")."""
+    preset's completion "hold", and "stop"). ``ctg*``: robust with the cost_to_go term on a coarse grid of the
+    path in the wind (``ctg_peak``: before a grid, the peak alone; ``ctg_final``: most rollouts complete).
+    Positions are 10 km from the origin, so the grid's origin is made relative like the geometry."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
@@ -169,7 +179,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
                      control_weight=0.01, a_max=30.0)
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "robust"} if cost == "robust_final" else {"cost": "robust", "completion": "stop"}
-            if cost == "stop_final" else {"cost": cost})   # track_only: the nearest segment for the heading alone
+            if cost == "stop_final" else {"cost": "robust", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
+            else {"cost": cost})   # track_only: the nearest segment for the heading alone
     cm = cost_from_config(spec, scn.airspeed, scn.look_ahead, 2.0)
     cm.terminal_weight = 2.0
     ref = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
@@ -179,13 +190,31 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
         state, target = (9.0, 20.4, math.pi - 0.05), TargetState(2, scn.path.length[2])
     u = rng.normal(0.0, 5.0, cfg.horizon).astype(np.float32).astype(np.float64)
     noise = rng.normal(0.0, 10.0, (cfg.horizon, cfg.samples)).astype(np.float32).astype(np.float64)
+    if cost.startswith("ctg"):
+        from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid  # noqa: PLC0415
+        from mppi_guidance_ros.core.path import Path  # noqa: PLC0415
+
+        shift = np.array([1e4, -1e4])   # far from the origin: float32 positions only after the shift
+        path = Path(scn.path.waypoints + shift)
+        ref = MPPI(cfg, cm, path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
+        state = (state[0] + shift[0], state[1] + shift[1], state[2])
+        if cost == "ctg_final":
+            state, target = (9.0 + shift[0], 20.4 + shift[1], math.pi - 0.05), TargetState(2, path.length[2])
+        ref.value_grid = PEAK_ONLY if cost == "ctg_peak" else value_grid(
+            path, wind, scn.airspeed, cfg.a_max, scn.look_ahead, CostToGoSettings(cell=1.0, heading_cell=30.0,
+                                                                                 margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_cuda.build_parameters(ref)
-    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final"))
+    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final") or cost.startswith("ctg"))
+    assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
+    assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
+    vg = mppi_cuda.value_grid_array(ref)
+    vg = np.zeros(0, np.float32) if vg is None else vg
     inp = np.zeros(1, mppi_cuda.INP_DTYPE)
     inp[0] = (state[0], state[1], state[2], target.s, wind[0], wind[1], target.seg, 0, 0, 0)
     blob = (prm.tobytes() + np.int32(geo.size).tobytes() + geo.astype(np.float64).tobytes() + inp.tobytes()
-            + u.astype(np.float32).tobytes() + noise.astype(np.float32).tobytes())
+            + u.astype(np.float32).tobytes() + noise.astype(np.float32).tobytes()
+            + np.int32(vg.size).tobytes() + vg.tobytes())
     src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
     (tmp_path / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     out = {}

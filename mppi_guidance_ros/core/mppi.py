@@ -50,7 +50,7 @@ MAX_PREFIXES = 16
 KERNEL_FEATURES = {
     "kernel": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
                          "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                         "progress:target", "keep_out", "terminal_weight", "completion:hold"}),
+                         "progress:target", "keep_out", "terminal_weight", "completion:hold", "cost_to_go"}),
     "jit": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
                       "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
                       "progress:target", "keep_out", "terminal_weight", "corridor", "completion:hold",

@@ -60,6 +60,7 @@ import numpy as np
 
 from .backend import DeviceError
 from .config import ConfigError
+from .cost_to_go import PEAK_ONLY
 from .mppi_result import MPPIResult, predict_trajectory
 from .path import NEAR_TIE_ABS, NEAR_TIE_REL
 
@@ -85,6 +86,7 @@ PRM_FIELDS = (
     ("w_purs", "f4"), ("purs_scale", "f4"), ("w_ctrl", "f4"), ("w_term", "f4"), ("ko_pen", "f4"),
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
     ("head_track", "i4"), ("hold", "i4"), ("n_pre", "i4"),
+    ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"), ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -214,7 +216,8 @@ def build_parameters(m):
     """The kernel's parameter struct (``PRM_DTYPE``, shape (1,)) and float64 geometry of an ``MPPI``.
 
     Geometry layout: start x, start y, direction x, direction y, length, heading (M each),
-    keep-out x, y, r^2 (NZ each), final waypoint x, y.
+    keep-out x, y, r^2 (NZ each), final waypoint x, y, the cost-to-go grid's origin x, y (0, 0 without
+    a grid). The grid itself (``m.value_grid``) is the kernels' ``vg`` argument (:func:`value_grid_array`).
     """
     c, cm, path = m.config, m.cost, m.path
     zones = list(cm.keep_out_zones) if cm.keep_out_penalty else []
@@ -235,13 +238,29 @@ def build_parameters(m):
                 prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed,
                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
                 hold=int(cm.completion == "hold"))
+    g = m.value_grid if cm.cost_to_go else None
+    origin = (0.0, 0.0)
+    if g is not None:
+        vals["w_ctg"] = cm.cost_to_go   # PEAK_ONLY: g_nx = 0, the peak alone
+    if g is not None and g is not PEAK_ONLY:
+        P_, nx, ny = g.shape
+        vals.update(g_inv=1.0 / g.cell, g_cap=g.cap, g_P=P_, g_nx=nx, g_ny=ny)
+        origin = (g.x0, g.y0)
     for k, v in vals.items():
         p[k] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)
     geo = np.concatenate([path.start[:, 0], path.start[:, 1], path.direction[:, 0], path.direction[:, 1],
                           path.length, path.heading, z[:, 0], z[:, 1], z[:, 2] ** 2,
-                          path.waypoints[-1]]).astype(np.float64)
+                          path.waypoints[-1], origin]).astype(np.float64)
     return prm, geo
+
+
+def value_grid_array(m):
+    """The float32 cost-to-go grid (heading, x, y) the kernels read (``vg``), as NumPy; ``None`` without one."""
+    g = m.value_grid if m.cost.cost_to_go else None
+    if g is None or g is PEAK_ONLY:
+        return None
+    return g.flat(np, np.float32)
 
 
 class FusedMPPIKernel:
@@ -319,6 +338,10 @@ class FusedMPPIKernel:
         self._graphs = {}
         self._cfg = self._cost = self._path = self._sig = None
         self._geo = None
+        self._vgrid = None    # the cost-to-go grid (or PEAK_ONLY) the buffers hold
+        with self._stream:
+            self._vg_dummy = cp.zeros(1, dtype=cp.float32)
+        self._vg = self._vg_dummy
         self._gsz = 0
         self._smem = 0
         self._sync_config()
@@ -332,13 +355,14 @@ class FusedMPPIKernel:
                 c.progress, c.progress_reference, c.pursuit_effort, c.control_effort, c.terminal_weight,
                 c.completion, c.keep_out_penalty,
                 tuple(tuple(z) for z in c.keep_out_zones), c.airspeed, c.look_ahead, c.pursuit_gain,
-                m.airspeed, m.look_ahead, m.seed)
+                c.cost_to_go, m.airspeed, m.look_ahead, m.seed)
 
     def _sync_config(self):
         m = self.mppi
+        vgrid = m.value_grid if m.cost.cost_to_go else None
         if m.config is self._cfg and m.cost is self._cost and m.path is self._path:
             sig = self._signature(m)
-            if sig == self._sig:
+            if sig == self._sig and vgrid is self._vgrid:
                 return
         else:
             sig = self._signature(m)
@@ -356,9 +380,11 @@ class FusedMPPIKernel:
         if smem > 200 * 1024:
             raise ConfigError(f"path/keep-out/horizon too large for the kernel backend "
                               f"({path.n_segments} segments, {geo_zones} zones, horizon {self.N})")
+        vg = value_grid_array(m)
         with self._stream:
             self._prm.set(prm.view(np.uint32))
             self._geo = cp.asarray(geo)
+            self._vg = self._vg_dummy if vg is None else cp.asarray(vg)
             if self._cfg is not None and c.a_max != self._cfg.a_max:
                 cp.clip(self._U, -c.a_max, c.a_max, out=self._U)
         if smem > 48 * 1024:
@@ -366,13 +392,14 @@ class FusedMPPIKernel:
                 f.max_dynamic_shared_size_bytes = smem
         self._stream.synchronize()
         self._gsz, self._smem, self.mode = gsz, smem, mode
-        self._cfg, self._cost, self._path, self._sig = c, m.cost, path, sig
-        self._graphs = {}  # the geometry buffer moved: capture again
+        self._cfg, self._cost, self._path, self._sig, self._vgrid = c, m.cost, path, sig, vgrid
+        self._graphs = {}  # the geometry (or grid) buffer moved: capture again
 
     # -- launches ----------------------------------------------------------------------------
     def _launch(self, mode, U, noise, Sin, Sout, res, it_off, final, inp=None):
         self._fn[mode]((self.grid,), (self.block,),
-                       (self._prm, self._geo, self._inp if inp is None else inp, U, noise, Sin, Sout, self._part,
+                       (self._prm, self._geo, self._vg, self._inp if inp is None else inp, U, noise, Sin, Sout,
+                        self._part,
                         self._counter, res, np.int32(self._gsz), np.int32(it_off), np.int32(final)),
                        shared_mem=self._smem)
 

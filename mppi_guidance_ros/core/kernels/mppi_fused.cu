@@ -36,6 +36,7 @@
 #define MPPI_T_CTRL 16
 #define MPPI_T_PROG 32
 #define MPPI_T_KO 64
+#define MPPI_T_CTG 128
 // The nearest segment's tie rule (core.path.NEAR_TIE_REL / NEAR_TIE_ABS; the host passes its values).
 #ifndef MPPI_NEAR_TIE_REL
 #define MPPI_NEAR_TIE_REL 1e-4f
@@ -44,7 +45,7 @@
 #define MPPI_NEAR_TIE_ABS 1e-6f
 #endif
 #ifndef MPPI_TERMS
-#define MPPI_TERMS 127
+#define MPPI_TERMS 255
 #endif
 #define MPPI_HAS(bit) ((MPPI_TERMS & (bit)) != 0)
 #ifndef MPPI_TCH
@@ -113,6 +114,12 @@ struct Prm {
   int head_track;  // with head_course: the course against the nearest segment's direction, not seg's
   int hold;        // completion "hold": after the task completes the completing step's cost repeats
   int n_pre;       // saturated prefix pairs after the n_sat full turns (mppi.saturated_columns)
+  float w_ctg;     // cost_to_go: w_ctg N max(peak path distance, J(x_N)) (0: off)
+  float g_inv;     // its grid (cost_to_go.ValueGrid): 1 / cell [1/m], the cap, heading cells P, x and y cells;
+  float g_cap;     //   g_nx = 0: no grid yet, J = 0 (the peak alone, cost_to_go.PEAK_ONLY)
+  int g_P;
+  int g_nx;
+  int g_ny;
 };
 
 
@@ -211,16 +218,40 @@ HD float wrap_angle(float a) {
 }
 
 // Geometry in shared memory, relative to the UAV's start position:
-// Ax[M] Ay[M] Dx[M] Dy[M] L[M] H[M] Zx[NZ] Zy[NZ] Zr2[NZ] fx fy
+// Ax[M] Ay[M] Dx[M] Dy[M] L[M] H[M] Zx[NZ] Zy[NZ] Zr2[NZ] fx fy gx gy  (gx, gy: the cost-to-go grid's origin)
 struct Geo {
   const float *Ax, *Ay, *Dx, *Dy, *L, *H, *Zx, *Zy, *Zr2;
-  float fx, fy;
+  float fx, fy, gx, gy;
   HD void bind(const float* g, int M, int NZ) {
     Ax = g; Ay = g + M; Dx = g + 2 * M; Dy = g + 3 * M; L = g + 4 * M; H = g + 5 * M;
     Zx = g + 6 * M; Zy = Zx + NZ; Zr2 = Zy + NZ;
-    fx = Zr2[NZ]; fy = Zr2[NZ + 1];
+    fx = Zr2[NZ]; fy = Zr2[NZ + 1]; gx = Zr2[NZ + 2]; gy = Zr2[NZ + 3];
   }
 };
+
+// The cost-to-go grid J (g_P heading planes of g_nx x g_ny, float32) at (x, y, psi), positions relative
+// to the start like the geometry: bilinear in x, y, linear in psi, g_cap outside the grid
+// (cost_to_go.ValueGrid.lookup).
+HD float value_at(const Prm& P, const Geo& g, const float* __restrict__ vg, float x, float y, float psi) {
+  const int nx = P.g_nx, ny = P.g_ny, NP = P.g_P;
+  float fi = (x - g.gx) * P.g_inv, fj = (y - g.gy) * P.g_inv;
+  if (!(fi >= 0.0f && fi <= (float)(nx - 1) && fj >= 0.0f && fj <= (float)(ny - 1))) return P.g_cap;
+  fi = fminf(fi, (float)(nx - 1) - 1e-4f);
+  fj = fminf(fj, (float)(ny - 1) - 1e-4f);
+  const int i = (int)fi, j = (int)fj;
+  const float a = fi - (float)i, b = fj - (float)j;
+  float fk = (psi - 6.28318530717958648f * floorf(psi * 0.159154943091895336f)) * ((float)NP * 0.159154943091895336f);
+  int k0 = (int)floorf(fk);
+  const float c = fk - (float)k0;
+  k0 = ((k0 % NP) + NP) % NP;
+  const int k1 = (k0 + 1) % NP;
+  const int base = i * ny + j;
+  const float* p0 = vg + (size_t)k0 * nx * ny + base;
+  const float* p1 = vg + (size_t)k1 * nx * ny + base;
+  const float v0 = (1.0f - a) * (1.0f - b) * p0[0] + a * (1.0f - b) * p0[ny] + (1.0f - a) * b * p0[1] + a * b * p0[ny + 1];
+  const float v1 = (1.0f - a) * (1.0f - b) * p1[0] + a * (1.0f - b) * p1[ny] + (1.0f - a) * b * p1[1] + a * b * p1[ny + 1];
+  return (1.0f - c) * v0 + c * v1;
+}
 
 // The target rule after a segment switch: the target sits at s = 0 of `seg` (inside the circle)
 // and keeps moving; at most M - 1 further passes (path.advance_target's loop).
@@ -281,11 +312,11 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
 // zero, where the line of sight is undefined: there it is 0 instead of wrap(-psi).)
 template <bool ROT>
 HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, float cpsi, float spsi, float tx,
-                    float ty, int seg, float v, float wx, float wy) {
+                    float ty, int seg, float v, float wx, float wy, float* dpath = 0) {
   float q = 0.0f;
   const bool track = MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f && P.head_track;
   int near = 0;  // the nearest segment (the later on a tie: core.path.nearest_segment, NEAR_TIE_*)
-  if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || track) {
+  if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || track || dpath) {
     float best = MPPI_INF;
     for (int j = 0; j < P.M; ++j) {
       const float rx = px - g.Ax[j], ry = py - g.Ay[j];
@@ -296,6 +327,7 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
       best = fminf(best, d2);
     }
     if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) q += P.w_path * sqrtf(best);
+    if (dpath) *dpath = sqrtf(best);  // the path distance (the cost_to_go term's peak)
   }
   const float dx = tx - px, dy = ty - py;
   if (MPPI_HAS(MPPI_T_TARGET) && P.w_target != 0.0f) q += P.w_target * sqrtf(dx * dx + dy * dy);
@@ -342,10 +374,15 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
 // If `store` is non-null the (scaled) noise is written to store[t * K + k]; if `dus` is non-null
 // the effective perturbation du = clip(u + noise) - u is written to dus[t * ld] (shared memory:
 // the update pass then reads it instead of regenerating the noise).
+// cost_to_go (vg: the grid, read where P.g_nx > 0): w_ctg N max(the path distance's peak up to the completing
+// step, J(x_N) where the rollout has not completed).
 template <class NS>
 HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, float wx, float wy,
-                        int seg, float s, const NS& ns, float* store, int k, float* dus = 0, int ld = 0) {
+                        int seg, float s, const NS& ns, float* store, int k, float* dus = 0, int ld = 0,
+                        const float* __restrict__ vg = 0) {
   const int N = P.N, M = P.M;
+  const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
+  float pk = 0.0f, psiN = psi0, pxN = 0.0f, pyN = 0.0f;
   const float Lend = g.L[M - 1];
   const float wxdt = wx * P.dt, wydt = wy * P.dt;
   float X = 0.0f, Y = 0.0f, Hs = 0.0f, S = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
@@ -415,7 +452,9 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
         tx = g.Ax[seg] + s * g.Dx[seg];
         ty = g.Ay[seg] + s * g.Dy[seg];
       }
-      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy);
+      float dp = 0.0f;
+      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0);
+      if (ctg) pk = fmaxf(pk, dp);
       const float ex = px - g.fx, ey = py - g.fy;
       if (seg == M - 1 && s >= Lend && ex * ex + ey * ey <= P.R2) {  // task complete: costs stop
         fin = true;                                                    // (or hold this step's)
@@ -423,7 +462,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
         qh = q;
       }
       S += q;
-      if (t == N - 1) qlast = q;
+      if (t == N - 1) { qlast = q; pxN = px; pyN = py; psiN = psi; }
     } else if (P.hold) {
       S += qh;
       if (t == N - 1) qlast = qh;
@@ -449,6 +488,10 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
 #endif
   S += P.w_term * qlast;
   if (P.ctrl_w != 0.0f) S += P.ctrl_w * (0.5f * suu + P.nu_c * sdu2 + sudu);
+  if (ctg) {
+    if (!fin && P.g_nx > 0) pk = fmaxf(pk, value_at(P, g, vg, pxN, pyN, psiN));
+    S += P.w_ctg * (float)N * pk;
+  }
   return S;
 }
 
@@ -505,6 +548,8 @@ __device__ void load_geometry(const Prm& P, const double* __restrict__ geo, cons
   if (tid == 0) {
     smem[6 * M + 3 * NZ] = (float)(geo[6 * M + 3 * NZ] - x0);
     smem[6 * M + 3 * NZ + 1] = (float)(geo[6 * M + 3 * NZ + 1] - y0);
+    smem[6 * M + 3 * NZ + 2] = (float)(geo[6 * M + 3 * NZ + 2] - x0);
+    smem[6 * M + 3 * NZ + 3] = (float)(geo[6 * M + 3 * NZ + 3] - y0);
   }
 }
 
@@ -678,9 +723,9 @@ __device__ __forceinline__ void update_row_kept(const float* dus, int ld, const 
 // MODE 4: geometry | du ((nthr + 1) * N) | e (nthr) | scratch (nthr) | N (+ pad) | nwarp * 128.
 template <int MODE>
 __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
-    const Prm* __restrict__ prm, const double* __restrict__ geo, const Inp* __restrict__ inp_g, float* U,
-    float* noise, const float* __restrict__ Sin, float* __restrict__ Sout, float* part, unsigned* counter,
-    float* __restrict__ res, int gsz, int it_off, int final_iter) {
+    const Prm* __restrict__ prm, const double* __restrict__ geo, const float* __restrict__ vg,
+    const Inp* __restrict__ inp_g, float* U, float* noise, const float* __restrict__ Sin, float* __restrict__ Sout,
+    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter) {
   MPPI_BLOCK_PROLOGUE();
   const int ld = nthr + 1;
   float* wred = smem + gsz;                                    // regenerated: 32 * TCH floats
@@ -705,10 +750,11 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
     if (MODE == 3) {
       S = Sin[k];
     } else if (MODE == 2) {
-      S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nar, (float*)0, k);
+      S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nar, (float*)0, k, (float*)0, 0,
+                         vg);
     } else {
       S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nph,
-                         MODE == 1 ? noise : (float*)0, k, MODE == 4 ? dus + tid : (float*)0, ld);
+                         MODE == 1 ? noise : (float*)0, k, MODE == 4 ? dus + tid : (float*)0, ld, vg);
     }
     if (MODE != 3) Sout[k] = S;
   } else if (MODE == 4) {
@@ -755,12 +801,18 @@ __device__ __forceinline__ float gsum(float x) {
 }
 template <int G>
 __device__ __forceinline__ float gget(float x, int j) { return __shfl_sync(0xffffffffu, x, j, G); }
+template <int G>
+__device__ __forceinline__ float gmax(float x) {
+#pragma unroll
+  for (int o = G >> 1; o > 0; o >>= 1) x = fmaxf(x, __shfl_xor_sync(0xffffffffu, x, o, G));
+  return x;
+}
 
 template <int G, int MODE>
 __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
-    const Prm* __restrict__ prm, const double* __restrict__ geo, const Inp* __restrict__ inp_g, float* U,
-    float* noise, const float* __restrict__ Sin, float* __restrict__ Sout, float* part, unsigned* counter,
-    float* __restrict__ res, int gsz, int it_off, int final_iter) {
+    const Prm* __restrict__ prm, const double* __restrict__ geo, const float* __restrict__ vg,
+    const Inp* __restrict__ inp_g, float* U, float* noise, const float* __restrict__ Sin, float* __restrict__ Sout,
+    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter) {
   MPPI_BLOCK_PROLOGUE();
   const int SPB = nthr / G;
   float* dus = smem + gsz;
@@ -796,6 +848,8 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     float Hc = 0.0f, Xc = 0.0f, Yc = 0.0f;
     float qacc = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f, qh = 0.0f;
     bool fin = false;
+    const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
+    float pk = 0.0f, pxN = 0.0f, pyN = 0.0f, psiN = 0.0f;  // cost_to_go: this lane's peak; the last state
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
       const bool vt = t < N;
@@ -868,11 +922,11 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         if (lig == j) { my_seg = seg; my_s = s; }
       }
       // costs and the completion mask
-      float q = 0.0f;
+      float q = 0.0f, dp = 0.0f;
       bool done = false;
       if (vt) {
         const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
-        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, v, inp->wx, inp->wy);
+        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, v, inp->wx, inp->wy, ctg ? &dp : 0);
         const float ex = px - g.fx, ey = py - g.fy;
         done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
       }
@@ -880,6 +934,8 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       const int first = bal ? __ffs(bal) - 1 : G;
       // completion "hold": the completing lane's cost, for the lanes after it and the later chunks
       const float qf = P.hold ? __shfl_sync(0xffffffffu, q, gbase + (bal ? first : lig)) : 0.0f;  // (P uniform)
+      if (ctg && vt && !fin && lig <= first) pk = fmaxf(pk, dp);  // up to and including the completing step
+      if (t == N - 1) { pxN = px; pyN = py; psiN = psi; }
       if (fin) q = P.hold ? qh : 0.0f;
       else if (lig >= first) q = P.hold ? qf : 0.0f;
       if (!vt) q = 0.0f;
@@ -890,6 +946,10 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     }
     S = gsum<G>(qacc) + P.w_term * gsum<G>(qlast);
     if (P.ctrl_w != 0.0f) S += P.ctrl_w * (0.5f * gsum<G>(suu) + P.nu_c * gsum<G>(sdu2) + gsum<G>(sudu));
+    if (ctg) {  // (fin is the group's: the completion ballot is shared)
+      if (!fin && P.g_nx > 0 && lig == (N - 1) % G) pk = fmaxf(pk, value_at(P, g, vg, pxN, pyN, psiN));
+      S += P.w_ctg * (float)N * gmax<G>(pk);
+    }
     if (!valid) S = MPPI_INF;
     if (valid && lig == 0) Sout[k] = S;
   }
