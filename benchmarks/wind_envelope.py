@@ -17,11 +17,16 @@ costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V 
 (capped at 150 s), and a stall watchdog ends a run whose virtual target advances less than
 0.3 m/s for 15 s (after a 5 s window): a stalled run counts as not completed.
 
-Writes ``<out>/envelope.csv`` (one row per case and controller), ``<out>/summary.json`` (goals of
-issue 14 evaluated) and ``<out>/wind_envelope.png`` (heat maps of max cross-track error, X where
+MPPI samples its noise from a seed: ``--seeds S`` flies the MPPI controllers with seeds 0 .. S-1 (the
+other controllers are deterministic and fly once), and the summary gives the goals per seed and over
+all of them. A result that holds for seed 0 only is a result about seed 0.
+
+Writes ``<out>/envelope.csv`` (one row per case, controller and seed), ``<out>/summary.json`` (goals of
+issue 14 evaluated) and ``<out>/wind_envelope.png`` (heat maps of max cross-track error of seed 0, X where
 the mission was not completed; the docs show it as ``docs/figures/wind_envelope.png``). Usage::
 
     python benchmarks/wind_envelope.py --out docs/results/wind_envelope [--jobs 2] [--directions 8]
+        [--seeds 1] [--controllers mppi_robust,npfg]
 """
 
 from __future__ import annotations
@@ -51,11 +56,16 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    # robust as the node ships it: the cost preset's terms with progress along the path, weight 1 (not towards the
-    # target, weight 2), the cost-to-go
-    # term (core/cost_to_go.py) and the two saturated samples (mppi.saturated_samples)
-    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "cost": {
-        "cost": "robust", "progress": {"weight": 1.0, "reference": "path"}, "cost_to_go": {"weight": 3.0}}}},
+    # robust as the node ships it: the cost preset's terms with the course error against the target's leg
+    # (course, not the nearest leg's track) and progress along the path, weight 1 (not towards the target,
+    # weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs of
+    # saturated prefixes (mppi.saturated_samples, saturated_prefixes)
+    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
+                                                   "cost": {"cost": "robust",
+                                                            "heading_error": {"weight": 1.0, "reference": "course",
+                                                                              "form": "abs"},
+                                                            "progress": {"weight": 1.0, "reference": "path"},
+                                                            "cost_to_go": {"weight": 3.0}}}},
     # the robust preset's stage costs alone (without the cost-to-go term): the shipped robust until 2026-12-17
     "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
                                                          "cost": {"cost": "robust"}}},
@@ -109,57 +119,94 @@ def case_scenario(case, controllers=None):
     return parse_scenario(d, "fast")
 
 
-def fly(scn, run):
+def fly(scn, run, seed=0):
     """``(RunResult, StallWatchdog)`` of one run of a case, as the study flies it."""
     wd = StallWatchdog(STALL)
-    return run_closed_loop(scn, run, device="cpu", seed=0, backend="auto", keep_predictions=0, watchdog=wd), wd
+    return run_closed_loop(scn, run, device="cpu", seed=seed, backend="auto", keep_predictions=0, watchdog=wd), wd
 
 
-def run_case(case):
-    scn = case_scenario(case)
+def run_case(case, seeds=1, controllers=None):
+    """The rows of one case: every controller (``controllers``: names, all by default), the MPPI ones with
+    seeds ``0 .. seeds-1``."""
+    scn = case_scenario(case, controllers)
     rows = []
     for run in scn.runs:
-        r, wd = fly(scn, run)
-        ctg = r.cost_to_go or {}
-        rows.append(dict(case, controller=run.name, completed=r.completed,
-                         stalled=(not r.completed and wd.status.level >= 2),
-                         time_to_complete=r.time_to_complete, max_xte=r.max_cross_track_error,
-                         mean_xte=r.mean_cross_track_error, wall_s=r.wall_time_s,
-                         duration=scn.duration, wind=json.dumps(case["wind"]),
-                         grid_s=max(ctg.get("seconds") or [0.0]), grids=len(ctg.get("seconds", [])),
-                         suspensions=ctg.get("suspensions", 0)))
+        for seed in range(seeds if run.controller == "mppi" else 1):
+            rows.append(_row(case, scn, run, seed))
     return rows
 
 
+def _row(case, scn, run, seed):
+    r, wd = fly(scn, run, seed)
+    ctg = r.cost_to_go or {}
+    return dict(case, controller=run.name, seed=seed, completed=r.completed,
+                stalled=(not r.completed and wd.status.level >= 2),
+                time_to_complete=r.time_to_complete, max_xte=r.max_cross_track_error,
+                mean_xte=r.mean_cross_track_error, wall_s=r.wall_time_s,
+                duration=scn.duration, wind=json.dumps(case["wind"]),
+                grid_s=max(ctg.get("seconds") or [0.0]), grids=len(ctg.get("seconds", [])),
+                suspensions=ctg.get("suspensions", 0))
+
+
+def _goals(rows, c, by):
+    """The goals of issue 14 for controller ``c`` on ``rows`` (one seed), against NPFG's rows ``by``."""
+    out = {}
+    rob = [r for r in rows if r["controller"] == c]
+    out["completed"] = f"{sum(r['completed'] for r in rob)}/{len(rob)}"
+    out["completes_all"] = all(r["completed"] for r in rob)
+    out["failures"] = [f"{r['path']} {r['kind']} {r['lam']} V to {r['dir_deg']} deg" for r in rob if not r["completed"]]
+    pairs = [(r, by[_key(r)]) for r in rob if _key(r) in by and by[_key(r)]["completed"]]
+    le = sum(a["max_xte"] <= b["max_xte"] for a, b in pairs)
+    out["xte_le_npfg"] = f"{le}/{len(pairs)}"
+    out["xte_le_npfg_fraction"] = le / len(pairs) if pairs else None
+    out["xte_le_npfg_plus_5cm"] = f"{sum(a['max_xte'] <= b['max_xte'] + 0.05 for a, b in pairs)}/{len(pairs)}"
+    for p in PATHS:
+        pp = [(a, b) for a, b in pairs if a["path"] == p]
+        out[f"{p}_xte_le_npfg"] = f"{sum(a['max_xte'] <= b['max_xte'] for a, b in pp)}/{len(pp)}"
+    trap = [r for r in rob if r["path"] == "trapezoid" and r["kind"] == "constant" and r["lam"] <= 0.7]
+    out["trapezoid_max_xte_up_to_0.7V"] = max((r["max_xte"] for r in trap), default=None)
+    out["trapezoid_cases_over_2m_up_to_0.7V"] = [
+        f"{r['lam']} V to {r['dir_deg']} deg: {r['max_xte']:.2f} m" for r in trap if r["max_xte"] > 2.0]
+    return out
+
+
+def _key(r):
+    return (r["path"], r["kind"], r["lam"], r["dir_deg"])
+
+
 def evaluate(rows):
-    """The goals of issue 14, from the rows."""
-    by = {}
-    for r in rows:
-        by.setdefault((r["path"], r["kind"], r["lam"], r["dir_deg"]), {})[r["controller"]] = r
-    out = {"cases": len(by), "runs": len(rows)}
+    """The goals of issue 14, from the rows: per controller (seed 0, the heat maps' flights), and for MPPI
+    robust and its stage costs per seed and over all seeds."""
+    by = {_key(r): r for r in rows if r["controller"] == "npfg"}
+    seeds = sorted({int(r.get("seed", 0)) for r in rows})
+    s0 = [r for r in rows if int(r.get("seed", 0)) == 0]
+    out = {"cases": len({_key(r) for r in rows}), "runs": len(rows), "seeds": len(seeds)}
     for c in CONTROLLERS:
-        cr = [r for r in rows if r["controller"] == c]
-        out[f"{c}_completed"] = f"{sum(r['completed'] for r in cr)}/{len(cr)}"
+        cr = [r for r in s0 if r["controller"] == c]
+        if cr:
+            out[f"{c}_completed"] = f"{sum(r['completed'] for r in cr)}/{len(cr)}"
     for c, tag in (("mppi_robust", "robust"), ("mppi_robust_stage", "robust_stage")):
-        if c not in CONTROLLERS:
+        if not any(r["controller"] == c for r in rows):
             continue
-        rob = [r for r in rows if r["controller"] == c]
-        out[f"{tag}_completes_all"] = all(r["completed"] for r in rob)
-        out[f"{tag}_failures"] = [f"{r['path']} {r['kind']} {r['lam']} V to {r['dir_deg']} deg" for r in rob
-                                  if not r["completed"]]
-        pairs = [(g[c], g["npfg"]) for g in by.values() if g["npfg"]["completed"]]
-        le = sum(a["max_xte"] <= b["max_xte"] for a, b in pairs)
-        out[f"{tag}_xte_le_npfg"] = f"{le}/{len(pairs)}"
-        out[f"{tag}_xte_le_npfg_fraction"] = le / len(pairs) if pairs else None
-        within = sum(a["max_xte"] <= b["max_xte"] + 0.05 for a, b in pairs)
-        out[f"{tag}_xte_le_npfg_plus_5cm"] = f"{within}/{len(pairs)}"
-        trap = [r for r in rob if r["path"] == "trapezoid" and r["kind"] == "constant" and r["lam"] <= 0.7]
-        out[f"{tag}_trapezoid_max_xte_up_to_0.7V"] = max(r["max_xte"] for r in trap)
-        out[f"{tag}_trapezoid_cases_over_2m_up_to_0.7V"] = [
-            f"{r['lam']} V to {r['dir_deg']} deg: {r['max_xte']:.2f} m" for r in trap if r["max_xte"] > 2.0]
-    out["goal_complete_100pct"] = out["robust_completes_all"]
-    out["goal_xte_vs_npfg_90pct"] = (out["robust_xte_le_npfg_fraction"] or 0) >= 0.9
-    out["goal_trapezoid_2m"] = out["robust_trapezoid_max_xte_up_to_0.7V"] <= 2.0
+        g0 = _goals(s0, c, by)
+        for k, v in g0.items():
+            out[f"{tag}_{k}"] = v
+        if len(seeds) > 1:
+            per = {s: _goals([r for r in rows if int(r.get("seed", 0)) == s], c, by) for s in seeds}
+            allr = [r for r in rows if r["controller"] == c]
+            pooled = _goals(allr, c, by)
+            out[f"{tag}_by_seed"] = {str(s): {k: g[k] for k in ("completed", "xte_le_npfg", "trapezoid_xte_le_npfg",
+                                                               "line_xte_le_npfg", "trapezoid_max_xte_up_to_0.7V")}
+                                     for s, g in per.items()}
+            out[f"{tag}_all_seeds"] = {k: pooled[k] for k in ("completed", "failures", "xte_le_npfg",
+                                                               "xte_le_npfg_fraction", "xte_le_npfg_plus_5cm",
+                                                               "trapezoid_xte_le_npfg", "line_xte_le_npfg")}
+            out[f"{tag}_all_seeds"]["seeds_meeting_2m"] = sum(
+                (g["trapezoid_max_xte_up_to_0.7V"] or 0.0) <= 2.0 for g in per.values())
+    if "robust_completes_all" in out:
+        out["goal_complete_100pct"] = out["robust_completes_all"]
+        out["goal_xte_vs_npfg_90pct"] = (out["robust_xte_le_npfg_fraction"] or 0) >= 0.9
+        out["goal_trapezoid_2m"] = (out["robust_trapezoid_max_xte_up_to_0.7V"] or 0.0) <= 2.0
     return out
 
 
@@ -170,7 +217,8 @@ def figure(rows, path_png, directions):
     import matplotlib.pyplot as plt  # noqa: PLC0415
     import numpy as np  # noqa: PLC0415
 
-    ctrls = list(CONTROLLERS)
+    rows = [r for r in rows if int(r.get("seed", 0)) == 0]
+    ctrls = [c for c in CONTROLLERS if any(r["controller"] == c for r in rows)]
     fig, axes = plt.subplots(len(PATHS), len(ctrls), figsize=(3.0 * len(ctrls) + 1.2, 3.3 * len(PATHS)),
                              squeeze=False, constrained_layout=True)
     vmax = 10.0
@@ -221,13 +269,22 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (the machine has 2 cores)")
     ap.add_argument("--directions", type=int, default=8)
     ap.add_argument("--figure-only", action="store_true", help="redraw the figure from envelope.csv")
+    ap.add_argument("--seeds", type=int, default=1, help="MPPI noise seeds 0 .. SEEDS-1 (the others fly once)")
+    ap.add_argument("--controllers", default="", help="comma-separated names (default: all); npfg is the "
+                    "reference of the goals")
     a = ap.parse_args(argv)
+    ctrls = [c for c in a.controllers.split(",") if c] or None
+    unknown = sorted(set(ctrls or ()) - set(CONTROLLERS))
+    if unknown or a.seeds < 1:
+        ap.error(f"--controllers: unknown {', '.join(unknown)} (known: {', '.join(CONTROLLERS)})" if unknown
+                 else f"--seeds: must be >= 1, got {a.seeds}")
     os.makedirs(a.out, exist_ok=True)
     csv_path = os.path.join(a.out, "envelope.csv")
     if a.figure_only:
         with open(csv_path, encoding="utf-8") as fh:
             rows = [dict(r, lam=float(r["lam"]), dir_deg=int(r["dir_deg"]), completed=r["completed"] == "True",
-                         max_xte=float(r["max_xte"]), mean_xte=float(r["mean_xte"])) for r in csv.DictReader(fh)]
+                         max_xte=float(r["max_xte"]), mean_xte=float(r["mean_xte"]), seed=int(r.get("seed") or 0))
+                    for r in csv.DictReader(fh)]
         figure(rows, os.path.join(a.out, "wind_envelope.png"), a.directions)
         return 0
     todo = cases(a.directions)
@@ -236,23 +293,24 @@ def main(argv=None):
     load0 = os.getloadavg()
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
-            for i, rs in enumerate(ex.map(run_case, todo)):
+            for i, rs in enumerate(ex.map(run_case, todo, [a.seeds] * len(todo), [ctrls] * len(todo))):
                 rows += rs
                 print(f"[{i + 1}/{len(todo)}] {time.perf_counter() - t0:6.0f} s", end="\r", flush=True)
     else:
         for i, c in enumerate(todo):
-            rows += run_case(c)
+            rows += run_case(c, a.seeds, ctrls)
             print(f"[{i + 1}/{len(todo)}] {time.perf_counter() - t0:6.0f} s", end="\r", flush=True)
     wall = time.perf_counter() - t0
     print()
-    keys = ["path", "kind", "lam", "dir_deg", "controller", "completed", "stalled", "time_to_complete", "max_xte",
+    keys = ["path", "kind", "lam", "dir_deg", "controller", "seed", "completed", "stalled", "time_to_complete", "max_xte",
             "mean_xte", "wall_s", "duration", "wind", "grid_s", "grids", "suspensions"]
     with open(csv_path, "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
     summ = evaluate(rows)
-    summ.update(wall_s=round(wall, 1), jobs=a.jobs, directions=a.directions, loadavg_start=load0,
+    summ.update(wall_s=round(wall, 1), jobs=a.jobs, directions=a.directions, controllers=ctrls or list(CONTROLLERS),
+                loadavg_start=load0,
                 loadavg_end=os.getloadavg(), machine=f"{platform.machine()}, {os.cpu_count()} cores",
                 python=platform.python_version())
     with open(os.path.join(a.out, "summary.json"), "w", encoding="utf-8") as fh:

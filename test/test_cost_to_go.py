@@ -308,6 +308,11 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     study = vars(cost_from_config(we.CONTROLLERS["mppi_robust"]["mppi"]["cost"], V, R_LA, 2.0)).copy()
     assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
     assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
+    assert shipped["heading_reference"] == "course"
+    # and its sampling: the saturated samples and prefixes
+    study_mppi = we.CONTROLLERS["mppi_robust"]["mppi"]
+    assert (values["saturated_samples"], values["saturated_prefixes"]) == (
+        study_mppi["saturated_samples"], study_mppi["saturated_prefixes"]) == (True, 3)
 
 
 def test_a_number_overriding_a_robust_term_is_its_weight_and_keeps_the_presets_reference():
