@@ -153,6 +153,14 @@ def test_a_path_too_large_for_the_grid_is_refused_with_the_numbers_and_the_term_
     p.update(LINE.waypoints, (0.0, 0.0), 2.0)
     p.update(LINE.waypoints, (0.0, 0.0), 3.0)
     assert p.requests == 1
+    # another path (settings that let its grid through, after a delay): the peak alone while its own grid
+    # is on the way -- the refusal was the other path's
+    import dataclasses  # noqa: PLC0415
+
+    p.settings = dataclasses.replace(big, max_cells=1_000_000, delay=1.0)
+    small = np.array([[0.0, 0.0], [8.0, 0.0]])
+    assert p.update(small, (0.0, 0.0), 3.1) is PEAK_ONLY and p.requests == 2 and p.status()[0] == "computing"
+    assert p.update(small, (0.0, 0.0), 4.2) is not None and p.status()[0] == "ok"
 
 
 @pytest.mark.parametrize("bad, field", [({"heading_cell": 7.0}, "heading_cell"), ({"cell": 0.0}, "cell"),

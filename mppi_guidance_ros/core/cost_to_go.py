@@ -379,6 +379,7 @@ class ValueProvider:
         self.mode = mode
         self.grid = None          # the last grid computed
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
+        self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
         self.error = None         # why the last request failed (a ConfigError's text), if it did
         self._pending = None      # (ready_time or future, waypoints, wind)
         self._executor = None
@@ -445,12 +446,13 @@ class ValueProvider:
             self._progress = []  # a grid of another path prices nothing useful
         if ours:
             term = self.grid
-        elif self.error is None:
+        elif self.error is None or not np.array_equal(self.error[1][0], waypoints):
             term = PEAK_ONLY     # this path's first grid is on the way
         else:
-            term = None          # the path's grid was refused: the term is off (status says why)
+            term = None          # this path's grid was refused: the term is off (status says why)
+        self.off_reason = None if term is not None else "refused"
         if term is not None and arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
-            term = None
+            term, self.off_reason = None, "suspended"
         self.term = term
         return term
 
@@ -516,15 +518,16 @@ class ValueProvider:
         new one on the way),
         ``suspended`` (no progress: see the class docstring) or ``off`` (the last request failed: the
         message says why)."""
-        if self.error is not None:
+        computing = ("computing", "cost-to-go: computing the path's grid (until it is ready the term prices the "
+                                  "rollouts' peak path distance alone)")
+        if self.off_reason == "refused":
             return "off", self.error[0]
-        if self.suspended_until is not None:
+        if self.off_reason == "suspended":
             return "suspended", (f"cost-to-go: suspended for {self.settings.stall_hold:g} s (the target advanced "
                                  f"less than {self.settings.stall_rate:g} m/s over {self.settings.stall_window:g} s; "
                                  f"{self.suspensions} times so far)")
-        if self.grid is None or self.term is PEAK_ONLY:
-            return "computing", ("cost-to-go: computing the path's grid (until it is ready the term prices "
-                                 "the rollouts' peak path distance alone)")
+        if self.term is PEAK_ONLY or self.grid is None:
+            return computing     # (PEAK_ONLY also after another path's grid was refused)
         g = self.grid
         msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
                f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")
