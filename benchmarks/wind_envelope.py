@@ -56,14 +56,11 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    # robust as the node ships it: the cost preset's terms with the course error against the target's leg
-    # (course, not the nearest leg's track) and progress along the path, weight 1 (not towards the target,
-    # weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs of
-    # saturated prefixes (mppi.saturated_samples, saturated_prefixes)
+    # robust as the node ships it: the cost preset's terms with progress along the path, weight 1 (not towards
+    # the target, weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs
+    # of saturated prefixes (mppi.saturated_samples, saturated_prefixes)
     "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
                                                    "cost": {"cost": "robust",
-                                                            "heading_error": {"weight": 1.0, "reference": "course",
-                                                                              "form": "abs"},
                                                             "progress": {"weight": 1.0, "reference": "path"},
                                                             "cost_to_go": {"weight": 3.0}}}},
     # the robust preset's stage costs alone (without the cost-to-go term): the shipped robust until 2026-12-17

@@ -1,9 +1,9 @@
 # mppi_controller: MPPI guidance (paper Algorithm 1) with the paper's sampling settings (K = 4096, N = 100 at
 # 0.01 s) and the wind-robust cost, flying on the wind estimate (lambda 1; docs/RESULTS.md, "Wind envelope" and
-# "The minimax cost-to-go"): cost.type weights with the robust preset's path and target distances and completion hold,
-# |course - the target leg's angle| (the preset: the nearest leg's, track), the progress shortfall along the path at
-# weight 1 (the preset: towards the target, 2), the minimax cost-to-go (weight 3), and the saturated samples and
-# prefixes. cost.type robust is the preset alone.
+# "The minimax cost-to-go"): cost.type weights spelling out the robust preset's terms (path distance, 0.5 x target
+# distance, |course - nearest leg's angle|, the completion hold) with the progress shortfall along the path at weight 1
+# (the preset's: towards the target, 2), plus the minimax cost-to-go (weight 3), and the saturated samples and prefixes.
+# cost.type robust is the preset alone.
 # The paper's case study 4.1 instead: cost.type pursuit (eq. 12), lambda 1000; 4.2/4.3: cost.type complex, lambda 1.
 # These sizes hold 100 Hz on a CUDA GPU (fused kernel); on two CPU cores (JIT backend, numba) they do not, and the node
 # says so at start (real_time_note: use the fast preset or deadline_policy adapt there; docs/PERFORMANCE.md).
@@ -33,7 +33,7 @@
       path_distance: 1.0        # weights only
       target_distance: 0.5
       heading_error: 1.0
-      heading_reference: course # path | los | course (against the target's leg) | track (against the nearest leg)
+      heading_reference: track  # path | los | course (against the target's leg) | track (against the nearest leg)
       heading_form: abs         # abs | squared
       pursuit_effort: 0.0
       control_effort: 0.0

@@ -316,7 +316,7 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     study = vars(cost_from_config(we.CONTROLLERS["mppi_robust"]["mppi"]["cost"], V, R_LA, 2.0)).copy()
     assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
     assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
-    assert shipped["heading_reference"] == "course"
+    assert shipped["heading_reference"] == "track"
     # and its sampling: the saturated samples and prefixes
     study_mppi = we.CONTROLLERS["mppi_robust"]["mppi"]
     assert (values["saturated_samples"], values["saturated_prefixes"]) == (
