@@ -6,7 +6,8 @@ without it, backends side by side.
     python benchmarks/bench_cost_to_go.py --device cuda --backends kernel,array,jit --json out.json
 
 The cost is the node's shipped one (``config/mppi_controller.yaml``: the robust preset's distances, the
-course error, progress along the path at weight 1, the completion hold; ``cost_to_go: {weight: 3}``), with
+course error against the nearest leg, progress along the path at weight 1, the completion hold;
+``cost_to_go: {weight: 3}``), with
 the saturated samples and three prefix pairs, on the trapezoid in a 7 m/s wind towards 90 deg. Each
 configuration flies ``MPPI.command`` from a fixed state on a fixed grid (the provider is bypassed, so no
 grid is recomputed inside the timing): median of ``--steps`` steps after 10 warm-up steps. The ``_ctg0``
@@ -36,7 +37,7 @@ from mppi_guidance_ros.core.path import Path, TargetState  # noqa: E402
 
 TRAPEZOID = [[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]]
 SHIPPED = {"cost": "weights", "path_distance": 1.0, "target_distance": 0.5,
-           "heading_error": {"weight": 1.0, "reference": "course", "form": "abs"},
+           "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
            "progress": {"weight": 1.0, "reference": "path"}, "completion": "hold"}
 SIZES = {"node": (4096, 100, 0.01), "fast": (1024, 20, 0.05)}
 V, R_LA, A_MAX, WIND = 10.0, 5.0, 30.0, (0.0, 7.0)
