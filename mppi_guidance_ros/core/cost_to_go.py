@@ -322,6 +322,9 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                      sol.converged)
 
 
+STARTUP_WAIT = 10.0   # [s] close() waits this long at most for a worker that is still starting
+
+
 def _worker_init():
     """The worker process yields the CPU to the control loop (the grid may be late; a solve may not),
     and leaves Ctrl-C to its parent (a SIGINT to the node's process group must not print the worker's
@@ -397,9 +400,21 @@ class ValueProvider:
         import multiprocessing  # noqa: PLC0415
         from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
 
+        import signal  # noqa: PLC0415
+
         self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=_worker_init)
-        self._executor.submit(_warm_up)   # spawn and import now, not at the first request
+        # The worker is spawned by this submit. SIGINT stays blocked in this thread while it is, so the worker
+        # starts with it blocked (the mask survives fork and exec): a Ctrl-C to the node's process group during
+        # the worker's start-up, before _worker_init ignores it, cannot kill it mid-bootstrap with a traceback
+        # in the node's log. This thread gets a SIGINT that came meanwhile when the mask is restored.
+        mask = getattr(signal, "pthread_sigmask", None)
+        old = mask(signal.SIG_BLOCK, {signal.SIGINT}) if mask else None
+        try:
+            self._warm = self._executor.submit(_warm_up)   # spawn and import now, not at the first request
+        finally:
+            if mask:
+                mask(signal.SIG_SETMASK, old)
 
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
@@ -540,8 +555,16 @@ class ValueProvider:
 
     def close(self):
         """Stop the worker now: a grid still being computed is dropped (a large one takes long, and a node
-        that shuts down must not wait for it)."""
+        that shuts down must not wait for it). A worker still starting (its spawn reads its bootstrap from
+        this process) is given up to ``STARTUP_WAIT`` seconds to finish first: terminated in the middle of it,
+        it died printing a traceback (``OSError: Bad file descriptor``) into the node's log."""
         if self._executor is not None:
+            warm = getattr(self, "_warm", None)
+            if warm is not None and not warm.done():
+                try:
+                    warm.result(timeout=STARTUP_WAIT)
+                except Exception:  # noqa: BLE001 - a timeout or a dead worker: terminate it anyway
+                    pass
             procs = list(getattr(self._executor, "_processes", {}).values())
             self._executor.shutdown(wait=False, cancel_futures=True)
             for pr in procs:
