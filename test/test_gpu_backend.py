@@ -298,54 +298,49 @@ def test_auto_on_cuda_flies_the_cost_to_go_term_in_the_kernel():
     assert np.isfinite(res.accel) and m.value_grid is not None   # PEAK_ONLY until the grid (lockstep delay)
 
 
-@needs_cuda
-@pytest.mark.parametrize("variant", [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"},
-                                     {"noise": "kept"}, {"noise": "regen", "group": 1}])
-def test_kernel_saturated_prefixes_are_drawn_in_every_layout_and_the_step_equals_numpy(variant):
-    """saturated_prefixes 3 after the two full turns: the kernel's stream has mppi.saturated_columns in
-    columns 0-7 (the prefixes: +-2 a_max for 5, 10, 15 steps of N = 20, then 0), the Philox stream after
-    them; the step equals NumPy's on that noise."""
+KERNEL_VARIANTS = [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"}, {"noise": "kept"},
+                   {"noise": "regen", "group": 1}]
+
+
+def _check_saturated_stream_and_step(variant, horizon, prefixes):
+    """The kernel's noise stream has mppi.saturated_columns in front of the Philox stream (every layout),
+    and two steps equal NumPy's on that noise."""
     from mppi_guidance_ros.core.mppi import saturated_columns
 
     path, state = SCENES["corner"]
-    cfg = _config(samples=3000, horizon=20, iterations=1, warmup_iterations=2, saturated_samples=True,
-                  saturated_prefixes=3, lambda_=10.0)
+    cfg = _config(samples=3000, horizon=horizon, iterations=1, warmup_iterations=2, saturated_samples=True,
+                  saturated_prefixes=prefixes, lambda_=10.0)
+    n = cfg.n_saturated
     ref, ker = _pair("robust", path, cfg, seed=5, **variant)
-    plain = _pair("robust", path, _config(samples=3000, horizon=20), seed=5)[1]
-    target, wind = _target(path, state), (0.5, 0.25)
-    noises = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
-    for nz in noises:
-        np.testing.assert_array_equal(nz[:, :8], saturated_columns(cfg))
-    np.testing.assert_array_equal(noises[0][:, 8:], plain._kernel.sample_noise(0).get()[:, 8:])
-    u_ref = np.zeros(cfg.horizon)
-    for nz in noises:
-        S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
-        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
-    res = ker.command(state, target, wind)
-    np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=2e-3 * cfg.noise_sigma)
-
-
-@needs_cuda
-@pytest.mark.parametrize("variant", [{}, {"group": 1}, {"group": 4}, {"group": 32}, {"noise": "stored"},
-                                     {"noise": "kept"}, {"noise": "regen", "group": 1}])
-def test_kernel_saturated_samples_are_the_full_turns_and_the_step_equals_numpy(variant):
-    """saturated_samples: samples 0 and 1 of the kernel's stream are +-2 a_max at every step (the constant
-    full turns after the clip) in every layout; the rest is the Philox stream; the step equals NumPy's."""
-    path, state = SCENES["corner"]
-    cfg = _config(samples=3000, iterations=1, warmup_iterations=2, saturated_samples=True, lambda_=10.0)
-    ref, ker = _pair("robust", path, cfg, seed=5, **variant)
-    plain = _pair("robust", path, _config(samples=3000), seed=5)[1]
+    plain = _pair("robust", path, _config(samples=3000, horizon=horizon), seed=5)[1]
     target, wind = _target(path, state), (0.5, 0.25)
     noises = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
     for nz in noises:
         np.testing.assert_array_equal(nz[:, :2], np.broadcast_to([60.0, -60.0], (cfg.horizon, 2)))
-    np.testing.assert_array_equal(noises[0][:, 2:], plain._kernel.sample_noise(0).get()[:, 2:])
+        np.testing.assert_array_equal(nz[:, :n], saturated_columns(cfg))
+    np.testing.assert_array_equal(noises[0][:, n:], plain._kernel.sample_noise(0).get()[:, n:])
     u_ref = np.zeros(cfg.horizon)
     for nz in noises:
         S_ref, du = ref.rollout_costs(state, target, wind, u_ref, nz)
         u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
     res = ker.command(state, target, wind)
     np.testing.assert_allclose(res.control_sequence, u_ref, rtol=0, atol=2e-3 * cfg.noise_sigma)
+
+
+@needs_cuda
+@pytest.mark.parametrize("variant", KERNEL_VARIANTS)
+def test_kernel_saturated_prefixes_are_drawn_in_every_layout_and_the_step_equals_numpy(variant):
+    """saturated_prefixes 3 after the two full turns: columns 0-7 of the kernel's stream (the prefixes:
+    +-2 a_max for 5, 10, 15 steps of N = 20, then 0), the Philox stream after them."""
+    _check_saturated_stream_and_step(variant, horizon=20, prefixes=3)
+
+
+@needs_cuda
+@pytest.mark.parametrize("variant", KERNEL_VARIANTS)
+def test_kernel_saturated_samples_are_the_full_turns_and_the_step_equals_numpy(variant):
+    """saturated_samples: samples 0 and 1 of the kernel's stream are +-2 a_max at every step (the constant
+    full turns after the clip) in every layout; the rest is the Philox stream."""
+    _check_saturated_stream_and_step(variant, horizon=60, prefixes=0)
 
 
 @needs_cuda
