@@ -129,8 +129,21 @@ def stop(proc, sig=signal.SIGINT, timeout: float = 10.0) -> int:
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
+            kill_with_stacks(proc)
+    return proc.returncode
+
+
+def kill_with_stacks(proc) -> int:
+    """SIGKILL a process that did not stop, after SIGUSR1 (``run_node``'s faulthandler prints every
+    thread's Python stack into its log: where it was stuck); returns the exit code."""
+    if proc.poll() is None:
+        try:
+            os.kill(proc.pid, signal.SIGUSR1)
+            time.sleep(1.0)
             os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+        except ProcessLookupError:
+            pass
+        proc.wait(5)
     return proc.returncode
 
 

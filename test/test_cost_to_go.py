@@ -257,8 +257,8 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
 
     p = ValueProvider(FAST, V, A, R_LA, mode="worker")
     try:
-        procs = list(p._executor._processes.values())
-        assert procs and all(pr.pid != 0 for pr in procs)
+        procs = [p._worker.process]
+        assert procs[0].pid and procs[0].poll() is None
         t0, t, g = time.monotonic(), 0.0, None
         while (g is None or g is PEAK_ONLY) and time.monotonic() - t0 < 30.0:
             g = p.update(LINE.waypoints, (1.0, 0.0), t)   # the caller's clock: it never waits
@@ -269,8 +269,7 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
         np.testing.assert_array_equal(g.J, ref.J)
     finally:
         p.close()
-    # Whether the process is gone, from the OS: the executor's own thread reaps it, and a second waiter
-    # (Process.join here) can lose that race and then report a dead process as alive.
+    # Whether the process is gone, from the OS (close() has joined it: it is reaped, not a zombie).
     def gone(pid):
         try:
             with open(f"/proc/{pid}/stat", encoding="ascii") as fh:
@@ -282,6 +281,76 @@ def test_the_worker_computes_the_grid_out_of_process_and_close_stops_it():
     while not all(gone(pr.pid) for pr in procs) and time.monotonic() < deadline:
         time.sleep(0.02)
     assert all(gone(pr.pid) for pr in procs)
+
+
+def test_the_grid_worker_reports_a_failing_job_and_a_dead_worker_as_errors_and_stops_a_busy_one():
+    import os  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.cost_to_go import GridWorker  # noqa: PLC0415
+
+    def wait(w):
+        t0 = time.monotonic()
+        while not w.done():
+            assert time.monotonic() - t0 < 30.0, "the job never finished"
+            time.sleep(0.01)
+
+    w = GridWorker()
+    try:
+        # its own session: a Ctrl-C, or a SIGINT to the node's process group, does not reach it
+        assert os.getsid(w.process.pid) == w.process.pid != os.getsid(0)
+        assert w.wait_ready(30.0)
+        w.submit(math.hypot, 3.0, 4.0)
+        wait(w)
+        assert w.result() == 5.0
+        w.submit(math.sqrt, -1.0)            # a job that raises: the worker says so and lives on
+        wait(w)
+        with pytest.raises(ConfigError, match="worker failed .*ValueError: math domain error"):
+            w.result()
+        w.submit(math.hypot, 6.0, 8.0)
+        wait(w)
+        assert w.result() == 10.0
+        w.submit(os._exit, 3)                 # the worker dies mid-job
+        wait(w)
+        with pytest.raises(ConfigError, match=r"worker process exited \(code 3\)"):
+            w.result()
+    finally:
+        w.close()
+    w = GridWorker()
+    w.submit(time.sleep, 60.0)                # close() does not wait for a job
+    t0 = time.monotonic()
+    w.close()
+    assert time.monotonic() - t0 < 15.0 and w.process.returncode is not None
+
+
+def test_a_process_that_exits_with_a_worker_running_prints_no_traceback():
+    """A node's process ends (after close(), or without it) while its worker computes a grid: nothing is
+    printed, and the worker does not outlive it (the ProcessPoolExecutor this replaced printed
+    ``OSError: Bad file descriptor`` from its exit hook in a fresh-clone CI run)."""
+    import os  # noqa: PLC0415
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    code = (
+        "import sys, time\n"
+        "from mppi_guidance_ros.core.cost_to_go import CostToGoSettings, ValueProvider\n"
+        "from mppi_guidance_ros.core.path import Path\n"
+        "p = ValueProvider(CostToGoSettings(), 15.0, 9.81, 3.0, mode='worker')\n"
+        "p._worker.wait_ready(30.0)\n"
+        "p.update(Path([[0, 0], [60, 0], [60, 40]]).waypoints, (1.0, 0.0), 0.0)\n"
+        "print(p._worker.process.pid, flush=True)\n"
+        "if sys.argv[1] == 'close':\n"
+        "    p.close()\n"
+    )
+    for how in ("close", "exit"):
+        r = subprocess.run([sys.executable, "-c", code, how], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stderr == "", (how, r.stderr)
+        pid = int(r.stdout.split()[0])
+        deadline = time.monotonic() + 5.0
+        while os.path.exists(f"/proc/{pid}") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not os.path.exists(f"/proc/{pid}"), (how, "the worker outlived its parent")
 
 
 def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():

@@ -23,7 +23,7 @@ import pytest
 
 from ros_fixtures import (EXECUTABLES, PACKAGE, VENV, RosHarness, colcon_build, diag_level, diag_message,  # noqa: I001
                           diag_status, diag_values, make_odom, make_path, make_point, params, ros2_run_path,
-                          sourced_env, start, stop)
+                          kill_with_stacks, sourced_env, start, stop)
 
 from mppi_guidance_ros.core import parse_scenario, run_scenario  # noqa: E402
 from mppi_guidance_ros.core.config import ConfigError  # noqa: E402
@@ -407,18 +407,25 @@ def test_every_node_exits_0_on_sigint_mid_flight_in_lockstep_and_realtime(instal
                 h.spin_until(working, timeout=90.0, what="both flights under way")
             except AssertionError as exc:
                 raise AssertionError(f"{exc}: heard {[(k, len(v)) for k, v in heard.items()]}") from None
+            # SIGUSR1 prints the stacks and changes nothing else (the simulator then still exits 0 below)
+            sim = procs[("realtime", "uav_simulator")][0]
+            os.kill(sim.pid, signal.SIGUSR1)
+            t0 = time.monotonic()
+            while "most recent call first" not in log(("realtime", "uav_simulator")) and time.monotonic() - t0 < 10:
+                time.sleep(0.05)
+            assert "most recent call first" in log(("realtime", "uav_simulator")) and sim.poll() is None
             for p, _ in procs.values():
                 os.killpg(p.pid, signal.SIGINT)  # one SIGINT each
             deadline = time.monotonic() + 30.0
             while time.monotonic() < deadline and any(p.poll() is None for p, _ in procs.values()):
                 time.sleep(0.05)
         finally:
-            codes = {key: stop(p, sig=signal.SIGKILL) if p.poll() is None else p.returncode
+            codes = {key: kill_with_stacks(p) if p.poll() is None else p.returncode  # stacks to the log
                      for key, (p, _) in procs.items()}
             for _, f in procs.values():
                 f.close()
     bad = {k: c for k, c in codes.items() if c != 0}
-    assert not bad, {k: log(k)[-1500:] for k in bad}
+    assert not bad, {k: log(k)[-4000:] for k in bad}
     for key in procs:
         text = log(key)
         assert "FATAL" not in text and "Traceback" not in text, (key, text[-1500:])

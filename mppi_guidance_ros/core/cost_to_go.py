@@ -323,24 +323,146 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
 
 
 STARTUP_WAIT = 10.0   # [s] close() waits this long at most for a worker that is still starting
+STOP_WAIT = 5.0       # [s] close() waits this long for a terminated worker to exit before it kills it
 
 
-def _worker_init():
-    """The worker process yields the CPU to the control loop (the grid may be late; a solve may not),
-    and leaves Ctrl-C to its parent (a SIGINT to the node's process group must not print the worker's
-    traceback; the parent's shutdown stops it, :meth:`ValueProvider.close`)."""
+def _worker_main(fd: int):
+    """The worker process of :class:`GridWorker` (``python -c``, its own session): says it is ready, then
+    computes one job per message until its parent closes the socket (a parent that died without
+    :meth:`GridWorker.close` ends it too). It yields the CPU to the control loop (``nice`` 10: the grid
+    may be late; a solve may not) and ignores SIGINT (Ctrl-C is its parent's to handle)."""
     import signal  # noqa: PLC0415
+    from multiprocessing.connection import Connection  # noqa: PLC0415
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(10)
     except (AttributeError, OSError):  # pragma: no cover - not POSIX, or not allowed
         pass
+    conn = Connection(fd)
+    try:
+        conn.send(("ready", None))
+        while True:
+            fn, args = conn.recv()
+            try:
+                out = ("ok", fn(*args))
+            except ConfigError as exc:
+                out = ("config", str(exc))
+            except Exception as exc:  # noqa: BLE001 - reported to the parent, which keeps flying
+                out = ("error", f"{type(exc).__name__}: {exc}")
+            conn.send(out)
+    except (EOFError, OSError):
+        pass   # the parent closed the socket or went away: stop quietly
 
 
-def _warm_up():
-    """The first job of a new worker: the imports, before any grid is asked for."""
-    return True
+def _stop_process(proc):
+    """Terminate a worker process and reap it (SIGKILL after ``STOP_WAIT`` seconds)."""
+    import subprocess  # noqa: PLC0415
+
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(STOP_WAIT)
+        except subprocess.TimeoutExpired:  # pragma: no cover - a worker that ignores SIGTERM
+            proc.kill()
+            proc.wait(STOP_WAIT)
+
+
+class GridWorker:
+    """One worker process that runs one job at a time for :class:`ValueProvider`; jobs and results are
+    pickled over a socket pair (``multiprocessing.connection.Connection``).
+
+    The worker is a ``python -c`` child in its own session (``start_new_session``): a Ctrl-C, or a SIGINT
+    to the node's process group, reaches the node alone, which then stops the worker with :meth:`close`
+    (or, at its exit, a finalizer does). Two earlier designs failed under a SIGINT in fresh-clone CI runs:
+    ``concurrent.futures.ProcessPoolExecutor`` (its management thread raced the interpreter's exit hook:
+    ``OSError: Bad file descriptor``) and a ``multiprocessing`` spawn child with SIGINT blocked while it
+    was spawned (the spawn's exec does not keep the signal mask; the child got the SIGINT while importing
+    NumPy and printed a ``KeyboardInterrupt`` traceback)."""
+
+    def __init__(self):
+        import socket  # noqa: PLC0415
+        import subprocess  # noqa: PLC0415
+        import sys  # noqa: PLC0415
+        import weakref  # noqa: PLC0415
+        from multiprocessing.connection import Connection  # noqa: PLC0415
+
+        ours, theirs = socket.socketpair()
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+        code = f"from mppi_guidance_ros.core.cost_to_go import _worker_main; _worker_main({theirs.fileno()})"
+        try:
+            self.process = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
+                                            pass_fds=(theirs.fileno(),), start_new_session=True, env=env)
+        finally:
+            theirs.close()
+        self._conn = Connection(ours.detach())
+        self._finalizer = weakref.finalize(self, _stop_process, self.process)
+        self.ready = False
+        self._busy = False
+        self._result = None   # the finished job's ("ok" | "config" | "error", value)
+
+    def _receive(self, timeout: float = 0.0) -> bool:
+        """Read what the worker sent within ``timeout`` seconds; False when nothing came."""
+        try:
+            if not self._conn.poll(timeout):
+                if self.process.poll() is not None:
+                    raise EOFError
+                return False
+            kind, value = self._conn.recv()
+        except (EOFError, OSError):
+            try:
+                code = self.process.wait(STOP_WAIT)
+            except Exception:  # noqa: BLE001 - still running with its socket closed: say so
+                code = None
+            kind, value = "error", f"the worker process exited (code {code})"
+            self.ready = True
+        if kind == "ready":
+            self.ready = True
+        else:
+            self._result, self._busy = (kind, value), False
+        return True
+
+    def submit(self, fn, *args):
+        """Start ``fn(*args)`` in the worker (one job at a time)."""
+        if self._busy:
+            raise RuntimeError("GridWorker: a job is already running")
+        self._busy, self._result = True, None
+        try:
+            self._conn.send((fn, args))
+        except (OSError, ValueError) as exc:
+            self._busy, self._result = False, ("error", f"the worker is gone ({exc})")
+
+    def done(self) -> bool:
+        """Whether the job submitted last has finished (its result is then :meth:`result`'s)."""
+        while self._busy and self._receive():
+            pass
+        return not self._busy
+
+    def result(self):
+        """The finished job's value; raises :class:`ConfigError` (the job's own, or one that says how the
+        worker failed)."""
+        kind, value = self._result
+        if kind == "ok":
+            return value
+        raise ConfigError(value if kind == "config" else f"cost_to_go: the worker failed ({value})")
+
+    def wait_ready(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` seconds for the worker's start-up (its imports) to finish."""
+        deadline = time.monotonic() + timeout
+        while not self.ready and time.monotonic() < deadline:
+            self._receive(min(0.1, max(0.0, deadline - time.monotonic())))
+        return self.ready
+
+    def close(self):
+        """Stop the worker now (a job still running is dropped). A worker still starting is given up to
+        ``STARTUP_WAIT`` seconds to finish its imports first (a process killed mid-start-up is noise in the
+        node's log at best)."""
+        if not self.ready and self.process.poll() is None:
+            self.wait_ready(STARTUP_WAIT)
+        self._finalizer()      # terminate and reap, once
+        self._conn.close()
 
 
 def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
@@ -368,7 +490,7 @@ class ValueProvider:
 
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
-    computes it in a separate process (``concurrent.futures``, spawn) and hands it out when done, so
+    computes it in a separate process (:class:`GridWorker`, spawn) and hands it out when done, so
     that the control loop never waits on it (the worker runs at a lower priority, ``nice`` 10, and is
     started with the provider). One request is in flight at a time. :meth:`status` says
     which grid is in use, for which wind, and why there is none."""
@@ -384,8 +506,8 @@ class ValueProvider:
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
         self.error = None         # why the last request failed (a ConfigError's text), if it did
-        self._pending = None      # (ready_time or future, waypoints, wind)
-        self._executor = None
+        self._pending = None      # ((ready_time, grid) or the worker, waypoints, wind)
+        self._worker = None
         self.requests = 0
         self._anchor = None       # (wind, since): the estimate's recent value and since when it held
         self._off_since = None    # when the estimate first differed from the grid's by > tolerance
@@ -397,24 +519,7 @@ class ValueProvider:
             self._start_worker()
 
     def _start_worker(self):
-        import multiprocessing  # noqa: PLC0415
-        from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
-
-        import signal  # noqa: PLC0415
-
-        self._executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_worker_init)
-        # The worker is spawned by this submit. SIGINT stays blocked in this thread while it is, so the worker
-        # starts with it blocked (the mask survives fork and exec): a Ctrl-C to the node's process group during
-        # the worker's start-up, before _worker_init ignores it, cannot kill it mid-bootstrap with a traceback
-        # in the node's log. This thread gets a SIGINT that came meanwhile when the mask is restored.
-        mask = getattr(signal, "pthread_sigmask", None)
-        old = mask(signal.SIG_BLOCK, {signal.SIGINT}) if mask else None
-        try:
-            self._warm = self._executor.submit(_warm_up)   # spawn and import now, not at the first request
-        finally:
-            if mask:
-                mask(signal.SIG_SETMASK, old)
+        self._worker = GridWorker()   # spawned now, so that its imports are done before the first request
 
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
@@ -502,19 +607,16 @@ class ValueProvider:
             if self.settings.delay <= 0:
                 self._install(g, waypoints, wind)
             return
-        if self._executor is None:
+        if self._worker is None:
             self._start_worker()
-        fut = self._executor.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead,
-                                    self.settings)
-        self._pending = (fut, waypoints, wind)
+        self._worker.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+        self._pending = (self._worker, waypoints, wind)
 
     def _install_future(self, fut, wp, w):
         try:
             g = fut.result()
-        except ConfigError as exc:
+        except ConfigError as exc:   # the job's, or how the worker failed: keep flying without the term
             g = exc
-        except Exception as exc:  # a worker that died: say so, keep flying without the term
-            g = ConfigError(f"cost_to_go: the worker failed ({type(exc).__name__}: {exc})")
         self._install(g, wp, w)
 
     def _install(self, g, wp, w):
@@ -555,22 +657,8 @@ class ValueProvider:
 
     def close(self):
         """Stop the worker now: a grid still being computed is dropped (a large one takes long, and a node
-        that shuts down must not wait for it). A worker still starting (its spawn reads its bootstrap from
-        this process) is given up to ``STARTUP_WAIT`` seconds to finish first: terminated in the middle of it,
-        it died printing a traceback (``OSError: Bad file descriptor``) into the node's log."""
-        if self._executor is not None:
-            warm = getattr(self, "_warm", None)
-            if warm is not None and not warm.done():
-                try:
-                    warm.result(timeout=STARTUP_WAIT)
-                except Exception:  # noqa: BLE001 - a timeout or a dead worker: terminate it anyway
-                    pass
-            procs = list(getattr(self._executor, "_processes", {}).values())
-            self._executor.shutdown(wait=False, cancel_futures=True)
-            for pr in procs:
-                try:
-                    pr.terminate()
-                except (ProcessLookupError, ValueError):  # gone already (the executor reaped it) or closed
-                    pass
-            self._executor = None
+        that shuts down must not wait for it); see :meth:`GridWorker.close`."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
             self._pending = None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import functools
 import signal
 import sys
@@ -272,6 +273,9 @@ def run_node(node_cls, args=None, restore_signals: bool = True) -> int:
     Now a callback always completes; the executor and node are torn down after it. A process
     (``main``) keeps the flag handler to its exit (``restore_signals=False``): a second SIGINT
     during the teardown (a double Ctrl-C, a launcher escalating) changes nothing.
+
+    SIGUSR1 prints every thread's Python stack to stderr (``faulthandler``) and changes nothing else:
+    ``kill -USR1 <pid>`` shows where a node that does not stop, or does not answer, is stuck.
     """
     name = getattr(node_cls, "NODE_NAME", node_cls.__name__)
     stop = threading.Event()
@@ -285,6 +289,8 @@ def run_node(node_cls, args=None, restore_signals: bool = True) -> int:
             raise KeyboardInterrupt
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    if hasattr(faulthandler, "register") and sys.stderr is not None:
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - unparsable --ros-args (e.g. '-p name:=' without a value)
