@@ -325,7 +325,10 @@ def test_no_code_in_the_package_evaluates_input_or_opens_paths_it_is_not_given()
             for node in ast.walk(tree):
                 if isinstance(node, ast.Import) or isinstance(node, ast.ImportFrom):
                     names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
-                    assert not {"pickle", "marshal", "subprocess", "shelve"} & set(names), (path, names)
+                    banned = {"pickle", "marshal", "subprocess", "shelve"}
+                    if path.endswith(os.path.join("core", "cost_to_go.py")):
+                        banned.discard("subprocess")   # the grid worker: checked below
+                    assert not banned & set(names), (path, names)
                 if isinstance(node, ast.Call):
                     fn = node.func
                     if isinstance(fn, ast.Name):
@@ -334,6 +337,22 @@ def test_no_code_in_the_package_evaluates_input_or_opens_paths_it_is_not_given()
                             assert fn.id != "open", (path, node.lineno)
                     if isinstance(fn, ast.Attribute) and isinstance(fn.value, ast.Name):
                         assert (fn.value.id, fn.attr) not in banned_attrs, (path, fn.attr, node.lineno)
+    # The one process the package starts, the cost-to-go worker: this interpreter running a fixed line of
+    # code (argv a literal list: sys.executable, "-c", a string built from literals), never a shell. Its jobs
+    # come back pickled (multiprocessing.connection) over a socket pair that only it and the node hold.
+    tree = ast.parse(open(os.path.join(pkg, "core", "cost_to_go.py"), encoding="utf-8").read())
+    popens = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
+              and isinstance(n.func.value, ast.Name) and n.func.value.id == "subprocess"
+              and n.func.attr not in ("TimeoutExpired", "DEVNULL")]
+    assert [n.func.attr for n in popens] == ["Popen"]
+    argv = popens[0].args[0]
+    assert isinstance(argv, ast.List) and ast.unparse(argv.elts[0]) == "sys.executable"
+    assert ast.unparse(argv.elts[1]) == "'-c'" and isinstance(argv.elts[2], ast.Name)
+    assert all(k.arg != "shell" for k in popens[0].keywords)
+    init = next(f for f in ast.walk(tree) if isinstance(f, ast.FunctionDef) and popens[0] in ast.walk(f))
+    code = [n for n in ast.walk(init) if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "code"]
+    assert len(code) == 1 and isinstance(code[0].value, ast.JoinedStr)
+    assert all(isinstance(v, ast.Constant) or ast.unparse(v.value) == "theirs.fileno()" for v in code[0].value.values)
     # no node parameter can carry a path or a command: every string is a fixed choice or a frame
     # name (letters, digits, '_' and inner '/': no '.', no spaces), and there are no string arrays
     from mppi_guidance_ros.nodes.params import FRAME_PATTERN  # noqa: PLC0415
