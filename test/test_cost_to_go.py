@@ -193,14 +193,116 @@ def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back
     # suspended once the last 3 s hold less than 0.9 m of progress (the 3 s before the hover had
     # 5 m/s, so it takes a little longer than the hover's first 3 s)
     assert g is None and p.suspensions == 1 and hover_from + 2.0 < t < hover_from + 3.2
-    assert p.status()[0] == "suspended" and "0.3 m/s over 3 s" in p.status()[1]
-    t_susp = t
+    # the path's grid is ready: its policy flies the first stall_policy (2) s of the hold, then MPPI without the term
+    t_susp = t - 0.05
+    assert p.status()[0] == "policy" and "0.3 m/s over 3 s" in p.status()[1] and p.policy_flights == 1
     while t < t_susp + 4.9:               # moving again does not end the hold early
         assert p.update(wp, (0.0, 0.0), t, arc) is None
+        a = p.policy((10.0, 0.0, 0.0), (0.0, 0.0), t)
+        if t < t_susp + 1.99:
+            assert a == 0.0 and p.status()[0] == "policy"   # on the line, heading along it: straight on
+        elif t > t_susp + 2.01:
+            assert a is None and p.status()[0] == "suspended" and "1 with the grid's policy" in p.status()[1]
         t, arc = t + 0.05, arc + 0.25
     t += 0.2
     assert p.update(wp, (0.0, 0.0), t, arc) is g or p.update(wp, (0.0, 0.0), t, arc) is not None
     assert p.status()[0] == "ok"
+
+
+def test_the_grids_policy_turns_back_towards_the_path_and_flies_straight_on_it(line_grid):
+    """ValueGrid.policy (REP 103: a positive lateral acceleration turns left, CCW): on the line heading
+    along it, straight on; left of it (y > 0), heading along it, a right turn; right of it, a left turn;
+    heading back along it, nothing (see below). Its commands are the value iteration's controls."""
+    g = line_grid
+    assert g.policy(10.0, 0.0, 0.0, (0.0, 0.0), V, A) == 0.0
+    assert g.policy(10.0, 2.0, 0.0, (0.0, 0.0), V, A) < 0.0
+    assert g.policy(10.0, -2.0, 0.0, (0.0, 0.0), V, A) > 0.0
+    # heading back along it: a turn-around sweeps two turning radii (6.7 m) across, beyond this grid's 4-m
+    # margin, so no flight from there stays inside it: the grid knows nothing (the cap) and gives no command
+    assert g.policy(10.0, 0.0, math.pi, (0.0, 0.0), V, A) is None
+    for y, psi in ((1.0, 0.5), (-1.5, -0.5), (0.3, 1.0)):
+        assert g.policy(12.0, y, psi, (0.0, 0.0), V, A) in (-A, -A / 2, 0.0, A / 2, A)
+    # flown from 1 m off the line at 30 deg away from it, the policy comes back and stays within a cell
+    from mppi_guidance_ros.core.dynamics import step  # noqa: PLC0415
+
+    x, y, psi, ys = 5.0, 1.0, math.radians(30.0), []
+    while x < 30.0:
+        a = g.policy(x, y, psi, (0.0, 0.0), V, A)
+        x, y, psi = (float(v) for v in step(x, y, psi, a, 0.0, 0.0, V, 0.05))
+        ys.append(y)
+    r = V * V / A
+    assert max(ys) < 1.0 + r * (1 - math.cos(math.radians(30.0))) + 0.05 and max(abs(v) for v in ys[-10:]) < FAST.cell
+    # where every step leaves the grid (or reaches only capped values) it knows nothing
+    assert g.policy(10.0, 3.9, math.pi / 2, (0.0, 0.0), V, A) is None
+    assert g.policy(100.0, 0.0, 0.0, (0.0, 0.0), V, A) is None
+
+
+def test_the_policy_flies_only_with_the_paths_grid_and_never_with_stall_policy_zero():
+    """Before the path's first grid (the peak alone) a stall suspends the term without a policy; with
+    stall_policy 0 a stall with the grid ready does too; stall_policy above stall_hold is refused."""
+    base = dict(cell=0.5, heading_cell=10.0, margin=4.0, stall_window=3.0, stall_rate=0.3, stall_hold=5.0)
+    for st in (CostToGoSettings(delay=20.0, **base), CostToGoSettings(delay=0.0, stall_policy=0.0, **base)):
+        p = ValueProvider(st, V, A, R_LA)
+        t = 0.0
+        while p.suspensions == 0 and t < 10.0:
+            p.update(LINE.waypoints, (0.0, 0.0), t, 0.0)
+            t += 0.05
+        assert p.suspensions == 1 and p.policy_flights == 0 and p.status()[0] == "suspended"
+        assert p.policy((10.0, 2.0, 0.0), (0.0, 0.0), t) is None
+    with pytest.raises(ConfigError, match=r"cost_to_go.stall_policy: must be <= stall_hold \(5.0 s.*got 6"):
+        CostToGoSettings.from_dict({"stall_policy": 6}, "cost_to_go")
+    with pytest.raises(ConfigError, match="cost_to_go.stall_policy"):
+        CostToGoSettings.from_dict({"stall_policy": -1}, "cost_to_go")
+
+
+def test_mppi_commands_the_grids_policy_while_it_flies():
+    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "cell": 0.5, "heading_cell": 10.0,
+                                                            "margin": 4.0, "delay": 0.0}}, V, R_LA, 1.0)
+    m = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0), cm, LINE, V, R_LA, backend="array")
+    state = (10.0, 2.0, 0.0)
+
+    def command(now):   # the target moves on at 5 m/s: no stall of its own
+        return m.command(state, TargetState(0, 10.0 + 5.0 * now), (0.0, 0.0), now=now)
+
+    command(0.0)
+    res = command(0.3)   # the estimate has held for settle (0.25 s): the grid is ready
+    assert res.override is None and isinstance(m.value_grid, ValueGrid)
+    m.cost_to_go.policy_span = (0.5, 2.5)            # as a stall at t = 0.5 s would start it
+    res = command(1.0)
+    assert res.override == "cost_to_go policy" and res.accel == m.cost_to_go.grid.policy(*state, (0.0, 0.0), V, A)
+    assert res.accel < 0.0                          # left of the line: turn right
+    assert command(3.0).override is None and m.cost_to_go.policy_flights == 0   # over
+
+
+def test_the_stalled_corner_completes_with_the_grids_policy():
+    """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 5 (the study's MPPI robust, jit or array):
+    without the policy it holds into the wind at the last corner until the study's watchdog ends it;
+    with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes."""
+    import os  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import wind_envelope as we  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.progress import StallWatchdog  # noqa: PLC0415
+    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
+
+    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("trapezoid", "constant",
+                                                                                              0.9, 180))
+    scn = we.case_scenario(case, ["mppi_robust"])
+    run = scn.runs[0]
+    assert run.cost.cost_to_go_settings.stall_policy == 2.0
+    out = {}
+    for policy in (2.0, 0.0):
+        import dataclasses  # noqa: PLC0415
+
+        cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
+                                                                                     stall_policy=policy))
+        r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=5, backend="auto",
+                            keep_predictions=0, watchdog=StallWatchdog(we.STALL))
+        out[policy] = r
+    assert out[2.0].completed and out[2.0].cost_to_go["policy_flights"] == 1 and out[2.0].max_cross_track_error < 2.0
+    assert not out[0.0].completed and out[0.0].cost_to_go["policy_flights"] == 0
 
 
 def test_the_peak_alone_is_suspended_too_when_the_target_waits():

@@ -345,6 +345,13 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert ctrl.mppi.config.saturated_prefixes == 3 and ctrl.mppi.config.n_saturated == 8
     res = ctrl.set_parameters([Parameter("saturated_prefixes", value=40)])[0]
     assert not res.successful and ctrl.mppi.config.saturated_prefixes == 3
+    # the cost-to-go's stall policy (how long the grid's policy flies from a stall); above 5 s, refused
+    res = ctrl.set_parameters_atomically([Parameter("cost.cost_to_go", value=3.0),
+                                          Parameter("cost.cost_to_go_stall_policy", value=1.5)])
+    assert res.successful and ctrl.mppi.cost.cost_to_go_settings.stall_policy == 1.5
+    res = ctrl.set_parameters([Parameter("cost.cost_to_go_stall_policy", value=9.0)])[0]
+    assert not res.successful and "cost.cost_to_go_stall_policy" in res.reason
+    assert ctrl.set_parameters([Parameter("cost.cost_to_go", value=0.0)])[0].successful
     # the completion rule: the preset's (weights: stop), then hold at run time; a bad value is refused
     assert ctrl.mppi.cost.completion == "stop"
     assert ctrl.set_parameters([Parameter("cost.completion", value="hold")])[0].successful

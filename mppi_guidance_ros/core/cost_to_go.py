@@ -69,9 +69,10 @@ class CostToGoSettings:
     stall_window: float = 3.0    # [s] the term is suspended when the target advanced less than
     stall_rate: float = 0.3      # [m/s] this times stall_window over the last stall_window (0: never)
     stall_hold: float = 5.0      # [s] for this long (the robust stage costs alone then fly)
+    stall_policy: float = 2.0    # [s] from the stall, the grid's own policy flies (0: never; the suspension alone)
 
     KEYS = ("weight", "cell", "heading_cell", "margin", "distance_weight", "wind_tolerance", "max_cells",
-            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold")
+            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold", "stall_policy")
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> "CostToGoSettings":
@@ -80,9 +81,12 @@ class CostToGoSettings:
         for k in ("cell", "heading_cell", "margin", "max_time", "stall_window"):
             if k in d:
                 kw[k] = positive(d[k], f"{where}.{k}")
-        for k in ("distance_weight", "wind_tolerance", "delay", "settle", "stall_rate", "stall_hold"):
+        for k in ("distance_weight", "wind_tolerance", "delay", "settle", "stall_rate", "stall_hold", "stall_policy"):
             if k in d:
                 kw[k] = non_negative(d[k], f"{where}.{k}")
+        if kw.get("stall_policy", cls.stall_policy) > kw.get("stall_hold", cls.stall_hold):
+            raise ConfigError(f"{where}.stall_policy: must be <= stall_hold ({kw.get('stall_hold', cls.stall_hold)!r} s: "
+                              f"the policy flies while the term is suspended), got {kw['stall_policy']!r}")
         if "max_cells" in d:
             v = number(d["max_cells"], f"{where}.max_cells")
             if not (v >= 1000 and float(v).is_integer()):
@@ -274,6 +278,23 @@ class ValueGrid:
 
         v = (1 - c) * plane(k) + c * plane(k1)
         return xp.where(inside, v, self.cap)
+
+    def policy(self, x: float, y: float, psi: float, wind, airspeed: float, a_max: float) -> float | None:
+        """The grid's own control at ``(x, y, psi)`` [m/s^2]: of the value iteration's controls
+        ``m a_max / 2`` (:data:`CONTROLS`), the one whose step (the grid's ``dt``, in the wind ``wind``)
+        reaches the lowest ``J``; ties go to the smallest turn. Greedy on ``J``, it flies the minimax
+        manoeuvre that the grid prices (to about a cell: ``J`` is interpolated). ``None`` where every
+        step reaches :attr:`cap` (off the grid, or no flight from there reaches the exit inside it: the
+        grid knows nothing there)."""
+        P = self.shape[0]
+        dt = 2 * (2 * math.pi / P) * airspeed / a_max
+        a = np.array(sorted(CONTROLS, key=abs), dtype=float) * (a_max / 2)   # 0 first, then +-1, +-2
+        n = a.shape[0]
+        nx_, ny_, npsi = step(np.full(n, float(x)), np.full(n, float(y)), np.full(n, float(psi)), a,
+                              float(wind[0]), float(wind[1]), airspeed, dt)
+        J = to_numpy(self.lookup(nx_, ny_, npsi))
+        best = int(np.argmin(J))
+        return None if J[best] >= self.cap else float(a[best])
 
 
 class PeakOnly:
@@ -486,7 +507,11 @@ class ValueProvider:
     ``stall_window`` seconds: where the grid promises a manoeuvre that no sampled rollout finds (its
     interpolation is optimistic by about a cell), the vehicle would wait for it; without the term the
     stage costs' progress term moves it on (the wind envelope's trapezoid at 0.9 V towards 180 deg
-    hovered at the last corner otherwise).
+    hovered at the last corner otherwise). Where the path's grid is ready, the grid's own policy flies
+    that manoeuvre for the first ``stall_policy`` seconds of the suspension (:meth:`policy`, which
+    :meth:`MPPI.command <mppi_guidance_ros.core.mppi.MPPI.command>` applies instead of its own command):
+    the suspension alone still stalled there in 2 of 8 seeds, holding into the wind at the corner for
+    the 20 s the study allows.
 
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
@@ -514,6 +539,9 @@ class ValueProvider:
         self._progress = []       # (time, arc length of the target) over the last stall_window
         self.suspended_until = None
         self.suspensions = 0
+        self.suspended_since = None
+        self.policy_span = None   # (from, until) [s]: the grid's policy flies (see stall_policy)
+        self.policy_flights = 0
         self.seconds, self.iterations = [], []   # of the grids computed
         if mode == "worker":
             self._start_worker()
@@ -572,9 +600,28 @@ class ValueProvider:
             term = None          # this path's grid was refused: the term is off (status says why)
         self.off_reason = None if term is not None else "refused"
         if term is not None and arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
+            if self.suspended_since == now and st.stall_policy > 0 and ours:   # a new suspension, with a grid
+                self.policy_span = (now, now + st.stall_policy)
+                self.policy_flights += 1
             term, self.off_reason = None, "suspended"
         self.term = term
         return term
+
+    def policy(self, state, wind, now: float) -> float | None:
+        """The command [m/s^2] of the grid's own policy (:meth:`ValueGrid.policy`) while it flies: for
+        ``stall_policy`` seconds from a stall that found this path's grid ready (the target advanced
+        less than ``stall_rate`` m/s over ``stall_window`` s: MPPI holds on where the grid knows a
+        manoeuvre that no sampled rollout finds, e.g. the turn-around into a strong tail wind at a sharp
+        corner, beyond the horizon); ``None`` otherwise, or where the grid knows nothing (MPPI's command
+        stands). Call after
+        :meth:`update` of the same step."""
+        span = self.policy_span
+        if span is None:
+            return None
+        if not span[0] <= now < span[1] or self.grid is None:   # over, a clock that went back, or no grid
+            self.policy_span = None
+            return None
+        return self.grid.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
 
     def _stalled(self, now, arc) -> bool:
         st = self.settings
@@ -592,6 +639,7 @@ class ValueProvider:
         if now - pr[0][0] >= st.stall_window and \
                 arc - pr[0][1] < st.stall_rate * (now - pr[0][0]):
             self.suspended_until = now + st.stall_hold
+            self.suspended_since = now
             self.suspensions += 1
             return True
         return False
@@ -632,7 +680,7 @@ class ValueProvider:
 
     def status(self) -> tuple[str, str]:
         """``(level, message)``: ``ok``, ``computing`` (no grid for the path yet: the peak alone; or a
-        new one on the way),
+        new one on the way), ``policy`` (no progress: the grid's policy flies, :meth:`policy`),
         ``suspended`` (no progress: see the class docstring) or ``off`` (the last request failed: the
         message says why)."""
         computing = ("computing", "cost-to-go: computing the path's grid (until it is ready the term prices the "
@@ -640,9 +688,13 @@ class ValueProvider:
         if self.off_reason == "refused":
             return "off", self.error[0]
         if self.off_reason == "suspended":
-            return "suspended", (f"cost-to-go: suspended for {self.settings.stall_hold:g} s (the target advanced "
-                                 f"less than {self.settings.stall_rate:g} m/s over {self.settings.stall_window:g} s; "
-                                 f"{self.suspensions} times so far)")
+            st = self.settings
+            why = (f"the target advanced less than {st.stall_rate:g} m/s over {st.stall_window:g} s; "
+                   f"{self.suspensions} times so far, {self.policy_flights} with the grid's policy")
+            if self.policy_span is not None:
+                return "policy", (f"cost-to-go: stalled; the grid's policy flies for {st.stall_policy:g} s, then MPPI "
+                                  f"without the term until {st.stall_hold:g} s ({why})")
+            return "suspended", f"cost-to-go: suspended for {st.stall_hold:g} s ({why})"
         if self.term is PEAK_ONLY or self.grid is None:
             return computing     # (PEAK_ONLY also after another path's grid was refused)
         g = self.grid
@@ -651,8 +703,8 @@ class ValueProvider:
         return ("computing" if self._pending is not None else "ok"), msg
 
     def report(self) -> dict:
-        """What the provider did: requests, suspensions and each grid's compute seconds and iterations."""
-        return {"requests": self.requests, "suspensions": self.suspensions,
+        """What the provider did: requests, suspensions (and how many flew the grid's policy) and each grid's compute seconds and iterations."""
+        return {"requests": self.requests, "suspensions": self.suspensions, "policy_flights": self.policy_flights,
                 "seconds": [round(t, 3) for t in self.seconds], "iterations": list(self.iterations)}
 
     def close(self):

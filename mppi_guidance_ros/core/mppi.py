@@ -499,6 +499,10 @@ class MPPI:
             res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
                              self.predict(state, wind, self.u), seq, 0.0)
             self.shift()
+        if self.cost_to_go is not None:
+            a = self.cost_to_go.policy(state, wind, now)
+            if a is not None:   # stalled: the grid's policy flies its manoeuvre (ValueProvider.policy)
+                res.accel, res.override = a, "cost_to_go policy"
         res.solve_time_s = time.perf_counter() - t0
         self.steps += 1
         return res

@@ -26,6 +26,7 @@ class MPPIResult:
     optimal_trajectory: np.ndarray  # (N+1, 3): x, y, psi predicted under the updated sequence
     control_sequence: np.ndarray  # (N,) the updated sequence before the shift
     solve_time_s: float
+    override: str | None = None  # what commanded ``accel`` instead of MPPI's plan, if anything did
 
 
 def predict_trajectory(state, wind, u, airspeed: float, control_dt: float) -> np.ndarray:

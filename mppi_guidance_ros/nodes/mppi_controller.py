@@ -109,6 +109,9 @@ def mppi_specs() -> list[ParamSpec]:
                   "moves this far", "m/s", 0.0, 100.0),
         ParamSpec("cost.cost_to_go_max_cells", 1_000_000, "cost-to-go: the largest grid (x * y * heading cells); "
                   "a larger path leaves the term off, with a WARN", "", 1000, 1 << 30),
+        ParamSpec("cost.cost_to_go_stall_policy", 2.0, "cost-to-go: when the target advances less than 0.3 m/s "
+                  "over 3 s, the grid's own policy flies for this long (then MPPI without the term, to 5 s in all); "
+                  "0: the suspension alone", "s", 0.0, 5.0),
         ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "",
                   *lo_hi("keep_out_penalty")),
         ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
@@ -168,7 +171,8 @@ def _cost_to_go(v: dict) -> dict:
                            "heading_cell": v["cost.cost_to_go_heading_cell"],
                            "distance_weight": v["cost.cost_to_go_distance_weight"],
                            "wind_tolerance": v["cost.cost_to_go_wind_tolerance"],
-                           "max_cells": v["cost.cost_to_go_max_cells"]}}
+                           "max_cells": v["cost.cost_to_go_max_cells"],
+                           "stall_policy": v["cost.cost_to_go_stall_policy"]}}
 
 
 MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML names ('lambda')
@@ -529,6 +533,8 @@ class MppiControllerNode(GuidanceNode):
         if ctg is not None:
             ctg_level, ctg_msg = ctg.status()
             values["cost_to_go"] = ctg_msg
+        if res is not None and res.override:
+            values["command_source"] = res.override   # the grid's policy flies instead of MPPI's plan
         if self.mppi is not None and self.mppi.fallback_reason and "fallback_reason" not in values:
             values["fallback_reason"] = self.mppi.fallback_reason
         if self._solver_failing:
