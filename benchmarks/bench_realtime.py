@@ -58,7 +58,13 @@ CONFIGS = {
     "shipped_nocomp": {"latency_compensation": False},
     "adapt_nocomp": {"deadline_policy": "adapt", "latency_compensation": False},
     "shipped_noctg": {"cost.cost_to_go": 0.0},   # the shipped file without the cost-to-go term
+    "shipped_nopolicy": {"cost.cost_to_go_stall_policy": 0.0},   # ... without the grid's stall policy
+    "fast_nopolicy": {"samples": 1024, "horizon": 20, "control_dt": 0.05, "lambda": None,
+                      "cost.cost_to_go_stall_policy": 0.0},
 }
+
+
+SIM_EXTRA = {}   # simulator parameters from the command line (--wind, --duration)
 
 
 def shipped(node: str) -> dict:
@@ -151,8 +157,8 @@ def fly(install: str, env: dict, scn, name: str, over: dict, mode: str, tmp: str
     rt = mode == "realtime"
     x0, y0, yaw0 = scn.initial_state
     sim = {"mode": mode, "use_sim_time": not rt, "publish_clock": not rt, "start_subscribers": 4,
-           "start_timeout": 60.0, "stop_on_complete": True, "duration": 30.0, "command_timeout": 2.0,
-           "initial.x": float(x0), "initial.y": float(y0), "initial.yaw": float(yaw0)}
+           "start_timeout": 60.0, "stop_on_complete": True, "command_timeout": 2.0,
+           "initial.x": float(x0), "initial.y": float(y0), "initial.yaw": float(yaw0), **SIM_EXTRA}
     ctrl = {"use_sim_time": not rt, **over}
     params = {"uav_simulator": sim, "mppi_controller": ctrl, "virtual_target": {"use_sim_time": not rt},
               "ndo_estimator": {"use_sim_time": not rt}}
@@ -235,6 +241,12 @@ def fly(install: str, env: dict, scn, name: str, over: dict, mode: str, tmp: str
                 first_bad = next((d[0] for d in diags if d[1] >= 1 and d[0] / 1e9 > first_miss), None)
                 if first_bad is not None:
                     out["warn_after_first_miss_s"] = first_bad / 1e9 - first_miss
+    sources = sorted({d[3]["command_source"] for d in diags if "command_source" in d[3]})
+    if sources:   # something else than MPPI's plan commanded at times (the cost-to-go's stall policy)
+        out["command_sources"] = sources
+    ctg = [d[3]["cost_to_go"] for d in diags if "cost_to_go" in d[3]]
+    if ctg:
+        out["cost_to_go_last"] = ctg[-1]
     notes = [d[3]["real_time_note"] for d in diags if "real_time_note" in d[3]]
     if notes:
         out["note"] = notes[-1]
@@ -263,8 +275,9 @@ def fly_lockstep(scn, name: str, over: dict, timeout: float) -> dict:
     ns = f"/rtb_{os.getpid()}_{name}_lockstep"
     x0, y0, yaw0 = scn.initial_state
     extra = {"uav_simulator": {"mode": "lockstep", "publish_clock": True, "start_subscribers": 4,
-                               "stop_on_complete": True, "duration": 30.0, "command_timeout": 30.0,
-                               "initial.x": float(x0), "initial.y": float(y0), "initial.yaw": float(yaw0)},
+                               "stop_on_complete": True, "command_timeout": 30.0,
+                               "initial.x": float(x0), "initial.y": float(y0), "initial.yaw": float(yaw0),
+                               **SIM_EXTRA},
              "mppi_controller": dict(over, mode="lockstep")}
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx)
@@ -377,9 +390,18 @@ def main(argv=None) -> int:
     ap.add_argument("--json")
     ap.add_argument("--trace", help="a folder for each run's poses, commands and diagnostics (.npz)")
     ap.add_argument("--repeat", type=int, default=1, help="realtime flights per configuration (medians)")
+    ap.add_argument("--wind", help="a constant wind X,Y [m/s] for the simulator (default: the shipped file's, none)")
+    ap.add_argument("--duration", type=float, default=30.0, help="the simulator's duration [s of sim time]")
     a = ap.parse_args(argv)
     global TRACE_DIR
     TRACE_DIR = a.trace
+    SIM_EXTRA["duration"] = a.duration
+    if a.wind:
+        try:
+            wx, wy = (float(v) for v in a.wind.split(","))
+        except ValueError:
+            ap.error(f"--wind: expected X,Y in m/s, got {a.wind!r}")
+        SIM_EXTRA.update({"wind.model": "constant", "wind.x": wx, "wind.y": wy})
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t0 = time.monotonic()
     tmp = tempfile.mkdtemp(prefix="bench_realtime_")
@@ -427,7 +449,8 @@ def main(argv=None) -> int:
             print(f"\n{r['config']} ({r['mode']}): {r['note']}")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"cpu": cpu, "cores": os.cpu_count(), "load": [load0[0], load1[0]], "rows": rows}, f, indent=1)
+            json.dump({"cpu": cpu, "cores": os.cpu_count(), "load": [load0[0], load1[0]], "scenario": a.scenario,
+                       "simulator": SIM_EXTRA, "rows": rows}, f, indent=1)
     return 0
 
 
