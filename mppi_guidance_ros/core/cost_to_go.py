@@ -345,6 +345,7 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
 
 STARTUP_WAIT = 10.0   # [s] close() waits this long at most for a worker that is still starting
 STOP_WAIT = 5.0       # [s] close() waits this long for a terminated worker to exit before it kills it
+EXIT_WAIT = 0.5       # [s] a worker whose socket closed is given this long to report its exit status
 
 
 def _worker_main(fd: int):
@@ -433,8 +434,8 @@ class GridWorker:
                 return False
             kind, value = self._conn.recv()
         except (EOFError, OSError):
-            try:
-                code = self.process.wait(STOP_WAIT)
+            try:   # its socket closes as it exits: its exit status follows within moments
+                code = self.process.wait(EXIT_WAIT)
             except Exception:  # noqa: BLE001 - still running with its socket closed: say so
                 code = None
             kind, value = "error", f"the worker process exited (code {code})"
@@ -515,7 +516,7 @@ class ValueProvider:
 
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
-    computes it in a separate process (:class:`GridWorker`, spawn) and hands it out when done, so
+    computes it in a separate process (:class:`GridWorker`) and hands it out when done, so
     that the control loop never waits on it (the worker runs at a lower priority, ``nice`` 10, and is
     started with the provider). One request is in flight at a time. :meth:`status` says
     which grid is in use, for which wind, and why there is none."""
@@ -703,7 +704,8 @@ class ValueProvider:
         return ("computing" if self._pending is not None else "ok"), msg
 
     def report(self) -> dict:
-        """What the provider did: requests, suspensions (and how many flew the grid's policy) and each grid's compute seconds and iterations."""
+        """What the provider did: requests, suspensions (and how many of them flew the grid's policy) and
+        each grid's compute seconds and iterations."""
         return {"requests": self.requests, "suspensions": self.suspensions, "policy_flights": self.policy_flights,
                 "seconds": [round(t, 3) for t in self.seconds], "iterations": list(self.iterations)}
 
