@@ -352,6 +352,10 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     res = ctrl.set_parameters([Parameter("cost.cost_to_go_stall_policy", value=9.0)])[0]
     assert not res.successful and "cost.cost_to_go_stall_policy" in res.reason
     assert ctrl.set_parameters([Parameter("cost.cost_to_go", value=0.0)])[0].successful
+    # re-warming on a wind-estimate jump; a negative value is refused with the parameter's name
+    assert ctrl.set_parameters([Parameter("rewarm_wind", value=0.5)])[0].successful and ctrl.mppi.config.rewarm_wind == 0.5
+    res = ctrl.set_parameters([Parameter("rewarm_wind", value=-1.0)])[0]
+    assert not res.successful and "rewarm_wind" in res.reason and ctrl.mppi.config.rewarm_wind == 0.5
     # the completion rule: the preset's (weights: stop), then hold at run time; a bad value is refused
     assert ctrl.mppi.cost.completion == "stop"
     assert ctrl.set_parameters([Parameter("cost.completion", value="hold")])[0].successful

@@ -499,3 +499,83 @@ def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_miss
                 first[prefixes] = m.update_sequence(plan, du, S)[0][:5]
             assert np.all(first[3] < -29.0), first[3]           # committed: the full right turn
             assert abs(first[0].mean()) < 20.0, first[0]          # without: neither turn
+
+
+@pytest.mark.parametrize("backend", ["array", "jit"])
+def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_ups(backend):
+    """mppi.rewarm_wind: the first step after a reset warms up (warmup_iterations); a later step warms up
+    again only when the wind estimate is more than rewarm_wind from the estimate of the last warm-up (not
+    from the previous step's: a slow drift warms up once per rewarm_wind, a fast jump at once). Counted
+    as the iterations each backend ran."""
+    from mppi_guidance_ros.core.mppi_jit import numba_status  # noqa: PLC0415
+
+    if backend == "jit" and not numba_status()[0]:
+        pytest.skip(numba_status()[1])
+    cfg = MPPIConfig(samples=64, horizon=10, lambda_=1.0, iterations=1, warmup_iterations=7, rewarm_wind=0.5)
+    m = MPPI(cfg, cost_from_config("robust", V, 5.0, 1.0), TRAP, V, 5.0, backend=backend)
+    calls = []
+    if backend == "array":
+        orig = m.rollout_costs
+        m.rollout_costs = lambda *a: (calls.append(1), orig(*a))[1]
+
+    def iterations(wind):
+        before = m._jit._iter if backend == "jit" else len(calls)
+        m.command((0.0, 0.0, 0.0), TargetState(0, 5.0), wind)
+        return (m._jit._iter if backend == "jit" else len(calls)) - before, m.warm_step
+
+    winds = [(0.0, 0.0), (0.0, 0.0), (0.0, 3.0), (0.3, 3.0), (0.45, 3.0), (0.55, 3.0), (0.55, 3.0)]
+    got = [iterations(w) for w in winds]
+    #        first     same      jump 3    +0.3      +0.45     +0.55 from (0, 3): again
+    assert got == [(7, True), (1, False), (7, True), (1, False), (1, False), (7, True), (1, False)]
+    assert m.rewarms == 2
+    m.reset()
+    assert iterations((9.0, 9.0)) == (7, True) and m.rewarms == 0
+    off = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0, warmup_iterations=7), cost_from_config("robust", V, 5.0,
+                                                                                                    1.0), TRAP, V, 5.0)
+    for w in winds:
+        off.command((0.0, 0.0, 0.0), TargetState(0, 5.0), w)
+    assert off.rewarms == 0 and not off.warm_step
+
+
+def test_rewarm_wind_is_validated_by_name_and_refused_where_it_is_not_flown(tmp_path):
+    for bad in (-0.5, float("nan"), True, "1"):
+        with pytest.raises(ConfigError, match="mppi.rewarm_wind: must be a finite number >= 0"):
+            MPPIConfig.from_dict({"rewarm_wind": bad})
+    import yaml  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
+    from mppi_guidance_ros.core.scenario import scenario_dir  # noqa: PLC0415
+
+    with open(f"{scenario_dir()}/trapezoid_strong_wind.yaml", encoding="utf-8") as fh:
+        d = yaml.safe_load(fh)
+    d["runs"] = [{"name": "rw", "controller": "mppi", "wind_estimate": "ndo", "mppi": {"rewarm_wind": 0.5}}]
+    path = tmp_path / "rw.yaml"
+    path.write_text(yaml.safe_dump(d), encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"runs\[0\]: run 'rw' sets mppi.rewarm_wind 0.5, which the campaign"):
+        parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["rw"]})
+
+
+def test_rewarm_keeps_the_line_start_up_in_a_tail_cross_wind_at_npfgs():
+    """The wind envelope's line at 0.8 V towards 135 deg (seed 0, the study's MPPI robust): the observer's
+    estimate goes from 0 to 8 m/s in the first steps; with one update per step MPPI kept turning towards
+    the path's direction as in no wind and flew 0.54 m off, NPFG 0.34 m; warmed up again on the jump
+    (rewarm_wind 0.5 m/s) it flies at most NPFG's maximum."""
+    import dataclasses  # noqa: PLC0415
+    import os  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import wind_envelope as we  # noqa: PLC0415
+
+    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("line", "constant", 0.8,
+                                                                                              135))
+    scn = we.case_scenario(case, ["mppi_robust", "npfg"])
+    rob, npfg = scn.runs
+    assert rob.mppi.rewarm_wind == 0.5
+    out = {}
+    for name, run in (("on", rob), ("off", dataclasses.replace(rob, mppi=dataclasses.replace(rob.mppi, rewarm_wind=0.0))),
+                      ("npfg", npfg)):
+        r = run_closed_loop(scn, run, device="cpu", seed=0, backend="auto", keep_predictions=0)
+        assert r.completed
+        out[name] = r.max_cross_track_error
+    assert out["on"] <= out["npfg"] < out["off"] - 0.1, out

@@ -188,6 +188,7 @@ class MPPIConfig:
     warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
     saturated_samples: bool = False  # samples 0 and 1: the constant full-left / full-right turn
     saturated_prefixes: int = 0  # P: 2 P more samples, full turns for j N // (P + 1) steps, then the nominal
+    rewarm_wind: float = 0.0     # [m/s] a step whose wind estimate is this far from the last warm-up's warms up again
 
     @property
     def n_saturated(self) -> int:
@@ -215,9 +216,10 @@ class MPPIConfig:
             which = "saturated_samples" if not sp else "saturated_prefixes"
             raise ConfigError(f"{w}.{which}: needs samples >= {self.n_saturated + 1} ({self.n_saturated} of them "
                               f"are the saturated sequences), got samples {self.samples}")
-        cw = self.control_weight
-        if isinstance(cw, bool) or not isinstance(cw, (int, float)) or not math.isfinite(cw) or cw < 0:
-            raise ConfigError(f"{w}.control_weight: must be a finite number >= 0, got {cw!r}")
+        for n in ("control_weight", "rewarm_wind"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"{w}.{n}: must be a finite number >= 0, got {v!r}")
         return self
 
     @classmethod
@@ -225,7 +227,7 @@ class MPPIConfig:
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
         keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
                 "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples",
-                "saturated_prefixes"}
+                "saturated_prefixes", "rewarm_wind"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
         try:
@@ -335,6 +337,9 @@ class MPPI:
         self.u = self.xp.zeros(self.config.horizon, dtype=self.dtype)
         self.rng = self.xp.random.default_rng(self.seed)
         self.steps = 0  # control steps since the reset
+        self.warm_step = True     # this step runs warmup_iterations (the first after a reset; see rewarm_wind)
+        self._warm_wind = None    # the wind estimate of the last warm-up
+        self.rewarms = 0          # warm-ups after the first (rewarm_wind)
         if self._kernel is not None:
             self._kernel.reset()
         if self._jit is not None:
@@ -476,6 +481,7 @@ class MPPI:
         """One control step of Algorithm 1 from ``state = (x, y, psi)``; ``now`` [s] is the clock of the
         cost-to-go grid's delay (by default the control steps times ``control_dt``)."""
         t0 = time.perf_counter()
+        self._decide_warm_up(wind)
         if self.cost_to_go is not None:
             now = self.steps * self.config.control_dt if now is None else now
             arc = float(self.path.arc_start[int(target.seg)]) + float(target.s)
@@ -488,7 +494,7 @@ class MPPI:
             res = MPPIResult(float(seq[0]), mn, mean, ess, self.predict(state, wind, seq), seq.copy(), 0.0)
             self.shift()
         else:
-            iters = self.config.warmup_iterations if self.steps == 0 else self.config.iterations
+            iters = self.config.warmup_iterations if self.warm_step else self.config.iterations
             for _ in range(iters):
                 noise = self.sample_noise()
                 S, du = self.rollout_costs(state, target, wind, self.u, noise)
@@ -506,6 +512,29 @@ class MPPI:
         res.solve_time_s = time.perf_counter() - t0
         self.steps += 1
         return res
+
+    def _decide_warm_up(self, wind):
+        """Whether this step runs ``warmup_iterations`` (:attr:`warm_step`, which every backend reads): the
+        first step after a reset, and with ``rewarm_wind`` > 0 a step whose wind estimate is more than
+        ``rewarm_wind`` m/s from the estimate of the last warm-up. The plan was optimised for the wind it
+        was warmed up with; when the estimate moves fast (the observer converging from zero at the start,
+        a gust front) one update per step leaves it behind: on the wind envelope's line in winds towards
+        135 deg MPPI robust kept turning the wrong way for a step and flew 0.54 m off where NPFG flew 0.34 m
+        (docs/RESULTS.md)."""
+        w = (float(wind[0]), float(wind[1]))
+        c = self.config
+        if self._warm_wind is None and self.steps > 0:
+            self._warm_wind = w   # a sequence handed over from another instance: its wind is this one's
+        if self.steps == 0:
+            self.warm_step = True
+        elif c.rewarm_wind > 0 and \
+                math.hypot(w[0] - self._warm_wind[0], w[1] - self._warm_wind[1]) > c.rewarm_wind:
+            self.warm_step = True
+            self.rewarms += 1
+        else:
+            self.warm_step = False
+        if self.warm_step:
+            self._warm_wind = w
 
     def shift(self):
         """Warm start: drop the applied command, repeat the last one."""

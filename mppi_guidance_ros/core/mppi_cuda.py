@@ -459,7 +459,7 @@ class FusedMPPIKernel:
         """Enqueue one control step (no wait). :meth:`finish_step` waits and reads the result."""
         self._sync_config()
         c = self._cfg
-        iters = c.warmup_iterations if getattr(self.mppi, "steps", 1) == 0 else c.iterations
+        iters = c.warmup_iterations if getattr(self.mppi, "warm_step", False) else c.iterations
         self._write_inputs(state, target, wind, self._iter)
         self._iter += iters
         graph = self._graphs.get(iters) if self.use_graph else None
@@ -478,8 +478,8 @@ class FusedMPPIKernel:
         return seq, float(r[self.N]), float(r[self.N + 1]), float(r[self.N + 2])
 
     def command(self, state, target, wind=(0.0, 0.0)) -> MPPIResult:
-        """One control step: ``iterations`` fused MPPI iterations (``warmup_iterations`` on the first
-        step after a reset, as ``MPPI.command``), then the warm-start shift."""
+        """One control step: ``iterations`` fused MPPI iterations (``warmup_iterations`` on a warm-up step,
+        ``MPPI.warm_step``, as ``MPPI.command``), then the warm-start shift."""
         self.launch_step(state, target, wind)
         seq, mn, mean, ess = self.finish_step()
         traj = predict_trajectory(state, wind, seq, self.mppi.airspeed, self.mppi.config.control_dt)

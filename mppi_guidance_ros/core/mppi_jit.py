@@ -874,11 +874,11 @@ class JitMPPI:
         return out
 
     def command(self, state, target, wind=(0.0, 0.0)):
-        """``iterations`` fused iterations (``warmup_iterations`` on the first step after a reset):
+        """``iterations`` fused iterations (``warmup_iterations`` on a warm-up step, ``MPPI.warm_step``):
         returns ``(u_new, min, mean, ess)``; the caller shifts the sequence."""
         m = self.mppi
         c = m.config
-        iters = c.warmup_iterations if m.steps == 0 else c.iterations
+        iters = c.warmup_iterations if m.warm_step else c.iterations
         u = m.u
         K, N = c.samples, c.horizon
         rollouts = None

@@ -74,6 +74,9 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("saturated_prefixes", d.saturated_prefixes, "P: 2 P more deterministic samples after those, "
                   "the full-left and full-right turn for the first j N // (P + 1) steps (j = 1 .. P), then the "
                   "current plan (0: none)", "", 0, MAX_PREFIXES),
+        ParamSpec("rewarm_wind", d.rewarm_wind, "a step whose wind estimate is more than this from the estimate "
+                  "of the last warm-up runs warmup_iterations again (in real time within 60 % of control_dt); 0: only "
+                  "after a reset", "m/s", 0.0, 100.0),
         ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13), robust (strong "
                   "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),

@@ -527,9 +527,12 @@ class RealtimeControl:
         measure = inst.steps == 0 and self.t_iter_full is None and k == base.samples
         if measure:
             want = (iters, 1)  # nothing measured yet: one iteration, timed
-        elif inst.steps == 0 and self.t_iter_full is not None:
+        elif self.t_iter_full is not None:
+            # a cold start's warm-up within warmup_max_time; a re-warm in flight (rewarm_wind) within 60 % of
+            # the control period, so that it keeps the deadline
             t_iter = self.t_iter_full * k / base.samples
-            want = (iters, max(1, min(base.warmup_iterations, int(node.params["warmup_max_time"] / t_iter))))
+            bound = node.params["warmup_max_time"] if inst.steps == 0 else 0.6 * base.control_dt
+            want = (iters, max(1, min(base.warmup_iterations, int(bound / t_iter))))
         cfg = inst.config
         if (cfg.iterations, cfg.warmup_iterations) != want:
             from dataclasses import replace  # noqa: PLC0415
@@ -548,7 +551,8 @@ class RealtimeControl:
             # the node's ``mppi`` stays the full-size instance (unless _solve replaced it after a device error)
             if node.mppi is inst and inst is not full:
                 node.mppi = full
-        return res, k, want[1] if cold else want[0], cold, (res.solve_time_s if measure and res is not None else None)
+        warm = cold or getattr(inst, "warm_step", False)
+        return res, k, want[1] if warm else want[0], cold, (res.solve_time_s if measure and res is not None else None)
 
     def _probe(self):
         """Time one iteration at the full size on a state at the path's start (then reset)."""
