@@ -501,7 +501,7 @@ def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_miss
             assert abs(first[0].mean()) < 20.0, first[0]          # without: neither turn
 
 
-@pytest.mark.parametrize("backend", ["array", "jit"])
+@pytest.mark.parametrize("backend", ["array", "jit", "kernel"])
 def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_ups(backend):
     """mppi.rewarm_wind: the first step after a reset warms up (warmup_iterations); a later step warms up
     again only when the wind estimate is more than rewarm_wind from the estimate of the last warm-up (not
@@ -511,17 +511,24 @@ def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_u
 
     if backend == "jit" and not numba_status()[0]:
         pytest.skip(numba_status()[1])
+    if backend == "kernel":
+        from mppi_guidance_ros.core.backend import cuda_status  # noqa: PLC0415
+
+        if not cuda_status()[0]:
+            pytest.skip(f"needs CUDA: {cuda_status()[1]}")
     cfg = MPPIConfig(samples=64, horizon=10, lambda_=1.0, iterations=1, warmup_iterations=7, rewarm_wind=0.5)
-    m = MPPI(cfg, cost_from_config("robust", V, 5.0, 1.0), TRAP, V, 5.0, backend=backend)
+    m = MPPI(cfg, cost_from_config("robust", V, 5.0, 1.0), TRAP, V, 5.0, backend=backend,
+             device="cuda" if backend == "kernel" else "cpu")
+    fused = m._jit if backend == "jit" else m._kernel
     calls = []
     if backend == "array":
         orig = m.rollout_costs
         m.rollout_costs = lambda *a: (calls.append(1), orig(*a))[1]
 
-    def iterations(wind):
-        before = m._jit._iter if backend == "jit" else len(calls)
+    def iterations(wind):   # the fused backends count their iterations (the Philox stream's), the array path's calls
+        before = fused._iter if fused is not None else len(calls)
         m.command((0.0, 0.0, 0.0), TargetState(0, 5.0), wind)
-        return (m._jit._iter if backend == "jit" else len(calls)) - before, m.warm_step
+        return (fused._iter if fused is not None else len(calls)) - before, m.warm_step
 
     winds = [(0.0, 0.0), (0.0, 0.0), (0.0, 3.0), (0.3, 3.0), (0.45, 3.0), (0.55, 3.0), (0.55, 3.0)]
     got = [iterations(w) for w in winds]
