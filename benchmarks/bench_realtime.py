@@ -50,17 +50,17 @@ from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, RECORD_QOS  # noqa:
 from mppi_guidance_ros.nodes.conversions import quaternion_to_yaw, stamp_ns  # noqa: E402
 
 NODES = ("virtual_target", "ndo_estimator", "mppi_controller", "uav_simulator")
+FAST = {"samples": 1024, "horizon": 20, "control_dt": 0.05, "lambda": None}   # lambda: shipped x 0.2
 CONFIGS = {
     "shipped": {},
-    "fast": {"samples": 1024, "horizon": 20, "control_dt": 0.05, "lambda": None},  # lambda: shipped x 0.2
+    "fast": FAST,
     "adapt": {"deadline_policy": "adapt"},
     # variants, for comparisons in the same run (--configs)
     "shipped_nocomp": {"latency_compensation": False},
     "adapt_nocomp": {"deadline_policy": "adapt", "latency_compensation": False},
     "shipped_noctg": {"cost.cost_to_go": 0.0},   # the shipped file without the cost-to-go term
     "shipped_nopolicy": {"cost.cost_to_go_stall_policy": 0.0},   # ... without the grid's stall policy
-    "fast_nopolicy": {"samples": 1024, "horizon": 20, "control_dt": 0.05, "lambda": None,
-                      "cost.cost_to_go_stall_policy": 0.0},
+    "fast_nopolicy": {**FAST, "cost.cost_to_go_stall_policy": 0.0},
 }
 
 
