@@ -198,6 +198,7 @@ def test_a_completed_vehicle_gets_zero_and_the_others_fly_on():
     ({"seed": 2**31 - 1}, r"seed: 2147483647 \+ 1"),
     ({"cost.type": "robust", "cost.cost_to_go": 3.0}, r"cost.cost_to_go: fleet mode does not fly the cost-to-go"),
     ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode does not re-warm a vehicle's plan .*got 0.5"),
+    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's plans stay within a_max .*got 0.05"),
 ])
 def test_unsupported_fleet_settings_are_refused_at_start_with_the_reason(change, match):
     kw = {**BASE, "vehicles": ["uav1", "uav2"], **change}

@@ -186,6 +186,44 @@ def test_kernel_rollout_costs_and_update_match_numpy(cost, scene, group):
     assert math.isclose(ess, 1.0 / np.sum(w_f ** 2), rel_tol=1e-3)
 
 
+@needs_cuda
+@pytest.mark.parametrize("variant", [{"group": 1}, {"group": 8}, {"group": 32}, {"noise": "stored"},
+                                     {"noise": "kept"}])
+def test_kernel_plan_margin_matches_numpy(variant):
+    """mppi.plan_margin 0.25 with a plan partly beyond a_max: the samples clip to a_plan (the update),
+    the kinematics to a_max; the saturated columns are +-2 a_plan in the kernel's stream; a whole step
+    equals NumPy's on that stream, and its command and flown sequence are within a_max."""
+    from mppi_guidance_ros.core.mppi import saturated_columns
+
+    path, state = SCENES["corner"]
+    cfg = _config(plan_margin=0.25)
+    ref, ker = _pair("robust", path, cfg, **({"group": variant["group"]} if "group" in variant else {}))
+    rng = np.random.default_rng(zlib.crc32(b"margin"))
+    target, _, noise = _inputs(path, state, cfg, rng)
+    u = _f32(np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan))
+    assert np.any(np.abs(u) > cfg.a_max)
+    wind = (1.0, -0.5)
+    S_ref, du = ref.rollout_costs(state, target, wind, u, noise)
+    _assert_costs_close(ker._kernel.rollout_costs(state, target, wind, u, noise), S_ref)
+    u_ref, _ = ref.update_sequence(u, du, S_ref)
+    np.testing.assert_allclose(ker._kernel.update_sequence(u, noise, S_ref), u_ref, rtol=0, atol=2e-4 * cfg.noise_sigma)
+    sat = _config(plan_margin=0.25, samples=3000, horizon=20, saturated_samples=True, saturated_prefixes=3,
+                  warmup_iterations=2, lambda_=10.0)
+    ref, ker = _pair("robust", path, sat, seed=5, **variant)
+    nz = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
+    np.testing.assert_array_equal(nz[0][:, :sat.n_saturated], saturated_columns(sat))
+    assert nz[0][0, 0] == 2 * sat.a_plan
+    u0 = u[:20].copy()
+    ker._kernel._U.set(u0.astype(np.float32))   # (a synchronous copy from pageable memory)
+    u_ref = u0
+    for z in nz:
+        S_ref, du = ref.rollout_costs(state, target, wind, u_ref, z)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
+    res = ker.command(state, target, wind)
+    np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0, atol=2e-3 * cfg.noise_sigma)
+    assert abs(res.accel) <= 30.0
+
+
 @pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far"])
 def test_test_scenes_exercise_segment_switches_and_completion(scene):
     """The scenes above cover what they claim (NumPy only: runs in CI too)."""

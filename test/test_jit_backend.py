@@ -249,6 +249,35 @@ def test_noise_formula_is_standard_gaussian():
     assert abs(np.corrcoef(z[0], z[1])[0, 1]) < 0.05 and abs(np.corrcoef(z[:, 0], z[:, 1])[0, 1]) < 0.5
 
 
+@pytest.mark.parametrize("scene", ["corner", "zigzag"])
+def test_jit_plan_margin_equals_numpy_for_the_same_noise(scene):
+    """mppi.plan_margin: samples clip to a_plan (the update), the kinematics to a_max, with a plan partly
+    beyond a_max; then whole control steps on the jit's own noise (the saturated columns at +-2 a_plan)."""
+    path, state = SCENES[scene]
+    cfg = _config(plan_margin=0.25)
+    ref, jit = _pair("robust", path, cfg)
+    rng = np.random.default_rng(zlib.crc32(f"margin/{scene}".encode()))
+    target, _, noise = _inputs(path, state, cfg, rng)
+    u = np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan)
+    assert np.any(np.abs(u) > cfg.a_max)
+    S_ref, du = ref.rollout_costs(state, target, WIND, u, noise)
+    S, u_new, _ = jit._jit.iterate(state, target, WIND, u, noise)
+    assert _rel(S, S_ref) < 1e-9
+    u_ref, _ = ref.update_sequence(u, du, S_ref)
+    np.testing.assert_allclose(u_new, u_ref, rtol=0, atol=1e-9 * cfg.noise_sigma)
+    sat = dict(saturated_samples=True, saturated_prefixes=2, warmup_iterations=2)
+    ref, jit = _pair("robust", path, _config(plan_margin=0.25, **sat), seed=4)
+    assert np.any(u + 2 * cfg.a_max < cfg.a_plan)   # (a full turn of +2 a_max would not reach the bound here)
+    jit.u, u_ref = u.copy(), u.copy()
+    for it in range(2):
+        nz = philox.noise_np(4, it, cfg.samples, cfg.horizon, cfg.noise_sigma)
+        nz[:, :ref.config.n_saturated] = mppi_mod.saturated_columns(ref.config)
+        S_ref, du = ref.rollout_costs(state, target, WIND, u_ref, nz)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
+    res = jit.command(state, target, WIND)
+    np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0, atol=1e-9 * cfg.noise_sigma)
+
+
 def test_jit_command_equals_numpy_on_its_own_noise():
     """command(): the Philox stream, warm-up iterations on the first step, the update, the shift,
     the diagnostics and the prediction, three control steps."""

@@ -356,6 +356,11 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert ctrl.set_parameters([Parameter("rewarm_wind", value=0.5)])[0].successful and ctrl.mppi.config.rewarm_wind == 0.5
     res = ctrl.set_parameters([Parameter("rewarm_wind", value=-1.0)])[0]
     assert not res.successful and "rewarm_wind" in res.reason and ctrl.mppi.config.rewarm_wind == 0.5
+    # the plan's margin beyond a_max (a fraction of it, at most 1); above, refused with the name
+    assert ctrl.set_parameters([Parameter("plan_margin", value=0.05)])[0].successful
+    assert ctrl.mppi.config.a_plan == pytest.approx(1.05 * ctrl.mppi.config.a_max)
+    res = ctrl.set_parameters([Parameter("plan_margin", value=1.5)])[0]
+    assert not res.successful and "plan_margin" in res.reason and ctrl.mppi.config.plan_margin == 0.05
     # the completion rule: the preset's (weights: stop), then hold at run time; a bad value is refused
     assert ctrl.mppi.cost.completion == "stop"
     assert ctrl.set_parameters([Parameter("cost.completion", value="hold")])[0].successful

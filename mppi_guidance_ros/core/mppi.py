@@ -156,13 +156,13 @@ def saturated_columns(config: "MPPIConfig", xp=np, dtype=np.float64):
     out = np.zeros((N, n))
     k = 0
     if config.saturated_samples:
-        out[:, :2] = saturated_noise(config.a_max)
+        out[:, :2] = saturated_noise(config.a_plan)
         k = 2
     P = config.saturated_prefixes
     for j in range(1, P + 1):
         m = saturated_prefix_length(j, P, N)
-        out[:m, k] = 2.0 * config.a_max
-        out[:m, k + 1] = -2.0 * config.a_max
+        out[:m, k] = 2.0 * config.a_plan
+        out[:m, k + 1] = -2.0 * config.a_plan
         k += 2
     return xp.asarray(out, dtype=dtype)
 
@@ -189,6 +189,13 @@ class MPPIConfig:
     saturated_samples: bool = False  # samples 0 and 1: the constant full-left / full-right turn
     saturated_prefixes: int = 0  # P: 2 P more samples, full turns for j N // (P + 1) steps, then the nominal
     rewarm_wind: float = 0.0     # [m/s] a step whose wind estimate is this far from the last warm-up's warms up again
+    plan_margin: float = 0.0     # [fraction of a_max] the plan may exceed a_max by this much; rollouts, commands clip
+
+    @property
+    def a_plan(self) -> float:
+        """The bound of the plan (the nominal sequence): ``a_max (1 + plan_margin)`` [m/s^2]. The
+        rollouts and the command clip to ``a_max``; see :meth:`MPPI.rollout_costs`."""
+        return self.a_max * (1.0 + self.plan_margin)
 
     @property
     def n_saturated(self) -> int:
@@ -220,6 +227,9 @@ class MPPIConfig:
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"{w}.{n}: must be a finite number >= 0, got {v!r}")
+        v = self.plan_margin
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
+            raise ConfigError(f"{w}.plan_margin: must be a number in [0, 1] (a fraction of a_max), got {v!r}")
         return self
 
     @classmethod
@@ -227,7 +237,7 @@ class MPPIConfig:
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
         keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
                 "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples",
-                "saturated_prefixes", "rewarm_wind"}
+                "saturated_prefixes", "rewarm_wind", "plan_margin"}
         check_keys(d, keys | {"cost"}, where)
         kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
         try:
@@ -376,7 +386,7 @@ class MPPI:
                 _LOG.warning("MPPI: %s", self.fallback_reason)
             self.cost = cost
         self._make_provider()
-        self.u = self.xp.clip(self.u, -config.a_max, config.a_max)
+        self.u = self.xp.clip(self.u, -config.a_plan, config.a_plan)
 
     # -- the pieces of one iteration (pure functions of their inputs) -----------
     def sample_noise(self):
@@ -395,8 +405,11 @@ class MPPI:
         xp = get_array_module(noise)
         c, cm = self.config, self.cost
         pa = self.path.arrays(xp, self.dtype)
-        v = xp.clip(noise + u[:, None], -c.a_max, c.a_max)
-        du = v - u[:, None]
+        a_plan = c.a_plan
+        v = xp.clip(noise + u[:, None], -a_plan, a_plan)
+        du = v - u[:, None]           # the plan's perturbation (eq. 6 and the control cost)
+        if c.plan_margin:
+            v = xp.clip(v, -c.a_max, c.a_max)   # what the vehicle can fly (plan_margin)
         x0, y0, psi0 = (float(s) for s in state)
         px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt,
                               a_bound=c.a_max)
@@ -491,7 +504,8 @@ class MPPI:
         elif self._jit is not None:
             seq, mn, mean, ess = self._jit.command(state, target, wind)
             self.u = seq
-            res = MPPIResult(float(seq[0]), mn, mean, ess, self.predict(state, wind, seq), seq.copy(), 0.0)
+            fly = self.flyable(seq)
+            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly), fly, 0.0)
             self.shift()
         else:
             iters = self.config.warmup_iterations if self.warm_step else self.config.iterations
@@ -501,9 +515,9 @@ class MPPI:
                 self.u, w = self.update_sequence(self.u, du, S)
             xp = self.xp
             ess = float(1.0 / xp.sum(w * w))
-            seq = to_numpy(self.u).astype(float)
+            seq = self.flyable(to_numpy(self.u).astype(float))
             res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
-                             self.predict(state, wind, self.u), seq, 0.0)
+                             self.predict(state, wind, seq), seq, 0.0)
             self.shift()
         if self.cost_to_go is not None:
             a = self.cost_to_go.policy(state, wind, now)
@@ -512,6 +526,12 @@ class MPPI:
         res.solve_time_s = time.perf_counter() - t0
         self.steps += 1
         return res
+
+    def flyable(self, seq: np.ndarray) -> np.ndarray:
+        """A copy of the plan ``seq`` (N,) as the vehicle flies it: clipped to ``a_max`` (the plan itself may
+        exceed it by ``plan_margin``)."""
+        a = self.config.a_max
+        return np.clip(seq, -a, a)
 
     def _decide_warm_up(self, wind):
         """Whether this step runs ``warmup_iterations`` (:attr:`warm_step`, which every backend reads): the

@@ -87,6 +87,7 @@ PRM_FIELDS = (
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
     ("head_track", "i4"), ("hold", "i4"), ("n_pre", "i4"),
     ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"), ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"),
+    ("a_plan", "f4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -226,8 +227,8 @@ def build_parameters(m):
     seed = int(m.seed) & 0xFFFFFFFFFFFFFFFF
     vals = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), seed_lo=seed & 0xFFFFFFFF,
                 seed_hi=seed >> 32, dt=c.control_dt, dtV=c.control_dt / m.airspeed,
-                Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, sigma=c.noise_sigma,
-                inv_lambda=1.0 / c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
+                Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
+                sigma=c.noise_sigma, inv_lambda=1.0 / c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
                 w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
                 head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
                 w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0,
@@ -385,8 +386,8 @@ class FusedMPPIKernel:
             self._prm.set(prm.view(np.uint32))
             self._geo = cp.asarray(geo)
             self._vg = self._vg_dummy if vg is None else cp.asarray(vg)
-            if self._cfg is not None and c.a_max != self._cfg.a_max:
-                cp.clip(self._U, -c.a_max, c.a_max, out=self._U)
+            if self._cfg is not None and c.a_plan != self._cfg.a_plan:
+                cp.clip(self._U, -c.a_plan, c.a_plan, out=self._U)
         if smem > 48 * 1024:
             for f in self._fn.values():
                 f.max_dynamic_shared_size_bytes = smem
@@ -482,6 +483,7 @@ class FusedMPPIKernel:
         ``MPPI.warm_step``, as ``MPPI.command``), then the warm-start shift."""
         self.launch_step(state, target, wind)
         seq, mn, mean, ess = self.finish_step()
+        seq = self.mppi.flyable(seq)   # (the plan may exceed a_max by plan_margin)
         traj = predict_trajectory(state, wind, seq, self.mppi.airspeed, self.mppi.config.control_dt)
         return MPPIResult(float(seq[0]), mn, mean, ess, traj, seq, 0.0)
 

@@ -87,7 +87,7 @@ def numba_status() -> tuple[bool, str]:
 # Parameter vectors (one float64 and one int64 array: one compiled signature for everything).
 FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "sigma", "lam", "ctrl_w",
       "nu_c", "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
-      "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap")
+      "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap", "a_plan")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
       "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny", "n_pre")
@@ -282,6 +282,7 @@ if NUMBA_OK:
         w_prog, cost_V = fp[23], fp[24]
         w_corr, corr_d0 = fp[25], fp[26]
         w_ctg, gx0, gy0, ginv, gcap = fp[27], fp[28], fp[29], fp[30], fp[31]
+        a_plan = fp[32]   # the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
         gP, gnx, gny = ip[21], ip[22], ip[23]
         ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
         Ax, Ay, Dx, Dy, Lg, Hd = geo[0:M], geo[M:2 * M], geo[2 * M:3 * M], geo[3 * M:4 * M], geo[4 * M:5 * M], \
@@ -336,10 +337,10 @@ if NUMBA_OK:
                 for j in range(min(n_sat + 2 * n_pre - k0, nb)):  # the saturated samples (mppi.saturated_columns)
                     kk = k0 + j
                     if kk < n_sat:
-                        fixed, length = (2.0 * a_max if kk == 0 else -2.0 * a_max), N
+                        fixed, length = (2.0 * a_plan if kk == 0 else -2.0 * a_plan), N
                     else:
                         i = kk - n_sat
-                        fixed = 2.0 * a_max if i % 2 == 0 else -2.0 * a_max
+                        fixed = 2.0 * a_plan if i % 2 == 0 else -2.0 * a_plan
                         length = ((i // 2 + 1) * N) // (n_pre + 1)   # mppi.saturated_prefix_length
                     for t in range(N):
                         nzb[t * LANES + j] = fixed if t < length else 0.0
@@ -356,8 +357,9 @@ if NUMBA_OK:
                 # ---- kinematics (dynamics.rollout) ---------------------------------------------
                 if taylor:
                     for j in range(LANES):
-                        v = min(max(nzb[no + j] + ut, -a_max), a_max)
+                        v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
                         du = v - ut
+                        v = min(max(v, -a_max), a_max)
                         dub[do + j] = du
                         w[_SDU2 * LANES + j] += du * du
                         w[_SUDU * LANES + j] += ut * du
@@ -379,8 +381,9 @@ if NUMBA_OK:
                         w[_VV * LANES + j] = v
                 else:
                     for j in range(LANES):
-                        v = min(max(nzb[no + j] + ut, -a_max), a_max)
+                        v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
                         du = v - ut
+                        v = min(max(v, -a_max), a_max)
                         dub[do + j] = du
                         w[_SDU2 * LANES + j] += du * du
                         w[_SUDU * LANES + j] += ut * du
@@ -612,8 +615,8 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
     fp = np.zeros(len(FP))
     vals = dict(x0=float(state[0]), y0=float(state[1]), psi0=float(state[2]), s0=float(target.s),
                 wx=float(wind[0]), wy=float(wind[1]), dt=c.control_dt, dtV=c.control_dt / m.airspeed,
-                Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, sigma=c.noise_sigma,
-                lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
+                Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
+                sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
                 w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
                 w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0, purs_scale=cm.pursuit_scale,
                 w_ctrl=cm.control_effort, w_term=cm.terminal_weight, ko_pen=cm.keep_out_penalty if zones else 0.0,

@@ -326,6 +326,9 @@ class FleetControl:
         if node.config.rewarm_wind:
             raise ConfigError(f"rewarm_wind: fleet mode does not re-warm a vehicle's plan (the vehicles of a batch share "
                               f"their iterations), got {node.config.rewarm_wind!r}; set it to 0")
+        if node.config.plan_margin:
+            raise ConfigError(f"plan_margin: fleet mode's plans stay within a_max (the batched kernel), got "
+                              f"{node.config.plan_margin!r}; set it to 0")
         if self.device == "cuda":
             from ..core.mppi import missing_features  # noqa: PLC0415
 

@@ -77,6 +77,9 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("rewarm_wind", d.rewarm_wind, "a step whose wind estimate is more than this from the estimate "
                   "of the last warm-up runs warmup_iterations again (in real time within 60 % of control_dt); 0: only "
                   "after a reset", "m/s", 0.0, 100.0),
+        ParamSpec("plan_margin", d.plan_margin, "the plan may exceed a_max by this fraction of a_max (the samples "
+                  "and the command are clipped to a_max): a plan at the limit flies the limit, not the mean of "
+                  "clipped samples just inside it; 0: the plan stays within a_max", "", 0.0, 1.0),
         ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13), robust (strong "
                   "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
         ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),

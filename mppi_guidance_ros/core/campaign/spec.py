@@ -275,6 +275,10 @@ def parse_campaign(data) -> CampaignSpec:
             raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.rewarm_wind {runs[-1].mppi.rewarm_wind!r}, which the "
                               "campaign engines do not implement (the flights of a batch share their iterations); "
                               "fly it with the scenario runner or the nodes, or set it to 0")
+        if runs[-1].controller == "mppi" and runs[-1].mppi.plan_margin:
+            raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.plan_margin {runs[-1].mppi.plan_margin!r}, which the "
+                              "campaign engines do not implement (their plans stay within a_max); fly it with the "
+                              "scenario runner or the nodes, or set it to 0")
     baseline = data.get("baseline")
     if baseline is not None and baseline not in run_names:
         raise ConfigError(f"baseline: {baseline!r} is not one of the runs ({', '.join(run_names)})")

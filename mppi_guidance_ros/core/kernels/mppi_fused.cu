@@ -120,6 +120,7 @@ struct Prm {
   int g_P;
   int g_nx;
   int g_ny;
+  float a_plan;    // the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
 };
 
 
@@ -157,12 +158,12 @@ HD void box_muller(unsigned a, unsigned b, float& z0, float& z1) {
 }
 
 // The noise of sample k if it is one of the deterministic samples (mppi.saturated_columns), else 0: the
-// P.n_sat full turns (+2 a_max for sample 0, -2 a_max for sample 1: the constant full turns after the
-// clip), then P.n_pre pairs of prefixes (+2 a_max for the even one, -2 a_max for the odd one).
+// P.n_sat full turns (+2 a_plan for sample 0, -2 a_plan for sample 1: the constant full turns after the
+// clip), then P.n_pre pairs of prefixes (+2 a_plan for the even one, -2 a_plan for the odd one).
 HD float saturated_noise(const Prm& P, int k) {
-  if (k < P.n_sat) return (k == 0 ? 2.0f : -2.0f) * P.a_max;
+  if (k < P.n_sat) return (k == 0 ? 2.0f : -2.0f) * P.a_plan;
   const int i = k - P.n_sat;
-  return i < 2 * P.n_pre ? ((i & 1) ? -2.0f : 2.0f) * P.a_max : 0.0f;
+  return i < 2 * P.n_pre ? ((i & 1) ? -2.0f : 2.0f) * P.a_plan : 0.0f;
 }
 // For how many steps sample k holds saturated_noise (then its noise is 0: the nominal): N for the full
 // turns, j N / (n_pre + 1) for the prefix pair j = 1 .. n_pre (mppi.saturated_prefix_length), else 0.
@@ -397,8 +398,9 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   auto step = [&](const int t, const float nt) {
     if (store) store[(unsigned long long)t * P.K + k] = nt;
     const float ut = U[t];
-    const float v = fminf(fmaxf(ut + nt, -P.a_max), P.a_max);
-    const float du = v - ut;
+    const float vp = fminf(fmaxf(ut + nt, -P.a_plan), P.a_plan);
+    const float du = vp - ut;
+    const float v = fminf(fmaxf(vp, -P.a_max), P.a_max);
     if (dus) dus[t * ld] = du;
     sdu2 += du * du;
     sudu += ut * du;
@@ -643,8 +645,8 @@ __device__ __forceinline__ void update_row_regen(const Prm& P, const float* U, c
       const int t = t0 + j;
       if (t < N) {
         const float ut = U[t];
-        const float v = fminf(fmaxf(ut + n[j], -P.a_max), P.a_max);
-        const float val = warp_sum(e * (v - ut));
+        const float vp = fminf(fmaxf(ut + n[j], -P.a_plan), P.a_plan);
+        const float val = warp_sum(e * (vp - ut));
         if (lane == 0) wred[warp * TCH + (t & (TCH - 1))] = val;
       }
     }
@@ -830,14 +832,14 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
   unsigned it_lo, it_hi;
   iteration_key(*inp, it_off, it_lo, it_hi);
   float* mydu = dus + grp * N;
-  const float amax = P.a_max;
+  const float amax = P.a_max, aplan = P.a_plan;
 
   float S = MPPI_INF;
   if (MODE == 3) {
     for (int t = lig; t < N; t += G) {
       const float n = valid ? noise[(unsigned long long)t * K + k] : 0.0f;
       const float ut = U[t];
-      mydu[t] = valid ? fminf(fmaxf(ut + n, -amax), amax) - ut : 0.0f;
+      mydu[t] = valid ? fminf(fmaxf(ut + n, -aplan), aplan) - ut : 0.0f;
     }
     if (valid) S = Sin[k];
   } else {
@@ -866,8 +868,9 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
       }
       const float ut = vt ? U[t] : 0.0f;
-      const float v = fminf(fmaxf(ut + n, -amax), amax);
-      const float du = vt ? v - ut : 0.0f;
+      const float vp = fminf(fmaxf(ut + n, -aplan), aplan);
+      const float du = vt ? vp - ut : 0.0f;
+      const float v = fminf(fmaxf(vp, -amax), amax);
       if (vt) mydu[t] = valid ? du : 0.0f;
       sdu2 += du * du;
       sudu += ut * du;
