@@ -59,9 +59,10 @@ CONTROLLERS = {
     # robust as the node ships it: the cost preset's terms with progress along the path, weight 1 (not towards
     # the target, weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs
     # of saturated prefixes (mppi.saturated_samples, saturated_prefixes), and a warm-up again when the wind estimate
-    # moves 0.5 m/s from the last warm-up's (mppi.rewarm_wind)
+    # moves 0.5 m/s from the last warm-up's (mppi.rewarm_wind), and a plan that may reach 20 % past a_max, flown
+    # clipped to it (mppi.plan_margin)
     "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
-                                                   "rewarm_wind": 0.5,
+                                                   "rewarm_wind": 0.5, "plan_margin": 0.2,
                                                    "cost": {"cost": "robust",
                                                             "progress": {"weight": 1.0, "reference": "path"},
                                                             "cost_to_go": {"weight": 3.0}}}},

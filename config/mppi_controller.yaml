@@ -26,6 +26,7 @@
     saturated_samples: true     # samples 0 and 1 = constant full-left / full-right turn (strong wind: RESULTS.md)
     saturated_prefixes: 3       # 6 more: full left / right for the first 25, 50, 75 steps, then the plan
     rewarm_wind: 0.5            # [m/s] warm up again (warmup_iterations) when the wind estimate moves this far
+    plan_margin: 0.2            # the plan may reach 20 % past a_max (samples and commands are clipped to a_max)
     cost:
       type: weights             # weights (the weights below) | robust (the preset) | pursuit (eq. 12) | complex (eq. 13)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term

@@ -488,10 +488,11 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
     assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
     assert shipped["heading_reference"] == "track"
-    # and its sampling and warm-ups: the saturated samples and prefixes, the re-warm on a wind-estimate jump
+    # and its sampling and warm-ups: the saturated samples and prefixes, the re-warm on a wind-estimate jump, the
+    # plan's margin past a_max
     study_mppi = we.CONTROLLERS["mppi_robust"]["mppi"]
-    assert (values["saturated_samples"], values["saturated_prefixes"], values["rewarm_wind"]) == (
-        study_mppi["saturated_samples"], study_mppi["saturated_prefixes"], study_mppi["rewarm_wind"]) == (True, 3, 0.5)
+    keys = ("saturated_samples", "saturated_prefixes", "rewarm_wind", "plan_margin")
+    assert tuple(values[k] for k in keys) == tuple(study_mppi[k] for k in keys) == (True, 3, 0.5, 0.2)
 
 
 def test_a_number_overriding_a_robust_term_is_its_weight_and_keeps_the_presets_reference():

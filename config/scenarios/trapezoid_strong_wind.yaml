@@ -30,7 +30,7 @@ runs:
   - {name: mppi_robust, controller: mppi, wind_estimate: ndo}
   # robust (progress weight 1) plus the minimax cost-to-go, 3 N max(the rollout's peak path distance, J(its last
   # state)), as the mppi_controller node ships it (core/cost_to_go.py; not in the campaign engines)
-  - {name: mppi_robust_ctg, controller: mppi, wind_estimate: ndo, mppi: {saturated_prefixes: 3, rewarm_wind: 0.5, cost: {cost: robust, progress: {weight: 1.0, reference: path}, cost_to_go: {weight: 3.0}}}}
+  - {name: mppi_robust_ctg, controller: mppi, wind_estimate: ndo, mppi: {saturated_prefixes: 3, rewarm_wind: 0.5, plan_margin: 0.2, cost: {cost: robust, progress: {weight: 1.0, reference: path}, cost_to_go: {weight: 3.0}}}}
   - {name: npfg, controller: npfg, wind_estimate: ndo}
   - {name: l1, controller: l1, wind_estimate: ndo}
   - {name: pursuit, controller: pursuit}

@@ -3,7 +3,9 @@
 One iteration, for K sampled control sequences of N steps of ``control_dt``:
 
 1. ``du ~ N(0, sigma^2)``; perturbed controls ``v = clip(u + du, -a_max, a_max)``;
-   the effective perturbation is ``du = v - u`` (saturation is part of the sample); with
+   the effective perturbation is ``du = v - u`` (saturation is part of the sample; with
+   ``plan_margin`` m, not in the paper, the sample clips to ``a_plan = a_max (1 + m)`` for ``du`` and
+   the kinematics fly it clipped to ``a_max``: see :meth:`MPPI.rollout_costs`); with
    ``saturated_samples`` (not in the paper) samples 0 and 1 are the constant full turns
    ``v = +-a_max`` instead (:func:`saturated_noise`), and with ``saturated_prefixes`` P the next
    2 P samples are full turns for the first ``j N // (P + 1)`` steps, then the nominal sequence
@@ -119,7 +121,8 @@ def prepare_backend(backend: str) -> float:
 
 
 def saturated_noise(a_max: float, xp=np, dtype=np.float64):
-    """The noise of the two saturated samples, ``(2,)``: ``+2 a_max`` and ``-2 a_max``.
+    """The noise of the two saturated samples, ``(2,)``: ``+2 a_max`` and ``-2 a_max`` (``a_max``: the
+    plan's bound, ``MPPIConfig.a_plan``, which is ``a_max`` without a ``plan_margin``).
 
     With ``v = clip(u + noise, -a_max, a_max)`` and ``|u| <= a_max`` (the update is a weighted mean
     of clipped samples) they are exactly the constant full-left and full-right turn over the whole
@@ -401,7 +404,14 @@ class MPPI:
         return noise
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise):
-        """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K)."""
+        """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K).
+
+        ``plan_margin`` (not in the paper): the samples clip to the plan's bound ``a_plan``, which gives
+        ``du`` (the update, eq. 6, and the control cost), and the rollout flies them clipped to ``a_max``.
+        Without it the updated plan is a weighted mean of samples within ``+-a_max``, so where the best
+        control is the limit the plan lies just inside it: on the wind envelope's line start-up MPPI
+        commanded 29.5-29.95 m/s^2 where NPFG flew the 30 m/s^2 limit (RESULTS.md, "The plan margin").
+        With it the plan can reach past the limit, and the command (:meth:`flyable`) is the limit."""
         xp = get_array_module(noise)
         c, cm = self.config, self.cost
         pa = self.path.arrays(xp, self.dtype)
