@@ -2,7 +2,7 @@
 the rollouts and the command are clipped to ``a_max``.
 
 Without it the update is a weighted mean of clipped samples, so a plan at the limit lies just inside it
-(the wind envelope's line start-up flew 29.5-29.95 m/s^2 where NPFG flew 30, RESULTS.md "Plan margin").
+(the wind envelope's line start-up flew 29.5-29.95 m/s^2 where NPFG flew 30, RESULTS.md "The plan margin").
 The CPU backends here; the kernel's equality with NumPy is in test_gpu_backend.py (CUDA).
 """
 
