@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 import yaml  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from geometry_msgs.msg import AccelStamped  # noqa: E402
+from geometry_msgs.msg import AccelStamped, Vector3Stamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -61,6 +61,9 @@ CONFIGS = {
     "shipped_noctg": {"cost.cost_to_go": 0.0},   # the shipped file without the cost-to-go term
     "shipped_nopolicy": {"cost.cost_to_go_stall_policy": 0.0},   # ... without the grid's stall policy
     "fast_nopolicy": {**FAST, "cost.cost_to_go_stall_policy": 0.0},
+    "fast_nomargin": {**FAST, "plan_margin": 0.0},   # ... without the plan's margin past a_max
+    "shipped_nomargin": {"plan_margin": 0.0},
+    "adapt_nomargin": {"deadline_policy": "adapt", "plan_margin": 0.0},
 }
 
 
@@ -78,12 +81,16 @@ class Probe(Node):
     def __init__(self, ns: str, context):
         super().__init__("bench_probe", namespace=ns, context=context,
                          parameter_overrides=[Parameter("use_sim_time", value=False)])
-        self.poses, self.cmds, self.diags = [], [], []
+        self.poses, self.cmds, self.diags, self.winds = [], [], [], []
         self.complete_wall = None
         self.create_subscription(Odometry, "odom", self._odom, RECORD_QOS)
         self.create_subscription(AccelStamped, "cmd/lateral_accel", self._cmd, RECORD_QOS)
         self.create_subscription(DiagnosticArray, f"{ns}/diagnostics", self._diag, 100)
         self.create_subscription(Bool, "guidance/complete", self._complete, LATCHED_QOS)
+        self.create_subscription(Vector3Stamped, "wind/estimate", self._wind, RECORD_QOS)
+
+    def _wind(self, m):
+        self.winds.append((stamp_ns(m.header.stamp), m.vector.x, m.vector.y, time.time_ns()))
 
     def _odom(self, m):
         if self.poses and stamp_ns(m.header.stamp) <= self.poses[-1][0]:
@@ -111,11 +118,15 @@ TRACE_DIR = None  # --trace: where each run's poses, commands and diagnostics go
 
 def save_trace(tag: str, probe) -> None:
     """poses (stamp ns, x, y, yaw, yaw rate, receipt ns), commands (stamp ns, accel, receipt ns),
-    diagnostics (receipt ns, level)."""
+    diagnostics (receipt ns, level), wind estimates (stamp ns, x, y, receipt ns), and the controller's
+    diagnostic texts (``<tag>_diagnostics.json``: receipt ns, level, message, key-values)."""
     os.makedirs(TRACE_DIR, exist_ok=True)
     np.savez(os.path.join(TRACE_DIR, f"{tag}.npz"), poses=np.array(probe.poses, dtype=float).reshape(-1, 6),
              cmds=np.array(probe.cmds, dtype=float).reshape(-1, 3),
-             diags=np.array([d[:2] for d in probe.diags], dtype=float).reshape(-1, 2))
+             diags=np.array([d[:2] for d in probe.diags], dtype=float).reshape(-1, 2),
+             winds=np.array(probe.winds, dtype=float).reshape(-1, 4))
+    with open(os.path.join(TRACE_DIR, f"{tag}_diagnostics.json"), "w", encoding="utf-8") as fh:
+        json.dump([list(d) for d in probe.diags], fh)
 
 
 def percentiles(xs) -> dict:

@@ -209,6 +209,43 @@ def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back
     assert p.status()[0] == "ok"
 
 
+def test_a_clock_gap_or_a_reset_is_not_a_stall():
+    """The real-time controller measured its iteration time at start with four commands on a count of control
+    steps (now = 0, 0.05, ...) and then flew on the node's clock (now ~ 1.8e9 s): the stall detector saw 1.8e9 s
+    without progress and suspended the term for the first 5 s of every real-time flight (the wind envelope's
+    0.7 V crosswind: 6-10 m off where lockstep flew 2.1 m, docs/PERFORMANCE.md). A gap longer than the stall
+    window starts the history again, and MPPI.reset restarts it; a real stall is still one."""
+    st = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, delay=0.0, stall_window=3.0, stall_rate=0.3,
+                          stall_hold=5.0)
+    wp = LINE.waypoints
+    p = ValueProvider(st, V, A, R_LA)
+    for t in (0.0, 0.05, 0.1):
+        p.update(wp, (0.0, 0.0), t, 0.0)
+    t0 = 1.8e9
+    assert p.update(wp, (0.0, 0.0), t0, 0.0) is not None and p.suspensions == 0
+    t, arc = t0, 0.0
+    while t < t0 + 2.9:            # flying on: no suspension
+        assert p.update(wp, (0.0, 0.0), t, arc) is not None
+        t, arc = t + 0.05, arc + 0.5
+    while p.suspensions == 0 and t < t0 + 10.0:   # then hovering: a stall
+        p.update(wp, (0.0, 0.0), t, arc)
+        t += 0.05
+    assert p.suspensions == 1 and p.term is None
+    p.restart()                     # a reset ends the suspension and forgets the history
+    assert p.update(wp, (0.0, 0.0), t, arc) is not None and p.suspended_until is None
+    # MPPI: the node's start-up measurement (MPPI.command without ``now``, then reset), then the node's clock
+    cost = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "delay": 0.0, "cell": 0.5,
+                                                              "margin": 4.0}}, V, R_LA, 1.0)
+    m = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0), cost, LINE, V, R_LA)
+    for _ in range(4):
+        m.reset()
+        m.command((0.0, 0.0, 0.0), TargetState(0, 0.0))
+    m.reset()
+    for k in range(3):
+        m.command((0.5 * k, 0.0, 0.0), TargetState(0, 5.0 + 0.5 * k), now=t0 + 0.05 * k)
+    assert m.cost_to_go.suspensions == 0 and m.cost_to_go.term is not None
+
+
 def test_the_grids_policy_turns_back_towards_the_path_and_flies_straight_on_it(line_grid):
     """ValueGrid.policy (REP 103: a positive lateral acceleration turns left, CCW): on the line heading
     along it, straight on; left of it (y > 0), heading along it, a right turn; right of it, a left turn;

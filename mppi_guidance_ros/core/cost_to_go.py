@@ -624,6 +624,13 @@ class ValueProvider:
             return None
         return self.grid.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
 
+    def restart(self):
+        """Forget the progress history, a suspension and a policy flight (the grids stay): a new start of
+        the controller (``MPPI.reset``) is not judged by the progress before it."""
+        self._progress = []
+        self.suspended_until = self.suspended_since = None
+        self.policy_span = None
+
     def _stalled(self, now, arc) -> bool:
         st = self.settings
         if self.suspended_until is not None:
@@ -632,8 +639,11 @@ class ValueProvider:
             self.suspended_until = None
             self._progress = []
         pr = self._progress
-        if pr and (now < pr[-1][0] or arc < pr[-1][1] - 1e-9):
-            pr.clear()   # a clock or a target that went back (a reset, a new mission): start again
+        if pr and (now < pr[-1][0] or arc < pr[-1][1] - 1e-9 or now - pr[-1][0] > st.stall_window):
+            # a clock or a target that went back (a reset, a new mission), or a gap longer than the window
+            # (no update in between: nothing to judge the progress by, e.g. a clock that jumped from a
+            # count of control steps to the node's time): start again
+            pr.clear()
         pr.append((now, arc))
         while len(pr) > 2 and pr[1][0] <= now - st.stall_window:
             pr.pop(0)

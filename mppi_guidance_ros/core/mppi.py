@@ -346,13 +346,15 @@ class MPPI:
 
     # -- state -----------------------------------------------------------------
     def reset(self):
-        """Zero the nominal sequence and reseed the noise generator."""
+        """Zero the nominal sequence, reseed the noise generator and restart the cost-to-go's stall detector."""
         self.u = self.xp.zeros(self.config.horizon, dtype=self.dtype)
         self.rng = self.xp.random.default_rng(self.seed)
         self.steps = 0  # control steps since the reset
         self.warm_step = True     # this step runs warmup_iterations (the first after a reset; see rewarm_wind)
         self._warm_wind = None    # the wind estimate of the last warm-up
         self.rewarms = 0          # warm-ups after the first (rewarm_wind)
+        if getattr(self, "cost_to_go", None) is not None:
+            self.cost_to_go.restart()   # the stall detector's history belongs to the run before the reset
         if self._kernel is not None:
             self._kernel.reset()
         if self._jit is not None:
