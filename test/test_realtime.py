@@ -73,7 +73,7 @@ class Rig:
     """An MPPI controller on the wall clock with a path on the line y = x; the test feeds poses
     and targets stamped with the node clock; the solve is slowed to ``slow(K)`` seconds."""
 
-    def __init__(self, h, slow=None, **over):
+    def __init__(self, h, slow=None, path=((0.0, 0.0), (500.0, 500.0)), **over):
         self.h = h
         self.node = h.add(MppiControllerNode, parameter_overrides=params(**dict(SMALL, **over)))
         self.cmds, self.rx = [], []
@@ -83,7 +83,7 @@ class Rig:
         self.pt = h.probe.create_publisher(PointStamped, "virtual_target", STREAM_QOS)
         self.pp = h.probe.create_publisher(PathMsg, "path", LATCHED_QOS)
         h.spin_until(lambda: self.po.get_subscription_count() and self.pt.get_subscription_count(), what="graph")
-        self.pp.publish(make_path([(0.0, 0.0), (500.0, 500.0)]))
+        self.pp.publish(make_path(list(path)))
         h.spin_until(lambda: self.node.mppi is not None and (self.node.rt.t_iter_full is not None
                                                             or not self.node.rt.realtime), what="path, probe")
         if slow is not None:
@@ -388,3 +388,17 @@ def test_realtime_simulator_applies_a_new_command_from_its_arrival(h, timing):
     else:
         assert 0.0 < turns[first] < full - 1e-9, turns     # part of that step still flew the zero
         assert turns[first + 1] == pytest.approx(full, abs=1e-9), turns
+
+
+def test_the_cost_to_go_term_is_not_suspended_at_the_start_of_a_real_time_flight(h):
+    """The start-up measurement of the iteration time runs MPPI.command on a count of control steps; the
+    flight then runs on the node's clock. Until the tenth session the cost-to-go's stall detector read that
+    jump as a stall and switched the term off for the first 5 s of every real-time flight (a 0.7 V
+    crosswind flew 6-10 m off where lockstep flew 2.1 m). Flying on along the line, the term stays on."""
+    rig = Rig(h, control_dt=0.02, path=((0.0, 0.0), (30.0, 30.0)), **{"cost.type": "robust", "cost.cost_to_go": 3.0})
+    node = rig.node
+    assert node.rt.t_iter_full is not None and node.mppi.cost_to_go is not None   # it measured at start
+    rig.fly(1.5)
+    ctg = node.mppi.cost_to_go
+    assert node.solves >= 20, node.solves
+    assert ctg.suspensions == 0 and ctg.suspended_until is None and ctg.term is not None, ctg.status()
