@@ -156,7 +156,7 @@ int main() {
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
-                                  "ctg", "ctg_peak", "ctg_final"])
+                                  "ctg", "ctg_peak", "ctg_final", "robust_margin"])
 def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
@@ -166,6 +166,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     ``*_final``: the last leg's end inside the horizon, so most rollouts complete the task (the robust
     preset's completion "hold", and "stop"). ``ctg*``: robust with the cost_to_go term on a coarse grid of the
     path in the wind (``ctg_peak``: before a grid, the peak alone; ``ctg_final``: most rollouts complete).
+    ``robust_margin``: ``plan_margin`` 0.2 with a plan partly beyond a_max (the samples clip to a_plan for the
+    control cost, the kinematics to a_max).
     Positions are 10 km from the origin, so the grid's origin is made relative like the geometry."""
     import numpy as np
 
@@ -180,7 +182,10 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "robust"} if cost == "robust_final" else {"cost": "robust", "completion": "stop"}
             if cost == "stop_final" else {"cost": "robust", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": cost})   # track_only: the nearest segment for the heading alone
+            else {"cost": "robust"} if cost == "robust_margin" else {"cost": cost})   # track_only: the nearest
+    # segment for the heading alone
+    if cost == "robust_margin":
+        cfg = MPPIConfig(**{**vars(cfg), "plan_margin": 0.2})
     cm = cost_from_config(spec, scn.airspeed, scn.look_ahead, 2.0)
     cm.terminal_weight = 2.0
     ref = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
@@ -189,6 +194,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     if cost.endswith("_final"):  # 9 m before the final waypoint (0, 20), the target on the last leg's end
         state, target = (9.0, 20.4, math.pi - 0.05), TargetState(2, scn.path.length[2])
     u = rng.normal(0.0, 5.0, cfg.horizon).astype(np.float32).astype(np.float64)
+    if cost == "robust_margin":
+        u = np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan).astype(np.float32).astype(np.float64)
+        assert np.sum(np.abs(u) > cfg.a_max) >= 10
     noise = rng.normal(0.0, 10.0, (cfg.horizon, cfg.samples)).astype(np.float32).astype(np.float64)
     if cost.startswith("ctg"):
         from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid  # noqa: PLC0415
@@ -205,7 +213,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
                                                                                  margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_cuda.build_parameters(ref)
-    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final") or cost.startswith("ctg"))
+    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final", "robust_margin") or cost.startswith("ctg"))
+    assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
     assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
     vg = mppi_cuda.value_grid_array(ref)
@@ -257,12 +266,14 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("saturated, prefixes", [(False, 0), (True, 0), (True, 2), (False, 1)])
-def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated, prefixes):
+@pytest.mark.parametrize("saturated, prefixes, margin", [(False, 0, 0.0), (True, 0, 0.0), (True, 2, 0.0), (False, 1, 0.0),
+                                                     (True, 2, 0.2)])
+def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated, prefixes,
+                                                                                    margin):
     """mppi_fused.cu's noise source on the host: the Philox stream of core.philox for every sample, except
     that with ``saturated_samples`` samples 0 and 1 are +-2 a_max at every step and with ``saturated_prefixes``
     the next pairs are +-2 a_max for their first j N // (P + 1) steps and 0 after them
-    (core.mppi.saturated_columns), what the jit and array backends draw too."""
+    (core.mppi.saturated_columns), what the jit and array backends draw too; with ``plan_margin`` +-2 a_plan."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
@@ -272,7 +283,8 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
 
     scn = load_scenario("trapezoid_pursuit", preset="fast")
     cfg = MPPIConfig(samples=9, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated,
-                     saturated_prefixes=prefixes)
+                     saturated_prefixes=prefixes, plan_margin=margin)
+    full = 2.0 * cfg.a_plan   # 50 without a margin
     cm = cost_from_config({"cost": "robust"}, scn.airspeed, scn.look_ahead, 2.0)
     m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
     prm, _ = mppi_cuda.build_parameters(m)
@@ -287,12 +299,12 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
     n = cfg.n_saturated
     want[:, :n] = saturated_columns(cfg)
     if saturated:
-        np.testing.assert_array_equal(got[:, :2], np.broadcast_to([50.0, -50.0], (cfg.horizon, 2)))
+        np.testing.assert_array_equal(got[:, :2], np.broadcast_to([full, -full], (cfg.horizon, 2)))
     if prefixes:   # the first pair: 10 // (P + 1) steps of the full turn, then nothing (the nominal)
         steps = 10 // (prefixes + 1)
         k = 2 if saturated else 0
-        np.testing.assert_array_equal(got[:, k], [50.0] * steps + [0.0] * (10 - steps))
-        np.testing.assert_array_equal(got[:, k + 1], [-50.0] * steps + [0.0] * (10 - steps))
+        np.testing.assert_array_equal(got[:, k], [full] * steps + [0.0] * (10 - steps))
+        np.testing.assert_array_equal(got[:, k + 1], [-full] * steps + [0.0] * (10 - steps))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
