@@ -266,8 +266,8 @@ int main() {
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("saturated, prefixes, margin", [(False, 0, 0.0), (True, 0, 0.0), (True, 2, 0.0), (False, 1, 0.0),
-                                                     (True, 2, 0.2)])
+@pytest.mark.parametrize("saturated, prefixes, margin", [(False, 0, 0.0), (True, 0, 0.0), (True, 2, 0.0),
+                                                     (False, 1, 0.0), (True, 2, 0.2)])
 def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated, prefixes,
                                                                                     margin):
     """mppi_fused.cu's noise source on the host: the Philox stream of core.philox for every sample, except
