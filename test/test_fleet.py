@@ -197,8 +197,10 @@ def test_a_completed_vehicle_gets_zero_and_the_others_fly_on():
     ({"publish_candidates": True}, r"publish_candidates"),
     ({"seed": 2**31 - 1}, r"seed: 2147483647 \+ 1"),
     ({"cost.type": "robust", "cost.cost_to_go": 3.0}, r"cost.cost_to_go: fleet mode does not fly the cost-to-go"),
-    ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode does not re-warm a vehicle's plan .*got 0.5"),
-    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's plans stay within a_max .*got 0.05"),
+    ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode's batched solve does not fly it \(the flights of a batch share "
+                           r"their iterations\), got 0.5; set it to 0"),
+    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's batched solve does not fly it \(their plans stay within "
+                            r"a_max\), got 0.05; set it to 0"),
 ])
 def test_unsupported_fleet_settings_are_refused_at_start_with_the_reason(change, match):
     kw = {**BASE, "vehicles": ["uav1", "uav2"], **change}

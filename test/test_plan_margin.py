@@ -3,7 +3,8 @@ the rollouts and the command are clipped to ``a_max``.
 
 Without it the update is a weighted mean of clipped samples, so a plan at the limit lies just inside it
 (the wind envelope's line start-up flew 29.5-29.95 m/s^2 where NPFG flew 30, RESULTS.md "The plan margin").
-The CPU backends here; the kernel's equality with NumPy is in test_gpu_backend.py (CUDA).
+The CPU backends here; the kernel's equality with NumPy is in test_gpu_backend.py (CUDA) and on the host in
+test_kernel_package.py; the refusals of the batched engines in test_wind_guidance.py and test_fleet.py.
 """
 
 import dataclasses
@@ -84,19 +85,3 @@ def test_update_config_clips_the_plan_to_the_new_bound():
     m.update_config(dataclasses.replace(m.config, plan_margin=0.0))
     assert m.u.min() == -30.0 and m.config.a_plan == 30.0
 
-
-def test_plan_margin_is_refused_where_it_is_not_flown(tmp_path):
-    """The campaign engines (their plans stay within a_max) refuse it by name; fleet mode likewise
-    (test_fleet.py)."""
-    import yaml  # noqa: PLC0415
-
-    from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
-    from mppi_guidance_ros.core.scenario import scenario_dir  # noqa: PLC0415
-
-    with open(f"{scenario_dir()}/trapezoid_strong_wind.yaml", encoding="utf-8") as fh:
-        d = yaml.safe_load(fh)
-    d["runs"] = [{"name": "pm", "controller": "mppi", "wind_estimate": "ndo", "mppi": {"plan_margin": 0.05}}]
-    path = tmp_path / "pm.yaml"
-    path.write_text(yaml.safe_dump(d), encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"runs\[0\]: run 'pm' sets mppi.plan_margin 0.05, which the campaign"):
-        parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["pm"]})

@@ -544,10 +544,17 @@ def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_u
     assert off.rewarms == 0 and not off.warm_step
 
 
-def test_rewarm_wind_is_validated_by_name_and_refused_where_it_is_not_flown(tmp_path):
+def test_rewarm_wind_is_validated_by_name():
     for bad in (-0.5, float("nan"), True, "1"):
         with pytest.raises(ConfigError, match="mppi.rewarm_wind: must be a finite number >= 0"):
             MPPIConfig.from_dict({"rewarm_wind": bad})
+
+
+@pytest.mark.parametrize("key, value, why", [("rewarm_wind", 0.5, "the flights of a batch share their iterations"),
+                                             ("plan_margin", 0.05, "their plans stay within a_max")])
+def test_mppi_settings_the_campaign_engines_do_not_fly_are_refused_by_name(tmp_path, key, value, why):
+    """mppi.rewarm_wind and mppi.plan_margin: the campaign spec refuses a run that sets them, naming the run,
+    the setting, its value and why (fleet mode likewise: test_fleet.py)."""
     import yaml  # noqa: PLC0415
 
     from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
@@ -555,10 +562,11 @@ def test_rewarm_wind_is_validated_by_name_and_refused_where_it_is_not_flown(tmp_
 
     with open(f"{scenario_dir()}/trapezoid_strong_wind.yaml", encoding="utf-8") as fh:
         d = yaml.safe_load(fh)
-    d["runs"] = [{"name": "rw", "controller": "mppi", "wind_estimate": "ndo", "mppi": {"rewarm_wind": 0.5}}]
+    d["runs"] = [{"name": "rw", "controller": "mppi", "wind_estimate": "ndo", "mppi": {key: value}}]
     path = tmp_path / "rw.yaml"
     path.write_text(yaml.safe_dump(d), encoding="utf-8")
-    with pytest.raises(ConfigError, match=r"runs\[0\]: run 'rw' sets mppi.rewarm_wind 0.5, which the campaign"):
+    with pytest.raises(ConfigError, match=rf"runs\[0\]: run 'rw' sets mppi.{key} {value}, which the campaign engines "
+                                          rf"do not implement \({why}\)"):
         parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["rw"]})
 
 

@@ -323,12 +323,13 @@ class FleetControl:
         if node.cost.cost_to_go:
             raise ConfigError(f"cost.cost_to_go: fleet mode does not fly the cost-to-go term (one grid per vehicle "
                               f"and wind estimate), got {node.cost.cost_to_go!r}; set it to 0")
-        if node.config.rewarm_wind:
-            raise ConfigError(f"rewarm_wind: fleet mode does not re-warm a vehicle's plan (the vehicles of a batch share "
-                              f"their iterations), got {node.config.rewarm_wind!r}; set it to 0")
-        if node.config.plan_margin:
-            raise ConfigError(f"plan_margin: fleet mode's plans stay within a_max (the batched kernel), got "
-                              f"{node.config.plan_margin!r}; set it to 0")
+        from ..core.campaign.spec import UNBATCHED_MPPI  # noqa: PLC0415
+
+        for key, why in UNBATCHED_MPPI.items():
+            value = getattr(node.config, key)
+            if value:
+                raise ConfigError(f"{key}: fleet mode's batched solve does not fly it ({why}), got {value!r}; "
+                                  "set it to 0")
         if self.device == "cuda":
             from ..core.mppi import missing_features  # noqa: PLC0415
 

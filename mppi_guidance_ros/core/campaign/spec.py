@@ -61,6 +61,10 @@ from ..wind import ConstantWind, GustWind, SinusoidWind
 
 MAX_FLIGHTS = 10_000_000
 BATCHED_CONTROLLERS = ("mppi", "pursuit")   # what the batched engine implements
+# MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why: they
+# refuse a non-zero value by name
+UNBATCHED_MPPI = {"rewarm_wind": "the flights of a batch share their iterations",
+                  "plan_margin": "their plans stay within a_max"}
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
         "description", "paths"}
 _VARY = {"wind", "initial_state", "mppi"}
@@ -271,14 +275,11 @@ def parse_campaign(data) -> CampaignSpec:
             raise ConfigError(f"runs[{i}]: run {rn!r} uses the cost_to_go term, which the campaign engines do not "
                               "implement (a grid per flight and wind estimate); fly it with the scenario runner "
                               "or the nodes")
-        if runs[-1].controller == "mppi" and runs[-1].mppi.rewarm_wind:
-            raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.rewarm_wind {runs[-1].mppi.rewarm_wind!r}, which the "
-                              "campaign engines do not implement (the flights of a batch share their iterations); "
-                              "fly it with the scenario runner or the nodes, or set it to 0")
-        if runs[-1].controller == "mppi" and runs[-1].mppi.plan_margin:
-            raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.plan_margin {runs[-1].mppi.plan_margin!r}, which the "
-                              "campaign engines do not implement (their plans stay within a_max); fly it with the "
-                              "scenario runner or the nodes, or set it to 0")
+        for key, why in UNBATCHED_MPPI.items() if runs[-1].controller == "mppi" else ():
+            value = getattr(runs[-1].mppi, key)
+            if value:
+                raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.{key} {value!r}, which the campaign engines do "
+                                  f"not implement ({why}); fly it with the scenario runner or the nodes, or set it to 0")
     baseline = data.get("baseline")
     if baseline is not None and baseline not in run_names:
         raise ConfigError(f"baseline: {baseline!r} is not one of the runs ({', '.join(run_names)})")
