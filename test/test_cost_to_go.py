@@ -312,9 +312,11 @@ def test_mppi_commands_the_grids_policy_while_it_flies():
 
 
 def test_the_stalled_corner_completes_with_the_grids_policy():
-    """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 2 (the study's MPPI robust, jit or array):
+    """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 12 (the study's MPPI robust, jit or array):
     without the policy it holds into the wind at the last corner until the study's watchdog ends it;
-    with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes."""
+    with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes. (Since the peak
+    is measured between the samples too, cost_to_go.peak_substeps, 1 of seeds 0-15 stalls without the policy
+    there, seed 12; with the peak at the samples alone seeds 2, 4 and 5 of 0-7 stalled.)"""
     import os  # noqa: PLC0415
     import sys  # noqa: PLC0415
 
@@ -335,7 +337,7 @@ def test_the_stalled_corner_completes_with_the_grids_policy():
 
         cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
                                                                                      stall_policy=policy))
-        r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=2, backend="auto",
+        r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=12, backend="auto",
                             keep_predictions=0, watchdog=StallWatchdog(we.STALL))
         out[policy] = r
     assert out[2.0].completed and out[2.0].cost_to_go["policy_flights"] == 1 and out[2.0].max_cross_track_error < 2.0

@@ -22,6 +22,18 @@ over the flight's steps, ``s_k`` the ground distance flown to step ``k``: the ch
 below a larger distance, so it is kept small, and per metre rather than per second (a charge per
 second would dominate a slow flight into a head wind: 20 s of flight at 0.2 m/s is 4 m).
 
+**The peak between samples** (``peak_substeps`` n, shipped 4; eleventh session). The path distance
+of a polyline has a kink on the bisector inside every corner, where the nearest segment changes, and the
+largest cross-track error of a corner cut is that kink. A flight sampled every step crosses it between
+two samples: at 17 m/s over the ground a 0.05-s rollout step is 0.85 m, and the sampled peak misses the
+kink by up to a quarter of a metre. An optimiser that ranks rollouts by their sampled peak prefers the
+ones whose kink falls between samples (wind envelope, 0.7 V towards 90 deg: 1.86-2.22 m over seeds
+0-15 with n = 1, 1.86-1.89 m with n = 4; docs/RESULTS.md, "The peak between samples"). So the value
+iteration takes ``d`` of a step as the largest at ``n`` points of its arc (``f = 0, 1/n, ...``, the
+step's start included), and the MPPI term the largest at ``n`` points of every rollout step's chord,
+the step's end included (:func:`~mppi_guidance_ros.core.mppi.rollout_peak`). ``n = 1`` is the distance
+at the samples alone (``benchmarks/minimax_bound.py``'s relaxation).
+
 The grid is semi-Lagrangian: bilinear in ``x, y``; the step is ``dt = 2 dpsi V / a_max`` so that
 every control turns the heading by a whole number of heading cells and ``psi`` needs no
 interpolation. Outside the grid, and where no flight reaches the exit, the value is
@@ -50,6 +62,7 @@ from .config import ConfigError, check_keys, non_negative, number, positive
 from .dynamics import step
 
 BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
+MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
 CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a_max / 2)
 
 
@@ -70,9 +83,11 @@ class CostToGoSettings:
     stall_rate: float = 0.3      # [m/s] this times stall_window over the last stall_window (0: never)
     stall_hold: float = 5.0      # [s] for this long (the robust stage costs alone then fly)
     stall_policy: float = 2.0    # [s] from the stall, the grid's own policy flies (0: never; the suspension alone)
+    peak_substeps: int = 4       # the path distance of a step: the largest at this many points along it (1: its end)
 
     KEYS = ("weight", "cell", "heading_cell", "margin", "distance_weight", "wind_tolerance", "max_cells",
-            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold", "stall_policy")
+            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold", "stall_policy",
+            "peak_substeps")
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> "CostToGoSettings":
@@ -87,6 +102,13 @@ class CostToGoSettings:
         if kw.get("stall_policy", cls.stall_policy) > kw.get("stall_hold", cls.stall_hold):
             raise ConfigError(f"{where}.stall_policy: must be <= stall_hold ({kw.get('stall_hold', cls.stall_hold)!r} s: "
                               f"the policy flies while the term is suspended), got {kw['stall_policy']!r}")
+        if "peak_substeps" in d:
+            v = d["peak_substeps"]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() \
+                    or not 1 <= v <= MAX_PEAK_SUBSTEPS:
+                raise ConfigError(f"{where}.peak_substeps: must be an integer in [1, {MAX_PEAK_SUBSTEPS}] (points "
+                                  f"per step at which the peak path distance is measured), got {v!r}")
+            kw["peak_substeps"] = int(v)
         if "max_cells" in d:
             v = number(d["max_cells"], f"{where}.max_cells")
             if not (v >= 1000 and float(v).is_integer()):
@@ -137,8 +159,11 @@ def grid_shape(path, settings: CostToGoSettings):
 
 def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
                   margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
-                  xp=np, watch=None, settle_time=None) -> ValueSolution:
+                  xp=np, watch=None, settle_time=None, substeps: int = 1) -> ValueSolution:
     """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
+
+    ``substeps`` n: the distance of a step under control ``a`` is the largest at ``n`` points of its arc
+    (``f = 0, 1/n, ..., (n - 1)/n`` of the step; 1: ``d`` at the step's start, the cell itself).
 
     ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
     holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
@@ -159,6 +184,7 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
     for m in CONTROLS:
         dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * a_max / 2, wx, wy, airspeed, dt)
         moves.append((m, dx / cell, dy / cell))
+    arc_d = step_peaks(path, X, Y, psis, wx, wy, airspeed, a_max, dt, substeps, xp) if substeps > 1 else None
     B = int(math.ceil((airspeed + math.hypot(wx, wy)) * dt / cell)) + 2
     nx, ny = X.shape
     dg = xp.asarray(d)
@@ -187,8 +213,10 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
                     + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
                     + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
                     + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
+                if arc_d is not None:   # the step's own peak (d at the cell is one of its points)
+                    v = xp.maximum(v, arc_d[(m, k)])
                 xp.minimum(best[k], v, out=best[k])
-        new = xp.maximum(dg[None], best)
+        new = best if arc_d is not None else xp.maximum(dg[None], best)
         if eps_dt is not None:
             new = new + eps_dt
         new = xp.where(exg[None], dg[None], new)
@@ -206,6 +234,22 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
             if js < BIG and since * dt >= settle_time:
                 break
     return ValueSolution(J, T, xs, ys, dpsi, dt, moves, it, time.perf_counter() - t0, converged)
+
+
+def step_peaks(path, X, Y, psis, wx, wy, airspeed: float, a_max: float, dt: float, substeps: int, xp=np) -> dict:
+    """``{(m, k): (nx, ny)}``: for every control ``m`` of :data:`CONTROLS` and heading cell ``k``, the
+    largest path distance at ``substeps`` points ``f = 0, 1/n, ..., (n - 1)/n`` of the step's arc from every
+    grid point ``(X, Y)`` (the exact arc of :func:`~mppi_guidance_ros.core.dynamics.step`, the wind held)."""
+    d0 = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
+    out = {}
+    for m in CONTROLS:
+        for k, psi in enumerate(psis):
+            dm = d0
+            for i in range(1, substeps):
+                ox, oy, _ = step(0.0, 0.0, float(psi), m * a_max / 2, wx, wy, airspeed, dt * i / substeps)
+                dm = np.maximum(dm, path.distance((X + ox).ravel(), (Y + oy).ravel()).reshape(X.shape))
+            out[(m, k)] = xp.asarray(dm)
+    return out
 
 
 def bilinear(Jk, xs, ys, cell, px, py):
@@ -334,7 +378,7 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                           f"{settings.max_cells}; raise cost_to_go.cell or max_cells")
     sol = minimax_value(path, wind, airspeed, a_max, final_circle(path, look_ahead), settings.cell,
                         settings.heading_cell, settings.margin, settings.distance_weight, settings.max_time,
-                        tol=1e-4, xp=xp)
+                        tol=1e-4, xp=xp, substeps=settings.peak_substeps)
     J = sol.J
     cap = float(settings.margin)
     J = xp.where(J >= BIG, cap, J).astype(xp.float32)   # (the iteration keeps J <= BIG)

@@ -170,6 +170,27 @@ def saturated_columns(config: "MPPIConfig", xp=np, dtype=np.float64):
     return xp.asarray(out, dtype=dtype)
 
 
+def rollout_peak(pa, start, px, py, done, substeps: int):
+    """The largest path distance of every rollout (K,) up to and including its completing step, measured
+    at ``substeps`` points of each step's chord: ``f = 1/n, ..., 1`` of the way from the previous state
+    (``start = (x0, y0)`` before step 0) to the step's state ``(px, py)`` (N, K). ``substeps = 1``: at the
+    states alone. The distance has a kink on the bisector inside a corner, which a step of 0.85 m (17 m/s
+    over the ground, 0.05 s) crosses between its samples: measured at the samples alone, the corner cut
+    the optimiser prefers is one whose kink falls between them (``core/cost_to_go``, "The peak between
+    samples"). The chord is within a centimetre of the arc there (sagitta ``l^2 / 8 R``)."""
+    xp = get_array_module(px)
+    before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
+    peak = (nearest_segment(pa, px, py, index=False)[0] * before).max(axis=0)
+    if substeps > 1:
+        qx = xp.concatenate([xp.full((1, px.shape[1]), float(start[0]), dtype=px.dtype), px[:-1]])
+        qy = xp.concatenate([xp.full((1, py.shape[1]), float(start[1]), dtype=py.dtype), py[:-1]])
+        for i in range(1, substeps):
+            f = i / substeps
+            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False)[0]
+            peak = xp.maximum(peak, (d * before).max(axis=0))
+    return peak
+
+
 def missing_features(cost: CostModel, backend: str) -> list:
     """Features of ``cost`` that the fused backend ``backend`` does not implement (sorted)."""
     return sorted(cost.features() - KERNEL_FEATURES.get(backend, frozenset()))
@@ -453,19 +474,18 @@ class MPPI:
         if cm.terminal_weight:
             S = S + cm.terminal_weight * q[-1]
         if cm.cost_to_go and self.value_grid is not None:
-            S = S + cm.cost_to_go * n * self.peak_to_go(pa, px, py, psi, done)
+            S = S + cm.cost_to_go * n * self.peak_to_go(pa, (x0, y0), px, py, psi, done)
         r = c.control_weight
         if r:
             S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=0) + u @ du)
         return S, du
 
-    def peak_to_go(self, pa, px, py, psi, done):
-        """``max(max_t d_t, J(x_N))`` per rollout (K,): the path distance's peak up to the completing
-        step, or the cost-to-go of the last state where the rollout has not completed the mission."""
+    def peak_to_go(self, pa, start, px, py, psi, done):
+        """``max(peak, J(x_N))`` per rollout (K,): the path distance's peak up to the completing step
+        (:func:`rollout_peak`, from ``start = (x0, y0)``), or the cost-to-go of the last state where the
+        rollout has not completed the mission."""
         xp = get_array_module(px)
-        d = nearest_segment(pa, px, py, index=False)[0]
-        before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
-        peak = (d * before).max(axis=0)
+        peak = rollout_peak(pa, start, px, py, done, self.cost.cost_to_go_settings.peak_substeps)
         jn = self.value_grid.lookup(px[-1], py[-1], psi[-1])
         return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
 

@@ -87,7 +87,7 @@ PRM_FIELDS = (
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
     ("head_track", "i4"), ("hold", "i4"), ("n_pre", "i4"),
     ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"), ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"),
-    ("a_plan", "f4"),
+    ("a_plan", "f4"), ("g_sub", "i4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -238,7 +238,7 @@ def build_parameters(m):
                 head_track=int(cm.heading_reference == "track"), w_prog=cm.progress,
                 prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed,
                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
-                hold=int(cm.completion == "hold"))
+                hold=int(cm.completion == "hold"), g_sub=cm.cost_to_go_settings.peak_substeps)
     g = m.value_grid if cm.cost_to_go else None
     origin = (0.0, 0.0)
     if g is not None:

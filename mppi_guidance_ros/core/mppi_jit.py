@@ -90,7 +90,7 @@ FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "
       "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap", "a_plan")
 IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
       "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny", "n_pre")
+      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny", "n_pre", "g_sub")
 _F = {n: i for i, n in enumerate(FP)}
 _I = {n: i for i, n in enumerate(IP)}
 
@@ -231,8 +231,8 @@ if NUMBA_OK:
 
     # Rows of a block's scratch vector (each LANES long); the noise and du follow.
     (_X, _Y, _HS, _SS, _SDU2, _SUDU, _ACC, _QL, _PX, _PY, _PS, _VV, _Q, _BEST, _DX, _DY, _LOS, _VGX, _VGY,
-     _FIN, _SW, _E, _R0, _R1, _QH, _PK) = range(26)
-    _NROWS = 26
+     _FIN, _SW, _E, _R0, _R1, _QH, _PK, _QX, _QY) = range(28)
+    _NROWS = 28
 
     @_inline
     def value_at(vg, x, y, psi, gx0, gy0, ginv, P, nx, ny, cap):
@@ -284,6 +284,7 @@ if NUMBA_OK:
         w_ctg, gx0, gy0, ginv, gcap = fp[27], fp[28], fp[29], fp[30], fp[31]
         a_plan = fp[32]   # the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
         gP, gnx, gny = ip[21], ip[22], ip[23]
+        g_sub = ip[25]   # cost_to_go.peak_substeps: the peak at this many points of every step's chord
         ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
         Ax, Ay, Dx, Dy, Lg, Hd = geo[0:M], geo[M:2 * M], geo[2 * M:3 * M], geo[3 * M:4 * M], geo[4 * M:5 * M], \
             geo[5 * M:6 * M]
@@ -307,6 +308,8 @@ if NUMBA_OK:
             near = np.zeros(LANES, dtype=np.int64)   # the nearest segment (reference track)
             for j in range(LANES):
                 w[_SS * LANES + j] = s0
+                w[_QX * LANES + j] = x0   # the previous state (the chord of the peak's substeps)
+                w[_QY * LANES + j] = y0
             # ---- noise (N rows), lanes >= nb get zeros ------------------------------------
             if ext_noise:
                 for t in range(N):
@@ -528,7 +531,24 @@ if NUMBA_OK:
                     ey = w[_PY * LANES + j] - fy
                     done = (sg[j] == M - 1) & (w[_SS * LANES + j] >= Lend) & (ex * ex + ey * ey <= R2)
                     if ctg and w[_FIN * LANES + j] == 0.0:  # the peak, up to the completing step
-                        w[_PK * LANES + j] = max(w[_PK * LANES + j], math.sqrt(w[_BEST * LANES + j]))
+                        pk = max(w[_PK * LANES + j], math.sqrt(w[_BEST * LANES + j]))
+                        qx, qy = w[_QX * LANES + j], w[_QY * LANES + j]
+                        cx, cy = w[_PX * LANES + j] - qx, w[_PY * LANES + j] - qy
+                        for i_s in range(1, g_sub):   # the chord's inner points (mppi.rollout_peak)
+                            f = i_s / g_sub
+                            bx, by = qx + f * cx, qy + f * cy
+                            b2 = np.inf
+                            for i in range(M):
+                                rx = bx - Ax[i]
+                                ry = by - Ay[i]
+                                sp = min(max(rx * Dx[i] + ry * Dy[i], 0.0), Lg[i])
+                                ex_ = rx - sp * Dx[i]
+                                ey_ = ry - sp * Dy[i]
+                                b2 = min(b2, ex_ * ex_ + ey_ * ey_)
+                            pk = max(pk, math.sqrt(b2))
+                        w[_PK * LANES + j] = pk
+                    w[_QX * LANES + j] = w[_PX * LANES + j]
+                    w[_QY * LANES + j] = w[_PY * LANES + j]
                     if w[_FIN * LANES + j] != 0.0:
                         q = w[_QH * LANES + j]
                     elif done:
@@ -635,7 +655,8 @@ def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, st
                  head_course=int(cm.heading_reference in ("course", "track")),
                  head_track=int(cm.heading_reference == "track"),
                  prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"))
+                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"),
+                 g_sub=cm.cost_to_go_settings.peak_substeps)
     for k, v in ivals.items():
         ip[_I[k]] = v
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)

@@ -121,6 +121,7 @@ struct Prm {
   int g_nx;
   int g_ny;
   float a_plan;    // the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
+  int g_sub;       // cost_to_go.peak_substeps: the peak at this many points of every step's chord (mppi.rollout_peak)
 };
 
 
@@ -305,6 +306,29 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
   c.load(g, seg);
 }
 
+// The path distance at (px, py): the nearest segment's (core.path.nearest_segment).
+HD float path_distance(const Prm& P, const Geo& g, float px, float py) {
+  float best = MPPI_INF;
+  for (int j = 0; j < P.M; ++j) {
+    const float rx = px - g.Ax[j], ry = py - g.Ay[j];
+    const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
+    const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
+    best = fminf(best, ex * ex + ey * ey);
+  }
+  return sqrtf(best);
+}
+
+// The cost_to_go term's peak between two states: the largest path distance at the chord's inner points
+// f = 1/n .. (n-1)/n from (qx, qy) to (px, py), n = P.g_sub (mppi.rollout_peak; 0 where n <= 1).
+HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, float px, float py) {
+  float pk = 0.0f;
+  for (int i = 1; i < P.g_sub; ++i) {
+    const float f = (float)i / (float)P.g_sub;
+    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy)));
+  }
+  return pk;
+}
+
 // Stage cost q (CostModel.stage) at (px, py, psi) with the target (tx, ty) on segment seg and the
 // wind estimate (wx, wy) held over the horizon (course-referenced heading error, progress).
 // ROT: (cpsi, spsi) is the heading's unit vector (cos psi, sin psi), and the line-of-sight angle
@@ -384,6 +408,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   const int N = P.N, M = P.M;
   const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
   float pk = 0.0f, psiN = psi0, pxN = 0.0f, pyN = 0.0f;
+  float qx = 0.0f, qy = 0.0f;  // the previous state (relative to the start): the chord of the peak's substeps
   const float Lend = g.L[M - 1];
   const float wxdt = wx * P.dt, wydt = wy * P.dt;
   float X = 0.0f, Y = 0.0f, Hs = 0.0f, S = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
@@ -456,7 +481,12 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       }
       float dp = 0.0f;
       float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0);
-      if (ctg) pk = fmaxf(pk, dp);
+      if (ctg) {
+        pk = fmaxf(pk, dp);
+        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, px, py));
+        qx = px;
+        qy = py;
+      }
       const float ex = px - g.fx, ey = py - g.fy;
       if (seg == M - 1 && s >= Lend && ex * ex + ey * ey <= P.R2) {  // task complete: costs stop
         fin = true;                                                    // (or hold this step's)
@@ -852,6 +882,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     bool fin = false;
     const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
     float pk = 0.0f, pxN = 0.0f, pyN = 0.0f, psiN = 0.0f;  // cost_to_go: this lane's peak; the last state
+    float pxl = 0.0f, pyl = 0.0f;  // the previous chunk's last state (relative to the start; the peak's chords)
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
       const bool vt = t < N;
@@ -937,7 +968,15 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       const int first = bal ? __ffs(bal) - 1 : G;
       // completion "hold": the completing lane's cost, for the lanes after it and the later chunks
       const float qf = P.hold ? __shfl_sync(0xffffffffu, q, gbase + (bal ? first : lig)) : 0.0f;  // (P uniform)
-      if (ctg && vt && !fin && lig <= first) pk = fmaxf(pk, dp);  // up to and including the completing step
+      // the previous step's state: the lane before's, or the previous chunk's last (the peak's chords)
+      const float qxs = __shfl_up_sync(0xffffffffu, px, 1, G), qys = __shfl_up_sync(0xffffffffu, py, 1, G);
+      const float qx = lig == 0 ? pxl : qxs, qy = lig == 0 ? pyl : qys;
+      pxl = gget<G>(px, G - 1);
+      pyl = gget<G>(py, G - 1);
+      if (ctg && vt && !fin && lig <= first) {  // up to and including the completing step
+        pk = fmaxf(pk, dp);
+        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, px, py));
+      }
       if (t == N - 1) { pxN = px; pyN = py; psiN = psi; }
       if (fin) q = P.hold ? qh : 0.0f;
       else if (lig >= first) q = P.hold ? qf : 0.0f;
