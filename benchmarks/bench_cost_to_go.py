@@ -11,7 +11,8 @@ course error against the nearest leg, progress along the path at weight 1, the c
 the saturated samples and three prefix pairs, on the trapezoid in a 7 m/s wind towards 90 deg. Each
 configuration flies ``MPPI.command`` from a fixed state on a fixed grid (the provider is bypassed, so no
 grid is recomputed inside the timing): median of ``--steps`` steps after 10 warm-up steps. The ``_ctg0``
-rows are the same cost without the term. Sizes: the node's (K 4096, N 100 at 0.01 s) and the fast preset
+rows are the same cost without the term; ``_sub<n>`` the term with ``cost_to_go.peak_substeps`` n (``--substeps``,
+default 1 and the shipped 4: the rollout's peak measured at n points of every step). Sizes: the node's (K 4096, N 100 at 0.01 s) and the fast preset
 (K 1024, N 20 at 0.05 s). Configurations are interleaved per size, so a change of machine load hits them
 alike. The grid rows time :func:`~mppi_guidance_ros.core.cost_to_go.value_grid` (NumPy, the worker's code)
 for three winds, median of three.
@@ -60,9 +61,10 @@ def grid_seconds(path, repeats=3) -> dict:
     return out
 
 
-def step_ms(backend, device, size, ctg, grid, path, steps) -> float:
+def step_ms(backend, device, size, ctg, grid, path, steps, sub=4) -> float:
     K, N, dt = SIZES[size]
-    cm = cost_from_config({**SHIPPED, "cost_to_go": {"weight": 3.0}} if ctg else SHIPPED, V, R_LA, 2.0)
+    cm = cost_from_config({**SHIPPED, "cost_to_go": {"weight": 3.0, "peak_substeps": sub}} if ctg else SHIPPED,
+                          V, R_LA, 2.0)
     cfg = MPPIConfig(samples=K, horizon=N, control_dt=dt, lambda_=1.0, saturated_samples=True,
                      saturated_prefixes=3, warmup_iterations=1)
     m = MPPI(cfg, cm, path, V, R_LA, device=device, backend=backend)
@@ -89,6 +91,7 @@ def main(argv=None):
                     "cuda); jit always runs on the CPU")
     ap.add_argument("--sizes", default="node,fast")
     ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--substeps", default="1,4", help="cost_to_go.peak_substeps values to compare (comma-separated)")
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
     backends = [b for b in a.backends.split(",") if b] or (["jit", "array"] if a.device == "cpu" else
@@ -100,15 +103,16 @@ def main(argv=None):
     path = Path(TRAPEZOID)
     out = {"device": device_name(a.device), "cpu": device_name("cpu"), "python": platform.python_version(),
            "steps": a.steps, "wind": WIND}
+    subs = [int(v) for v in a.substeps.split(",") if v]
     out.update(grid_seconds(path))
     grid = value_grid(path, WIND, V, A_MAX, R_LA, CostToGoSettings())
     out["grid_cells"] = list(grid.shape)
     for size in sizes:
         for backend in backends:
             dev = "cpu" if backend == "jit" else a.device
-            for ctg in (False, True):
-                key = f"{backend}_{dev}_{size}_ctg{3 if ctg else 0}_ms"
-                out[key] = round(step_ms(backend, dev, size, ctg, grid, path, a.steps), 4)
+            for sub in [None] + subs:
+                key = f"{backend}_{dev}_{size}_" + ("ctg0_ms" if sub is None else f"ctg3_sub{sub}_ms")
+                out[key] = round(step_ms(backend, dev, size, sub is not None, grid, path, a.steps, sub or 1), 4)
                 print(f"{key:36s} {out[key]:9.3f}", flush=True)
     print(json.dumps(out, indent=1))
     if a.json:

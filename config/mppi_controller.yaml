@@ -51,6 +51,7 @@
       cost_to_go_wind_tolerance: 0.5     # [m/s] recompute the grid when the wind estimate moves this far
       cost_to_go_max_cells: 1000000      # a larger path's grid is not computed (WARN, flying without the term)
       cost_to_go_stall_policy: 2.0       # [s] stalled (target < 0.3 m/s over 3 s): the grid's own policy flies this long
+      cost_to_go_peak_substeps: 4        # the peak path distance of a step: the largest at this many points along it
       keep_out:
         penalty: 10000.0        # cost per step inside a zone; zones: [x, y, r, ...] (none by default)
     airspeed: 10.0              # [m/s] V in the rollouts

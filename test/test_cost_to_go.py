@@ -315,8 +315,8 @@ def test_the_stalled_corner_completes_with_the_grids_policy():
     """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 12 (the study's MPPI robust, jit or array):
     without the policy it holds into the wind at the last corner until the study's watchdog ends it;
     with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes. (Since the peak
-    is measured between the samples too, cost_to_go.peak_substeps, 1 of seeds 0-15 stalls without the policy
-    there, seed 12; with the peak at the samples alone seeds 2, 4 and 5 of 0-7 stalled.)"""
+    is measured between the samples too, cost_to_go.peak_substeps, seeds 4, 5, 10, 12 and 15 of 0-15 stall without
+    the policy there; with the peak at the samples alone seeds 2, 4 and 5 of 0-7 stalled.)"""
     import os  # noqa: PLC0415
     import sys  # noqa: PLC0415
 

@@ -300,15 +300,18 @@ def test_kernel_command_equals_numpy_on_the_kernels_own_noise(variant, iteration
 @pytest.mark.parametrize("group", [1, 8, 32])
 @pytest.mark.parametrize("scene", sorted(SCENES))
 @pytest.mark.parametrize("grid", ["grid", "peak_only"])
-def test_kernel_cost_to_go_term_matches_numpy(grid, scene, group):
+@pytest.mark.parametrize("sub", [1, 4])
+def test_kernel_cost_to_go_term_matches_numpy(grid, scene, group, sub):
     """The cost_to_go term in both kernel layouts against the float64 array path on the same noise: with a
     coarse grid of the scene's path in the wind (the peak up to completion, or J at the last state) and before
-    a grid (PEAK_ONLY: the peak alone); the term is on (the costs move)."""
+    a grid (PEAK_ONLY: the peak alone); the term is on (the costs move). ``sub``: ``peak_substeps`` (the peak at
+    the samples alone, and at 4 points of every step's chord: in the G-lane layout the previous step's state
+    comes from the lane before, or from the previous chunk)."""
     from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
 
     path, state = SCENES[scene]
     cfg = _config()
-    spec = {"cost": "robust", "cost_to_go": {"weight": 2.0}}
+    spec = {"cost": "robust", "cost_to_go": {"weight": 2.0, "peak_substeps": sub}}
     ref, ker = _pair(spec, path, cfg, group=group)
     rng = np.random.default_rng(zlib.crc32(f"ctg/{scene}".encode()))
     target, u, noise = _inputs(path, state, cfg, rng)

@@ -351,6 +351,14 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert res.successful and ctrl.mppi.cost.cost_to_go_settings.stall_policy == 1.5
     res = ctrl.set_parameters([Parameter("cost.cost_to_go_stall_policy", value=9.0)])[0]
     assert not res.successful and "cost.cost_to_go_stall_policy" in res.reason
+    # the peak's points per step: an integer in [1, 16]
+    assert ctrl.mppi.cost.cost_to_go_settings.peak_substeps == 4
+    assert ctrl.set_parameters([Parameter("cost.cost_to_go_peak_substeps", value=2)])[0].successful
+    assert ctrl.mppi.cost.cost_to_go_settings.peak_substeps == 2
+    for bad in (0, 17):
+        res = ctrl.set_parameters([Parameter("cost.cost_to_go_peak_substeps", value=bad)])[0]
+        assert not res.successful and "cost.cost_to_go_peak_substeps" in res.reason and str(bad) in res.reason
+    assert ctrl.mppi.cost.cost_to_go_settings.peak_substeps == 2
     assert ctrl.set_parameters([Parameter("cost.cost_to_go", value=0.0)])[0].successful
     # re-warming on a wind-estimate jump; a negative value is refused with the parameter's name
     assert ctrl.set_parameters([Parameter("rewarm_wind", value=0.5)])[0].successful and ctrl.mppi.config.rewarm_wind == 0.5

@@ -27,12 +27,13 @@ of a polyline has a kink on the bisector inside every corner, where the nearest 
 largest cross-track error of a corner cut is that kink. A flight sampled every step crosses it between
 two samples: at 17 m/s over the ground a 0.05-s rollout step is 0.85 m, and the sampled peak misses the
 kink by up to a quarter of a metre. An optimiser that ranks rollouts by their sampled peak prefers the
-ones whose kink falls between samples (wind envelope, 0.7 V towards 90 deg: 1.86-2.22 m over seeds
-0-15 with n = 1, 1.86-1.89 m with n = 4; docs/RESULTS.md, "The peak between samples"). So the value
-iteration takes ``d`` of a step as the largest at ``n`` points of its arc (``f = 0, 1/n, ...``, the
-step's start included), and the MPPI term the largest at ``n`` points of every rollout step's chord,
-the step's end included (:func:`~mppi_guidance_ros.core.mppi.rollout_peak`). ``n = 1`` is the distance
-at the samples alone (``benchmarks/minimax_bound.py``'s relaxation).
+ones whose kink falls between samples (wind envelope, 0.7 V towards 90 deg: 1.88-2.22 m over seeds
+0-7 with n = 1, 1.88-1.97 m with n = 4; docs/RESULTS.md, "The peak between samples"). So the MPPI term
+takes the largest distance at ``n`` points of every rollout step's chord, the step's end included
+(:func:`~mppi_guidance_ros.core.mppi.rollout_peak`); ``n = 1`` is the distance at the samples alone. The
+value iteration keeps ``d`` at its steps' ends: the same for the grid's 0.175-s steps (the largest at
+4 points of each step's arc) cut the (30, 20) corner 2.2-2.5 m deep at 0.7 V towards 180 deg, where the
+samples alone fly 1.4-1.5 m (RESULTS.md).
 
 The grid is semi-Lagrangian: bilinear in ``x, y``; the step is ``dt = 2 dpsi V / a_max`` so that
 every control turns the heading by a whole number of heading cells and ``psi`` needs no
@@ -83,7 +84,7 @@ class CostToGoSettings:
     stall_rate: float = 0.3      # [m/s] this times stall_window over the last stall_window (0: never)
     stall_hold: float = 5.0      # [s] for this long (the robust stage costs alone then fly)
     stall_policy: float = 2.0    # [s] from the stall, the grid's own policy flies (0: never; the suspension alone)
-    peak_substeps: int = 4       # the path distance of a step: the largest at this many points along it (1: its end)
+    peak_substeps: int = 4       # the term's peak: the path distance at this many points of each rollout step (1: its end)
 
     KEYS = ("weight", "cell", "heading_cell", "margin", "distance_weight", "wind_tolerance", "max_cells",
             "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold", "stall_policy",
@@ -159,11 +160,8 @@ def grid_shape(path, settings: CostToGoSettings):
 
 def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
                   margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
-                  xp=np, watch=None, settle_time=None, substeps: int = 1) -> ValueSolution:
+                  xp=np, watch=None, settle_time=None) -> ValueSolution:
     """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
-
-    ``substeps`` n: the distance of a step under control ``a`` is the largest at ``n`` points of its arc
-    (``f = 0, 1/n, ..., (n - 1)/n`` of the step; 1: ``d`` at the step's start, the cell itself).
 
     ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
     holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
@@ -184,7 +182,6 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
     for m in CONTROLS:
         dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * a_max / 2, wx, wy, airspeed, dt)
         moves.append((m, dx / cell, dy / cell))
-    arc_d = step_peaks(path, X, Y, psis, wx, wy, airspeed, a_max, dt, substeps, xp) if substeps > 1 else None
     B = int(math.ceil((airspeed + math.hypot(wx, wy)) * dt / cell)) + 2
     nx, ny = X.shape
     dg = xp.asarray(d)
@@ -213,10 +210,8 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
                     + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
                     + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
                     + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
-                if arc_d is not None:   # the step's own peak (d at the cell is one of its points)
-                    v = xp.maximum(v, arc_d[(m, k)])
                 xp.minimum(best[k], v, out=best[k])
-        new = best if arc_d is not None else xp.maximum(dg[None], best)
+        new = xp.maximum(dg[None], best)
         if eps_dt is not None:
             new = new + eps_dt
         new = xp.where(exg[None], dg[None], new)
@@ -234,22 +229,6 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
             if js < BIG and since * dt >= settle_time:
                 break
     return ValueSolution(J, T, xs, ys, dpsi, dt, moves, it, time.perf_counter() - t0, converged)
-
-
-def step_peaks(path, X, Y, psis, wx, wy, airspeed: float, a_max: float, dt: float, substeps: int, xp=np) -> dict:
-    """``{(m, k): (nx, ny)}``: for every control ``m`` of :data:`CONTROLS` and heading cell ``k``, the
-    largest path distance at ``substeps`` points ``f = 0, 1/n, ..., (n - 1)/n`` of the step's arc from every
-    grid point ``(X, Y)`` (the exact arc of :func:`~mppi_guidance_ros.core.dynamics.step`, the wind held)."""
-    d0 = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
-    out = {}
-    for m in CONTROLS:
-        for k, psi in enumerate(psis):
-            dm = d0
-            for i in range(1, substeps):
-                ox, oy, _ = step(0.0, 0.0, float(psi), m * a_max / 2, wx, wy, airspeed, dt * i / substeps)
-                dm = np.maximum(dm, path.distance((X + ox).ravel(), (Y + oy).ravel()).reshape(X.shape))
-            out[(m, k)] = xp.asarray(dm)
-    return out
 
 
 def bilinear(Jk, xs, ys, cell, px, py):
@@ -378,7 +357,7 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                           f"{settings.max_cells}; raise cost_to_go.cell or max_cells")
     sol = minimax_value(path, wind, airspeed, a_max, final_circle(path, look_ahead), settings.cell,
                         settings.heading_cell, settings.margin, settings.distance_weight, settings.max_time,
-                        tol=1e-4, xp=xp, substeps=settings.peak_substeps)
+                        tol=1e-4, xp=xp)
     J = sol.J
     cap = float(settings.margin)
     J = xp.where(J >= BIG, cap, J).astype(xp.float32)   # (the iteration keeps J <= BIG)

@@ -32,6 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
+from ..core.cost_to_go import MAX_PEAK_SUBSTEPS
 from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
                           cost_from_config)
 from ..core.limits import check_mppi_memory, lo_hi
@@ -118,6 +119,9 @@ def mppi_specs() -> list[ParamSpec]:
         ParamSpec("cost.cost_to_go_stall_policy", 2.0, "cost-to-go: when the target advances less than 0.3 m/s "
                   "over 3 s, the grid's own policy flies for this long (then MPPI without the term, to 5 s in all); "
                   "0: the suspension alone", "s", 0.0, 5.0),
+        ParamSpec("cost.cost_to_go_peak_substeps", 4, "cost-to-go: the peak path distance of a step is the largest "
+                  "at this many points along it (the corner's kink falls between samples; 1: at the samples alone)",
+                  "", 1, MAX_PEAK_SUBSTEPS),
         ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "",
                   *lo_hi("keep_out_penalty")),
         ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
@@ -178,7 +182,8 @@ def _cost_to_go(v: dict) -> dict:
                            "distance_weight": v["cost.cost_to_go_distance_weight"],
                            "wind_tolerance": v["cost.cost_to_go_wind_tolerance"],
                            "max_cells": v["cost.cost_to_go_max_cells"],
-                           "stall_policy": v["cost.cost_to_go_stall_policy"]}}
+                           "stall_policy": v["cost.cost_to_go_stall_policy"],
+                           "peak_substeps": v["cost.cost_to_go_peak_substeps"]}}
 
 
 MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML names ('lambda')

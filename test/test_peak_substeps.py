@@ -1,0 +1,111 @@
+"""The peak between samples (``cost_to_go.peak_substeps``; core/cost_to_go.py, "The peak between samples").
+
+The path distance of a polyline has a kink on the bisector inside a corner. A step that crosses it has
+its largest distance between its two samples. Analytic values on a right-angle corner: the chord from
+(7, 1.5) to (9, 4) crosses the bisector y = 10 - x at a third of the way, (23/3, 7/3), where the
+distance is 7/3 m; at its ends it is 1.5 and 1 m. The jit's costs are the array path's with the
+substeps on (the CUDA kernel's: test_kernel_package.py on the host, test_gpu_backend.py on a GPU). And the wind envelope's worst case up to 0.7 V: measured at the samples
+alone the optimiser picks a corner cut whose kink falls between them.
+"""
+
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core import mppi_jit
+from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
+from mppi_guidance_ros.core.costs import cost_from_config
+from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, rollout_peak
+from mppi_guidance_ros.core.path import Path, TargetState
+
+V, A, R_LA = 10.0, 30.0, 5.0
+CORNER = Path([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+NUMBA_OK, NUMBA_REASON = mppi_jit.numba_status()
+
+
+def _peak(n, done=None):
+    pa = CORNER.arrays(np)
+    px, py = np.array([[9.0]]), np.array([[4.0]])
+    d = np.zeros((1, 1), dtype=bool) if done is None else done
+    return float(rollout_peak(pa, (7.0, 1.5), px, py, d, n)[0])
+
+
+def test_the_peak_of_a_step_across_the_corners_bisector_is_found_between_its_samples():
+    assert _peak(1) == pytest.approx(1.0)           # the step's end alone (the start is the present state)
+    assert _peak(3) == pytest.approx(7.0 / 3.0)     # f = 1/3 is the crossing itself
+    assert _peak(4) == pytest.approx(2.125)         # f = 1/4: (7.5, 2.125), leg 1's distance there
+    # more points close in on the kink: within the spacing (the distance is 1-Lipschitz)
+    spacing = math.hypot(2.0, 2.5) / 16
+    assert 7.0 / 3.0 - spacing <= _peak(16) <= 7.0 / 3.0 + 1e-12
+
+
+def test_the_peak_counts_the_completing_step_and_nothing_after_it():
+    pa = CORNER.arrays(np)
+    # two steps: across the bisector, then far off; the rollout completes at the first
+    px, py = np.array([[9.0], [20.0]]), np.array([[4.0], [4.0]])
+    done = np.array([[True], [True]])
+    assert float(rollout_peak(pa, (7.0, 1.5), px, py, done, 3)[0]) == pytest.approx(7.0 / 3.0)
+    done[0, 0] = False   # completing at the second step: its chord (out to 10 m off) counts
+    assert float(rollout_peak(pa, (7.0, 1.5), px, py, done, 3)[0]) == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("bad", [0, 17, 2.5, True, "4", -1])
+def test_bad_peak_substeps_are_refused_naming_the_field_and_the_value(bad):
+    with pytest.raises(ConfigError, match=r"cost.cost_to_go.peak_substeps: must be an integer in \[1, 16\].*got"):
+        cost_from_config({"cost": "robust", "cost_to_go": {"weight": 1.0, "peak_substeps": bad}}, V, R_LA, 1.0)
+
+
+def _mppi(backend, n):
+    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "peak_substeps": n}}, V, R_LA, 1.0)
+    cfg = MPPIConfig(samples=67, horizon=11, control_dt=0.2, lambda_=1.0)   # long steps: kinks between samples
+    return MPPI(cfg, cm, CORNER, V, R_LA, backend=backend)
+
+
+@pytest.mark.skipif(not NUMBA_OK, reason=f"JIT backend unavailable: {NUMBA_REASON}")
+def test_the_jits_costs_are_the_array_paths_with_the_substeps_and_they_move_the_costs():
+    grid = value_grid(CORNER, (0.0, 4.0), V, A, R_LA, CostToGoSettings(cell=0.5, heading_cell=15.0, margin=3.0))
+    rng = np.random.default_rng(7)
+    state, target, wind = (6.5, 0.8, 0.6), TargetState(0, 9.0), (0.0, 4.0)   # cutting into the corner
+    u = np.clip(rng.normal(0.0, 10.0, 11), -30.0, 30.0)
+    noise = rng.normal(0.0, 15.0, (11, 67))
+    out = {}
+    for n in (1, 3):
+        ref, jit = _mppi("array", n), _mppi("jit", n)
+        assert jit.backend == "jit"
+        for g in (grid, PEAK_ONLY):   # the grid's value at the end, and before a grid the peak alone
+            ref.value_grid = jit.value_grid = g
+            S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
+            S = jit._jit.iterate(state, target, wind, u, noise)[0]
+            assert np.max(np.abs(S - S_ref) / np.abs(S_ref)) < 1e-9
+        out[n] = S_ref
+    # the peak alone (w N peak, w N = 33): the points between the samples raise it where a step crosses the kink
+    assert np.all(out[3] >= out[1] - 1e-9) and np.any(out[3] > out[1] + 1.0)
+
+
+def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_measured_between_samples():
+    """The wind envelope's trapezoid at 0.7 V towards 90 deg, seeds 3 and 4, MPPI robust as the study flies it
+    (jit or array): with the peak at the samples alone it cut the (30, 20) corner 2.05 and 2.22 m deep (jit);
+    measured at 4 points of every step, 1.90 and 1.97 m (the best possible there is 1.88 m; docs/RESULTS.md)."""
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import dataclasses  # noqa: PLC0415
+
+    import wind_envelope as we  # noqa: PLC0415
+
+    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("trapezoid", "constant",
+                                                                                              0.7, 90))
+    scn = we.case_scenario(case, ["mppi_robust"])
+    run = scn.runs[0]
+    assert run.cost.cost_to_go_settings.peak_substeps == 4
+    for seed in (3, 4):
+        out = {}
+        for n in (1, 4):
+            cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
+                                                                                         peak_substeps=n))
+            r, _ = we.fly(scn, dataclasses.replace(run, cost=cost), seed=seed)
+            assert r.completed
+            out[n] = r.max_cross_track_error
+        assert out[4] < 1.99 and out[1] > 2.03, (seed, out)
