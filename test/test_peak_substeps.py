@@ -86,14 +86,19 @@ def test_the_jits_costs_are_the_array_paths_with_the_substeps_and_they_move_the_
     assert np.all(out[3] >= out[1] - 1e-9) and np.any(out[3] > out[1] + 1.0)
 
 
+@pytest.mark.skipif(not NUMBA_OK, reason=f"JIT backend unavailable: {NUMBA_REASON} (the seeds' flights are the jit's)")
 def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_measured_between_samples():
     """The wind envelope's trapezoid at 0.7 V towards 90 deg, seeds 3 and 4, MPPI robust as the study flies it
-    (jit or array): with the peak at the samples alone it cut the (30, 20) corner 2.05 and 2.22 m deep (jit);
-    measured at 4 points of every step, 1.90 and 1.97 m (the best possible there is 1.88 m; docs/RESULTS.md)."""
+    (the jit, the study's backend on the CPU): with the peak at the samples alone it cut the (30, 20) corner 2.05
+    and 2.22 m deep; measured at 4 points of every step, 1.90 and 1.97 m (the best possible there is 1.88 m;
+    docs/RESULTS.md)."""
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import dataclasses  # noqa: PLC0415
 
     import wind_envelope as we  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.progress import StallWatchdog  # noqa: PLC0415
+    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
 
     case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("trapezoid", "constant",
                                                                                               0.7, 90))
@@ -105,7 +110,8 @@ def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_m
         for n in (1, 4):
             cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
                                                                                          peak_substeps=n))
-            r, _ = we.fly(scn, dataclasses.replace(run, cost=cost), seed=seed)
+            r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=seed, backend="jit",
+                                keep_predictions=0, watchdog=StallWatchdog(we.STALL))
             assert r.completed
             out[n] = r.max_cross_track_error
         assert out[4] < 1.99 and out[1] > 2.03, (seed, out)
