@@ -33,7 +33,7 @@ takes the largest distance at ``n`` points of every rollout step's chord, the st
 (:func:`~mppi_guidance_ros.core.mppi.rollout_peak`); ``n = 1`` is the distance at the samples alone. The
 value iteration keeps ``d`` at its steps' ends: the same for the grid's 0.175-s steps (the largest at
 4 points of each step's arc) cut the (30, 20) corner 2.2-2.5 m deep at 0.7 V towards 180 deg, where the
-samples alone fly 1.4-1.5 m (RESULTS.md).
+grid with the distance at its steps' ends flies 1.4-1.5 m (RESULTS.md).
 
 The grid is semi-Lagrangian: bilinear in ``x, y``; the step is ``dt = 2 dpsi V / a_max`` so that
 every control turns the heading by a whole number of heading cells and ``psi`` needs no
