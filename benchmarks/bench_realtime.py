@@ -64,6 +64,10 @@ CONFIGS = {
     "fast_nomargin": {**FAST, "plan_margin": 0.0},   # ... without the plan's margin past a_max
     "shipped_nomargin": {"plan_margin": 0.0},
     "adapt_nomargin": {"deadline_policy": "adapt", "plan_margin": 0.0},
+    "fast_sub1": {**FAST, "cost.cost_to_go_peak_substeps": 1},   # ... the rollouts' peak at their samples alone
+    "shipped_sub1": {"cost.cost_to_go_peak_substeps": 1},
+    "fast_r2": {**FAST, "control_weight": 0.01},   # ... with the control cost R of the shipped file before 2026-12-18
+    "shipped_r2": {"control_weight": 0.01},
 }
 
 

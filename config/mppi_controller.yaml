@@ -19,7 +19,7 @@
     lambda: 1.0                 # temperature (1 for the robust and complex costs; 1000 for pursuit)
     noise_sigma: 10.0           # [m/s^2] std of the sampled lateral acceleration
     nu: 1000.0                  # exploration variance
-    control_weight: 0.01        # R [1/(m/s^2)^2]
+    control_weight: 0.0001      # R [1/(m/s^2)^2] (the robust and complex costs; the paper uses 0.01 with eq. 12 at lambda 1000)
     a_max: 30.0                 # [m/s^2]
     iterations: 1               # MPPI updates per control step
     warmup_iterations: 10       # MPPI updates at the first step (cold start)

@@ -532,6 +532,14 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     study_mppi = we.CONTROLLERS["mppi_robust"]["mppi"]
     keys = ("saturated_samples", "saturated_prefixes", "rewarm_wind", "plan_margin")
     assert tuple(values[k] for k in keys) == tuple(study_mppi[k] for k in keys) == (True, 3, 0.5, 0.2)
+    # and every MPPI setting that is not a size (the study flies the fast preset's K, N and control_dt, with
+    # lambda x 0.2 for N = 20): the control cost R (1e-4 for the robust and complex costs; the node shipped
+    # 0.01, the pursuit studies' R, until 2026-12-18), the noise, the warm-ups, the lambda before the preset
+    case = next(c for c in we.cases(8) if c["path"] == "trapezoid" and c["lam"] == 0.0)
+    cfg = we.case_scenario(case, ["mppi_robust"]).runs[0].mppi
+    keys = ("control_weight", "noise_sigma", "nu", "a_max", "iterations", "warmup_iterations")
+    assert tuple(values[k] for k in keys) == tuple(getattr(cfg, k) for k in keys)
+    assert values["control_weight"] == 1e-4 and values["lambda"] == study_mppi["lambda"] == 1.0
 
 
 def test_a_number_overriding_a_robust_term_is_its_weight_and_keeps_the_presets_reference():
