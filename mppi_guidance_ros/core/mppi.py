@@ -177,7 +177,9 @@ def rollout_peak(pa, start, px, py, done, substeps: int):
     states alone. The distance has a kink on the bisector inside a corner, which a step of 0.85 m (17 m/s
     over the ground, 0.05 s) crosses between its samples: measured at the samples alone, the corner cut
     the optimiser prefers is one whose kink falls between them (``core/cost_to_go``, "The peak between
-    samples"). The chord is within a centimetre of the arc there (sagitta ``l^2 / 8 R``)."""
+    samples"). The chord is within a centimetre of the arc there (sagitta ``l^2 / 8 R``). The fused backends
+    (jit, kernel) skip a chord whose ends have the same nearest segment: the distance to one segment is convex
+    along it, so nothing between the ends is above them, and the peak is the same."""
     xp = get_array_module(px)
     before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
     peak = (nearest_segment(pa, px, py, index=False)[0] * before).max(axis=0)

@@ -306,6 +306,8 @@ if NUMBA_OK:
             dub = np.empty(N * LANES)       # and du
             sg = np.full(LANES, seg0)
             near = np.zeros(LANES, dtype=np.int64)   # the nearest segment (reference track)
+            nseg = np.zeros(LANES, dtype=np.int64)   # the nearest segment (lowest index on a tie) and the previous
+            pseg = np.full(LANES, -1, dtype=np.int64)   # state's (-1: the start's, not computed)
             for j in range(LANES):
                 w[_SS * LANES + j] = s0
                 w[_QX * LANES + j] = x0   # the previous state (the chord of the peak's substeps)
@@ -465,6 +467,8 @@ if NUMBA_OK:
                             d2 = ex * ex + ey * ey
                             if head_track and d2 <= w[_BEST * LANES + j] * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS:
                                 near[j] = i   # the nearest segment, the later on a tie (path.nearest_segment)
+                            if d2 < w[_BEST * LANES + j]:
+                                nseg[j] = i
                             w[_BEST * LANES + j] = min(w[_BEST * LANES + j], d2)
                     if w_path != 0.0:
                         for j in range(LANES):
@@ -534,7 +538,10 @@ if NUMBA_OK:
                         pk = max(w[_PK * LANES + j], math.sqrt(w[_BEST * LANES + j]))
                         qx, qy = w[_QX * LANES + j], w[_QY * LANES + j]
                         cx, cy = w[_PX * LANES + j] - qx, w[_PY * LANES + j] - qy
-                        for i_s in range(1, g_sub):   # the chord's inner points (mppi.rollout_peak)
+                        # the chord's inner points (mppi.rollout_peak) where the nearest segment changes along it:
+                        # with one segment i nearest at both ends, d <= d_i <= max of its ends (d_i is convex)
+                        n_in = g_sub if nseg[j] != pseg[j] else 1
+                        for i_s in range(1, n_in):
                             f = i_s / g_sub
                             bx, by = qx + f * cx, qy + f * cy
                             b2 = np.inf
@@ -547,6 +554,7 @@ if NUMBA_OK:
                                 b2 = min(b2, ex_ * ex_ + ey_ * ey_)
                             pk = max(pk, math.sqrt(b2))
                         w[_PK * LANES + j] = pk
+                        pseg[j] = nseg[j]
                     w[_QX * LANES + j] = w[_PX * LANES + j]
                     w[_QY * LANES + j] = w[_PY * LANES + j]
                     if w[_FIN * LANES + j] != 0.0:

@@ -306,25 +306,32 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
   c.load(g, seg);
 }
 
-// The path distance at (px, py): the nearest segment's (core.path.nearest_segment).
-HD float path_distance(const Prm& P, const Geo& g, float px, float py) {
+// The path distance at (px, py) (core.path.nearest_segment); seg: the nearest segment, the lowest on a tie.
+HD float path_distance(const Prm& P, const Geo& g, float px, float py, int& seg) {
   float best = MPPI_INF;
+  seg = 0;
   for (int j = 0; j < P.M; ++j) {
     const float rx = px - g.Ax[j], ry = py - g.Ay[j];
     const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
     const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
-    best = fminf(best, ex * ex + ey * ey);
+    const float d2 = ex * ex + ey * ey;
+    if (d2 < best) seg = j;
+    best = fminf(best, d2);
   }
   return sqrtf(best);
 }
 
 // The cost_to_go term's peak between two states: the largest path distance at the chord's inner points
-// f = 1/n .. (n-1)/n from (qx, qy) to (px, py), n = P.g_sub (mppi.rollout_peak; 0 where n <= 1).
-HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, float px, float py) {
+// f = 1/n .. (n-1)/n from (qx, qy) to (px, py), n = P.g_sub (mppi.rollout_peak; 0 where n <= 1). Only where
+// the nearest segment changes along it (qseg != pseg): with one segment nearest at both ends the distance to
+// it is convex along the chord, so nothing between the ends is above them (the jit's rule too).
+HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, int qseg, float px, float py, int pseg) {
   float pk = 0.0f;
+  if (qseg == pseg) return pk;
+  int sg;
   for (int i = 1; i < P.g_sub; ++i) {
     const float f = (float)i / (float)P.g_sub;
-    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy)));
+    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy), sg));
   }
   return pk;
 }
@@ -409,6 +416,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
   float pk = 0.0f, psiN = psi0, pxN = 0.0f, pyN = 0.0f;
   float qx = 0.0f, qy = 0.0f;  // the previous state (relative to the start): the chord of the peak's substeps
+  int qseg = -1;               // its nearest segment (-1: the start's, not computed)
   const float Lend = g.L[M - 1];
   const float wxdt = wx * P.dt, wydt = wy * P.dt;
   float X = 0.0f, Y = 0.0f, Hs = 0.0f, S = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
@@ -483,7 +491,12 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0);
       if (ctg) {
         pk = fmaxf(pk, dp);
-        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, px, py));
+        if (P.g_sub > 1) {
+          int ps;
+          path_distance(P, g, px, py, ps);
+          pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps));
+          qseg = ps;
+        }
         qx = px;
         qy = py;
       }
@@ -883,6 +896,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
     float pk = 0.0f, pxN = 0.0f, pyN = 0.0f, psiN = 0.0f;  // cost_to_go: this lane's peak; the last state
     float pxl = 0.0f, pyl = 0.0f;  // the previous chunk's last state (relative to the start; the peak's chords)
+    int segl = -1;                 // and its nearest segment (-1: the start's, not computed)
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
       const bool vt = t < N;
@@ -969,13 +983,18 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       // completion "hold": the completing lane's cost, for the lanes after it and the later chunks
       const float qf = P.hold ? __shfl_sync(0xffffffffu, q, gbase + (bal ? first : lig)) : 0.0f;  // (P uniform)
       // the previous step's state: the lane before's, or the previous chunk's last (the peak's chords)
+      int ps = 0;
+      if (ctg && P.g_sub > 1) path_distance(P, g, px, py, ps);   // (P uniform: every lane or none)
       const float qxs = __shfl_up_sync(0xffffffffu, px, 1, G), qys = __shfl_up_sync(0xffffffffu, py, 1, G);
+      const int qss = __shfl_up_sync(0xffffffffu, ps, 1, G);
       const float qx = lig == 0 ? pxl : qxs, qy = lig == 0 ? pyl : qys;
+      const int qseg = lig == 0 ? segl : qss;
       pxl = gget<G>(px, G - 1);
       pyl = gget<G>(py, G - 1);
+      segl = __shfl_sync(0xffffffffu, ps, G - 1, G);
       if (ctg && vt && !fin && lig <= first) {  // up to and including the completing step
         pk = fmaxf(pk, dp);
-        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, px, py));
+        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps));
       }
       if (t == N - 1) { pxN = px; pyN = py; psiN = psi; }
       if (fin) q = P.hold ? qh : 0.0f;
