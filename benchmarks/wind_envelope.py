@@ -60,7 +60,8 @@ CONTROLLERS = {
     # the target, weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs
     # of saturated prefixes (mppi.saturated_samples, saturated_prefixes), and a warm-up again when the wind estimate
     # moves 0.5 m/s from the last warm-up's (mppi.rewarm_wind), and a plan that may reach 20 % past a_max, flown
-    # clipped to it (mppi.plan_margin)
+    # clipped to it (mppi.plan_margin); the term's peak is measured at 4 points of every rollout step (the default
+    # cost_to_go.peak_substeps) and R is the scenario file's 1e-4 (the shipped file's since 2026-12-18)
     "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
                                                    "rewarm_wind": 0.5, "plan_margin": 0.2,
                                                    "cost": {"cost": "robust",
