@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -120,10 +121,25 @@ def case_scenario(case, controllers=None):
     return parse_scenario(d, "fast")
 
 
-def fly(scn, run, seed=0):
-    """``(RunResult, StallWatchdog)`` of one run of a case, as the study flies it."""
+def find_case(path, lam, dir_deg, kind="constant", directions=8):
+    """The case of :func:`cases` on ``path`` with wind ``lam`` V towards ``dir_deg`` [deg] (``kind``: constant or
+    gust)."""
+    return next(c for c in cases(directions) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == (path, kind, lam,
+                                                                                                   dir_deg))
+
+
+def with_cost_to_go(run, **changes):
+    """``run`` with fields of its cost's :class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings` changed."""
+    cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
+                                                                                 **changes))
+    return dataclasses.replace(run, cost=cost)
+
+
+def fly(scn, run, seed=0, backend="auto"):
+    """``(RunResult, StallWatchdog)`` of one run of a case, as the study flies it (``backend``: the MPPI backend,
+    ``auto`` as in the study)."""
     wd = StallWatchdog(STALL)
-    return run_closed_loop(scn, run, device="cpu", seed=seed, backend="auto", keep_predictions=0, watchdog=wd), wd
+    return run_closed_loop(scn, run, device="cpu", seed=seed, backend=backend, keep_predictions=0, watchdog=wd), wd
 
 
 def run_case(case, seeds=1, controllers=None):

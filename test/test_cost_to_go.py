@@ -323,23 +323,10 @@ def test_the_stalled_corner_completes_with_the_grids_policy():
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import wind_envelope as we  # noqa: PLC0415
 
-    from mppi_guidance_ros.core.progress import StallWatchdog  # noqa: PLC0415
-    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
-
-    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("trapezoid", "constant",
-                                                                                              0.9, 180))
-    scn = we.case_scenario(case, ["mppi_robust"])
+    scn = we.case_scenario(we.find_case("trapezoid", 0.9, 180), ["mppi_robust"])
     run = scn.runs[0]
     assert run.cost.cost_to_go_settings.stall_policy == 2.0
-    out = {}
-    for policy in (2.0, 0.0):
-        import dataclasses  # noqa: PLC0415
-
-        cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
-                                                                                     stall_policy=policy))
-        r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=12, backend="auto",
-                            keep_predictions=0, watchdog=StallWatchdog(we.STALL))
-        out[policy] = r
+    out = {policy: we.fly(scn, we.with_cost_to_go(run, stall_policy=policy), seed=12)[0] for policy in (2.0, 0.0)}
     assert out[2.0].completed and out[2.0].cost_to_go["policy_flights"] == 1 and out[2.0].max_cross_track_error < 2.0
     assert not out[0.0].completed and out[0.0].cost_to_go["policy_flights"] == 0
 
@@ -535,8 +522,7 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     # and every MPPI setting that is not a size (the study flies the fast preset's K, N and control_dt, with
     # lambda x 0.2 for N = 20): the control cost R (1e-4 for the robust and complex costs; the node shipped
     # 0.01, the pursuit studies' R, until 2026-12-18), the noise, the warm-ups, the lambda before the preset
-    case = next(c for c in we.cases(8) if c["path"] == "trapezoid" and c["lam"] == 0.0)
-    cfg = we.case_scenario(case, ["mppi_robust"]).runs[0].mppi
+    cfg = we.case_scenario(we.find_case("trapezoid", 0.0, 0), ["mppi_robust"]).runs[0].mppi
     keys = ("control_weight", "noise_sigma", "nu", "a_max", "iterations", "warmup_iterations")
     assert tuple(values[k] for k in keys) == tuple(getattr(cfg, k) for k in keys)
     assert values["control_weight"] == 1e-4 and values["lambda"] == study_mppi["lambda"] == 1.0

@@ -93,25 +93,15 @@ def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_m
     and 2.22 m deep; measured at 4 points of every step, 1.90 and 1.97 m (the best possible there is 1.88 m;
     docs/RESULTS.md)."""
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    import dataclasses  # noqa: PLC0415
-
     import wind_envelope as we  # noqa: PLC0415
 
-    from mppi_guidance_ros.core.progress import StallWatchdog  # noqa: PLC0415
-    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
-
-    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("trapezoid", "constant",
-                                                                                              0.7, 90))
-    scn = we.case_scenario(case, ["mppi_robust"])
+    scn = we.case_scenario(we.find_case("trapezoid", 0.7, 90), ["mppi_robust"])
     run = scn.runs[0]
     assert run.cost.cost_to_go_settings.peak_substeps == 4
     for seed in (3, 4):
         out = {}
         for n in (1, 4):
-            cost = dataclasses.replace(run.cost, cost_to_go_settings=dataclasses.replace(run.cost.cost_to_go_settings,
-                                                                                         peak_substeps=n))
-            r = run_closed_loop(scn, dataclasses.replace(run, cost=cost), device="cpu", seed=seed, backend="jit",
-                                keep_predictions=0, watchdog=StallWatchdog(we.STALL))
+            r, _ = we.fly(scn, we.with_cost_to_go(run, peak_substeps=n), seed=seed, backend="jit")
             assert r.completed
             out[n] = r.max_cross_track_error
         assert out[4] < 1.99 and out[1] > 2.03, (seed, out)

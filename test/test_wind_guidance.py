@@ -582,9 +582,7 @@ def test_rewarm_keeps_the_line_start_up_in_a_tail_cross_wind_at_npfgs():
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import wind_envelope as we  # noqa: PLC0415
 
-    case = next(c for c in we.cases(8) if (c["path"], c["kind"], c["lam"], c["dir_deg"]) == ("line", "constant", 0.8,
-                                                                                              135))
-    scn = we.case_scenario(case, ["mppi_robust", "npfg"])
+    scn = we.case_scenario(we.find_case("line", 0.8, 135), ["mppi_robust", "npfg"])
     rob, npfg = scn.runs
     assert rob.mppi.rewarm_wind == 0.5
     out = {}

@@ -306,17 +306,14 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
   c.load(g, seg);
 }
 
-// The path distance at (px, py) (core.path.nearest_segment); seg: the nearest segment, the lowest on a tie.
-HD float path_distance(const Prm& P, const Geo& g, float px, float py, int& seg) {
+// The path distance at (px, py) (core.path.nearest_segment).
+HD float path_distance(const Prm& P, const Geo& g, float px, float py) {
   float best = MPPI_INF;
-  seg = 0;
   for (int j = 0; j < P.M; ++j) {
     const float rx = px - g.Ax[j], ry = py - g.Ay[j];
     const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
     const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
-    const float d2 = ex * ex + ey * ey;
-    if (d2 < best) seg = j;
-    best = fminf(best, d2);
+    best = fminf(best, ex * ex + ey * ey);
   }
   return sqrtf(best);
 }
@@ -328,10 +325,9 @@ HD float path_distance(const Prm& P, const Geo& g, float px, float py, int& seg)
 HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, int qseg, float px, float py, int pseg) {
   float pk = 0.0f;
   if (qseg == pseg) return pk;
-  int sg;
   for (int i = 1; i < P.g_sub; ++i) {
     const float f = (float)i / (float)P.g_sub;
-    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy), sg));
+    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy)));
   }
   return pk;
 }
@@ -344,7 +340,7 @@ HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, int qseg, fl
 // zero, where the line of sight is undefined: there it is 0 instead of wrap(-psi).)
 template <bool ROT>
 HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, float cpsi, float spsi, float tx,
-                    float ty, int seg, float v, float wx, float wy, float* dpath = 0) {
+                    float ty, int seg, float v, float wx, float wy, float* dpath = 0, int* dseg = 0) {
   float q = 0.0f;
   const bool track = MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f && P.head_track;
   int near = 0;  // the nearest segment (the later on a tie: core.path.nearest_segment, NEAR_TIE_*)
@@ -356,6 +352,7 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
       const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
       const float d2 = ex * ex + ey * ey;
       if (track && d2 <= best * (1.0f + MPPI_NEAR_TIE_REL) + MPPI_NEAR_TIE_ABS) near = j;
+      if (dseg && d2 < best) *dseg = j;  // the nearest segment, the lowest on a tie (the peak's chords)
       best = fminf(best, d2);
     }
     if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) q += P.w_path * sqrtf(best);
@@ -488,12 +485,12 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
         ty = g.Ay[seg] + s * g.Dy[seg];
       }
       float dp = 0.0f;
-      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0);
+      int ps = 0;  // the nearest segment (the peak's chords)
+      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0,
+                                          ctg ? &ps : 0);
       if (ctg) {
         pk = fmaxf(pk, dp);
         if (P.g_sub > 1) {
-          int ps;
-          path_distance(P, g, px, py, ps);
           pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps));
           qseg = ps;
         }
@@ -971,10 +968,12 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       }
       // costs and the completion mask
       float q = 0.0f, dp = 0.0f;
+      int ps = 0;  // the nearest segment (the peak's chords)
       bool done = false;
       if (vt) {
         const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
-        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, v, inp->wx, inp->wy, ctg ? &dp : 0);
+        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, v, inp->wx, inp->wy, ctg ? &dp : 0,
+                              ctg ? &ps : 0);
         const float ex = px - g.fx, ey = py - g.fy;
         done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
       }
@@ -983,8 +982,6 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       // completion "hold": the completing lane's cost, for the lanes after it and the later chunks
       const float qf = P.hold ? __shfl_sync(0xffffffffu, q, gbase + (bal ? first : lig)) : 0.0f;  // (P uniform)
       // the previous step's state: the lane before's, or the previous chunk's last (the peak's chords)
-      int ps = 0;
-      if (ctg && P.g_sub > 1) path_distance(P, g, px, py, ps);   // (P uniform: every lane or none)
       const float qxs = __shfl_up_sync(0xffffffffu, px, 1, G), qys = __shfl_up_sync(0xffffffffu, py, 1, G);
       const int qss = __shfl_up_sync(0xffffffffu, ps, 1, G);
       const float qx = lig == 0 ? pxl : qxs, qy = lig == 0 ? pyl : qys;
