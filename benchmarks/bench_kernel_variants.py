@@ -10,8 +10,8 @@ them), all timed in one process, interleaved round by round, medians of CUDA-eve
 ``--old DIR``: ``mppi_fused.cu`` / ``mppi_batched.cu`` of an earlier commit: its batched kernel
 (extern "C" ``mppi_batched``, noise regenerated) and its ``mppi_iter<0>`` are timed beside the
 current ones and their results compared with the current source's ``MPPI_ROT=0 MPPI_SEGREG=0``
-regenerating variant (bit-identical up to a916cd2's successors; since the saturated samples, the
-``track`` reference and the term-mask guards they differ by float32 rounding).
+regenerating variant (they differ by float32 rounding: the current source has the saturated samples,
+the ``track`` reference and the term-mask guards around the costs).
 
 Problem: trapezoid, eq. 12 (pursuit) cost, run ``mppi_lambda_1000``, N = 100, a state approaching
 the second corner, (30, 20) (segment switches inside the horizon), per-flight states spread slightly.
@@ -60,7 +60,7 @@ BATCHED = {
                                     False, 128, False),
     "keep_rot1_terms_unroll_fast": ((PURSUIT_TERMS, "MPPI_UNROLL4=1"), True, 128, True),
 }
-# A "rot1" variant names MPPI_ROT=1 and MPPI_SEGREG=1 (the source's defaults since 2026-12-17) unless it
+# A "rot1" variant names MPPI_ROT=1 and MPPI_SEGREG=1 (the source's defaults) unless it
 # names them itself, so the table means the same against an older source.
 for _n, (_d, *_rest) in list(BATCHED.items()):
     if "rot1" in _n:

@@ -66,7 +66,7 @@ CONFIGS = {
     "adapt_nomargin": {"deadline_policy": "adapt", "plan_margin": 0.0},
     "fast_sub1": {**FAST, "cost.cost_to_go_peak_substeps": 1},   # ... the rollouts' peak at their samples alone
     "shipped_sub1": {"cost.cost_to_go_peak_substeps": 1},
-    "fast_r2": {**FAST, "control_weight": 0.01},   # ... with the control cost R of the shipped file before 2026-12-18
+    "fast_r2": {**FAST, "control_weight": 0.01},   # ... with R = 0.01, the pursuit studies' (the shipped file: 1e-4)
     "shipped_r2": {"control_weight": 0.01},
 }
 
@@ -375,7 +375,7 @@ def median(xs):
 
 
 def goals(rows, ref) -> str:
-    """The issue's goals per configuration, on the medians over the realtime flights."""
+    """The real-time goals per configuration, on the medians over the realtime flights."""
     out = ["| config | flights | completed | cost vs lockstep, median (range) | solves/s median (goal) | "
            "p99 latency median [ms] (goal) | non-OK after the 1st miss, worst [s] |", "|" + "|".join(["---"] * 7) + "|"]
     for name in dict.fromkeys(r["config"] for r in rows):

@@ -21,8 +21,8 @@ MPPI samples its noise from a seed: ``--seeds S`` flies the MPPI controllers wit
 other controllers are deterministic and fly once), and the summary gives the goals per seed and over
 all of them. A result that holds for seed 0 only is a result about seed 0.
 
-Writes ``<out>/envelope.csv`` (one row per case, controller and seed), ``<out>/summary.json`` (goals of
-issue 14 evaluated) and ``<out>/wind_envelope.png`` (heat maps of max cross-track error of seed 0, X where
+Writes ``<out>/envelope.csv`` (one row per case, controller and seed), ``<out>/summary.json`` (the study's
+three goals evaluated) and ``<out>/wind_envelope.png`` (heat maps of max cross-track error of seed 0, X where
 the mission was not completed; the docs show it as ``docs/figures/wind_envelope.png``). Usage::
 
     python benchmarks/wind_envelope.py --out docs/results/wind_envelope [--jobs 2] [--directions 8]
@@ -62,13 +62,14 @@ CONTROLLERS = {
     # of saturated prefixes (mppi.saturated_samples, saturated_prefixes), and a warm-up again when the wind estimate
     # moves 0.5 m/s from the last warm-up's (mppi.rewarm_wind), and a plan that may reach 20 % past a_max, flown
     # clipped to it (mppi.plan_margin); the term's peak is measured at 4 points of every rollout step (the default
-    # cost_to_go.peak_substeps) and R is the scenario file's 1e-4 (the shipped file's since 2026-12-18)
+    # cost_to_go.peak_substeps) and R is the scenario file's 1e-4 (as in the shipped file)
     "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
                                                    "rewarm_wind": 0.5, "plan_margin": 0.2,
                                                    "cost": {"cost": "robust",
                                                             "progress": {"weight": 1.0, "reference": "path"},
                                                             "cost_to_go": {"weight": 3.0}}}},
-    # the robust preset's stage costs alone (without the cost-to-go term): the shipped robust until 2026-12-17
+    # the robust preset's stage costs alone: MPPI robust without the cost-to-go term, the prefixes, the re-warm
+    # and the plan margin
     "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
                                                          "cost": {"cost": "robust"}}},
     "pursuit": {"controller": "pursuit"},
@@ -166,7 +167,7 @@ def _row(case, scn, run, seed):
 
 
 def _goals(rows, c, by):
-    """The goals of issue 14 for controller ``c`` on ``rows`` (one seed), against NPFG's rows ``by``."""
+    """The study's goals for controller ``c`` on ``rows`` (one seed), against NPFG's rows ``by``."""
     out = {}
     rob = [r for r in rows if r["controller"] == c]
     out["completed"] = f"{sum(r['completed'] for r in rob)}/{len(rob)}"
@@ -192,7 +193,7 @@ def _key(r):
 
 
 def evaluate(rows):
-    """The goals of issue 14, from the rows: per controller (seed 0, the heat maps' flights), and for MPPI
+    """The study's goals, from the rows: per controller (seed 0, the heat maps' flights), and for MPPI
     robust and its stage costs per seed and over all seeds."""
     by = {_key(r): r for r in rows if r["controller"] == "npfg"}
     seeds = sorted({int(r.get("seed", 0)) for r in rows})

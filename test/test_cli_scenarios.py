@@ -27,7 +27,7 @@ def test_shipped_scenarios_load_in_both_presets_and_keep_the_papers_sizes():
     papers = {n for v in STUDIES.values() for n in v}
     for n in names:
         paper, fast = load_scenario(n, "paper"), load_scenario(n, "fast")
-        if n not in papers:  # e.g. trapezoid_strong_wind (issue 14): loads, but has its own sizes
+        if n not in papers:  # e.g. trapezoid_strong_wind (not in the paper): loads, but has its own sizes
             continue
         assert paper.sim_dt == 0.01 and paper.duration == 10.0
         for r in paper.runs:

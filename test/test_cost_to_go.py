@@ -210,11 +210,11 @@ def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back
 
 
 def test_a_clock_gap_or_a_reset_is_not_a_stall():
-    """The real-time controller measured its iteration time at start with four commands on a count of control
-    steps (now = 0, 0.05, ...) and then flew on the node's clock (now ~ 1.8e9 s): the stall detector saw 1.8e9 s
-    without progress and suspended the term for the first 5 s of every real-time flight (the wind envelope's
-    0.7 V crosswind: 6-10 m off where lockstep flew 2.1 m, docs/PERFORMANCE.md). A gap longer than the stall
-    window starts the history again, and MPPI.reset restarts it; a real stall is still one."""
+    """The real-time controller measures its iteration time at start with four commands on a count of control
+    steps (now = 0, 0.05, ...) and then flies on the node's clock (now ~ 1.8e9 s). Read as 1.8e9 s without
+    progress, that jump would suspend the term for the first 5 s of every real-time flight (the wind envelope's
+    0.7 V crosswind: 6-10 m off where lockstep flies 2.1 m; CHANGELOG.md, 2026-12-18). A gap longer than the
+    stall window starts the history again, and MPPI.reset restarts it; a real stall is still one."""
     st = CostToGoSettings(cell=0.5, heading_cell=10.0, margin=4.0, delay=0.0, stall_window=3.0, stall_rate=0.3,
                           stall_hold=5.0)
     wp = LINE.waypoints
@@ -520,8 +520,8 @@ def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
     keys = ("saturated_samples", "saturated_prefixes", "rewarm_wind", "plan_margin")
     assert tuple(values[k] for k in keys) == tuple(study_mppi[k] for k in keys) == (True, 3, 0.5, 0.2)
     # and every MPPI setting that is not a size (the study flies the fast preset's K, N and control_dt, with
-    # lambda x 0.2 for N = 20): the control cost R (1e-4 for the robust and complex costs; the node shipped
-    # 0.01, the pursuit studies' R, until 2026-12-18), the noise, the warm-ups, the lambda before the preset
+    # lambda x 0.2 for N = 20): the control cost R (1e-4 for the robust and complex costs; 0.01 is the
+    # pursuit studies' R), the noise, the warm-ups, the lambda before the preset
     cfg = we.case_scenario(we.find_case("trapezoid", 0.0, 0), ["mppi_robust"]).runs[0].mppi
     keys = ("control_weight", "noise_sigma", "nu", "a_max", "iterations", "warmup_iterations")
     assert tuple(values[k] for k in keys) == tuple(getattr(cfg, k) for k in keys)

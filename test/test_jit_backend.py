@@ -48,7 +48,7 @@ COSTS = {
                     "heading_error": {"weight": 0.5, "reference": "path", "form": "abs"},
                     "keep_out": {"penalty": 500.0, "zones": [[10, 1, 2.0], [25, 12, 3.0], [8, 4, 1.5]]}},
 }
-# Cost terms added after the paper (issue 14), where this checkout's cost model has them.
+# Cost terms that are not in the paper (the wind envelope's), where this checkout's cost model has them.
 _EXTRA = {
     "robust": {"cost": "robust"},
     "course_squared_progress": {"cost": "weights", "progress": 2.0,

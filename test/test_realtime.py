@@ -142,8 +142,8 @@ def test_a_slow_solve_drops_poses_and_answers_the_newest_so_latency_stays_bounde
 
 
 def test_a_solve_longer_than_odom_timeout_does_not_make_odometry_stale_or_reset_mppi(h):
-    """The cold-start loop: a 0.35-s solve with odom_timeout 0.1 s used to block the executor, the
-    watchdog called odometry stale, MPPI was reset and the next solve was again a cold start."""
+    """The cold-start loop: a 0.35-s solve with odom_timeout 0.1 s must not block the executor (the
+    watchdog would call odometry stale, MPPI would be reset and the next solve would again be a cold start)."""
     rig = Rig(h, slow=lambda k: 0.35, control_dt=0.01, odom_timeout=0.1, warmup_iterations=5)
     resets = []
     orig_reset = rig.node.mppi.reset
@@ -392,9 +392,9 @@ def test_realtime_simulator_applies_a_new_command_from_its_arrival(h, timing):
 
 def test_the_cost_to_go_term_is_not_suspended_at_the_start_of_a_real_time_flight(h):
     """The start-up measurement of the iteration time runs MPPI.command on a count of control steps; the
-    flight then runs on the node's clock. Until the tenth session the cost-to-go's stall detector read that
-    jump as a stall and switched the term off for the first 5 s of every real-time flight (a 0.7 V
-    crosswind flew 6-10 m off where lockstep flew 2.1 m). Flying on along the line, the term stays on."""
+    flight then runs on the node's clock. A stall detector that read that jump as a stall would switch the
+    cost-to-go term off for the first 5 s of every real-time flight (a 0.7 V crosswind then flies 6-10 m off
+    where lockstep flies 2.1 m; CHANGELOG.md, 2026-12-18). Flying on along the line, the term stays on."""
     rig = Rig(h, control_dt=0.02, path=((0.0, 0.0), (30.0, 30.0)), **{"cost.type": "robust", "cost.cost_to_go": 3.0})
     node = rig.node
     assert node.rt.t_iter_full is not None and node.mppi.cost_to_go is not None   # it measured at start

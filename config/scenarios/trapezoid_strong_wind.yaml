@@ -1,5 +1,5 @@
 name: trapezoid_strong_wind
-description: Not in the paper (issue 14) - the trapezoid in a steady 9 m/s wind from the south (0.9 V, across the first and last legs), NDO on - MPPI with the wind-robust cost against NPFG, L1, pursuit and MPPI with the paper's eq. 13 cost.
+description: Not in the paper (the wind envelope study, docs/RESULTS.md) - the trapezoid in a steady 9 m/s wind from the south (0.9 V, across the first and last legs), NDO on - MPPI with the wind-robust cost against NPFG, L1, pursuit and MPPI with the paper's eq. 13 cost.
 duration: 60.0          # [s] upper bound; a run ends when the task is complete
 sim_dt: 0.01            # [s]
 airspeed: 10.0          # [m/s] V

@@ -5,8 +5,8 @@ A stage cost is ``sum_i w_i * term_i`` over named terms:
 ``path_distance``      shortest distance to the polyline [m]
 ``corridor``           ``max(0, d - width)^2`` [m^2], ``d`` the path distance: nothing inside a
                        corridor of half-width ``width`` around the polyline, a quadratic wall
-                       outside it (issue 14: makes the planner turn early into a corner rather
-                       than overshoot it; ``{corridor: {weight: w, width: d0}}``)
+                       outside it (not in the paper: makes the planner turn early into a corner
+                       rather than overshoot it; ``{corridor: {weight: w, width: d0}}``)
 ``target_distance``    distance to the virtual target [m]
 ``heading_error``      ``|psi_e|`` or ``psi_e^2`` [rad, rad^2], ``psi_e = wrap(psi - psi_ref)``
                        with ``psi_ref`` the *path* direction of the target's segment or the
@@ -31,7 +31,7 @@ A stage cost is ``sum_i w_i * term_i`` over named terms:
 
 and ``terminal_weight`` multiplies the stage cost of the last rollout state (phi of eq. 5).
 
-One term prices a whole rollout rather than its steps: ``cost_to_go`` (issue 14, not in the paper)
+One term prices a whole rollout rather than its steps: ``cost_to_go`` (not in the paper)
 adds ``w N max(max_t d_t, J(x_N))``, ``d_t`` the path distance of step ``t`` (up to the completing
 step), ``J`` the minimax cost-to-go of the path in the wind estimate
 (:mod:`~mppi_guidance_ros.core.cost_to_go`: the least largest path distance still to come, plus a
@@ -52,7 +52,7 @@ zeroing the rest of its horizon (docs/RESULTS.md, "End of the mission").
 
 Presets: ``pursuit`` (eq. 12) = ``{pursuit_effort: 1}``; ``complex`` (eq. 13) =
 ``{path_distance: 1, target_distance: 0.1, heading_error: {weight: 1, reference: path, form: abs}}``
-(both exactly the paper's); ``robust`` (issue 14, not in the paper) = :data:`ROBUST_PRESET`:
+(both exactly the paper's); ``robust`` (not in the paper) = :data:`ROBUST_PRESET`:
 eq. 13 with the heading error referenced to the *course* along the nearest segment (``track``)
 and a progress term, so that holding the track in a cross wind (a crab angle of ``asin(w / V)``,
 64 deg at 0.9 V) costs nothing and loitering does.
@@ -81,8 +81,8 @@ from .path import PathArrays, nearest_segment
 
 COST_PRESETS = ("pursuit", "complex", "robust", "weights")
 HEADING_REFERENCES = ("path", "los", "course", "track")
-# The ``robust`` preset (issue 14): weights of the ``weights`` form, tuned on the wind envelope
-# (benchmarks/wind_envelope.py, docs/RESULTS.md).
+# The ``robust`` preset (not in the paper): weights of the ``weights`` form, tuned on the wind envelope
+# (benchmarks/wind_envelope.py, docs/RESULTS.md, "Wind envelope").
 ROBUST_PRESET = {"path_distance": 1.0, "target_distance": 0.5,
                  "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
                  "progress": {"weight": 2.0, "reference": "target"}}

@@ -129,7 +129,8 @@ def saturated_noise(a_max: float, xp=np, dtype=np.float64):
     horizon, whatever the nominal sequence, so ``du = +-a_max - u``. Every backend draws them in
     place of the Gaussian noise of samples 0 and 1 (``MPPIConfig.saturated_samples``): the extreme
     turns are always among the candidates, which a Gaussian around the warm start rarely reaches
-    (issue 14: the turn-direction decision at the trapezoid's 117-degree corner in a strong wind).
+    (the turn-direction decision at the trapezoid's 117-degree corner in a strong wind: docs/RESULTS.md,
+    "Saturated samples and the track reference").
     They are weighted like any other sample (eq. 6, with their control cost)."""
     return xp.asarray([2.0 * a_max, -2.0 * a_max], dtype=dtype)
 

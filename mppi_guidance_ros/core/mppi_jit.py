@@ -1,4 +1,4 @@
-"""Fused, parallel CPU MPPI iteration with Numba (issue 11): ``backend="jit"`` on ``device="cpu"``.
+"""Fused, parallel CPU MPPI iteration with Numba: ``backend="jit"`` on ``device="cpu"`` (docs/PERFORMANCE.md).
 
 One compiled function per MPPI iteration does what the fused CUDA kernel does, in float64:
 
