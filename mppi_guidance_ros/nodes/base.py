@@ -21,9 +21,9 @@ from rclpy.signals import SignalHandlerOptions
 
 from .conventions import DIAGNOSTICS_QOS, qos_mismatch
 from .conversions import stamp_ns
-from .diagnostics import DIAG_OK, DIAG_WARN, Counters, diagnostic_array, diagnostic_status
+from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters, diagnostic_array, diagnostic_status
 from .graph_checks import SinglePublisherCheck
-from .input_checks import odom_error, stamp_verdict, time_base_change
+from .input_checks import StampGate, odom_error
 
 
 class GuidanceNode(Node):
@@ -44,6 +44,8 @@ class GuidanceNode(Node):
     time_base_warn_s = 5.0  # [s, steady] /diagnostics stays WARN this long after a time-base reset
     watchdog_period = 0.05  # [s, steady] staleness checks and the diagnostics fallback
     diagnostics_fallback = 1.0  # [s, steady] shortest gap before the watchdog publishes diagnostics itself
+    clock_idle_warn_s = 1.0     # [s, steady] node clock still while inputs arrive: not running; WARN (sim time)
+    clock_idle_error_s = 3.0    # [s, steady] ... ERROR
 
     def __init_subclass__(cls, **kwargs):
         """A node whose ``__init__`` raises (a refused parameter, an unusable device) destroys its
@@ -87,7 +89,13 @@ class GuidanceNode(Node):
         self._last_diag_wall = time.monotonic()
         self._diag_counts = {}         # counters at the last diagnostics (what is new since)
         self.create_timer(self.watchdog_period, self._on_watchdog_tick, clock=self._steady_clock)
-        self._stamp_runs = {}          # input name -> StampRun of rejected, mutually consistent stamps
+        self.stamp_gate = StampGate()  # the time-base rules of this node's inputs
+        self._clock_ns = None          # node clock at the last look, and the steady time it last moved
+        self._clock_moved = time.monotonic()
+        self._poll = None              # steady time of the last watchdog poll
+        self.poll_late = False         # that poll came late (the executor was blocked): decide nothing
+        self._unblocked = None         # steady time of the last late poll (input ages count from it)
+        self._last_input = None        # steady time of the last input message (valid, any stamp)
         self.time_base_resets = 0
         self._time_base_note = None    # (steady time, why) of the last time-base reset
         # A node clock that jumps back (a restarted simulator's /clock, a replayed bag) starts a new
@@ -126,6 +134,7 @@ class GuidanceNode(Node):
             else:
                 self._time_base_note = None
         level, message = self.publisher_check.apply(level, message, values)
+        level, message = self._clock_check(level, message, values)
         values.update({f"count.{k}": c for k, c in sorted(self.counters.counts.items())})
         self.diag_pub.publish(diagnostic_array(self, stamp_ns_, [diagnostic_status(self, level, message, values)]))
 
@@ -141,6 +150,12 @@ class GuidanceNode(Node):
         if params is None or not self.context.ok():
             return
         try:
+            tick = time.monotonic()
+            last, self._poll = self._poll, tick
+            self.poll_late = last is not None and tick - last > 2.0 * self.watchdog_period + 0.05
+            if self.poll_late:
+                self._unblocked = tick
+            self.clock_now()
             self.watchdog()
             # No diagnostics for a diagnostics_period (at least 1 s) of wall time (no data, or
             # only bad data): publish one from here, stamped with the node clock.
@@ -152,6 +167,64 @@ class GuidanceNode(Node):
                 raise
             # SIGINT shut the context down under this tick: not an error (exit code 0)
 
+    # -- clocks --------------------------------------------------------------
+    def clock_now(self) -> int:
+        """The node clock [ns], noting when it last moved (steady time)."""
+        now = self.get_clock().now().nanoseconds
+        if now != self._clock_ns:
+            self._clock_ns = now
+            self._clock_moved = time.monotonic()
+        return now
+
+    def clock_idle(self) -> float:
+        """[s, steady] since the node clock last moved; 0 right after a late poll (the node itself
+        was busy: the clock of a lockstep run waits for this node)."""
+        t = time.monotonic()
+        since = self._clock_moved if self._unblocked is None else max(self._clock_moved, self._unblocked)
+        return max(0.0, t - since)
+
+    def clock_running(self) -> bool:
+        """The node clock moved within ``clock_idle_warn_s``: a reference for stamps."""
+        return self.clock_now() > 0 and self.clock_idle() < self.clock_idle_warn_s
+
+    def input_age(self, rx_clock_ns: int, rx_steady: float) -> float:
+        """[s] age of an input received at node-clock time ``rx_clock_ns`` and steady time ``rx_steady``,
+        on a clock that always moves: the node clock's age, or, while the node clock stands still (sim
+        time without ``/clock``, or a ``/clock`` that stopped), the steady time since the input came
+        (counted from the last late poll at most, so the node's own blocking work is not age)."""
+        now = self.clock_now()
+        node_age = (now - rx_clock_ns) / 1e9 if rx_clock_ns > 0 else 0.0
+        since = rx_steady if self._unblocked is None else max(rx_steady, self._unblocked)
+        steady_age = time.monotonic() - since
+        return max(node_age, min(steady_age, self.clock_idle()))
+
+    def note_input(self) -> None:
+        """A valid input message came (whatever its stamp): for the clock check of :meth:`publish_diagnostics`."""
+        self._last_input = time.monotonic()
+
+    def _clock_check(self, level: int, message: str, values: dict) -> tuple[int, str]:
+        """``use_sim_time`` while the node clock stands still and inputs keep coming: nothing drives
+        sim time (no ``/clock``, or its source stopped): WARN, then ERROR, naming the fix."""
+        if self._last_input is None or time.monotonic() - self._last_input > self.clock_idle_warn_s:
+            return level, message
+        try:
+            sim = bool(self.get_parameter("use_sim_time").value)
+        except Exception:  # noqa: BLE001 - not declared (shutdown)
+            return level, message
+        idle = self.clock_idle()
+        if not sim or idle < self.clock_idle_warn_s:
+            return level, message
+        now = self.clock_now()
+        what = "has not started (no /clock message yet)" if now == 0 else \
+            f"has stood at {now / 1e9:.3f} s for {idle:.1f} s (its /clock source stopped?)"
+        text = (f"use_sim_time is true but the node clock {what} while inputs arrive: start the /clock source, "
+                "or set use_sim_time:=false (the vehicle params files)")
+        values["clock"] = text
+        lv = DIAG_ERROR if idle >= self.clock_idle_error_s else DIAG_WARN
+        if lv > level:
+            return lv, text
+        return level, message + "; " + text
+
     def watchdog(self) -> None:
         """Called every ``watchdog_period`` (steady clock); nodes check staleness here."""
 
@@ -162,52 +235,63 @@ class GuidanceNode(Node):
         if err:
             self.counters.bump("odom_rejected", err + "; ignored")
             return None
+        self.note_input()
         ns = stamp_ns(msg.header.stamp)
         verdict = self.check_stamp("odom", ns, last_ns)
         return None if verdict is None else (ns, verdict)
 
     def check_stamp(self, name: str, ns: int, last_ns: int | None, allow_old: bool = False) -> str | None:
-        """:func:`stamp_verdict` of an input stamp against the last accepted one and the node
-        clock (``max_stamp_jump``): ``new`` or ``repeat``; ``None`` for a stamp going backwards
-        or jumping ahead, counted (``<name>_stamp_backwards`` / ``_ahead``) and warned.
+        """The stamp rules (:class:`StampGate`, ``max_stamp_jump``) for an input stamp against the last
+        accepted one and the node clock: ``new`` or ``repeat``; ``None`` for a stamp going backwards,
+        jumping ahead or leading the clock, counted (``<name>_stamp_backwards`` / ``_ahead``) and warned.
 
-        A rejected stamp may show that the time base changed (:func:`time_base_change`: the
-        last accepted stamp was an outlier far from the node clock, or rejected stamps keep
-        agreeing with each other): then :meth:`reset_time_base` resets the node's state, WARNs,
-        and the stamp is ``new``. A lone outlier is rejected and forgotten.
+        A rejected stamp may show that the time base changed (the last accepted stamp was an outlier
+        far from the node clock, or rejected stamps keep agreeing with each other after the stream
+        went quiet): then :meth:`reset_time_base` resets the node's state, WARNs, and the stamp is
+        ``new``. A lone outlier, and a burst from another source while the stream is live, are rejected.
         """
+        return self.stamp_check(self.stamp_gate, name, ns, last_ns, allow_old, self.counters, self.reset_time_base,
+                                contested=bool(self.publisher_check.problems) and name.endswith("odom"))
+
+    def stamp_check(self, gate, name, ns, last_ns, allow_old, counters, reset, contested=False) -> str | None:
+        """:meth:`check_stamp` on ``gate`` (a fleet vehicle's, or this node's), counting on ``counters``
+        and resetting with ``reset(why)``."""
         jump = self.params["max_stamp_jump"]
         jump_ns = int(jump * 1e9)
-        now = self.get_clock().now().nanoseconds
-        v = stamp_verdict(ns, last_ns, jump_ns, now)
+        now = self.clock_now()
+        v, why = gate.check(name, ns, last_ns, jump_ns, now, time.monotonic(), self.clock_running(), allow_old,
+                            contested)
         if v == "new" or v == "repeat" or (v == "old" and allow_old):
-            if v == "new":
-                self._stamp_runs.pop(name, None)  # the time base is alive: forget rejected runs
             return v
-        run, why = time_base_change(ns, last_ns, jump_ns, now, self._stamp_runs.get(name))
         if why is not None:
             prev = "none" if last_ns is None else f"{last_ns / 1e9:.9f} s"
-            self.reset_time_base(f"{name}: header.stamp {ns / 1e9:.9f} s after {prev} "
-                                 f"({'near the node clock' if why == 'clock' else 'consistent stamps in a row'})")
+            reset(f"{name}: header.stamp {ns / 1e9:.9f} s after {prev} "
+                  f"({'near the node clock' if why == 'clock' else 'consistent stamps in a row'})")
             return "new"
-        self._stamp_runs[name] = run
         if v == "old":
-            self.counters.bump(f"{name}_stamp_backwards", f"{name}: header.stamp {ns} ns is older than the last "
-                               f"one {last_ns} ns; ignored")
+            counters.bump(f"{name}_stamp_backwards", f"{name}: header.stamp {ns} ns is older than the last "
+                          f"one {last_ns} ns; ignored")
+        elif v == "lead":
+            counters.bump(f"{name}_stamp_ahead", f"{name}: header.stamp {ns} ns leads the node clock {now} ns by "
+                          f"more than its stream has (another source?); ignored")
         else:
-            self.counters.bump(f"{name}_stamp_ahead", f"{name}: header.stamp {ns} ns jumps more than "
-                               f"max_stamp_jump {jump} s ahead; ignored")
+            counters.bump(f"{name}_stamp_ahead", f"{name}: header.stamp {ns} ns jumps more than "
+                          f"max_stamp_jump {jump} s ahead; ignored")
         return None
 
     def reset_time_base(self, why: str) -> None:
         """The inputs' time base changed: forget every stamp, reset the node's state
         (:meth:`on_time_base_reset`), count ``time_base_reset`` (so /diagnostics WARNs) and log."""
         self.time_base_resets += 1
-        self._time_base_note = (time.monotonic(), why)
-        self._stamp_runs.clear()
+        self.note_time_base(why)
+        self.stamp_gate.reset()
         self.counters.bump("time_base_reset")
         self.get_logger().warning(f"time base changed ({why}): state reset, following the new stamps")
         self.on_time_base_reset()
+
+    def note_time_base(self, why: str) -> None:
+        """/diagnostics WARNs for ``time_base_warn_s``, naming ``why`` (a reset of the node or of one fleet vehicle)."""
+        self._time_base_note = (time.monotonic(), why)
 
     def on_time_base_reset(self) -> None:
         """Nodes forget their stamp-bound state here (last stamps, observer, target, MPPI); the

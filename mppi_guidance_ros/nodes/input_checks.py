@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from .conversions import quaternion_error
 
@@ -67,6 +68,87 @@ def time_base_change(ns: int, last_ns: int | None, max_jump_ns: int, now_ns: int
     if run.count >= adopt_count:
         return None, "sustained"
     return run, None
+
+
+LEAD_TOLERANCE = 0.5  # [s] how far an input may lead the node clock beyond the lead its stream has shown
+LIVE_TIME = 1.0       # [s, steady] a stream that had a stamp accepted this recently is live
+LEAD_WINDOW = 32      # accepted stamps whose lead over the node clock makes a stream's lead (their minimum)
+
+
+class _Stream:
+    """What the stamp rules remember of one input stream."""
+
+    __slots__ = ("leads", "rx_steady", "run")
+
+    def __init__(self):
+        self.leads = deque(maxlen=LEAD_WINDOW)  # [ns] stamp - node clock at receipt, accepted stamps
+        self.rx_steady = None                   # [s, steady] receipt of the newest accepted stamp
+        self.run = None                         # StampRun of rejected, mutually consistent stamps
+
+
+class StampGate:
+    """The time-base rules of one source of inputs (a node's inputs, or one fleet vehicle's):
+    which stamps are used, which are rejected, and when rejected stamps make a new time base.
+
+    On top of :func:`stamp_verdict` and :func:`time_base_change`, while the node clock runs:
+
+    * a stamp that leads the node clock by more than ``LEAD_TOLERANCE`` beyond the smallest
+      lead of the stream's last ``LEAD_WINDOW`` accepted stamps is ``lead`` (rejected): a stream
+      on the node clock (sim time, or wall-clock stamps) cannot jump ahead of it, so one stamp
+      from the future can no longer move the stream's last stamp and make its good stamps old;
+    * while a stream is *live* (a stamp accepted within ``LIVE_TIME`` of steady time) and
+      tracks the node clock (its newest lead within ``max_stamp_jump``), rejected stamps never
+      make a new time base: a burst from another source is rejected, however consistent;
+    * while the stream's topic has a second publisher (``contested``), the same holds for any
+      live stream, tracked or not: the newcomer is distrusted, not adopted.
+
+    A stream that stopped (a restarted source on another base) is adopted as before, once
+    ``TIME_BASE_ADOPT_COUNT`` consistent stamps came after it went quiet."""
+
+    def __init__(self):
+        self._streams: dict[str, _Stream] = {}
+
+    def reset(self) -> None:
+        """A new time base: forget every stream."""
+        self._streams.clear()
+
+    def check(self, name: str, ns: int, last_ns: int | None, jump_ns: int, now_ns: int, steady: float,
+              clock_running: bool, allow_old: bool = False, contested: bool = False) -> tuple[str, str | None]:
+        """``(verdict, adopt)``: ``verdict`` is ``new``, ``repeat``, ``old`` (used only with
+        ``allow_old``), or a rejection ``old``/``ahead``/``lead``; ``adopt`` is ``None`` or why
+        the time base should move to ``ns`` (``clock``/``sustained``, see :func:`time_base_change`).
+        An accepted stamp (``new``, ``repeat``, allowed ``old``) is recorded."""
+        st = self._streams.get(name)
+        if st is None:
+            st = self._streams[name] = _Stream()
+        ref = now_ns if clock_running else 0
+        v = stamp_verdict(ns, last_ns, jump_ns, ref)
+        if v == "new" and clock_running and st.leads and ns - now_ns > max(0, min(st.leads)) + LEAD_NS:
+            v = "lead"
+        if v in ("new", "repeat") or (v == "old" and allow_old):
+            st.rx_steady = steady
+            if v == "new":
+                st.run = None  # the time base is alive: forget rejected runs
+                if clock_running:
+                    st.leads.append(ns - now_ns)
+            return v, None
+        live = st.rx_steady is not None and steady - st.rx_steady <= LIVE_TIME
+        tracked = clock_running and bool(st.leads) and abs(st.leads[-1]) <= jump_ns
+        if live and (tracked or contested):
+            if st.run is None or not st.run.extend(ns, jump_ns):
+                st.run = StampRun(ns)
+            return v, None
+        st.run, why = time_base_change(ns, last_ns, jump_ns, ref, st.run)
+        if why is not None:
+            self.reset()
+            st = self._streams[name] = _Stream()
+            st.rx_steady = steady
+            if clock_running:
+                st.leads.append(ns - now_ns)
+        return v, why
+
+
+LEAD_NS = int(LEAD_TOLERANCE * 1e9)
 
 
 def _finite_fields(prefix: str, obj, names) -> str | None:

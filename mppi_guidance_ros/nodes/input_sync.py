@@ -112,6 +112,7 @@ class GuidanceInputs:
         self.last_ns = None          # stamp of the last published command
         self.last_input_ns = [None, None, None]  # newest accepted stamp per input
         self.last_rx_ns = [None, None, None]     # node-clock time of the newest accepted message per input
+        self.last_rx_steady = [None, None, None]  # steady time of the same
         self.odom_stale = False
         self.wind_stale = False
         self._last_wind = None       # value of the newest accepted estimate
@@ -127,7 +128,6 @@ class GuidanceInputs:
         self.latency = RollingStats(1000)  # pose stamp -> command publish [s, node clock]
         self.answered = 0            # commands published for poses
         self.latency_other_base = 0  # commands whose pose is more than max_stamp_jump behind the node clock
-        self._last_tick = None       # steady time of the last watchdog poll
         # Lockstep detection (mode auto under sim time): a lockstep simulator's clock passes a pose
         # before its command went out only after its ``command_timeout`` (an input of the pose came
         # late: a target node or estimator down or restarting), and it then waits at its new step
@@ -160,6 +160,7 @@ class GuidanceInputs:
     def _stamp_ok(self, i: int, stamp) -> int | None:
         """The stamp in ns if it may be used, else ``None`` (counted). A target or estimate
         older than the newest one may still pair with a pending pose (the sync matches by stamp)."""
+        self.node.note_input()
         ns = stamp.sec * NS_PER_S + stamp.nanosec
         # A target or estimate pairs with a pose: its "too far ahead" reference is the newest
         # pose once there is one (its own last stamp may belong to an outlier or an old base).
@@ -185,7 +186,8 @@ class GuidanceInputs:
     def _accept(self, i: int, ns: int) -> None:
         if self.last_input_ns[i] is None or ns > self.last_input_ns[i]:
             self.last_input_ns[i] = ns
-        self.last_rx_ns[i] = self.node.get_clock().now().nanoseconds
+        self.last_rx_ns[i] = self.node.clock_now()
+        self.last_rx_steady[i] = time.monotonic()
 
     def _on_odom(self, msg) -> None:
         err = odom_error(msg, self.map_frame)
@@ -353,25 +355,24 @@ class GuidanceInputs:
 
     # -- staleness -----------------------------------------------------------
     def watchdog(self) -> None:
-        """Odometry staleness on the node clock (called from the node's steady poll).
+        """Odometry staleness (called from the node's steady poll), on a clock that always moves
+        (``GuidanceNode.input_age``: the node clock, or steady time while the node clock stands still).
 
         A poll that comes late (the executor was blocked by the node's own work: a solve in
         lockstep, building the solver) decides nothing: the messages that queued meanwhile are
         taken first, so the node's own computation never makes its inputs look stale."""
-        tick = time.monotonic()
-        last_tick, self._last_tick = self._last_tick, tick
-        if last_tick is not None and tick - last_tick > 2.0 * self.node.watchdog_period + 0.05:
+        if self.node.poll_late:
             return
         rx = self.last_rx_ns[0]
         if rx is None or self.complete:
             return
-        now = self.node.get_clock().now().nanoseconds
+        now = self.node.clock_now()
         if rx == 0 and now > 0:
             # received before the clock ran (sim time, no /clock yet): count from now instead
             # of from time zero, or a node joining a run late would go stale at once
             self.last_rx_ns[0] = now
             return
-        age = (now - rx) / 1e9
+        age = self.node.input_age(rx, self.last_rx_steady[0])
         if age <= self.params["odom_timeout"]:
             return
         if not self.odom_stale:
@@ -381,9 +382,13 @@ class GuidanceInputs:
             self.node.get_logger().error(f"odom: no odometry for {age:.3f} s (odom_timeout "
                                          f"{self.params['odom_timeout']} s): commanding zero until fresh "
                                          "odometry arrives")
+            self.node.publish_diagnostics(None)  # the ERROR goes out now, not at the next period
         self.counters.bump("odom_stale")
         z = self._zero
-        set_stamp(z.header.stamp, now)
+        # stamped with the node clock; while it stands still, on the inputs' base (the last pose's
+        # stamp plus the steady time since it came), never 0
+        base = self.last_input_ns[0]
+        set_stamp(z.header.stamp, now if self.node.clock_running() or base is None else base + int(age * 1e9))
         self.pub.publish(z)
 
     def health(self) -> tuple[int, str, dict]:
@@ -400,7 +405,6 @@ class GuidanceInputs:
         return DIAG_OK, "ok", values
 
     def ages(self) -> dict:
-        """Time [s, node clock] since the newest accepted odom / target / wind message."""
-        now = self.node.get_clock().now().nanoseconds
-        return {f"age.{self.NAMES[i]}": (now - ns) / 1e9 for i, ns in enumerate(self.last_rx_ns)
-                if ns is not None}
+        """Time [s] since the newest accepted odom / target / wind message (``GuidanceNode.input_age``)."""
+        return {f"age.{self.NAMES[i]}": self.node.input_age(ns, self.last_rx_steady[i])
+                for i, ns in enumerate(self.last_rx_ns) if ns is not None}
