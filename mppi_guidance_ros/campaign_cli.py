@@ -271,6 +271,10 @@ def main(argv=None) -> int:
     try:
         if argv and argv[0] == "merge":
             a = build_merge_parser().parse_args(argv[1:])
+            out = os.path.realpath(a.output)
+            if any(os.path.realpath(d) == out for d in a.parts):
+                raise ConfigError(f"--output: {a.output[:200]!r} is one of the parts being merged; "
+                                  "write the merge to another directory")
             merged = report.merge_parts([report.read_part(d) for d in a.parts])
             os.makedirs(a.output, exist_ok=True)
             summary = write_outputs(merged, a.output, figures=not a.no_figures)
@@ -295,6 +299,7 @@ def main(argv=None) -> int:
             runs = [r.strip() for r in a.runs.split(",")] if a.runs else None
             spec = campaign_from_scenario(a.scenario, a.flights, preset=a.preset or "paper",
                                           sweep=parse_sweep(a.sweep), master_seed=a.master_seed, runs=runs)
+        shard = parse_shard(shard, spec.flights)
         if os.path.exists(a.output) and not os.path.isdir(a.output):
             raise ConfigError(f"--output: {a.output!r} exists and is not a directory")
         device = resolve_device(a.device, log=lambda m: print(f"{PROG}: {m}", file=sys.stderr))

@@ -23,6 +23,7 @@ import numpy as np
 from ..config import ConfigError
 from .engine import FLIGHT_METRICS
 from .runner import COLUMNS, LABELS
+from .spec import MAX_FLIGHTS
 
 Z95 = 1.959963984540054
 _INT = {"flight", "variation", "point", "seed", "samples"}
@@ -39,33 +40,67 @@ def write_csv(rows, path: str) -> None:
                         for c in COLUMNS])
 
 
+_REQUIRED = {"flight", "variation", "run", "controller", "point", "cost_sum", "completed"}
+
+
+def _parse_int(v: str) -> int:
+    """An integer of ASCII digits with an optional minus (``int()`` also takes ``1_0`` and other scripts' digits)."""
+    if not (v.isascii() and v.lstrip("-").isdigit() and len(v) <= 25):
+        raise ValueError
+    return int(v)
+
+
+def _cell(c: str, v: str):
+    if c == "path":
+        return v
+    if v == "":
+        if c in _REQUIRED:
+            raise ValueError("empty")
+        return None
+    if c in _STR:
+        return v
+    if c in _BOOL:
+        if v not in ("True", "False"):
+            raise ValueError("expected True or False")
+        return v == "True"
+    if c in _INT:
+        try:
+            return _parse_int(v)
+        except ValueError:
+            raise ValueError("expected an integer") from None
+    try:
+        return float(v)
+    except ValueError:
+        raise ValueError("expected a number") from None
+
+
 def read_csv(path: str) -> list:
+    """The rows of a campaign ``flights.csv``; a row that is not one the campaign writes (its column
+    count, a value that does not parse, an empty required value) raises :class:`ConfigError` naming
+    the file, the line, the column and the value."""
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             rd = csv.reader(fh)
             head = next(rd, None)
             if head is None or tuple(head) != COLUMNS:
-                raise ConfigError(f"campaign part: {path!r} is not a campaign flights CSV (header {head!r})")
+                raise ConfigError(f"campaign part: {path!r} is not a campaign flights CSV (header {head!r:.200})")
             rows = []
             for line in rd:
+                where = f"campaign part: {path!r} line {rd.line_num}"
+                if len(line) != len(COLUMNS):
+                    raise ConfigError(f"{where}: expected {len(COLUMNS)} columns, got {len(line)}")
                 r = {}
                 for c, v in zip(COLUMNS, line):
-                    if c == "path":
-                        r[c] = v
-                    elif v == "":
-                        r[c] = None
-                    elif c in _STR:
-                        r[c] = v
-                    elif c in _BOOL:
-                        r[c] = v == "True"
-                    elif c in _INT:
-                        r[c] = int(v)
-                    else:
-                        r[c] = float(v)
+                    try:
+                        r[c] = _cell(c, v)
+                    except ValueError as exc:
+                        raise ConfigError(f"{where}: {c}: {exc}, got {v[:40]!r}") from None
                 rows.append(r)
             return rows
     except OSError as exc:
         raise ConfigError(f"campaign part: cannot read {path!r} ({exc.strerror})") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(f"campaign part: {path!r} is not a campaign flights CSV ({exc})") from None
 
 
 def write_part(result: dict, outdir: str) -> dict:
@@ -77,24 +112,132 @@ def write_part(result: dict, outdir: str) -> dict:
     return result["meta"]
 
 
+def _json_kind(v) -> str:
+    for t, name in ((bool, "a boolean"), (dict, "an object"), (list, "a list"), (str, "a string"),
+                    ((int, float), "a number")):
+        if isinstance(v, t):
+            return name
+    return "null" if v is None else type(v).__name__
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_meta(meta, where: str = "part.json") -> dict:
+    """A part's ``part.json`` as :func:`write_part` writes it, field by field (:class:`ConfigError`
+    naming ``where``, the field and the value)."""
+    if not isinstance(meta, dict):
+        raise ConfigError(f"campaign part: {where}: expected a JSON object, got {_json_kind(meta)}")
+
+    def bad(key, what):
+        v = meta[key]
+        return ConfigError(f"campaign part: {where}: {key}: expected {what}, got {json.dumps(v)[:80]}")
+
+    for key in ("campaign", "digest", "scenario", "preset", "flights", "shard", "variations", "runs", "sweep",
+                "wall_time_s", "n_flights"):
+        if key not in meta:
+            raise ConfigError(f"campaign part: {where}: {key}: missing")
+    for key in ("campaign", "digest", "scenario", "preset"):
+        if not isinstance(meta[key], str):
+            raise bad(key, "a string")
+    for key in ("device", "solver"):
+        if meta.get(key) is not None and not isinstance(meta[key], str):
+            raise bad(key, "a string")
+    flights = meta["flights"]
+    if not (_is_int(flights) and 1 <= flights <= MAX_FLIGHTS):
+        raise bad("flights", f"an integer in [1, {MAX_FLIGHTS}]")
+    sh = meta["shard"]
+    if not (isinstance(sh, list) and len(sh) == 2 and all(map(_is_int, sh)) and 0 <= sh[0] < sh[1] <= flights):
+        raise bad("shard", f"[i, n] with integers 0 <= i < n <= flights ({flights})")
+    var = meta["variations"]
+    want = range(sh[0], flights, sh[1])
+    if not (isinstance(var, list) and len(var) == len(want) and all(_is_int(v) for v in var) and var == list(want)):
+        raise bad("variations", f"the variations of shard {sh[0]}/{sh[1]} of {flights} "
+                                f"({', '.join(map(str, want[:3]))}{', ...' if len(want) > 3 else ''})")
+    runs = meta["runs"]
+    if not (isinstance(runs, list) and runs and all(isinstance(r, str) and r for r in runs)
+            and len(set(runs)) == len(runs)):
+        raise bad("runs", "a non-empty list of distinct run names")
+    paths = meta.get("paths")
+    if paths is not None and not (isinstance(paths, list) and paths and all(isinstance(p, str) for p in paths)
+                                  and len(set(paths)) == len(paths)):
+        raise bad("paths", "a non-empty list of distinct path names")
+    if meta.get("baseline") is not None and meta["baseline"] not in runs:
+        raise bad("baseline", f"null or one of the runs ({', '.join(runs)[:80]})")
+    sweep = meta["sweep"]
+    if not isinstance(sweep, dict):
+        raise bad("sweep", "an object {parameter: [values]}")
+    for k, vals in sweep.items():
+        if not (isinstance(vals, list) and vals and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                       and math.isfinite(v) for v in vals)):
+            raise ConfigError(f"campaign part: {where}: sweep.{k[:40]}: expected a non-empty list of finite "
+                              f"numbers, got {json.dumps(vals)[:80]}")
+    w = meta["wall_time_s"]
+    if not (isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w) and w >= 0):
+        raise bad("wall_time_s", "a finite number >= 0")
+    if not (_is_int(meta["n_flights"]) and meta["n_flights"] >= 0):
+        raise bad("n_flights", "an integer >= 0")
+    return meta
+
+
+def check_part(meta: dict, rows: list, where: str = "part", csv_where: str = "flights.csv") -> None:
+    """The rows of a part against its meta data: each row's variation one of the part's, its run and
+    path among the campaign's, each flight once, as many rows as ``n_flights``."""
+    check_meta(meta, where)
+    var, runs = set(meta["variations"]), set(meta["runs"])
+    paths = set(meta.get("paths") or [""])
+    seen = set()
+    for k, r in enumerate(rows):
+        line = f"campaign part: {csv_where} line {k + 2}"
+        if r["variation"] not in var:
+            raise ConfigError(f"{line}: variation: {r['variation']} is not one of the part's "
+                              f"(shard {meta['shard'][0]}/{meta['shard'][1]})")
+        if r["run"] not in runs:
+            raise ConfigError(f"{line}: run: {r['run'][:40]!r} is not one of the campaign's runs")
+        if r["path"] not in paths:
+            raise ConfigError(f"{line}: path: {r['path'][:40]!r} is not one of the campaign's paths")
+        if r["flight"] in seen:
+            raise ConfigError(f"campaign part: {csv_where}: flight {r['flight']} appears more than once")
+        seen.add(r["flight"])
+    if meta["n_flights"] != len(rows):
+        raise ConfigError(f"campaign part: {where}: n_flights: {meta['n_flights']}, but {csv_where} has "
+                          f"{len(rows)} rows")
+
+
 def read_part(d: str) -> dict:
+    """A shard part directory (``part.json``, ``flights.csv``), validated (:func:`check_part`)."""
     meta_p = os.path.join(d, "part.json")
     try:
         with open(meta_p, encoding="utf-8") as fh:
             meta = json.load(fh)
     except OSError as exc:
         raise ConfigError(f"campaign part: cannot read {meta_p!r} ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"campaign part: {meta_p!r} is not valid JSON ({exc.msg})") from None
-    return {"meta": meta, "rows": read_csv(os.path.join(d, "flights.csv"))}
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"campaign part: {meta_p!r} is not valid JSON ({getattr(exc, 'msg', exc)})") from None
+    except RecursionError:
+        raise ConfigError(f"campaign part: {meta_p!r} is not valid JSON (nested too deeply)") from None
+    check_meta(meta, repr(meta_p))
+    csv_p = os.path.join(d, "flights.csv")
+    rows = read_csv(csv_p)
+    check_part(meta, rows, repr(meta_p), repr(csv_p))
+    return {"meta": meta, "rows": rows}
+
+
+# Fields every part of one campaign shares (the digest covers the campaign file; these are what a
+# merge reads from the first part, so a part that differs in them is refused).
+_SHARED = ("campaign", "scenario", "preset", "flights", "runs", "paths", "baseline", "sweep")
 
 
 def merge_parts(parts) -> dict:
     """Merge shard parts (``{"rows", "meta"}`` each) of one campaign into the whole campaign's result.
 
-    Refuses parts of different campaigns (digest), a missing or repeated shard, and duplicate flights."""
+    Refuses parts of different campaigns (digest, or a field of :data:`_SHARED`), a missing or
+    repeated shard, and duplicate flights."""
     if not parts:
         raise ConfigError("merge: no parts given")
+    for k, p in enumerate(parts):
+        check_meta(p["meta"], f"part {k + 1}")
     m0 = parts[0]["meta"]
     n = m0["shard"][1]
     seen = {}
@@ -103,15 +246,21 @@ def merge_parts(parts) -> dict:
         if m["digest"] != m0["digest"]:
             raise ConfigError(f"merge: part of campaign {m['campaign']!r} (digest {m['digest']}) does not belong "
                               f"with {m0['campaign']!r} (digest {m0['digest']})")
+        for key in _SHARED:
+            if m.get(key) != m0.get(key):
+                raise ConfigError(f"merge: shard {m['shard'][0]}/{m['shard'][1]}: {key} "
+                                  f"{json.dumps(m.get(key))[:80]} differs from the first part's "
+                                  f"{json.dumps(m0.get(key))[:80]}")
         if m["shard"][1] != n:
             raise ConfigError(f"merge: shard {m['shard'][0]}/{m['shard'][1]} mixed with shards of {n}")
         i = m["shard"][0]
         if i in seen:
             raise ConfigError(f"merge: shard {i}/{n} given twice")
         seen[i] = m
-    missing = sorted(set(range(n)) - set(seen))
+    missing = sorted(set(range(n)) - set(seen))  # n <= flights (check_meta)
     if missing:
-        raise ConfigError(f"merge: shard(s) {', '.join(f'{i}/{n}' for i in missing)} missing")
+        raise ConfigError(f"merge: shard(s) {', '.join(f'{i}/{n}' for i in missing[:10])}"
+                          f"{', ...' if len(missing) > 10 else ''} missing")
     rows = sorted((r for p in parts for r in p["rows"]), key=lambda r: r["flight"])
     fl = [r["flight"] for r in rows]
     if len(set(fl)) != len(fl):
@@ -246,5 +395,6 @@ def win_rate_bins(rows, run: str, point: int, baseline: str, xkey: str, bins):
     return out
 
 
-__all__ = ["win_rate_bins", "write_csv", "read_csv", "write_part", "read_part", "merge_parts", "wilson", "median_ci", "aggregate",
+__all__ = ["win_rate_bins", "write_csv", "read_csv", "write_part", "read_part", "check_meta", "check_part",
+           "merge_parts", "wilson", "median_ci", "aggregate",
            "by_bins", "FLIGHT_METRICS", "LABELS"]

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import ConfigError
 from .engine import FLIGHT_METRICS, CpuBatchedMPPI, fly_batch
-from .spec import CampaignSpec, draw_variation, flight_case
+from .spec import MAX_FLIGHTS, CampaignSpec, draw_variation, flight_case
 
 SOLVERS = ("auto", "cpu", "cuda")
 CPU_BATCH_SAMPLES = 1 << 22     # K x N x flights per CPU batch (memory: ~10 float64 arrays of it)
@@ -28,25 +28,27 @@ LABELS = ("flight", "variation", "path", "run", "controller", "point", "seed", "
 COLUMNS = LABELS + FLIGHT_METRICS
 
 
-def parse_shard(text) -> tuple:
-    """``"i/n"`` -> ``(i, n)`` with ``0 <= i < n``."""
-    if isinstance(text, tuple):
-        i, n = text
+def parse_shard(text, flights: int | None = None) -> tuple:
+    """``"i/n"`` (ASCII digits) or ``(i, n)`` -> ``(i, n)`` with ``0 <= i < n <= flights`` (the campaign's
+    variations; without ``flights``, at most :data:`~.spec.MAX_FLIGHTS`)."""
+    top = MAX_FLIGHTS if flights is None else flights
+    form = f"shard: expected 'i/n' with integers 0 <= i < n <= flights ({top}), got "
+    if isinstance(text, (tuple, list)):
+        if len(text) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in text):
+            raise ConfigError(form + repr(tuple(text))[:80])
+        i, n = int(text[0]), int(text[1])
     else:
         parts = str(text).split("/")
-        try:
-            if len(parts) != 2:
-                raise ValueError
-            i, n = int(parts[0]), int(parts[1])
-        except ValueError:
-            raise ConfigError(f"shard: expected 'i/n' with integers 0 <= i < n, got {text!r}") from None
-    if not (n >= 1 and 0 <= i < n):
-        raise ConfigError(f"shard: expected 'i/n' with integers 0 <= i < n, got {text!r}")
-    return int(i), int(n)
+        if len(parts) != 2 or not all(p.isascii() and p.isdigit() and len(p) <= 20 for p in parts):
+            raise ConfigError(form + repr(str(text)[:40]))
+        i, n = int(parts[0]), int(parts[1])
+    if not (1 <= n <= top and 0 <= i < n):
+        raise ConfigError(form + (repr(str(text)[:40]) if isinstance(text, str) else f"{i}/{n}"))
+    return i, n
 
 
 def shard_variations(spec: CampaignSpec, shard=(0, 1)) -> range:
-    i, n = parse_shard(shard)
+    i, n = parse_shard(shard, spec.flights)
     return range(i, spec.flights, n)
 
 
@@ -117,7 +119,7 @@ def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: 
     batched MPPI solver. ``progress(done_flight_steps, total_flight_steps)`` reports progress.
     """
     solver = resolve_solver(solver, device)
-    shard = parse_shard(shard)
+    shard = parse_shard(shard, spec.flights)
     t0 = time.perf_counter()
     cases = plan(spec, shard)
     factory = None
