@@ -22,7 +22,7 @@ over the flight's steps, ``s_k`` the ground distance flown to step ``k``: the ch
 below a larger distance, so it is kept small, and per metre rather than per second (a charge per
 second would dominate a slow flight into a head wind: 20 s of flight at 0.2 m/s is 4 m).
 
-**The peak between samples** (``peak_substeps`` n, shipped 4; eleventh session). The path distance
+**The peak between samples** (``peak_substeps`` n, shipped 4). The path distance
 of a polyline has a kink on the bisector inside every corner, where the nearest segment changes, and the
 largest cross-track error of a corner cut is that kink. A flight sampled every step crosses it between
 two samples: at 17 m/s over the ground a 0.05-s rollout step is 0.85 m, and the sampled peak misses the
@@ -52,7 +52,6 @@ over before any grid arrives, and its peak is inside the horizon.
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass
 
@@ -61,10 +60,13 @@ import numpy as np
 from .backend import get_array_module, to_numpy
 from .config import ConfigError, check_keys, non_negative, number, positive
 from .dynamics import step
+from .value_worker import GridWorker, SupervisedWorker, WorkerFailed, WorkerLimits  # noqa: F401 (GridWorker: re-export)
 
 BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
 MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
 CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a_max / 2)
+# ValueProvider.status()'s levels as /diagnostics levels (0 OK, 1 WARN, 2 ERROR; a level not named is OK)
+STATUS_LEVEL = {"off": 1, "slow": 1, "failed": 2}
 
 
 @dataclass(frozen=True)
@@ -366,150 +368,6 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                      sol.converged)
 
 
-STARTUP_WAIT = 10.0   # [s] close() waits this long at most for a worker that is still starting
-STOP_WAIT = 5.0       # [s] close() waits this long for a terminated worker to exit before it kills it
-EXIT_WAIT = 0.5       # [s] a worker whose socket closed is given this long to report its exit status
-
-
-def _worker_main(fd: int):
-    """The worker process of :class:`GridWorker` (``python -c``, its own session): says it is ready, then
-    computes one job per message until its parent closes the socket (a parent that died without
-    :meth:`GridWorker.close` ends it too). It yields the CPU to the control loop (``nice`` 10: the grid
-    may be late; a solve may not) and ignores SIGINT (Ctrl-C is its parent's to handle)."""
-    import signal  # noqa: PLC0415
-    from multiprocessing.connection import Connection  # noqa: PLC0415
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os.nice(10)
-    except (AttributeError, OSError):  # pragma: no cover - not POSIX, or not allowed
-        pass
-    conn = Connection(fd)
-    try:
-        conn.send(("ready", None))
-        while True:
-            fn, args = conn.recv()
-            try:
-                out = ("ok", fn(*args))
-            except ConfigError as exc:
-                out = ("config", str(exc))
-            except Exception as exc:  # noqa: BLE001 - reported to the parent, which keeps flying
-                out = ("error", f"{type(exc).__name__}: {exc}")
-            conn.send(out)
-    except (EOFError, OSError):
-        pass   # the parent closed the socket or went away: stop quietly
-
-
-def _stop_process(proc):
-    """Terminate a worker process and reap it (SIGKILL after ``STOP_WAIT`` seconds)."""
-    import subprocess  # noqa: PLC0415
-
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(STOP_WAIT)
-        except subprocess.TimeoutExpired:  # pragma: no cover - a worker that ignores SIGTERM
-            proc.kill()
-            proc.wait(STOP_WAIT)
-
-
-class GridWorker:
-    """One worker process that runs one job at a time for :class:`ValueProvider`; jobs and results are
-    pickled over a socket pair (``multiprocessing.connection.Connection``).
-
-    The worker is a ``python -c`` child in its own session (``start_new_session``): a Ctrl-C, or a SIGINT
-    to the node's process group, reaches the node alone, which then stops the worker with :meth:`close`
-    (or, at its exit, a finalizer does). Two earlier designs failed under a SIGINT in fresh-clone CI runs:
-    ``concurrent.futures.ProcessPoolExecutor`` (its management thread raced the interpreter's exit hook:
-    ``OSError: Bad file descriptor``) and a ``multiprocessing`` spawn child with SIGINT blocked while it
-    was spawned (the spawn's exec does not keep the signal mask; the child got the SIGINT while importing
-    NumPy and printed a ``KeyboardInterrupt`` traceback)."""
-
-    def __init__(self):
-        import socket  # noqa: PLC0415
-        import subprocess  # noqa: PLC0415
-        import sys  # noqa: PLC0415
-        import weakref  # noqa: PLC0415
-        from multiprocessing.connection import Connection  # noqa: PLC0415
-
-        ours, theirs = socket.socketpair()
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-        code = f"from mppi_guidance_ros.core.cost_to_go import _worker_main; _worker_main({theirs.fileno()})"
-        try:
-            self.process = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL,
-                                            pass_fds=(theirs.fileno(),), start_new_session=True, env=env)
-        finally:
-            theirs.close()
-        self._conn = Connection(ours.detach())
-        self._finalizer = weakref.finalize(self, _stop_process, self.process)
-        self.ready = False
-        self._busy = False
-        self._result = None   # the finished job's ("ok" | "config" | "error", value)
-
-    def _receive(self, timeout: float = 0.0) -> bool:
-        """Read what the worker sent within ``timeout`` seconds; False when nothing came."""
-        try:
-            if not self._conn.poll(timeout):
-                if self.process.poll() is not None:
-                    raise EOFError
-                return False
-            kind, value = self._conn.recv()
-        except (EOFError, OSError):
-            try:   # its socket closes as it exits: its exit status follows within moments
-                code = self.process.wait(EXIT_WAIT)
-            except Exception:  # noqa: BLE001 - still running with its socket closed: say so
-                code = None
-            kind, value = "error", f"the worker process exited (code {code})"
-            self.ready = True
-        if kind == "ready":
-            self.ready = True
-        else:
-            self._result, self._busy = (kind, value), False
-        return True
-
-    def submit(self, fn, *args):
-        """Start ``fn(*args)`` in the worker (one job at a time)."""
-        if self._busy:
-            raise RuntimeError("GridWorker: a job is already running")
-        self._busy, self._result = True, None
-        try:
-            self._conn.send((fn, args))
-        except (OSError, ValueError) as exc:
-            self._busy, self._result = False, ("error", f"the worker is gone ({exc})")
-
-    def done(self) -> bool:
-        """Whether the job submitted last has finished (its result is then :meth:`result`'s)."""
-        while self._busy and self._receive():
-            pass
-        return not self._busy
-
-    def result(self):
-        """The finished job's value; raises :class:`ConfigError` (the job's own, or one that says how the
-        worker failed)."""
-        kind, value = self._result
-        if kind == "ok":
-            return value
-        raise ConfigError(value if kind == "config" else f"cost_to_go: the worker failed ({value})")
-
-    def wait_ready(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` seconds for the worker's start-up (its imports) to finish."""
-        deadline = time.monotonic() + timeout
-        while not self.ready and time.monotonic() < deadline:
-            self._receive(min(0.1, max(0.0, deadline - time.monotonic())))
-        return self.ready
-
-    def close(self):
-        """Stop the worker now (a job still running is dropped). A worker still starting is given up to
-        ``STARTUP_WAIT`` seconds to finish its imports first (a process killed mid-start-up is noise in the
-        node's log at best)."""
-        if not self.ready and self.process.poll() is None:
-            self.wait_ready(STARTUP_WAIT)
-        self._finalizer()      # terminate and reap, once
-        self._conn.close()
-
-
 def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
     """One grid of :class:`ValueProvider` (NumPy): in its worker process (the grid comes back pickled), or
     in the caller's in lockstep mode."""
@@ -539,18 +397,20 @@ class ValueProvider:
 
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
-    computes it in a separate process (:class:`GridWorker`) and hands it out when done, so
-    that the control loop never waits on it (the worker runs at a lower priority, ``nice`` 10, and is
-    started with the provider). One request is in flight at a time. :meth:`status` says
-    which grid is in use, for which wind, and why there is none."""
+    computes it in a separate process and hands it out when done, so that the control loop never waits
+    on it (:class:`~mppi_guidance_ros.core.value_worker.SupervisedWorker`, started with the provider, at
+    ``nice`` 10: a dead worker is reaped and replaced, a hung one reported and replaced, within
+    ``limits``, a :class:`~mppi_guidance_ros.core.value_worker.WorkerLimits`). One request is in flight
+    at a time. :meth:`status` says which grid is in use, for which wind, and why there is none."""
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
-                 mode: str = "lockstep"):
+                 mode: str = "lockstep", limits: WorkerLimits | None = None):
         if mode not in ("lockstep", "worker"):
             raise ConfigError(f"cost_to_go mode: expected lockstep or worker, got {mode!r}")
         self.settings = settings
         self.airspeed, self.a_max, self.look_ahead = float(airspeed), float(a_max), float(look_ahead)
         self.mode = mode
+        self.limits = limits
         self.grid = None          # the last grid computed
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
@@ -571,7 +431,17 @@ class ValueProvider:
             self._start_worker()
 
     def _start_worker(self):
-        self._worker = GridWorker()   # spawned now, so that its imports are done before the first request
+        self._worker = SupervisedWorker(self.limits)   # spawned now: its imports are done before the first request
+
+    @property
+    def worker(self):
+        """The :class:`~mppi_guidance_ros.core.value_worker.SupervisedWorker` (worker mode; else ``None``)."""
+        return self._worker
+
+    @property
+    def worker_pid(self):
+        """The worker process's id (``None``: lockstep, closed, or between a failure and its replacement)."""
+        return None if self._worker is None else self._worker.pid
 
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
@@ -588,12 +458,13 @@ class ValueProvider:
         refused)."""
         waypoints = np.asarray(waypoints, dtype=float)
         wind = (float(wind[0]), float(wind[1]))
+        idle = self._worker is None or self._worker.poll()   # (a dead or hung worker is noticed here)
         if self._pending is not None:
             when, wp, w = self._pending
             if self.mode == "lockstep":
                 if now >= when[0]:
                     self._install(when[1], wp, w)
-            elif when.done():
+            elif idle:
                 self._install_future(when, wp, w)
         st = self.settings
         if self._anchor is None or math.hypot(wind[0] - self._anchor[0][0],
@@ -715,12 +586,19 @@ class ValueProvider:
     def status(self) -> tuple[str, str]:
         """``(level, message)``: ``ok``, ``computing`` (no grid for the path yet: the peak alone; or a
         new one on the way), ``policy`` (no progress: the grid's policy flies, :meth:`policy`),
-        ``suspended`` (no progress: see the class docstring) or ``off`` (the last request failed: the
-        message says why)."""
+        ``suspended`` (no progress: see the class docstring), ``off`` (the last request failed: the
+        message says why), and in worker mode ``slow`` (a grid computing longer than ``job_warn``) or
+        ``failed`` (the worker died or hung: replaced, or given up). :data:`STATUS_LEVEL` maps them to
+        /diagnostics levels."""
         computing = ("computing", "cost-to-go: computing the path's grid (until it is ready the term prices the "
                                   "rollouts' peak path distance alone)")
+        health = ("ok", "") if self._worker is None else self._worker.health()
+        if health[0] == "failed":
+            return health
         if self.off_reason == "refused":
             return "off", self.error[0]
+        if health[0] == "slow":
+            return health
         if self.off_reason == "suspended":
             st = self.settings
             why = (f"the target advanced less than {st.stall_rate:g} m/s over {st.stall_window:g} s; "
@@ -734,6 +612,8 @@ class ValueProvider:
         g = self.grid
         msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
                f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")
+        if self._worker is not None and self._worker.respawns:
+            msg += f"; the worker was replaced {self._worker.respawns} times"
         return ("computing" if self._pending is not None else "ok"), msg
 
     def report(self) -> dict:
@@ -744,7 +624,7 @@ class ValueProvider:
 
     def close(self):
         """Stop the worker now: a grid still being computed is dropped (a large one takes long, and a node
-        that shuts down must not wait for it); see :meth:`GridWorker.close`."""
+        that shuts down must not wait for it); see :meth:`SupervisedWorker.close`."""
         if self._worker is not None:
             self._worker.close()
             self._worker = None

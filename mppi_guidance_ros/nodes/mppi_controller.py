@@ -32,7 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
-from ..core.cost_to_go import MAX_PEAK_SUBSTEPS
+from ..core.cost_to_go import MAX_PEAK_SUBSTEPS, STATUS_LEVEL
 from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
                           cost_from_config)
 from ..core.limits import check_mppi_memory, lo_hi
@@ -554,8 +554,10 @@ class MppiControllerNode(GuidanceNode):
             level, message = DIAG_WARN, "running on the CPU after a CUDA error"
         if self.mppi is None and level < DIAG_WARN:
             level, message = DIAG_WARN, "no path yet"
-        if ctg is not None and ctg_level == "off" and level < DIAG_WARN:
-            level, message = DIAG_WARN, ctg_msg + " (flying without the term)"
+        if ctg is not None and STATUS_LEVEL.get(ctg_level, 0) > level:   # off, slow: WARN; failed: ERROR
+            level, message = STATUS_LEVEL[ctg_level], ctg_msg
+            if ctg_level == "off":
+                message += " (flying without the term)"
         if res is not None and not math.isfinite(res.min_cost) and level < DIAG_WARN:
             level, message = DIAG_WARN, "non-finite cost"
         values.update(self.rt.values())

@@ -413,7 +413,8 @@ class RealtimeControl:
             self.adapter.start_at(self.t_iter_full)
 
     def _instance(self, k: int):
-        """The MPPI of ``k`` active samples (the node's own at the full K), built on first use."""
+        """The MPPI of ``k`` active samples (the node's own at the full K), built on first use. It flies the
+        node's cost-to-go provider (:meth:`_share_cost_to_go`): its own, built with it, is never used."""
         node = self.node
         if k == node.config.samples:
             return node.mppi
@@ -425,9 +426,19 @@ class RealtimeControl:
 
             v = node.params
             inst = MPPI(replace(node.config, samples=k), node.cost, node.mppi.path, v["airspeed"], v["look_ahead"],
-                        device=node.device, seed=v["seed"] + k, backend=node.mppi.backend)
+                        device=node.device, seed=v["seed"] + k, backend=node.mppi.backend, cost_to_go_mode="lockstep")
+            self._share_cost_to_go(inst)
             self.instances[k] = inst
         return inst
+
+    def _share_cost_to_go(self, inst) -> None:
+        """One cost-to-go provider per controller: every size flies the full-size instance's, so one grid
+        serves them all, computed in its worker process (never in the solve thread) and reported on
+        /diagnostics. Called again before every solve: a provider that the full-size instance replaced
+        (new cost settings) is followed before the reduced sizes are dropped."""
+        full = self.node.mppi
+        if inst is not full and full is not None and inst.cost_to_go is not full.cost_to_go:
+            inst.cost_to_go = full.cost_to_go
 
     @staticmethod
     def _sequence(m):
@@ -538,6 +549,7 @@ class RealtimeControl:
             from dataclasses import replace  # noqa: PLC0415
 
             inst.update_config(replace(cfg, iterations=want[0], warmup_iterations=want[1]))
+        self._share_cost_to_go(inst)   # (after update_config, which keeps a provider of its own cost's settings)
         cold = inst.steps == 0
         self._align_warm_start(inst, ns)
         delay = 0.0 if cold else self.compensation()
