@@ -199,3 +199,21 @@ def test_adapts_reduced_sizes_fly_the_controllers_one_provider_and_never_compute
         vals = diag_values(diag_status(rig.diags, node.get_name()))
         assert vals.get("cost_to_go", "").startswith("cost-to-go: grid for wind"), vals.get("cost_to_go")
         assert provider.requests == 1 and not in_process, (provider.requests, in_process)
+
+
+def test_closing_a_stopped_worker_does_not_wait_for_it():
+    from mppi_guidance_ros.core.value_worker import GridWorker, SupervisedWorker
+
+    w = SupervisedWorker()
+    assert w.wait_ready(30.0)
+    proc = w.process
+    os.kill(proc.pid, signal.SIGSTOP)     # a SIGTERM alone stays pending in a stopped process
+    t0 = time.monotonic()
+    w.close()
+    assert time.monotonic() - t0 < 2.0 and proc.returncode is not None
+    g = GridWorker()
+    assert g.wait_ready(30.0)
+    os.kill(g.process.pid, signal.SIGSTOP)
+    t0 = time.monotonic()
+    g.close()
+    assert time.monotonic() - t0 < 2.0 and g.process.returncode is not None

@@ -79,11 +79,17 @@ def _worker_main(fd: int):
 
 
 def _stop_process(proc):
-    """Terminate a worker process and reap it (SIGKILL after ``STOP_WAIT`` seconds)."""
+    """Terminate a worker process and reap it (SIGKILL after ``STOP_WAIT`` seconds); a stopped one is
+    continued, so that the SIGTERM takes effect at once."""
+    import signal  # noqa: PLC0415
     import subprocess  # noqa: PLC0415
 
     if proc.poll() is None:
         proc.terminate()
+        try:
+            proc.send_signal(signal.SIGCONT)
+        except ProcessLookupError:  # pragma: no cover - exited in between
+            pass
         try:
             proc.wait(STOP_WAIT)
         except subprocess.TimeoutExpired:  # pragma: no cover - a worker that ignores SIGTERM
