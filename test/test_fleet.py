@@ -60,26 +60,29 @@ class Driver:
         self.vts = [VirtualTarget(Path(_start(i)[2]), R_LA) for i in range(len(names))]
         self.k = 0
 
-    def fly(self, steps, late=None, mute=None, on_step=None, timeout=20.0):
-        """``steps`` more steps; the commands per vehicle. ``on_step(k)`` after step k's commands."""
+    def fly(self, steps, late=None, mute=None, on_step=None, timeout=20.0, stamp=None):
+        """``steps`` more steps; the commands per vehicle. ``on_step(k)`` after step k's commands;
+        ``stamp(i, k)``: vehicle i's stamp at step k (default: one clock for all, (k + 1) x 10 ms)."""
+        stamp = stamp or (lambda i, k: (k + 1) * 10_000_000)
         h, names, st, vts = self.h, self.names, self.st, self.vts
         late = late or [0] * len(names)
         h.spin_until(lambda: all(p.get_subscription_count() > 0 for n in names for p in self.pubs[n][:3]),
                      timeout, "the controllers' subscriptions")
         out = {n: [] for n in names}
         for k in range(self.k, self.k + steps):
-            ns = (k + 1) * 10_000_000
             flying = [i for i in range(len(names)) if k >= late[i] and not (mute and i == mute[0] and k >= mute[1])]
             for i in flying:
+                ns = stamp(i, k)
                 n, (x, y, psi), w = names[i], st[i], _start(i)[1]
                 vts[i].update(x, y)
                 o, t, wp, _ = self.pubs[n]
                 o.publish(make_odom(ns, x, y, psi))
                 t.publish(make_point(ns, *vts[i].point))
                 wp.publish(make_vector(ns, *w))
-            h.spin_until(lambda: all(ns in self.cmds[names[i]] for i in flying), timeout, f"the commands of step {k}")
+            h.spin_until(lambda: all(stamp(i, k) in self.cmds[names[i]] for i in flying), timeout,
+                         f"the commands of step {k}")
             for i in flying:
-                a = self.cmds[names[i]][ns]
+                a = self.cmds[names[i]][stamp(i, k)]
                 out[names[i]].append(a)
                 w = _start(i)[1]
                 st[i] = [float(v) for v in step(st[i][0], st[i][1], st[i][2], a, w[0], w[1], V, DT)]

@@ -8,12 +8,14 @@
 * a restarted simulator (``/clock`` and the stamps start again from 0): the node clock's
   backward jump resets every node (WARN), which then answers the new stamps;
 * a source whose stamps start again on another base, without any clock telling: adopted after
-  ``TIME_BASE_ADOPT_COUNT`` consistent stamps in a row; random stamps are not.
+  ``TIME_BASE_ADOPT_COUNT`` consistent stamps in a row, once the old stream has been quiet for
+  ``LIVE_TIME``; random stamps are not.
 """
 
 from __future__ import annotations
 
 import random
+import time
 
 import pytest
 
@@ -29,8 +31,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 
 from mppi_guidance_ros.nodes.conventions import CLOCK_QOS, LATCHED_QOS, STREAM_QOS  # noqa: E402
 from mppi_guidance_ros.nodes.conversions import set_stamp, stamp_ns  # noqa: E402
-from mppi_guidance_ros.nodes.input_checks import (TIME_BASE_ADOPT_COUNT, StampRun, stamp_verdict,  # noqa: E402
-                                                  time_base_change)
+from mppi_guidance_ros.nodes.input_checks import (LIVE_TIME, TIME_BASE_ADOPT_COUNT, StampRun,  # noqa: E402
+                                                  stamp_verdict, time_base_change)
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: E402
 from mppi_guidance_ros.nodes.ndo_estimator import NdoEstimatorNode  # noqa: E402
 from mppi_guidance_ros.nodes.pursuit_guidance import PursuitGuidanceNode  # noqa: E402
@@ -193,11 +195,17 @@ def test_a_source_restarting_on_its_own_base_is_adopted_after_consistent_stamps(
         ns = 50 * S + k * 10 * MS
         rig.pose(ns, 0.1 * k)
         rig.wait_answered(ns, "the first base")
-    base2 = [3 * S + k * 10 * MS for k in range(1, 3 * TIME_BASE_ADOPT_COUNT)]
-    for ns in base2:
-        rig.pose(ns)
+    # the restarted source publishes on (100 Hz): adopted once the old stream has been quiet for LIVE_TIME
+    t0 = time.monotonic()
+    base2, k = [], 1
+    while not base2 or not rig.answered(base2[-1]):
+        assert time.monotonic() - t0 < LIVE_TIME + 3.0, "the new base was not adopted"
+        base2.append(3 * S + k * 10 * MS)
+        rig.pose(base2[-1])
         h.spin_for(0.01)
-    rig.wait_answered(base2[-1], "the new base")
+        k += 1
+    adopted = time.monotonic() - t0
+    assert LIVE_TIME - 0.1 < adopted < LIVE_TIME + 1.0, adopted
     assert not rig.answered(base2[0])  # the first stamps of the new base were rejected, then adopted
     assert all(n.time_base_resets == 1 for n in rig.nodes)
     # a lone outlier on the new base: rejected and forgotten

@@ -62,6 +62,7 @@ from ..core.limits import lo_hi
 from ..core.mppi_result import predict_trajectory
 from ..core.path import TargetTracker
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters
+from .input_checks import StampGate
 from .input_sync import PENDING, GuidanceInputs
 from .params import ParameterError
 
@@ -162,6 +163,9 @@ class VehicleView:
         self.vehicle = vehicle
         self._logger = _VehicleLogger(node.get_logger(), vehicle)
         self.counters = _VehicleCounters(self, node.counters)
+        self.stamp_gate = StampGate()
+        self.time_base_resets = 0
+        self.on_time_base_reset = None  # the vehicle's reset (Vehicle sets it)
 
     def __getattr__(self, name):
         return getattr(self._node, name)
@@ -176,7 +180,20 @@ class VehicleView:
         return self._node.create_subscription(msg_type, self.topic(topic), callback, qos_profile, **kw)
 
     def check_stamp(self, name, ns, last_ns, allow_old=False):
-        return self._node.check_stamp(f"{self.vehicle}/{name}", ns, last_ns, allow_old)
+        """The node's stamp rules on this vehicle's own :class:`StampGate`: a time-base change of one
+        vehicle resets that vehicle only (:meth:`reset_time_base`)."""
+        return self._node.stamp_check(self.stamp_gate, f"{self.vehicle}/{name}", ns, last_ns, allow_old,
+                                      self.counters, self.reset_time_base)
+
+    def reset_time_base(self, why: str) -> None:
+        """This vehicle's inputs changed time base: forget its stamps and state, not the others'."""
+        self.stamp_gate.reset()
+        self.time_base_resets += 1
+        self.counters.bump("time_base_reset")
+        self._node.note_time_base(f"{self.vehicle}: {why}")
+        self._logger.warning(f"time base changed ({why}): this vehicle's state reset, following the new stamps")
+        if self.on_time_base_reset is not None:
+            self.on_time_base_reset()
 
     def get_logger(self):
         return self._logger
@@ -197,6 +214,7 @@ class Vehicle:
         self.fleet, self.index, self.name = fleet, index, name
         self.seed = int(p["seed"]) + index
         self.view = VehicleView(node, name)
+        self.view.on_time_base_reset = lambda: fleet.reset_vehicle(self)
         self.path = None
         self.path_key = None
         self.tracker = None
@@ -496,7 +514,10 @@ class FleetControl:
         if not self.pending:
             return False
         t = min(e[0] for e in self.pending.values())
-        return all(v.index in self.pending or (v.seen_ns is not None and v.seen_ns >= t)
+        # a vehicle whose newest stamp is on another time base (more than max_stamp_jump before t: its
+        # source restarted, or it was reset alone) is not waited for by stamp
+        jump = int(self.node.params["max_stamp_jump"] * 1e9)
+        return all(v.index in self.pending or (v.seen_ns is not None and (v.seen_ns >= t or t - v.seen_ns > jump))
                    for v in self.vehicles if v.live)
 
     def _maybe_solve(self, timeout: bool = False) -> None:
@@ -802,10 +823,18 @@ class FleetControl:
             self.node.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now
 
     def reset_time_base(self) -> None:
+        """The node clock jumped back (every vehicle's time base changed): reset every vehicle."""
         for v in self.vehicles:
-            self.drop_pending(v)
-            v.seen_ns = None
-            v.inputs.reset_time_base()
+            v.view.stamp_gate.reset()
+            self.reset_vehicle(v)
+
+    def reset_vehicle(self, v: Vehicle) -> None:
+        """Vehicle ``v``'s time base changed: its pending pose answered with its held command, its stamps
+        and warm start forgotten; the other vehicles' poses and solver state are not touched."""
+        self.drop_pending(v)
+        v.seen_ns = None
+        v.inputs.reset_time_base()
+        self._maybe_solve()  # the others may have waited for v's pose
 
     def health(self):
         node = self.node

@@ -100,10 +100,12 @@ class StampGate:
       tracks the node clock (its newest lead within ``max_stamp_jump``), rejected stamps never
       make a new time base: a burst from another source is rejected, however consistent;
     * while the stream's topic has a second publisher (``contested``), the same holds for any
-      live stream, tracked or not: the newcomer is distrusted, not adopted.
-
-    A stream that stopped (a restarted source on another base) is adopted as before, once
-    ``TIME_BASE_ADOPT_COUNT`` consistent stamps came after it went quiet."""
+      live stream, tracked or not: the newcomer is distrusted, not adopted;
+    * consistent rejected stamps (``sustained``) replace a stream only once it went quiet: a
+      restarted source on another base is adopted ``LIVE_TIME`` after the old stream's last
+      stamp (at its first rejected stamp from then on, once ``TIME_BASE_ADOPT_COUNT`` agreed),
+      never while the old stream goes on. A stamp near the clock still replaces, at once, a live
+      stream that is far from it (``clock``: the first pose was an outlier)."""
 
     def __init__(self):
         self._streams: dict[str, _Stream] = {}
@@ -139,6 +141,8 @@ class StampGate:
                 st.run = StampRun(ns)
             return v, None
         st.run, why = time_base_change(ns, last_ns, jump_ns, ref, st.run)
+        if why == "sustained" and live:
+            return v, None  # consistent stamps replace a stream only once it went quiet (the run is kept)
         if why is not None:
             self.reset()
             st = self._streams[name] = _Stream()

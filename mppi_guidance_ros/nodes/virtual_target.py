@@ -156,6 +156,7 @@ class VirtualTargetNode(GuidanceNode):
         self._last_ns = None
         self._path_pub = None
         self._first_pose_ever = True
+        self._resume = False          # a time-base reset: the next pose continues the mission where it was
         self._last_xy = None          # position of the last accepted odometry
         self.params = ParameterSet(self, target_specs(), self._apply)
         self.warn_unknown_parameters()
@@ -197,15 +198,16 @@ class VirtualTargetNode(GuidanceNode):
         self._restart()
 
     def on_time_base_reset(self) -> None:
-        """New time base (a restarted simulator): the mission starts again on the same path."""
-        if self.target is None:
-            return  # no path yet (empty waypoints, waiting for waypoints_in): nothing to restart
-        self.target = VirtualTarget(self.target.path, self.params["look_ahead"])
-        self._first_pose_ever = True  # place the target as for a node joining a flight
-        self._restart()
+        """New time base: forget the stamps, keep the mission. The target stays where the vehicle's
+        progress put it and moves on from there with the next pose (``VirtualTarget.update`` only
+        searches forward); a completed mission stays complete. A time-base change never moves the
+        mission backwards: flying the path again takes a new path (``waypoints_in``)."""
+        self._last_ns = None
+        self._resume = True
 
     def _restart(self) -> None:
         self._last_ns = None
+        self._resume = False
         self.complete = False
         self._publish_path()
 
@@ -253,8 +255,9 @@ class VirtualTargetNode(GuidanceNode):
                 self._publish(ns)  # a republished state: same answer, no second update
             return
         self._last_xy = (x, y)
-        if self._last_ns is None and not self.complete:
+        if self._last_ns is None and not self.complete and not self._resume:
             self._initial_state(ns, x, y)
+        self._resume = False
         self._last_ns = ns
         if self.complete:
             return
