@@ -54,7 +54,7 @@ def test_a_killed_worker_is_reaped_and_replaced_and_the_next_path_gets_its_grid(
     pids = []
     try:
         _, t = fly_until_grid(p, LINE, 0.0)
-        pid = p.worker_pid
+        pid = p.worker.pid
         pids.append(pid)
         os.kill(pid, signal.SIGKILL)          # mid-flight, the worker idle between two grids
         deadline = time.monotonic() + 5.0
@@ -64,8 +64,8 @@ def test_a_killed_worker_is_reaped_and_replaced_and_the_next_path_gets_its_grid(
             time.sleep(0.02)
         assert not zombie_or_alive(pid), "the killed worker was never reaped (a zombie)"
         g, t = fly_until_grid(p, OTHER, t)    # a new path: the replacement computes its grid
-        assert p.worker_pid not in (None, pid) and p.status()[0] == "ok", p.status()
-        pids.append(p.worker_pid)
+        assert p.worker.pid not in (None, pid) and p.status()[0] == "ok", p.status()
+        pids.append(p.worker.pid)
         assert g.wind == WIND and p.requests == 2
     finally:
         p.close()
@@ -81,7 +81,7 @@ def test_a_stopped_worker_is_reported_warn_then_error_then_replaced_and_the_path
     pid = None
     try:
         _, t = fly_until_grid(p, LINE, 0.0)
-        pid = p.worker_pid
+        pid = p.worker.pid
         os.kill(pid, signal.SIGSTOP)
         seen = []   # (seconds since the new path, diagnostic level, message) at every change of level
         t0 = time.monotonic()
@@ -98,7 +98,7 @@ def test_a_stopped_worker_is_reported_warn_then_error_then_replaced_and_the_path
         (t_warn, _, warn), (t_err, _, err) = seen[1], seen[2]
         assert limits.job_warn <= t_warn < limits.job_timeout and "0.5 s" in warn, seen
         assert limits.job_timeout <= t_err < limits.job_timeout + 2.0 and "replaced" in err, seen
-        assert p.worker_pid not in (None, pid) and p.status()[0] == "ok", p.status()
+        assert p.worker.pid not in (None, pid) and p.status()[0] == "ok", p.status()
         deadline = time.monotonic() + 5.0
         while zombie_or_alive(pid) and time.monotonic() < deadline:
             p.update(OTHER, WIND, t)
@@ -119,7 +119,7 @@ def test_a_worker_that_dies_with_every_job_is_given_up_after_its_respawns_as_an_
         t0 = time.monotonic()
         while time.monotonic() - t0 < 15.0:
             g = p.update(OTHER, WIND, t)
-            pid = p.worker_pid
+            pid = p.worker.pid
             if pid is not None and pid not in killed and p.worker.busy:
                 os.kill(pid, signal.SIGKILL)   # every worker dies with the job it holds
                 killed.add(pid)

@@ -60,7 +60,7 @@ import numpy as np
 from .backend import get_array_module, to_numpy
 from .config import ConfigError, check_keys, non_negative, number, positive
 from .dynamics import step
-from .value_worker import GridWorker, SupervisedWorker, WorkerFailed, WorkerLimits  # noqa: F401 (GridWorker: re-export)
+from .value_worker import GridWorker, SupervisedWorker, WorkerLimits  # noqa: F401 - GridWorker: named here too
 
 BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
 MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
@@ -438,11 +438,6 @@ class ValueProvider:
         """The :class:`~mppi_guidance_ros.core.value_worker.SupervisedWorker` (worker mode; else ``None``)."""
         return self._worker
 
-    @property
-    def worker_pid(self):
-        """The worker process's id (``None``: lockstep, closed, or between a failure and its replacement)."""
-        return None if self._worker is None else self._worker.pid
-
     def _stale(self, waypoints, wind, ref) -> bool:
         if ref is None:
             return True
@@ -465,7 +460,11 @@ class ValueProvider:
                 if now >= when[0]:
                     self._install(when[1], wp, w)
             elif idle:
-                self._install_future(when, wp, w)
+                try:
+                    g = when.result()
+                except ConfigError as exc:   # the job's, or how the worker failed: keep flying without the term
+                    g = exc
+                self._install(g, wp, w)
         st = self.settings
         if self._anchor is None or math.hypot(wind[0] - self._anchor[0][0],
                                               wind[1] - self._anchor[0][1]) > 0.5 * st.wind_tolerance:
@@ -564,13 +563,6 @@ class ValueProvider:
             self._start_worker()
         self._worker.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
         self._pending = (self._worker, waypoints, wind)
-
-    def _install_future(self, fut, wp, w):
-        try:
-            g = fut.result()
-        except ConfigError as exc:   # the job's, or how the worker failed: keep flying without the term
-            g = exc
-        self._install(g, wp, w)
 
     def _install(self, g, wp, w):
         self._pending = None

@@ -234,15 +234,14 @@ class SupervisedWorker:
     :meth:`poll` every control step until it says the job is finished, then :meth:`result`.
     :meth:`health` says how it stands (read-only: safe from another thread)."""
 
-    def __init__(self, limits: WorkerLimits | None = None, clock=time.monotonic):
+    def __init__(self, limits: WorkerLimits | None = None):
         self.limits = WorkerLimits() if limits is None else limits
-        self._clock = clock
         self._worker = GridWorker()   # spawned now, so that its imports are done before the first job
         self._dying = []              # killed processes not reaped yet
         self._job = None              # (fn, args) of the job in flight
-        self._since = None            # when it went to the current worker [clock s]
+        self._since = None            # when it went to the current worker [s, time.monotonic]
         self._result = None           # the finished job's (kind, value)
-        self._respawn_at = None       # when the next replacement starts [clock s]
+        self._respawn_at = None       # when the next replacement starts [s, time.monotonic]
         self.failures = 0             # worker failures in a row (a finished job resets it)
         self.respawns = 0             # replacements started, in all
         self.failure = None           # the last failure, until a replacement is ready (idle) or finishes a job
@@ -273,19 +272,19 @@ class SupervisedWorker:
             raise RuntimeError("SupervisedWorker: a job is already running")
         self._job, self._result, self.gave_up = (fn, args), None, False
         if self._worker is None and self._respawn_at is None:
-            self._respawn_at = self._clock()
+            self._respawn_at = time.monotonic()
         self.poll()
 
     def _send(self):
         fn, args = self._job
         self._worker.submit(fn, *args)
-        self._since = self._clock()
+        self._since = time.monotonic()
 
     def poll(self) -> bool:
         """Advance without waiting: reap, read results, notice a dead or hung worker, start a replacement
         that is due (and resubmit the job to it). True when no job is in flight (the last one's result is
         then :meth:`result`'s)."""
-        now = self._clock()
+        now = time.monotonic()
         self._dying = [w for w in self._dying if not w.reaped()]
         w = self._worker
         if w is None:
@@ -366,7 +365,7 @@ class SupervisedWorker:
                               f"{self.failures} in a row); the term prices the peak alone or the last grid meanwhile")
         since = self._since
         if self._job is not None and since is not None:
-            ran = self._clock() - since
+            ran = time.monotonic() - since
             if ran > lim.job_timeout:
                 return "failed", f"cost-to-go: the grid has computed for {ran:.1f} s (hung?); replacing the worker"
             if ran > lim.job_warn:
