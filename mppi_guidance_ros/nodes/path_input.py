@@ -8,7 +8,8 @@ a second copy equal byte for byte or field for field within :data:`DUPLICATE_WIN
 is dropped; the same path published again later is a new message, e.g. a mission restart), and
 tells the node's QoS check that the transient-local one is paired (no "volatile publisher"
 warning for it). After the callback, when ``accepted()`` returned a new object (the node took
-the path), one INFO line names it.
+the path), one INFO line names it: at most one line per ``PATH_LOG_INTERVAL``, the next one
+saying how many more were accepted meanwhile.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ PATH_VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliabi
                                durability=DurabilityPolicy.VOLATILE)
 
 
+PATH_LOG_INTERVAL = 1.0  # [s, steady] at most one "new path accepted" line this often (a path flood)
 DUPLICATE_WINDOW = 1.0  # [s, steady] a copy of the last message this soon after it is its twin from the other subscription
 
 
@@ -46,6 +48,9 @@ class PathInput:
         self._last = None
         self._last_t = 0.0
         self.duplicates = 0
+        self.accepted_count = 0      # paths the node took
+        self._logged_t = None        # steady time of the last "new path accepted" line
+        self._unlogged = 0           # paths accepted since it, not logged
         self.latched = node.create_subscription(msg_type, topic, self._on_msg, LATCHED_QOS, raw=raw)
         self.volatile = node.create_subscription(msg_type, topic, self._on_msg, PATH_VOLATILE_QOS, raw=raw)
         paired = getattr(node, "_qos_paired", None)
@@ -66,5 +71,11 @@ class PathInput:
             return
         after = self.accepted()
         if after is not None and after is not before:
-            self.node.get_logger().info(f"{self.what}: new path accepted: {describe_path(after)}")
+            self.accepted_count += 1
+            if self._logged_t is not None and now - self._logged_t < PATH_LOG_INTERVAL:
+                self._unlogged += 1  # a path flood: one line per PATH_LOG_INTERVAL, counting the rest
+                return
+            more = f" ({self._unlogged} more accepted since the last line)" if self._unlogged else ""
+            self._logged_t, self._unlogged = now, 0
+            self.node.get_logger().info(f"{self.what}: new path accepted: {describe_path(after)}{more}")
 
