@@ -50,7 +50,7 @@ class WorkerFailed(ConfigError):
 
 
 def _worker_main(fd: int):
-    """The worker process of :class:`GridWorker` (``python -c``, its own session): says it is ready, then
+    """The worker process of :class:`GridWorker` (``python -c``, ``start_new_session``): says it is ready, then
     computes one job per message until its parent closes the socket (a parent that died without
     :meth:`GridWorker.close` ends it too). It yields the CPU to the control loop (``nice`` 10: the grid
     may be late; a solve may not) and ignores SIGINT (Ctrl-C is its parent's to handle)."""
@@ -101,9 +101,9 @@ class GridWorker:
     """One worker process that runs one job at a time; jobs and results are pickled over a socket pair
     (``multiprocessing.connection.Connection``).
 
-    The worker is a ``python -c`` child in its own session (``start_new_session``): a Ctrl-C, or a SIGINT
-    to the node's process group, reaches the node alone, which then stops the worker with :meth:`close`
-    (or, at its exit, a finalizer does). No ``concurrent.futures`` executor and no ``multiprocessing``
+    The worker is a ``python -c`` child started with ``start_new_session`` (outside the node's process
+    group): a Ctrl-C, or a SIGINT to the node's process group, reaches the node alone, which then stops
+    the worker with :meth:`close` (or, at its exit, a finalizer does). No ``concurrent.futures`` executor and no ``multiprocessing``
     child: both printed tracebacks from the worker when a SIGINT reached it during start-up or at the
     interpreter's exit (docs/RELIABILITY.md). :attr:`dead` says why the process is gone, once it is."""
 
