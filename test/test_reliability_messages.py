@@ -366,23 +366,29 @@ def test_stale_odometry_commands_zero_with_diagnostics_error_until_fresh_data(h,
                  and "odometry stale" not in diag_message(diag_status(diags, node.get_name())), what="not stale")
 
 
-def test_odometry_staleness_runs_on_the_node_clock_so_a_paused_sim_clock_never_goes_stale(h):
+def test_odometry_staleness_ignores_the_nodes_own_blocking_work(h):
+    """A lockstep run's clock and odometry wait for the node while it computes (a solve, a first
+    compile): the executor blocked for 4x odom_timeout is not odometry age. (A sim clock that
+    stands still while the node is free does go stale: test_time_configs.py.)"""
+    import time  # noqa: PLC0415
+
     node, cmds, diags, po, pt = _controller_rig(h, PursuitGuidanceNode, dict(odom_timeout=0.1))
     node.set_parameters([Parameter("use_sim_time", value=True)])
     clock = h.probe.create_publisher(Clock, "/clock", CLOCK_QOS)
     c = Clock()
-    set_stamp(c.clock, 5000 * MS)
-    clock.publish(c)
-    h.spin_until(lambda: node.get_clock().now().nanoseconds == 5000 * MS, what="sim time")
-    po.publish(make_odom(5000 * MS, 0.0, 0.0, 0.0))
-    pt.publish(make_point(5000 * MS, 4.0, 3.0))
-    h.spin_until(lambda: cmds, what="command")
-    h.spin_for(0.4)  # 4x odom_timeout of wall time, but sim time stands still (lockstep waits)
-    assert not node.inputs.odom_stale and len(cmds) == 1
-    set_stamp(c.clock, 5200 * MS)  # sim time moves on without odometry: stale
-    clock.publish(c)
-    h.spin_until(lambda: node.inputs.odom_stale and len(cmds) >= 2, what="stale on sim time")
-    assert cmds[-1].accel.linear.y == 0.0 and stamp_ns(cmds[-1].header.stamp) == 5200 * MS
+    for k in range(2):
+        ns = (5000 + 10 * k) * MS
+        set_stamp(c.clock, ns)
+        clock.publish(c)
+        h.spin_until(lambda: node.get_clock().now().nanoseconds == ns, what="sim time")
+        po.publish(make_odom(ns, 0.1 * k, 0.0, 0.0))
+        pt.publish(make_point(ns, 4.0, 3.0))
+        h.spin_until(lambda: len(cmds) == k + 1, what="command")
+        if k == 0:
+            time.sleep(0.4)  # the node's executor is blocked (its own work): nothing is spun
+    h.spin_for(0.05)
+    assert not node.inputs.odom_stale and len(cmds) == 2 and cmds[-1].accel.linear.y != 0.0
+    assert "odom_stale" not in node.counters.counts
 
 
 def test_wind_estimate_that_stops_gives_last_estimate_then_no_wind_and_says_so(h, capfd):

@@ -92,7 +92,7 @@ class GuidanceNode(Node):
         self.stamp_gate = StampGate()  # the time-base rules of this node's inputs
         self._clock_ns = None          # node clock at the last look, and the steady time it last moved
         self._clock_moved = time.monotonic()
-        self._poll = None              # steady time of the last watchdog poll
+        self._poll = time.monotonic()  # steady time of the last watchdog poll (the first one: now)
         self.poll_late = False         # that poll came late (the executor was blocked): decide nothing
         self._unblocked = None         # steady time of the last late poll (input ages count from it)
         self._last_input = None        # steady time of the last input message (valid, any stamp)
