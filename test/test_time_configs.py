@@ -133,3 +133,27 @@ def test_a_clock_that_stops_while_wall_stamped_odometry_goes_on_is_reported_and_
         st = diag_status(f.rig.diags, f.rig.node.get_name())
         assert diag_level(st) >= 1 and "has stood at" in diag_message(st), diag_message(st)
         assert not f.rig.node.inputs.odom_stale
+
+
+@pytest.mark.parametrize("files,sim", [(("pursuit_guidance.yaml",), True),
+                                       (("pursuit_guidance.yaml", "vehicle.yaml"), False)], ids=["simulation", "vehicle"])
+def test_the_shipped_params_sets_simulation_and_vehicle(files, sim):
+    """config/<node>.yaml is the simulation set (sim time); config/vehicle.yaml after it flies on the wall clock."""
+    import os  # noqa: PLC0415
+
+    import rclpy  # noqa: PLC0415
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+
+    cfg = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config")
+    args = ["--ros-args"] + [a for f in files for a in ("--params-file", os.path.join(cfg, f))]
+    ctx = rclpy.Context()
+    rclpy.init(args=args, context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = PursuitGuidanceNode(context=ctx, namespace="/uav7")
+        try:
+            assert node.get_parameter("use_sim_time").value is sim
+            assert node.params["gain"] == 2.0  # the node's own file still applies
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
