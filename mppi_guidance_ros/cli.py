@@ -192,6 +192,7 @@ def main(argv=None) -> int:
         return 0
     if not args.scenario and not args.scenario_file:
         build_parser().error("one of --scenario or --scenario-file is required (or --list)")
+    record_errors = ()
     try:
         if args.backend == "kernel" and args.device == "cpu":
             raise ConfigError("--backend: 'kernel' needs --device cuda")
@@ -259,6 +260,10 @@ def main(argv=None) -> int:
               f"preset {preset} | seed {args.seed}")
         index = []
         progress = _progress_printer(args.quiet)
+        if args.record:
+            from .recording import RecordingError  # noqa: PLC0415 - rclpy only with --engine ros
+
+            record_errors = (RecordingError,)
         for scn, out_dir in zip(scenarios, dirs):
             t0 = time.perf_counter()
             rec = {}
@@ -285,6 +290,9 @@ def main(argv=None) -> int:
         msg = " ".join(str(exc).splitlines())
         print(f"mppi_guidance_demo: error: {msg[:600]}", file=sys.stderr)
         return 2
+    except record_errors as exc:  # a recording that could not be written (a full disk)
+        print(f"mppi_guidance_demo: error: {' '.join(str(exc).splitlines())[:600]}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("mppi_guidance_demo: interrupted", file=sys.stderr)
         return 130

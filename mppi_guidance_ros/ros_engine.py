@@ -539,17 +539,29 @@ class InProcessStack:
         return self.spin_until(lambda: mc.counts.get(odom, 0) >= rec.next_k, timeout=timeout, poll=0.01)
 
     def close(self) -> None:
+        """Stop the executor and every node. When the MCAP file could not be written, raise its
+        :class:`~mppi_guidance_ros.recording.RecordingError` after the teardown, unless an exception
+        is already on its way (a ``with`` body or :meth:`start` that failed)."""
+        import sys  # noqa: PLC0415
+
+        from .recording import RecordingError  # noqa: PLC0415
+
+        failed = None
         if self.executor is not None:
             self.executor.shutdown()
             self.executor = None
         for node in self.nodes.values():
             try:
                 node.destroy_node()
+            except RecordingError as exc:
+                failed = exc
             except Exception:  # noqa: BLE001 - best effort teardown
                 pass
         if self.context is not None:
             rclpy.try_shutdown(context=self.context)
             self.context = None
+        if failed is not None and sys.exc_info()[1] is None:
+            raise failed
 
     def __enter__(self):
         if self.context is None:

@@ -26,8 +26,10 @@ completion (the controllers' ``on_complete`` behaviour, by default a loiter arou
 waypoint) until SIGINT. ``--record FILE.mcap``: every topic of the run into MCAP (ROS 2
 encoding; ``ros2 bag info``/``play`` and Foxglove open it).
 
-Exit codes: 0 done or interrupted (SIGINT, SIGTERM); 1 the run stalled or a node failed; 2
-bad arguments or input (one line naming the field and value).
+Exit codes: 0 done or interrupted (SIGINT, SIGTERM); 1 the run stalled, a node failed or the
+recording could not be written (one line naming the file and the OS error, and no "recorded"
+line: the run stops at the failed write; the file keeps its complete chunks); 2 bad arguments or
+input (one line naming the field and value).
 """
 
 from __future__ import annotations
@@ -165,6 +167,7 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)  # a supervisor, `timeout`: like SIGINT
+    started, reported = False, None
     try:
         try:
             stack.start()
@@ -172,6 +175,7 @@ def main(argv=None) -> int:
             return _fail(str(exc).splitlines()[0])
         except Exception as exc:  # noqa: BLE001 - rclpy's errors for unparsable --ros-args, refused parameters
             return _fail(f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+        started = True
         sim = stack.nodes["uav_simulator"]
         names = sorted({n for node in stack.nodes.values() for n in (p.topic_name for p in node.publishers)
                         if not n.endswith(("/rosout", "/parameter_events"))})
@@ -190,6 +194,10 @@ def main(argv=None) -> int:
             stack.spin_until(lambda: False)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr, flush=True)
+    except RecordingError as exc:  # a write to the MCAP file failed (a full disk): the run stops
+        reported = str(exc)
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        rc = 1
     except Exception as exc:  # noqa: BLE001 - a stalled run (RuntimeError), a node that failed
         from rclpy.executors import ExternalShutdownException  # noqa: PLC0415
 
@@ -205,8 +213,13 @@ def main(argv=None) -> int:
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not break the clean-up
         mc = stack.mcap
-        stack.close()
-        if mc is not None:
+        try:
+            stack.close()
+        except RecordingError as exc:  # the summary could not be written (or an earlier write failed)
+            if str(exc) != reported:
+                print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+            rc = 1
+        if started and mc is not None and mc.file.error is None:
             counts = mc.file.counts
             print(f"{PROG}: recorded {sum(counts.values())} messages on {len(counts)} topics to {args.record}",
                   flush=True)
