@@ -299,7 +299,7 @@ def main(argv=None) -> int:
             runs = [r.strip() for r in a.runs.split(",")] if a.runs else None
             spec = campaign_from_scenario(a.scenario, a.flights, preset=a.preset or "paper",
                                           sweep=parse_sweep(a.sweep), master_seed=a.master_seed, runs=runs)
-        shard = parse_shard(shard, spec.flights)
+        shard = parse_shard(a.shard, spec.flights)
         if os.path.exists(a.output) and not os.path.isdir(a.output):
             raise ConfigError(f"--output: {a.output!r} exists and is not a directory")
         device = resolve_device(a.device, log=lambda m: print(f"{PROG}: {m}", file=sys.stderr))

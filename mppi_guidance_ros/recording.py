@@ -537,7 +537,7 @@ class Recording:
                             if m is not None:
                                 out.append(m)
                     except Exception as exc:  # noqa: BLE001 - bad bytes make the parsers raise anything
-                        raise _Stop(f"a damaged {name} record at byte {pos} ({_first_line(exc)})") from None
+                        raise _Stop(f"the {name} record at byte {pos} is unreadable ({_first_line(exc)})") from None
                     if isinstance(rec, DataEnd):
                         data_end = rec
                         if rec.data_section_crc and rec.data_section_crc != crc:
