@@ -334,3 +334,13 @@ def test_the_stack_raises_a_summary_that_cannot_be_written_on_close_unless_it_is
     with pytest.raises(ValueError, match="the run's own error"):
         with InProcessStack(scn, scn.run("pursuit"), record="/dev/full", executor="single"):
             raise ValueError("the run's own error")
+
+
+@pytest.mark.parametrize("target, words", [("dir", "Is a directory"), ("/proc/x.mcap", "/proc/x.mcap")],
+                         ids=["a-directory", "proc"])
+def test_guidance_stack_refuses_a_record_path_it_cannot_open_before_the_run(tmp_path, target, words):
+    path = str(tmp_path) if target == "dir" else target
+    r, ours = _stack("--record", path)
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert len(ours) == 1 and ours[0].startswith("guidance_stack: error: record: cannot write") and words in ours[0]
+    assert "publishing" not in r.stdout and "Traceback" not in r.stderr
