@@ -72,6 +72,8 @@ CONFIGS = {
 
 
 SIM_EXTRA = {}   # simulator parameters from the command line (--wind, --duration)
+TARGET_EXTRA = {}  # virtual_target parameters (benchmarks/rogue_stamps.py: the path)
+ROGUE = None     # callable(probe, seconds since the first pose): extra odometry from another source
 
 
 def shipped(node: str) -> dict:
@@ -87,6 +89,8 @@ class Probe(Node):
                          parameter_overrides=[Parameter("use_sim_time", value=False)])
         self.poses, self.cmds, self.diags, self.winds = [], [], [], []
         self.complete_wall = None
+        self.resets = {}                 # node name -> its count.time_base_reset (from /diagnostics)
+        self.rogue_pub = self.create_publisher(Odometry, "odom", RECORD_QOS) if ROGUE is not None else None
         self.create_subscription(Odometry, "odom", self._odom, RECORD_QOS)
         self.create_subscription(AccelStamped, "cmd/lateral_accel", self._cmd, RECORD_QOS)
         self.create_subscription(DiagnosticArray, f"{ns}/diagnostics", self._diag, 100)
@@ -97,6 +101,8 @@ class Probe(Node):
         self.winds.append((stamp_ns(m.header.stamp), m.vector.x, m.vector.y, time.time_ns()))
 
     def _odom(self, m):
+        if m.child_frame_id == "rogue":
+            return  # the rogue source's (benchmarks/rogue_stamps.py)
         if self.poses and stamp_ns(m.header.stamp) <= self.poses[-1][0]:
             return  # a republished state (lockstep, waiting for the first command)
         q = m.pose.pose.orientation
@@ -108,6 +114,9 @@ class Probe(Node):
 
     def _diag(self, arr):
         for st in arr.status:
+            for kv in st.values:
+                if kv.key == "count.time_base_reset":
+                    self.resets[st.name.rsplit("/", 1)[-1]] = int(kv.value)
             if st.name.endswith("mppi_controller"):
                 self.diags.append((time.time_ns(), st.level[0] if isinstance(st.level, bytes) else int(st.level),
                                    st.message, {kv.key: kv.value for kv in st.values}))
@@ -175,7 +184,7 @@ def fly(install: str, env: dict, scn, name: str, over: dict, mode: str, tmp: str
            "start_timeout": 60.0, "stop_on_complete": True, "command_timeout": 2.0,
            "initial.x": float(x0), "initial.y": float(y0), "initial.yaw": float(yaw0), **SIM_EXTRA}
     ctrl = {"use_sim_time": not rt, **over}
-    params = {"uav_simulator": sim, "mppi_controller": ctrl, "virtual_target": {"use_sim_time": not rt},
+    params = {"uav_simulator": sim, "mppi_controller": ctrl, "virtual_target": {"use_sim_time": not rt, **TARGET_EXTRA},
               "ndo_estimator": {"use_sim_time": not rt}}
     pfile = os.path.join(tmp, f"{name}_{mode}.yaml")
     with open(pfile, "w") as f:
@@ -199,7 +208,9 @@ def fly(install: str, env: dict, scn, name: str, over: dict, mode: str, tmp: str
         deadline = time.monotonic() + timeout
         last_n, last_change = 0, time.monotonic()
         while time.monotonic() < deadline:
-            ex.spin_once(timeout_sec=0.05)
+            ex.spin_once(timeout_sec=0.01 if ROGUE is not None else 0.05)
+            if ROGUE is not None and probe.poses:
+                ROGUE(probe, (time.time_ns() - probe.poses[0][5]) / 1e9)
             for exe, p in procs.items():
                 if p.poll() is not None:
                     raise RuntimeError(f"{exe} exited ({p.returncode}); log {tmp}/{name}_{mode}{run}_{exe}.log")
@@ -220,7 +231,8 @@ def fly(install: str, env: dict, scn, name: str, over: dict, mode: str, tmp: str
             probe.destroy_node()
         rclpy.try_shutdown(context=ctx)
     airspeed = float(shipped("uav_simulator")["airspeed"])
-    out = {"config": name, "mode": mode, "run": run, "wall_s": wall, "poses": len(probe.poses)}
+    out = {"config": name, "mode": mode, "run": run, "wall_s": wall, "poses": len(probe.poses),
+           "time_base_resets": dict(probe.resets)}
     out.update(score(scn, probe.poses, airspeed))
     if TRACE_DIR:
         save_trace(f"{name}_{mode}{run}", probe)
