@@ -32,7 +32,7 @@ class BaselineGuidanceNode(GuidanceNode):
         nodes/mission_end.py) with ``loiter_command(ns, pose, target_state, target_point, wind,
         loiter_path)`` -- the node's own law on the loiter polygon. The laws here fly onto the
         target's circle itself (as pursuit guidance does), so the circle is ``loiter_radius``."""
-        from .input_sync import GuidanceInputs  # noqa: PLC0415
+        from .inputs import GuidanceInputs  # noqa: PLC0415
         from .mission_end import MissionEnd  # noqa: PLC0415
         from .outputs import SetpointOutputs  # noqa: PLC0415
 

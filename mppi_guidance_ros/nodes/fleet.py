@@ -63,7 +63,7 @@ from ..core.mppi_result import predict_trajectory
 from ..core.path import TargetTracker
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters
 from .input_checks import StampGate
-from .input_sync import PENDING, GuidanceInputs
+from .inputs import PENDING, GuidanceInputs
 from .params import ParameterError
 
 VEHICLE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*")  # one ROS name token: no '/', '__', trailing '_'
@@ -227,12 +227,12 @@ class Vehicle:
         self.seen_ns = None          # newest stamp whose inputs were complete
         self.job_ns = None           # realtime: the pose of its last solve (the warm start's)
         self.reset_requested = False  # realtime: cold start before the worker's next solve
-        from .timing import RollingStats  # noqa: PLC0415
+        from .realtime import RollingStats  # noqa: PLC0415
 
         self.solve_latency = RollingStats(50)  # realtime: pose stamp -> publish of its solved commands [s]
         self.pending_path = None     # (ns, inputs) that came before any path
         self.setpoints = SetpointOutputs(self.view, lambda: node.params["airspeed"], p["map_frame"], p["base_frame"])
-        from .timing import RealtimeControl  # noqa: PLC0415
+        from .realtime import RealtimeControl  # noqa: PLC0415
 
         self.inputs = GuidanceInputs(self.view, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
                                      p["base_frame"], node._max_wind, on_recover=self.cold_start,
@@ -691,7 +691,7 @@ class FleetControl:
     def _start_realtime(self) -> None:
         from rclpy.clock import Clock, ClockType  # noqa: PLC0415
 
-        from .timing import SWITCH_INTERVAL, RollingStats, SolveWorker  # noqa: PLC0415
+        from .realtime import SWITCH_INTERVAL, RollingStats, SolveWorker  # noqa: PLC0415
 
         node = self.node
         for v in self.vehicles:
@@ -723,7 +723,7 @@ class FleetControl:
 
     def _job(self, items, held):
         """Worker thread: warm starts aligned, poses predicted by each vehicle's latency, one batched solve."""
-        from .timing import median_latency, predict_pose, shift_sequence, ticks_after  # noqa: PLC0415
+        from .realtime import median_latency, predict_pose, shift_sequence, ticks_after  # noqa: PLC0415
 
         node = self.node
         with node._solver_lock:

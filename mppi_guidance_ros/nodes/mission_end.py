@@ -174,7 +174,7 @@ class MissionEnd:
             accel = self._loiter(ns, pose)
             if accel is None:
                 return
-            from .input_sync import PENDING  # noqa: PLC0415
+            from .inputs import PENDING  # noqa: PLC0415
 
             if accel is PENDING:
                 return  # a real-time worker solves it: :meth:`publish` follows

@@ -42,13 +42,13 @@ from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, MAP_FRAME
 from .conversions import set_stamp, yaw_to_quaternion
 from .diagnostics import DIAG_ERROR, DIAG_WARN
-from .input_sync import GuidanceInputs
+from .inputs import GuidanceInputs
 from .mission_end import MissionEnd, mission_end_specs
 from .outputs import SetpointOutputs, setpoint_specs
 from .path_input import PathInput
 from .params import ParameterSet, ParamSpec, frame_spec, timeout_specs
 from .stall import StallMonitor, stall_specs
-from .timing import RealtimeControl, realtime_specs
+from .realtime import RealtimeControl, realtime_specs
 from .virtual_target import path_from_wire
 
 LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
@@ -224,7 +224,7 @@ class MppiControllerNode(GuidanceNode):
         self.fallback_reason = None   # set when a CUDA error moved the controller to the CPU
         self._solver_failing = False  # the last solve raised (on the CPU): zero command
         self._solver_lock = threading.RLock()  # the solver is used by one thread at a time (realtime: the worker)
-        self.rt = None                # real time (nodes/timing.py): mode, worker, deadline policy, statistics
+        self.rt = None                # real time (nodes/realtime.py): mode, worker, deadline policy, statistics
         self.stall = StallMonitor()   # along-path progress watchdog (nodes/stall.py)
         self.params = ParameterSet(self, mppi_specs(), self._apply)
         from .fleet import FleetControl, declare_fleet  # noqa: PLC0415  (fleet mode: docs/NODES.md, "Fleet")

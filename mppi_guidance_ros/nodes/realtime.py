@@ -477,7 +477,7 @@ class RealtimeControl:
     def submit(self, ns: int, state, target, wind, keep_rollouts: bool, loiter: bool = False):
         """Hand a due solve to the worker (realtime); the answer is :data:`PENDING`. ``loiter``: a
         solve on the loiter circle after the mission (answered through the node's mission end)."""
-        from .input_sync import PENDING  # noqa: PLC0415
+        from .inputs import PENDING  # noqa: PLC0415
 
         held = self.node._accel  # the command in effect until this solve's answer arrives
         tag = ("loiter", ns, keep_rollouts, float(state[2])) if loiter else ("solve", ns, keep_rollouts)
