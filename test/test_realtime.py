@@ -24,7 +24,8 @@ from ros_fixtures import (RosHarness, diag_level, diag_status, diag_values, make
 from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, STREAM_QOS
 from mppi_guidance_ros.nodes.conversions import stamp_ns
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode
-from mppi_guidance_ros.nodes.realtime import DeadlineAdapter, RollingStats, fitting_samples
+from mppi_guidance_ros.nodes.deadline import DeadlineAdapter, fitting_samples
+from mppi_guidance_ros.nodes.stats import RollingStats
 from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode
 
 SMALL = dict(samples=64, horizon=10, warmup_iterations=1, device="cpu", backend="array", mode="realtime",

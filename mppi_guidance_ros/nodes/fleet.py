@@ -227,7 +227,7 @@ class Vehicle:
         self.seen_ns = None          # newest stamp whose inputs were complete
         self.job_ns = None           # realtime: the pose of its last solve (the warm start's)
         self.reset_requested = False  # realtime: cold start before the worker's next solve
-        from .realtime import RollingStats  # noqa: PLC0415
+        from .stats import RollingStats  # noqa: PLC0415
 
         self.solve_latency = RollingStats(50)  # realtime: pose stamp -> publish of its solved commands [s]
         self.pending_path = None     # (ns, inputs) that came before any path
@@ -691,7 +691,8 @@ class FleetControl:
     def _start_realtime(self) -> None:
         from rclpy.clock import Clock, ClockType  # noqa: PLC0415
 
-        from .realtime import SWITCH_INTERVAL, RollingStats, SolveWorker  # noqa: PLC0415
+        from .solve_worker import SWITCH_INTERVAL, SolveWorker  # noqa: PLC0415
+        from .stats import RollingStats  # noqa: PLC0415
 
         node = self.node
         for v in self.vehicles:
@@ -723,7 +724,7 @@ class FleetControl:
 
     def _job(self, items, held):
         """Worker thread: warm starts aligned, poses predicted by each vehicle's latency, one batched solve."""
-        from .realtime import median_latency, predict_pose, shift_sequence, ticks_after  # noqa: PLC0415
+        from .latency import median_latency, predict_pose, shift_sequence, ticks_after  # noqa: PLC0415
 
         node = self.node
         with node._solver_lock:

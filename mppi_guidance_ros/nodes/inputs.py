@@ -10,7 +10,7 @@ from .conventions import LATCHED_QOS, STREAM_QOS
 from .conversions import NS_PER_S, quaternion_to_yaw, set_stamp
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
 from .input_checks import odom_error, xy_error
-from .realtime import RollingStats
+from .stats import RollingStats
 
 PENDING = object()  # on_inputs' answer "a worker is solving this pose; the command follows" (realtime)
 

@@ -1,286 +1,25 @@
-"""Real time: rolling statistics (last N samples, percentiles), the solve worker thread, and the
-deadline policy that shrinks and regrows MPPI's work per step (``deadline_policy: adapt``).
+"""Real time of ``mppi_controller``: its parameters, and :class:`RealtimeControl` (the mode, the solve worker,
+the deadline policy's reduced-K instances, the statistics and their diagnostics).
 
-ROS-free except :class:`SolveWorker`, which wakes the executor through an rclpy guard condition
-(the worker only computes; every publish happens on the executor thread).
+Its parts: :mod:`.solve_worker` (the worker thread), :mod:`.deadline` (the deadline policy),
+:mod:`.latency` (latency compensation, the warm start across dropped poses), :mod:`.stats` (rolling statistics).
 """
 
 from __future__ import annotations
 
 import math
 import sys
-import threading
 import time
 from collections import deque
-from typing import Callable
 
+from .deadline import SOLVE_BUDGET, DeadlineAdapter, fitting_samples
+from .inputs import PENDING
+from .latency import median_latency, predict_pose, shift_sequence, ticks_after
+from .solve_worker import SWITCH_INTERVAL, SolveWorker
+from .stats import RollingStats
 
-class RollingStats:
-    """The last ``n`` samples of a quantity: count, percentiles and max over that window.
-
-    ``total`` counts every sample ever added (the window holds the newest ``n``)."""
-
-    def __init__(self, n: int = 1000):
-        self.window = deque(maxlen=int(n))
-        self.total = 0
-
-    def add(self, x: float) -> None:
-        self.window.append(float(x))
-        self.total += 1
-
-    def __len__(self) -> int:
-        return len(self.window)
-
-    def clear(self) -> None:
-        self.window.clear()
-
-    @property
-    def last(self) -> float | None:
-        return self.window[-1] if self.window else None
-
-    def percentile(self, q: float) -> float | None:
-        """Nearest-rank percentile ``q`` (0..100) of the window, ``None`` when empty."""
-        if not self.window:
-            return None
-        s = sorted(self.window)
-        return s[min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))]
-
-    def summary(self) -> dict:
-        """``{count, p50, p95, p99, max, mean}`` of the window (``{count: 0}`` when empty)."""
-        if not self.window:
-            return {"count": 0}
-        s = sorted(self.window)
-        n = len(s)
-
-        def rank(q):
-            return s[min(n - 1, max(0, int(math.ceil(q / 100.0 * n)) - 1))]
-
-        return {"count": n, "p50": rank(50), "p95": rank(95), "p99": rank(99), "max": s[-1],
-                "mean": sum(s) / n}
-
-    def values(self, prefix: str, scale: float = 1e3, unit: str = "ms") -> dict:
-        """Diagnostics key/values ``<prefix>_p50_ms`` ... (scaled), empty when there are no samples."""
-        sm = self.summary()
-        if not sm["count"]:
-            return {}
-        return {f"{prefix}_{k}_{unit}": scale * sm[k] for k in ("p50", "p95", "p99", "max")}
-
-
-# --------------------------------------------------------------------------- the deadline policy
-class DeadlineAdapter:
-    """``deadline_policy: adapt``: meet the solve budget by shrinking the work per control step.
-
-    Levels, from the most work to the least: the configured iterations down to 1 at the full K,
-    then K halved step by step down to ``min_samples`` (1 iteration). After a solve that took
-    longer than ``budget`` the level drops by one; after a second overrun in a row it drops to
-    the work that would fit (time taken as linear in K x iterations), so one spike of the
-    machine's load costs one level, a device that is too slow a few solves; after
-    ``grow_after`` solves in a row whose time, scaled to the next bigger level, would still fit
-    in ``grow_margin`` x budget, it grows by one.
-
-    Pure logic (no clocks): :meth:`observe` takes the measured solve time of the current level.
-    """
-
-    def __init__(self, samples: int, iterations: int, budget_s: float, min_samples: int,
-                 grow_after: int = 10, grow_margin: float = 0.7):
-        self.budget = float(budget_s)
-        self.grow_after = int(grow_after)
-        self.grow_margin = float(grow_margin)
-        self.levels = self.make_levels(samples, iterations, min_samples)
-        self.index = 0
-        self.slack_run = 0
-        self.over_run = 0
-        self.shrinks = 0
-        self.grows = 0
-
-    @staticmethod
-    def make_levels(samples: int, iterations: int, min_samples: int) -> list[tuple[int, int]]:
-        """``[(K, iterations), ...]`` from the configured work down to the floor."""
-        floor = max(1, min(int(min_samples), int(samples)))
-        levels = [(int(samples), it) for it in range(int(iterations), 0, -1)]
-        k = int(samples)
-        while k // 2 >= floor:
-            k //= 2
-            levels.append((k, 1))
-        if levels[-1][0] > floor:
-            levels.append((floor, 1))
-        return levels
-
-    @property
-    def level(self) -> tuple[int, int]:
-        return self.levels[self.index]
-
-    def work(self, index: int | None = None) -> float:
-        k, it = self.levels[self.index if index is None else index]
-        return float(k * it)
-
-    def start_at(self, t_iter_full: float) -> None:
-        """Start at the biggest level whose predicted time (``t_iter_full`` per iteration at the full K,
-        linear in K x iterations) fits the budget."""
-        full = self.work(0) / self.levels[0][1]  # K at 1 iteration
-        for i in range(len(self.levels)):
-            if t_iter_full * self.work(i) / full <= self.budget * self.grow_margin:
-                self.index = i
-                return
-        self.index = len(self.levels) - 1
-
-    def observe(self, solve_s: float) -> tuple[int, int] | None:
-        """Record one solve at the current level; the new level if it changed, else ``None``."""
-        if solve_s > self.budget:
-            self.slack_run = 0
-            self.over_run += 1
-            if self.index == len(self.levels) - 1:
-                return None
-            i = self.index + 1
-            if self.over_run >= 2:
-                # The work that would fit: jump as many levels as the overrun needs (at least one).
-                target = self.work() * self.budget * self.grow_margin / max(solve_s, 1e-12)
-                while i < len(self.levels) - 1 and self.work(i) > target:
-                    i += 1
-            self.index = i
-            self.shrinks += 1
-            return self.level
-        self.over_run = 0
-        if self.index == 0:
-            return None
-        predicted = solve_s * self.work(self.index - 1) / self.work()
-        if predicted <= self.budget * self.grow_margin:
-            self.slack_run += 1
-        else:
-            self.slack_run = 0
-        if self.slack_run >= self.grow_after:
-            self.slack_run = 0
-            self.index -= 1
-            self.grows += 1
-            return self.level
-        return None
-
-
-def fitting_samples(samples: int, t_iter: float, budget_s: float, floor: int = 64) -> int | None:
-    """The largest power-of-two K <= ``samples`` whose predicted iteration time (linear in K from
-    ``t_iter`` at ``samples``) fits ``budget_s``; ``None`` if not even ``floor`` does."""
-    k = 1 << (int(samples).bit_length() - 1)
-    if k > samples:
-        k //= 2
-    while k >= floor:
-        if t_iter * k / samples <= budget_s:
-            return k
-        k //= 2
-    return None
-
-
-# --------------------------------------------------------------------------- latency: prediction, warm start
-def predict_pose(state, held: float, wind, airspeed: float, a_max: float, delay: float):
-    """The pose ``delay`` [s] after ``state = (x, y, psi)`` under the command in effect ``held``
-    (saturated at ``a_max``) and the wind estimate: the exact-arc step of the rollouts
-    (:func:`~mppi_guidance_ros.core.dynamics.step`). Latency compensation solves from it."""
-    import numpy as np  # noqa: PLC0415
-
-    from ..core.dynamics import step  # noqa: PLC0415
-
-    a = max(-a_max, min(a_max, float(held)))
-    w = (0.0, 0.0) if wind is None else wind
-    x, y, psi = step(state[0], state[1], state[2], np.float64(a), float(w[0]), float(w[1]), airspeed, delay)
-    return np.array([float(x), float(y), math.remainder(float(psi), 2.0 * math.pi)])
-
-
-def ticks_after(ns: int, prev_ns: int, ctrl_ns: int) -> int:
-    """Control periods from the pose ``prev_ns`` to the pose ``ns`` (rounded)."""
-    return int(round((ns - prev_ns) / ctrl_ns))
-
-
-def shift_sequence(seq, n: int):
-    """A warm-start sequence ``n`` steps on: its first ``n`` elements dropped, the last repeated."""
-    import numpy as np  # noqa: PLC0415
-
-    seq = np.asarray(seq, dtype=float)
-    n = min(int(n), seq.shape[0])
-    return np.concatenate([seq[n:], np.repeat(seq[-1:], n)]) if n > 0 else seq
-
-
-def median_latency(stats: "RollingStats", params) -> float:
-    """[s] The latency compensation of the next solve from the recent solved commands' latencies:
-    their median, at most ``max_command_age``; 0 when ``latency_compensation`` is off or fewer than 3."""
-    if not params["latency_compensation"] or len(stats) < 3:
-        return 0.0
-    return min(stats.percentile(50), params["max_command_age"])
-
-
-# --------------------------------------------------------------------------- the worker
-class SolveWorker:
-    """One worker thread that runs submitted jobs one at a time; each result is handed back on the
-    executor thread through a guard condition (``on_done(result)`` is called there).
-
-    ``submit(job)`` returns False when a job is still running (the caller keeps the newest input
-    and submits it when the running one is done). Exceptions of a job are handed back as the
-    result (an ``Exception`` instance) so the node decides what to do on its own thread.
-    """
-
-    def __init__(self, node, on_done: Callable[[object], None], name: str = "mppi_solve"):
-        self._on_done = on_done
-        self._cv = threading.Condition()
-        self._job = None
-        self._results = deque()
-        self._busy = False
-        self._stop = False
-        self._gc = node.create_guard_condition(self._deliver)
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        self._thread.start()
-
-    @property
-    def busy(self) -> bool:
-        return self._busy
-
-    def submit(self, job: Callable[[], object]) -> bool:
-        with self._cv:
-            if self._busy or self._stop:
-                return False
-            self._busy = True
-            self._job = job
-            self._cv.notify()
-        return True
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while self._job is None and not self._stop:
-                    self._cv.wait()
-                if self._stop:
-                    return
-                job, self._job = self._job, None
-            try:
-                result = job()
-            except Exception as exc:  # noqa: BLE001 - handed back to the node's thread
-                result = exc
-            with self._cv:
-                self._results.append(result)
-            try:
-                self._gc.trigger()
-            except Exception:  # noqa: BLE001 - the node is being destroyed
-                return
-
-    def _deliver(self) -> None:
-        while True:
-            with self._cv:
-                if not self._results:
-                    return
-                result = self._results.popleft()
-                self._busy = False
-            self._on_done(result)
-
-    def stop(self, timeout: float = 5.0) -> None:
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        if self._thread is not threading.current_thread():
-            self._thread.join(timeout)
-
-
-# --------------------------------------------------------------------------- the controller's real time
 MODES = ("auto", "lockstep", "realtime")
 DEADLINE_POLICIES = ("none", "adapt")
-SWITCH_INTERVAL = 0.0005  # [s] realtime: sys.setswitchinterval (the GIL hand-over to the executor thread)
-SOLVE_BUDGET = 0.6   # adapt: a solve may take this fraction of control_dt (the rest: transport, the executor)
 
 
 def realtime_specs():
@@ -477,8 +216,6 @@ class RealtimeControl:
     def submit(self, ns: int, state, target, wind, keep_rollouts: bool, loiter: bool = False):
         """Hand a due solve to the worker (realtime); the answer is :data:`PENDING`. ``loiter``: a
         solve on the loiter circle after the mission (answered through the node's mission end)."""
-        from .inputs import PENDING  # noqa: PLC0415
-
         held = self.node._accel  # the command in effect until this solve's answer arrives
         tag = ("loiter", ns, keep_rollouts, float(state[2])) if loiter else ("solve", ns, keep_rollouts)
         self._submit(lambda: self._job(ns, state, target, wind, keep_rollouts, held), tag)

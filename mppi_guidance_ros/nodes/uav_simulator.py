@@ -54,7 +54,7 @@ from .conversions import set_stamp, stamp_ns, yaw_to_quaternion
 from .diagnostics import DIAG_OK, DIAG_WARN
 from .markers import WindArrow
 from .params import ParameterSet, ParamSpec, frame_spec
-from .realtime import RollingStats
+from .stats import RollingStats
 
 _WIND_KEYS = {"none": (), "constant": ("x", "y"), "sinusoid": ("mean", "amplitude", "frequency", "phase"),
               "gust": ("mean", "intensity", "f_min", "f_max", "components", "seed")}
