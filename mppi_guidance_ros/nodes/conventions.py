@@ -1,4 +1,5 @@
-"""Conventions every node shares: frame names (REP 103/105) and the QoS profiles of each kind of topic."""
+"""Conventions every node shares: frame names (REP 103/105), the tolerance of a transported target point, and the
+QoS profiles of each kind of topic."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 MAP_FRAME = "map"            # REP 105: world-fixed ENU frame
 BASE_FRAME = "base_link"     # REP 103: body frame, x forward, y left, z up
+LOCATE_TOL = 1e-6            # [m] a transported target point lies on its segment to float64 rounding
 
 # Streams of the closed loop: reliable, so lockstep never loses a step; the depth (1 s at 100 Hz)
 # lets an observer outside the loop (a recorder, a logger) lag behind without losing messages.

@@ -59,8 +59,10 @@ from rclpy.parameter import Parameter
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
 from ..core.limits import lo_hi
+from ..core.mppi import resolve_backend
 from ..core.mppi_result import predict_trajectory
 from ..core.path import TargetTracker
+from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters
 from .input_checks import StampGate
 from .inputs import PENDING, GuidanceInputs
@@ -314,8 +316,6 @@ class FleetControl:
     node's ``watchdog``, ``health`` and ``on_time_base_reset``."""
 
     def __init__(self, node, vehicles):
-        from .mppi_controller import LOCATE_TOL, resolve_backend  # noqa: PLC0415
-
         self.node = node
         self.locate_tol = LOCATE_TOL
         p = node.params

@@ -36,10 +36,10 @@ from ..core.cost_to_go import MAX_PEAK_SUBSTEPS, STATUS_LEVEL
 from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
                           cost_from_config)
 from ..core.limits import check_mppi_memory, lo_hi
-from ..core.mppi import MAX_PREFIXES, MPPI, MPPIConfig, prepare_backend
+from ..core.mppi import MAX_PREFIXES, MPPI, MPPIConfig, prepare_backend, resolve_backend
 from ..core.path import TargetTracker
 from .base import GuidanceNode, main_for
-from .conventions import BASE_FRAME, MAP_FRAME
+from .conventions import BASE_FRAME, LOCATE_TOL, MAP_FRAME
 from .conversions import set_stamp, yaw_to_quaternion
 from .diagnostics import DIAG_ERROR, DIAG_WARN
 from .inputs import GuidanceInputs
@@ -50,9 +50,6 @@ from .params import ParameterSet, ParamSpec, frame_spec, timeout_specs
 from .stall import StallMonitor, stall_specs
 from .realtime import RealtimeControl, realtime_specs
 from .virtual_target import path_from_wire
-
-LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
-
 
 def mppi_specs() -> list[ParamSpec]:
     d = MPPIConfig()
@@ -192,14 +189,6 @@ MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML name
 def mppi_config(v: dict) -> MPPIConfig:
     """Core :class:`MPPIConfig` from the parameters of the same names (validated by the core)."""
     return MPPIConfig.from_dict({k: v[k] for k in MPPI_KEYS})
-
-
-def resolve_backend(backend: str, device: str) -> str:
-    """The core's rule (:func:`~mppi_guidance_ros.core.mppi.resolve_backend`): ``auto`` -> ``kernel`` on
-    CUDA, on the CPU ``jit`` when numba imports, else ``array`` -- the same choice as the core engine."""
-    from ..core.mppi import resolve_backend as core_resolve_backend  # noqa: PLC0415
-
-    return core_resolve_backend(backend, device)
 
 
 class MppiControllerNode(GuidanceNode):

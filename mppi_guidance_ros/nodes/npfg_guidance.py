@@ -27,14 +27,12 @@ from ..core.npfg import NPFG, NPFGConfig
 from ..core.path import TargetTracker
 from .base import main_for
 from .baseline_node import BaselineGuidanceNode
-from .conventions import BASE_FRAME, LATCHED_QOS, MAP_FRAME
+from .conventions import BASE_FRAME, LATCHED_QOS, LOCATE_TOL, MAP_FRAME
 from .diagnostics import DIAG_WARN
 from .mission_end import mission_end_specs
 from .outputs import setpoint_specs
 from .params import ParameterSet, ParamSpec, frame_spec, timeout_specs
 from .virtual_target import path_from_wire
-
-LOCATE_TOL = 1e-6  # [m] a transported target point lies on its segment to float64 rounding
 
 
 def npfg_specs() -> list[ParamSpec]:
