@@ -93,25 +93,26 @@ def profile_jit(K, N, control_dt, iters=100, threads=None):
     S = np.empty(K)
     part = np.empty(((K + mj.LANES - 1) // mj.LANES, N + 4))
     d2 = np.zeros((1, 1))
+    vg = np.zeros(1)   # no cost-to-go grid (g_nx = 0)
     u = np.zeros(N)
     u_new, stats = np.empty(N), np.empty(3)
 
     def kern(fp_, ip_, ext=d2, combine=True):
         def f():
-            mj.run_iteration(fp_, ip_, geo, u, ext, S, part, d2, d2, d2, threads)
+            mj.run_iteration(fp_, ip_, geo, vg, u, ext, S, part, d2, d2, d2, threads)
             if combine:
                 mj._combine(part, u, m.config.lambda_, K, u_new, stats)
         return f
 
     ext = ip.copy()
-    ext[mj._I["ext_noise"]] = 1
+    ext[mj.IP_SLOT["ext_noise"]] = 1
     nocost = fp.copy()
     for n in ("w_path", "w_target", "w_head", "w_purs", "w_ctrl", "w_term", "ko_pen", "w_prog"):
-        nocost[mj._F[n]] = 0.0
+        nocost[mj.FP_SLOT[n]] = 0.0
     ext_notarget = ext.copy()
-    ext_notarget[mj._I["prof"]] = 1
+    ext_notarget[mj.IP_SLOT["prof"]] = 1
     ext_noupd = ext.copy()
-    ext_noupd[mj._I["prof"]] = 2
+    ext_noupd[mj.IP_SLOT["prof"]] = 2
     w = 10
 
     def cpu_ms(fn):  # CPU time of all threads (median): independent of other processes' load

@@ -84,15 +84,36 @@ def numba_status() -> tuple[bool, str]:
     return NUMBA_OK, NUMBA_REASON
 
 
-# Parameter vectors (one float64 and one int64 array: one compiled signature for everything).
-FP = ("x0", "y0", "psi0", "s0", "wx", "wy", "dt", "dtV", "Vdt", "R2", "a_max", "sigma", "lam", "ctrl_w",
-      "nu_c", "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
-      "w_corr", "corr_d0", "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap", "a_plan")
-IP = ("K", "N", "M", "NZ", "seg0", "key0", "key1", "it_lo", "it_hi", "head_los", "head_sq", "taylor",
-      "ext_noise", "store_noise", "store_roll", "head_course",
-      "prog_target", "prof", "n_sat", "head_track", "hold", "g_P", "g_nx", "g_ny", "n_pre", "g_sub")
-_F = {n: i for i, n in enumerate(FP)}
-_I = {n: i for i, n in enumerate(IP)}
+# The parameter vectors: one float64 and one int64 array (one compiled signature for everything). This table
+# is their layout (a field's slot is its position); the kernels read the fields through the constants
+# FP_<FIELD> / IP_<FIELD> generated from it (compile-time constants for numba), build_parameters packs them.
+FLOAT_FIELDS = (
+    "x0", "y0", "psi0", "s0", "wx", "wy",   # the iteration's state, target arc length, wind (write_step)
+    "dt", "dtV", "Vdt", "R2", "a_max", "sigma", "lam", "ctrl_w", "nu_c",   # MPPIConfig, airspeed, look-ahead
+    "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
+    "w_corr", "corr_d0",   # the CostModel's terms
+    "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap",   # the cost-to-go term and its grid (write_grid)
+    "a_plan")
+INT_FIELDS = (
+    "K", "N", "M", "NZ",   # samples, horizon, path segments, keep-out zones
+    "seg0", "key0", "key1", "it_lo", "it_hi",   # the target's segment, the seed, the iteration (Philox key, counter)
+    "head_los", "head_sq", "taylor",
+    "ext_noise", "store_noise", "store_roll",   # noise passed in, noise and rollouts kept (write_step)
+    "head_course", "prog_target", "prof", "n_sat", "head_track", "hold",
+    "g_P", "g_nx", "g_ny",   # the cost-to-go grid's shape (write_grid; g_nx = 0: no grid)
+    "n_pre", "g_sub")
+FP_SLOT = {n: i for i, n in enumerate(FLOAT_FIELDS)}
+IP_SLOT = {n: i for i, n in enumerate(INT_FIELDS)}
+SLOT_CONSTANTS = {**{f"FP_{n.upper()}": i for n, i in FP_SLOT.items()},
+                  **{f"IP_{n.upper()}": i for n, i in IP_SLOT.items()}}
+if len(FP_SLOT) != len(FLOAT_FIELDS) or len(IP_SLOT) != len(INT_FIELDS) \
+        or len(SLOT_CONSTANTS) != len(FLOAT_FIELDS) + len(INT_FIELDS):  # pragma: no cover - a table edit
+    raise ImportError("mppi_jit: the parameter table names a field twice")
+globals().update(SLOT_CONSTANTS)
+# The fields that write_step and write_grid set on every call; build_parameters packs the others from the config.
+STEP_FIELDS = ("x0", "y0", "psi0", "s0", "wx", "wy", "seg0", "it_lo", "it_hi", "ext_noise", "store_noise",
+               "store_roll")
+GRID_FIELDS = ("w_ctg", "g_x0", "g_y0", "g_inv", "g_cap", "g_P", "g_nx", "g_ny")
 
 if NUMBA_OK:
     _inline = njit(inline="always", cache=True, error_model="numpy")
@@ -261,30 +282,66 @@ if NUMBA_OK:
             v += (1.0 - c) * pl if h == 0 else c * pl
         return v
 
+    @_inline
+    def kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, taylor):
+        """One rollout step of the block's lanes (``dynamics.rollout``): each sample ``ut + noise`` clipped to
+        the plan's bound (its ``du`` into ``dub[do:]`` and the lane's control sums), flown clipped to ``a_max``
+        along the exact arc with the wind's drift ``(offx, offy)``; the chord factor ``sin(h/2) / (h/2)`` is its
+        Taylor series with ``taylor`` (``|h| <= 1``; a constant at each call, so that the loop is branch-free)."""
+        for j in range(LANES):
+            v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
+            du = v - ut
+            v = min(max(v, -a_max), a_max)
+            dub[do + j] = du
+            w[_SDU2 * LANES + j] += du * du
+            w[_SUDU * LANES + j] += ut * du
+            h = v * dtV
+            hsum = w[_HS * LANES + j] + h
+            w[_HS * LANES + j] = hsum
+            psi = hsum + psi0
+            if taylor:
+                x2 = (0.5 * h) * (0.5 * h)
+                sc = 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0))))
+            else:
+                sh, _ch = sincos(0.5 * h)
+                sc = sh / (0.5 * h) if h != 0.0 else 1.0
+            sc *= Vdt
+            sn, cs = sincos(psi - 0.5 * h)
+            xs = w[_X * LANES + j] + sc * cs
+            ys = w[_Y * LANES + j] + sc * sn
+            w[_X * LANES + j] = xs
+            w[_Y * LANES + j] = ys
+            w[_PX * LANES + j] = xs + offx
+            w[_PY * LANES + j] = ys + offy
+            w[_PS * LANES + j] = psi
+            w[_VV * LANES + j] = v
+
     @njit(nogil=True, cache=True, error_model="numpy")
     def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first, b_end):
         """Blocks ``b_first .. b_end - 1`` of one fused MPPI iteration: writes their samples' S and
         their rows of the block partials ``part`` (nblk, N + 4). Releases the GIL."""
-        K, N, M, NZ = ip[0], ip[1], ip[2], ip[3]
-        seg0 = ip[4]
-        key0, key1, c2, c3 = _U(ip[5]), _U(ip[6]), _U(ip[7]), _U(ip[8])
-        head_los, head_sq, taylor = ip[9] != 0, ip[10] != 0, ip[11] != 0
-        ext_noise, store_noise, store_roll = ip[12] != 0, ip[13] != 0, ip[14] != 0
-        head_course, prog_target = ip[15] != 0, ip[16] != 0
-        do_target, do_update = (ip[17] & 1) == 0, (ip[17] & 2) == 0  # profiling switches (benchmarks)
-        n_sat, n_pre = ip[18], ip[24]   # the saturated samples: full turns, prefix pairs (mppi.saturated_columns)
-        head_track = ip[19] != 0 and fp[17] != 0.0   # with head_course: the nearest segment's direction
-        hold = ip[20] != 0  # completion "hold": the completing step's cost repeats (else costs stop)
-        x0, y0, psi0, s0 = fp[0], fp[1], fp[2], fp[3]
-        wx, wy, dt, dtV, Vdt, R2, a_max, sigma, lam = fp[4], fp[5], fp[6], fp[7], fp[8], fp[9], fp[10], fp[11], fp[12]
-        ctrl_w, nu_c, w_path, w_target, w_head = fp[13], fp[14], fp[15], fp[16], fp[17]
-        w_purs, purs_scale, w_ctrl, w_term, ko_pen = fp[18], fp[19], fp[20], fp[21], fp[22]
-        w_prog, cost_V = fp[23], fp[24]
-        w_corr, corr_d0 = fp[25], fp[26]
-        w_ctg, gx0, gy0, ginv, gcap = fp[27], fp[28], fp[29], fp[30], fp[31]
-        a_plan = fp[32]   # the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
-        gP, gnx, gny = ip[21], ip[22], ip[23]
-        g_sub = ip[25]   # cost_to_go.peak_substeps: the peak at this many points of every step's chord
+        K, N, M, NZ = ip[IP_K], ip[IP_N], ip[IP_M], ip[IP_NZ]
+        seg0 = ip[IP_SEG0]
+        key0, key1, c2, c3 = _U(ip[IP_KEY0]), _U(ip[IP_KEY1]), _U(ip[IP_IT_LO]), _U(ip[IP_IT_HI])
+        head_los, head_sq, taylor = ip[IP_HEAD_LOS] != 0, ip[IP_HEAD_SQ] != 0, ip[IP_TAYLOR] != 0
+        ext_noise, store_noise, store_roll = ip[IP_EXT_NOISE] != 0, ip[IP_STORE_NOISE] != 0, ip[IP_STORE_ROLL] != 0
+        head_course, prog_target = ip[IP_HEAD_COURSE] != 0, ip[IP_PROG_TARGET] != 0
+        do_target, do_update = (ip[IP_PROF] & 1) == 0, (ip[IP_PROF] & 2) == 0  # profiling switches (benchmarks)
+        n_sat, n_pre = ip[IP_N_SAT], ip[IP_N_PRE]   # the saturated samples: full turns, prefix pairs
+        head_track = ip[IP_HEAD_TRACK] != 0 and fp[FP_W_HEAD] != 0.0   # with head_course: the nearest leg's direction
+        hold = ip[IP_HOLD] != 0  # completion "hold": the completing step's cost repeats (else costs stop)
+        x0, y0, psi0, s0 = fp[FP_X0], fp[FP_Y0], fp[FP_PSI0], fp[FP_S0]
+        wx, wy, dt, dtV, Vdt = fp[FP_WX], fp[FP_WY], fp[FP_DT], fp[FP_DTV], fp[FP_VDT]
+        R2, a_max, sigma, lam = fp[FP_R2], fp[FP_A_MAX], fp[FP_SIGMA], fp[FP_LAM]
+        ctrl_w, nu_c, w_path, w_target = fp[FP_CTRL_W], fp[FP_NU_C], fp[FP_W_PATH], fp[FP_W_TARGET]
+        w_head = fp[FP_W_HEAD]
+        w_purs, purs_scale, w_ctrl = fp[FP_W_PURS], fp[FP_PURS_SCALE], fp[FP_W_CTRL]
+        w_term, ko_pen, w_prog, cost_V = fp[FP_W_TERM], fp[FP_KO_PEN], fp[FP_W_PROG], fp[FP_COST_V]
+        w_corr, corr_d0 = fp[FP_W_CORR], fp[FP_CORR_D0]
+        w_ctg, gx0, gy0, ginv, gcap = fp[FP_W_CTG], fp[FP_G_X0], fp[FP_G_Y0], fp[FP_G_INV], fp[FP_G_CAP]
+        a_plan = fp[FP_A_PLAN]   # the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
+        gP, gnx, gny = ip[IP_G_P], ip[IP_G_NX], ip[IP_G_NY]
+        g_sub = ip[IP_G_SUB]   # cost_to_go.peak_substeps: the peak at this many points of every step's chord
         ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
         Ax, Ay, Dx, Dy, Lg, Hd = geo[0:M], geo[M:2 * M], geo[2 * M:3 * M], geo[3 * M:4 * M], geo[4 * M:5 * M], \
             geo[5 * M:6 * M]
@@ -359,55 +416,11 @@ if NUMBA_OK:
                 offy = y0 + (wy * dt) * (t + 1.0)
                 no = t * LANES
                 do = t * LANES
-                # ---- kinematics (dynamics.rollout) ---------------------------------------------
+                # ---- kinematics (dynamics.rollout)
                 if taylor:
-                    for j in range(LANES):
-                        v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
-                        du = v - ut
-                        v = min(max(v, -a_max), a_max)
-                        dub[do + j] = du
-                        w[_SDU2 * LANES + j] += du * du
-                        w[_SUDU * LANES + j] += ut * du
-                        h = v * dtV
-                        hsum = w[_HS * LANES + j] + h
-                        w[_HS * LANES + j] = hsum
-                        psi = hsum + psi0
-                        x2 = (0.5 * h) * (0.5 * h)
-                        sc = 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0))))
-                        sc *= Vdt
-                        sn, cs = sincos(psi - 0.5 * h)
-                        xs = w[_X * LANES + j] + sc * cs
-                        ys = w[_Y * LANES + j] + sc * sn
-                        w[_X * LANES + j] = xs
-                        w[_Y * LANES + j] = ys
-                        w[_PX * LANES + j] = xs + offx
-                        w[_PY * LANES + j] = ys + offy
-                        w[_PS * LANES + j] = psi
-                        w[_VV * LANES + j] = v
+                    kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, True)
                 else:
-                    for j in range(LANES):
-                        v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
-                        du = v - ut
-                        v = min(max(v, -a_max), a_max)
-                        dub[do + j] = du
-                        w[_SDU2 * LANES + j] += du * du
-                        w[_SUDU * LANES + j] += ut * du
-                        h = v * dtV
-                        hsum = w[_HS * LANES + j] + h
-                        w[_HS * LANES + j] = hsum
-                        psi = hsum + psi0
-                        sh, _ch = sincos(0.5 * h)
-                        sc = sh / (0.5 * h) if h != 0.0 else 1.0
-                        sc *= Vdt
-                        sn, cs = sincos(psi - 0.5 * h)
-                        xs = w[_X * LANES + j] + sc * cs
-                        ys = w[_Y * LANES + j] + sc * sn
-                        w[_X * LANES + j] = xs
-                        w[_Y * LANES + j] = ys
-                        w[_PX * LANES + j] = xs + offx
-                        w[_PY * LANES + j] = ys + offy
-                        w[_PS * LANES + j] = psi
-                        w[_VV * LANES + j] = v
+                    kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, False)
                 # ---- the first pass of the target rule (path.advance_target) --------------------
                 nsw = 0
                 if do_target:
@@ -635,47 +648,91 @@ if NUMBA_OK:
         stats[2] = Z * Z / Z2
 
 
+_DUMMY2 = np.zeros((1, 1))
+_DUMMY1 = np.zeros(1)
+
+
+def _zones(cm) -> list:
+    """The keep-out zones the kernel prices (none without a penalty)."""
+    return list(cm.keep_out_zones) if cm.keep_out_penalty else []
+
+
+def config_fields(m) -> tuple[dict, dict]:
+    """The fields of an ``MPPI`` that follow its config, cost, path, seed, airspeed and look-ahead (all but
+    :data:`STEP_FIELDS` and :data:`GRID_FIELDS`): ``({float field: value}, {int field: value})``."""
+    c, cm, path = m.config, m.cost, m.path
+    zones = _zones(cm)
+    seed_lo, seed_hi = split64(m.seed)
+    floats = dict(dt=c.control_dt, dtV=c.control_dt / m.airspeed,
+                  Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
+                  sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
+                  w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
+                  w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0, purs_scale=cm.pursuit_scale,
+                  w_ctrl=cm.control_effort, w_term=cm.terminal_weight, ko_pen=cm.keep_out_penalty if zones else 0.0,
+                  w_prog=getattr(cm, "progress", 0.0), cost_V=cm.airspeed,
+                  w_corr=getattr(cm, "corridor", 0.0), corr_d0=getattr(cm, "corridor_width", 1.0))
+    ints = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), key0=seed_lo, key1=seed_hi,
+                head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
+                taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0),
+                head_course=int(cm.heading_reference in ("course", "track")),
+                head_track=int(cm.heading_reference == "track"),
+                prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
+                n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"),
+                g_sub=cm.cost_to_go_settings.peak_substeps)
+    return floats, ints
+
+
+def _pack(fields, slots, values, dtype):
+    want = set(fields) - set(STEP_FIELDS) - set(GRID_FIELDS)
+    if values.keys() != want:
+        raise RuntimeError(f"mppi_jit: config_fields and the parameter table disagree: missing "
+                           f"{sorted(want - values.keys())}, not in the table {sorted(values.keys() - want)}")
+    out = np.zeros(len(fields), dtype=dtype)
+    for k, v in values.items():
+        out[slots[k]] = v
+    return out
+
+
+def write_step(fp, ip, state, target, wind, iteration: int, ext_noise=False, store_noise=False, store_roll=False):
+    """The fields of one iteration's inputs (:data:`STEP_FIELDS`), in place."""
+    fp[FP_X0], fp[FP_Y0], fp[FP_PSI0] = float(state[0]), float(state[1]), float(state[2])
+    fp[FP_S0], fp[FP_WX], fp[FP_WY] = float(target.s), float(wind[0]), float(wind[1])
+    it_lo, it_hi = split64(iteration)
+    ip[IP_SEG0], ip[IP_IT_LO], ip[IP_IT_HI] = int(target.seg), it_lo, it_hi
+    ip[IP_EXT_NOISE], ip[IP_STORE_NOISE], ip[IP_STORE_ROLL] = int(ext_noise), int(store_noise), int(store_roll)
+
+
+def write_grid(fp, ip, m):
+    """The cost-to-go fields (:data:`GRID_FIELDS`) of the ``MPPI``'s current grid, in place; returns the grid's
+    values for the kernel (flat). Without a grid (no term, or :data:`~.cost_to_go.PEAK_ONLY` while the path's
+    first grid is computed: ``J = 0``) ``g_nx`` is 0 and the grid's other fields are not read."""
+    g = m.value_grid if m.cost.cost_to_go else None
+    if g is None or g is PEAK_ONLY:
+        fp[FP_W_CTG] = 0.0 if g is None else m.cost.cost_to_go
+        ip[IP_G_NX] = 0
+        return _DUMMY1
+    fp[FP_W_CTG], fp[FP_G_X0], fp[FP_G_Y0] = m.cost.cost_to_go, g.x0, g.y0
+    fp[FP_G_INV], fp[FP_G_CAP] = 1.0 / g.cell, g.cap
+    ip[IP_G_P], ip[IP_G_NX], ip[IP_G_NY] = g.shape
+    return g.flat(np, np.float64)
+
+
 def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, store_noise=False,
                      store_roll=False):
     """The float64 / int64 parameter vectors and the geometry of an ``MPPI`` for one iteration."""
-    c, cm, path = m.config, m.cost, m.path
-    zones = list(cm.keep_out_zones) if cm.keep_out_penalty else []
-    fp = np.zeros(len(FP))
-    vals = dict(x0=float(state[0]), y0=float(state[1]), psi0=float(state[2]), s0=float(target.s),
-                wx=float(wind[0]), wy=float(wind[1]), dt=c.control_dt, dtV=c.control_dt / m.airspeed,
-                Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
-                sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
-                w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
-                w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0, purs_scale=cm.pursuit_scale,
-                w_ctrl=cm.control_effort, w_term=cm.terminal_weight, ko_pen=cm.keep_out_penalty if zones else 0.0,
-                w_prog=getattr(cm, "progress", 0.0), cost_V=cm.airspeed,
-                w_corr=getattr(cm, "corridor", 0.0), corr_d0=getattr(cm, "corridor_width", 1.0))
-    for k, v in vals.items():
-        fp[_F[k]] = v
-    seed_lo, seed_hi = split64(m.seed)
-    it_lo, it_hi = split64(iteration)
-    ip = np.zeros(len(IP), dtype=np.int64)
-    ivals = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), seg0=int(target.seg),
-                 key0=seed_lo, key1=seed_hi, it_lo=it_lo, it_hi=it_hi,
-                 head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
-                 taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), ext_noise=int(ext_noise),
-                 store_noise=int(store_noise), store_roll=int(store_roll),
-                 head_course=int(cm.heading_reference in ("course", "track")),
-                 head_track=int(cm.heading_reference == "track"),
-                 prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"),
-                 g_sub=cm.cost_to_go_settings.peak_substeps)
-    for k, v in ivals.items():
-        ip[_I[k]] = v
-    z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)
+    floats, ints = config_fields(m)
+    fp = _pack(FLOAT_FIELDS, FP_SLOT, floats, np.float64)
+    ip = _pack(INT_FIELDS, IP_SLOT, ints, np.int64)
+    write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll)
+    write_grid(fp, ip, m)
+    cm, path = m.cost, m.path
+    z = np.asarray(_zones(cm), dtype=np.float64).reshape(-1, 3)
     geo = np.concatenate([path.start[:, 0], path.start[:, 1], path.direction[:, 0], path.direction[:, 1],
                           path.length, path.heading, z[:, 0], z[:, 1], z[:, 2] * z[:, 2],
                           path.waypoints[-1]]).astype(np.float64)
     return fp, ip, geo
 
 
-_DUMMY2 = np.zeros((1, 1))
-_DUMMY1 = np.zeros(1)
 _COMPILE_S = None
 
 
@@ -782,9 +839,9 @@ def _pool(threads: int) -> _Pool:
 def run_iteration(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, threads: int | None = None):
     """The fused iteration's block loop on ``threads`` threads (the caller's included); the result
     does not depend on the thread count (each block writes its own row, the combine is serial)."""
-    nblk = (int(ip[0]) + LANES - 1) // LANES
+    nblk = (int(ip[IP_K]) + LANES - 1) // LANES
     _pool(threads or default_threads()).run((fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y), nblk,
-                                            int(ip[1]))
+                                            int(ip[IP_N]))
 
 
 def compile_kernel() -> float:
@@ -794,10 +851,10 @@ def compile_kernel() -> float:
         if not NUMBA_OK:
             raise RuntimeError(NUMBA_REASON)
         t0 = time.perf_counter()
-        fp = np.zeros(len(FP))
-        fp[_F["lam"]] = 1.0
-        ip = np.zeros(len(IP), dtype=np.int64)
-        ip[_I["K"]], ip[_I["N"]], ip[_I["M"]] = 1, 1, 1
+        fp = np.zeros(len(FLOAT_FIELDS))
+        fp[FP_LAM] = 1.0
+        ip = np.zeros(len(INT_FIELDS), dtype=np.int64)
+        ip[IP_K], ip[IP_N], ip[IP_M] = 1, 1, 1
         geo = np.array([0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0])
         part = np.zeros((1, 5))
         _blocks(fp, ip, geo, _DUMMY1, np.zeros(1), _DUMMY2, np.zeros(1), part, _DUMMY2, _DUMMY2, _DUMMY2, 0, 1)
@@ -847,22 +904,8 @@ class JitMPPI:
             self._fp, self._ip, self._geo = build_parameters(m, state, target, wind, iteration)
             self._key = key
         fp, ip = self._fp, self._ip
-        fp[0], fp[1], fp[2], fp[3], fp[4], fp[5] = (float(state[0]), float(state[1]), float(state[2]),
-                                                    float(target.s), float(wind[0]), float(wind[1]))
-        it_lo, it_hi = split64(iteration)
-        ip[4], ip[7], ip[8] = int(target.seg), it_lo, it_hi
-        ip[12], ip[13], ip[14] = int(ext_noise), int(store_noise), int(store_roll)
-        g = m.value_grid if m.cost.cost_to_go else None
-        if g is None or g is PEAK_ONLY:
-            # no term, or the peak alone (J = 0: no grid, g_nx = 0) while the path's first grid is computed
-            fp[_F["w_ctg"]] = 0.0 if g is None else m.cost.cost_to_go
-            ip[_I["g_nx"]] = 0
-            self._vg = _DUMMY1
-        else:
-            fp[_F["w_ctg"]], fp[_F["g_x0"]], fp[_F["g_y0"]] = m.cost.cost_to_go, g.x0, g.y0
-            fp[_F["g_inv"]], fp[_F["g_cap"]] = 1.0 / g.cell, g.cap
-            ip[_I["g_P"]], ip[_I["g_nx"]], ip[_I["g_ny"]] = g.shape
-            self._vg = g.flat(np, np.float64)
+        write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll)
+        self._vg = write_grid(fp, ip, m)
         return fp, ip, self._geo
 
     def set_path(self, path):
