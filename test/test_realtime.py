@@ -299,7 +299,7 @@ def test_a_solve_after_dropped_poses_starts_from_the_warm_start_shifted_by_the_e
     inner = node._solve
 
     def capture(state, target, wind, keep):
-        starts.append((node.rt._job_ns, node.rt._sequence(node.mppi).copy()))
+        starts.append((node.rt._job_ns, node.mppi.sequence()))
         return inner(state, target, wind, keep)
 
     node._solve = capture

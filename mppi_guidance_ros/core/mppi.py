@@ -389,6 +389,20 @@ class MPPI:
         if self._kernel is not None:
             self._kernel.set_path(path)
 
+    def sequence(self) -> np.ndarray:
+        """The nominal (warm-start) control sequence (N,) as float64 NumPy, a copy (every backend)."""
+        if self._kernel is not None:
+            return self._kernel.u
+        return to_numpy(self.u).astype(float)
+
+    def set_sequence(self, seq) -> None:
+        """Start the next step from the nominal sequence ``seq`` (N,) (every backend): another instance's
+        :meth:`sequence` carries its warm start over; a shifted one skips control ticks."""
+        if self._kernel is not None:
+            self._kernel.set_sequence(seq)
+        else:  # the array path and the JIT backend keep it in ``u``
+            self.u = self.xp.asarray(seq, dtype=self.dtype)
+
     def update_config(self, config: MPPIConfig, cost: CostModel | None = None):
         """Apply new tunables at run time. Structural sizes (K, N) cannot change."""
         config = config.validated()

@@ -493,6 +493,12 @@ class FusedMPPIKernel:
         self._stream.synchronize()
         return self._U.get(stream=self._stream).astype(np.float64)
 
+    def set_sequence(self, seq) -> None:
+        """Replace the nominal control sequence on the device by ``seq`` (N,) (the next step starts from it)."""
+        with self._stream:
+            self._U[...] = self.cp.asarray(seq, dtype=self._U.dtype)
+        self._stream.synchronize()
+
     # -- test interfaces (noise passed in) -------------------------------------------------------
     def _prepare(self, state, target, wind, u, noise):
         cp = self.cp

@@ -306,7 +306,7 @@ class _JitGroup:
             if m.path is not self.path:
                 m.set_path(self.path)
             res = m.command(state[k], TargetState(int(seg[k]), float(ss[k])), (float(wind[k, 0]), float(wind[k, 1])))
-            self.fleet._jit_res[int(i)] = res
+            self.fleet.jit_results[int(i)] = res
             accel[k], ess[k] = res.accel, res.ess
         return accel, ess
 
@@ -334,7 +334,7 @@ class FleetControl:
         # kernel already uses every core: batching them buys nothing), or the batched NumPy solver (array).
         self.jit = self.device == "cpu" and backend == "jit"
         self._jit_m = [None] * len(vehicles)   # jit: vehicle i's MPPI (seed + i)
-        self._jit_res = {}                     # jit: vehicle i's last MPPIResult (its optimal path)
+        self.jit_results = {}                  # jit: vehicle i's last MPPIResult (its optimal path)
         if self.device == "cuda" and backend not in ("auto", "kernel"):
             raise ConfigError(f"backend: fleet mode on CUDA runs the batched fused kernel; {p['backend']!r} is not "
                               "supported (use auto or kernel)")
@@ -438,8 +438,8 @@ class FleetControl:
 
             s = CudaBatchedMPPI(*args, block=128)
             if self._shared is None:
-                self._shared = s._U
-            s._U = self._shared
+                self._shared = s.device_sequences
+            s.use_sequences(self._shared)
         else:
             from ..core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
 
@@ -610,7 +610,7 @@ class FleetControl:
             ss = np.array([e[2].s for e in es], dtype=float)
             wind = np.array([e[3] for e in es], dtype=float)
             if self.device == "cuda":
-                s._iter = iters
+                s.iteration = iters
             accel, ess = s.command(idx, state, seg, ss, wind, first=first)
             n_it = cfg.warmup_iterations if first else cfg.iterations
             for k, (j, v) in enumerate(zip(js, vs)):
@@ -633,7 +633,7 @@ class FleetControl:
     def _sequence_of(self, v: Vehicle):
         """Vehicle ``v``'s warm-start sequence (NumPy, a copy)."""
         if self.jit:
-            return np.array(self.jit_mppi(v.index).u, dtype=float)
+            return self.jit_mppi(v.index).sequence()
         if self.device == "cpu":
             return np.array(self._shared[0][v.index], dtype=float)
         N = self.node.config.horizon
@@ -641,7 +641,7 @@ class FleetControl:
 
     def _set_sequence_of(self, v: Vehicle, seq) -> None:
         if self.jit:
-            self.jit_mppi(v.index).u = np.asarray(seq, dtype=float)
+            self.jit_mppi(v.index).set_sequence(seq)
         elif self.device == "cpu":
             self._shared[0][v.index] = seq
         else:
@@ -656,8 +656,8 @@ class FleetControl:
 
         from .conversions import set_stamp, yaw_to_quaternion  # noqa: PLC0415
 
-        if self.jit and v.index in self._jit_res:
-            traj = self._jit_res[v.index].optimal_trajectory
+        if self.jit and v.index in self.jit_results:
+            traj = self.jit_results[v.index].optimal_trajectory
         else:
             if shifted is None:
                 shifted = np.asarray(self._shared[0][v.index] if self.device == "cpu" else solver.U[v.index],

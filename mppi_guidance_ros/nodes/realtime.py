@@ -180,23 +180,10 @@ class RealtimeControl:
             inst.cost_to_go = full.cost_to_go
 
     @staticmethod
-    def _sequence(m):
-        from ..core.backend import to_numpy  # noqa: PLC0415
-
-        if getattr(m, "_kernel", None) is not None:
-            return m._kernel.u
-        return to_numpy(m.u).astype(float)
-
-    @staticmethod
-    def _set_sequence(m, seq, steps: int) -> None:
-        """Carry the warm start over to another instance (else it cold-starts: bounded warm-up)."""
-        if getattr(m, "_kernel", None) is not None:
-            k = m._kernel
-            with k._stream:
-                k._U[...] = m.xp.asarray(seq, dtype=k._U.dtype)
-            k._stream.synchronize()
-        else:  # the array path and the JIT backend keep the nominal sequence in ``m.u``
-            m.u = m.xp.asarray(seq, dtype=m.dtype)
+    def _carry_over(m, seq, steps: int) -> None:
+        """Start ``m`` from the warm start ``seq`` of ``steps`` control steps (else it cold-starts: bounded
+        warm-up)."""
+        m.set_sequence(seq)
         m.steps = max(1, steps)
 
     # -- solving ---------------------------------------------------------------
@@ -240,7 +227,7 @@ class RealtimeControl:
         extra = ticks_after(ns, prev, self.node._ctrl_ns) - 1
         if extra <= 0:
             return
-        self._set_sequence(inst, shift_sequence(self._sequence(inst), extra), inst.steps)
+        self._carry_over(inst, shift_sequence(inst.sequence(), extra), inst.steps)
         self.ticks_skipped += extra
 
     def _submit(self, fn, tag) -> None:
@@ -269,7 +256,7 @@ class RealtimeControl:
             inst.set_path(node.mppi.path)
         prev = self.active or node.mppi
         if inst is not prev:
-            self._set_sequence(inst, self._sequence(prev), prev.steps)
+            self._carry_over(inst, prev.sequence(), prev.steps)
         self.active = inst
         want = (iters, base.warmup_iterations)
         measure = inst.steps == 0 and self.t_iter_full is None and k == base.samples

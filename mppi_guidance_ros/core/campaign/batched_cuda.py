@@ -201,3 +201,27 @@ class CudaBatchedMPPI:
         """The nominal (already shifted) sequences ``(M, N)`` as float64 NumPy."""
         self._stream.synchronize()
         return self._U.get(stream=self._stream).reshape(self.F, self.N).astype(np.float64)
+
+    @property
+    def device_sequences(self):
+        """The nominal sequences on the device: one float32 buffer ``(M N,)``, flight ``i``'s at
+        ``[i N, (i + 1) N)`` (:attr:`U` reads them as NumPy)."""
+        return self._U
+
+    def use_sequences(self, buf) -> None:
+        """Solve from, and update, the sequences in ``buf`` (another solver's :attr:`device_sequences`, of the
+        same M and N): solvers of several paths then keep one warm start per flight."""
+        if buf.shape != self._U.shape or buf.dtype != self._U.dtype:
+            raise ValueError(f"sequences: expected a {self._U.dtype} buffer of shape {self._U.shape}, "
+                             f"got {buf.dtype} {buf.shape}")
+        self._U = buf
+
+    @property
+    def iteration(self) -> int:
+        """The noise counter of the next :meth:`command` (the Philox stream's iteration); each command adds
+        its iterations."""
+        return self._iter
+
+    @iteration.setter
+    def iteration(self, it: int) -> None:
+        self._iter = int(it)
