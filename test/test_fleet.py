@@ -278,7 +278,7 @@ def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates
     with RosHarness() as h:
         node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
         fleet = node.fleet
-        assert fleet.realtime and fleet.worker is not None
+        assert fleet.realtime and fleet.rt.worker is not None
         pr = h.probe
         cmds = {n: [] for n in names}
         pubs = {}
@@ -337,7 +337,7 @@ def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates
         delays = [fleet.vehicles[i].solve_latency.percentile(50) for i in range(3)]
         assert min(moved) > 0.1 and max(moved) < V * max(delays) * 1.5 + 0.05, (moved, delays)
         st = diag_status(diags, node.get_name())
-        assert fleet.misses >= 1 and diag_level(st) >= 1, (fleet.misses, st and st.message)
+        assert fleet.rt.misses >= 1 and diag_level(st) >= 1, (fleet.rt.misses, st and st.message)
         vals = diag_values(st)
         assert {"tick_solve_time_p95_ms", "deadline_misses", "uav1.latency_p50_ms"} <= set(vals)
         # uav3 goes silent: the others keep their commands

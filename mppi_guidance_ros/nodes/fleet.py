@@ -4,8 +4,8 @@ With ``vehicles: [uav1, uav2, ...]`` the controller subscribes, for each vehicle
 single controller in namespace ``v`` would (``v/odom``, ``v/virtual_target``, ``v/wind/estimate``,
 ``v/path``, ``v/guidance/complete``) and publishes ``v/cmd/lateral_accel`` (and, with
 ``publish_setpoints``, ``v/cmd/yaw_rate``, ``v/cmd/bank_angle``, ``v/cmd/roll_setpoint``) and
-``v/<node name>/optimal_path``. Each vehicle has its own :class:`GuidanceInputs` (stamp pairing,
-staleness, the command output), created on a :class:`VehicleView` of the node that puts the
+``v/<node name>/optimal_path``. Each vehicle (:mod:`.fleet_vehicle`) has its own :class:`GuidanceInputs`
+(stamp pairing, staleness, the command output), created on a :class:`VehicleView` of the node that puts the
 vehicle's name in front of every relative topic name.
 
 The solve is the campaign engine's batched MPPI step (``core/campaign``): on the CPU
@@ -17,15 +17,9 @@ its own control sequence and noise stream, so its commands are those of a single
 with that seed (CPU: ``backend: array``, to ~1e-15 relative per step; CUDA: the fused kernel with
 ``MPPI_CUDA_GROUP=1``, as the campaign tests).
 
-Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``): a vehicle's due pose waits
-as its newest (a newer one replaces it, ``poses_dropped``), and a steady timer at ``control_dt``
-hands the newest due pose of every vehicle to one worker thread for one batched solve (the executor
-keeps taking messages and running the watchdog); the commands are published from the executor
-thread when it is done. Each vehicle's solve starts from its pose predicted forward by the median
-latency of its recent commands (``latency_compensation``), its warm start shifted by the control
-ticks since its last solve. Diagnostics: the tick's solve time, deadline misses (a command out
-later than ``control_dt`` after its pose), per-vehicle latency; WARN / ERROR as the single
-controller (docs/NODES.md, "Real time").
+Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``; :mod:`.fleet_realtime`): a steady
+timer at ``control_dt`` hands the newest due pose of every vehicle to one worker thread for one batched
+solve, each from its pose predicted forward by its recent latency.
 
 Pairing (lockstep): a vehicle's pose that is due for a new solution (``control_dt`` since its
 last one; between ticks it gets its held command at once) waits; the waiting poses are solved in
@@ -47,10 +41,7 @@ vehicle names that are not single ROS name tokens or repeat.
 from __future__ import annotations
 
 import re
-import sys
-import threading
 import time
-from collections import deque
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -61,11 +52,11 @@ from ..core.config import ConfigError
 from ..core.limits import lo_hi
 from ..core.mppi import resolve_backend
 from ..core.mppi_result import predict_trajectory
-from ..core.path import TargetTracker
 from .conventions import LOCATE_TOL
-from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters
-from .input_checks import StampGate
-from .inputs import PENDING, GuidanceInputs
+from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
+from .fleet_realtime import FleetRealtime
+from .fleet_vehicle import Vehicle
+from .inputs import PENDING
 from .params import ParameterError
 
 VEHICLE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*")  # one ROS name token: no '/', '__', trailing '_'
@@ -117,178 +108,6 @@ def declare_fleet(node) -> list:
     return value
 
 
-class _VehicleCounters:
-    """A vehicle's counters: its own throttled warnings (the message names the vehicle) and
-    every bump also counted, under the same key, in the node's counters (``/diagnostics``)."""
-
-    def __init__(self, view, node_counters):
-        self._own = Counters(view)
-        self._node = node_counters
-        self.counts = self._own.counts
-
-    def bump(self, key: str, message: str | None = None, level: str = "warning") -> None:
-        self._own.bump(key, message, level)
-        self._node.bump(key)
-
-
-class _VehicleLogger:
-    def __init__(self, logger, vehicle: str):
-        self._logger, self._prefix = logger, f"{vehicle}: "
-
-    # One method per severity: rclpy's logger keys its call context by the calling line, and refuses
-    # one line that logs at several severities.
-    def debug(self, msg, **kw):
-        return self._logger.debug(self._prefix + str(msg), **kw)
-
-    def info(self, msg, **kw):
-        return self._logger.info(self._prefix + str(msg), **kw)
-
-    def warning(self, msg, **kw):
-        return self._logger.warning(self._prefix + str(msg), **kw)
-
-    warn = warning
-
-    def error(self, msg, **kw):
-        return self._logger.error(self._prefix + str(msg), **kw)
-
-    def fatal(self, msg, **kw):
-        return self._logger.fatal(self._prefix + str(msg), **kw)
-
-
-class VehicleView:
-    """The node as one vehicle's helpers see it: relative topic names get the vehicle's name in front
-    (``odom`` -> ``uav1/odom``), stamp checks and counters are the vehicle's, log lines name it;
-    everything else is the node's."""
-
-    def __init__(self, node, vehicle: str):
-        self._node = node
-        self.vehicle = vehicle
-        self._logger = _VehicleLogger(node.get_logger(), vehicle)
-        self.counters = _VehicleCounters(self, node.counters)
-        self.stamp_gate = StampGate()
-        self.time_base_resets = 0
-        self.on_time_base_reset = None  # the vehicle's reset (Vehicle sets it)
-
-    def __getattr__(self, name):
-        return getattr(self._node, name)
-
-    def topic(self, name: str) -> str:
-        return name if name.startswith(("/", "~")) else f"{self.vehicle}/{name}"
-
-    def create_publisher(self, msg_type, topic, qos_profile, **kw):
-        return self._node.create_publisher(msg_type, self.topic(topic), qos_profile, **kw)
-
-    def create_subscription(self, msg_type, topic, callback, qos_profile, **kw):
-        return self._node.create_subscription(msg_type, self.topic(topic), callback, qos_profile, **kw)
-
-    def check_stamp(self, name, ns, last_ns, allow_old=False):
-        """The node's stamp rules on this vehicle's own :class:`StampGate`: a time-base change of one
-        vehicle resets that vehicle only (:meth:`reset_time_base`)."""
-        return self._node.stamp_check(self.stamp_gate, f"{self.vehicle}/{name}", ns, last_ns, allow_old,
-                                      self.counters, self.reset_time_base)
-
-    def reset_time_base(self, why: str) -> None:
-        """This vehicle's inputs changed time base: forget its stamps and state, not the others'."""
-        self.stamp_gate.reset()
-        self.time_base_resets += 1
-        self.counters.bump("time_base_reset")
-        self._node.note_time_base(f"{self.vehicle}: {why}")
-        self._logger.warning(f"time base changed ({why}): this vehicle's state reset, following the new stamps")
-        if self.on_time_base_reset is not None:
-            self.on_time_base_reset()
-
-    def get_logger(self):
-        return self._logger
-
-
-class Vehicle:
-    """One vehicle's inputs, outputs and solver state (its row ``index`` of the batch)."""
-
-    def __init__(self, fleet, index: int, name: str):
-        from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
-
-        from .mission_end import MissionEnd  # noqa: PLC0415
-        from .outputs import SetpointOutputs  # noqa: PLC0415
-        from .path_input import PathInput  # noqa: PLC0415
-
-        node = fleet.node
-        p = node.params
-        self.fleet, self.index, self.name = fleet, index, name
-        self.seed = int(p["seed"]) + index
-        self.view = VehicleView(node, name)
-        self.view.on_time_base_reset = lambda: fleet.reset_vehicle(self)
-        self.path = None
-        self.path_key = None
-        self.tracker = None
-        self.accel = 0.0             # the held command
-        self.last_solve_ns = None
-        self.steps = 0               # solves since the last cold start (0: warm-up iterations)
-        self.iters = 0               # MPPI iterations since the last cold start (the CUDA noise counter)
-        self.solves = 0
-        self.ess = None
-        self.seen_ns = None          # newest stamp whose inputs were complete
-        self.job_ns = None           # realtime: the pose of its last solve (the warm start's)
-        self.reset_requested = False  # realtime: cold start before the worker's next solve
-        from .stats import RollingStats  # noqa: PLC0415
-
-        self.solve_latency = RollingStats(50)  # realtime: pose stamp -> publish of its solved commands [s]
-        self.pending_path = None     # (ns, inputs) that came before any path
-        self.setpoints = SetpointOutputs(self.view, lambda: node.params["airspeed"], p["map_frame"], p["base_frame"])
-        from .realtime import RealtimeControl  # noqa: PLC0415
-
-        self.inputs = GuidanceInputs(self.view, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
-                                     p["base_frame"], node._max_wind, on_recover=self.cold_start,
-                                     input_depth=RealtimeControl.input_depth(node))
-        self.mission_end = MissionEnd(self.view, self.inputs, lambda *a: 0.0, self._last_waypoint,
-                                      setpoints=self.setpoints)
-        self.path_input = PathInput(self.view, "path", self._on_path, lambda: self.path, raw=True)
-        self.lock = node._solver_lock
-        self.opt_pub = node.create_publisher(PathMsg, f"{name}/{node.get_name()}/optimal_path", 10)
-
-    def _last_waypoint(self):
-        return None if self.path is None else self.path.waypoints[-1]
-
-    @property
-    def live(self) -> bool:
-        """Waited for at a tick: a path, odometry seen and fresh, mission not complete."""
-        i = self.inputs
-        return (self.path is not None and i.last_rx_ns[0] is not None and not i.odom_stale and not i.complete)
-
-    def cold_start(self) -> None:
-        self.fleet.cold_start(self)
-
-    def _on_path(self, msg) -> None:
-        from .virtual_target import path_from_wire  # noqa: PLC0415
-
-        with self.lock:  # realtime: the worker is not solving meanwhile
-            try:
-                path = path_from_wire(msg, self.fleet.node.params["map_frame"], "path")
-                key = np.asarray(path.waypoints, dtype=float).tobytes()
-                self.fleet.solver_for(key, path)  # may refuse it (the kernel's shared memory)
-            except Exception as exc:  # noqa: BLE001 - never kill the node
-                self.view.counters.bump("path_rejected", f"{type(exc).__name__}: {exc}; "
-                                        + ("keeping the current path" if self.path is not None else
-                                           "waiting for a usable path"))
-                return
-            self.fleet.drop_pending(self)
-            self.path, self.path_key = path, key
-            self.tracker = TargetTracker(path, self.fleet.node.params["look_ahead"], self.fleet.locate_tol)
-            self.fleet.cold_start(self)
-            self.fleet.prune_solvers()
-            if self.fleet.jit:
-                self.fleet.jit_mppi(self.index)  # its buffers now, not in the first tick
-        if self.pending_path is not None:
-            ns, got = self.pending_path
-            self.pending_path = None
-            self.inputs.process(ns, got)
-
-    def _on_inputs(self, ns, pose, target, wind):
-        accel = self.fleet.on_inputs(self, ns, pose, target, wind)
-        if accel is not None and accel is not PENDING:
-            self.setpoints.publish(ns, accel, pose[2])
-        return accel
-
-
 class _JitGroup:
     """The CPU fleet's solver for one path: the vehicles' own MPPI on the fused CPU kernel (``jit``),
     one after the other, with the batched solvers' ``command`` interface. Vehicle ``i`` flies the
@@ -312,8 +131,8 @@ class _JitGroup:
 
 
 class FleetControl:
-    """Fleet mode of an ``MppiControllerNode`` (see the module docstring). Installs itself as the
-    node's ``watchdog``, ``health`` and ``on_time_base_reset``."""
+    """Fleet mode of an ``MppiControllerNode`` (see the module docstring). The node hands it its
+    ``watchdog``, ``health`` and ``on_time_base_reset``."""
 
     def __init__(self, node, vehicles):
         self.node = node
@@ -360,8 +179,9 @@ class FleetControl:
         self._key = None             # (config, cost, airspeed, look_ahead) the solvers were built for
         self.n_vehicles = len(vehicles)
         if self.jit:  # compile (or load) the CPU kernel before any vehicle's topic exists (nodes/mppi_controller.py)
-            node.backend = "jit"
-            node._prepare_backend()
+            node.compile_backend("jit")
+        self.rt = None               # real time (nodes/fleet_realtime.py)
+        self._optimal_later = []     # real time: the optimal paths to publish once the worker's batch is done
         self.vehicles = [Vehicle(self, i, n) for i, n in enumerate(vehicles)]
         self.pending = {}            # index -> (ns, state, TargetState, wind, steady time)
         self.ticks = 0               # batched calls
@@ -371,16 +191,12 @@ class FleetControl:
         self.solver_errors = 0
         self.fallback_reason = None
         self._failing = False
-        node.watchdog = self.watchdog
-        node.health = self.health
-        node.on_time_base_reset = self.reset_time_base
         node.device, node.backend = self.device, ("per-vehicle jit" if self.jit else
                                                   "batched " + ("kernel" if self.device == "cuda" else "array"))
         use_sim_time = bool(node.get_parameter("use_sim_time").value)
         self.realtime = p["mode"] == "realtime" or (p["mode"] == "auto" and not use_sim_time)
-        self.worker = None
         if self.realtime:
-            self._start_realtime()
+            self.rt = FleetRealtime(self)
         if p["device"] == "auto" and self.device == "cpu":
             node.get_logger().warning(f"{self.device_note}: falling back to the CPU")
         node.get_logger().info(f"fleet of {len(vehicles)} ({', '.join(vehicles)}): MPPI K={p['samples']} "
@@ -459,7 +275,8 @@ class FleetControl:
         """Forget vehicle ``v``'s warm start: zero sequence, its noise stream from its seed (as ``MPPI.reset``);
         realtime while the worker solves: before its next solve."""
         v.last_solve_ns = None
-        if self.worker is not None and self.worker.busy and threading.current_thread() is not self.worker._thread:
+        worker = self.rt.worker if self.rt is not None else None
+        if worker is not None and worker.busy and not worker.on_worker_thread():
             v.reset_requested = True
             return
         v.reset_requested = False
@@ -542,14 +359,10 @@ class FleetControl:
     def _solve_pending(self, caller: Vehicle | None = None):
         """One batched solve of every waiting pose (one call per path and warm/cold group); publishes
         the commands (the caller's is returned instead)."""
-        items, self.pending = sorted(self.pending.items()), {}
+        items = self.take_pending()
         t0 = time.perf_counter()
-        out = self._solve(items)
-        self.solve_times.append(time.perf_counter() - t0)
-        if len(self.solve_times) > 1000:
-            del self.solve_times[:500]
-        self.ticks += 1
-        self.last_batch = len(items)
+        out = self.solve(items)
+        self.count_tick(len(items), time.perf_counter() - t0)
         mine = None
         for (i, e), accel in zip(items, out):
             v = self.vehicles[i]
@@ -562,8 +375,28 @@ class FleetControl:
             v.inputs.resume()
         return mine
 
-    def _solve(self, items, publish: bool = True) -> list:
-        """Commands of the waiting poses ``items`` ``[(index, (ns, state, target, wind, t))]``."""
+    def take_pending(self) -> list:
+        """The waiting poses ``[(index, (ns, state, target, wind, t))]`` by vehicle index; none wait any more."""
+        items, self.pending = sorted(self.pending.items()), {}
+        return items
+
+    def count_tick(self, batch: int, took: float) -> None:
+        """Book-keeping of one tick's solve of ``batch`` poses that took ``took`` [s]."""
+        self.solve_times.append(took)
+        if len(self.solve_times) > 1000:
+            del self.solve_times[:500]
+        self.ticks += 1
+        self.last_batch = batch
+
+    def worker_failed(self, exc: Exception) -> None:
+        """Real time, executor thread: the worker's batched solve raised."""
+        self._failing = True
+        self.node.counters.bump("solver_error", f"fleet MPPI worker failed ({type(exc).__name__}: {exc}); "
+                                "commanding zero", level="error")
+
+    def solve(self, items, publish: bool = True) -> list:
+        """Commands of the waiting poses ``items`` ``[(index, (ns, state, target, wind, t))]``; ``publish``
+        False (real time, the worker): the optimal paths wait for :meth:`publish_optimal_later`."""
         try:
             return self._solve_groups(items, publish)
         except Exception as exc:  # noqa: BLE001 - a device error must not kill the node
@@ -624,13 +457,13 @@ class FleetControl:
                     want_opt.append((v, s, es[k], a))
         self._failing = False
         if not publish:  # realtime: from the executor thread when the worker is done
-            self._optimal_later = [(v, s, e, a, self._sequence_of(v)) for v, s, e, a in want_opt]
+            self._optimal_later = [(v, s, e, a, self.sequence_of(v)) for v, s, e, a in want_opt]
             return out
         for v, s, e, a in want_opt:
             self._publish_optimal(v, s, e, a)
         return out
 
-    def _sequence_of(self, v: Vehicle):
+    def sequence_of(self, v: Vehicle):
         """Vehicle ``v``'s warm-start sequence (NumPy, a copy)."""
         if self.jit:
             return self.jit_mppi(v.index).sequence()
@@ -639,7 +472,7 @@ class FleetControl:
         N = self.node.config.horizon
         return np.asarray(self._shared[v.index * N:(v.index + 1) * N].get(), dtype=float)
 
-    def _set_sequence_of(self, v: Vehicle, seq) -> None:
+    def set_sequence_of(self, v: Vehicle, seq) -> None:
         if self.jit:
             self.jit_mppi(v.index).set_sequence(seq)
         elif self.device == "cpu":
@@ -649,6 +482,12 @@ class FleetControl:
             import cupy as cp  # noqa: PLC0415
 
             self._shared[v.index * N:(v.index + 1) * N] = cp.asarray(seq, dtype=self._shared.dtype)
+
+    def publish_optimal_later(self) -> None:
+        """Real time, executor thread: the optimal paths of the worker's last batch."""
+        later, self._optimal_later = self._optimal_later, []
+        for v, s, e, a, seq in later:
+            self._publish_optimal(v, s, e, a, seq)
 
     def _publish_optimal(self, v: Vehicle, solver, e, accel, shifted=None) -> None:
         from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
@@ -687,132 +526,11 @@ class FleetControl:
             self._jit_m[i] = m
         return m
 
-    # ---------------------------------------------------------------- real time
-    def _start_realtime(self) -> None:
-        from rclpy.clock import Clock, ClockType  # noqa: PLC0415
-
-        from .solve_worker import SWITCH_INTERVAL, SolveWorker  # noqa: PLC0415
-        from .stats import RollingStats  # noqa: PLC0415
-
-        node = self.node
-        for v in self.vehicles:
-            v.inputs.realtime = True
-        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
-        self.worker = SolveWorker(node, self._done, name="fleet_solve")
-        self.tick_times = RollingStats(200)   # [s] the worker's batched solves
-        self.misses = 0                       # commands published later than control_dt after their pose
-        self.first_miss_ns = None
-        self._miss_walls = deque(maxlen=256)
-        self.ticks_skipped = 0
-        self.last_level = 0
-        self._optimal_later = []
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._tick_timer = node.create_timer(node.config.control_dt, self._on_tick, clock=self._steady)
-        self._tick_period = node.config.control_dt
-
-    def _on_tick(self) -> None:
-        """Steady timer, executor thread: the newest due pose of every vehicle to the worker, one batch."""
-        if abs(self.node.config.control_dt - self._tick_period) > 1e-12:  # control_dt changed at run time
-            self._tick_timer.cancel()
-            self._tick_period = self.node.config.control_dt
-            self._tick_timer = self.node.create_timer(self._tick_period, self._on_tick, clock=self._steady)
-        if not self.pending or self.worker.busy:
-            return
-        items, self.pending = sorted(self.pending.items()), {}
-        held = {i: self.vehicles[i].accel for i, _ in items}
-        self.worker.submit(lambda: self._job(items, held))
-
-    def _job(self, items, held):
-        """Worker thread: warm starts aligned, poses predicted by each vehicle's latency, one batched solve."""
-        from .latency import median_latency, predict_pose, shift_sequence, ticks_after  # noqa: PLC0415
-
-        node = self.node
-        with node._solver_lock:
-            t0 = time.perf_counter()
-            ctrl_ns = int(round(node.config.control_dt * 1e9))
-            ready = []
-            for i, e in items:
-                v = self.vehicles[i]
-                if v.path is None:
-                    continue
-                if v.reset_requested:
-                    self.cold_start(v)
-                ns, state = e[0], e[1]
-                if v.steps > 0 and v.job_ns is not None:
-                    extra = ticks_after(ns, v.job_ns, ctrl_ns) - 1
-                    if extra > 0:
-                        self._set_sequence_of(v, shift_sequence(self._sequence_of(v), extra))
-                        self.ticks_skipped += extra
-                v.job_ns = ns
-                delay = median_latency(v.solve_latency, node.params) if v.steps > 0 else 0.0
-                if delay > 0.0:
-                    state = predict_pose(state, held[i], e[3], node.params["airspeed"], node.config.a_max, delay)
-                ready.append((i, (ns, state, e[2], e[3], e[4])))
-            out = self._solve(ready, publish=False) if ready else []
-            return ready, out, time.perf_counter() - t0
-
-    def _done(self, result) -> None:
-        """Executor thread: publish the batch's commands."""
-        node = self.node
-        if isinstance(result, Exception):
-            self._failing = True
-            node.counters.bump("solver_error", f"fleet MPPI worker failed ({type(result).__name__}: {result}); "
-                               "commanding zero", level="error")
-            return
-        items, out, took = result
-        self.tick_times.add(took)
-        self.solve_times.append(took)
-        if len(self.solve_times) > 1000:
-            del self.solve_times[:500]
-        self.ticks += 1
-        self.last_batch = len(items)
-        now = node.get_clock().now().nanoseconds
-        dt = node.config.control_dt
-        missed = False
-        for (i, e), accel in zip(items, out):
-            v = self.vehicles[i]
-            v.setpoints.publish(e[0], accel, e[1][2])
-            v.inputs.publish_command(e[0], accel)
-            lat = (now - e[0]) / 1e9
-            if 0 <= lat <= node.params["max_stamp_jump"]:
-                v.solve_latency.add(lat)
-                if lat > dt:
-                    missed = True
-        if missed:
-            self.misses += 1
-            self._miss_walls.append(time.monotonic())
-            if self.first_miss_ns is None:
-                self.first_miss_ns = now
-            if self.last_level < 1:
-                node.publish_diagnostics(None)  # say so now, not at the next period
-        later, self._optimal_later = self._optimal_later, []
-        for v, s, e, a, seq in later:
-            self._publish_optimal(v, s, e, a, seq)
-
-    def _rt_level(self) -> tuple[int, str]:
-        node = self.node
-        now = node.get_clock().now().nanoseconds
-        for v in self.vehicles:
-            i = v.inputs
-            if v.live and i.last_ns is not None:
-                age = (now - i.last_ns) / 1e9
-                if node.params["max_command_age"] < age <= node.params["max_stamp_jump"]:
-                    return DIAG_ERROR, (f"{v.name}: command answers a pose {1e3 * age:.0f} ms old (max_command_age "
-                                        f"{node.params['max_command_age']} s)")
-        t = time.monotonic()
-        recent = sum(1 for w in self._miss_walls if t - w <= max(1.0, node.params["diagnostics_period"]))
-        if recent:
-            return DIAG_WARN, f"deadline missed {recent}x in the last second (control_dt {node.config.control_dt} s)"
-        p95 = self.tick_times.percentile(95)
-        if p95 is not None and len(self.tick_times) >= 5 and p95 > node.config.control_dt:
-            return DIAG_WARN, f"batched solve p95 {1e3 * p95:.1f} ms exceeds control_dt {node.config.control_dt} s"
-        return DIAG_OK, ""
-
-    def stop(self) -> None:
-        if self.worker is not None:
-            self.worker.stop()
-
     # ---------------------------------------------------------------- node hooks
+    def stop(self) -> None:
+        if self.rt is not None:
+            self.rt.stop()
+
     def watchdog(self) -> None:
         for v in self.vehicles:
             v.inputs.watchdog()
@@ -820,7 +538,7 @@ class FleetControl:
                 self.pending.pop(v.index)
                 v.inputs.busy = False
         self._maybe_solve(timeout=True)
-        if self.realtime and self._rt_level()[0] > self.last_level:
+        if self.rt is not None and self.rt.level()[0] > self.rt.last_level:
             self.node.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now
 
     def reset_time_base(self) -> None:
@@ -867,16 +585,9 @@ class FleetControl:
             level = DIAG_ERROR
             parts.insert(0, "solver error: commanding zero")
         values["mode"] = "realtime" if self.realtime else "lockstep"
-        if self.realtime:
-            values.update(self.tick_times.values("tick_solve_time"))
-            values.update({"deadline_misses": self.misses, "warm_start_ticks_skipped": self.ticks_skipped})
-            if self.first_miss_ns is not None:
-                values["first_miss_at"] = f"{self.first_miss_ns / 1e9:.6f}"
-            for v in self.vehicles:
-                values.update(v.inputs.latency.values(f"{v.name}.latency"))
-                values[f"{v.name}.poses_dropped"] = v.inputs.poses_dropped
-            rt_level, why = self._rt_level()
-            self.last_level = rt_level
+        if self.rt is not None:
+            rt_level, why, rt_values = self.rt.health()
+            values.update(rt_values)
             if why:
                 parts.insert(0, why)
             level = max(level, rt_level)

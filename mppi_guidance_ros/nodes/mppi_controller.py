@@ -214,6 +214,7 @@ class MppiControllerNode(GuidanceNode):
         self._solver_failing = False  # the last solve raised (on the CPU): zero command
         self._solver_lock = threading.RLock()  # the solver is used by one thread at a time (realtime: the worker)
         self.rt = None                # real time (nodes/realtime.py): mode, worker, deadline policy, statistics
+        self.fleet = None             # fleet mode (nodes/fleet.py): one node serves several vehicles
         self.stall = StallMonitor()   # along-path progress watchdog (nodes/stall.py)
         self.params = ParameterSet(self, mppi_specs(), self._apply)
         from .fleet import FleetControl, declare_fleet  # noqa: PLC0415  (fleet mode: docs/NODES.md, "Fleet")
@@ -235,7 +236,7 @@ class MppiControllerNode(GuidanceNode):
             self.get_logger().info(self.device_note)
         self.backend = resolve_backend(p["backend"], self.device)
         check_mppi_memory(p["samples"], p["horizon"], self.device, self.backend, where="mppi_controller")
-        self._prepare_backend()
+        self.compile_backend(self.backend)
         self.setpoints = SetpointOutputs(self, lambda: self.params["airspeed"], p["map_frame"], p["base_frame"])
         self.inputs = GuidanceInputs(self, self.setpoints.wrap(self._on_inputs), p["use_wind_estimate"],
                                      p["map_frame"], p["base_frame"], self._max_wind, on_recover=self._cold_start,
@@ -250,17 +251,17 @@ class MppiControllerNode(GuidanceNode):
                                f"{self.device} ({self.backend}), cost {p['cost.type']}, mode {self.rt.mode}"
                                + (" (auto, use_sim_time)" if p["mode"] == "auto" and self.rt.mode == "lockstep" else ""))
 
-    def _prepare_backend(self) -> None:
-        """Compile the solver before any endpoint exists: a simulator that waits for its subscribers
-        must not start while the first path's solver is still compiling (a first start compiles the
-        jit kernel for ~10 s, and in real time the vehicle would fly that long unguided)."""
-        if self.backend == "array":
+    def compile_backend(self, backend: str) -> None:
+        """Compile the solver's ``backend`` before any endpoint exists: a simulator that waits for its
+        subscribers must not start while the first path's solver is still compiling (a first start compiles
+        the jit kernel for ~10 s, and in real time the vehicle would fly that long unguided)."""
+        if backend == "array":
             return
         log = self.get_logger()
-        log.info(f"preparing the {self.backend} backend (a first start on this machine compiles it; "
+        log.info(f"preparing the {backend} backend (a first start on this machine compiles it; "
                  "later starts load it from the cache)")
-        took = prepare_backend(self.backend)
-        log.info(f"{self.backend} backend ready in {took:.2f} s")
+        took = prepare_backend(backend)
+        log.info(f"{backend} backend ready in {took:.2f} s")
 
     # ---------------------------------------------------------------- parameters
     def _apply(self, v: dict, changed: set) -> None:
@@ -498,6 +499,8 @@ class MppiControllerNode(GuidanceNode):
             self._cold_start()
 
     def watchdog(self) -> None:
+        if self.fleet is not None:
+            return self.fleet.watchdog()
         self.inputs.watchdog()
         if self.rt.realtime and self.rt.level()[0] > self.rt.last_level:
             self.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now, not at the next period
@@ -511,7 +514,14 @@ class MppiControllerNode(GuidanceNode):
             self.fleet.stop()
         return super().destroy_node()
 
+    def on_time_base_reset(self) -> None:
+        if self.fleet is not None:
+            return self.fleet.reset_time_base()   # every vehicle's inputs and warm start
+        return super().on_time_base_reset()
+
     def health(self):
+        if self.fleet is not None:
+            return self.fleet.health()
         level, message, values = self.inputs.health()
         m = self.mppi
         values = {"device": m.device if m is not None else self.device,

@@ -34,6 +34,10 @@ class SolveWorker:
     def busy(self) -> bool:
         return self._busy
 
+    def on_worker_thread(self) -> bool:
+        """Whether the caller runs on the worker's thread (a job calling back into its owner)."""
+        return threading.current_thread() is self._thread
+
     def submit(self, job: Callable[[], object]) -> bool:
         with self._cv:
             if self._busy or self._stop:
