@@ -50,6 +50,12 @@
       cost_to_go_distance_weight: 0.04   # metres of value per metre flown to the end
       cost_to_go_wind_tolerance: 0.5     # [m/s] recompute the grid when the wind estimate moves this far
       cost_to_go_max_cells: 1000000      # a larger path's grid is not computed (WARN, flying without the term)
+      cost_to_go_margin: 6.0             # [m] the grid extends this far beyond the path's bounding box
+      cost_to_go_max_time: 120.0         # [s] of flight: the value iteration's limit
+      cost_to_go_settle: 0.25            # [s] request a grid once the wind estimate has held this long
+      cost_to_go_stall_window: 3.0       # [s] stalled: the target advanced less than stall_rate x this over this long
+      cost_to_go_stall_rate: 0.3         # [m/s] (0: never stalled)
+      cost_to_go_stall_hold: 5.0         # [s] a stall suspends the term this long
       cost_to_go_stall_policy: 2.0       # [s] stalled (target < 0.3 m/s over 3 s): the grid's own policy flies this long
       cost_to_go_peak_substeps: 4        # the peak path distance of a step: the largest at this many points along it
       keep_out:

@@ -57,7 +57,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from .core.path import VirtualTarget
-from .core import limits
+from .core import limits, settings
 from .core.runner import Recorder, RunResult, step_count
 from .core.scenario import RunSpec, Scenario
 from .nodes.base import GuidanceNode
@@ -112,34 +112,21 @@ def ndo_parameters(scn: Scenario, run: RunSpec) -> dict:
 
 
 def cost_parameters(cost) -> dict:
-    """``cost.*`` parameters reproducing a core :class:`CostModel`."""
-    p = {"cost.gain": float(cost.pursuit_gain), "cost.terminal_weight": float(cost.terminal_weight),
-         "cost.completion": cost.completion}
-    p["cost.cost_to_go"] = float(cost.cost_to_go)   # (0 unless the run has it: the shipped file's is not the run's)
-    if cost.name in ("pursuit", "complex"):
-        p["cost.type"] = cost.name
-        return p
-    p["cost.type"] = "weights"
-    for n in ("path_distance", "target_distance", "heading_error", "pursuit_effort", "control_effort"):
-        p[f"cost.{n}"] = float(getattr(cost, n))
-    p["cost.heading_reference"] = cost.heading_reference
-    p["cost.heading_form"] = cost.heading_form
-    p["cost.progress"] = float(cost.progress)
-    p["cost.progress_reference"] = cost.progress_reference
-    p["cost.corridor"] = float(cost.corridor)
-    p["cost.corridor_width"] = float(cost.corridor_width)
-    if cost.keep_out_zones:
-        p["cost.keep_out.penalty"] = float(cost.keep_out_penalty)
-        p["cost.keep_out.zones"] = _floats(np.asarray(cost.keep_out_zones, dtype=float).ravel())
-    if cost.cost_to_go:
-        # the node computes the grid in a worker process (real time): the run is not step-for-step the
-        # core engine's, which hands the grid out a fixed delay after its request
-        st = cost.cost_to_go_settings
-        p.update({"cost.cost_to_go_cell": float(st.cell),
-                  "cost.cost_to_go_heading_cell": float(st.heading_cell),
-                  "cost.cost_to_go_distance_weight": float(st.distance_weight),
-                  "cost.cost_to_go_wind_tolerance": float(st.wind_tolerance),
-                  "cost.cost_to_go_max_cells": int(st.max_cells)})
+    """``cost.*`` parameters reproducing a core :class:`CostModel`: the value of every cost and cost-to-go row
+    of :mod:`~mppi_guidance_ros.core.settings` with a node parameter that the node's cost type reads (pursuit
+    and complex fly as themselves, robust and weights as the weights that spell them out).
+
+    The cost-to-go grid's ``delay`` has none: the node computes the grid in a worker process (real time), so a
+    run with the term is not step-for-step the core engine's, which hands the grid out a fixed delay after its
+    request."""
+    kind = cost.name if cost.name in ("pursuit", "complex") else "weights"
+    p = {}
+    for s in settings.node_rows():
+        if s.group == "mppi" or (s.presets and kind not in s.presets):
+            continue
+        v = kind if s.attr == "name" else getattr(cost.cost_to_go_settings if s.group == "cost_to_go" else cost,
+                                                     s.attr)
+        p[s.node] = _floats(np.asarray(v, dtype=float).ravel()) if s.type is tuple else s.type(v)
     return p
 
 

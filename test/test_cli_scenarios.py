@@ -95,10 +95,10 @@ BAD = [
     (("airspeed",), 0.0, "airspeed: must be > 0, got 0.0"),
     (("airspeed",), -3, "airspeed: must be > 0, got -3"),
     (("sim_dt",), 0, "sim_dt: must be > 0, got 0"),
-    (("mppi", "samples"), 0, "runs[0].mppi.samples: must be > 0, got 0"),
-    (("mppi", "horizon"), -5, "runs[0].mppi.horizon: must be > 0, got -5"),
-    (("mppi", "noise_sigma"), 0.0, "runs[0].mppi.noise_sigma: must be > 0, got 0.0"),
-    (("runs", 0, "mppi", "lambda"), 0.0, "runs[0].mppi.lambda: must be > 0, got 0.0"),
+    (("mppi", "samples"), 0, "runs[0].mppi.samples: 0 is outside [1, 16777216]"),
+    (("mppi", "horizon"), -5, "runs[0].mppi.horizon: -5 is outside [1, 10000]"),
+    (("mppi", "noise_sigma"), 0.0, "runs[0].mppi.noise_sigma: 0.0 is outside [1e-06, 10000] m/s^2"),
+    (("runs", 0, "mppi", "lambda"), 0.0, "runs[0].mppi.lambda: 0.0 is outside [1e-09, 1e+12]"),
     (("runs", 0, "controller"), "lqr", "runs[0].controller: unknown value 'lqr'"),
     (("wind",), {"model": "hurricane"}, "wind.model: unknown wind model 'hurricane'"),
     (("colour",), "red", "scenario: unknown key(s) 'colour'"),
@@ -301,10 +301,7 @@ def test_node_parameter_ranges_come_from_the_one_table():
         ndo_specs: {"gain_x": "ndo_gain", "gain_y": "ndo_gain", "airspeed": "airspeed"},
         pursuit_specs: {"gain": "pursuit_gain", "look_ahead": "look_ahead", "airspeed": "airspeed",
                         "a_max": "a_max"},
-        mppi_specs: {"samples": "samples", "horizon": "horizon", "control_dt": "control_dt", "lambda": "lambda",
-                     "noise_sigma": "noise_sigma", "nu": "nu", "control_weight": "control_weight",
-                     "a_max": "a_max", "iterations": "iterations", "warmup_iterations": "warmup_iterations",
-                     "cost.gain": "pursuit_gain", "cost.terminal_weight": "cost_weight",
+        mppi_specs: {"a_max": "a_max", "cost.gain": "pursuit_gain", "cost.terminal_weight": "cost_weight",
                      "cost.path_distance": "cost_weight", "cost.target_distance": "cost_weight",
                      "cost.heading_error": "cost_weight", "cost.pursuit_effort": "cost_weight",
                      "cost.control_effort": "cost_weight", "cost.keep_out.penalty": "keep_out_penalty",
@@ -315,7 +312,9 @@ def test_node_parameter_ranges_come_from_the_one_table():
         specs = {s.name: s for s in fn()}
         for pname, lname in names.items():
             assert (specs[pname].lo, specs[pname].hi) == LIMITS[lname][:2], (fn.__name__, pname)
-    assert LIMITS["samples"][1] == MAX_SAMPLES and LIMITS["horizon"][1] == MAX_HORIZON
+    # the MPPI settings' own ranges are their rows' (core/settings.py; test_settings_table.py)
+    specs = {s.name: s for s in mppi_specs()}
+    assert (specs["samples"].hi, specs["horizon"].hi) == (MAX_SAMPLES, MAX_HORIZON)
 
 
 def test_one_step_count_for_both_engines_and_the_simulator():

@@ -286,7 +286,9 @@ def test_the_policy_flies_only_with_the_paths_grid_and_never_with_stall_policy_z
             t += 0.05
         assert p.suspensions == 1 and p.policy_flights == 0 and p.status()[0] == "suspended"
         assert p.policy((10.0, 2.0, 0.0), (0.0, 0.0), t) is None
-    with pytest.raises(ConfigError, match=r"cost_to_go.stall_policy: must be <= stall_hold \(5.0 s.*got 6"):
+    with pytest.raises(ConfigError, match=r"cost_to_go.stall_policy: must be <= stall_hold \(3.0 s.*got 4"):
+        CostToGoSettings.from_dict({"stall_policy": 4, "stall_hold": 3}, "cost_to_go")
+    with pytest.raises(ConfigError, match=r"cost_to_go.stall_policy: 6.0 is outside \[0, 5\] s"):
         CostToGoSettings.from_dict({"stall_policy": 6}, "cost_to_go")
     with pytest.raises(ConfigError, match="cost_to_go.stall_policy"):
         CostToGoSettings.from_dict({"stall_policy": -1}, "cost_to_go")

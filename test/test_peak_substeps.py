@@ -55,7 +55,8 @@ def test_the_peak_counts_the_completing_step_and_nothing_after_it():
 
 @pytest.mark.parametrize("bad", [0, 17, 2.5, True, "4", -1])
 def test_bad_peak_substeps_are_refused_naming_the_field_and_the_value(bad):
-    with pytest.raises(ConfigError, match=r"cost.cost_to_go.peak_substeps: must be an integer in \[1, 16\].*got"):
+    why = r"is outside \[1, 16\]" if isinstance(bad, int) and not isinstance(bad, bool) else "expected an integer"
+    with pytest.raises(ConfigError, match=rf"cost.cost_to_go.peak_substeps: .*{why}"):
         cost_from_config({"cost": "robust", "cost_to_go": {"weight": 1.0, "peak_substeps": bad}}, V, R_LA, 1.0)
 
 

@@ -34,8 +34,10 @@ def _mppi(margin, backend="array", **kw):
 
 
 def test_plan_margin_is_validated_by_name():
-    for bad in (-0.1, 1.5, float("nan"), True, "0.1"):
-        with pytest.raises(ConfigError, match=r"mppi.plan_margin: must be a number in \[0, 1\]"):
+    for bad, why in ((-0.1, r"-0.1 is outside \[0, 1\]"), (1.5, r"1.5 is outside \[0, 1\]"),
+                     (float("nan"), "must be finite, got nan"), (True, "expected a number, got True"),
+                     ("0.1", "expected a number, got '0.1'")):
+        with pytest.raises(ConfigError, match=r"mppi.plan_margin: " + why):
             MPPIConfig.from_dict({"plan_margin": bad})
     c = MPPIConfig.from_dict({"plan_margin": 0.25, "a_max": 20.0})
     assert c.a_plan == 25.0 and MPPIConfig().a_plan == MPPIConfig().a_max

@@ -545,8 +545,9 @@ def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_u
 
 
 def test_rewarm_wind_is_validated_by_name():
-    for bad in (-0.5, float("nan"), True, "1"):
-        with pytest.raises(ConfigError, match="mppi.rewarm_wind: must be a finite number >= 0"):
+    for bad, why in ((-0.5, r"-0.5 is outside \[0, 100\] m/s"), (float("nan"), "must be finite"),
+                     (True, "expected a number, got True"), ("1", "expected a number, got '1'")):
+        with pytest.raises(ConfigError, match="mppi.rewarm_wind: " + why):
             MPPIConfig.from_dict({"rewarm_wind": bad})
 
 

@@ -58,66 +58,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backend import get_array_module, to_numpy
-from .config import ConfigError, check_keys, non_negative, number, positive
+from .config import ConfigError, check_keys
 from .dynamics import step
+from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
 from .value_worker import GridWorker, SupervisedWorker, WorkerLimits  # noqa: F401 - GridWorker: named here too
 
 BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
-MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
 CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a_max / 2)
 # ValueProvider.status()'s levels as /diagnostics levels (0 OK, 1 WARN, 2 ERROR; a level not named is OK)
 STATUS_LEVEL = {"off": 1, "slow": 1, "failed": 2}
 
 
-@dataclass(frozen=True)
+@table_dataclass("cost_to_go")
 class CostToGoSettings:
-    """The ``cost_to_go`` term's grid (units in brackets); see the module docstring."""
+    """The ``cost_to_go`` term's grid: one field per ``cost_to_go`` row of
+    :mod:`~mppi_guidance_ros.core.settings` (default, bounds, unit); see the module docstring."""
 
-    cell: float = 0.5            # [m] grid cell in x and y
-    heading_cell: float = 15.0   # [deg] grid cell in heading (360 / heading_cell cells)
-    margin: float = 6.0          # [m] the grid extends this far beyond the path's bounding box
-    distance_weight: float = 0.04  # epsilon [-]: metres of value per metre flown over the ground to the exit
-    wind_tolerance: float = 0.5  # [m/s] recompute when the wind estimate moves this far
-    max_cells: int = 1_000_000   # the largest grid (x cells * y cells * heading cells) it computes
-    max_time: float = 120.0      # [s] of flight: the value iteration's limit
-    delay: float = 1.0           # [s] lockstep runner: a grid is used this long after its request
-    settle: float = 0.25         # [s] request once the estimate has held within wind_tolerance / 2 this long
-    stall_window: float = 3.0    # [s] the term is suspended when the target advanced less than
-    stall_rate: float = 0.3      # [m/s] this times stall_window over the last stall_window (0: never)
-    stall_hold: float = 5.0      # [s] for this long (the robust stage costs alone then fly)
-    stall_policy: float = 2.0    # [s] from the stall, the grid's own policy flies (0: never; the suspension alone)
-    peak_substeps: int = 4       # the term's peak: the path distance at this many points of each rollout step (1: its end)
-
-    KEYS = ("weight", "cell", "heading_cell", "margin", "distance_weight", "wind_tolerance", "max_cells",
-            "max_time", "delay", "settle", "stall_window", "stall_rate", "stall_hold", "stall_policy",
-            "peak_substeps")
+    KEYS = ("weight",) + keys("cost_to_go")   # the keys of a cost mapping's cost_to_go: {...}
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> "CostToGoSettings":
         check_keys(d, set(cls.KEYS), where)
-        kw = {}
-        for k in ("cell", "heading_cell", "margin", "max_time", "stall_window"):
-            if k in d:
-                kw[k] = positive(d[k], f"{where}.{k}")
-        for k in ("distance_weight", "wind_tolerance", "delay", "settle", "stall_rate", "stall_hold", "stall_policy"):
-            if k in d:
-                kw[k] = non_negative(d[k], f"{where}.{k}")
-        if kw.get("stall_policy", cls.stall_policy) > kw.get("stall_hold", cls.stall_hold):
-            raise ConfigError(f"{where}.stall_policy: must be <= stall_hold ({kw.get('stall_hold', cls.stall_hold)!r} s: "
-                              f"the policy flies while the term is suspended), got {kw['stall_policy']!r}")
-        if "peak_substeps" in d:
-            v = d["peak_substeps"]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() \
-                    or not 1 <= v <= MAX_PEAK_SUBSTEPS:
-                raise ConfigError(f"{where}.peak_substeps: must be an integer in [1, {MAX_PEAK_SUBSTEPS}] (points "
-                                  f"per step at which the peak path distance is measured), got {v!r}")
-            kw["peak_substeps"] = int(v)
-        if "max_cells" in d:
-            v = number(d["max_cells"], f"{where}.max_cells")
-            if not (v >= 1000 and float(v).is_integer()):
-                raise ConfigError(f"{where}.max_cells: must be an integer >= 1000, got {d['max_cells']!r}")
-            kw["max_cells"] = int(v)
-        s = cls(**kw)
+        s = cls(**parse(d, "cost_to_go", where))
+        if s.stall_policy > s.stall_hold:
+            raise ConfigError(f"{where}.stall_policy: must be <= stall_hold ({s.stall_hold!r} s: "
+                              f"the policy flies while the term is suspended), got {s.stall_policy!r}")
         p = 360.0 / s.heading_cell
         if abs(p - round(p)) > 1e-9 or round(p) < 8:
             raise ConfigError(f"{where}.heading_cell: must divide 360 deg into at least 8 cells, "

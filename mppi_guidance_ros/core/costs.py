@@ -78,19 +78,15 @@ from .config import ConfigError, check_keys, choice, non_negative, number
 from .cost_to_go import CostToGoSettings
 from .dynamics import wrap_angle
 from .path import PathArrays, nearest_segment
+from .settings import COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES  # noqa: F401
 
-COST_PRESETS = ("pursuit", "complex", "robust", "weights")
-HEADING_REFERENCES = ("path", "los", "course", "track")
 # The ``robust`` preset (not in the paper): weights of the ``weights`` form, tuned on the wind envelope
 # (benchmarks/wind_envelope.py, docs/RESULTS.md, "Wind envelope").
 ROBUST_PRESET = {"path_distance": 1.0, "target_distance": 0.5,
                  "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
                  "progress": {"weight": 2.0, "reference": "target"}}
-HEADING_FORMS = ("abs", "squared")
-COMPLETIONS = ("stop", "hold")
 # The completion rule of each preset when the configuration names none (``completion`` above).
 PRESET_COMPLETION = {"pursuit": "stop", "complex": "stop", "weights": "stop", "robust": "hold"}
-PROGRESS_REFERENCES = ("path", "target")
 
 
 @dataclass

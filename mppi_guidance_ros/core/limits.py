@@ -1,10 +1,12 @@
-"""One table of ranges for every quantity a scenario file and a node parameter share.
+"""One table of ranges for the quantities a scenario file and the nodes' parameters share.
 
 ``LIMITS[name] = (lo, hi, unit)``, both ends included. The scenario validator
 (:mod:`~mppi_guidance_ros.core.scenario`) and the nodes' ``ParamSpec`` tables
 (``mppi_guidance_ros/nodes/*.py``, ``*_specs()``) read their ranges from here, so a
 scenario that loads can be flown by both engines (the ``ros`` engine hands the same
-values to the nodes as parameters).
+values to the nodes as parameters). The MPPI settings (the ``mppi:`` keys, the cost-to-go grid's)
+have their ranges in their rows of :mod:`~mppi_guidance_ros.core.settings`, which take the shared
+ones (``a_max``, ``cost_weight``, ``pursuit_gain``, ``keep_out_penalty``, ``position``) from here.
 
 Size limits (documented in docs/RELIABILITY.md):
 
@@ -43,17 +45,8 @@ LIMITS: dict[str, tuple] = {
     "look_ahead": (1e-3, 1e5, "m"),
     "pursuit_gain": (1e-3, 1e3, ""),        # pursuit.gain and cost.gain
     "ndo_gain": (1e-3, 1e4, "1/s"),
-    # MPPI
+    # MPPI (its settings' own ranges: core/settings.py)
     "seed": (0, 2**31 - 1, ""),
-    "samples": (1, 1 << 24, ""),
-    "horizon": (1, 10000, ""),
-    "control_dt": (1e-4, 10.0, "s"),
-    "lambda": (1e-9, 1e12, ""),
-    "noise_sigma": (1e-6, 1e4, "m/s^2"),
-    "nu": (1e-6, 1e12, ""),
-    "control_weight": (0.0, 1e6, "1/(m/s^2)^2"),
-    "iterations": (1, 100, ""),
-    "warmup_iterations": (1, 1000, ""),
     "cost_weight": (0.0, 1e9, ""),          # terminal weight and the weights of cost: weights
     "keep_out_penalty": (0.0, 1e12, ""),
     "max_wind": (0.0, 1e3, "m/s"),

@@ -29,21 +29,18 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from .backend import array_module, get_array_module, to_numpy
-from .config import ConfigError, check_keys, positive, positive_int
+from .config import ConfigError, check_keys, positive
 from .cost_to_go import ValueProvider
 from .costs import CostModel
 from .dynamics import rollout
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
 from .path import Path, TargetState, advance_target, nearest_segment
-
-MAX_SAMPLES = 1 << 24
-MAX_HORIZON = 10000
-MAX_PREFIXES = 16
+from .settings import MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, rows, table_dataclass, validate  # noqa: F401
 
 # Cost features (:meth:`CostModel.features`) each fused-kernel backend implements. A cost that
 # uses anything else runs on the array path (backend ``auto``) or is refused (backend named
@@ -199,24 +196,10 @@ def missing_features(cost: CostModel, backend: str) -> list:
     return sorted(cost.features() - KERNEL_FEATURES.get(backend, frozenset()))
 
 
-@dataclass(frozen=True)
+@table_dataclass("mppi")
 class MPPIConfig:
-    """MPPI hyper-parameters (units in brackets)."""
-
-    samples: int = 1024          # K
-    horizon: int = 20            # N
-    control_dt: float = 0.05     # [s]
-    lambda_: float = 1000.0      # temperature (units of cost)
-    noise_sigma: float = 10.0    # std of the sampled lateral acceleration [m/s^2]
-    nu: float = 1000.0           # exploration variance (> 0)
-    control_weight: float = 0.01  # R [1/(m/s^2)^2]
-    a_max: float = 30.0          # lateral-acceleration limit [m/s^2]
-    iterations: int = 1          # MPPI updates per control step
-    warmup_iterations: int = 1   # MPPI updates on the first step after a reset (cold start)
-    saturated_samples: bool = False  # samples 0 and 1: the constant full-left / full-right turn
-    saturated_prefixes: int = 0  # P: 2 P more samples, full turns for j N // (P + 1) steps, then the nominal
-    rewarm_wind: float = 0.0     # [m/s] a step whose wind estimate is this far from the last warm-up's warms up again
-    plan_margin: float = 0.0     # [fraction of a_max] the plan may exceed a_max by this much; rollouts, commands clip
+    """MPPI hyper-parameters: one field per ``mppi`` row of :mod:`~mppi_guidance_ros.core.settings`
+    (its default, type, bounds and unit; ``lambda_`` holds the YAML key ``lambda``)."""
 
     @property
     def a_plan(self) -> float:
@@ -231,18 +214,11 @@ class MPPIConfig:
         return (2 if self.saturated_samples else 0) + 2 * self.saturated_prefixes
 
     def validated(self, where: str = "mppi") -> "MPPIConfig":
+        """``self`` if every field is within its row's type and bounds and the saturated samples fit; else
+        :class:`ConfigError` naming ``where``, the field and the value."""
         w = where
-        positive_int(self.samples, f"{w}.samples", MAX_SAMPLES)
-        positive_int(self.horizon, f"{w}.horizon", MAX_HORIZON)
-        positive_int(self.iterations, f"{w}.iterations", 100)
-        positive_int(self.warmup_iterations, f"{w}.warmup_iterations", 1000)
-        for n in ("control_dt", "lambda_", "noise_sigma", "nu", "a_max"):
-            positive(getattr(self, n), f"{w}.{n.rstrip('_')}")
-        if not isinstance(self.saturated_samples, (bool, np.bool_)):
-            raise ConfigError(f"{w}.saturated_samples: must be true or false, got {self.saturated_samples!r}")
+        validate(self, "mppi", w)
         sp = self.saturated_prefixes
-        if isinstance(sp, bool) or not isinstance(sp, (int, np.integer)) or not 0 <= sp <= MAX_PREFIXES:
-            raise ConfigError(f"{w}.saturated_prefixes: must be an integer in [0, {MAX_PREFIXES}], got {sp!r}")
         if sp and self.horizon < sp + 1:
             raise ConfigError(f"{w}.saturated_prefixes: {sp} prefixes need horizon >= {sp + 1} (each at least "
                               f"one step, all different), got horizon {self.horizon}")
@@ -250,23 +226,14 @@ class MPPIConfig:
             which = "saturated_samples" if not sp else "saturated_prefixes"
             raise ConfigError(f"{w}.{which}: needs samples >= {self.n_saturated + 1} ({self.n_saturated} of them "
                               f"are the saturated sequences), got samples {self.samples}")
-        for n in ("control_weight", "rewarm_wind"):
-            v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{w}.{n}: must be a finite number >= 0, got {v!r}")
-        v = self.plan_margin
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
-            raise ConfigError(f"{w}.plan_margin: must be a number in [0, 1] (a fraction of a_max), got {v!r}")
         return self
 
     @classmethod
     def from_dict(cls, d: dict, base: "MPPIConfig | None" = None, where: str = "mppi") -> "MPPIConfig":
         """From YAML keys (``lambda`` instead of ``lambda_``); unknown keys are errors."""
-        keys = {"samples", "horizon", "control_dt", "lambda", "noise_sigma", "nu",
-                "control_weight", "a_max", "iterations", "warmup_iterations", "saturated_samples",
-                "saturated_prefixes", "rewarm_wind", "plan_margin"}
-        check_keys(d, keys | {"cost"}, where)
-        kw = {("lambda_" if k == "lambda" else k): v for k, v in d.items() if k != "cost"}
+        attr = {s.name: s.attr for s in rows("mppi")}
+        check_keys(d, set(attr) | {"cost"}, where)
+        kw = {attr[k]: v for k, v in d.items() if k != "cost"}
         try:
             cfg = replace(base or cls(), **kw)
         except TypeError as exc:
@@ -274,9 +241,8 @@ class MPPIConfig:
         return cfg.validated(where)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["lambda"] = d.pop("lambda_")
-        return d
+        """The settings by their YAML keys (``lambda``)."""
+        return {s.name: getattr(self, s.attr) for s in rows("mppi")}
 
 
 class MPPI:

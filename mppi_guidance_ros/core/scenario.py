@@ -12,8 +12,9 @@ mppi, pursuit, ndo, l1, npfg}``; ``l1: {gain}`` and ``npfg: {period, damping, ..
 defaults for every run) tune the baselines of :mod:`~mppi_guidance_ros.core.l1_guidance` and
 :mod:`~mppi_guidance_ros.core.npfg`. Unknown keys are errors.
 
-Every number is checked against the range of :data:`~mppi_guidance_ros.core.limits.LIMITS`,
-the table the ROS nodes' parameters use too, so a scenario that loads flies on both engines.
+Every number is checked against the range of :data:`~mppi_guidance_ros.core.limits.LIMITS`
+or, for the MPPI settings and the cost's knobs, of their rows in :mod:`~mppi_guidance_ros.core.settings`:
+the tables the ROS nodes' parameters use too, so a scenario that loads flies on both engines.
 Files are read with a bounded YAML loader (:func:`safe_yaml_load`): at most
 ``MAX_SCENARIO_BYTES``, UTF-8, no duplicate keys, aliases and the expanded document bounded.
 ``heading_deg`` is wrapped into [-180, 180). A run that would be complete at t = 0 (the start
@@ -32,6 +33,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from . import limits as lim
+from . import settings
 from .config import ConfigError, check_keys, choice, finite, positive
 from .costs import CostModel, cost_from_config
 from .l1_guidance import L1Config
@@ -330,7 +332,6 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
             if ov or lam_scale != 1.0:
                 ov["lambda"] = cfg.lambda_ * lam_scale
                 cfg = MPPIConfig.from_dict(ov, base=cfg, where=f"presets.{preset}")
-            _check_mppi(cfg, f"{w}.mppi")
             cost = cost_from_config(cost_cfg, airspeed, look_ahead, rgain, f"{w}.mppi.cost")
             _check_cost(cost, f"{w}.mppi.cost")
             ratio = cfg.control_dt / sim_dt
@@ -403,21 +404,16 @@ def _wind(cfg, where: str):
     return model
 
 
-def _check_mppi(cfg: MPPIConfig, where: str) -> None:
-    for k, v in cfg.to_dict().items():
-        if k in lim.LIMITS:
-            lim.check(k, v, f"{where}.{k}")
-
-
 def _check_cost(cost: CostModel, where: str) -> None:
-    lim.check("pursuit_gain", cost.pursuit_gain, f"{where}.gain")
-    for n in ("terminal_weight", "path_distance", "target_distance", "heading_error", "pursuit_effort",
-              "control_effort"):
-        lim.check("cost_weight", getattr(cost, n), f"{where}.{n}")
-    lim.check("keep_out_penalty", cost.keep_out_penalty, f"{where}.keep_out.penalty")
-    for i, z in enumerate(cost.keep_out_zones):
-        for j, v in enumerate(z):
-            lim.check("position", v, f"{where}.keep_out.zones[{i}][{j}]")
+    """The cost's numbers within their rows' bounds (``core/settings.py``, the node's parameter ranges; the
+    cost-to-go grid's settings are checked as they are read)."""
+    for s in settings.rows("cost"):
+        v = getattr(cost, s.attr)
+        if s.type is float:
+            s.check(v, f"{where}.{s.key}")
+        elif s.type is tuple:
+            for i, item in enumerate(v):
+                s.check(item, f"{where}.{s.key}[{i}]")
 
 
 def _section(data: dict, rd: dict, key: str, w: str):

@@ -32,11 +32,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
 from ..core.config import ConfigError
-from ..core.cost_to_go import MAX_PEAK_SUBSTEPS, STATUS_LEVEL
-from ..core.costs import (COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES,
-                          cost_from_config)
+from ..core import settings
+from ..core.cost_to_go import STATUS_LEVEL
+from ..core.costs import cost_from_config
 from ..core.limits import check_mppi_memory, lo_hi
-from ..core.mppi import MAX_PREFIXES, MPPI, MPPIConfig, prepare_backend, resolve_backend
+from ..core.mppi import MPPI, MPPIConfig, prepare_backend, resolve_backend
 from ..core.path import TargetTracker
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, LOCATE_TOL, MAP_FRAME
@@ -51,78 +51,16 @@ from .stall import StallMonitor, stall_specs
 from .realtime import RealtimeControl, realtime_specs
 from .virtual_target import path_from_wire
 
+
+def setting_specs() -> list[ParamSpec]:
+    """The parameter of every MPPI knob the node flies: name, default, description, unit, bounds, choices and
+    read-only from its row in :mod:`~mppi_guidance_ros.core.settings`."""
+    return [ParamSpec(s.node, list(s.node_value) if s.type is tuple else s.node_value, s.description, s.unit,
+                      s.lo, s.hi, choices=s.choices or None, read_only=s.read_only) for s in settings.node_rows()]
+
+
 def mppi_specs() -> list[ParamSpec]:
-    d = MPPIConfig()
-    return [
-        ParamSpec("samples", 4096, "number of sampled control sequences K (structural)", "",
-                  *lo_hi("samples"), read_only=True),
-        ParamSpec("horizon", 100, "prediction steps N (structural)", "", *lo_hi("horizon"), read_only=True),
-        ParamSpec("control_dt", 0.01, "control period and rollout step", "s", *lo_hi("control_dt")),
-        ParamSpec("lambda", 1000.0, "temperature lambda", "cost", *lo_hi("lambda")),
-        ParamSpec("noise_sigma", d.noise_sigma, "std of the sampled lateral acceleration", "m/s^2",
-                  *lo_hi("noise_sigma")),
-        ParamSpec("nu", d.nu, "exploration variance nu", "", *lo_hi("nu")),
-        ParamSpec("control_weight", d.control_weight, "control cost R", "1/(m/s^2)^2", *lo_hi("control_weight")),
-        ParamSpec("a_max", d.a_max, "lateral-acceleration limit", "m/s^2", *lo_hi("a_max")),
-        ParamSpec("iterations", d.iterations, "MPPI updates per control step", "", *lo_hi("iterations")),
-        ParamSpec("warmup_iterations", 10, "MPPI updates on the first step after a reset (cold start)", "",
-                  *lo_hi("warmup_iterations")),
-        ParamSpec("saturated_samples", d.saturated_samples, "samples 0 and 1 are the constant full-left and "
-                  "full-right turn (+-a_max over the horizon) instead of Gaussian draws", ""),
-        ParamSpec("saturated_prefixes", d.saturated_prefixes, "P: 2 P more deterministic samples after those, "
-                  "the full-left and full-right turn for the first j N // (P + 1) steps (j = 1 .. P), then the "
-                  "current plan (0: none)", "", 0, MAX_PREFIXES),
-        ParamSpec("rewarm_wind", d.rewarm_wind, "a step whose wind estimate is more than this from the estimate "
-                  "of the last warm-up runs warmup_iterations again (in real time within 60 % of control_dt); 0: only "
-                  "after a reset", "m/s", 0.0, 100.0),
-        ParamSpec("plan_margin", d.plan_margin, "the plan may exceed a_max by this fraction of a_max (the samples "
-                  "and the command are clipped to a_max): a plan at the limit flies the limit, not the mean of "
-                  "clipped samples just inside it; 0: the plan stays within a_max", "", 0.0, 1.0),
-        ParamSpec("cost.type", "pursuit", "cost preset: pursuit (eq. 12), complex (eq. 13), robust (strong "
-                  "wind, not in the paper) or weights (the cost.* weights below)", "", choices=COST_PRESETS),
-        ParamSpec("cost.gain", 2.0, "pursuit gain k in the pursuit-effort term", "", *lo_hi("pursuit_gain")),
-        ParamSpec("cost.terminal_weight", 0.0, "weight of the last stage cost (phi)", "", *lo_hi("cost_weight")),
-        ParamSpec("cost.completion", "preset", "a rollout's costs once it completes the task inside the horizon: "
-                  "stop (the paper's), hold (the completing step's cost repeats) or preset (robust: hold; "
-                  "pursuit, complex, weights: stop)", "", choices=("preset",) + COMPLETIONS),
-        ParamSpec("cost.path_distance", 0.0, "weights: distance to the path", "1/m", *lo_hi("cost_weight")),
-        ParamSpec("cost.target_distance", 0.0, "weights: distance to the virtual target", "1/m", *lo_hi("cost_weight")),
-        ParamSpec("cost.heading_error", 0.0, "weights: heading error", "1/rad", *lo_hi("cost_weight")),
-        ParamSpec("cost.heading_reference", "path", "weights: heading reference", "", choices=HEADING_REFERENCES),
-        ParamSpec("cost.heading_form", "abs", "weights: |e| or e^2", "", choices=HEADING_FORMS),
-        ParamSpec("cost.pursuit_effort", 0.0, "weights: pursuit effort (eq. 12)", "", *lo_hi("cost_weight")),
-        ParamSpec("cost.control_effort", 0.0, "weights: a^2", "1/(m/s^2)^2", *lo_hi("cost_weight")),
-        ParamSpec("cost.progress", 0.0, "weights: progress shortfall max(0, 1 - v_along / V) per step", "",
-                  *lo_hi("cost_weight")),
-        ParamSpec("cost.progress_reference", "path", "weights: progress along the path's segment (path) or "
-                  "towards the virtual target (target)", "", choices=PROGRESS_REFERENCES),
-        ParamSpec("cost.corridor", 0.0, "weights: w max(0, d - corridor_width)^2 beyond a half-width around "
-                  "the path", "1/m^2", *lo_hi("cost_weight")),
-        ParamSpec("cost.corridor_width", 1.0, "weights: the corridor's half-width", "m", *lo_hi("cost_weight")),
-        ParamSpec("cost.cost_to_go", 0.0, "robust and weights (the paper presets take none): weight w of the "
-                  "minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
-                  "process for the path and the wind estimate; until it is ready the term prices the rollouts' peak "
-                  "path distance alone (0: off)", "1/m",
-                  0.0, 1e6),
-        ParamSpec("cost.cost_to_go_cell", 0.5, "cost-to-go grid cell in x and y", "m", 0.05, 100.0),
-        ParamSpec("cost.cost_to_go_heading_cell", 15.0, "cost-to-go grid cell in heading (must divide 360 into "
-                  ">= 8 cells)", "deg", 1.0, 45.0),
-        ParamSpec("cost.cost_to_go_distance_weight", 0.04, "cost-to-go: metres of value per metre flown over the "
-                  "ground to the end (keeps a loop from looking free)", "", 0.0, 10.0),
-        ParamSpec("cost.cost_to_go_wind_tolerance", 0.5, "cost-to-go: recompute the grid when the wind estimate "
-                  "moves this far", "m/s", 0.0, 100.0),
-        ParamSpec("cost.cost_to_go_max_cells", 1_000_000, "cost-to-go: the largest grid (x * y * heading cells); "
-                  "a larger path leaves the term off, with a WARN", "", 1000, 1 << 30),
-        ParamSpec("cost.cost_to_go_stall_policy", 2.0, "cost-to-go: when the target advances less than 0.3 m/s "
-                  "over 3 s, the grid's own policy flies for this long (then MPPI without the term, to 5 s in all); "
-                  "0: the suspension alone", "s", 0.0, 5.0),
-        ParamSpec("cost.cost_to_go_peak_substeps", 4, "cost-to-go: the peak path distance of a step is the largest "
-                  "at this many points along it (the corner's kink falls between samples; 1: at the samples alone)",
-                  "", 1, MAX_PEAK_SUBSTEPS),
-        ParamSpec("cost.keep_out.penalty", 1e4, "weights: cost per step inside a keep-out zone", "",
-                  *lo_hi("keep_out_penalty")),
-        ParamSpec("cost.keep_out.zones", [], "weights: keep-out circles, flat [x, y, r, ...] in map", "m",
-                  *lo_hi("position")),
+    return setting_specs() + [
         ParamSpec("airspeed", 10.0, "airspeed V used in the rollouts", "m/s", *lo_hi("airspeed")),
         ParamSpec("look_ahead", 5.0, "look-ahead distance R_la of the virtual target in the rollouts", "m",
                   *lo_hi("look_ahead")),
@@ -145,42 +83,31 @@ def mppi_specs() -> list[ParamSpec]:
 
 
 def cost_config(v: dict) -> dict:
-    """The core's cost mapping from the ``cost.*`` parameters."""
+    """The core's cost mapping from the ``cost.*`` parameters: every cost row of
+    :mod:`~mppi_guidance_ros.core.settings` that the cost type reads, at its key (``preset``: the key left
+    out, the preset's rule); a mapping whose gate (the cost-to-go weight, the keep-out zones) is 0 or
+    empty is left out."""
     kind = v["cost.type"]
-    cfg = {"cost": kind, "gain": v["cost.gain"], "terminal_weight": v["cost.terminal_weight"]}
-    if v["cost.completion"] != "preset":
-        cfg["completion"] = v["cost.completion"]
-    if kind == "weights":
-        for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
-            cfg[n] = v[f"cost.{n}"]
-        cfg["heading_error"] = {"weight": v["cost.heading_error"], "reference": v["cost.heading_reference"],
-                                "form": v["cost.heading_form"]}
-        cfg["progress"] = {"weight": v["cost.progress"], "reference": v["cost.progress_reference"]}
-        cfg["corridor"] = {"weight": v["cost.corridor"], "width": v["cost.corridor_width"]}
-        zones = v["cost.keep_out.zones"]
-        cfg.update(_cost_to_go(v))
-        if zones:
-            if len(zones) % 3:
-                raise ConfigError(f"cost.keep_out.zones: expected [x, y, r, ...] (a multiple of 3 values), "
-                                  f"got {len(zones)}")
-            cfg["keep_out"] = {"penalty": v["cost.keep_out.penalty"],
-                               "zones": [list(zones[i:i + 3]) for i in range(0, len(zones), 3)]}
-    elif kind == "robust":
-        cfg.update(_cost_to_go(v))
-    return cfg
+    cfg, off = {}, set()
+    for s in settings.node_rows():
+        if s.group == "mppi" or (s.presets and kind not in s.presets) or v[s.node] == "preset":
+            continue
+        x = _triples(v[s.node], s.node) if s.type is tuple else v[s.node]
+        head, _, sub = s.key.partition(".")
+        if sub:
+            cfg.setdefault(head, {})[sub] = x
+            if s.gate and not x:
+                off.add(head)
+        else:
+            cfg[head] = x
+    return {k: x for k, x in cfg.items() if k not in off}
 
 
-def _cost_to_go(v: dict) -> dict:
-    """The ``cost_to_go`` entry of the core's cost mapping (none when its weight is 0)."""
-    if not v["cost.cost_to_go"]:
-        return {}
-    return {"cost_to_go": {"weight": v["cost.cost_to_go"], "cell": v["cost.cost_to_go_cell"],
-                           "heading_cell": v["cost.cost_to_go_heading_cell"],
-                           "distance_weight": v["cost.cost_to_go_distance_weight"],
-                           "wind_tolerance": v["cost.cost_to_go_wind_tolerance"],
-                           "max_cells": v["cost.cost_to_go_max_cells"],
-                           "stall_policy": v["cost.cost_to_go_stall_policy"],
-                           "peak_substeps": v["cost.cost_to_go_peak_substeps"]}}
+def _triples(flat: list, name: str) -> list:
+    """``[[x, y, r], ...]`` from a flat ``[x, y, r, ...]``."""
+    if len(flat) % 3:
+        raise ConfigError(f"{name}: expected [x, y, r, ...] (a multiple of 3 values), got {len(flat)}")
+    return [list(flat[i:i + 3]) for i in range(0, len(flat), 3)]
 
 
 MPPI_KEYS = tuple(MPPIConfig().to_dict())  # the core's MPPI settings, YAML names ('lambda')

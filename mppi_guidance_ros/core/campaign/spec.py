@@ -57,14 +57,14 @@ from ..config import ConfigError, check_keys, choice, finite, positive, positive
 from ..mppi import MAX_SAMPLES, MPPIConfig
 from ..path import Path
 from ..scenario import PRESETS, RunSpec, Scenario, load_scenario
+from ..settings import refused_by
 from ..wind import ConstantWind, GustWind, SinusoidWind
 
 MAX_FLIGHTS = 10_000_000
 BATCHED_CONTROLLERS = ("mppi", "pursuit")   # what the batched engine implements
-# MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why: they
-# refuse a non-zero value by name
-UNBATCHED_MPPI = {"rewarm_wind": "the flights of a batch share their iterations",
-                  "plan_margin": "their plans stay within a_max"}
+# MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why
+# (core/settings.py): they refuse a non-zero value by name
+UNBATCHED_MPPI = refused_by("batched_cpu")
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
         "description", "paths"}
 _VARY = {"wind", "initial_state", "mppi"}
