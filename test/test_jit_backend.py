@@ -360,6 +360,18 @@ def test_auto_on_cpu_picks_jit_and_logs_once(caplog, monkeypatch):
     assert mppi_jit._blocks.signatures and a._jit.compile_s >= 0.0
 
 
+def test_the_compiled_kernels_are_of_the_current_lane_math_and_parameter_table(monkeypatch):
+    """Numba's cache checks the kernels' own file only: the kernels carry a digest of what they inline or read
+    from other modules (the lane math's source, the parameter table), and compile_kernel compiles afresh
+    where a cached one carries another (a table edit would otherwise run a kernel of the old slots)."""
+    from mppi_guidance_ros.core.jit import rollout  # noqa: PLC0415
+
+    mppi_jit.compile_kernel()
+    assert rollout._compiled_stamp() == rollout.SOURCES_STAMP
+    monkeypatch.setattr(rollout, "FLOAT_FIELDS", rollout.FLOAT_FIELDS[::-1])
+    assert rollout._sources_stamp() != rollout.SOURCES_STAMP
+
+
 def test_auto_without_numba_falls_back_to_the_array_path_with_the_reason(caplog, monkeypatch):
     monkeypatch.setattr(mppi_mod, "_AUTO_LOGGED", set())
     monkeypatch.setattr(mppi_jit, "numba_status", lambda: (False, "numba is not importable (simulated)"))

@@ -6,6 +6,8 @@ seed, the iteration's inputs or the cost-to-go grid. Numba is not needed here (t
 """
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ import pytest
 from mppi_guidance_ros.core import philox
 from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
 from mppi_guidance_ros.core.costs import cost_from_config
-from mppi_guidance_ros.core import mppi_jit as params
+from mppi_guidance_ros.core.jit import params
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState
 
@@ -140,3 +142,34 @@ def test_a_field_the_packer_lacks_or_the_table_lacks_is_refused(monkeypatch):
     monkeypatch.setattr(params, "config_fields", lambda mm: (real(mm)[0], {**real(mm)[1], "spare": 1}))
     with pytest.raises(RuntimeError, match=r"not in the table \['spare'\]"):
         params.build_parameters(m, STATE, TARGET, WIND, 0)
+
+
+def test_without_numba_the_backend_is_unavailable_and_auto_flies_the_array_path():
+    """Where numba does not import, the backend's modules still import: NUMBA_OK is false with the reason,
+    backend auto flies the array path, backend jit and compile_kernel are refused."""
+    code = """
+import sys
+sys.modules["numba"] = None   # import numba raises ImportError
+from mppi_guidance_ros.core import mppi_jit
+from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.costs import cost_from_config
+from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
+from mppi_guidance_ros.core.path import Path
+ok, why = mppi_jit.numba_status()
+assert not ok and not mppi_jit.NUMBA_OK and why.startswith("numba is not importable ("), why
+args = (MPPIConfig(samples=40, horizon=8), cost_from_config("pursuit", 10.0, 5.0, 2.0), Path([[0, 0], [20, 0]]), 10.0, 5.0)
+assert MPPI(*args, device="cpu").backend == "array"
+try:
+    MPPI(*args, device="cpu", backend="jit")
+    raise SystemExit("backend jit without numba was not refused")
+except ConfigError as exc:
+    assert "'jit' needs numba" in str(exc), exc
+try:
+    mppi_jit.compile_kernel()
+    raise SystemExit("compile_kernel without numba did not raise")
+except RuntimeError as exc:
+    assert str(exc) == why
+print("degraded")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "degraded", out.stdout + out.stderr

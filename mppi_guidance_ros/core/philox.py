@@ -12,7 +12,7 @@ of MPPI iteration ``it`` (counted from the last reset) with seed ``seed`` as::
 The 32-bit words are exact (the same on every device and thread count); ``u1`` and ``u2``
 are exact in float32 and float64; only ``ln``, ``sqrt`` and the ``sincospi`` round. This
 module evaluates that formula in NumPy: the reference the tests hold the CPU JIT backend
-(``core/mppi_jit.py``, which inlines the same arithmetic) and the CUDA kernel to.
+(``core/jit/lanemath.py``, which inlines the same arithmetic) and the CUDA kernel to.
 """
 
 from __future__ import annotations
