@@ -185,17 +185,17 @@ def test_the_term_is_suspended_while_the_target_makes_no_progress_and_comes_back
     while t < 2.0:                       # flying on at 5 m/s: the grid is in use
         g = p.update(wp, (0.0, 0.0), t, arc)
         t, arc = t + 0.05, arc + 0.25
-    assert g is not None and p.suspensions == 0
+    assert g is not None and p.stall.suspensions == 0
     hover_from = t
-    while p.suspensions == 0 and t < 10.0:   # the target waits
+    while p.stall.suspensions == 0 and t < 10.0:   # the target waits
         g = p.update(wp, (0.0, 0.0), t, arc)
         t += 0.05
     # suspended once the last 3 s hold less than 0.9 m of progress (the 3 s before the hover had
     # 5 m/s, so it takes a little longer than the hover's first 3 s)
-    assert g is None and p.suspensions == 1 and hover_from + 2.0 < t < hover_from + 3.2
+    assert g is None and p.stall.suspensions == 1 and hover_from + 2.0 < t < hover_from + 3.2
     # the path's grid is ready: its policy flies the first stall_policy (2) s of the hold, then MPPI without the term
     t_susp = t - 0.05
-    assert p.status()[0] == "policy" and "0.3 m/s over 3 s" in p.status()[1] and p.policy_flights == 1
+    assert p.status()[0] == "policy" and "0.3 m/s over 3 s" in p.status()[1] and p.stall.policy_flights == 1
     while t < t_susp + 4.9:               # moving again does not end the hold early
         assert p.update(wp, (0.0, 0.0), t, arc) is None
         a = p.policy((10.0, 0.0, 0.0), (0.0, 0.0), t)
@@ -222,17 +222,17 @@ def test_a_clock_gap_or_a_reset_is_not_a_stall():
     for t in (0.0, 0.05, 0.1):
         p.update(wp, (0.0, 0.0), t, 0.0)
     t0 = 1.8e9
-    assert p.update(wp, (0.0, 0.0), t0, 0.0) is not None and p.suspensions == 0
+    assert p.update(wp, (0.0, 0.0), t0, 0.0) is not None and p.stall.suspensions == 0
     t, arc = t0, 0.0
     while t < t0 + 2.9:            # flying on: no suspension
         assert p.update(wp, (0.0, 0.0), t, arc) is not None
         t, arc = t + 0.05, arc + 0.5
-    while p.suspensions == 0 and t < t0 + 10.0:   # then hovering: a stall
+    while p.stall.suspensions == 0 and t < t0 + 10.0:   # then hovering: a stall
         p.update(wp, (0.0, 0.0), t, arc)
         t += 0.05
-    assert p.suspensions == 1 and p.term is None
+    assert p.stall.suspensions == 1 and p.term is None
     p.restart()                     # a reset ends the suspension and forgets the history
-    assert p.update(wp, (0.0, 0.0), t, arc) is not None and p.suspended_until is None
+    assert p.update(wp, (0.0, 0.0), t, arc) is not None and p.stall.suspended_until is None
     # MPPI: the node's start-up measurement (MPPI.command without ``now``, then reset), then the node's clock
     cost = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "delay": 0.0, "cell": 0.5,
                                                               "margin": 4.0}}, V, R_LA, 1.0)
@@ -243,7 +243,7 @@ def test_a_clock_gap_or_a_reset_is_not_a_stall():
     m.reset()
     for k in range(3):
         m.command((0.5 * k, 0.0, 0.0), TargetState(0, 5.0 + 0.5 * k), now=t0 + 0.05 * k)
-    assert m.cost_to_go.suspensions == 0 and m.cost_to_go.term is not None
+    assert m.cost_to_go.stall.suspensions == 0 and m.cost_to_go.term is not None
 
 
 def test_the_grids_policy_turns_back_towards_the_path_and_flies_straight_on_it(line_grid):
@@ -281,10 +281,10 @@ def test_the_policy_flies_only_with_the_paths_grid_and_never_with_stall_policy_z
     for st in (CostToGoSettings(delay=20.0, **base), CostToGoSettings(delay=0.0, stall_policy=0.0, **base)):
         p = ValueProvider(st, V, A, R_LA)
         t = 0.0
-        while p.suspensions == 0 and t < 10.0:
+        while p.stall.suspensions == 0 and t < 10.0:
             p.update(LINE.waypoints, (0.0, 0.0), t, 0.0)
             t += 0.05
-        assert p.suspensions == 1 and p.policy_flights == 0 and p.status()[0] == "suspended"
+        assert p.stall.suspensions == 1 and p.stall.policy_flights == 0 and p.status()[0] == "suspended"
         assert p.policy((10.0, 2.0, 0.0), (0.0, 0.0), t) is None
     with pytest.raises(ConfigError, match=r"cost_to_go.stall_policy: must be <= stall_hold \(3.0 s.*got 4"):
         CostToGoSettings.from_dict({"stall_policy": 4, "stall_hold": 3}, "cost_to_go")
@@ -306,11 +306,11 @@ def test_mppi_commands_the_grids_policy_while_it_flies():
     command(0.0)
     res = command(0.3)   # the estimate has held for settle (0.25 s): the grid is ready
     assert res.override is None and isinstance(m.value_grid, ValueGrid)
-    m.cost_to_go.policy_span = (0.5, 2.5)            # as a stall at t = 0.5 s would start it
+    m.cost_to_go.stall.start_policy(0.5)            # as a stall at t = 0.5 s would: (0.5, 2.5) s
     res = command(1.0)
     assert res.override == "cost_to_go policy" and res.accel == m.cost_to_go.grid.policy(*state, (0.0, 0.0), V, A)
     assert res.accel < 0.0                          # left of the line: turn right
-    assert command(3.0).override is None and m.cost_to_go.policy_flights == 0   # over
+    assert command(3.0).override is None and m.cost_to_go.stall.policy_flights == 1   # over; no stall of its own
 
 
 def test_the_stalled_corner_completes_with_the_grids_policy():
@@ -344,7 +344,7 @@ def test_the_peak_alone_is_suspended_too_when_the_target_waits():
         terms.append((t, p.update(LINE.waypoints, (0.0, 0.0), t, 0.0)))
         t += 0.05
     assert all(g is PEAK_ONLY for tt, g in terms if tt < 2.9)
-    assert terms[-1][1] is None and p.suspensions == 1 and p.status()[0] == "suspended"
+    assert terms[-1][1] is None and p.stall.suspensions == 1 and p.status()[0] == "suspended"
 
 
 def test_the_runner_reports_what_the_provider_did():

@@ -402,4 +402,4 @@ def test_the_cost_to_go_term_is_not_suspended_at_the_start_of_a_real_time_flight
     rig.fly(1.5)
     ctg = node.mppi.cost_to_go
     assert node.solves >= 20, node.solves
-    assert ctg.suspensions == 0 and ctg.suspended_until is None and ctg.term is not None, ctg.status()
+    assert ctg.stall.suspensions == 0 and ctg.stall.suspended_until is None and ctg.term is not None, ctg.status()

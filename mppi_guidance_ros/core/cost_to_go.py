@@ -61,6 +61,7 @@ from .backend import get_array_module, to_numpy
 from .config import ConfigError, check_keys
 from .dynamics import step
 from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
+from .stall_policy import StallPolicy
 from .value_worker import GridWorker, SupervisedWorker, WorkerLimits  # noqa: F401 - GridWorker: named here too
 
 BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
@@ -349,16 +350,9 @@ class ValueProvider:
     ``settle`` seconds (an observer converging from zero is not asked for a grid of every value it
     passes) or has been off for ``4 settle`` seconds (a gusty estimate that never holds still).
 
-    The term is suspended (:meth:`update` gives ``None``) for ``stall_hold`` seconds when the virtual
-    target has advanced less than ``stall_rate * stall_window`` metres along the path over the last
-    ``stall_window`` seconds: where the grid promises a manoeuvre that no sampled rollout finds (its
-    interpolation is optimistic by about a cell), the vehicle would wait for it; without the term the
-    stage costs' progress term moves it on (the wind envelope's trapezoid at 0.9 V towards 180 deg
-    hovered at the last corner otherwise). Where the path's grid is ready, the grid's own policy flies
-    that manoeuvre for the first ``stall_policy`` seconds of the suspension (:meth:`policy`, which
-    :meth:`MPPI.command <mppi_guidance_ros.core.mppi.MPPI.command>` applies instead of its own command):
-    the suspension alone still stalled there in 2 of 8 seeds, holding into the wind at the corner for
-    the 20 s the study allows.
+    The term is suspended (:meth:`update` gives ``None``) while the virtual target stalls, and the
+    grid's own policy may fly meanwhile (:meth:`policy`): :attr:`stall`, a
+    :class:`~mppi_guidance_ros.core.stall_policy.StallPolicy`, decides.
 
     ``mode``: ``lockstep`` computes a requested grid at once but hands it out only ``delay`` seconds
     (of the caller's clock) after the request, as a real-time worker would (deterministic); ``worker``
@@ -385,12 +379,7 @@ class ValueProvider:
         self.requests = 0
         self._anchor = None       # (wind, since): the estimate's recent value and since when it held
         self._off_since = None    # when the estimate first differed from the grid's by > tolerance
-        self._progress = []       # (time, arc length of the target) over the last stall_window
-        self.suspended_until = None
-        self.suspensions = 0
-        self.suspended_since = None
-        self.policy_span = None   # (from, until) [s]: the grid's policy flies (see stall_policy)
-        self.policy_flights = 0
+        self.stall = StallPolicy(settings)   # the stall detector and the grid's policy flights
         self.seconds, self.iterations = [], []   # of the grids computed
         if mode == "worker":
             self._start_worker()
@@ -450,7 +439,7 @@ class ValueProvider:
                     self._request(waypoints, wind, now)
         ours = self.grid is not None and np.array_equal(self.grid.waypoints, waypoints)
         if self.grid is not None and not ours:
-            self._progress = []  # a grid of another path prices nothing useful
+            self.stall.forget_progress()  # a grid of another path prices nothing useful
         if ours:
             term = self.grid
         elif self.error is None or not np.array_equal(self.error[1][0], waypoints):
@@ -458,10 +447,7 @@ class ValueProvider:
         else:
             term = None          # this path's grid was refused: the term is off (status says why)
         self.off_reason = None if term is not None else "refused"
-        if term is not None and arc is not None and st.stall_rate > 0 and self._stalled(now, float(arc)):
-            if self.suspended_since == now and st.stall_policy > 0 and ours:   # a new suspension, with a grid
-                self.policy_span = (now, now + st.stall_policy)
-                self.policy_flights += 1
+        if term is not None and arc is not None and self.stall.suspended(now, float(arc), ours):
             term, self.off_reason = None, "suspended"
         self.term = term
         return term
@@ -474,44 +460,14 @@ class ValueProvider:
         corner, beyond the horizon); ``None`` otherwise, or where the grid knows nothing (MPPI's command
         stands). Call after
         :meth:`update` of the same step."""
-        span = self.policy_span
-        if span is None:
-            return None
-        if not span[0] <= now < span[1] or self.grid is None:   # over, a clock that went back, or no grid
-            self.policy_span = None
+        if not self.stall.flying(now, self.grid is not None):
             return None
         return self.grid.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
 
     def restart(self):
-        """Forget the progress history, a suspension and a policy flight (the grids stay): a new start of
-        the controller (``MPPI.reset``) is not judged by the progress before it."""
-        self._progress = []
-        self.suspended_until = self.suspended_since = None
-        self.policy_span = None
-
-    def _stalled(self, now, arc) -> bool:
-        st = self.settings
-        if self.suspended_until is not None:
-            if now < self.suspended_until:
-                return True
-            self.suspended_until = None
-            self._progress = []
-        pr = self._progress
-        if pr and (now < pr[-1][0] or arc < pr[-1][1] - 1e-9 or now - pr[-1][0] > st.stall_window):
-            # a clock or a target that went back (a reset, a new mission), or a gap longer than the window
-            # (no update in between: nothing to judge the progress by, e.g. a clock that jumped from a
-            # count of control steps to the node's time): start again
-            pr.clear()
-        pr.append((now, arc))
-        while len(pr) > 2 and pr[1][0] <= now - st.stall_window:
-            pr.pop(0)
-        if now - pr[0][0] >= st.stall_window and \
-                arc - pr[0][1] < st.stall_rate * (now - pr[0][0]):
-            self.suspended_until = now + st.stall_hold
-            self.suspended_since = now
-            self.suspensions += 1
-            return True
-        return False
+        """Forget the stall detector's progress history, a suspension and a policy flight (the grids stay):
+        a new start of the controller (``MPPI.reset``) is not judged by the progress before it."""
+        self.stall.restart()
 
     def _request(self, waypoints, wind, now):
         self.requests += 1
@@ -543,8 +499,8 @@ class ValueProvider:
     def status(self) -> tuple[str, str]:
         """``(level, message)``: ``ok``, ``computing`` (no grid for the path yet: the peak alone; or a
         new one on the way), ``policy`` (no progress: the grid's policy flies, :meth:`policy`),
-        ``suspended`` (no progress: see the class docstring), ``off`` (the last request failed: the
-        message says why), and in worker mode ``slow`` (a grid computing longer than ``job_warn``) or
+        ``suspended`` (no progress: :class:`~.stall_policy.StallPolicy`), ``off`` (the last request failed:
+        the message says why), and in worker mode ``slow`` (a grid computing longer than ``job_warn``) or
         ``failed`` (the worker died or hung: replaced, or given up). :data:`STATUS_LEVEL` maps them to
         /diagnostics levels."""
         computing = ("computing", "cost-to-go: computing the path's grid (until it is ready the term prices the "
@@ -557,13 +513,7 @@ class ValueProvider:
         if health[0] == "slow":
             return health
         if self.off_reason == "suspended":
-            st = self.settings
-            why = (f"the target advanced less than {st.stall_rate:g} m/s over {st.stall_window:g} s; "
-                   f"{self.suspensions} times so far, {self.policy_flights} with the grid's policy")
-            if self.policy_span is not None:
-                return "policy", (f"cost-to-go: stalled; the grid's policy flies for {st.stall_policy:g} s, then MPPI "
-                                  f"without the term until {st.stall_hold:g} s ({why})")
-            return "suspended", f"cost-to-go: suspended for {st.stall_hold:g} s ({why})"
+            return self.stall.status()
         if self.term is PEAK_ONLY or self.grid is None:
             return computing     # (PEAK_ONLY also after another path's grid was refused)
         g = self.grid
@@ -576,7 +526,8 @@ class ValueProvider:
     def report(self) -> dict:
         """What the provider did: requests, suspensions (and how many of them flew the grid's policy) and
         each grid's compute seconds and iterations."""
-        return {"requests": self.requests, "suspensions": self.suspensions, "policy_flights": self.policy_flights,
+        return {"requests": self.requests, "suspensions": self.stall.suspensions,
+                "policy_flights": self.stall.policy_flights,
                 "seconds": [round(t, 3) for t in self.seconds], "iterations": list(self.iterations)}
 
     def close(self):
