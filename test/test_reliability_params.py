@@ -326,7 +326,7 @@ def test_no_code_in_the_package_evaluates_input_or_opens_paths_it_is_not_given()
                 if isinstance(node, ast.Import) or isinstance(node, ast.ImportFrom):
                     names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
                     banned = {"pickle", "marshal", "subprocess", "shelve"}
-                    if path.endswith(os.path.join("core", "cost_to_go.py")):
+                    if path.endswith(os.path.join("core", "value_worker.py")):
                         banned.discard("subprocess")   # the grid worker: checked below
                     assert not banned & set(names), (path, names)
                 if isinstance(node, ast.Call):
@@ -340,7 +340,7 @@ def test_no_code_in_the_package_evaluates_input_or_opens_paths_it_is_not_given()
     # The one process the package starts, the cost-to-go worker: this interpreter running a fixed line of
     # code (argv a literal list: sys.executable, "-c", a string built from literals), never a shell. Its jobs
     # come back pickled (multiprocessing.connection) over a socket pair that only it and the node hold.
-    tree = ast.parse(open(os.path.join(pkg, "core", "cost_to_go.py"), encoding="utf-8").read())
+    tree = ast.parse(open(os.path.join(pkg, "core", "value_worker.py"), encoding="utf-8").read())
     popens = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute)
               and isinstance(n.func.value, ast.Name) and n.func.value.id == "subprocess"
               and n.func.attr not in ("TimeoutExpired", "DEVNULL")]
