@@ -24,6 +24,7 @@ from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.dynamics import rollout
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget, advance_target
+from mppi_guidance_ros.core.terms import TERMS
 
 CUDA_OK, CUDA_REASON = cuda_status()
 needs_cuda = pytest.mark.skipif(not CUDA_OK, reason=f"CUDA backend unavailable: {CUDA_REASON}")
@@ -50,6 +51,10 @@ COSTS = {
                     "heading_error": {"weight": 0.5, "reference": "path", "form": "abs"},
                     "keep_out": {"penalty": 500.0, "zones": [[10, 1, 2.0], [25, 12, 3.0], [8, 4, 1.5]]}},
 }
+# Every row of the cost-term table (core/terms.py) on its own, on this engine if it claims the row: a new
+# term is tested here the moment it is added. (The cost-to-go term, which needs its grid, has its own tests.)
+COSTS.update({"term_" + t.feature.replace(":", "_"): t.example for t in TERMS
+              if "kernel" in t.engines and "value_grid" not in t.needs})
 # (path, state): a corner ahead (segment switches), the end of the path ahead (completion
 # inside the horizon), a zigzag of short segments (several switches), map coordinates far
 # from the origin (float32 must not lose the geometry).

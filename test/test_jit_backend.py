@@ -24,6 +24,7 @@ from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.dynamics import rollout
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget, advance_target
+from mppi_guidance_ros.core.terms import TERMS
 
 NUMBA_OK, NUMBA_REASON = mppi_jit.numba_status()
 pytestmark = pytest.mark.skipif(not NUMBA_OK, reason=f"JIT backend unavailable: {NUMBA_REASON}")
@@ -68,6 +69,10 @@ for _name, _cfg in _EXTRA.items():
         COSTS[_name] = _cfg
     except ConfigError:
         pass
+# Every row of the cost-term table (core/terms.py) on its own, on this engine if it claims the row: a new
+# term is tested here the moment it is added. (The cost-to-go term, which needs its grid, has its own tests.)
+COSTS.update({"term_" + t.feature.replace(":", "_"): t.example for t in TERMS
+              if "jit" in t.engines and "value_grid" not in t.needs})
 # (path, state): a corner ahead (segment switches), the end of the path ahead (completion inside
 # the horizon), a zigzag of short segments (several switches in one step), far map coordinates.
 SCENES = {

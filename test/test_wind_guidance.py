@@ -142,13 +142,10 @@ def test_corridor_term_is_a_quadratic_wall_outside_the_width():
         cost_from_config({"cost": "weights", "corridor": {"weigth": 1.0}}, V, 5.0, 2.0)
     with pytest.raises(ConfigError, match=r"^cost: unknown key"):       # the paper presets take none
         cost_from_config({"cost": "complex", "corridor": 1.0}, V, 5.0, 2.0)
-    # The CUDA kernel lacks it: named when asked for, so 'auto' on CUDA runs the array path; the
-    # CPU JIT has it (test_jit_backend checks jit == NumPy for it).
+    # Every engine flies it (test_jit_backend and test_gpu_backend check jit == NumPy and kernel == NumPy
+    # for it, as for every row of core/terms.py).
     assert "corridor" in rc.features()
-    assert missing_features(rc, "kernel") == ["corridor"] and missing_features(rc, "jit") == []
-    cfg = MPPIConfig(samples=64, horizon=10)
-    with pytest.raises(ConfigError, match=r"^backend: 'kernel' does not implement the cost terms corridor"):
-        MPPI(cfg, rc, TRAP, V, 5.0, device="cpu", backend="kernel")
+    assert missing_features(rc, "kernel") == [] and missing_features(rc, "jit") == []
 
 
 def test_l1_is_2_v2_over_l1_sin_eta_with_the_ground_velocity():

@@ -41,20 +41,12 @@ from .dynamics import rollout
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
 from .path import Path, TargetState, advance_target, nearest_segment
 from .settings import MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, rows, table_dataclass, validate  # noqa: F401
+from .terms import engine_features
 
-# Cost features (:meth:`CostModel.features`) each fused-kernel backend implements. A cost that
-# uses anything else runs on the array path (backend ``auto``) or is refused (backend named
-# explicitly); it is never evaluated with a term silently dropped. Whoever adds a term to a
-# kernel adds its feature name here.
-KERNEL_FEATURES = {
-    "kernel": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
-                         "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                         "progress:target", "keep_out", "terminal_weight", "completion:hold", "cost_to_go"}),
-    "jit": frozenset({"path_distance", "target_distance", "heading_error:path", "heading_error:los",
-                      "heading_error:course", "heading_error:track", "pursuit_effort", "control_effort", "progress",
-                      "progress:target", "keep_out", "terminal_weight", "corridor", "completion:hold",
-                      "cost_to_go"}),
-}
+# Cost features (:meth:`CostModel.features`) each fused-kernel backend implements, from the table of
+# cost terms (core/terms.py). A cost that uses anything else runs on the array path (backend ``auto``)
+# or is refused (backend named explicitly); it is never evaluated with a term silently dropped.
+KERNEL_FEATURES = {"kernel": engine_features("kernel"), "jit": engine_features("jit")}
 BACKENDS = ("auto", "array", "kernel", "jit")
 _LOG = logging.getLogger(__name__)
 _AUTO_LOGGED = set()

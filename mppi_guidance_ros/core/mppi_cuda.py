@@ -63,6 +63,7 @@ from .config import ConfigError
 from .cost_to_go import PEAK_ONLY
 from .mppi_result import MPPIResult, predict_trajectory
 from .path import NEAR_TIE_ABS, NEAR_TIE_REL
+from .terms import kernel_fields, term_bits
 
 _LOG = logging.getLogger(__name__)
 
@@ -87,7 +88,7 @@ PRM_FIELDS = (
     ("head_course", "i4"), ("w_prog", "f4"), ("prog_target", "i4"), ("cost_V", "f4"), ("n_sat", "i4"),
     ("head_track", "i4"), ("hold", "i4"), ("n_pre", "i4"),
     ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"), ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"),
-    ("a_plan", "f4"), ("g_sub", "i4"),
+    ("a_plan", "f4"), ("g_sub", "i4"), ("w_corr", "f4"), ("corr_d0", "f4"),
 )
 PRM_DTYPE = np.dtype([(n, t) for n, t in PRM_FIELDS])
 # Per-call inputs: position in float64 (the kernel subtracts it from the geometry in float64).
@@ -179,9 +180,9 @@ def smem_bytes(gsz: int, horizon: int, block: int, group: int, mode: int) -> int
     return 4 * (gsz + 32 * TCH + tail)
 
 
-# Bits of the source's MPPI_TERMS mask (mppi_fused.cu: MPPI_T_*), by the parameter that turns each on.
-TERM_BITS = (("w_path", 1), ("w_target", 2), ("w_head", 4), ("w_purs", 8), ("w_ctrl", 16), ("w_prog", 32),
-             ("ko_pen", 64))
+# Bits of the source's MPPI_TERMS mask (mppi_fused.cu: MPPI_T_*), by the parameter that turns each on
+# (core/terms.py, each term's ``bit``).
+TERM_BITS = term_bits()
 
 
 def terms_mask(prm) -> int:
@@ -229,16 +230,8 @@ def build_parameters(m):
                 seed_hi=seed >> 32, dt=c.control_dt, dtV=c.control_dt / m.airspeed,
                 Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
                 sigma=c.noise_sigma, inv_lambda=1.0 / c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
-                w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
-                head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
-                w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0,
-                purs_scale=cm.pursuit_scale, w_ctrl=cm.control_effort, w_term=cm.terminal_weight,
-                ko_pen=cm.keep_out_penalty if zones else 0.0,
-                head_course=int(cm.heading_reference in ("course", "track")),
-                head_track=int(cm.heading_reference == "track"), w_prog=cm.progress,
-                prog_target=int(cm.progress_reference == "target"), cost_V=cm.airspeed,
                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
-                hold=int(cm.completion == "hold"), g_sub=cm.cost_to_go_settings.peak_substeps)
+                g_sub=cm.cost_to_go_settings.peak_substeps, **kernel_fields(cm))
     g = m.value_grid if cm.cost_to_go else None
     origin = (0.0, 0.0)
     if g is not None:

@@ -147,8 +147,6 @@ def _lim(name: str) -> tuple:
 
 
 _BATCH_CTG = tuple((e, "one cost-to-go grid per flight and wind estimate") for e in BATCHED)
-_NO_CORRIDOR = (("kernel", "not in the fused CUDA kernel: backend auto flies it on the CPU jit backend"),
-                ("batched_cuda", "not in the batched CUDA kernel (the CPU solver flies it)"))
 _W = ("weights",)
 _RW = ("robust", "weights")
 _PAPER = ("the node flies the paper's sizes (K = 4096, N = 100 at 0.01 s: a 1-s horizon); the core's are the fast "
@@ -220,10 +218,9 @@ SETTINGS: tuple[Setting, ...] = (
             "or towards the virtual target (target)", group="cost", key="progress.reference",
             choices=PROGRESS_REFERENCES, presets=_W),
     Setting("corridor", float, 0.0, *_lim("cost_weight"), "1/m^2", "weights: w max(0, d - corridor_width)^2 "
-            "beyond a half-width around the path", group="cost", key="corridor.weight", presets=_W,
-            refused=_NO_CORRIDOR),
+            "beyond a half-width around the path", group="cost", key="corridor.weight", presets=_W),
     Setting("corridor_width", float, 1.0, *_lim("cost_weight"), "m", "weights: the corridor's half-width",
-            group="cost", key="corridor.width", presets=_W, refused=_NO_CORRIDOR),
+            group="cost", key="corridor.width", presets=_W),
     Setting("cost_to_go", float, 0.0, 0.0, 1e6, "1/m", "robust and weights (the paper presets take none): weight "
             "w of the minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
             "process for the path and the wind estimate; until it is ready the term prices the rollouts' peak path "

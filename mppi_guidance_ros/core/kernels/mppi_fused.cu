@@ -37,6 +37,7 @@
 #define MPPI_T_PROG 32
 #define MPPI_T_KO 64
 #define MPPI_T_CTG 128
+#define MPPI_T_CORR 256
 // The nearest segment's tie rule (core.path.NEAR_TIE_REL / NEAR_TIE_ABS; the host passes its values).
 #ifndef MPPI_NEAR_TIE_REL
 #define MPPI_NEAR_TIE_REL 1e-4f
@@ -45,7 +46,7 @@
 #define MPPI_NEAR_TIE_ABS 1e-6f
 #endif
 #ifndef MPPI_TERMS
-#define MPPI_TERMS 255
+#define MPPI_TERMS 511
 #endif
 #define MPPI_HAS(bit) ((MPPI_TERMS & (bit)) != 0)
 #ifndef MPPI_TCH
@@ -122,6 +123,8 @@ struct Prm {
   int g_ny;
   float a_plan;    // the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
   int g_sub;       // cost_to_go.peak_substeps: the peak at this many points of every step's chord (mppi.rollout_peak)
+  float w_corr;    // corridor: w_corr max(0, d - corr_d0)^2, d the path distance (0: off)
+  float corr_d0;
 };
 
 
@@ -344,7 +347,8 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
   float q = 0.0f;
   const bool track = MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f && P.head_track;
   int near = 0;  // the nearest segment (the later on a tie: core.path.nearest_segment, NEAR_TIE_*)
-  if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || track || dpath) {
+  const bool corr = MPPI_HAS(MPPI_T_CORR) && P.w_corr != 0.0f;
+  if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || corr || track || dpath) {
     float best = MPPI_INF;
     for (int j = 0; j < P.M; ++j) {
       const float rx = px - g.Ax[j], ry = py - g.Ay[j];
@@ -356,6 +360,10 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
       best = fminf(best, d2);
     }
     if (MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) q += P.w_path * sqrtf(best);
+    if (corr) {  // the corridor wall (CostModel.stage: corridor)
+      const float e = fmaxf(sqrtf(best) - P.corr_d0, 0.0f);
+      q += P.w_corr * e * e;
+    }
     if (dpath) *dpath = sqrtf(best);  // the path distance (the cost_to_go term's peak)
   }
   const float dx = tx - px, dy = ty - py;
