@@ -15,6 +15,7 @@ import numpy as np
 
 from ..cost_to_go import PEAK_ONLY
 from ..philox import split64
+from ..terms import kernel_fields
 
 # The parameter vectors: one float64 and one int64 array (one compiled signature for everything). This table
 # is their layout (a field's slot is its position); the kernels read the fields through the constants
@@ -23,7 +24,7 @@ FLOAT_FIELDS = (
     "x0", "y0", "psi0", "s0", "wx", "wy",   # the iteration's state, target arc length, wind (write_step)
     "dt", "dtV", "Vdt", "R2", "a_max", "sigma", "lam", "ctrl_w", "nu_c",   # MPPIConfig, airspeed, look-ahead
     "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
-    "w_corr", "corr_d0",   # the CostModel's terms
+    "w_corr", "corr_d0",   # the cost terms' fields (core/terms.py: kernel_fields)
     "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap",   # the cost-to-go term and its grid (write_grid)
     "a_plan")
 INT_FIELDS = (
@@ -62,20 +63,16 @@ def config_fields(m) -> tuple[dict, dict]:
     seed_lo, seed_hi = split64(m.seed)
     floats = dict(dt=c.control_dt, dtV=c.control_dt / m.airspeed,
                   Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
-                  sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu),
-                  w_path=cm.path_distance, w_target=cm.target_distance, w_head=cm.heading_error,
-                  w_purs=cm.pursuit_effort / cm.t_go if cm.pursuit_effort else 0.0, purs_scale=cm.pursuit_scale,
-                  w_ctrl=cm.control_effort, w_term=cm.terminal_weight, ko_pen=cm.keep_out_penalty if zones else 0.0,
-                  w_prog=getattr(cm, "progress", 0.0), cost_V=cm.airspeed,
-                  w_corr=getattr(cm, "corridor", 0.0), corr_d0=getattr(cm, "corridor_width", 1.0))
+                  sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu))
     ints = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), key0=seed_lo, key1=seed_hi,
-                head_los=int(cm.heading_reference == "los"), head_sq=int(cm.heading_form == "squared"),
-                taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0),
-                head_course=int(cm.heading_reference in ("course", "track")),
-                head_track=int(cm.heading_reference == "track"),
-                prog_target=int(getattr(cm, "progress_reference", "path") == "target"), prof=0,
-                n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes, hold=int(cm.completion == "hold"),
+                taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), prof=0,
+                n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
                 g_sub=cm.cost_to_go_settings.peak_substeps)
+    for k, v in kernel_fields(cm).items():  # the cost terms' fields (core/terms.py), as the CUDA kernel's
+        if k in FP_SLOT:
+            floats[k] = v
+        elif k in IP_SLOT:
+            ints[k] = v
     return floats, ints
 
 
