@@ -333,7 +333,7 @@ def test_no_code_in_the_package_evaluates_input_or_opens_paths_it_is_not_given()
                     fn = node.func
                     if isinstance(fn, ast.Name):
                         assert fn.id not in banned_calls, (path, fn.id, node.lineno)
-                        if "nodes" in path or path.endswith("ros_engine.py"):
+                        if "nodes" in path or os.path.join("mppi_guidance_ros", "ros_engine", "") in path:
                             assert fn.id != "open", (path, node.lineno)
                     if isinstance(fn, ast.Attribute) and isinstance(fn.value, ast.Name):
                         assert (fn.value.id, fn.attr) not in banned_attrs, (path, fn.attr, node.lineno)
