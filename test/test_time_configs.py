@@ -81,12 +81,14 @@ def test_losing_odometry_commands_zero_and_errors_within_the_timeout(config, cls
         assert rig.cmds and any(c.accel.linear.y != 0.0 for c in rig.cmds), "no command while the odometry came"
         assert not rig.node.inputs.odom_stale
         n_before = len(rig.cmds)
-        lost = time.monotonic()
-        # the odometry stops; /clock runs on (running), stops with it (stops) or never was (None)
+        lost, lost_sim = time.monotonic(), f.sim_ns
+        # the odometry stops; /clock runs on (running), stops with it (stops) or never was (None). Time is
+        # measured on the clock that ages the odometry: sim time while /clock runs on, else wall time.
         zero_at = error_at = None
-        while time.monotonic() - lost < TIMEOUT + 0.6:
+        t = 0.0
+        while t < TIMEOUT + 0.6 and time.monotonic() - lost < 10.0:
             f.step(odom=False) if clock == "running" else h.spin_for(0.01)
-            t = time.monotonic() - lost
+            t = (f.sim_ns - lost_sim) / 1e9 if sim and clock == "running" else time.monotonic() - lost
             if zero_at is None and any(c.accel.linear.y == 0.0 for c in rig.cmds[n_before:]):
                 zero_at = t
             if error_at is None and diag_level(diag_status(rig.diags, rig.node.get_name())) == 2:
