@@ -1,6 +1,6 @@
 """The package's layout: no import circles anywhere in mppi_guidance_ros (imports inside functions count),
-and no module of nodes/ assigns to a private attribute of a core object (a solver's ``_U``, ``_iter``,
-``_kernel``, ...): the nodes use the solvers' public methods."""
+no module of nodes/ assigns to a private attribute of a core object (a solver's ``_U``, ``_iter``,
+``_kernel``, ...): the nodes use the solvers' public methods; and no module is over ``MAX_LINES``."""
 
 from __future__ import annotations
 
@@ -175,3 +175,12 @@ def test_the_private_state_check_sees_writes_through_attributes_elements_and_set
     assert foreign_private_writes(src, private) == [
         "line 1: s._iter", "line 2: m._kernel._U", "line 2: m._kernel", "line 3: k._U", "line 4: b._U",
         "line 5: s._iter"]
+
+
+MAX_LINES = 600  # a module holds one room; the CUDA sources (one kernel file each) are exempt
+
+
+def test_no_module_of_the_package_is_over_the_line_limit():
+    over = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
+    assert not over, f"split these along their seams: {over}"
