@@ -95,8 +95,9 @@ def test_a_campaign_with_saturated_samples_equals_run_closed_loop_to_1e9():
 
 
 def test_the_cpu_batch_draws_the_saturated_prefixes_like_the_single_flight_array_path():
-    """Two flights of one batch with saturated samples and prefixes (mppi.saturated_columns) command what
-    two single MPPI array-path controllers of the same seeds command, step after step."""
+    """Two flights of one batch with saturated samples and prefixes (mppi.saturated_columns) command exactly what
+    two single MPPI array-path controllers of the same seeds command, step after step (one engine,
+    core/array_engine.py): the same commands, effective sample sizes and warm starts, bit for bit."""
     import dataclasses  # noqa: PLC0415
 
     from mppi_guidance_ros.core import load_scenario  # noqa: PLC0415
@@ -117,11 +118,12 @@ def test_the_cpu_batch_draws_the_saturated_prefixes_like_the_single_flight_array
     wind = np.array([[0.0, 9.0], [-6.0, 0.0]])
     for step in range(3):
         st = states + 0.2 * step
-        acc, _ = b.command(np.array([0, 1]), st, np.array([t.seg for t in targets]),
-                           np.array([t.s for t in targets]), wind, first=step == 0)
+        acc, ess = b.command(np.array([0, 1]), st, np.array([t.seg for t in targets]),
+                             np.array([t.s for t in targets]), wind, first=step == 0)
         for f in (0, 1):
             r = singles[f].command(tuple(st[f]), targets[f], tuple(wind[f]))
-            assert acc[f] == pytest.approx(r.accel, rel=1e-9, abs=1e-9), (step, f, acc[f], r.accel)
+            assert (acc[f], ess[f]) == (r.accel, r.ess), (step, f, acc[f], r.accel)
+            assert np.array_equal(b.U[f], singles[f].sequence()), (step, f)
 
 
 def test_line_campaign_with_sweep_pursuit_and_completions_equals_run_closed_loop(line_result):

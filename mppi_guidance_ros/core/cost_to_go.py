@@ -30,7 +30,7 @@ kink by up to a quarter of a metre. An optimiser that ranks rollouts by their sa
 ones whose kink falls between samples (wind envelope, 0.7 V towards 90 deg: 1.88-2.22 m over seeds
 0-7 with n = 1, 1.88-1.97 m with n = 4; docs/RESULTS.md, "The peak between samples"). So the MPPI term
 takes the largest distance at ``n`` points of every rollout step's chord, the step's end included
-(:func:`~mppi_guidance_ros.core.mppi.rollout_peak`); ``n = 1`` is the distance at the samples alone. The
+(:func:`~mppi_guidance_ros.core.array_engine.rollout_peak`); ``n = 1`` is the distance at the samples alone. The
 value iteration keeps ``d`` at its steps' ends: the same for the grid's 0.175-s steps (the largest at
 4 points of each step's arc) cut the (30, 20) corner 2.2-2.5 m deep at 0.7 V towards 180 deg, where the
 grid with the distance at its steps' ends flies 1.4-1.5 m (RESULTS.md).

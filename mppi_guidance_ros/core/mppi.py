@@ -19,7 +19,8 @@ One iteration, for K sampled control sequences of N steps of ``control_dt``:
 4. weights ``w_k = exp(-(S_k - min S) / lambda) / sum`` (min-cost baseline), update
    ``u <- u + sum_k w_k du_k`` (eq. 6), apply ``u_0``, shift ``u`` for the warm start.
 
-The NumPy code path also runs on CuPy arrays (``backend='array'`` on ``cuda``); the
+The array backend's arithmetic (NumPy, also on CuPy arrays: ``backend='array'`` on ``cuda``) is
+:mod:`mppi_guidance_ros.core.array_engine`, for one flight here and for many in the campaign's CPU engine; the
 fused CUDA kernel backend lives in :mod:`mppi_guidance_ros.core.mppi_cuda`, the fused
 parallel CPU backend (Numba, ``backend='jit'``) in :mod:`mppi_guidance_ros.core.mppi_jit`.
 """
@@ -33,13 +34,14 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import array_engine as ae
+from .array_engine import rollout_peak  # noqa: F401  (re-exported)
 from .backend import array_module, get_array_module, to_numpy
 from .config import ConfigError, check_keys, positive
 from .cost_to_go import ValueProvider
 from .costs import CostModel
-from .dynamics import rollout
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
-from .path import Path, TargetState, advance_target, nearest_segment
+from .path import Path, TargetState
 from .settings import MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, rows, table_dataclass, validate  # noqa: F401
 from .terms import engine_features
 
@@ -158,29 +160,6 @@ def saturated_columns(config: "MPPIConfig", xp=np, dtype=np.float64):
         out[:m, k + 1] = -2.0 * config.a_plan
         k += 2
     return xp.asarray(out, dtype=dtype)
-
-
-def rollout_peak(pa, start, px, py, done, substeps: int):
-    """The largest path distance of every rollout (K,) up to and including its completing step, measured
-    at ``substeps`` points of each step's chord: ``f = 1/n, ..., 1`` of the way from the previous state
-    (``start = (x0, y0)`` before step 0) to the step's state ``(px, py)`` (N, K). ``substeps = 1``: at the
-    states alone. The distance has a kink on the bisector inside a corner, which a step of 0.85 m (17 m/s
-    over the ground, 0.05 s) crosses between its samples: measured at the samples alone, the corner cut
-    the optimiser prefers is one whose kink falls between them (``core/cost_to_go``, "The peak between
-    samples"). The chord is within a centimetre of the arc there (sagitta ``l^2 / 8 R``). The fused backends
-    (jit, kernel) skip a chord whose ends have the same nearest segment: the distance to one segment is convex
-    along it, so nothing between the ends is above them, and the peak is the same."""
-    xp = get_array_module(px)
-    before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
-    peak = (nearest_segment(pa, px, py, index=False)[0] * before).max(axis=0)
-    if substeps > 1:
-        qx = xp.concatenate([xp.full((1, px.shape[1]), float(start[0]), dtype=px.dtype), px[:-1]])
-        qy = xp.concatenate([xp.full((1, py.shape[1]), float(start[1]), dtype=py.dtype), py[:-1]])
-        for i in range(1, substeps):
-            f = i / substeps
-            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False)[0]
-            peak = xp.maximum(peak, (d * before).max(axis=0))
-    return peak
 
 
 def missing_features(cost: CostModel, backend: str) -> list:
@@ -393,16 +372,14 @@ class MPPI:
     def sample_noise(self):
         """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous); with
         ``saturated_samples`` / ``saturated_prefixes`` the first ``n_saturated`` columns are
-        :func:`saturated_columns` instead."""
+        :func:`saturated_columns` instead (:func:`~mppi_guidance_ros.core.array_engine.draw_noise`)."""
         c = self.config
-        noise = self.rng.standard_normal((c.horizon, c.samples), dtype=self.dtype)
-        noise *= c.noise_sigma
-        if c.n_saturated:
-            noise[:, :c.n_saturated] = saturated_columns(c, self.xp, self.dtype)
-        return noise
+        sat = saturated_columns(c, self.xp, self.dtype) if c.n_saturated else None
+        return ae.draw_noise([self.rng], c.noise_sigma, (c.horizon, c.samples), sat, self.dtype)[:, 0]
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise):
-        """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K).
+        """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K): the array
+        engine's (:func:`~mppi_guidance_ros.core.array_engine.rollout_costs`) for one flight.
 
         ``plan_margin`` (not in the paper): the samples clip to the plan's bound ``a_plan``, which gives
         ``du`` (the update, eq. 6, and the control cost), and the rollout flies them clipped to ``a_max``.
@@ -410,69 +387,23 @@ class MPPI:
         control is the limit the plan lies just inside it: on the wind envelope's line start-up MPPI
         commanded 29.5-29.95 m/s^2 where NPFG flew the 30 m/s^2 limit (RESULTS.md, "The plan margin").
         With it the plan can reach past the limit, and the command (:meth:`flyable`) is the limit."""
-        xp = get_array_module(noise)
-        c, cm = self.config, self.cost
-        pa = self.path.arrays(xp, self.dtype)
-        a_plan = c.a_plan
-        v = xp.clip(noise + u[:, None], -a_plan, a_plan)
-        du = v - u[:, None]           # the plan's perturbation (eq. 6 and the control cost)
-        if c.plan_margin:
-            v = xp.clip(v, -c.a_max, c.a_max)   # what the vehicle can fly (plan_margin)
         x0, y0, psi0 = (float(s) for s in state)
-        px, py, psi = rollout(x0, y0, psi0, v, float(wind[0]), float(wind[1]), self.airspeed, c.control_dt,
-                              a_bound=c.a_max)
-        n, k = v.shape
+        S, du, px, py = ae.rollout_costs(
+            u[None], noise[:, None], (x0, y0, psi0), (int(target.seg), float(target.s)),
+            (float(wind[0]), float(wind[1])), self.config.nu, self.config, self.cost,
+            self.path.arrays(get_array_module(noise), self.dtype), self.airspeed, self.look_ahead, self.value_grid)
         if self.keep_rollouts:
-            self._last_rollout = (x0, y0, px, py)
-        # Virtual target inside every rollout (sequential in time, batched over samples).
-        seg = xp.full(k, int(target.seg), dtype=xp.int64)
-        s = xp.full(k, float(target.s), dtype=self.dtype)
-        segs = xp.empty((n, k), dtype=xp.int64)
-        ss = xp.empty((n, k), dtype=self.dtype)
-        for t in range(n):
-            seg, s = advance_target(pa, px[t], py[t], seg, s, self.look_ahead)
-            segs[t] = seg
-            ss[t] = s
-        tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
-        ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
-        q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(float(wind[0]), float(wind[1])))  # (N, K)
-        # Task completion inside the rollout: once the target sits on the final waypoint
-        # and the UAV is within R_la of it, the task is over: costs stop there (as in the
-        # truth loop, which ends the run there) or hold the completing step's (cost.completion).
-        m = pa.length.shape[0]
-        fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
-        done = (segs == m - 1) & (ss >= pa.length[m - 1]) & (
-            (px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
-        if xp is not np or done.any():  # (no device sync on CuPy)
-            q = cm.complete_mask(q, done, xp)
-        S = q.sum(axis=0)
-        if cm.terminal_weight:
-            S = S + cm.terminal_weight * q[-1]
-        if cm.cost_to_go and self.value_grid is not None:
-            S = S + cm.cost_to_go * n * self.peak_to_go(pa, (x0, y0), px, py, psi, done)
-        r = c.control_weight
-        if r:
-            S = S + r * (0.5 * float(u @ u) + 0.5 * (1.0 - 1.0 / c.nu) * (du * du).sum(axis=0) + u @ du)
-        return S, du
-
-    def peak_to_go(self, pa, start, px, py, psi, done):
-        """``max(peak, J(x_N))`` per rollout (K,): the path distance's peak up to the completing step
-        (:func:`rollout_peak`, from ``start = (x0, y0)``), or the cost-to-go of the last state where the
-        rollout has not completed the mission."""
-        xp = get_array_module(px)
-        peak = rollout_peak(pa, start, px, py, done, self.cost.cost_to_go_settings.peak_substeps)
-        jn = self.value_grid.lookup(px[-1], py[-1], psi[-1])
-        return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
+            self._last_rollout = (x0, y0, px[:, 0], py[:, 0])
+        return S[0], du[:, 0]
 
     def weights(self, S):
-        xp = get_array_module(S)
-        w = xp.exp(-(S - S.min()) / self.config.lambda_)
-        return w / w.sum()
+        """The weights (K,) of costs ``S`` (K,) (:func:`~mppi_guidance_ros.core.array_engine.weights`)."""
+        return ae.weights(S, self.config.lambda_)
 
     def update_sequence(self, u, du, S):
         """Eq. 6 with the min-cost baseline: returns ``(u_new, weights)``."""
-        w = self.weights(S)
-        return u + du @ w, w
+        u_new, w = ae.update(u[None], du[:, None], S[None], self.config.lambda_)
+        return u_new[0], w[0]
 
     def predict(self, state, wind, u):
         """Trajectory (N+1, 3) predicted from ``state`` under the sequence ``u``."""
@@ -520,8 +451,7 @@ class MPPI:
                 noise = self.sample_noise()
                 S, du = self.rollout_costs(state, target, wind, self.u, noise)
                 self.u, w = self.update_sequence(self.u, du, S)
-            xp = self.xp
-            ess = float(1.0 / xp.sum(w * w))
+            ess = float(ae.effective_sample_size(w))
             seq = self.flyable(to_numpy(self.u).astype(float))
             res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
                              self.predict(state, wind, seq), seq, 0.0)
@@ -537,8 +467,7 @@ class MPPI:
     def flyable(self, seq: np.ndarray) -> np.ndarray:
         """A copy of the plan ``seq`` (N,) as the vehicle flies it: clipped to ``a_max`` (the plan itself may
         exceed it by ``plan_margin``)."""
-        a = self.config.a_max
-        return np.clip(seq, -a, a)
+        return ae.flyable(seq, self.config.a_max)
 
     def _decide_warm_up(self, wind):
         """Whether this step runs ``warmup_iterations`` (:attr:`warm_step`, which every backend reads): the
@@ -565,4 +494,4 @@ class MPPI:
 
     def shift(self):
         """Warm start: drop the applied command, repeat the last one."""
-        self.u = self.xp.concatenate([self.u[1:], self.u[-1:]])
+        self.u = ae.shift(self.u)

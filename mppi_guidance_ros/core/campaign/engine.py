@@ -6,7 +6,7 @@ exactly the order of :func:`~mppi_guidance_ros.core.runner.run_closed_loop`:
 1. the virtual targets advance from the true poses (:func:`~mppi_guidance_ros.core.path.advance_target`
    on arrays of M); flights whose task is complete end here;
 2. on a control tick, one batched solve for every flight (:class:`CpuBatchedMPPI`: NumPy,
-   float64, the arithmetic of ``MPPI``'s array backend with a flight axis; or the fused CUDA
+   float64, MPPI's array engine with a flight axis, :mod:`~mppi_guidance_ros.core.array_engine`; or the fused CUDA
    launch over M x K samples, :class:`~mppi_guidance_ros.core.campaign.batched_cuda.CudaBatchedMPPI`;
    or the pursuit law on arrays);
 3. the score cost of the step is accumulated (with the cross-track error and the command);
@@ -15,9 +15,9 @@ exactly the order of :func:`~mppi_guidance_ros.core.runner.run_closed_loop`:
 
 Each flight keeps its own state, target, wind model, wind estimate, control sequence and noise
 stream (its own ``numpy.random.default_rng(seed)`` on the CPU, its Philox key on the GPU), so
-flight i equals ``run_closed_loop`` of the same scenario, run and seed: on the CPU to rounding
-(the batched matrix products sum in another order, ~1e-15 relative per step), on the GPU to the
-float32 tolerance of the kernel.
+flight i equals ``run_closed_loop`` of the same scenario, run and seed: on the CPU it flies the
+same commands bit for bit (the array backend's engine; the flight's score sums add up in another
+order, ~1e-15 relative), on the GPU to the float32 tolerance of the kernel.
 
 Shapes: flights are the leading axis of per-flight arrays ``(M,)`` / ``(M, 2)``; the MPPI arrays
 are time-major ``(N, A, K)`` for A active flights of K samples each.
@@ -31,8 +31,9 @@ import time
 
 import numpy as np
 
+from .. import array_engine as ae
 from ..config import ConfigError
-from ..dynamics import rollout, step, wrap_angle
+from ..dynamics import step, wrap_angle
 from ..mppi import saturated_columns
 from ..path import advance_target, path_distance
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
@@ -125,7 +126,8 @@ class BatchedNDO:
 
 
 class CpuBatchedMPPI:
-    """MPPI (Algorithm 1, the array backend's arithmetic in float64) for M flights at once.
+    """MPPI (Algorithm 1) for M flights at once: the array engine (:mod:`~mppi_guidance_ros.core.array_engine`,
+    float64) with a flight axis, so flight f commands exactly what ``MPPI`` on the array backend with seed_f does.
 
     Every flight has its own control sequence ``U[f]`` (N,), noise generator
     ``default_rng(seed_f)`` and temperature, noise sigma and nu; the sizes (K, N), the control
@@ -151,7 +153,6 @@ class CpuBatchedMPPI:
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.pa = path.arrays(np, np.float64)
-        self._stage_wind = "wind" in inspect.signature(cost.stage).parameters
 
     def command(self, idx, state, seg, s, wind, first: bool):
         """Commands ``(A,)`` and ESS ``(A,)`` for the flights ``idx`` (A,) at ``state`` (A, 3), targets
@@ -159,55 +160,23 @@ class CpuBatchedMPPI:
         c = self.cfg
         iters = c.warmup_iterations if first else c.iterations
         U = self.U[idx]
+        sigma, lam = self.sigma[idx][:, None], self.lam[idx][:, None]
+        sat = saturated_columns(c) if c.n_saturated else None
         for _ in range(iters):
-            noise = np.stack([self.rngs[f].standard_normal((self.N, self.K)) for f in idx], axis=1)  # (N, A, K)
-            noise *= self.sigma[idx][None, :, None]
-            if c.n_saturated:
-                noise[:, :, :c.n_saturated] = saturated_columns(c)[:, None, :]
+            noise = ae.draw_noise([self.rngs[f] for f in idx], sigma, (self.N, self.K), sat)
             S, du = self.rollout_costs(state, seg, s, wind, U, noise, idx)
-            w = np.exp(-(S - S.min(axis=1, keepdims=True)) / self.lam[idx][:, None])
-            w = w / w.sum(axis=1, keepdims=True)
-            U = U + np.stack([du[:, i, :] @ w[i] for i in range(len(idx))])  # per flight: the reference's BLAS call
-        ess = 1.0 / np.sum(w * w, axis=1)
-        accel = U[:, 0].copy()
-        self.U[idx] = np.concatenate([U[:, 1:], U[:, -1:]], axis=1)
-        return accel, ess
+            U, w = ae.update(U, du, S, lam)
+        accel = ae.flyable(U[:, 0], c.a_max)
+        self.U[idx] = ae.shift(U)
+        return accel, np.array([ae.effective_sample_size(wf) for wf in w])
 
     def rollout_costs(self, state, seg, s, wind, U, noise, idx):
-        """Modified costs ``S`` (A, K) and perturbations ``du`` (N, A, K): ``MPPI.rollout_costs`` per flight."""
-        c, cm, pa = self.cfg, self.cost, self.pa
-        ut = U.T[:, :, None]                                         # (N, A, 1)
-        v = np.clip(noise + ut, -c.a_max, c.a_max)
-        du = v - ut
-        col = (slice(None), None)
-        px, py, psi = rollout(state[col + (0,)], state[col + (1,)], state[col + (2,)], v, wind[col + (0,)],
-                              wind[col + (1,)], self.airspeed, c.control_dt, a_bound=c.a_max)
-        n, a, k = v.shape
-        sg = np.repeat(np.asarray(seg, dtype=np.int64)[:, None], k, axis=1)
-        ss_ = np.repeat(np.asarray(s, dtype=np.float64)[:, None], k, axis=1)
-        segs = np.empty((n, a, k), dtype=np.int64)
-        ss = np.empty((n, a, k))
-        for t in range(n):
-            sg, ss_ = advance_target(pa, px[t], py[t], sg, ss_, self.look_ahead)
-            segs[t] = sg
-            ss[t] = ss_
-        tx = np.take(pa.start[:, 0], segs) + ss * np.take(pa.direction[:, 0], segs)
-        ty = np.take(pa.start[:, 1], segs) + ss * np.take(pa.direction[:, 1], segs)
-        kw = {"wind": (wind[:, 0][None, :, None], wind[:, 1][None, :, None])} if self._stage_wind else {}
-        q = cm.stage(pa, px, py, psi, tx, ty, segs, v, **kw)
-        m = pa.length.shape[0]
-        fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
-        done = (segs == m - 1) & (ss >= pa.length[m - 1]) & ((px - fx) ** 2 + (py - fy) ** 2 <= self.look_ahead ** 2)
-        if done.any():
-            q = cm.complete_mask(q, done)
-        S = q.sum(axis=0)
-        if cm.terminal_weight:
-            S = S + cm.terminal_weight * q[-1]
-        r = c.control_weight
-        if r:
-            uu = np.array([float(u @ u) for u in U])[:, None]
-            udu = np.stack([U[i] @ du[:, i, :] for i in range(U.shape[0])])
-            S = S + r * (0.5 * uu + 0.5 * (1.0 - 1.0 / self.nu[idx])[:, None] * (du * du).sum(axis=0) + udu)
+        """Modified costs ``S`` (A, K) and perturbations ``du`` (N, A, K) of the flights ``idx``: the array
+        engine's (:func:`~mppi_guidance_ros.core.array_engine.rollout_costs`) with a flight axis."""
+        col = [a[:, None] for a in (state[:, 0], state[:, 1], state[:, 2], wind[:, 0], wind[:, 1])]
+        target = (np.asarray(seg, dtype=np.int64)[:, None], np.asarray(s, dtype=np.float64)[:, None])
+        S, du, _, _ = ae.rollout_costs(U, noise, col[:3], target, col[3:], self.nu[idx][:, None], self.cfg,
+                                       self.cost, self.pa, self.airspeed, self.look_ahead)
         return S, du
 
 

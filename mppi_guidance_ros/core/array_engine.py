@@ -1,0 +1,189 @@
+"""MPPI's array arithmetic (NumPy or CuPy) for A flights at once, time-major ``(N, A, K)``.
+
+One iteration of Algorithm 1 (core/mppi.py) for A flights of K samples each: the noise, the perturbed and
+clipped controls, the rollouts (eqs. 1-3) with the virtual target inside them, the modified costs (eqs. 7-8,
+with the completion rule and the cost-to-go term), the weights and the update (eq. 6), the command the vehicle
+flies and the warm-start shift. :class:`~mppi_guidance_ros.core.mppi.MPPI`'s array backend runs it with A = 1;
+the campaign's CPU engine and the controller's fleet mode on the CPU with A flights
+(:class:`~mppi_guidance_ros.core.campaign.engine.CpuBatchedMPPI`).
+
+Shapes: sequences ``U`` (A, N); noise and perturbations (N, A, K); costs and weights (A, K). A per-flight value
+(a state component, the wind estimate, the target, nu, lambda, sigma) is a column ``(A, 1)`` of them, or one
+number for every flight (the array backend passes numbers). The flights of one call share the sizes, the
+control step, ``a_max``, ``plan_margin``, the control weight, the cost model, the path and the cost-to-go grid.
+
+Flight f of a batch is computed exactly as it is alone (a batch's flight equals the array backend's, bit for
+bit): the rollouts and their costs lay the flights' samples side by side, ``(N, A K)`` (a per-flight value
+repeated over its samples), where every operation is elementwise or along time, so that with A = 1 they run on
+the single flight's ``(N, K)`` arrays, reductions and scans included; the weights, the effective sample size and
+the matrix products (``u.u``, ``u.du``, ``du w``: one BLAS call each) are per flight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .backend import get_array_module
+from .dynamics import rollout
+from .path import advance_target, nearest_segment
+
+
+def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64):
+    """The noise ``(N, A, K)`` of the flights whose generators are ``rngs`` (one each, in flight order):
+    ``standard_normal((N, K))`` of each generator times ``sigma`` (a number or a column); with ``saturated``
+    ``(N, n)`` (:func:`~mppi_guidance_ros.core.mppi.saturated_columns`) the first n samples of every flight
+    are those instead."""
+    if len(rngs) == 1:
+        noise = rngs[0].standard_normal(shape, dtype=dtype)[:, None, :]
+    else:
+        draws = [r.standard_normal(shape, dtype=dtype) for r in rngs]
+        noise = get_array_module(draws[0]).stack(draws, axis=1)
+    noise *= sigma
+    if saturated is not None:
+        noise[:, :, :saturated.shape[1]] = saturated[:, None, :]
+    return noise
+
+
+def rollout_peak(pa, start, px, py, done, substeps: int):
+    """The largest path distance of every rollout up to and including its completing step, measured at
+    ``substeps`` points of each step's chord: ``f = 1/n, ..., 1`` of the way from the previous state
+    (``start = (x0, y0)`` before step 0: numbers, or arrays of a step's shape) to the step's state
+    ``(px, py)`` (N, ...); returns ``px.shape[1:]``. ``substeps = 1``: at the states alone. The distance has
+    a kink on the bisector inside a corner, which a step of 0.85 m (17 m/s over the ground, 0.05 s) crosses
+    between its samples: measured at the samples alone, the corner cut the optimiser prefers is one whose kink
+    falls between them (``core/cost_to_go``, "The peak between samples"). The chord is within a centimetre of
+    the arc there (sagitta ``l^2 / 8 R``). The fused backends (jit, kernel) skip a chord whose ends have the
+    same nearest segment: the distance to one segment is convex along it, so nothing between the ends is above
+    them, and the peak is the same."""
+    xp = get_array_module(px)
+    before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
+    peak = (nearest_segment(pa, px, py, index=False)[0] * before).max(axis=0)
+    if substeps > 1:
+        qx, qy = xp.empty_like(px), xp.empty_like(py)   # the states before each step
+        qx[0], qy[0] = start[0], start[1]
+        qx[1:], qy[1:] = px[:-1], py[:-1]
+        for i in range(1, substeps):
+            f = i / substeps
+            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False)[0]
+            peak = xp.maximum(peak, (d * before).max(axis=0))
+    return peak
+
+
+def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid):
+    """``max(peak, J(x_N))`` per rollout: the path distance's peak up to the completing step
+    (:func:`rollout_peak`, from ``start``), or the cost-to-go ``value_grid`` at the last state where the
+    rollout has not completed the mission."""
+    xp = get_array_module(px)
+    peak = rollout_peak(pa, start, px, py, done, substeps)
+    jn = value_grid.lookup(px[-1], py[-1], psi[-1])
+    return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
+
+
+def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed: float, look_ahead: float,
+                  value_grid=None):
+    """Modified costs ``S`` (A, K), effective perturbations ``du`` (N, A, K) and the rollouts' positions
+    ``(px, py)`` (N, A, K) of the sequences ``U`` (A, N) under ``noise`` (N, A, K), from ``state = (x0, y0,
+    psi0)``, the virtual targets ``target = (seg, s)`` and the wind estimates ``wind = (wx, wy)`` (each a number
+    or a column), ``nu`` a number or a column.
+
+    The samples clip to the plan's bound ``a_plan``, which gives ``du`` (the update and the control cost), and
+    the rollouts fly them clipped to ``a_max`` (``plan_margin``, :meth:`MPPI.rollout_costs`). The wind
+    estimate is held over the horizon; the virtual target advances inside every rollout (segment switches
+    included); with ``cost.cost_to_go`` and a ``value_grid`` the term ``w N max(peak, J(x_N))``.
+    """
+    xp = get_array_module(noise)
+    c, cm = config, cost
+    n, a, k = noise.shape
+    ut = U.T[:, :, None]                      # (N, A, 1)
+    a_plan = c.a_plan
+    v = xp.clip(noise + ut, -a_plan, a_plan)
+    du = v - ut                               # the plan's perturbation (eq. 6 and the control cost)
+    if c.plan_margin:
+        v = xp.clip(v, -c.a_max, c.a_max)     # what the vehicle can fly (plan_margin)
+    v = v.reshape(n, a * k)                   # the flights' samples side by side
+    x0, y0, psi0, wx, wy, seg0, s0 = (_per_sample(x, k, xp) for x in (*state, *wind, *target))
+    px, py, psi = rollout(x0, y0, psi0, v, wx, wy, airspeed, c.control_dt, a_bound=c.a_max)
+    # Virtual target inside every rollout (sequential in time, batched over samples).
+    seg = xp.empty(a * k, dtype=xp.int64)
+    seg[...] = seg0
+    s = xp.empty(a * k, dtype=noise.dtype)
+    s[...] = s0
+    segs = xp.empty((n, a * k), dtype=xp.int64)
+    ss = xp.empty((n, a * k), dtype=noise.dtype)
+    for t in range(n):
+        seg, s = advance_target(pa, px[t], py[t], seg, s, look_ahead)
+        segs[t] = seg
+        ss[t] = s
+    tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
+    ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
+    q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy))   # (N, A K)
+    # Task completion inside the rollout: once the target sits on the final waypoint and the UAV is within
+    # R_la of it, the task is over: costs stop there (as in the truth loop, which ends the run there) or hold
+    # the completing step's (cost.completion).
+    m = pa.length.shape[0]
+    fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
+    done = (segs == m - 1) & (ss >= pa.length[m - 1]) & ((px - fx) ** 2 + (py - fy) ** 2 <= look_ahead ** 2)
+    if xp is not np or done.any():  # (no device sync on CuPy)
+        q = cm.complete_mask(q, done, xp)
+    S = q.sum(axis=0)
+    if cm.terminal_weight:
+        S = S + cm.terminal_weight * q[-1]
+    if cm.cost_to_go and value_grid is not None:
+        S = S + cm.cost_to_go * n * peak_to_go(pa, (x0, y0), px, py, psi, done,
+                                               cm.cost_to_go_settings.peak_substeps, value_grid)
+    S = S.reshape(a, k)
+    r = c.control_weight
+    if r:
+        uu, udu = xp.empty((a, 1), dtype=U.dtype), xp.empty((a, k), dtype=du.dtype)
+        for f in range(a):
+            uu[f] = U[f] @ U[f]
+            udu[f] = U[f] @ du[:, f, :]
+        dd = du.reshape(n, a * k)
+        S = S + r * (0.5 * uu + 0.5 * (1.0 - 1.0 / nu) * (dd * dd).sum(axis=0).reshape(a, k) + udu)
+    return S, du, px.reshape(n, a, k), py.reshape(n, a, k)
+
+
+def _per_sample(value, k: int, xp):
+    """A per-flight value for the flights' samples side by side: a number as it is, a column (A, 1) repeated
+    over each flight's k samples, (A k,)."""
+    return xp.repeat(value.reshape(-1), k) if hasattr(value, "shape") else value
+
+
+def _of_flight(value, f: int):
+    """Flight f's entry of a per-flight value (a number, or a column (A, 1))."""
+    return value[f, 0] if hasattr(value, "shape") else value
+
+
+def weights(S, lam: float):
+    """The weights (K,) of one flight's costs ``S`` (K,) at temperature ``lam``: ``exp(-(S - min S) / lambda)``
+    normalised (the min-cost baseline: no underflow)."""
+    xp = get_array_module(S)
+    w = xp.exp(-(S - S.min()) / lam)
+    return w / w.sum()
+
+
+def update(U, du, S, lam):
+    """Eq. 6 with the min-cost baseline, per flight: ``(U + du w, w)`` for ``U`` (A, N), ``du`` (N, A, K),
+    ``S`` (A, K) and the temperatures ``lam`` (a number or a column); ``w`` (A, K)."""
+    xp = get_array_module(U)
+    w, step = xp.empty_like(S), xp.empty_like(U)
+    for f in range(U.shape[0]):
+        w[f] = weights(S[f], _of_flight(lam, f))
+        step[f] = du[:, f, :] @ w[f]
+    return U + step, w
+
+
+def effective_sample_size(w):
+    """``1 / sum w^2`` of one flight's weights (K,): between 1 (one sample carries the update) and K."""
+    return 1.0 / get_array_module(w).sum(w * w)
+
+
+def flyable(U, a_max: float):
+    """A copy of plans ``U`` (..., N) as the vehicle flies them: clipped to ``a_max`` (a plan may exceed it by
+    ``plan_margin``, and a weighted mean of full turns by a rounding)."""
+    return get_array_module(U).clip(U, -a_max, a_max)
+
+
+def shift(U):
+    """The warm start of plans ``U`` (..., N): the applied command dropped, the last one repeated."""
+    return get_array_module(U).concatenate([U[..., 1:], U[..., -1:]], axis=-1)
