@@ -53,7 +53,7 @@ def make(K, N, backend="kernel", device="cuda", seed=0, **kernel_kw):
     cfg = replace(run.mppi, samples=K, horizon=N, control_dt=CONTROL_DT.get(N, run.mppi.control_dt))
     m = MPPI(cfg, run.cost, scn.path, scn.airspeed, scn.look_ahead, device=device, seed=seed, backend=backend)
     if backend == "kernel" and kernel_kw:
-        from mppi_guidance_ros.core.mppi_cuda import FusedMPPIKernel
+        from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel
 
         m._kernel = FusedMPPIKernel(m, **kernel_kw)
         m._kernel.reset()

@@ -46,7 +46,7 @@ from concurrent.futures import ProcessPoolExecutor
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from mppi_guidance_ros.core.progress import StallConfig, StallWatchdog  # noqa: E402
+from mppi_guidance_ros.core.stall_watchdog import StallConfig, StallWatchdog  # noqa: E402
 from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: E402
 import yaml  # noqa: E402
 

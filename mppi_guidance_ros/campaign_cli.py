@@ -24,9 +24,9 @@ import numpy as np
 
 from .core.backend import DEVICES, DeviceError, resolve_device
 from .core.campaign import report
-from .core.campaign.runner import SOLVERS, parse_shard, run_campaign
+from .core.campaign.planner import SOLVERS, parse_shard, run_campaign
 from .core.campaign.spec import MPPI_KEYS, campaign_from_scenario, list_campaigns, load_campaign
-from .core.config import ConfigError
+from .core.validation import ConfigError
 from .cli_types import integer
 from .core.scenario import PRESETS
 

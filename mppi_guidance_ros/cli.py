@@ -27,7 +27,7 @@ import time
 
 from .cli_types import integer
 from .core.backend import DeviceError, resolve_device
-from .core.config import ConfigError
+from .core.validation import ConfigError
 from .core.mppi import resolve_backend
 from .core.limits import LIMITS, check_mppi_memory
 from .core.runner import COLUMNS, run_scenario

@@ -41,7 +41,7 @@ import sys
 import time
 
 from .core.backend import DeviceError, resolve_device
-from .core.config import ConfigError
+from .core.validation import ConfigError
 from .cli_types import integer, number
 from .core.limits import LIMITS
 from .core.scenario import PRESETS, load_scenario

@@ -25,7 +25,7 @@ from mppi_guidance_ros.core.campaign import (draw_variation, flight_case, merge_
                                              run_campaign)
 from mppi_guidance_ros.core.campaign import engine as eng
 from mppi_guidance_ros.core.campaign import report
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.runner import run_closed_loop
 
 CUDA_OK, CUDA_REASON = cuda_status()
@@ -371,7 +371,7 @@ def test_batched_kernel_step_equals_the_single_flight_kernel_bit_for_bit(saturat
     from mppi_guidance_ros.core import load_scenario
     from mppi_guidance_ros.core.campaign.batched_cuda import CudaBatchedMPPI
     from mppi_guidance_ros.core.mppi import MPPI
-    from mppi_guidance_ros.core.mppi_cuda import FusedMPPIKernel
+    from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel
     from mppi_guidance_ros.core.path import TargetState
     from mppi_guidance_ros.core.campaign.spec import mppi_config
 

@@ -17,7 +17,7 @@ import yaml
 
 from mppi_guidance_ros import campaign_cli
 from mppi_guidance_ros.core.campaign import parse_shard, report
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 
 # pursuit only, a fraction of a second per flight: the parts cost ~0.1 s each
 TINY = {"scenario": "line_pursuit", "preset": "fast", "flights": 4, "duration": 0.3, "runs": ["pursuit"]}
@@ -135,7 +135,7 @@ def _edit_csv(work, edit):
 
 
 def _cell(line, column, value):
-    from mppi_guidance_ros.core.campaign.runner import COLUMNS  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.planner import COLUMNS  # noqa: PLC0415
 
     cells = line.split(",")
     cells[COLUMNS.index(column)] = value

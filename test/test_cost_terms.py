@@ -12,10 +12,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import HEADING_REFERENCES, cost_from_config
 from mppi_guidance_ros.core.mppi import KERNEL_FEATURES, MPPI, MPPIConfig
-from mppi_guidance_ros.core.mppi_cuda import PRM_FIELDS, TERM_BITS, build_parameters, kernel_source
+from mppi_guidance_ros.core.mppi_fused import PRM_FIELDS, TERM_BITS, build_parameters, kernel_source
 from mppi_guidance_ros.core.path import Path
 from mppi_guidance_ros.core.terms import ENGINES, TERMS, engine_features, term
 

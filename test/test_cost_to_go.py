@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.cost_to_go import (PEAK_ONLY, CostToGoSettings, ValueGrid, ValueProvider, final_circle,
                                                minimax_value, value_grid)
 from mppi_guidance_ros.core.costs import cost_from_config

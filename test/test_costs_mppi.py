@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState

@@ -8,7 +8,7 @@ import pytest
 from mppi_guidance_ros.core.dynamics import rollout, step, wrap_angle
 from mppi_guidance_ros.core.simulator import Simulator
 from mppi_guidance_ros.core.wind import ConstantWind, GustWind, SinusoidWind, wind_from_config
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 
 
 @pytest.mark.parametrize("accel", [5.0, -12.0, 30.0])

@@ -107,7 +107,7 @@ def _pair(cost, path, cfg, seed=0, **kernel_kw):
     ref = MPPI(cfg, cm, path, V, R_LA, device="cpu", seed=seed)
     ker = MPPI(cfg, cm, path, V, R_LA, device="cuda", seed=seed, backend="kernel")
     if kernel_kw:
-        from mppi_guidance_ros.core.mppi_cuda import FusedMPPIKernel
+        from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel
 
         ker._kernel = FusedMPPIKernel(ker, **kernel_kw)
         ker._kernel.reset()

@@ -19,7 +19,7 @@ import pytest
 from mppi_guidance_ros.core import mppi as mppi_mod
 from mppi_guidance_ros.core import mppi_jit, philox
 from mppi_guidance_ros.core.backend import cuda_status
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.dynamics import rollout
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig

@@ -151,7 +151,7 @@ def test_without_numba_the_backend_is_unavailable_and_auto_flies_the_array_path(
 import sys
 sys.modules["numba"] = None   # import numba raises ImportError
 from mppi_guidance_ros.core import mppi_jit
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path

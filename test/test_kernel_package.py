@@ -4,7 +4,7 @@
   and in a built copy of the package (``setup.py build_py``: what every install copies), and its
   ``struct Prm`` matches the host's parameter block;
 * the source still compiles as plain C++ (the host emulation its header promises) where g++ is;
-* the core's module imports (lazy ones included) form no cycle: ``mppi_cuda`` sits above
+* the core's module imports (lazy ones included) form no cycle: ``mppi_fused`` sits above
   ``mppi_result``, not above ``mppi``.
 """
 
@@ -19,7 +19,7 @@ import sys
 
 import pytest
 
-from mppi_guidance_ros.core import mppi_cuda
+from mppi_guidance_ros.core import mppi_fused
 from mppi_guidance_ros.core.backend import DeviceError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -27,41 +27,41 @@ CORE = os.path.join(ROOT, "mppi_guidance_ros", "core")
 
 
 def test_kernel_source_is_read_from_the_package_and_matches_the_host_struct():
-    src = mppi_cuda.kernel_source()
+    src = mppi_fused.kernel_source()
     assert "__global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(" in src
     assert "mppi_group(" in src and 'extern "C" __global__ void gen_noise(' in src
-    fields = mppi_cuda.prm_struct_fields(src)
-    assert [n for _, n in fields] == [n for n, _ in mppi_cuda.PRM_FIELDS]
+    fields = mppi_fused.prm_struct_fields(src)
+    assert [n for _, n in fields] == [n for n, _ in mppi_fused.PRM_FIELDS]
     assert {t for t, _ in fields} == {"int", "unsigned int", "float"}
     # the file sits in the package (not a string in Python any more)
-    assert os.path.isfile(os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE))
+    assert os.path.isfile(os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE))
 
 
 def test_a_struct_that_drifts_from_the_host_layout_is_refused_naming_both():
-    src = mppi_cuda.kernel_source()
+    src = mppi_fused.kernel_source()
     drifted = src.replace("  float sigma;\n", "  float sigma;\n  float extra;\n", 1)
     assert drifted != src
     with pytest.raises(DeviceError, match=r"struct Prm in x\.cu .*'extra'.*PRM_FIELDS"):
-        mppi_cuda.check_kernel_source(drifted, "x.cu")
+        mppi_fused.check_kernel_source(drifted, "x.cu")
     swapped = src.replace("  float dtV;\n  float Vdt;\n", "  float Vdt;\n  float dtV;\n", 1)
     assert swapped != src
     with pytest.raises(DeviceError, match="struct Prm"):
-        mppi_cuda.check_kernel_source(swapped)
+        mppi_fused.check_kernel_source(swapped)
 
 
 def test_compile_options_carry_the_host_constants():
-    opts = mppi_cuda.compile_options(False)
-    assert f"-DMPPI_TCH={mppi_cuda.TCH}" in opts and f"-DMPPI_MAX_BLOCK={mppi_cuda.MAX_BLOCK}" in opts
-    assert "-DMPPI_FAST" not in opts and "-DMPPI_FAST" in mppi_cuda.compile_options(True)
+    opts = mppi_fused.compile_options(False)
+    assert f"-DMPPI_TCH={mppi_fused.TCH}" in opts and f"-DMPPI_MAX_BLOCK={mppi_fused.MAX_BLOCK}" in opts
+    assert "-DMPPI_FAST" not in opts and "-DMPPI_FAST" in mppi_fused.compile_options(True)
 
 
 def test_a_built_package_ships_the_cu_and_finds_it_with_importlib_resources(tmp_path):
     lib = tmp_path / "lib"
     subprocess.run([sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)], cwd=ROOT, check=True,
                    capture_output=True, timeout=120)
-    shipped = lib / "mppi_guidance_ros" / "core" / "kernels" / mppi_cuda.KERNEL_FILE
+    shipped = lib / "mppi_guidance_ros" / "core" / "kernels" / mppi_fused.KERNEL_FILE
     assert shipped.is_file()
-    code = ("import mppi_guidance_ros.core.mppi_cuda as m, importlib.resources as r; "
+    code = ("import mppi_guidance_ros.core.mppi_fused as m, importlib.resources as r; "
             "print(r.files(m.KERNEL_PACKAGE).joinpath(m.KERNEL_FILE)); print(len(m.kernel_source()))")
     env = dict(os.environ, PYTHONPATH=str(lib))
     out = subprocess.run([sys.executable, "-c", code], cwd=str(tmp_path), env=env, check=True, capture_output=True,
@@ -72,7 +72,7 @@ def test_a_built_package_ships_the_cu_and_finds_it_with_importlib_resources(tmp_
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 def test_the_kernel_source_compiles_as_plain_cpp(tmp_path):
-    src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
     res = subprocess.run(["g++", "-std=c++17", "-fsyntax-only", "-Wno-unknown-pragmas", "-x", "c++", src],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -94,7 +94,7 @@ def _imports(path: str) -> set:
 def test_the_core_import_graph_has_no_cycle():
     mods = {f[:-3] for f in os.listdir(CORE) if f.endswith(".py") and f != "__init__.py"}
     graph = {m: _imports(os.path.join(CORE, m + ".py")) & mods for m in mods}
-    assert "mppi" not in graph["mppi_cuda"] and "mppi_result" in graph["mppi_cuda"]
+    assert "mppi" not in graph["mppi_fused"] and "mppi_result" in graph["mppi_fused"]
     assert graph["mppi_result"] <= {"backend", "dynamics"}
     state = {}
 
@@ -212,19 +212,19 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
             path, wind, scn.airspeed, cfg.a_max, scn.look_ahead, CostToGoSettings(cell=1.0, heading_cell=30.0,
                                                                                  margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
-    prm, geo = mppi_cuda.build_parameters(ref)
+    prm, geo = mppi_fused.build_parameters(ref)
     assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final", "robust_margin") or cost.startswith("ctg"))
     assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
     assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
-    vg = mppi_cuda.value_grid_array(ref)
+    vg = mppi_fused.value_grid_array(ref)
     vg = np.zeros(0, np.float32) if vg is None else vg
-    inp = np.zeros(1, mppi_cuda.INP_DTYPE)
+    inp = np.zeros(1, mppi_fused.INP_DTYPE)
     inp[0] = (state[0], state[1], state[2], target.s, wind[0], wind[1], target.seg, 0, 0, 0)
     blob = (prm.tobytes() + np.int32(geo.size).tobytes() + geo.astype(np.float64).tobytes() + inp.tobytes()
             + u.astype(np.float32).tobytes() + noise.astype(np.float32).tobytes()
             + np.int32(vg.size).tobytes() + vg.tobytes())
-    src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
     (tmp_path / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     out = {}
     for name, flags in (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]),
@@ -287,9 +287,9 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
     full = 2.0 * cfg.a_plan   # 50 without a margin
     cm = cost_from_config({"cost": "robust"}, scn.airspeed, scn.look_ahead, 2.0)
     m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
-    prm, _ = mppi_cuda.build_parameters(m)
+    prm, _ = mppi_fused.build_parameters(m)
     assert int(prm[0]["n_sat"]) == (2 if saturated else 0) and int(prm[0]["n_pre"]) == prefixes
-    src = os.path.join(CORE, "kernels", mppi_cuda.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
     (tmp_path / "n.cpp").write_text(_NOISE_HARNESS.replace("KERNEL", f'"{src}"'))
     subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", "-o", str(tmp_path / "n"),
                     str(tmp_path / "n.cpp")], check=True, capture_output=True, timeout=120)
@@ -340,17 +340,17 @@ def test_the_shipped_kernels_compile_with_nvrtc_without_a_gpu(module, fast_math)
 
     lib = _nvrtc()
     if module == "single":
-        src = mppi_cuda.kernel_source()
+        src = mppi_fused.kernel_source()
         names = ([f"mppi_iter<{m}>" for m in range(5)] + ["gen_noise"]
-                 + [f"mppi_group<{g},{m}>" for g in mppi_cuda.GROUPS[1:] for m in (0, 2, 3)])
+                 + [f"mppi_group<{g},{m}>" for g in mppi_fused.GROUPS[1:] for m in (0, 2, 3)])
     else:
-        src = mppi_cuda.kernel_source() + "\n" + batched_cuda.batched_source()
+        src = mppi_fused.kernel_source() + "\n" + batched_cuda.batched_source()
         names = ["mppi_batched<0>", "mppi_batched<1>"]
     prog = ctypes.c_void_p()
     assert lib.nvrtcCreateProgram(ctypes.byref(prog), src.encode(), b"mppi.cu", 0, None, None) == 0
     for n in names:
         assert lib.nvrtcAddNameExpression(prog, n.encode()) == 0
-    opts = [b"--gpu-architecture=compute_90"] + [o.encode() for o in mppi_cuda.compile_options(fast_math)]
+    opts = [b"--gpu-architecture=compute_90"] + [o.encode() for o in mppi_fused.compile_options(fast_math)]
     rc = lib.nvrtcCompileProgram(prog, len(opts), (ctypes.c_char_p * len(opts))(*opts))
     size = ctypes.c_size_t()
     lib.nvrtcGetProgramLogSize(prog, ctypes.byref(size))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.path import Path, VirtualTarget, advance_target
 
 L_PATH = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mppi_guidance_ros.core import mppi_jit
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, rollout_peak

@@ -26,7 +26,7 @@ from ros_fixtures import (EXECUTABLES, PACKAGE, VENV, RosHarness, colcon_build, 
                           kill_with_stacks, sourced_env, start, stop)
 
 from mppi_guidance_ros.core import parse_scenario, run_scenario  # noqa: E402
-from mppi_guidance_ros.core.config import ConfigError  # noqa: E402
+from mppi_guidance_ros.core.validation import ConfigError  # noqa: E402
 from mppi_guidance_ros.core.path import MAX_WAYPOINTS, Path, TargetTracker, VirtualTarget  # noqa: E402
 from mppi_guidance_ros.ros_engine import max_position_difference, run_scenario_ros  # noqa: E402
 

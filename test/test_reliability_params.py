@@ -24,7 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
 from mppi_guidance_ros.core.backend import cuda_status  # noqa: E402
-from mppi_guidance_ros.core.config import ConfigError  # noqa: E402
+from mppi_guidance_ros.core.validation import ConfigError  # noqa: E402
 from mppi_guidance_ros.nodes.base import run_node  # noqa: E402
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode, mppi_specs  # noqa: E402
 from mppi_guidance_ros.nodes.ndo_estimator import NdoEstimatorNode, ndo_specs  # noqa: E402

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from mppi_guidance_ros.core import settings
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings
 from mppi_guidance_ros.core.costs import PRESET_COMPLETION, CostModel, cost_from_config
 from mppi_guidance_ros.core.mppi import KERNEL_FEATURES, MPPI, MPPIConfig, missing_features
@@ -259,7 +259,7 @@ def _packed(m, engine):
 
         fp, ip, geo = build_parameters(m, (1.0, 2.0, 0.3), TargetState(0, 3.0), (1.0, -0.5), 0)
         return fp.tobytes() + ip.tobytes() + geo.tobytes()
-    from mppi_guidance_ros.core.mppi_cuda import build_parameters  # noqa: PLC0415
+    from mppi_guidance_ros.core.mppi_fused import build_parameters  # noqa: PLC0415
 
     prm, geo = build_parameters(m)
     return prm.tobytes() + geo.tobytes()

@@ -1,4 +1,4 @@
-"""The controller's stall watchdog (nodes/stall.py on core/progress.py): a virtual target that does
+"""The controller's stall watchdog (nodes/stall.py on core/stall_watchdog.py): a virtual target that does
 not advance along the path turns /diagnostics WARN, then ERROR; progress again gives OK."""
 
 from __future__ import annotations

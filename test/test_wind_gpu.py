@@ -31,7 +31,7 @@ COSTS = {
 @pytest.mark.parametrize("scene", sorted(SCENES))
 @pytest.mark.parametrize("cost", sorted(COSTS))
 def test_kernel_wind_terms_match_numpy(cost, scene, group):
-    from mppi_guidance_ros.core.mppi_cuda import FusedMPPIKernel  # noqa: PLC0415
+    from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel  # noqa: PLC0415
 
     path, state = SCENES[scene]
     cfg = _config(control_weight=0.01)

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.config import ConfigError
+from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import ROBUST_PRESET, cost_from_config
 from mppi_guidance_ros.core.l1_guidance import L1Config, L1Guidance, l1_acceleration
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, missing_features
 from mppi_guidance_ros.core.npfg import NPFG, NPFGConfig, bearing_feasibility, feasibility_cutoff
 from mppi_guidance_ros.core.path import Path, TargetState
-from mppi_guidance_ros.core.progress import ERROR, OK, WARN, StallConfig, StallWatchdog, arc_position
+from mppi_guidance_ros.core.stall_watchdog import ERROR, OK, WARN, StallConfig, StallWatchdog, arc_position
 from mppi_guidance_ros.core.runner import run_closed_loop
 from mppi_guidance_ros.core.scenario import parse_scenario
 

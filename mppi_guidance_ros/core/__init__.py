@@ -2,7 +2,7 @@
 pursuit guidance and the closed-loop scenario runner. Imports no rclpy."""
 
 from .backend import DeviceError, resolve_device
-from .config import ConfigError
+from .validation import ConfigError
 from .costs import CostModel, cost_from_config
 from .dynamics import rollout, step, wrap_angle
 from .mppi import MPPI, MPPIConfig, MPPIResult

@@ -58,7 +58,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backend import get_array_module, to_numpy
-from .config import ConfigError, check_keys
+from .validation import ConfigError, check_keys
 from .dynamics import step
 from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
 from .stall_policy import StallPolicy

@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .backend import get_array_module
-from .config import ConfigError, check_keys, choice, non_negative, number
+from .validation import ConfigError, check_keys, choice, non_negative, number
 from .cost_to_go import CostToGoSettings
 from .dynamics import wrap_angle
 from .path import PathArrays, nearest_segment

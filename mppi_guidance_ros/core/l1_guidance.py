@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .config import ConfigError, check_keys, positive
+from .validation import ConfigError, check_keys, positive
 from .dynamics import wrap_angle
 
 MIN_DISTANCE = 1e-3  # [m] floor on L1 (the target reached)

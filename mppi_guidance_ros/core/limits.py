@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import os
 
-from .config import ConfigError
+from .validation import ConfigError
 
 LIMITS: dict[str, tuple] = {
     # vehicle and simulator

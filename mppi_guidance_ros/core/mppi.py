@@ -21,7 +21,7 @@ One iteration, for K sampled control sequences of N steps of ``control_dt``:
 
 The array backend's arithmetic (NumPy, also on CuPy arrays: ``backend='array'`` on ``cuda``) is
 :mod:`mppi_guidance_ros.core.array_engine`, for one flight here and for many in the campaign's CPU engine; the
-fused CUDA kernel backend lives in :mod:`mppi_guidance_ros.core.mppi_cuda`, the fused
+fused CUDA kernel backend lives in :mod:`mppi_guidance_ros.core.mppi_fused`, the fused
 parallel CPU backend (Numba, ``backend='jit'``) in :mod:`mppi_guidance_ros.core.mppi_jit`.
 """
 
@@ -37,7 +37,7 @@ import numpy as np
 from . import array_engine as ae
 from .array_engine import rollout_peak  # noqa: F401  (re-exported)
 from .backend import array_module, get_array_module, to_numpy
-from .config import ConfigError, check_keys, positive
+from .validation import ConfigError, check_keys, positive
 from .cost_to_go import ValueProvider
 from .costs import CostModel
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
@@ -105,7 +105,7 @@ def prepare_backend(backend: str) -> float:
 
         compile_kernel()
     elif backend == "kernel":
-        from .mppi_cuda import _module  # noqa: PLC0415
+        from .mppi_fused import _module  # noqa: PLC0415
 
         _module(False)  # MPPI's kernel runs without fast math
     return time.perf_counter() - t0
@@ -278,7 +278,7 @@ class MPPI:
         self._kernel = None
         self._jit = None
         if backend == "kernel":
-            from .mppi_cuda import FusedMPPIKernel  # noqa: PLC0415
+            from .mppi_fused import FusedMPPIKernel  # noqa: PLC0415
 
             self._kernel = FusedMPPIKernel(self)
         elif backend == "jit":

@@ -74,7 +74,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from .config import ConfigError, check_keys, non_negative, positive
+from .validation import ConfigError, check_keys, non_negative, positive
 from .dynamics import wrap_angle
 from .path import Path
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 
-from .config import positive
+from .validation import positive
 
 
 class DisturbanceObserver:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backend import get_array_module
-from .config import ConfigError
+from .validation import ConfigError
 
 MIN_SEGMENT_LENGTH = 1e-6  # [m]
 # Most waypoints of a path (core, scenario files, node parameters, nav_msgs/Path inputs). The

@@ -1,6 +1,6 @@
 """Counter-based Gaussian noise: Philox4x32-10 + Box-Muller, the stream of the fused CUDA kernel.
 
-The CUDA kernel (``core/mppi_cuda.py``) draws the perturbation of sample ``k`` at time step ``t``
+The CUDA kernel (``core/mppi_fused.py``) draws the perturbation of sample ``k`` at time step ``t``
 of MPPI iteration ``it`` (counted from the last reset) with seed ``seed`` as::
 
     (o0, o1, o2, o3) = philox4x32_10(counter=(t // 4, k, it_lo, it_hi), key=(seed_lo, seed_hi))

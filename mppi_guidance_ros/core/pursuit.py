@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from .config import positive
+from .validation import positive
 from .dynamics import wrap_angle
 
 

@@ -28,7 +28,7 @@ from .mppi import MPPI
 from .npfg import NPFG
 from .observer import DisturbanceObserver
 from .path import Path, TargetState, VirtualTarget
-from .progress import ERROR, arc_position
+from .stall_watchdog import ERROR, arc_position
 from .pursuit import PursuitGuidance
 from .scenario import RunSpec, Scenario
 from .simulator import Simulator
@@ -162,7 +162,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
                     progress=None, keep_predictions: int = 10, watchdog=None) -> RunResult:
     """Fly one run of a scenario in the core engine and score it.
 
-    ``watchdog`` (optional, a :class:`~mppi_guidance_ros.core.progress.StallWatchdog`) is fed the
+    ``watchdog`` (optional, a :class:`~mppi_guidance_ros.core.stall_watchdog.StallWatchdog`) is fed the
     virtual target's arc position every sim step; when it reaches ERROR the run ends there, not
     completed (``watchdog.status`` says why): a stalled mission is not flown to ``duration``."""
     wall0 = time.perf_counter()

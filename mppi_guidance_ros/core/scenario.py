@@ -34,7 +34,7 @@ import yaml
 
 from . import limits as lim
 from . import settings
-from .config import ConfigError, check_keys, choice, finite, positive
+from .validation import ConfigError, check_keys, choice, finite, positive
 from .costs import CostModel, cost_from_config
 from .l1_guidance import L1Config
 from .mppi import MPPIConfig

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import ConfigError, number
+from .validation import ConfigError, number
 from .limits import LIMITS
 
 MAX_SAMPLES = 1 << 24

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .config import positive
+from .validation import positive
 from .dynamics import step
 from .wind import NoWind, WindModel
 

@@ -13,7 +13,7 @@ suspension alone still stalled there in 2 of 8 seeds, holding into the wind at t
 the study allows. The settings are :class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`'
 ``stall_*`` fields.
 
-(Not the mission's stall watchdog, :class:`~mppi_guidance_ros.core.progress.StallWatchdog`, which reports a
+(Not the mission's stall watchdog, :class:`~mppi_guidance_ros.core.stall_watchdog.StallWatchdog`, which reports a
 stalled mission and may end it.)
 """
 

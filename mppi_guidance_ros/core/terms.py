@@ -107,7 +107,7 @@ TERMS: tuple[Term, ...] = (
     Term("cost_to_go", ("cost_to_go", "cost_to_go_settings"), ("rollout_peak", "value_grid"),
          {"cost": "robust", "cost_to_go": {"weight": 3.0}},
          kernel=("w_ctg", "g_sub"), bit=128,
-         note="packed with its grid (mppi_cuda.build_parameters): the grid is the solver's, not the cost's"),
+         note="packed with its grid (mppi_fused.build_parameters): the grid is the solver's, not the cost's"),
 )
 
 _BY_FEATURE = {t.feature: t for t in TERMS}
@@ -135,7 +135,7 @@ def kernel_fields(cm) -> dict:
 
 def term_bits() -> tuple:
     """``(Prm weight field, MPPI_T_* bit)`` of every maskable term: the batched kernel compiles those whose
-    weight is not zero (``mppi_cuda.terms_mask``)."""
+    weight is not zero (``mppi_fused.terms_mask``)."""
     seen = {}
     for t in TERMS:
         if t.bit and t.kernel:

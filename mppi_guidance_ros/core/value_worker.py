@@ -18,7 +18,7 @@ import os
 import time
 from dataclasses import dataclass
 
-from .config import ConfigError
+from .validation import ConfigError
 
 STARTUP_WAIT = 10.0   # [s] close() waits this long at most for a worker that is still starting
 STOP_WAIT = 5.0       # [s] close() waits this long for a terminated worker to exit before it kills it

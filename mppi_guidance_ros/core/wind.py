@@ -122,9 +122,9 @@ _FIELDS = {
 def wind_from_config(cfg: dict | None, where: str = "wind") -> WindModel:
     """Build a wind model from a mapping like ``{model: sinusoid, mean: [-4, 0], ...}``.
 
-    Raises :class:`~mppi_guidance_ros.core.config.ConfigError` naming the field.
+    Raises :class:`~mppi_guidance_ros.core.validation.ConfigError` naming the field.
     """
-    from .config import ConfigError, check_keys, finite, pair, positive  # noqa: PLC0415
+    from .validation import ConfigError, check_keys, finite, pair, positive  # noqa: PLC0415
 
     if cfg is None:
         return NoWind()

@@ -54,7 +54,7 @@ class BaselineGuidanceNode(GuidanceNode):
     def _on_path(self, msg) -> None:
         """The path, for the end of mission (the loiter circle is around its last waypoint); a
         malformed one is refused with the reason and the current one kept."""
-        from ..core.config import ConfigError  # noqa: PLC0415
+        from ..core.validation import ConfigError  # noqa: PLC0415
         from .virtual_target import path_from_wire  # noqa: PLC0415
 
         try:

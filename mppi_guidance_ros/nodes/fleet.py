@@ -48,7 +48,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 from ..core.backend import resolve_device
-from ..core.config import ConfigError
+from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.mppi import resolve_backend
 from ..core.mppi_result import predict_trajectory

@@ -31,7 +31,7 @@ from nav_msgs.msg import Path as PathMsg
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.backend import resolve_device
-from ..core.config import ConfigError
+from ..core.validation import ConfigError
 from ..core import settings
 from ..core.cost_to_go import STATUS_LEVEL
 from ..core.costs import cost_from_config

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from nav_msgs.msg import Path as PathMsg
 
-from ..core.config import ConfigError
+from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.npfg import NPFG, NPFGConfig
 from ..core.path import TargetTracker

@@ -1,9 +1,9 @@
-"""Stall watchdog on /diagnostics: the virtual target's along-path progress (core/progress.py), WARN then ERROR."""
+"""Stall watchdog on /diagnostics: the virtual target's along-path progress (core/stall_watchdog.py), WARN then ERROR."""
 
 from __future__ import annotations
 
-from ..core.config import ConfigError
-from ..core.progress import StallConfig, StallWatchdog, arc_position
+from ..core.validation import ConfigError
+from ..core.stall_watchdog import StallConfig, StallWatchdog, arc_position
 from .diagnostics import DIAG_ERROR, DIAG_WARN
 from .params import ParamSpec
 
@@ -21,7 +21,7 @@ def stall_specs() -> list[ParamSpec]:
 
 
 class StallMonitor:
-    """Feeds :class:`~mppi_guidance_ros.core.progress.StallWatchdog` from the controller's tracked
+    """Feeds :class:`~mppi_guidance_ros.core.stall_watchdog.StallWatchdog` from the controller's tracked
     target and raises the node's diagnostics level. It only reports: the controller keeps flying its
     solution (what to do about a stall - a baseline, a loiter, a new path - is the flight stack's call)."""
 

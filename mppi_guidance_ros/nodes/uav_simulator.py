@@ -43,7 +43,7 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 
-from ..core.config import ConfigError
+from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.runner import step_count
 from ..core.simulator import Simulator

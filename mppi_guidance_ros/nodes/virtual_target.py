@@ -27,7 +27,7 @@ from nav_msgs.msg import Path as PathMsg
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool
 
-from ..core.config import ConfigError
+from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.path import MAX_WAYPOINTS, Path, TargetState, VirtualTarget
 from .base import GuidanceNode, main_for

@@ -12,7 +12,7 @@
 
 from .engine import BatchedNDO, BatchedWind, CpuBatchedMPPI, fly_batch
 from .report import aggregate, merge_parts, read_csv, write_csv
-from .runner import parse_shard, plan, run_campaign
+from .planner import parse_shard, plan, run_campaign
 from .spec import (CampaignSpec, campaign_from_scenario, draw_variation, flight_case, load_campaign,
                    parse_campaign)
 

@@ -6,7 +6,7 @@ device functions it reuses). Drop-in for :class:`~mppi_guidance_ros.core.campaig
 (48 bytes each, pinned), launches ``iterations`` kernels over a ``(blocks per flight, active
 flights)`` grid and reads back the flights' ``N + 3`` result floats. Flights that completed are
 not in the launch. Flight f's step equals a single-flight
-:class:`~mppi_guidance_ros.core.mppi_cuda.FusedMPPIKernel` step (group 1, the same seed and
+:class:`~mppi_guidance_ros.core.mppi_fused.FusedMPPIKernel` step (group 1, the same seed and
 inputs) bit for bit: the same per-sample code, Philox stream and update pass (``keep``: du kept in
 shared memory as the single-flight ``noise='kept'``, or the noise regenerated as ``'regen'``).
 """
@@ -20,8 +20,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..backend import DeviceError
-from ..config import ConfigError
-from ..mppi_cuda import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, kernel_source,
+from ..validation import ConfigError
+from ..mppi_fused import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, kernel_source,
                          smem_bytes, terms_mask)
 
 BATCHED_FILE = "mppi_batched.cu"
@@ -34,7 +34,7 @@ _MODULE = {}
 def batched_source() -> str:
     from importlib import resources  # noqa: PLC0415
 
-    from ..mppi_cuda import KERNEL_PACKAGE  # noqa: PLC0415
+    from ..mppi_fused import KERNEL_PACKAGE  # noqa: PLC0415
 
     try:
         return resources.files(KERNEL_PACKAGE).joinpath(BATCHED_FILE).read_text(encoding="utf-8")

@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from .. import array_engine as ae
-from ..config import ConfigError
+from ..validation import ConfigError
 from ..dynamics import step, wrap_angle
 from ..mppi import saturated_columns
 from ..path import advance_target, path_distance

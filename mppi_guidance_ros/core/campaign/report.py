@@ -20,9 +20,9 @@ import os
 
 import numpy as np
 
-from ..config import ConfigError
+from ..validation import ConfigError
 from .engine import FLIGHT_METRICS
-from .runner import COLUMNS, LABELS
+from .planner import COLUMNS, LABELS
 from .spec import MAX_FLIGHTS
 
 Z95 = 1.959963984540054

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import yaml
 
-from ..config import ConfigError, check_keys, choice, finite, positive, positive_int
+from ..validation import ConfigError, check_keys, choice, finite, positive, positive_int
 from ..mppi import MAX_SAMPLES, MPPIConfig
 from ..path import Path
 from ..scenario import PRESETS, RunSpec, Scenario, load_scenario

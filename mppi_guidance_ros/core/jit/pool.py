@@ -24,7 +24,7 @@ def default_threads() -> int:
         except ValueError:
             n = 0
         if n < 1:
-            from ..config import ConfigError  # noqa: PLC0415
+            from ..validation import ConfigError  # noqa: PLC0415
 
             raise ConfigError(f"MPPI_JIT_THREADS: expected an integer >= 1, got {env!r}")
         return n

@@ -30,7 +30,7 @@ class JitMPPI:
 
             raise DeviceError(f"backend 'jit' needs device 'cpu', got device {mppi.device!r}")
         if not NUMBA_OK:
-            from ..config import ConfigError  # noqa: PLC0415
+            from ..validation import ConfigError  # noqa: PLC0415
 
             raise ConfigError(f"backend: 'jit' needs numba ({NUMBA_REASON})")
         self.mppi = mppi

@@ -1,4 +1,4 @@
-// Fused MPPI iteration: the device side of mppi_guidance_ros/core/mppi_cuda.py (CuPy RawModule,
+// Fused MPPI iteration: the device side of mppi_guidance_ros/core/mppi_fused.py (CuPy RawModule,
 // compiled by NVRTC at first use). The host side, the launch layouts and the math they implement
 // are described in that module's docstring and in docs/PERFORMANCE.md ("GPU MPPI").
 //
@@ -80,7 +80,7 @@ static inline void sincospif(float x, float* s, float* c) { *s = sinf(3.14159265
 #define MPPI_SINCOS(x, s, c) sincosf((x), (s), (c))
 #endif
 
-// Parameter block: all 4-byte fields, the layout of mppi_cuda.PRM_FIELDS (checked on import).
+// Parameter block: all 4-byte fields, the layout of mppi_fused.PRM_FIELDS (checked on import).
 struct Prm {
   int K;
   int N;

@@ -59,7 +59,7 @@ import os
 import numpy as np
 
 from .backend import DeviceError
-from .config import ConfigError
+from .validation import ConfigError
 from .cost_to_go import PEAK_ONLY
 from .mppi_result import MPPIResult, predict_trajectory
 from .path import NEAR_TIE_ABS, NEAR_TIE_REL

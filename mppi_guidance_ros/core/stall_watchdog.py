@@ -29,7 +29,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from .config import ConfigError, positive
+from .validation import ConfigError, positive
 
 OK, WARN, ERROR = 0, 1, 2
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR"}

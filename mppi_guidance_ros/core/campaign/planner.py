@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from ..config import ConfigError
+from ..validation import ConfigError
 from .engine import FLIGHT_METRICS, CpuBatchedMPPI, fly_batch
 from .spec import MAX_FLIGHTS, CampaignSpec, draw_variation, flight_case
 
