@@ -14,7 +14,7 @@ arithmetic with a vehicle axis), on CUDA
 :class:`~mppi_guidance_ros.core.campaign.batched_cuda.CudaBatchedMPPI` (one fused launch over
 vehicles x K samples). Vehicle ``i`` (0-based, in the order of ``vehicles``) has seed ``seed + i``,
 its own control sequence and noise stream, so its commands are those of a single controller
-with that seed (CPU: ``backend: array``, to ~1e-15 relative per step; CUDA: the fused kernel with
+with that seed (CPU: ``backend: array``, bit for bit (the one array engine, core/array_engine.py); CUDA: the fused kernel with
 ``MPPI_CUDA_GROUP=1``, as the campaign tests).
 
 Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``; :mod:`.fleet_realtime`): a steady
