@@ -20,6 +20,7 @@ import sys
 import pytest
 
 from mppi_guidance_ros.core import mppi_fused
+from mppi_guidance_ros.core.terms import TERMS, term
 from mppi_guidance_ros.core.backend import DeviceError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -154,10 +155,31 @@ int main() {
 """
 
 
+_FORMS = (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]), ("rot0", ["-DMPPI_ROT=0", "-DMPPI_SEGREG=0"]))
+
+
+@pytest.fixture(scope="module")
+def host_kernels(tmp_path_factory):
+    """The harness compiled once per form of the source (the costs are data, not code)."""
+    d = tmp_path_factory.mktemp("host_kernel")
+    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
+    (d / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
+    exes = {}
+    for name, flags in _FORMS:
+        exes[name] = d / name
+        subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", *flags, "-o", str(exes[name]),
+                        str(d / "h.cpp")], check=True, capture_output=True, timeout=120)
+    return exes
+
+
+# every row of the cost-term table (core/terms.py) that the kernel claims, on its own (the grid's term above)
+_TERM_COSTS = ["term:" + t.feature for t in TERMS if "kernel" in t.engines and "value_grid" not in t.needs]
+
+
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
-                                  "ctg", "ctg_peak", "ctg_final", "robust_margin"])
-def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
+                                  "ctg", "ctg_peak", "ctg_final", "robust_margin"] + _TERM_COSTS)
+def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
     the source's defaults), the segment read every step (MPPI_SEGREG=0), and sincos of the heading
@@ -182,7 +204,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "robust"} if cost == "robust_final" else {"cost": "robust", "completion": "stop"}
             if cost == "stop_final" else {"cost": "robust", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": "robust"} if cost == "robust_margin" else {"cost": cost})   # track_only: the nearest
+            else {"cost": "robust"} if cost == "robust_margin" else term(cost[5:]).example
+            if cost.startswith("term:") else {"cost": cost})   # track_only: the nearest
     # segment for the heading alone
     if cost == "robust_margin":
         cfg = MPPIConfig(**{**vars(cfg), "plan_margin": 0.2})
@@ -213,7 +236,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
                                                                                  margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_fused.build_parameters(ref)
-    assert int(prm[0]["hold"]) == (cost in ("robust", "robust_final", "robust_margin") or cost.startswith("ctg"))
+    assert cost.startswith("term:") or int(prm[0]["hold"]) == (cost in ("robust", "robust_final", "robust_margin")
+                                                               or cost.startswith("ctg"))
     assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
     assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
@@ -224,15 +248,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(tmp_path, cost):
     blob = (prm.tobytes() + np.int32(geo.size).tobytes() + geo.astype(np.float64).tobytes() + inp.tobytes()
             + u.astype(np.float32).tobytes() + noise.astype(np.float32).tobytes()
             + np.int32(vg.size).tobytes() + vg.tobytes())
-    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
-    (tmp_path / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     out = {}
-    for name, flags in (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]),
-                        ("rot0", ["-DMPPI_ROT=0", "-DMPPI_SEGREG=0"])):
-        exe = tmp_path / name
-        subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", *flags, "-o", str(exe),
-                        str(tmp_path / "h.cpp")], check=True, capture_output=True, timeout=120)
-        res = subprocess.run([str(exe)], input=blob, capture_output=True, check=True, timeout=120)
+    for name, _ in _FORMS:
+        res = subprocess.run([str(host_kernels[name])], input=blob, capture_output=True, check=True, timeout=120)
         out[name] = np.array(res.stdout.split(), dtype=np.float64)
     assert out["default"].shape == S_ref.shape
     np.testing.assert_array_equal(out["segreg0"], out["default"])
