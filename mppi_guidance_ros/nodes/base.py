@@ -218,7 +218,7 @@ class GuidanceNode(Node):
         what = "has not started (no /clock message yet)" if now == 0 else \
             f"has stood at {now / 1e9:.3f} s for {idle:.1f} s (its /clock source stopped?)"
         text = (f"use_sim_time is true but the node clock {what} while inputs arrive: start the /clock source, "
-                "or set use_sim_time:=false (the vehicle params files)")
+                "or set use_sim_time:=false (give config/vehicle.yaml after the node's params file)")
         values["clock"] = text
         lv = DIAG_ERROR if idle >= self.clock_idle_error_s else DIAG_WARN
         if lv > level:
