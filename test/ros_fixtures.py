@@ -147,13 +147,13 @@ def kill_with_stacks(proc) -> int:
     return proc.returncode
 
 
-_BUILDS: dict = {}  # symlink flag -> install base built in this session
+_BUILDS: dict = {}  # symlink flag -> install base built in this test run
 
 
 def colcon_build(tmp, symlink: bool = False, reuse: bool = True) -> str:
     """``colcon build`` this package (the venv's colcon) into ``tmp``; returns the install base.
 
-    With ``reuse`` a build of the same layout made earlier in this session (by any test
+    With ``reuse`` a build of the same layout made earlier in this test run (by any test
     module) is returned instead of building again."""
     if reuse and symlink in _BUILDS and os.path.isdir(_BUILDS[symlink]):
         return _BUILDS[symlink]
