@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# One device call: the GPU test files, then the GPU speed of this tree against an earlier one.
+# Prepare here (the folders are git-ignored; name them in the device tool's carry):
+#   .whl/      the cp312 ROS wheels plus hypothesis, sortedcontainers, lark-parser and an empy wheel
+#              (../shared/ENVIRONMENT.md says how);
+#   out/head/  git archive HEAD | tar -x -C out/head   (the committed tree: edits in progress stay home);
+#   out/old/   git archive <earlier commit> mppi_guidance_ros benchmarks | tar -x -C out/old.
+# Then run `bash benchmarks/device_check.sh` on the device with carry [".whl", "out/old", "out/head"].
+# Writes $OUT/tests.txt, $OUT/bench.txt (nvidia-smi, bench_gpu closed loop of both trees), $OUT/kv.txt
+# (bench_kernel_variants with the earlier kernel sources). TEST_S bounds the tests [s].
+set -u
+cd "$(dirname "$(readlink -f "$0")")/.."
+python3 -m pip install -q --no-index --no-deps --no-compile .whl/*.whl > /tmp/pip.txt 2>&1 || tail -3 /tmp/pip.txt
+B=$OUT/bench.txt
+nvidia-smi --query-gpu=name,driver_version,clocks.sm,clocks.max.sm --format=csv > $B 2>&1
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$((RANDOM%102)) PYTHONUNBUFFERED=1
+T0=$(date +%s)
+cd out/head   # the committed tree (HEAD), not the working tree's edits in progress
+export PYTHONPATH=$PWD
+timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider test/test_cost_terms.py test/test_gpu_backend.py \
+  test/test_kernel_package.py test/test_wind_gpu.py test/test_reliability_gpu.py test/test_settings_table.py \
+  test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py test/test_plan_margin.py test/test_peak_substeps.py \
+  > $OUT/tests.txt 2>&1
+echo "tests rc=$? $(( $(date +%s) - T0 )) s" >> $OUT/tests.txt
+tail -5 $OUT/tests.txt
+cd ../..
+for round in 1; do
+  for tree in new old; do
+    P=out/head; [ $tree = old ] && P=out/old
+    echo "=== $tree round $round" >> $B
+    (cd $P && PYTHONPATH=. timeout 50 python3 benchmarks/bench_gpu.py --sections info,closed_loop --out /tmp/b_${tree}_$round >> $B 2>&1; echo "rc=$?" >> $B)
+  done
+done
+cd out/head && PYTHONPATH=. timeout 60 python3 benchmarks/bench_kernel_variants.py --out /tmp/kv --old ../old/mppi_guidance_ros/core/kernels --quick > $OUT/kv.txt 2>&1
+tail -30 $OUT/kv.txt
