@@ -14,8 +14,8 @@ arithmetic with a vehicle axis), on CUDA
 :class:`~mppi_guidance_ros.core.campaign.batched_cuda.CudaBatchedMPPI` (one fused launch over
 vehicles x K samples). Vehicle ``i`` (0-based, in the order of ``vehicles``) has seed ``seed + i``,
 its own control sequence and noise stream, so its commands are those of a single controller
-with that seed (CPU: ``backend: array``, bit for bit (the one array engine, core/array_engine.py); CUDA: the fused kernel with
-``MPPI_CUDA_GROUP=1``, as the campaign tests).
+with that seed (CPU: ``backend: array``, bit for bit: one array engine, core/array_engine.py; CUDA: the
+fused kernel with ``MPPI_CUDA_GROUP=1``, as the campaign tests).
 
 Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``; :mod:`.fleet_realtime`): a steady
 timer at ``control_dt`` hands the newest due pose of every vehicle to one worker thread for one batched
