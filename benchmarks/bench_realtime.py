@@ -408,6 +408,18 @@ def goals(rows, ref) -> str:
     return "\n".join(out)
 
 
+def install_base(install: str | None) -> str:
+    """``install``, or a symlinked colcon install of this tree, built once and kept between runs."""
+    if install is not None:
+        return install
+    ws = os.path.join(tempfile.gettempdir(), "mppi_bench_realtime_ws")
+    install = os.path.join(ws, "install")
+    if not os.path.isfile(os.path.join(install, "setup.bash")):
+        os.makedirs(ws, exist_ok=True)
+        install = colcon_build(ws, symlink=True)
+    return install
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--install", help="an existing colcon install base (default: build one, symlinked)")
@@ -432,13 +444,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t0 = time.monotonic()
     tmp = tempfile.mkdtemp(prefix="bench_realtime_")
-    install = a.install
-    if install is None:  # a symlinked install of this tree, kept between runs
-        ws = os.path.join(tempfile.gettempdir(), "mppi_bench_realtime_ws")
-        install = os.path.join(ws, "install")
-        if not os.path.isfile(os.path.join(install, "setup.bash")):
-            os.makedirs(ws, exist_ok=True)
-            install = colcon_build(ws, symlink=True)
+    install = install_base(a.install)
     env = sourced_env(install)
     scn = load_scenario(a.scenario)
     assert scn.path is not None

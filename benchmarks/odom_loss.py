@@ -18,9 +18,10 @@ import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(os.path.dirname(HERE), "test"))
+sys.path.insert(0, HERE)
 
-from ros_fixtures import colcon_build, make_odom, ros2_run_path, sourced_env, start, stop  # noqa: E402
+from bench_realtime import install_base  # noqa: E402  (also puts the suite's process helpers on the path)
+from ros_fixtures import make_odom, ros2_run_path, sourced_env, start, stop  # noqa: E402
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -39,13 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--vehicle", action="store_true", help="add config/vehicle.yaml (use_sim_time false)")
     a = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    install = a.install
-    if install is None:
-        ws = os.path.join(tempfile.gettempdir(), "mppi_bench_realtime_ws")
-        install = os.path.join(ws, "install")
-        if not os.path.isfile(os.path.join(install, "setup.bash")):
-            os.makedirs(ws, exist_ok=True)
-            install = colcon_build(ws, symlink=True)
+    install = install_base(a.install)
     env = sourced_env(install)
     share = os.path.join(install, "mppi_guidance_ros", "share", "mppi_guidance_ros", "config")
     ns = f"/odom_loss_{os.getpid()}"

@@ -78,13 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=90.0)
     a = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    install = a.install
-    if install is None:
-        ws = os.path.join(tempfile.gettempdir(), "mppi_bench_realtime_ws")
-        install = os.path.join(ws, "install")
-        if not os.path.isfile(os.path.join(install, "setup.bash")):
-            os.makedirs(ws, exist_ok=True)
-            install = br.colcon_build(ws, symlink=True)
+    install = br.install_base(a.install)
     env = br.sourced_env(install)
     scn = dataclasses.replace(load_scenario("trapezoid_pursuit"), path=Path(SQUARE))
     br.TARGET_EXTRA["waypoints"] = [v for p in SQUARE for v in p]
