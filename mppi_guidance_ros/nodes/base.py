@@ -183,9 +183,9 @@ class GuidanceNode(Node):
         since = self._clock_moved if self._unblocked is None else max(self._clock_moved, self._unblocked)
         return max(0.0, t - since)
 
-    def clock_running(self) -> bool:
-        """The node clock moved within ``clock_idle_warn_s``: a reference for stamps."""
-        return self.clock_now() > 0 and self.clock_idle() < self.clock_idle_warn_s
+    def clock_running(self, now: int | None = None) -> bool:
+        """The node clock (``now``: as just read) moved within ``clock_idle_warn_s``: a reference for stamps."""
+        return (self.clock_now() if now is None else now) > 0 and self.clock_idle() < self.clock_idle_warn_s
 
     def input_age(self, rx_clock_ns: int, rx_steady: float) -> float:
         """[s] age of an input received at node-clock time ``rx_clock_ns`` and steady time ``rx_steady``,
@@ -259,7 +259,7 @@ class GuidanceNode(Node):
         jump = self.params["max_stamp_jump"]
         jump_ns = int(jump * 1e9)
         now = self.clock_now()
-        v, why = gate.check(name, ns, last_ns, jump_ns, now, time.monotonic(), self.clock_running(), allow_old,
+        v, why = gate.check(name, ns, last_ns, jump_ns, now, time.monotonic(), self.clock_running(now), allow_old,
                             contested)
         if v == "new" or v == "repeat" or (v == "old" and allow_old):
             return v
