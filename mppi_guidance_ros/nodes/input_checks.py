@@ -143,13 +143,7 @@ class StampGate:
         st.run, why = time_base_change(ns, last_ns, jump_ns, ref, st.run)
         if why == "sustained" and live:
             return v, None  # consistent stamps replace a stream only once it went quiet (the run is kept)
-        if why is not None:
-            self.reset()
-            st = self._streams[name] = _Stream()
-            st.rx_steady = steady
-            if clock_running:
-                st.leads.append(ns - now_ns)
-        return v, why
+        return v, why  # with a reason, the caller moves the time base: it resets this gate and its own state
 
 
 LEAD_NS = int(LEAD_TOLERANCE * 1e9)
