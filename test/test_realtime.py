@@ -403,3 +403,34 @@ def test_the_cost_to_go_term_is_not_suspended_at_the_start_of_a_real_time_flight
     ctg = node.mppi.cost_to_go
     assert node.solves >= 20, node.solves
     assert ctg.stall.suspensions == 0 and ctg.stall.suspended_until is None and ctg.term is not None, ctg.status()
+
+
+def test_a_solve_whose_wake_up_is_lost_is_handed_back_by_the_next_poll():
+    """SolveWorker.poll: should the guard condition's trigger not wake the executor, the finished result
+    would leave the worker busy for good (every later tick skipped); the controller's watchdog and the
+    fleet's tick poll it."""
+    import time as _time  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.solve_worker import SolveWorker  # noqa: PLC0415
+
+    class _Silent:
+        def trigger(self):
+            pass  # the wake-up that never comes
+
+    class _Node:
+        def create_guard_condition(self, cb):
+            return _Silent()
+
+    got = []
+    w = SolveWorker(_Node(), got.append, name="lost_wakeup")
+    try:
+        assert w.submit(lambda: 42)
+        deadline = _time.monotonic() + 5.0
+        while not w._results and _time.monotonic() < deadline:
+            _time.sleep(0.01)
+        assert w.busy and got == []          # done, but nobody was told
+        w.poll()
+        assert got == [42] and not w.busy
+        assert w.submit(lambda: 43)           # the worker takes jobs again
+    finally:
+        w.stop()

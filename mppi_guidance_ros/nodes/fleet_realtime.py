@@ -52,6 +52,7 @@ class FleetRealtime:
             self._tick_timer.cancel()
             self._tick_period = self.node.config.control_dt
             self._tick_timer = self.node.create_timer(self._tick_period, self._on_tick, clock=self._steady)
+        self.worker.poll()
         if not fleet.pending or self.worker.busy:
             return
         items = fleet.take_pending()

@@ -429,6 +429,8 @@ class MppiControllerNode(GuidanceNode):
         if self.fleet is not None:
             return self.fleet.watchdog()
         self.inputs.watchdog()
+        if self.rt.realtime and self.rt.worker is not None:
+            self.rt.worker.poll()  # a finished solve not yet handed back (see SolveWorker.poll)
         if self.rt.realtime and self.rt.level()[0] > self.rt.last_level:
             self.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now, not at the next period
 

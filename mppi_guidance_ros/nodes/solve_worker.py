@@ -66,6 +66,12 @@ class SolveWorker:
             except Exception:  # noqa: BLE001 - the node is being destroyed
                 return
 
+    def poll(self) -> None:
+        """Executor thread: hand back any finished result now. The guard condition normally has (this is the
+        fallback should a trigger not wake the executor: a result left waiting would leave the worker busy,
+        and every later tick would be skipped)."""
+        self._deliver()
+
     def _deliver(self) -> None:
         while True:
             with self._cv:
