@@ -14,8 +14,8 @@ grid is recomputed inside the timing): median of ``--steps`` steps after 10 warm
 rows are the same cost without the term; ``_sub<n>`` the term with ``cost_to_go.peak_substeps`` n (``--substeps``,
 default 1 and the shipped 4: the rollout's peak measured at n points of every step). Sizes: the node's (K 4096, N 100 at 0.01 s) and the fast preset
 (K 1024, N 20 at 0.05 s). Configurations are interleaved per size, so a change of machine load hits them
-alike. The grid rows time :func:`~mppi_guidance_ros.core.cost_to_go.value_grid` (NumPy, the worker's code)
-for three winds, median of three.
+alike. The grid rows time :func:`~mppi_guidance_ros.core.cost_to_go.value_grid` (the worker's code: the fused
+sweep where numba imports, ``_numpy`` the NumPy sweep) for three winds, median of three.
 """
 
 from __future__ import annotations
@@ -53,11 +53,22 @@ def device_name(device: str) -> str:
 
 
 def grid_seconds(path, repeats=3) -> dict:
+    """The grid's compute time per wind: the fused sweep (numba, the default on the CPU) and the NumPy sweep,
+    interleaved (``grid_*_s`` and ``grid_*_numpy_s``; the same grid to the last bit)."""
+    from mppi_guidance_ros.core import value_iteration as vi  # noqa: PLC0415
+
     out = {}
+    value_grid(path, (0.0, 0.0), V, A_MAX, R_LA, CostToGoSettings())   # the fused sweep compiled (or loaded)
     for lam, deg in ((0.0, 0), (0.7, 90), (0.9, 180)):
         w = (lam * V * math.cos(math.radians(deg)), lam * V * math.sin(math.radians(deg)))
-        ts = [value_grid(path, w, V, A_MAX, R_LA, CostToGoSettings()).seconds for _ in range(repeats)]
-        out[f"grid_{lam:g}V_to_{deg}deg_s"] = round(statistics.median(ts), 3)
+        ts = {True: [], False: []}
+        for _ in range(repeats):
+            for fused in (True, False):
+                vi.FUSED = fused
+                ts[fused].append(value_grid(path, w, V, A_MAX, R_LA, CostToGoSettings()).seconds)
+        vi.FUSED = True
+        out[f"grid_{lam:g}V_to_{deg}deg_s"] = round(statistics.median(ts[True]), 3)
+        out[f"grid_{lam:g}V_to_{deg}deg_numpy_s"] = round(statistics.median(ts[False]), 3)
     return out
 
 

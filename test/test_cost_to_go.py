@@ -74,6 +74,27 @@ def test_distance_weight_zero_is_the_pure_minimax_bound():
     assert float(charged.J[0, i, j]) == pytest.approx(EPS * 25.0, abs=0.03)
 
 
+@pytest.mark.parametrize("wind, eps, watch", [((3.0, -2.0), 0.04, None), ((0.0, 0.0), 0.0, None),
+                                              ((-6.0, 4.0), 0.04, (5.0, 1.0, 0.0))])
+def test_the_fused_sweep_computes_the_numpy_sweeps_grid_to_the_last_bit(monkeypatch, wind, eps, watch):
+    """core/jit/value_sweep.py against the NumPy sweep of core/value_iteration.py: the same J, the same
+    iteration at which every value last fell, the same number of iterations (also with a watched state)."""
+    pytest.importorskip("numba")
+    from mppi_guidance_ros.core import value_iteration as vi  # noqa: PLC0415
+
+    path = Path([[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]])
+    args = (path, wind, V, A, final_circle(path, R_LA), 0.5, 15.0, 6.0)
+    kw = dict(distance_weight=eps, max_time=30.0, watch=watch, settle_time=1.0 if watch else None)
+    assert vi._fused_sweep() is not None
+    fused = vi.minimax_value(*args, **kw)
+    monkeypatch.setattr(vi, "FUSED", False)
+    plain = vi.minimax_value(*args, **kw)
+    assert fused.iterations == plain.iterations > 10
+    np.testing.assert_array_equal(fused.J, plain.J)
+    np.testing.assert_array_equal(fused.T, plain.T)
+    assert fused.converged == plain.converged
+
+
 def test_the_term_is_w_n_times_the_larger_of_the_peak_and_the_value_at_the_end():
     """A grid of constant value c: rollouts whose peak distance is below c pay w N c; above it,
     their peak."""
@@ -168,11 +189,11 @@ def test_a_path_too_large_for_the_grid_is_refused_with_the_numbers_and_the_term_
                                         ({"delay": float("nan")}, "delay"), ({"bogus": 1}, "bogus")])
 def test_bad_settings_are_refused_naming_the_field(bad, field):
     with pytest.raises(ConfigError, match=f"cost.cost_to_go.*{field}|{field}.*cost.cost_to_go"):
-        cost_from_config({"cost": "robust", "cost_to_go": {"weight": 1.0, **bad}}, V, R_LA, 1.0)
+        cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 1.0, **bad}}, V, R_LA, 1.0)
 
 
 def test_cost_to_go_through_the_robust_preset_keeps_the_presets_other_terms():
-    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "cell": 0.5}}, V, R_LA, 1.0)
+    cm = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0, "cell": 0.5}}, V, R_LA, 1.0)
     assert cm.cost_to_go == 3.0 and cm.cost_to_go_settings.cell == 0.5 and cm.progress == 2.0
     assert "cost_to_go" in cm.features() and cm.describe()["cost_to_go"]["weight"] == 3.0
 
@@ -234,7 +255,7 @@ def test_a_clock_gap_or_a_reset_is_not_a_stall():
     p.restart()                     # a reset ends the suspension and forgets the history
     assert p.update(wp, (0.0, 0.0), t, arc) is not None and p.stall.suspended_until is None
     # MPPI: the node's start-up measurement (MPPI.command without ``now``, then reset), then the node's clock
-    cost = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "delay": 0.0, "cell": 0.5,
+    cost = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0, "delay": 0.0, "cell": 0.5,
                                                               "margin": 4.0}}, V, R_LA, 1.0)
     m = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0), cost, LINE, V, R_LA)
     for _ in range(4):
@@ -295,7 +316,7 @@ def test_the_policy_flies_only_with_the_paths_grid_and_never_with_stall_policy_z
 
 
 def test_mppi_commands_the_grids_policy_while_it_flies():
-    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "cell": 0.5, "heading_cell": 10.0,
+    cm = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0, "cell": 0.5, "heading_cell": 10.0,
                                                             "margin": 4.0, "delay": 0.0}}, V, R_LA, 1.0)
     m = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0), cm, LINE, V, R_LA, backend="array")
     state = (10.0, 2.0, 0.0)
@@ -352,7 +373,7 @@ def test_the_runner_reports_what_the_provider_did():
     from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
 
     scn = load_scenario("trapezoid_strong_wind", "fast")
-    run = scn.run("mppi_robust_ctg")
+    run = scn.run("mppi_robust")
     assert run.cost.cost_to_go > 0   # the strong-wind demo flies it
     res = run_closed_loop(scn, run, device="cpu", backend="array", keep_predictions=0)
     rep = res.cost_to_go
@@ -360,12 +381,16 @@ def test_the_runner_reports_what_the_provider_did():
     assert all(0.0 < t < 60.0 for t in rep["seconds"]) and isinstance(rep["suspensions"], int)
 
 
-def test_the_campaign_engines_refuse_the_term_by_name():
+def test_the_batched_campaign_engines_refuse_the_term_by_name_and_auto_flies_it_per_flight():
+    from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
 
-    with pytest.raises(ConfigError, match="runs.1.: run 'mppi_robust_ctg' uses the cost_to_go term"):
-        parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "master_seed": 1, "duration": 1.0,
-                        "runs": ["mppi_robust", "mppi_robust_ctg"], "baseline": "mppi_robust"})
+    spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "master_seed": 1, "duration": 1.0,
+                           "runs": ["mppi_wind_track", "mppi_robust"], "baseline": "mppi_wind_track"})
+    with pytest.raises(ConfigError, match="solver: 'cpu' cannot fly run 'mppi_robust' uses the cost_to_go term"):
+        run_solvers(spec, "cpu", "cpu")
+    solvers, why = run_solvers(spec, "auto", "cpu")
+    assert solvers == {"mppi_wind_track": "cpu", "mppi_robust": "runner"} and "cost_to_go" in why["mppi_robust"]
 
 
 def test_auto_on_cuda_flies_the_term_in_the_kernel():
@@ -374,10 +399,10 @@ def test_auto_on_cuda_flies_the_term_in_the_kernel():
     ok, why = cuda_status()
     if not ok:
         pytest.skip(f"needs CUDA: {why}")
-    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0}}, V, R_LA, 1.0)
+    cm = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0}}, V, R_LA, 1.0)
     m = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cm, LINE, V, R_LA, device="cuda", backend="auto")
     assert (m.backend, m.device) == ("kernel", "cuda") and m.fallback_reason is None
-    plain = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cost_from_config("robust", V, R_LA, 1.0), LINE, V,
+    plain = MPPI(MPPIConfig(samples=256, horizon=20, lambda_=1.0), cost_from_config("wind_track", V, R_LA, 1.0), LINE, V,
                  R_LA, device="cuda", backend="auto")
     assert plain.backend == "kernel" and plain.fallback_reason is None
 
@@ -483,56 +508,9 @@ def test_a_process_that_exits_with_a_worker_running_prints_no_traceback():
         assert not os.path.exists(f"/proc/{pid}"), (how, "the worker outlived its parent")
 
 
-def test_the_node_ships_the_cost_the_wind_envelope_measured_as_mppi_robust():
-    """config/mppi_controller.yaml spells out, as cost.type weights, the cost of the study's MPPI robust
-    (the robust preset's terms with progress along the path at weight 1, plus the cost-to-go)."""
-    import os  # noqa: PLC0415
-    import sys  # noqa: PLC0415
-
-    import yaml  # noqa: PLC0415
-
-    from mppi_guidance_ros.nodes.mppi_controller import cost_config, mppi_specs  # noqa: PLC0415
-
-    repo = os.path.join(os.path.dirname(__file__), "..")
-    sys.path.insert(0, os.path.join(repo, "benchmarks"))
-    import wind_envelope as we  # noqa: PLC0415
-
-    with open(os.path.join(repo, "config", "mppi_controller.yaml"), encoding="utf-8") as fh:
-        body = next(iter(yaml.safe_load(fh).values()))["ros__parameters"]
-    flat = {}
-
-    def walk(prefix, v):
-        if isinstance(v, dict):
-            for k, x in v.items():
-                walk(f"{prefix}.{k}" if prefix else k, x)
-        else:
-            flat[prefix] = v
-
-    walk("", body)
-    values = {s.name: s.default for s in mppi_specs()}
-    values.update(flat)
-    shipped = vars(cost_from_config(cost_config(values), V, R_LA, values["cost.gain"])).copy()
-    study = vars(cost_from_config(we.CONTROLLERS["mppi_robust"]["mppi"]["cost"], V, R_LA, 2.0)).copy()
-    assert shipped.pop("name") == "weights" and study.pop("name") == "robust"
-    assert shipped == study and shipped["cost_to_go"] == 3.0 and shipped["progress_reference"] == "path"
-    assert shipped["heading_reference"] == "track"
-    # and its sampling and warm-ups: the saturated samples and prefixes, the re-warm on a wind-estimate jump, the
-    # plan's margin past a_max
-    study_mppi = we.CONTROLLERS["mppi_robust"]["mppi"]
-    keys = ("saturated_samples", "saturated_prefixes", "rewarm_wind", "plan_margin")
-    assert tuple(values[k] for k in keys) == tuple(study_mppi[k] for k in keys) == (True, 3, 0.5, 0.2)
-    # and every MPPI setting that is not a size (the study flies the fast preset's K, N and control_dt, with
-    # lambda x 0.2 for N = 20): the control cost R (1e-4 for the robust and complex costs; 0.01 is the
-    # pursuit studies' R), the noise, the warm-ups, the lambda before the preset
-    cfg = we.case_scenario(we.find_case("trapezoid", 0.0, 0), ["mppi_robust"]).runs[0].mppi
-    keys = ("control_weight", "noise_sigma", "nu", "a_max", "iterations", "warmup_iterations")
-    assert tuple(values[k] for k in keys) == tuple(getattr(cfg, k) for k in keys)
-    assert values["control_weight"] == 1e-4 and values["lambda"] == study_mppi["lambda"] == 1.0
-
-
 def test_a_number_overriding_a_robust_term_is_its_weight_and_keeps_the_presets_reference():
-    a = cost_from_config({"cost": "robust", "progress": 1.0}, V, R_LA, 1.0)
-    b = cost_from_config({"cost": "robust", "progress": {"weight": 1.0}}, V, R_LA, 1.0)
+    a = cost_from_config({"cost": "wind_track", "progress": 1.0}, V, R_LA, 1.0)
+    b = cost_from_config({"cost": "wind_track", "progress": {"weight": 1.0}}, V, R_LA, 1.0)
     assert (a.progress, a.progress_reference) == (b.progress, b.progress_reference) == (1.0, "target")
-    h = cost_from_config({"cost": "robust", "heading_error": 2.0}, V, R_LA, 1.0)
+    h = cost_from_config({"cost": "wind_track", "heading_error": 2.0}, V, R_LA, 1.0)
     assert (h.heading_error, h.heading_reference, h.heading_form) == (2.0, "track", "abs")

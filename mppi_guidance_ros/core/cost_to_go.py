@@ -3,7 +3,7 @@
 MPPI minimises a sum of stage costs over a short horizon; the wind envelope's goal is the
 *largest* cross-track error of a mission, and at a sharp corner in a strong tail wind the flight
 that keeps it small swings out *before* the corner, further ahead than a 1-s horizon sees
-(docs/RESULTS.md, "The best possible max XTE of every case"). This module computes, for the study's
+(docs/results/minimax_bound.md). This module computes, for the study's
 model (eqs. 1-3: airspeed ``V``, ``|a| <= a_max``, the wind held constant, the exact-arc step of
 :func:`~mppi_guidance_ros.core.dynamics.step`), the value of every state ``s = (x, y, psi)`` on a
 grid::
@@ -47,6 +47,19 @@ current path and wind estimate and recomputes it (after a modelled delay in the 
 a worker process in the nodes) when either moves. Until the path's first grid is ready the term
 prices the rollout's peak alone (:data:`PEAK_ONLY`, ``J = 0``): a mission's start-up transient is
 over before any grid arrives, and its peak is inside the horizon.
+
+**What a grid covers.** ``J`` is a function of the state alone, not of the progress along the path,
+so a grid covers a window of the path ahead of the virtual target that never comes back to itself
+(:mod:`~mppi_guidance_ros.core.path_window`): at most ``reach`` metres of path, ending before the path
+passes close to an earlier part of the window again, with the look-ahead circle of its end point as
+its exit set. Of a closed lap's whole path the exit is next to the start, so along the first legs
+the value is lowest behind the vehicle (of a 60 m square in a 6 m/s wind, the whole lap's grid and
+its policy turn the vehicle back along the first leg, again and again). A path at most
+``reach`` long that does not come back to itself is its own window: its grid is the whole path's.
+The provider asks for the next window's grid once the target is past the middle of the current one,
+and the current one prices the rollouts until the target is three quarters of the way along it
+(further on, the rollouts end beyond its exit, where its value points back to the exit); then the
+term prices the peak alone until the next grid arrives.
 """
 
 from __future__ import annotations
@@ -61,11 +74,11 @@ from .backend import get_array_module, to_numpy
 from .validation import ConfigError, check_keys
 from .dynamics import step
 from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
+from .path_window import path_window
 from .stall_policy import StallPolicy
+from .value_iteration import BIG, CONTROLS, ValueSolution, bilinear, grid_axes, minimax_value  # noqa: F401 - named here too
 from .value_worker import GridWorker, SupervisedWorker, WorkerLimits  # noqa: F401 - GridWorker: named here too
 
-BIG = 1e3  # "unreachable" inside the iteration (finite, so that bilinear weights of 0 stay exact)
-CONTROLS = (-2, -1, 0, 1, 2)  # the controls, in heading cells per step (a = m a_max / 2)
 # ValueProvider.status()'s levels as /diagnostics levels (0 OK, 1 WARN, 2 ERROR; a level not named is OK)
 STATUS_LEVEL = {"off": 1, "slow": 1, "failed": 2}
 
@@ -94,127 +107,19 @@ class CostToGoSettings:
         return {k: getattr(self, k) for k in self.KEYS if k != "weight"}
 
 
-@dataclass
-class ValueSolution:
-    """What :func:`minimax_value` computes: ``J`` (P, nx, ny) over ``xs`` x ``ys`` x ``P`` headings
-    (cell ``k`` is ``psi = k dpsi``), ``T`` the iteration at which each value last fell (the steps of
-    the quickest flight that gets about that value), the step ``dt`` and the controls' moves
-    ``[(cells turned, x shift (P,), y shift (P,)) in cells]``."""
-
-    J: object
-    T: object
-    xs: np.ndarray
-    ys: np.ndarray
-    dpsi: float
-    dt: float
-    moves: list
-    iterations: int
-    seconds: float
-    converged: bool
-
-
-def grid_axes(path, cell: float, margin: float):
-    """The grid's points ``(xs, ys)``: the path's bounding box plus ``margin`` [m], every ``cell`` [m]."""
-    lo = path.waypoints.min(axis=0) - margin
-    hi = path.waypoints.max(axis=0) + margin
-    return np.arange(lo[0], hi[0] + 0.5 * cell, cell), np.arange(lo[1], hi[1] + 0.5 * cell, cell)
-
-
 def grid_shape(path, settings: CostToGoSettings):
     """``(P, nx, ny)`` of the grid for ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`)."""
     xs, ys = grid_axes(path, settings.cell, settings.margin)
     return int(round(360.0 / settings.heading_cell)), len(xs), len(ys)
 
 
-def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
-                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
-                  xp=np, watch=None, settle_time=None) -> ValueSolution:
-    """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
-
-    ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
-    holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
-    when no value moves by more than ``tol``, after ``max_time`` seconds of flight, or (``watch`` a
-    state ``(x, y, psi)`` on the heading grid and ``settle_time`` [s]) when that state's value has
-    not moved for ``settle_time`` seconds of flight."""
-    t0 = time.perf_counter()
-    wx, wy = float(wind[0]), float(wind[1])
-    xs, ys = grid_axes(path, cell, margin)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
-    ex = np.asarray(exit_mask(X, Y), dtype=bool)
-    P = int(round(360.0 / heading_cell_deg))
-    dpsi = 2 * math.pi / P
-    dt = 2 * dpsi * airspeed / a_max          # a_max turns two heading cells per step
-    psis = np.arange(P) * dpsi
-    moves = []
-    for m in CONTROLS:
-        dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * a_max / 2, wx, wy, airspeed, dt)
-        moves.append((m, dx / cell, dy / cell))
-    B = int(math.ceil((airspeed + math.hypot(wx, wy)) * dt / cell)) + 2
-    nx, ny = X.shape
-    dg = xp.asarray(d)
-    exg = xp.asarray(ex)
-    J = xp.full((P, nx, ny), BIG)
-    J[:, exg] = dg[exg]
-    Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
-    T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
-    # the charge of one step: epsilon times the ground distance flown (heading cell k, constant wind)
-    vg = np.hypot(airspeed * np.cos(psis) + wx, airspeed * np.sin(psis) + wy)
-    eps_dt = xp.asarray((distance_weight * dt) * vg)[:, None, None] if distance_weight else None
-    k0 = None
-    if watch is not None:
-        k0 = int(round(watch[2] / dpsi)) % P
-    it, last, since, converged = 0, BIG, 0, False
-    for it in range(1, int(max_time / dt) + 1):
-        Jp[:, B:B + nx, B:B + ny] = J
-        best = xp.full((P, nx, ny), BIG)
-        for m, ax, ay in moves:
-            for k in range(P):
-                i0, j0 = int(math.floor(ax[k])), int(math.floor(ay[k]))
-                fx, fy = ax[k] - i0, ay[k] - j0
-                a, b = B + i0, B + j0
-                src = Jp[(k + m) % P]
-                v = ((1 - fx) * (1 - fy)) * src[a:a + nx, b:b + ny] \
-                    + (fx * (1 - fy)) * src[a + 1:a + 1 + nx, b:b + ny] \
-                    + ((1 - fx) * fy) * src[a:a + nx, b + 1:b + 1 + ny] \
-                    + (fx * fy) * src[a + 1:a + 1 + nx, b + 1:b + 1 + ny]
-                xp.minimum(best[k], v, out=best[k])
-        new = xp.maximum(dg[None], best)
-        if eps_dt is not None:
-            new = new + eps_dt
-        new = xp.where(exg[None], dg[None], new)
-        new = xp.minimum(new, BIG)
-        change = float(xp.abs(new - J).max())
-        T = xp.where(new < J - 1e-4, it, T)
-        J = new
-        if change < tol:
-            converged = True
-            break
-        if k0 is not None and settle_time is not None:
-            js = bilinear(J[k0], xs, ys, cell, watch[0], watch[1])
-            since = 0 if js < last - tol else since + 1
-            last = js
-            if js < BIG and since * dt >= settle_time:
-                break
-    return ValueSolution(J, T, xs, ys, dpsi, dt, moves, it, time.perf_counter() - t0, converged)
-
-
-def bilinear(Jk, xs, ys, cell, px, py):
-    """``Jk`` (nx, ny) at one point ``(px, py)``, bilinear; :data:`BIG` off the grid."""
-    fi, fj = (px - xs[0]) / cell, (py - ys[0]) / cell
-    i, j = int(math.floor(fi)), int(math.floor(fj))
-    if not (0 <= i < len(xs) - 1 and 0 <= j < len(ys) - 1):
-        return BIG
-    a, b = fi - i, fj - j
-    c = to_numpy(Jk[i:i + 2, j:j + 2])
-    return float((1 - a) * (1 - b) * c[0, 0] + a * (1 - b) * c[1, 0] + (1 - a) * b * c[0, 1] + a * b * c[1, 1])
-
-
 @dataclass
 class ValueGrid:
     """A cost-to-go grid ready for lookups: ``J`` (P, nx, ny) with unreachable values replaced by
-    ``cap``; the grid's origin ``(x0, y0)``, ``cell`` [m], ``P`` heading cells; the ``wind`` and path
-    it was computed for; how long it took."""
+    ``cap``; the grid's origin ``(x0, y0)``, ``cell`` [m], ``P`` heading cells; the ``wind`` and the
+    polyline (``waypoints``) it was computed for; how long it took. A grid of a window of a path
+    (:class:`ValueProvider`) holds that path's waypoints in ``path`` and the window in ``window`` (a
+    :class:`~mppi_guidance_ros.core.path_window.PathWindow`); by default the polyline is the whole path."""
 
     J: object
     x0: float
@@ -227,6 +132,12 @@ class ValueGrid:
     iterations: int
     seconds: float
     converged: bool
+    path: np.ndarray = None
+    window: object = None
+
+    def __post_init__(self):
+        if self.path is None:
+            self.path = self.waypoints
 
     @property
     def shape(self):
@@ -345,10 +256,14 @@ def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
 class ValueProvider:
     """The cost-to-go grid for the current path and wind estimate, recomputed when either moves.
 
-    A grid is requested when the path differs from the grid's, or the wind estimate is more than
-    ``wind_tolerance`` from the grid's wind *and* has held within ``wind_tolerance / 2`` for
-    ``settle`` seconds (an observer converging from zero is not asked for a grid of every value it
-    passes) or has been off for ``4 settle`` seconds (a gusty estimate that never holds still).
+    A grid covers a window of the path ahead of the virtual target (module docstring, "What a grid
+    covers"): the next window's grid is requested when the target is past the middle of the current one
+    (one that ends before the path's end), and a new wind estimate's grid is of the current window while
+    the target is before its middle. A grid is also requested when the path differs from the grid's, or
+    the wind estimate is more than ``wind_tolerance`` from the grid's wind *and* has held within
+    ``wind_tolerance / 2`` for ``settle`` seconds (an observer converging from zero is not asked for a
+    grid of every value it passes) or has been off for ``4 settle`` seconds (a gusty estimate that never
+    holds still).
 
     The term is suspended (:meth:`update` gives ``None``) while the virtual target stalls, and the
     grid's own policy may fly meanwhile (:meth:`policy`): :attr:`stall`, a
@@ -374,7 +289,8 @@ class ValueProvider:
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
         self.error = None         # why the last request failed (a ConfigError's text), if it did
-        self._pending = None      # ((ready_time, grid) or the worker, waypoints, wind)
+        self._pending = None      # ((ready_time, grid) or the worker, waypoints, wind, window)
+        self._usable = False      # whether the last update's grid prices the target's part of this path
         self._worker = None
         self.requests = 0
         self._anchor = None       # (wind, since): the estimate's recent value and since when it held
@@ -409,26 +325,28 @@ class ValueProvider:
         wind = (float(wind[0]), float(wind[1]))
         idle = self._worker is None or self._worker.poll()   # (a dead or hung worker is noticed here)
         if self._pending is not None:
-            when, wp, w = self._pending
+            when, wp, w, win = self._pending
             if self.mode == "lockstep":
                 if now >= when[0]:
-                    self._install(when[1], wp, w)
+                    self._install(when[1], wp, w, win)
             elif idle:
                 try:
                     g = when.result()
                 except ConfigError as exc:   # the job's, or how the worker failed: keep flying without the term
                     g = exc
-                self._install(g, wp, w)
+                self._install(g, wp, w, win)
         st = self.settings
         if self._anchor is None or math.hypot(wind[0] - self._anchor[0][0],
                                               wind[1] - self._anchor[0][1]) > 0.5 * st.wind_tolerance:
             self._anchor = (wind, now)
         if self._pending is None:
-            current = None if self.grid is None else (self.grid.waypoints, self.grid.wind)
+            current = None if self.grid is None else (self.grid.path, self.grid.wind)
             if self.error is not None:
                 current = self.error[1]
             if not self._stale(waypoints, wind, current):
                 self._off_since = None
+                if self._due(waypoints, arc):   # the target is past the middle of the grid's window
+                    self._request(waypoints, wind, now, arc)
             else:
                 new_path = current is None or not np.array_equal(current[0], waypoints)
                 if self._off_since is None:
@@ -436,21 +354,44 @@ class ValueProvider:
                 held = now - self._anchor[1] >= st.settle
                 if held or now - self._off_since >= 4 * st.settle or (new_path and current is not None):
                     self._off_since = None
-                    self._request(waypoints, wind, now)
-        ours = self.grid is not None and np.array_equal(self.grid.waypoints, waypoints)
+                    self._request(waypoints, wind, now, arc)
+        ours = self.grid is not None and np.array_equal(self.grid.path, waypoints)
+        # (a window's grid prices the rollouts up to three quarters of the way along it: PathWindow.covers)
+        usable = ours and (arc is None or self.grid.window is None or self.grid.window.covers(float(arc)))
         if self.grid is not None and not ours:
             self.stall.forget_progress()  # a grid of another path prices nothing useful
-        if ours:
+        if usable:
             term = self.grid
-        elif self.error is None or not np.array_equal(self.error[1][0], waypoints):
-            term = PEAK_ONLY     # this path's first grid is on the way
+        elif ours or self.error is None or not np.array_equal(self.error[1][0], waypoints):
+            term = PEAK_ONLY     # this path's first grid, or its next window's, is on the way
         else:
             term = None          # this path's grid was refused: the term is off (status says why)
         self.off_reason = None if term is not None else "refused"
-        if term is not None and arc is not None and self.stall.suspended(now, float(arc), ours):
+        self._usable = usable
+        if term is not None and arc is not None and self.stall.suspended(now, float(arc), usable):
             term, self.off_reason = None, "suspended"
         self.term = term
         return term
+
+    def _due(self, waypoints, arc) -> bool:
+        """Whether the target at ``arc`` is past the middle of this path's grid's window (one that ends before
+        the path's end): the next window's grid is due."""
+        g = self.grid
+        return (arc is not None and g is not None and g.window is not None and np.array_equal(g.path, waypoints)
+                and g.window.due(float(arc)))
+
+    def _window(self, waypoints, arc):
+        """The window of a request: the current grid's while the target is before its middle (a new wind estimate),
+        else the window at the target (:func:`~mppi_guidance_ros.core.path_window.path_window`)."""
+        from .path import Path  # noqa: PLC0415
+
+        g = self.grid
+        if (g is not None and g.window is not None and np.array_equal(g.path, waypoints)
+                and not self._due(waypoints, arc)):
+            return g.window
+        st = self.settings
+        return path_window(Path(waypoints), 0.0 if arc is None else float(arc), st.reach, self.look_ahead,
+                           st.distance_weight)
 
     def policy(self, state, wind, now: float) -> float | None:
         """The command [m/s^2] of the grid's own policy (:meth:`ValueGrid.policy`) while it flies: for
@@ -458,9 +399,9 @@ class ValueProvider:
         less than ``stall_rate`` m/s over ``stall_window`` s: MPPI holds on where the grid knows a
         manoeuvre that no sampled rollout finds, e.g. the turn-around into a strong tail wind at a sharp
         corner, beyond the horizon); ``None`` otherwise, or where the grid knows nothing (MPPI's command
-        stands). Call after
+        stands; also while the target is past the part of the path that the grid covers). Call after
         :meth:`update` of the same step."""
-        if not self.stall.flying(now, self.grid is not None):
+        if not self.stall.flying(now, self._usable):
             return None
         return self.grid.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
 
@@ -469,29 +410,32 @@ class ValueProvider:
         a new start of the controller (``MPPI.reset``) is not judged by the progress before it."""
         self.stall.restart()
 
-    def _request(self, waypoints, wind, now):
+    def _request(self, waypoints, wind, now, arc=None):
         self.requests += 1
+        win = self._window(waypoints, arc)
         if self.mode == "lockstep":
             try:
-                g = _solve_job(waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+                g = _solve_job(win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
             except ConfigError as exc:
                 g = exc
-            self._pending = ((now + self.settings.delay, g), waypoints, wind)
+            self._pending = ((now + self.settings.delay, g), waypoints, wind, win)
             if self.settings.delay <= 0:
-                self._install(g, waypoints, wind)
+                self._install(g, waypoints, wind, win)
             return
         if self._worker is None:
             self._start_worker()
-        self._worker.submit(_solve_job, waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
-        self._pending = (self._worker, waypoints, wind)
+        self._worker.submit(_solve_job, win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead,
+                            self.settings)
+        self._pending = (self._worker, waypoints, wind, win)
 
-    def _install(self, g, wp, w):
+    def _install(self, g, wp, w, win):
         self._pending = None
         if isinstance(g, ConfigError):
             self.error = (str(g), (wp, w))
             self.grid = None
         else:
             self.error = None
+            g.path, g.window = wp, win   # the path the window is of, and the window
             self.grid = g
             self.seconds.append(g.seconds)
             self.iterations.append(g.iterations)
@@ -519,6 +463,8 @@ class ValueProvider:
         g = self.grid
         msg = (f"cost-to-go: grid for wind ({g.wind[0]:.2f}, {g.wind[1]:.2f}) m/s, {g.shape[1]} x {g.shape[2]} x "
                f"{g.shape[0]} cells, {g.iterations} iterations, {g.seconds:.2f} s")
+        if g.window is not None and not g.window.whole:
+            msg += f", of the path from {g.window.start:.0f} to {g.window.end:.0f} m"
         if self._worker is not None and self._worker.respawns:
             msg += f"; the worker was replaced {self._worker.respawns} times"
         return ("computing" if self._pending is not None else "ok"), msg

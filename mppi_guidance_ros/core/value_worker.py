@@ -28,8 +28,8 @@ EXIT_WAIT = 0.5       # [s] a worker whose socket closed is given this long to r
 @dataclass(frozen=True)
 class WorkerLimits:
     """How :class:`SupervisedWorker` watches its worker (units in brackets). The largest grid
-    (``max_cells`` 1e6) takes about half a minute on one core of a 2-core machine, the shipped
-    trapezoid's 0.3-2 s."""
+    (``max_cells`` 1e6) takes about 3 s on one core of a 2-core machine with the fused sweep, the shipped
+    trapezoid's 0.1-0.5 s (docs/PERFORMANCE.md)."""
 
     job_warn: float = 15.0      # [s] a job still running after this long is reported (status "slow": WARN)
     job_timeout: float = 120.0  # [s] after this long the worker is taken for hung: killed and replaced (ERROR)

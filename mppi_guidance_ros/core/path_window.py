@@ -1,0 +1,111 @@
+"""The part of a path that a cost-to-go grid covers: :func:`path_window`.
+
+The grid's value (:mod:`~mppi_guidance_ros.core.cost_to_go`) depends on the position and heading alone, not
+on how far along the path the vehicle is: it prices the cheapest way to the grid's exit set from every state.
+Where the path comes back to itself, the way along the path and a short cut across to a later part of it
+reach the same exit, and the value takes the short cut: on a closed lap (the last waypoint on the first) the
+exit is next to the start, so along the first legs the value is lowest behind the vehicle, and the term and
+the grid's policy turn it round. A grid therefore covers a *window* of the path ahead of the virtual target,
+one that never comes back to itself:
+
+* it starts ``2 R_la`` behind the target (the vehicle is within ``R_la`` of a target that moves, and the grid
+  is used while the target advances further), at the path's start at the latest;
+* it ends at the first of: the path's end; ``reach`` metres of path after its start; the last point before the
+  path comes back to itself. A point at arc ``u`` *comes back* to an earlier point of the window at arc ``v``
+  when their distance ``c`` is less than both ``(u - v) / 4`` (the path between them turned by more than
+  about 150 deg: the corners of a triangle, 120 deg, do not count) and ``2 (R_la + epsilon (u - v))``: a flight
+  across the gap flies about ``c / 2`` from the path and needs to reach only the exit's look-ahead circle,
+  while the value charges ``epsilon`` (``distance_weight``) per metre of the way round, so a gap this narrow
+  is a cheaper way than the path (the charge of a ``reach`` of 100 m is 4 m at the shipped 0.04);
+* its exit set is the look-ahead circle of its end point, as the final waypoint's is for the whole path.
+
+A path at most ``reach`` long that does not come back to itself is its own window, whatever the target's
+position: its grid is the whole path's. The windows of a lap, an out-and-back or a lawnmower survey whose
+legs are closer than about ``2 R_la`` end before the path passes the vehicle's part again, and a long path
+(hundreds of metres) gets a grid of its window where its whole grid would exceed ``max_cells``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+STEP = 0.5          # [m] the spacing of the points at which the window's end is searched
+_EDGE = 1e-3        # [m] a waypoint this close to a window's end is that end (no zero-length segment)
+
+
+@dataclass(frozen=True)
+class PathWindow:
+    """A window of a path: its ``waypoints`` (K, 2), the arcs ``start`` and ``end`` [m] along the path it
+    covers, whether it ends at the path's end (``final``: its exit is the mission's) and whether it is the
+    whole path (``whole``: ``waypoints`` is the path's own array)."""
+
+    waypoints: np.ndarray
+    start: float
+    end: float
+    final: bool
+    whole: bool
+
+    @property
+    def length(self) -> float:
+        return self.end - self.start
+
+    def due(self, arc: float) -> bool:
+        """Whether the next window should be computed with the target at ``arc``: past the middle of a
+        window that ends before the path's end."""
+        return not self.final and arc >= self.start + 0.5 * self.length
+
+    def covers(self, arc: float) -> bool:
+        """Whether the window's grid still prices the rollouts with the target at ``arc``: a window that ends
+        before the path's end does up to three quarters of its length (beyond, the rollouts' ends reach past
+        its exit, where its value points back to it)."""
+        return self.final or arc <= self.start + 0.75 * self.length
+
+
+def _points(path, a: float, b: float, step: float):
+    """Arcs from ``a`` to ``b`` about ``step`` apart (both ends, and the waypoints between) and their points."""
+    n = max(1, int(np.ceil((b - a) / step)))
+    s = np.linspace(a, b, n + 1)
+    s = np.union1d(s, path.arc_start[(path.arc_start > a) & (path.arc_start < b)])
+    seg = np.clip(np.searchsorted(path.arc_start, s, side="right") - 1, 0, path.n_segments - 1)
+    u = np.minimum(s - path.arc_start[seg], path.length[seg])
+    return s, np.stack([path.start[seg, 0] + u * path.direction[seg, 0],
+                        path.start[seg, 1] + u * path.direction[seg, 1]], axis=1)
+
+
+def come_back(path, a: float, b: float, look_ahead: float, distance_weight: float, step: float = STEP):
+    """``(u, s)``: ``u`` the first arc in ``(a, b]`` at which the path comes back to itself (module docstring),
+    or ``None``; ``s`` the arcs searched (about ``step`` apart, the waypoints among them)."""
+    s, p = _points(path, a, b, step)
+    ds = s[:, None] - s[None, :]                                   # u - v, u the row
+    c = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    back = (ds > 0) & (c < 0.25 * ds) & (c < 2.0 * (look_ahead + distance_weight * ds))
+    rows = np.flatnonzero(back.any(axis=1))
+    return None if rows.size == 0 else float(s[rows[0]]), s
+
+
+def path_window(path, arc: float, reach: float, look_ahead: float, distance_weight: float,
+                step: float = STEP) -> PathWindow:
+    """The window of ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`) for a target at arc ``arc``
+    [m] (module docstring)."""
+    total = path.total_length
+    if total <= reach and come_back(path, 0.0, total, look_ahead, distance_weight, step)[0] is None:
+        return PathWindow(path.waypoints, 0.0, total, True, True)
+    a = min(max(0.0, float(arc) - 2.0 * look_ahead), total)
+    b = min(a + reach, total)
+    u, s = come_back(path, a, b, look_ahead, distance_weight, step)
+    if u is not None:
+        before = s[s < u]
+        b = float(before[-1]) if before.size > 1 else float(s[min(1, s.size - 1)])   # at least one step
+    return PathWindow(_waypoints(path, a, b), a, b, b >= total - _EDGE, False)
+
+
+def _waypoints(path, a: float, b: float) -> np.ndarray:
+    """The polyline of ``path`` from arc ``a`` to ``b``: its points there and the waypoints between."""
+    ends = _points(path, a, b, max(b - a, 1.0))[1]
+    inner = (path.arc_start > a + _EDGE) & (path.arc_start < b - _EDGE)
+    wp = [ends[0], *path.start[inner], ends[-1]]
+    if b >= path.total_length - _EDGE:
+        wp[-1] = path.waypoints[-1]
+    return np.array(wp, dtype=float)

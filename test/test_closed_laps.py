@@ -1,0 +1,180 @@
+"""Paths that come back to themselves (closed laps, out-and-backs, lawnmower surveys) and the cost-to-go grid.
+
+The grid's value depends on the state alone, so a grid of a whole closed lap, whose exit is next to its start,
+is lowest behind the vehicle along the first legs: the shipped controller turned back there. A grid covers a
+window of the path ahead of the target that never comes back to itself (core/path_window.py); a path within
+the reach that does not come back is covered whole, as before. The flight: a closed 60 m square in a 6 m/s
+wind, the shipped controller against NPFG (benchmarks/closed_laps.py; docs/results/closed_laps.md).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, ValueProvider, value_grid
+from mppi_guidance_ros.core.path import Path
+from mppi_guidance_ros.core.path_window import come_back, path_window
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+import closed_laps as cl  # noqa: E402
+
+V, A, R_LA, EPS, REACH = 10.0, 30.0, 5.0, 0.04, 100.0
+SQUARE = Path(cl.SHAPES["square60"])
+SMALL = CostToGoSettings(cell=1.0, heading_cell=30.0, margin=4.0, delay=1.0, settle=0.0)
+
+
+def window(wp, arc, reach=REACH):
+    return path_window(wp if isinstance(wp, Path) else Path(wp), arc, reach, R_LA, EPS)
+
+
+def far_from_start(w, path):
+    """The distance of the window's end from the path's part between the window's start and its middle."""
+    s = np.linspace(w.start, w.start + 0.5 * w.length, 200)
+    seg = np.clip(np.searchsorted(path.arc_start, s, side="right") - 1, 0, path.n_segments - 1)
+    px, py = path.point(seg, s - path.arc_start[seg])
+    return float(np.min(np.hypot(px - w.waypoints[-1][0], py - w.waypoints[-1][1])))
+
+
+# ------------------------------------------------------------------------------------------- the windows
+@pytest.mark.parametrize("wp", [[[0, 0], [20, 0], [30, 20], [0, 20]], [[0, 0], [40, 0]], [[0, 0], [50, 50]],
+                                [[0, 0], [10, 0], [10, 10]], [[0, 0], [60, 0], [60, 40]]])
+def test_a_path_within_the_reach_that_does_not_come_back_is_its_own_window_wherever_the_target_is(wp):
+    p = Path(wp)
+    for arc in (0.0, 5.0, 0.5 * p.total_length, p.total_length):
+        w = window(p, arc)
+        assert w.whole and w.final and w.waypoints is p.waypoints
+        assert (w.start, w.end) == (0.0, p.total_length) and not w.due(arc) and w.covers(arc)
+
+
+def test_a_closed_lap_is_covered_by_windows_whose_exit_is_never_next_to_the_vehicles_part_of_them():
+    lap = Path(cl.SHAPES["triangle40"])   # 120 m: within the reach, but it comes back to its start
+    for p in (SQUARE, lap):
+        assert come_back(p, 0.0, p.total_length, R_LA, EPS)[0] is not None
+        w, n = window(p, 5.0), 0
+        while True:   # the windows the provider asks for: the next once the target is past the middle
+            assert not w.whole and w.start <= w.end
+            assert come_back(p, w.start, w.end, R_LA, EPS)[0] is None      # a window never comes back
+            if w.final:
+                break
+            assert far_from_start(w, p) >= 2 * R_LA    # its exit is away from where the target is meanwhile
+            nxt, n = window(p, w.start + 0.5 * w.length), n + 1
+            assert w.start < nxt.start < w.end and nxt.end > w.end   # the next overlaps it and goes further
+            w = nxt
+        assert np.array_equal(w.waypoints[-1], p.waypoints[-1]) and n >= 1
+    w = window(SQUARE, 5.0)
+    assert w.start == 0.0 and w.end == pytest.approx(REACH) and w.waypoints[-1].tolist() == [60.0, 40.0]
+
+
+def test_an_out_and_back_window_ends_at_the_turn_until_the_target_is_past_it():
+    p = Path(cl.SHAPES["out_and_back"])   # 60 m out along y = 0 and back to (0, 0.5)
+    w = window(p, 5.0)
+    assert (w.start, w.end) == (0.0, pytest.approx(60.0)) and w.waypoints[-1].tolist() == [60.0, 0.0]
+    back = window(p, 75.0)
+    assert back.final and back.start == pytest.approx(65.0) and back.waypoints[0][0] == pytest.approx(55.0, abs=0.01)
+
+
+@pytest.mark.parametrize("spacing, end", [(10.0, 84.0), (15.0, 98.0), (30.0, REACH)])
+def test_a_lawnmower_window_ends_before_the_next_leg_has_run_alongside_the_first_for_long(spacing, end):
+    """Legs 60 m long: 10 m apart the window ends 14 m into the second leg (38 m of path from the first leg's
+    point beside it), 15 m apart 23 m into it; 30 m apart the legs are far enough apart for the reach."""
+    p = Path(cl.lawnmower(legs=4, length=60.0, spacing=spacing))
+    w = window(p, 5.0)
+    assert not w.final and w.end == pytest.approx(end)
+    assert come_back(p, w.start, w.end, R_LA, EPS)[0] is None
+    assert far_from_start(w, p) >= min(spacing, 2 * R_LA)
+
+
+def test_a_long_path_gets_grids_of_its_windows_where_its_whole_grid_exceeds_max_cells():
+    p = Path([[0, 0], [150, 0], [150, 150]])
+    st = CostToGoSettings()
+    wp = window(p, 120.0)
+    assert (wp.start, wp.end) == (pytest.approx(110.0), pytest.approx(210.0))
+    assert [list(map(float, q)) for q in wp.waypoints] == [[110.0, 0.0], [150.0, 0.0], [150.0, 60.0]]
+    from mppi_guidance_ros.core.cost_to_go import grid_shape  # noqa: PLC0415
+
+    P, nx, ny = grid_shape(p, st)
+    assert P * nx * ny > st.max_cells           # the whole path's grid is refused
+    P, nx, ny = grid_shape(Path(wp.waypoints), st)
+    assert P * nx * ny < st.max_cells
+
+
+# ------------------------------------------------------------------------------------------- the provider
+def test_the_provider_prices_a_closed_lap_with_windows_and_asks_for_the_next_past_the_middle():
+    p = ValueProvider(SMALL, V, A, R_LA)
+    wp = SQUARE.waypoints
+    assert p.update(wp, (0.0, 0.0), 0.0, 5.0) is PEAK_ONLY and p.requests == 1
+    g = p.update(wp, (0.0, 0.0), 1.0, 10.0)
+    assert g is p.grid and np.array_equal(g.path, wp) and g.window.end == pytest.approx(REACH)
+    assert g.waypoints[-1].tolist() == [60.0, 40.0]        # not the lap's end, next to its start
+    # the whole lap's grid is lowest behind the vehicle on the first leg: turning back looks cheaper there
+    whole = value_grid(SQUARE, (0.0, 0.0), V, A, R_LA, SMALL)
+    look = (np.array([20.0, 20.0]), np.array([0.0, 0.0]), np.array([0.0, math.pi]))
+    ahead, behind = whole.lookup(*look)
+    assert behind < ahead
+    ahead, behind = g.lookup(*look)
+    assert ahead < behind
+    # past the middle of the window the next is requested; the old one prices the rollouts meanwhile
+    assert p.update(wp, (0.0, 0.0), 2.0, 49.0) is g and p.requests == 1
+    assert "of the path from 0 to 100 m" in p.status()[1]
+    assert p.update(wp, (0.0, 0.0), 3.0, 51.0) is g and p.requests == 2
+    assert p.update(wp, (0.0, 0.0), 3.5, 76.0) is PEAK_ONLY   # three quarters of it: the peak alone
+    g2 = p.update(wp, (0.0, 0.0), 4.0, 77.0)
+    assert g2 is p.grid and g2 is not g and g2.window.start == pytest.approx(41.0)
+    assert g2.window.end == pytest.approx(141.0) and p.requests == 2
+    # a new wind estimate before the middle is priced on the same window
+    p.update(wp, (3.0, 0.0), 4.5, 80.0)
+    g3 = p.update(wp, (3.0, 0.0), 5.6, 81.0)
+    assert p.requests == 3 and g3.wind == (3.0, 0.0) and g3.window == g2.window
+
+
+def test_a_path_within_the_reach_keeps_the_whole_paths_grid_as_before():
+    trap = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
+    p = ValueProvider(SMALL, V, A, R_LA)
+    for t, arc in ((0.0, 5.0), (1.0, 30.0), (2.0, 60.0), (3.0, 70.0)):
+        g = p.update(trap.waypoints, (0.0, 4.0), t, arc)
+    assert p.requests == 1 and g.window.whole and np.array_equal(g.waypoints, trap.waypoints)
+    ref = value_grid(trap, (0.0, 4.0), V, A, R_LA, SMALL)
+    assert np.array_equal(np.asarray(g.J), np.asarray(ref.J)) and (g.x0, g.y0) == (ref.x0, ref.y0)
+
+
+def test_the_worker_computes_a_windows_grid():
+    p = ValueProvider(SMALL, V, A, R_LA, mode="worker")
+    try:
+        t0 = time.monotonic()
+        g = p.update(SQUARE.waypoints, (0.0, 0.0), 0.0, 5.0)
+        while g is PEAK_ONLY and time.monotonic() - t0 < 60.0:
+            time.sleep(0.05)
+            g = p.update(SQUARE.waypoints, (0.0, 0.0), time.monotonic() - t0, 5.0)
+        assert g is p.grid and g.window.end == pytest.approx(REACH) and np.array_equal(g.path, SQUARE.waypoints)
+        assert g.waypoints[-1].tolist() == [60.0, 40.0]
+    finally:
+        p.close()
+
+
+# ------------------------------------------------------------------------------------------- the flight
+def test_the_shipped_controller_flies_a_closed_lap_in_wind_without_a_loop_and_as_fast_as_npfg():
+    from mppi_guidance_ros.core import mppi_jit  # noqa: PLC0415
+
+    ok, why = mppi_jit.numba_status()
+    if not ok:
+        pytest.skip(f"the jit backend is unavailable: {why}")
+    mppi = cl.fly("square60", 6.0, 120.0, "mppi", seed=2)
+    npfg = cl.fly("square60", 6.0, 120.0, "npfg", seed=2)
+    assert npfg["completed"] and mppi["completed"], mppi
+    assert abs(mppi["extra_turn"]) < 180.0 and mppi["backwards"] < 1.0, mppi
+    assert mppi["time"] <= 1.1 * npfg["time"], (mppi, npfg)
+    assert mppi["grids"] >= 3      # a window after another round the lap
+
+
+def test_the_benchmark_flies_the_shipped_cost():
+    """benchmarks/closed_laps.py's ``mppi`` is the robust preset (the controller config/mppi_controller.yaml ships:
+    test_shipped_controller.py) and its ``mppi_ctg0`` the same without the cost-to-go term."""
+    assert cl.SHIPPED_COST == {"cost": "robust"}
+    assert cl.CONTROLLERS["mppi_ctg0"]["mppi"] == {"cost": {"cost": "robust", "cost_to_go": 0.0}}
+    assert cl.CONTROLLERS["mppi"]["mppi"] == {"cost": {"cost": "robust"}}   # and with it the sampling settings
