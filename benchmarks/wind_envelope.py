@@ -9,11 +9,10 @@ CPU, wind estimate from the NDO for every controller (pursuit ignores it). Winds
 * gusts (:class:`~mppi_guidance_ros.core.wind.GustWind`): mean 0.6 V towards 0, 90, 180, 270
   deg, intensity 1.5 m/s per axis, 0.02-2 Hz, seed = direction index.
 
-Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust`` as the node
-ships it (lambda 1: the ``robust`` preset's terms with the progress shortfall along the path at
-weight 1, plus the minimax cost-to-go term ``cost_to_go: {weight: 3}``, whose grid the lockstep
-runner hands out 1 s after it is requested, ``core/cost_to_go.py``), the ``robust`` preset's stage
-costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
+Controllers: MPPI with the paper's eq. 13 cost (``complex``, lambda 1), MPPI ``robust``, the
+controller the node ships (the preset's cost terms and sampling settings, core/settings.py; its
+minimax cost-to-go grid the lockstep runner hands out 1 s after it is requested,
+``core/cost_to_go.py``), MPPI with the ``wind_track`` stage costs alone, pursuit (eq. 9), L1 and NPFG. Duration per case: ``20 s + 2 L / (V (1 - lambda))``
 (capped at 150 s), and a stall watchdog ends a run whose virtual target advances less than
 0.3 m/s for 15 s (after a 5 s window): a stalled run counts as not completed.
 
@@ -57,21 +56,12 @@ LAMBDAS = [round(0.1 * i, 1) for i in range(10)]
 PATHS = {"trapezoid": "trapezoid_wind", "line": "line_wind"}
 CONTROLLERS = {
     "mppi_paper": {"controller": "mppi", "mppi": {"lambda": 1.0, "cost": {"cost": "complex"}}},
-    # robust as the node ships it: the cost preset's terms with progress along the path, weight 1 (not towards
-    # the target, weight 2), the cost-to-go term (core/cost_to_go.py), the two saturated samples and three pairs
-    # of saturated prefixes (mppi.saturated_samples, saturated_prefixes), and a warm-up again when the wind estimate
-    # moves 0.5 m/s from the last warm-up's (mppi.rewarm_wind), and a plan that may reach 20 % past a_max, flown
-    # clipped to it (mppi.plan_margin); the term's peak is measured at 4 points of every rollout step (the default
-    # cost_to_go.peak_substeps) and R is the scenario file's 1e-4 (as in the shipped file)
-    "mppi_robust": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True, "saturated_prefixes": 3,
-                                                   "rewarm_wind": 0.5, "plan_margin": 0.2,
-                                                   "cost": {"cost": "robust",
-                                                            "progress": {"weight": 1.0, "reference": "path"},
-                                                            "cost_to_go": {"weight": 3.0}}}},
-    # the robust preset's stage costs alone: MPPI robust without the cost-to-go term, the prefixes, the re-warm
-    # and the plan margin
+    # robust: the controller the node ships (core/settings.py ROBUST_COST and ROBUST_MPPI: the stage terms with the
+    # progress along the path, the cost-to-go term, the saturated samples and prefixes, the re-warm, the plan margin)
+    "mppi_robust": {"controller": "mppi", "mppi": {"cost": {"cost": "robust"}}},
+    # the stage costs alone (wind_track: progress towards the target at weight 2), with the saturated samples
     "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
-                                                         "cost": {"cost": "robust"}}},
+                                                         "cost": {"cost": "wind_track"}}},
     "pursuit": {"controller": "pursuit"},
     "l1": {"controller": "l1"},
     "npfg": {"controller": "npfg"},

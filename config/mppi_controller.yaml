@@ -1,10 +1,10 @@
-# mppi_controller: MPPI guidance (paper Algorithm 1) with the paper's sampling settings (K = 4096, N = 100 at
-# 0.01 s) and the wind-robust cost, flying on the wind estimate (lambda 1; docs/RESULTS.md, "Wind envelope" and
-# "The minimax cost-to-go"): cost.type weights spelling out the robust preset's terms (path distance, 0.5 x target
-# distance, |course - nearest leg's angle|, the completion hold) with the progress shortfall along the path at weight 1
-# (the preset's: towards the target, 2), plus the minimax cost-to-go (weight 3), and the saturated samples and prefixes.
-# cost.type robust is the preset alone.
-# The paper's case study 4.1 instead: cost.type pursuit (eq. 12), lambda 1000; 4.2/4.3: cost.type complex, lambda 1.
+# mppi_controller: MPPI guidance (paper Algorithm 1) at the paper's sizes (K = 4096, N = 100 at 0.01 s) flying the
+# shipped controller, cost.type robust (core/settings.py ROBUST_COST / ROBUST_MPPI; the same preset as `cost: robust`
+# in a scenario or a campaign): the stage terms (path distance, 0.5 x target distance, |course - nearest leg's angle|,
+# the progress shortfall along the path, the completion hold), the minimax cost-to-go (weight 3), lambda 1, R 1e-4,
+# the saturated samples and prefixes, the re-warm and the plan margin, on the wind estimate. Its MPPI and cost values
+# below are the node's defaults; a cost.* weight given overrides that term of the preset (RESULTS.md, "Wind envelope").
+# The paper's case study 4.1 instead: cost.type pursuit, lambda 1000, control_weight 0.01; 4.2/4.3: cost.type complex.
 # These sizes hold 100 Hz on a CUDA GPU (fused kernel); on two CPU cores (JIT backend, numba) they do not, and the node
 # says so at start (real_time_note: use the fast preset or deadline_policy adapt there; docs/PERFORMANCE.md).
 # Use:  ros2 run mppi_guidance_ros mppi_controller --ros-args --params-file config/mppi_controller.yaml
@@ -28,11 +28,11 @@
     rewarm_wind: 0.5            # [m/s] warm up again (warmup_iterations) when the wind estimate moves this far
     plan_margin: 0.2            # the plan may reach 20 % past a_max (samples and commands are clipped to a_max)
     cost:
-      type: weights             # weights (the weights below) | robust (the preset) | pursuit (eq. 12) | complex (eq. 13)
+      type: robust              # robust (the shipped preset; the weights below are its terms) | weights | pursuit (eq. 12) | complex (eq. 13)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term
       terminal_weight: 0.0
       completion: hold          # after a rollout completes the task: stop (paper) | hold (its last cost repeats) | preset (robust: hold)
-      path_distance: 1.0        # weights only
+      path_distance: 1.0        # robust and weights
       target_distance: 0.5
       heading_error: 1.0
       heading_reference: track  # path | los | course (against the target's leg) | track (against the nearest leg)
@@ -43,7 +43,7 @@
       progress_reference: path  # path | target
       corridor: 0.0             # [1/m^2] w max(0, d - corridor_width)^2 (see docs/RESULTS.md "Wind envelope")
       corridor_width: 1.0       # [m]
-      cost_to_go: 3.0           # weights / robust: w N max(peak path distance, J(x_N)), J the minimax cost-to-go of
+      cost_to_go: 3.0           # robust / weights: w N max(peak path distance, J(x_N)), J the minimax cost-to-go of
                                 #   the path in the wind estimate (a worker process computes its grid; 0: off)
       cost_to_go_cell: 0.5      # [m] its grid cell in x and y
       cost_to_go_heading_cell: 15.0   # [deg] its grid cell in heading
@@ -52,6 +52,7 @@
       cost_to_go_max_cells: 1000000      # a larger path's grid is not computed (WARN, flying without the term)
       cost_to_go_margin: 6.0             # [m] the grid extends this far beyond the path's bounding box
       cost_to_go_max_time: 120.0         # [s] of flight: the value iteration's limit
+      cost_to_go_reach: 100.0            # [m] a grid covers this much of the path ahead of the target (at most)
       cost_to_go_settle: 0.25            # [s] request a grid once the wind estimate has held this long
       cost_to_go_stall_window: 3.0       # [s] stalled: the target advanced less than stall_rate x this over this long
       cost_to_go_stall_rate: 0.3         # [m/s] (0: never stalled)

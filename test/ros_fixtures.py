@@ -31,6 +31,12 @@ PACKAGE = "mppi_guidance_ros"
 EXECUTABLES = ("uav_simulator", "ndo_estimator", "virtual_target", "mppi_controller", "pursuit_guidance")
 
 
+# mppi_controller flies the shipped controller (cost.type robust) by default; node tests about messages, time and
+# parameters fly the paper's pursuit study instead (eq. 12 at lambda 1000, R 0.01, no cost-to-go grid worker)
+PAPER_MPPI = {"cost.type": "pursuit", "lambda": 1000.0, "control_weight": 0.01, "saturated_samples": False,
+              "saturated_prefixes": 0, "rewarm_wind": 0.0, "plan_margin": 0.0}
+
+
 def params(**kw) -> list[Parameter]:
     """``parameter_overrides`` from keyword arguments (``__`` in a name becomes ``.``)."""
     return [Parameter(k.replace("__", "."), value=v) for k, v in kw.items()]

@@ -35,15 +35,15 @@ HOST_SIDE = {
 
 
 def _other(s: settings.Setting):
-    """A valid value of ``s`` other than its default."""
+    """A valid value of ``s`` other than its default (and, for a choice, the node's)."""
     special = {("cost_to_go", "heading_cell"): 10.0, ("cost_to_go", "max_cells"): 2_000_000,
                ("cost_to_go", "stall_policy"): 3.0, ("mppi", "control_dt"): 0.1}
     if (s.group, s.name) in special:
         return special[s.group, s.name]
     if s.type is bool:
         return not s.default
-    if s.type is str:
-        return [c for c in s.choices if c != s.default][-1]
+    if s.type is str:   # (neither the core's default nor the node's)
+        return [c for c in s.choices if c not in (s.default, s.node_value)][-1]
     if s.type is tuple:
         return (1.0, 2.0, 3.0)
     if s.type is int:
@@ -148,7 +148,7 @@ def test_cost_rows_are_cost_model_attributes_with_the_core_mappings_defaults():
         got = getattr(cm, s.attr)
         if s.name == "completion":   # preset: the preset's rule
             assert s.default == "preset" and got == PRESET_COMPLETION["weights"]
-            assert cost_from_config("robust", V, R_LA, 2.0).completion == PRESET_COMPLETION["robust"]
+            assert cost_from_config("robust", V, R_LA, 2.0).completion == PRESET_COMPLETION["robust"] == "hold"
         elif s.name != "gain":
             assert (list(got) if s.type is tuple else got) == (list(s.default) if s.type is tuple else s.default), \
                 s.name
@@ -206,7 +206,7 @@ def test_ros_engine_forwards_every_cost_setting_and_the_node_flies_the_runs_cost
     from mppi_guidance_ros.ros_engine import cost_parameters  # noqa: PLC0415
 
     ctg = {s.name: _other(s) for s in settings.rows("cost_to_go")}
-    runs = [cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, **ctg}}, V, R_LA, 1.5),
+    runs = [cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0, **ctg}}, V, R_LA, 1.5),
             _node_cost({**_all_terms(), **{s.node: _other(s) for s in settings.node_rows()
                                            if s.group != "mppi" and s.type is not float}, "cost.type": "weights"}),
             cost_from_config({"cost": "pursuit", "gain": 1.5}, V, R_LA, 2.0),
@@ -217,7 +217,7 @@ def test_ros_engine_forwards_every_cost_setting_and_the_node_flies_the_runs_cost
         want = dataclasses.replace(run, cost_to_go_settings=dataclasses.replace(
             run.cost_to_go_settings, delay=settings.row("cost_to_go", "delay").default))
         a, b = vars(got).copy(), vars(want).copy()
-        assert a.pop("name") == ("weights" if b["name"] == "robust" else b["name"])
+        assert a.pop("name") == ("weights" if b["name"] in ("robust", "wind_track") else b["name"])
         b.pop("name")
         assert a == b, run.name
     p = cost_parameters(runs[0])
@@ -230,7 +230,8 @@ def test_ros_engine_forwards_every_cost_setting_and_the_node_flies_the_runs_cost
 # ---------------------------------------------------------------------------------------- the batched engines
 def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
     from mppi_guidance_ros.core.campaign import parse_campaign  # noqa: PLC0415
-    from mppi_guidance_ros.core.campaign.spec import MPPI_KEYS, UNBATCHED_MPPI  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.spec import MPPI_KEYS, UNBATCHED_MPPI, batched_refusal  # noqa: PLC0415
 
     assert UNBATCHED_MPPI == settings.refused_by("batched_cpu") == settings.refused_by("batched_cuda")
     assert set(UNBATCHED_MPPI) == {"rewarm_wind", "plan_margin"}
@@ -243,13 +244,14 @@ def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
         data["runs"] = [{"name": "m", "controller": "mppi", "mppi": {s.name: _other(s)}}]
         f = tmp_path / f"{s.name}.yaml"
         f.write_text(yaml.safe_dump(data))
-        spec = {"scenario": str(f), "flights": 1, "runs": ["m"]}
+        spec = parse_campaign({"scenario": str(f), "flights": 1, "runs": ["m"]})
         if s.attr in UNBATCHED_MPPI:
             why = re.escape(UNBATCHED_MPPI[s.attr])
-            with pytest.raises(ConfigError, match=rf"runs\[0\]: run 'm' sets mppi.{s.attr} .*\({why}\)"):
-                parse_campaign(spec)
+            with pytest.raises(ConfigError, match=rf"run 'm' sets mppi.{s.attr} .*\({why}\)"):
+                run_solvers(spec, "cpu", "cpu")
+            assert run_solvers(spec, "auto", "cpu")[0] == {"m": "runner"}   # auto: the per-flight engine
         else:
-            parse_campaign(spec)
+            assert batched_refusal(spec.runs[0]) is None and run_solvers(spec, "cpu", "cpu")[0] == {"m": "cpu"}
 
 
 # ---------------------------------------------------------------------------------------- the fused packers

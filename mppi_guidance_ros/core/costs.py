@@ -45,17 +45,21 @@ current path is ready the term prices the rollout's peak alone (``J = 0``, ``MPP
 ``completion`` says what a rollout costs once it completes the task inside the horizon (the
 virtual target on the final waypoint and the vehicle within R_la of it): ``stop`` (the paper's
 presets and ``weights``) ends its costs there, as the truth loop ends the run; ``hold`` (the
-``robust`` preset) charges the completing step's stage cost for every remaining step (the
+``robust`` and ``wind_track`` presets) charges the completing step's stage cost for every remaining step (the
 final state absorbing), so a rollout that reaches the R_la circle sideways, off the line or
 heading away pays for the state it stops in, and the quickest entry no longer wins by
 zeroing the rest of its horizon (docs/RESULTS.md, "End of the mission").
 
 Presets: ``pursuit`` (eq. 12) = ``{pursuit_effort: 1}``; ``complex`` (eq. 13) =
 ``{path_distance: 1, target_distance: 0.1, heading_error: {weight: 1, reference: path, form: abs}}``
-(both exactly the paper's); ``robust`` (not in the paper) = :data:`ROBUST_PRESET`:
-eq. 13 with the heading error referenced to the *course* along the nearest segment (``track``)
-and a progress term, so that holding the track in a cross wind (a crab angle of ``asin(w / V)``,
-64 deg at 0.9 V) costs nothing and loitering does.
+(both exactly the paper's); ``robust`` (not in the paper) = :data:`ROBUST_PRESET`, the cost terms of
+the controller the node ships (:data:`~mppi_guidance_ros.core.settings.ROBUST_COST`; a scenario run
+with it also takes the shipped sampling settings, ``ROBUST_MPPI``): eq. 13 with the heading error
+referenced to the *course* along the nearest segment (``track``), the progress shortfall along the
+path and the cost-to-go term, so that holding the track in a cross wind (a crab angle of
+``asin(w / V)``, 64 deg at 0.9 V) costs nothing and loitering does; ``wind_track`` the same stage
+terms with the progress towards the target at weight 2 and no cost-to-go term (the stage costs
+tuned alone, a study preset).
 
 Heading reference of eq. 13: the **path direction** of the segment that carries the
 virtual target. The paper explains its section 4.2 result by "the drastic change in
@@ -78,15 +82,15 @@ from .validation import ConfigError, check_keys, choice, non_negative, number
 from .cost_to_go import CostToGoSettings
 from .dynamics import wrap_angle
 from .path import PathArrays, nearest_segment
-from .settings import COMPLETIONS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES, PROGRESS_REFERENCES  # noqa: F401
+from .settings import (COMPLETIONS, COST_PRESET_TERMS, COST_PRESETS, HEADING_FORMS, HEADING_REFERENCES,  # noqa: F401
+                       PROGRESS_REFERENCES, ROBUST_COST)
 
-# The ``robust`` preset (not in the paper): weights of the ``weights`` form, tuned on the wind envelope
-# (benchmarks/wind_envelope.py, docs/RESULTS.md, "Wind envelope").
-ROBUST_PRESET = {"path_distance": 1.0, "target_distance": 0.5,
-                 "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
-                 "progress": {"weight": 2.0, "reference": "target"}}
+# The presets not in the paper, as the weights of the ``weights`` form (core/settings.py: ``robust``, the
+# shipped controller's cost terms; ``wind_track``, the stage costs tuned without the cost-to-go term).
+ROBUST_PRESET = ROBUST_COST
+PRESET_TERMS = COST_PRESET_TERMS
 # The completion rule of each preset when the configuration names none (``completion`` above).
-PRESET_COMPLETION = {"pursuit": "stop", "complex": "stop", "weights": "stop", "robust": "hold"}
+PRESET_COMPLETION = {"pursuit": "stop", "complex": "stop", "weights": "stop", "robust": "hold", "wind_track": "hold"}
 
 
 @dataclass
@@ -236,10 +240,10 @@ _WEIGHT_KEYS = {"path_distance", "corridor", "target_distance", "heading_error",
 
 def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: float,
                      where: str = "cost") -> CostModel:
-    """Build a :class:`CostModel` from ``{cost: pursuit|complex|robust|weights, ...}``.
+    """Build a :class:`CostModel` from ``{cost: pursuit|complex|robust|wind_track|weights, ...}``.
 
-    ``gain`` in the mapping overrides ``pursuit_gain`` for the pursuit-effort term. ``robust``
-    takes the ``weights`` keys as overrides of :data:`ROBUST_PRESET` (e.g.
+    ``gain`` in the mapping overrides ``pursuit_gain`` for the pursuit-effort term. ``robust`` and
+    ``wind_track`` take the ``weights`` keys as overrides of their terms (:data:`PRESET_TERMS`, e.g.
     ``{cost: robust, progress: 2}``: a number is the term's weight, a mapping is merged into the
     preset's, so the preset's reference and form stay unless named); ``pursuit`` and ``complex`` take
     none (they are the paper's).
@@ -265,17 +269,18 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
         return CostModel(path_distance=1.0, target_distance=0.1, heading_error=1.0,
                          heading_reference="path", heading_form="abs", terminal_weight=term, **base)
     check_keys(cfg, {"cost"} | common | _WEIGHT_KEYS, where)
-    if kind == "robust":
+    if kind in PRESET_TERMS:
+        preset = PRESET_TERMS[kind]
         over = {k: v for k, v in cfg.items() if k in _WEIGHT_KEYS}
         for key in ("heading_error", "progress", "corridor", "cost_to_go"):
-            base_term = ROBUST_PRESET.get(key)
+            base_term = preset.get(key)
             if isinstance(base_term, dict) and isinstance(over.get(key), dict):
                 over[key] = {**base_term, **over[key]}
             elif isinstance(base_term, dict) and key in over and not isinstance(over[key], dict):
                 # a number is the term's weight: the preset's reference and form stay (``progress: 1``
                 # must not silently measure progress along the path instead of towards the target)
                 over[key] = {**base_term, "weight": over[key]}
-        cfg = {**cfg, **ROBUST_PRESET, **over}
+        cfg = {**cfg, **preset, **over}
     kw = {}
     for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
         kw[n] = non_negative(cfg.get(n, 0.0), f"{where}.{n}")

@@ -12,6 +12,11 @@ mppi, pursuit, ndo, l1, npfg}``; ``l1: {gain}`` and ``npfg: {period, damping, ..
 defaults for every run) tune the baselines of :mod:`~mppi_guidance_ros.core.l1_guidance` and
 :mod:`~mppi_guidance_ros.core.npfg`. Unknown keys are errors.
 
+An MPPI run whose cost is ``robust`` flies the controller ``mppi_controller`` ships: the preset's cost
+terms and, beneath the file's own ``mppi`` keys (top level, then the run's), its sampling settings
+(:data:`~mppi_guidance_ros.core.settings.ROBUST_MPPI`); the ``paper`` and ``fast`` presets then set the
+sizes as for any run. The ``score`` takes stage costs only (not the rollout term ``cost_to_go``).
+
 Every number is checked against the range of :data:`~mppi_guidance_ros.core.limits.LIMITS`
 or, for the MPPI settings and the cost's knobs, of their rows in :mod:`~mppi_guidance_ros.core.settings`:
 the tables the ROS nodes' parameters use too, so a scenario that loads flies on both engines.
@@ -231,6 +236,11 @@ def _check_yaml_graph(root, where: str) -> None:
         stack.extend((c, False, depth + 1) for c in _yaml_children(node))
 
 
+def _cost_preset(cfg):
+    """The preset a cost mapping (or name) names, if any."""
+    return cfg if isinstance(cfg, str) else cfg.get("cost") if isinstance(cfg, dict) else None
+
+
 def _merge(base: dict, over: dict) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
@@ -280,6 +290,10 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
     check_keys(pursuit, {"gain"}, "pursuit")
     gain = lim.check("pursuit_gain", positive(pursuit.get("gain", 2.0), "pursuit.gain"), "pursuit.gain")
     score = cost_from_config(data.get("score", {"cost": "pursuit"}), airspeed, look_ahead, gain, "score")
+    if score.cost_to_go:
+        raise ConfigError(f"score.cost_to_go: {score.cost_to_go!r}, but the score sums stage costs over the flight "
+                          "and the cost-to-go term prices rollouts; set score.cost_to_go: 0 (robust's stage terms) or "
+                          "score with wind_track")
     ndo = _ndo(data.get("ndo", {}), "ndo", (20.0, 20.0))
     presets = copy.deepcopy(DEFAULT_PRESETS)
     pr = data.get("presets", {}) or {}
@@ -325,6 +339,8 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
                 raise ConfigError(f"{w}.mppi: expected a mapping, got {md!r}")
             merged = _merge(mppi_default, md)
             cost_cfg = merged.pop("cost", data.get("score", {"cost": "pursuit"}))
+            if _cost_preset(cost_cfg) == "robust":   # the shipped controller: its sampling settings underneath
+                merged = {**settings.ROBUST_MPPI, **merged}
             merged.setdefault("a_max", a_max)
             cfg = MPPIConfig.from_dict(merged, where=f"{w}.mppi")
             ov = dict(presets[preset])

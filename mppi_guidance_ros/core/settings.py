@@ -38,7 +38,8 @@ MAX_HORIZON = 10000
 MAX_PREFIXES = 16
 MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
 
-COST_PRESETS = ("pursuit", "complex", "robust", "weights")
+NODE_COST_TYPES = ("pursuit", "complex", "robust", "weights")   # the node's cost.type
+COST_PRESETS = NODE_COST_TYPES + ("wind_track",)                # the core's cost presets
 HEADING_REFERENCES = ("path", "los", "course", "track")
 HEADING_FORMS = ("abs", "squared")
 COMPLETIONS = ("stop", "hold")
@@ -146,8 +147,39 @@ def _lim(name: str) -> tuple:
     return lo, hi
 
 
+# ``robust``: the controller mppi_controller ships (config/mppi_controller.yaml) and flies by default, one
+# definition for every place that names it (the scenario schema, the node, campaigns, fleet mode, the wind
+# envelope). Its cost terms (eq. 13 with the heading error referenced to the course along the nearest leg, the
+# progress shortfall along the path and the minimax cost-to-go; the completion hold) and its MPPI sampling
+# settings (lambda 1, R 1e-4, the saturated samples and prefixes, the re-warm and the plan margin). A scenario
+# run's own ``mppi`` keys and the cost mapping's keys override one setting or term each; the node's parameters
+# default to these values, so a parameter given overrides the same term.
+ROBUST_COST = {"path_distance": 1.0, "target_distance": 0.5,
+               "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
+               "progress": {"weight": 1.0, "reference": "path"},
+               "cost_to_go": {"weight": 3.0}}
+ROBUST_MPPI = {"lambda": 1.0, "control_weight": 1e-4, "warmup_iterations": 10, "saturated_samples": True,
+               "saturated_prefixes": 3, "rewarm_wind": 0.5, "plan_margin": 0.2}
+# ``wind_track`` (core only, a study preset): the stage costs tuned without the cost-to-go term (progress
+# towards the target at weight 2) and none of the sampling settings.
+WIND_TRACK_COST = {"path_distance": 1.0, "target_distance": 0.5,
+                   "heading_error": {"weight": 1.0, "reference": "track", "form": "abs"},
+                   "progress": {"weight": 2.0, "reference": "target"}}
+COST_PRESET_TERMS = {"robust": ROBUST_COST, "wind_track": WIND_TRACK_COST}
+
+
+def _robust(key: str):
+    """The node's default of a knob: its value in :data:`ROBUST_MPPI` / :data:`ROBUST_COST` (``key``: the row's
+    name or dotted cost key)."""
+    if key in ROBUST_MPPI:
+        return ROBUST_MPPI[key]
+    head, _, sub = key.partition(".")
+    v = ROBUST_COST[head]
+    return v[sub or "weight"] if isinstance(v, dict) else v
+
+
+_ROBUST_NOTE = "the node flies the shipped controller (the robust preset) unless told; the core's default is off"
 _BATCH_CTG = tuple((e, "one cost-to-go grid per flight and wind estimate") for e in BATCHED)
-_W = ("weights",)
 _RW = ("robust", "weights")
 _PAPER = ("the node flies the paper's sizes (K = 4096, N = 100 at 0.01 s: a 1-s horizon); the core's are the fast "
           "preset's")
@@ -160,34 +192,41 @@ SETTINGS: tuple[Setting, ...] = (
             node_default=100, note=_PAPER, read_only=True),
     Setting("control_dt", float, 0.05, 1e-4, 10.0, "s", "control period and rollout step",
             node_default=0.01, note=_PAPER),
-    Setting("lambda", float, 1000.0, 1e-9, 1e12, "cost", "temperature lambda", attr="lambda_"),
+    Setting("lambda", float, 1000.0, 1e-9, 1e12, "cost", "temperature lambda", attr="lambda_",
+            node_default=_robust("lambda"), note="the core's default is the paper's case study 4.1 (eq. 12); "
+            + _ROBUST_NOTE.split(";")[0]),
     Setting("noise_sigma", float, 10.0, 1e-6, 1e4, "m/s^2", "std of the sampled lateral acceleration"),
     Setting("nu", float, 1000.0, 1e-6, 1e12, "", "exploration variance nu"),
-    Setting("control_weight", float, 0.01, 0.0, 1e6, "1/(m/s^2)^2", "control cost R"),
+    Setting("control_weight", float, 0.01, 0.0, 1e6, "1/(m/s^2)^2", "control cost R",
+            node_default=_robust("control_weight"), note="the core's default is the paper's case study 4.1 (eq. 12); "
+            + _ROBUST_NOTE.split(";")[0]),
     Setting("a_max", float, 30.0, *_lim("a_max"), "m/s^2", "lateral-acceleration limit"),
     Setting("iterations", int, 1, 1, 100, "", "MPPI updates per control step"),
     Setting("warmup_iterations", int, 1, 1, 1000, "", "MPPI updates on the first step after a reset (cold start)",
-            node_default=10, note="the paper's initial control sequence of Algorithm 1 (10 updates at the "
+            node_default=_robust("warmup_iterations"), note="the paper's initial control sequence of Algorithm 1 (10 updates at the "
             "first step, as its scenarios set it); the core's default is one"),
     Setting("saturated_samples", bool, False, None, None, "", "samples 0 and 1 are the constant full-left and "
-            "full-right turn (+-a_max over the horizon) instead of Gaussian draws"),
+            "full-right turn (+-a_max over the horizon) instead of Gaussian draws",
+            node_default=_robust("saturated_samples"), note=_ROBUST_NOTE),
     Setting("saturated_prefixes", int, 0, 0, MAX_PREFIXES, "", "P: 2 P more deterministic samples after those, "
             "the full-left and full-right turn for the first j N // (P + 1) steps (j = 1 .. P), then the current "
-            "plan (0: none)"),
+            "plan (0: none)", node_default=_robust("saturated_prefixes"), note=_ROBUST_NOTE),
     Setting("rewarm_wind", float, 0.0, 0.0, 100.0, "m/s", "a step whose wind estimate is more than this from the "
             "estimate of the last warm-up runs warmup_iterations again (in real time within 60 % of control_dt); "
-            "0: only after a reset",
+            "0: only after a reset", node_default=_robust("rewarm_wind"), note=_ROBUST_NOTE,
             refused=tuple((e, "the flights of a batch share their iterations") for e in BATCHED)),
     Setting("plan_margin", float, 0.0, 0.0, 1.0, "", "the plan may exceed a_max by this fraction of a_max (the "
             "samples and the command are clipped to a_max): a plan at the limit flies the limit, not the mean of "
-            "clipped samples just inside it; 0: the plan stays within a_max",
+            "clipped samples just inside it; 0: the plan stays within a_max", node_default=_robust("plan_margin"),
+            note=_ROBUST_NOTE,
             refused=tuple((e, "their plans stay within a_max") for e in BATCHED)),
     # ------------------------------------------------------------------ cost: the cost mapping's knobs
     Setting("cost", str, "weights", None, None, "", "cost preset: pursuit (eq. 12), complex (eq. 13), robust "
-            "(strong wind, not in the paper) or weights (the cost.* weights below)", group="cost", attr="name",
-            node="cost.type", node_default="pursuit", choices=COST_PRESETS,
-            note="the node flies the paper's pursuit cost (eq. 12) unless told; a core cost mapping without "
-            "'cost' is a list of weights"),
+            "(the shipped controller: the cost.* weights below default to its terms, and a weight given overrides "
+            "that term) or weights (the cost.* weights below, the completion stop)", group="cost", attr="name",
+            node="cost.type", node_default="robust", choices=NODE_COST_TYPES,
+            note="the node flies the shipped controller (robust) unless told; a core cost mapping without 'cost' "
+            "is a list of weights, and the core also takes wind_track (a study preset)"),
     Setting("gain", float, 2.0, *_lim("pursuit_gain"), "", "pursuit gain k in the pursuit-effort term",
             group="cost", attr="pursuit_gain",
             note="the core's default is the scenario's pursuit.gain (2.0, eq. 9), which a mapping without "
@@ -198,34 +237,37 @@ SETTINGS: tuple[Setting, ...] = (
             "the horizon: stop (the paper's), hold (the completing step's cost repeats) or preset (robust: hold; "
             "pursuit, complex, weights: stop)", group="cost", choices=("preset",) + COMPLETIONS,
             note="preset: a core cost mapping says so by leaving the key out"),
-    Setting("path_distance", float, 0.0, *_lim("cost_weight"), "1/m", "weights: distance to the path",
-            group="cost", presets=_W),
-    Setting("target_distance", float, 0.0, *_lim("cost_weight"), "1/m", "weights: distance to the virtual target",
-            group="cost", presets=_W),
-    Setting("heading_error", float, 0.0, *_lim("cost_weight"), "1/rad", "weights: heading error", group="cost",
-            key="heading_error.weight", presets=_W),
-    Setting("heading_reference", str, "path", None, None, "", "weights: heading reference", group="cost",
-            key="heading_error.reference", choices=HEADING_REFERENCES, presets=_W),
-    Setting("heading_form", str, "abs", None, None, "", "weights: |e| or e^2", group="cost",
-            key="heading_error.form", choices=HEADING_FORMS, presets=_W),
-    Setting("pursuit_effort", float, 0.0, *_lim("cost_weight"), "", "weights: pursuit effort (eq. 12)",
-            group="cost", presets=_W),
-    Setting("control_effort", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "weights: a^2", group="cost",
-            presets=_W),
-    Setting("progress", float, 0.0, *_lim("cost_weight"), "", "weights: progress shortfall max(0, 1 - v_along / V) "
-            "per step", group="cost", key="progress.weight", presets=_W),
-    Setting("progress_reference", str, "path", None, None, "", "weights: progress along the path's segment (path) "
+    Setting("path_distance", float, 0.0, *_lim("cost_weight"), "1/m", "robust, weights: distance to the path",
+            group="cost", presets=_RW, node_default=_robust("path_distance"), note=_ROBUST_NOTE),
+    Setting("target_distance", float, 0.0, *_lim("cost_weight"), "1/m", "robust, weights: distance to the virtual target",
+            group="cost", presets=_RW, node_default=_robust("target_distance"), note=_ROBUST_NOTE),
+    Setting("heading_error", float, 0.0, *_lim("cost_weight"), "1/rad", "robust, weights: heading error", group="cost",
+            key="heading_error.weight", presets=_RW,
+            node_default=_robust("heading_error.weight"), note=_ROBUST_NOTE),
+    Setting("heading_reference", str, "path", None, None, "", "robust, weights: heading reference", group="cost",
+            key="heading_error.reference", choices=HEADING_REFERENCES, presets=_RW,
+            node_default=_robust("heading_error.reference"), note=_ROBUST_NOTE),
+    Setting("heading_form", str, "abs", None, None, "", "robust, weights: |e| or e^2", group="cost",
+            key="heading_error.form", choices=HEADING_FORMS, presets=_RW),
+    Setting("pursuit_effort", float, 0.0, *_lim("cost_weight"), "", "robust, weights: pursuit effort (eq. 12)",
+            group="cost", presets=_RW),
+    Setting("control_effort", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: a^2", group="cost",
+            presets=_RW),
+    Setting("progress", float, 0.0, *_lim("cost_weight"), "", "robust, weights: progress shortfall max(0, 1 - v_along / V) "
+            "per step", group="cost", key="progress.weight", presets=_RW,
+            node_default=_robust("progress.weight"), note=_ROBUST_NOTE),
+    Setting("progress_reference", str, "path", None, None, "", "robust, weights: progress along the path's segment (path) "
             "or towards the virtual target (target)", group="cost", key="progress.reference",
-            choices=PROGRESS_REFERENCES, presets=_W),
-    Setting("corridor", float, 0.0, *_lim("cost_weight"), "1/m^2", "weights: w max(0, d - corridor_width)^2 "
-            "beyond a half-width around the path", group="cost", key="corridor.weight", presets=_W),
-    Setting("corridor_width", float, 1.0, *_lim("cost_weight"), "m", "weights: the corridor's half-width",
-            group="cost", key="corridor.width", presets=_W),
+            choices=PROGRESS_REFERENCES, presets=_RW),
+    Setting("corridor", float, 0.0, *_lim("cost_weight"), "1/m^2", "robust, weights: w max(0, d - corridor_width)^2 "
+            "beyond a half-width around the path", group="cost", key="corridor.weight", presets=_RW),
+    Setting("corridor_width", float, 1.0, *_lim("cost_weight"), "m", "robust, weights: the corridor's half-width",
+            group="cost", key="corridor.width", presets=_RW),
     Setting("cost_to_go", float, 0.0, 0.0, 1e6, "1/m", "robust and weights (the paper presets take none): weight "
             "w of the minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
             "process for the path and the wind estimate; until it is ready the term prices the rollouts' peak path "
             "distance alone (0: off)", group="cost", key="cost_to_go.weight", presets=_RW, gate=True,
-            refused=_BATCH_CTG),
+            refused=_BATCH_CTG, node_default=_robust("cost_to_go.weight"), note=_ROBUST_NOTE),
     # ------------------------------------------------------------------ cost_to_go: CostToGoSettings
     Setting("cell", float, 0.5, 0.05, 100.0, "m", "cost-to-go grid cell in x and y", group="cost_to_go",
             presets=_RW, refused=_BATCH_CTG),
@@ -243,6 +285,9 @@ SETTINGS: tuple[Setting, ...] = (
             "a larger path leaves the term off, with a WARN", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
     Setting("max_time", float, 120.0, 0.1, 3600.0, "s", "cost-to-go: the value iteration's limit, in seconds of "
             "flight", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+    Setting("reach", float, 100.0, 1.0, 100000.0, "m", "cost-to-go: a grid covers at most this much of the path "
+            "ahead of the virtual target, and ends before the path comes back to itself (a shorter path that does "
+            "not is covered whole)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
     Setting("delay", float, 1.0, 0.0, 3600.0, "s", "cost-to-go, lockstep runner: a grid is used this long after "
             "its request", group="cost_to_go", node=None, refused=_BATCH_CTG,
             note="the nodes compute the grid in a worker process and use it when it arrives"),
@@ -263,10 +308,10 @@ SETTINGS: tuple[Setting, ...] = (
             "largest at this many points along it (the corner's kink falls between samples; 1: at the samples "
             "alone)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
     # ------------------------------------------------------------------ cost: keep-out zones
-    Setting("keep_out_penalty", float, 1e4, *_lim("keep_out_penalty"), "", "weights: cost per step inside a "
-            "keep-out zone", group="cost", key="keep_out.penalty", node="cost.keep_out.penalty", presets=_W),
-    Setting("keep_out_zones", tuple, (), *_lim("position"), "m", "weights: keep-out circles, flat [x, y, r, ...] "
-            "in map", group="cost", key="keep_out.zones", node="cost.keep_out.zones", presets=_W, gate=True),
+    Setting("keep_out_penalty", float, 1e4, *_lim("keep_out_penalty"), "", "robust, weights: cost per step inside a "
+            "keep-out zone", group="cost", key="keep_out.penalty", node="cost.keep_out.penalty", presets=_RW),
+    Setting("keep_out_zones", tuple, (), *_lim("position"), "m", "robust, weights: keep-out circles, flat [x, y, r, ...] "
+            "in map", group="cost", key="keep_out.zones", node="cost.keep_out.zones", presets=_RW, gate=True),
 )
 
 _BY_GROUP = {}

@@ -85,10 +85,11 @@ def mppi_specs() -> list[ParamSpec]:
 def cost_config(v: dict) -> dict:
     """The core's cost mapping from the ``cost.*`` parameters: every cost row of
     :mod:`~mppi_guidance_ros.core.settings` that the cost type reads, at its key (``preset``: the key left
-    out, the preset's rule); a mapping whose gate (the cost-to-go weight, the keep-out zones) is 0 or
-    empty is left out."""
+    out, the preset's rule). Under ``robust`` the parameters override the preset's terms (their defaults are
+    its values), as the keys of a core mapping do. A mapping whose gate is 0 or empty is off: the cost-to-go
+    term as weight 0 (the preset has it on), the keep-out zones left out."""
     kind = v["cost.type"]
-    cfg, off = {}, set()
+    cfg, off = {}, {}
     for s in settings.node_rows():
         if s.group == "mppi" or (s.presets and kind not in s.presets) or v[s.node] == "preset":
             continue
@@ -97,10 +98,12 @@ def cost_config(v: dict) -> dict:
         if sub:
             cfg.setdefault(head, {})[sub] = x
             if s.gate and not x:
-                off.add(head)
+                off[head] = x
         else:
             cfg[head] = x
-    return {k: x for k, x in cfg.items() if k not in off}
+    # a gate at 0 (the cost-to-go weight) turns the term off, also where the preset has it on
+    return {k: (off[k] if k in off and k in settings.ROBUST_COST else x) for k, x in cfg.items()
+            if k not in off or k in settings.ROBUST_COST}
 
 
 def _triples(flat: list, name: str) -> list:
