@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from ros_fixtures import RosHarness, make_odom, make_path, make_point, make_vector, params
+from ros_fixtures import PAPER_MPPI, RosHarness, make_odom, make_path, make_point, make_vector, params
 
 from mppi_guidance_ros.core.dynamics import step
 from mppi_guidance_ros.core.path import Path, VirtualTarget
@@ -21,7 +21,7 @@ V, R_LA, DT = 10.0, 5.0, 0.01
 PATHS = ([(0.0, 0.0), (30.0, 0.0), (30.0, 20.0)], [(0.0, 5.0), (20.0, 25.0), (40.0, 25.0)])
 BASE = dict(samples=96, horizon=15, control_dt=0.03, warmup_iterations=5, device="cpu", backend="array",
             mode="lockstep", on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0,
-            **{"cost.type": "complex"})   # odom_timeout: a stalled (loaded) process must not cold-start one side
+            rewarm_wind=0.0, plan_margin=0.0, **{"cost.type": "complex"})   # odom_timeout: a stalled (loaded) process must not cold-start one side
 
 
 def _start(i):
@@ -139,6 +139,34 @@ def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, 
 
 
 
+def test_the_per_vehicle_jit_fleet_flies_the_shipped_controller_with_a_grid_worker_per_vehicle():
+    """The node's defaults (robust: the cost-to-go term, rewarm_wind, plan_margin, the saturated prefixes) in fleet
+    mode on the CPU kernel: each vehicle's own MPPI flies them, its grid computed by its own worker; the batched
+    solve refuses them by name (test_unsupported_fleet_settings_are_refused_at_start_with_the_reason)."""
+    pytest.importorskip("numba")
+    names = _names(2)
+    kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend="jit", mode="lockstep",
+              on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0, vehicles=names,
+              fleet_max_wait=10.0, **{"cost.cost_to_go_cell": 1.0})
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
+        f = node.fleet
+        assert node.backend == "per-vehicle jit" and node.cost.name == "robust" and node.cost.cost_to_go == 3.0
+        assert (node.config.rewarm_wind, node.config.plan_margin, node.config.saturated_prefixes) == (0.5, 0.2, 3)
+        d = Driver(h, names)
+        got = d.fly(30)
+        ms = [f.jit_vehicles.mppi(i) for i in range(len(names))]
+        assert all(m.cost_to_go is not None and m.cost_to_go.mode == "worker" for m in ms)
+        assert ms[0].cost_to_go.worker is not ms[1].cost_to_go.worker
+        # the grids arrive from the workers while the vehicles fly on (lockstep waits for the commands only)
+        for _ in range(2000):
+            if all(m.cost_to_go.grid is not None for m in ms):
+                break
+            d.fly(1)
+        assert all(m.cost_to_go.grid is not None for m in ms), [m.cost_to_go.status() for m in ms]
+        assert all(np.abs(got[n]).max() > 0.1 for n in names)
+
+
 def test_tunables_changed_in_flight_apply_to_every_vehicle_as_to_single_controllers():
     from rclpy.parameter import Parameter  # noqa: PLC0415
 
@@ -199,11 +227,13 @@ def test_a_completed_vehicle_gets_zero_and_the_others_fly_on():
     ({"on_complete": "loiter"}, r"on_complete 'loiter'"),
     ({"publish_candidates": True}, r"publish_candidates"),
     ({"seed": 2**31 - 1}, r"seed: 2147483647 \+ 1"),
-    ({"cost.type": "robust", "cost.cost_to_go": 3.0}, r"cost.cost_to_go: fleet mode does not fly the cost-to-go"),
-    ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode's batched solve does not fly it \(the flights of a batch share "
-                           r"their iterations\), got 0.5; set it to 0"),
-    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's batched solve does not fly it \(their plans stay within "
-                            r"a_max\), got 0.05; set it to 0"),
+    ({"cost.type": "robust", "cost.cost_to_go": 3.0}, r"cost.cost_to_go: fleet mode's batched solve \(array on cpu\) "
+                                                      r"does not fly the cost-to-go term"),
+    ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode's batched solve \(array on cpu\) does not fly it \(the flights of "
+                           r"a batch share their iterations\), got 0.5; set it to 0, or fly the fleet on the CPU with "
+                           r"backend jit"),
+    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's batched solve \(array on cpu\) does not fly it \(their plans "
+                            r"stay within a_max\), got 0.05; set it to 0"),
 ])
 def test_unsupported_fleet_settings_are_refused_at_start_with_the_reason(change, match):
     kw = {**BASE, "vehicles": ["uav1", "uav2"], **change}
@@ -240,7 +270,7 @@ def test_gpu_fleet_commands_equal_single_vehicle_kernel_controllers(monkeypatch)
     monkeypatch.setenv("MPPI_CUDA_BLOCK", "128")
     names, steps = _names(4), 30
     # (BASE's odom_timeout: on an H100 the first launch blocked the executor ~1.4 s while the driver waited)
-    gpu = {**BASE, "device": "cuda", "backend": "auto", "cost.type": "pursuit"}
+    gpu = {**BASE, **PAPER_MPPI, "device": "cuda", "backend": "auto"}
     with RosHarness() as h:
         fleet = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, fleet_max_wait=10.0, **gpu))
         assert fleet.fleet.device == "cuda"
@@ -347,11 +377,11 @@ def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates
         assert fleet.vehicles[2].inputs.odom_stale
 
 
-@pytest.mark.parametrize("cost", ["robust", "complex"])
-def test_the_batched_cpu_step_equals_single_mppi_for_the_shipped_robust_cost(cost):
-    """The fleet's CPU solver (core.campaign CpuBatchedMPPI) with the shipped cost (robust: course
-    heading and progress terms, which take the wind per flight) gives each vehicle the commands of
-    a single array-backend MPPI with its seed (it raised TypeError on the per-flight wind)."""
+@pytest.mark.parametrize("cost", ["wind_track", "complex"])
+def test_the_batched_cpu_step_equals_single_mppi_for_the_wind_stage_costs(cost):
+    """The fleet's CPU solver (core.campaign CpuBatchedMPPI) with the wind stage costs (course heading and
+    progress terms, which take the wind per flight) gives each vehicle the commands of a single array-backend
+    MPPI with its seed (it raised TypeError on the per-flight wind)."""
     from mppi_guidance_ros.core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
     from mppi_guidance_ros.core.costs import cost_from_config  # noqa: PLC0415
     from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig  # noqa: PLC0415

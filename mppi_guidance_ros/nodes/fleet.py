@@ -31,7 +31,9 @@ first step after a cold start (``warmup_iterations``) are solved in separate cal
 
 On the CPU with ``backend: auto`` (numba importable) or ``jit``, each vehicle runs its own MPPI on the
 fused CPU kernel, one after the other within the tick (one vehicle's kernel already uses every
-core); vehicle ``i`` then flies exactly the commands of a single jit controller with seed ``i``.
+core); vehicle ``i`` then flies exactly the commands of a single jit controller with seed ``i``, every
+setting included (the cost-to-go term with a grid worker per vehicle, ``rewarm_wind``, ``plan_margin``). The
+batched solves (``backend: array`` on the CPU, the fused kernel on CUDA) refuse those three by name.
 
 Refused at start, with the reason (docs/NODES.md, "Fleet"): ``deadline_policy: adapt`` (the batch
 does not shrink its work), ``on_complete: loiter``, ``publish_candidates``, backend ``array`` on CUDA,
@@ -54,6 +56,7 @@ from ..core.mppi import resolve_backend
 from ..core.mppi_result import predict_trajectory
 from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
+from .fleet_jit import JitVehicles
 from .fleet_realtime import FleetRealtime
 from .fleet_vehicle import Vehicle
 from .inputs import PENDING
@@ -108,28 +111,6 @@ def declare_fleet(node) -> list:
     return value
 
 
-class _JitGroup:
-    """The CPU fleet's solver for one path: the vehicles' own MPPI on the fused CPU kernel (``jit``),
-    one after the other, with the batched solvers' ``command`` interface. Vehicle ``i`` flies the
-    commands of a single jit controller with seed + i (its MPPI is that controller's)."""
-
-    def __init__(self, fleet, path):
-        self.fleet, self.path = fleet, path
-
-    def command(self, idx, state, seg, ss, wind, first=False):
-        from ..core.path import TargetState  # noqa: PLC0415
-
-        accel, ess = np.empty(len(idx)), np.empty(len(idx))
-        for k, i in enumerate(idx):
-            m = self.fleet.jit_mppi(int(i))
-            if m.path is not self.path:
-                m.set_path(self.path)
-            res = m.command(state[k], TargetState(int(seg[k]), float(ss[k])), (float(wind[k, 0]), float(wind[k, 1])))
-            self.fleet.jit_results[int(i)] = res
-            accel[k], ess[k] = res.accel, res.ess
-        return accel, ess
-
-
 class FleetControl:
     """Fleet mode of an ``MppiControllerNode`` (see the module docstring). The node hands it its
     ``watchdog``, ``health`` and ``on_time_base_reset``."""
@@ -152,21 +133,24 @@ class FleetControl:
         # CPU: each vehicle's own fused CPU kernel (jit), one after the other in the tick (one vehicle's
         # kernel already uses every core: batching them buys nothing), or the batched NumPy solver (array).
         self.jit = self.device == "cpu" and backend == "jit"
-        self._jit_m = [None] * len(vehicles)   # jit: vehicle i's MPPI (seed + i)
-        self.jit_results = {}                  # jit: vehicle i's last MPPIResult (its optimal path)
+        self.jit_vehicles = JitVehicles(self, len(vehicles)) if self.jit else None   # jit: each vehicle's MPPI
         if self.device == "cuda" and backend not in ("auto", "kernel"):
             raise ConfigError(f"backend: fleet mode on CUDA runs the batched fused kernel; {p['backend']!r} is not "
                               "supported (use auto or kernel)")
-        if node.cost.cost_to_go:
-            raise ConfigError(f"cost.cost_to_go: fleet mode does not fly the cost-to-go term (one grid per vehicle "
-                              f"and wind estimate), got {node.cost.cost_to_go!r}; set it to 0")
-        from ..core.campaign.spec import UNBATCHED_MPPI  # noqa: PLC0415
+        if not self.jit:   # the per-vehicle jit path is a full MPPI each; the batched solves refuse by name
+            if node.cost.cost_to_go:
+                raise ConfigError(f"cost.cost_to_go: fleet mode's batched solve ({backend} on {self.device}) does not "
+                                  f"fly the cost-to-go term (one grid per vehicle and wind estimate), got "
+                                  f"{node.cost.cost_to_go!r}; set it to 0, or fly the fleet on the CPU with backend "
+                                  "jit (each vehicle its own MPPI)")
+            from ..core.campaign.spec import UNBATCHED_MPPI  # noqa: PLC0415
 
-        for key, why in UNBATCHED_MPPI.items():
-            value = getattr(node.config, key)
-            if value:
-                raise ConfigError(f"{key}: fleet mode's batched solve does not fly it ({why}), got {value!r}; "
-                                  "set it to 0")
+            for key, why in UNBATCHED_MPPI.items():
+                value = getattr(node.config, key)
+                if value:
+                    raise ConfigError(f"{key}: fleet mode's batched solve ({backend} on {self.device}) does not fly "
+                                      f"it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU with "
+                                      "backend jit")
         if self.device == "cuda":
             from ..core.mppi import missing_features  # noqa: PLC0415
 
@@ -226,10 +210,8 @@ class FleetControl:
             return
         self._key = key
         self.solvers.clear()
-        for m in self._jit_m:  # as the single controller's _apply
-            if m is not None:
-                m.update_config(n.config, n.cost)
-                m.airspeed, m.look_ahead = n.params["airspeed"], n.params["look_ahead"]
+        if self.jit:   # as the single controller's _apply
+            self.jit_vehicles.update_config(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"])
         if self._shared is not None:
             if self.device == "cpu":
                 np.clip(self._shared[0], -n.config.a_max, n.config.a_max, out=self._shared[0])
@@ -248,7 +230,7 @@ class FleetControl:
         args = ([n.config] * F, [int(n.params["seed"]) + i for i in range(F)], n.cost, path, n.params["airspeed"],
                 n.params["look_ahead"])
         if self.jit:
-            s = _JitGroup(self, path)
+            s = self.jit_vehicles.group(path)
         elif self.device == "cuda":
             from ..core.campaign.batched_cuda import CudaBatchedMPPI  # noqa: PLC0415
 
@@ -281,8 +263,8 @@ class FleetControl:
             return
         v.reset_requested = False
         v.steps, v.iters, v.job_ns = 0, 0, None
-        if self._jit_m[v.index] is not None:
-            self._jit_m[v.index].reset()
+        if self.jit:
+            self.jit_vehicles.reset(v.index)
         if self._shared is None:
             return
         if self.device == "cpu":
@@ -466,7 +448,7 @@ class FleetControl:
     def sequence_of(self, v: Vehicle):
         """Vehicle ``v``'s warm-start sequence (NumPy, a copy)."""
         if self.jit:
-            return self.jit_mppi(v.index).sequence()
+            return self.jit_vehicles.mppi(v.index).sequence()
         if self.device == "cpu":
             return np.array(self._shared[0][v.index], dtype=float)
         N = self.node.config.horizon
@@ -474,7 +456,7 @@ class FleetControl:
 
     def set_sequence_of(self, v: Vehicle, seq) -> None:
         if self.jit:
-            self.jit_mppi(v.index).set_sequence(seq)
+            self.jit_vehicles.mppi(v.index).set_sequence(seq)
         elif self.device == "cpu":
             self._shared[0][v.index] = seq
         else:
@@ -495,8 +477,8 @@ class FleetControl:
 
         from .conversions import set_stamp, yaw_to_quaternion  # noqa: PLC0415
 
-        if self.jit and v.index in self.jit_results:
-            traj = self.jit_results[v.index].optimal_trajectory
+        if self.jit and v.index in self.jit_vehicles.results:
+            traj = self.jit_vehicles.results[v.index].optimal_trajectory
         else:
             if shifted is None:
                 shifted = np.asarray(self._shared[0][v.index] if self.device == "cpu" else solver.U[v.index],
@@ -514,22 +496,12 @@ class FleetControl:
             msg.poses.append(ps)
         v.opt_pub.publish(msg)
 
-    def jit_mppi(self, i: int):
-        """Vehicle ``i``'s MPPI on the CPU kernel (built on first use: seed + i, the fleet's settings)."""
-        m = self._jit_m[i]
-        if m is None:
-            from ..core.mppi import MPPI  # noqa: PLC0415
-
-            n, v = self.node, self.vehicles[i]
-            m = MPPI(n.config, n.cost, v.path, n.params["airspeed"], n.params["look_ahead"], device="cpu",
-                     seed=v.seed, backend="jit")
-            self._jit_m[i] = m
-        return m
-
     # ---------------------------------------------------------------- node hooks
     def stop(self) -> None:
         if self.rt is not None:
             self.rt.stop()
+        if self.jit:
+            self.jit_vehicles.close()   # the vehicles' cost-to-go workers
 
     def watchdog(self) -> None:
         for v in self.vehicles:

@@ -166,7 +166,7 @@ class Vehicle:
             self.fleet.cold_start(self)
             self.fleet.prune_solvers()
             if self.fleet.jit:
-                self.fleet.jit_mppi(self.index)  # its buffers now, not in the first tick
+                self.fleet.jit_vehicles.mppi(self.index)  # its buffers and grid worker now, not in the first tick
         if self.pending_path is not None:
             ns, got = self.pending_path
             self.pending_path = None
