@@ -5,11 +5,15 @@
         --preset fast --device auto --output results/sweep
     mppi_guidance_campaign --campaign-file F --shard 0/4 --output parts/0      # one of four parts
     mppi_guidance_campaign merge parts/0 parts/1 parts/2 parts/3 --output results/mc
+    mppi_guidance_campaign --campaign-file missions --solver runner --jobs 2 --output results/missions
+    mppi_guidance_campaign --campaign-file missions --flight 17 --output replay_17   # one flight again
 
 Writes ``flights.csv`` (one row per flight), ``part.json`` (what was flown: the campaign's
 digest, the shard, the device) and, for a whole campaign or a merge, ``summary.json`` (win rates
 with 95 % intervals, cost ratios, percentiles, sweep recommendations) and figures under
-``figures/``. Bad input of any kind: one line on stderr, exit code 2.
+``figures/``. ``--flight N`` flies flight N alone: its row (``flights.csv``), its scenario file
+(``scenario.yaml``) and the ``mppi_guidance_demo`` command that flies that file. Bad input of any
+kind: one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -17,14 +21,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
 
 from .core.backend import DEVICES, DeviceError, resolve_device
 from .core.campaign import report
+from .core.campaign.perflight import default_jobs
 from .core.campaign.planner import SOLVERS, parse_shard, run_campaign
+from .core.campaign.replay import case_of_flight, write_scenario
 from .core.campaign.spec import MPPI_KEYS, campaign_from_scenario, list_campaigns, load_campaign
 from .core.validation import ConfigError
 from .cli_types import integer
@@ -54,7 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--master-seed", type=_count0, default=0, help="with --scenario (default 0)")
     p.add_argument("--device", choices=DEVICES, default="auto")
     p.add_argument("--solver", choices=SOLVERS, default="auto",
-                   help="batched MPPI solver: auto (CUDA on a CUDA device), cpu, cuda")
+                   help="auto (the batched engine of the device, CUDA on a CUDA device; the per-flight engine for "
+                        "runs it cannot fly and for random missions), cpu, cuda (batched) or runner (every flight "
+                        "alone, the scenario runner, all controllers and MPPI settings)")
+    p.add_argument("--jobs", type=_jobs, help=f"processes of the per-flight engine (default: the cores, "
+                                              f"{default_jobs()} here)")
+    p.add_argument("--flight", type=_count0f, help="fly this flight number alone: its row, scenario.yaml and "
+                                                   "the mppi_guidance_demo command")
     p.add_argument("--shard", default="0/1", help="fly variations i, i+n, ... of the campaign (i/n)")
     p.add_argument("--output", help="output directory (required unless --list)")
     p.add_argument("--no-figures", action="store_true")
@@ -72,6 +86,8 @@ def build_merge_parser() -> argparse.ArgumentParser:
 
 _count = integer("--flights", 1)
 _count0 = integer("--master-seed", 0, 2**63 - 1, "2^63)")
+_count0f = integer("--flight", 0)
+_jobs = integer("--jobs", 1, 4096)
 
 
 def parse_sweep(items) -> dict:
@@ -264,10 +280,71 @@ def _print_summary(summary, out=None):
               f"[{lo * 100:.1f}, {hi * 100:.1f}], cost ratio median {c['cost_ratio_median']:.3g}", file=out)
     for s in summary["sweeps"]:
         print(f"  sweep {s['parameter']} ({s['run']}): recommended {s['recommended']:g}", file=out)
+    for e in summary["runs"]:
+        d = e.get("detectors")
+        if d:
+            toi = d["time_over_ideal"]["p50"]
+            print(f"  {(e['path'] + ' ') if e['path'] else ''}{e['run']:<22s} pt {e['point']}: of {d['n']}: "
+                  f"not completed {d['not_completed']}, looped {d['loops']} ({d['extra_turns']} extra turns), "
+                  f"stalled {d['stalled']}, turned around {d['turned_around']}, left the corridor "
+                  f"{d['left_corridor']}; time over ideal median {'-' if toi is None else f'{toi:.3g}'}", file=out)
+    worst = [w for w in summary.get("worst_flights", []) if w["fired"]]
+    if worst:
+        print("  worst flights (fly one again alone with its command):", file=out)
+        for w in worst:
+            print(f"    {w['run']} flight {w['flight']} ({w['family'] or 'variation ' + str(w['variation'])}): "
+                  f"{', '.join(w['fired'])}" + (f"\n      {w['command']}" if w["command"] else ""), file=out)
+
+
+def replay_args(a, spec) -> list:
+    """The arguments that name this campaign (a flight's replay command adds ``--flight N``)."""
+    if a.campaign_file:
+        out = ["--campaign-file", a.campaign_file]
+    else:
+        out = ["--scenario", a.scenario, "--master-seed", str(a.master_seed)] + (["--runs", a.runs] if a.runs else [])
+        out += [f"--sweep={s}" for s in a.sweep]
+    out += ["--flights", str(spec.flights)] + (["--preset", a.preset] if a.preset else [])
+    return out + (["--solver", a.solver] if a.solver != "auto" else [])
+
+
+def _replay(spec, a, device) -> int:
+    """``--flight N``: the flight alone, its row, its scenario file and the demo command."""
+    res = run_campaign(spec, device=device, solver=a.solver, jobs=1, only=[a.flight])
+    os.makedirs(a.output, exist_ok=True)
+    report.write_csv(res["rows"], os.path.join(a.output, "flights.csv"))
+    case = case_of_flight(spec, a.flight)
+    cmd = write_scenario(spec, case, os.path.join(a.output, "scenario.yaml"))
+    r = res["rows"][0]
+    fired = report.fired_detectors(r)
+    print(f"flight {a.flight} ({r['run']}, variation {r['variation']}, {res['meta']['solver']}): cost {r['cost_sum']:.4g}, "
+          f"completed {r['completed']}, time {r['time_to_complete']}, {', '.join(fired) or 'no detector fired'}")
+    print(f"wrote {a.output}/flights.csv and {a.output}/scenario.yaml; fly the scenario alone with:\n  {cmd}")
+    return 0
+
+
+class _Terminated(Exception):
+    """SIGTERM: unwinds like an interrupt, so that the per-flight engine's process pool is stopped with it."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    try:
+        return _main(argv)
+    except _Terminated:
+        print(f"{PROG}: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _main(argv) -> int:
     try:
         if argv and argv[0] == "merge":
             a = build_merge_parser().parse_args(argv[1:])
@@ -300,12 +377,19 @@ def main(argv=None) -> int:
             spec = campaign_from_scenario(a.scenario, a.flights, preset=a.preset or "paper",
                                           sweep=parse_sweep(a.sweep), master_seed=a.master_seed, runs=runs)
         shard = parse_shard(a.shard, spec.flights)
+        if a.flight is not None:
+            case_of_flight(spec, a.flight)   # a number the campaign does not fly: refused before any work
+            if shard != (0, 1):
+                raise ConfigError("--flight: flies one flight; leave out --shard")
         if os.path.exists(a.output) and not os.path.isdir(a.output):
             raise ConfigError(f"--output: {a.output!r} exists and is not a directory")
         device = resolve_device(a.device, log=lambda m: print(f"{PROG}: {m}", file=sys.stderr))
         os.makedirs(a.output, exist_ok=True)
+        if a.flight is not None:
+            return _replay(spec, a, device)
         prog = Progress(f"{spec.name[:30]} {shard[0]}/{shard[1]}", quiet=a.quiet)
-        result = run_campaign(spec, device=device, shard=shard, solver=a.solver, progress=prog)
+        result = run_campaign(spec, device=device, shard=shard, solver=a.solver, progress=prog, jobs=a.jobs)
+        result["meta"]["replay_args"] = replay_args(a, spec)
         if shard[1] > 1:
             report.write_part(result, a.output)
             print(f"{PROG}: wrote part {shard[0]}/{shard[1]} ({len(result['rows'])} flights) to {a.output}; "

@@ -82,12 +82,12 @@ def test_flights_of_a_wind_campaign_equal_run_closed_loop_to_1e9():
 
 
 def test_a_campaign_with_saturated_samples_equals_run_closed_loop_to_1e9():
-    """The strong-wind scenario's robust run draws the two saturated samples (mppi.saturated_samples); the
+    """The strong-wind scenario's wind_track run draws the two saturated samples (mppi.saturated_samples); the
     batched CPU engine draws them too, and its paper-cost run does not."""
     spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 2, "master_seed": 3, "duration": 2.0,
-                           "runs": ["mppi_robust", "mppi_paper_cost"], "baseline": "mppi_paper_cost",
+                           "runs": ["mppi_wind_track", "mppi_paper_cost"], "baseline": "mppi_paper_cost",
                            "vary": {"initial_state": {"heading_deg": [-30, 30]}, "mppi": {"samples": 128}}})
-    assert [flight_case(spec, 0, r, 0).run.mppi.saturated_samples for r in ("mppi_robust", "mppi_paper_cost")] == [
+    assert [flight_case(spec, 0, r, 0).run.mppi.saturated_samples for r in ("mppi_wind_track", "mppi_paper_cost")] == [
         True, False]
     rows = run_campaign(spec)["rows"]
     assert len(rows) == 4
@@ -106,7 +106,7 @@ def test_the_cpu_batch_draws_the_saturated_prefixes_like_the_single_flight_array
     from mppi_guidance_ros.core.path import TargetState  # noqa: PLC0415
 
     scn = load_scenario("trapezoid_strong_wind", preset="fast")
-    run = scn.run("mppi_robust")
+    run = scn.run("mppi_wind_track")
     cfgs = [dataclasses.replace(run.mppi, samples=96, saturated_samples=True, saturated_prefixes=3, lambda_=lam)
             for lam in (0.2, 1.0)]
     seeds = [4, 9]
@@ -254,10 +254,12 @@ def test_campaign_validation_names_field_and_value(change, match):
         parse_campaign(dict(WIND_CAMPAIGN, **change))
 
 
-def test_controllers_the_batched_engine_does_not_fly_are_refused():
-    with pytest.raises(ConfigError, match=r"runs\[0\]: run 'npfg' uses controller 'npfg'; the campaign engine flies "
-                                          r"mppi, pursuit"):
-        parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "runs": ["npfg"]})
+def test_controllers_the_batched_engine_does_not_fly_are_refused_by_the_batched_solver_alone():
+    # the campaign accepts them (the per-flight engine flies every run); solver cpu refuses them by name
+    spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "runs": ["npfg"], "duration": 0.05})
+    with pytest.raises(ConfigError, match=r"solver: 'cpu' cannot fly run 'npfg' uses controller 'npfg'; the batched "
+                                          r"engine flies mppi, pursuit; use solver 'runner'"):
+        run_campaign(spec, solver="cpu")
 
 
 def test_cli_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys):
@@ -361,7 +363,7 @@ def test_shipped_campaign_files_validate():
 
     for n in names:
         spec = load_campaign(os.path.join(d, n))
-        assert spec.flights == 1000 and spec.baseline in [r.name for r in spec.runs]
+        assert spec.flights == (200 if n == "missions.yaml" else 1000) and spec.baseline in [r.name for r in spec.runs]
 
 
 # -- CUDA ------------------------------------------------------------------------------------------

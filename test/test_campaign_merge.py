@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from mppi_guidance_ros import campaign_cli
+from mppi_guidance_ros.core.campaign.planner import COLUMNS
 from mppi_guidance_ros.core.campaign import parse_shard, report
 from mppi_guidance_ros.core.validation import ConfigError
 
@@ -135,8 +136,6 @@ def _edit_csv(work, edit):
 
 
 def _cell(line, column, value):
-    from mppi_guidance_ros.core.campaign.planner import COLUMNS  # noqa: PLC0415
-
     cells = line.split(",")
     cells[COLUMNS.index(column)] = value
     return ",".join(cells)
@@ -149,8 +148,8 @@ def _cell(line, column, value):
     (lambda ls: [ls[0], _cell(ls[1], "cost_sum", "cheap")] + ls[2:], ["flights.csv", "line 2", "cost_sum:"]),
     (lambda ls: [ls[0], _cell(ls[1], "cost_sum", "")] + ls[2:], ["flights.csv", "line 2", "cost_sum:", "empty"]),
     (lambda ls: [ls[0], _cell(ls[1], "completed", "yes")] + ls[2:], ["flights.csv", "line 2", "completed:"]),
-    (lambda ls: [ls[0], ls[1][:20]] + ls[2:], ["flights.csv", "line 2", "28 columns"]),
-    (lambda ls: [ls[0], ls[1] + ",9"] + ls[2:], ["flights.csv", "line 2", "28 columns"]),
+    (lambda ls: [ls[0], ls[1][:20]] + ls[2:], ["flights.csv", "line 2", f"{len(COLUMNS)} columns"]),
+    (lambda ls: [ls[0], ls[1] + ",9"] + ls[2:], ["flights.csv", "line 2", f"{len(COLUMNS)} columns"]),
     (lambda ls: [ls[0], _cell(ls[1], "variation", "1")] + ls[2:], ["flights.csv", "line 2", "variation:",
                                                                       "not one of the part's"]),
     (lambda ls: [ls[0], _cell(ls[1], "run", "mppi")] + ls[2:], ["flights.csv", "line 2", "run:"]),

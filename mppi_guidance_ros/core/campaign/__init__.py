@@ -5,7 +5,13 @@
 * :mod:`.engine`: the batched closed loop (simulator, virtual target, NDO, pursuit on arrays of M;
   the CPU batched MPPI solver);
 * :mod:`.batched_cuda`: the CUDA solver, M x K samples in one fused launch;
-* :mod:`.runner`: planning, shards, batches, row labels;
+* :mod:`.perflight`: the per-flight engine (every flight alone by the scenario runner, in a process
+  pool: every controller and MPPI setting);
+* :mod:`.missions`: random missions (a path, start and wind per variation);
+* :mod:`.detectors`: failure detectors over a flight's trajectory (extra turns, stalls, turn-arounds,
+  time over ideal, corridor exits), in every engine's rows;
+* :mod:`.replay`: one flight again alone, and its scenario file;
+* :mod:`.planner`: planning, shards, batches, the engine of each run, row labels;
 * :mod:`.report`: CSV/JSON, merging shards, statistics (win rates with confidence intervals,
   cost ratios, percentiles, sweeps).
 """

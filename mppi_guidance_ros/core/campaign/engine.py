@@ -37,6 +37,7 @@ from ..dynamics import step, wrap_angle
 from ..mppi import saturated_columns
 from ..path import advance_target, path_distance
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
+from .detectors import DETECTOR_METRICS, TRAJECTORY_KEYS, DetectorSettings, detect, stride
 
 TWO_PI = 2.0 * math.pi
 
@@ -181,15 +182,16 @@ class CpuBatchedMPPI:
 
 
 FLIGHT_METRICS = ("cost_sum", "completed", "time_to_complete", "max_cross_track_error", "mean_cross_track_error",
-                  "max_abs_accel", "min_ess", "final_wind_error")
+                  "max_abs_accel", "min_ess", "final_wind_error") + DETECTOR_METRICS
 
 
-def fly_batch(cases, solver_factory=None, progress=None) -> list:
+def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSettings | None = None) -> list:
     """Fly the :class:`~mppi_guidance_ros.core.campaign.spec.FlightCase` s of one run together.
 
     ``solver_factory(configs, seeds, cost, path, airspeed, look_ahead)`` builds the batched MPPI
-    solver (default :class:`CpuBatchedMPPI`). Returns one dict of :data:`FLIGHT_METRICS` per case.
-    ``progress(steps_done, steps_total)`` is called now and then.
+    solver (default :class:`CpuBatchedMPPI`). Returns one dict of :data:`FLIGHT_METRICS` per case
+    (the failure detectors of :mod:`.detectors` over each flight's trajectory, sampled every
+    ``detectors.sample_dt``, in float32). ``progress(steps_done, steps_total)`` is called now and then.
     """
     if not cases:
         return []
@@ -233,6 +235,10 @@ def fly_batch(cases, solver_factory=None, progress=None) -> list:
     accel = np.zeros(M)
     werr = np.zeros(M)
     act = np.arange(M)
+    settings = detectors or DetectorSettings()
+    n_stride = stride(settings, scn.sim_dt)
+    rec = np.full((len(TRAJECTORY_KEYS) - 1, n_steps // n_stride + 1, M), np.nan, dtype=np.float32)
+    n_rec = np.zeros(M, dtype=np.int64)
     score = scn.score
     score_wind = "wind" in inspect.signature(score.stage).parameters
     if progress is not None:
@@ -262,6 +268,11 @@ def fly_batch(cases, solver_factory=None, progress=None) -> list:
             west = np.zeros_like(wt)
         tx = pa.start[sg, 0] + ss * pa.direction[sg, 0]
         ty = pa.start[sg, 1] + ss * pa.direction[sg, 1]
+        if k % n_stride == 0:   # the trajectory of the detectors: x, y, heading, arc, wind_x, wind_y
+            r = k // n_stride
+            for c, v in enumerate((xa, ya, pa_, path.arc_start[sg] + ss, wt[:, 0], wt[:, 1])):
+                rec[c, r, act] = v
+            n_rec[act] += 1
         if k % period == 0:
             if mppi:
                 cmd, ess = solver.command(act, X[act], sg, ss, west, first=k == 0)
@@ -302,6 +313,9 @@ def fly_batch(cases, solver_factory=None, progress=None) -> list:
                      "max_abs_accel": float(amax[i]) if n else 0.0,
                      "min_ess": float(min_ess[i]) if math.isfinite(min_ess[i]) else None,
                      "final_wind_error": float(werr[i])})
+        nr = int(n_rec[i])
+        traj = dict(zip(TRAJECTORY_KEYS[1:], rec[:, :nr, i]), t=np.arange(nr) * (n_stride * scn.sim_dt))
+        rows[-1].update(detect(traj, path, scn.airspeed, R, rows[-1]["time_to_complete"], settings))
     return rows
 
 

@@ -17,14 +17,18 @@ import numpy as np
 
 from ..validation import ConfigError
 from .engine import FLIGHT_METRICS, CpuBatchedMPPI, fly_batch
-from .spec import MAX_FLIGHTS, CampaignSpec, draw_variation, flight_case
+from .perflight import default_jobs, fly_cases, runner_backend
+from .replay import case_of_flight
+from .spec import MAX_FLIGHTS, CampaignSpec, batched_refusal, draw_variation, flight_case
 
-SOLVERS = ("auto", "cpu", "cuda")
+SOLVERS = ("auto", "cpu", "cuda", "runner")
 CPU_BATCH_SAMPLES = 1 << 22     # K x N x flights per CPU batch (memory: ~10 float64 arrays of it)
 CUDA_BATCH_FLIGHTS = 20000
+GUIDANCE_BATCH_FLIGHTS = 8192   # pursuit flights per batch (each keeps its sampled trajectory)
 LABELS = ("flight", "variation", "path", "run", "controller", "point", "seed", "lambda", "noise_sigma", "nu", "samples",
           "dx", "dy", "dheading_deg", "wind_model", "wind_speed", "wind_direction_deg", "wind_amplitude",
-          "wind_frequency", "wind_intensity")
+          "wind_frequency", "wind_intensity", "family", "path_length", "n_legs", "wind_ratio", "start_x", "start_y",
+          "start_heading_deg", "duration")
 COLUMNS = LABELS + FLIGHT_METRICS
 
 
@@ -79,10 +83,16 @@ def labels(case) -> dict:
             "dx": var.dx, "dy": var.dy, "dheading_deg": var.dheading_deg,
             "wind_model": run.wind.name, "wind_speed": wp.get("speed"), "wind_direction_deg": wp.get("direction_deg"),
             "wind_amplitude": wp.get("amplitude"), "wind_frequency": wp.get("frequency"),
-            "wind_intensity": wp.get("intensity")}
+            "wind_intensity": wp.get("intensity"), "family": var.mission.family if var.mission else None,
+            "path_length": case.scenario.path.total_length, "n_legs": case.scenario.path.n_segments,
+            "wind_ratio": var.mission.wind_ratio if var.mission else None,
+            "start_x": case.scenario.initial_state[0], "start_y": case.scenario.initial_state[1],
+            "start_heading_deg": math.degrees(case.scenario.initial_state[2]), "duration": case.scenario.duration}
 
 
 def resolve_solver(solver: str, device: str) -> str:
+    """The solver ``solver`` means on ``device``: ``auto`` is the batched one of the device (a run it
+    cannot fly goes to the per-flight engine, :func:`run_solvers`)."""
     if solver not in SOLVERS:
         raise ConfigError(f"solver: unknown value {solver!r} (expected one of {', '.join(SOLVERS)})")
     if solver == "auto":
@@ -92,11 +102,37 @@ def resolve_solver(solver: str, device: str) -> str:
     return solver
 
 
+def run_solvers(spec: CampaignSpec, solver: str, device: str) -> tuple:
+    """``({run: solver}, {run: why})``: the engine of each run and, where ``auto`` sent a run to the
+    per-flight engine (``runner``), the reason. ``cpu`` / ``cuda`` refuse a run the batched engine
+    cannot fly, by name and with the reason."""
+    batched = resolve_solver(solver, device)
+    out, notes = {}, {}
+    for r in spec.runs:
+        why = batched_refusal(r)
+        if solver == "runner":
+            out[r.name] = "runner"
+        elif solver != "auto":
+            if why:
+                raise ConfigError(f"solver: {solver!r} cannot fly {why}; use solver 'runner' (or 'auto')")
+            out[r.name] = batched
+        elif why:
+            out[r.name], notes[r.name] = "runner", why
+        elif spec.missions is not None:
+            out[r.name] = "runner"
+            notes[r.name] = "random missions: one path per flight, so batches of one (the per-flight engine is faster)"
+        else:
+            out[r.name] = batched
+    return out, notes
+
+
 def batches(cases, solver: str):
     """Cases grouped into batches: one run each (and one K on the CPU), bounded in size."""
     groups = {}
     for c in cases:
         k = (c.path_index, c.run_index) + ((c.run.mppi.samples,) if (solver == "cpu" and c.run.mppi) else ())
+        if c.variation.mission is not None:   # a path per variation
+            k = (c.variation.index,) + k
         groups.setdefault(k, []).append(c)
     for key in sorted(groups):
         g = groups[key]
@@ -106,22 +142,30 @@ def batches(cases, solver: str):
         elif r.mppi is not None:
             size = max(1, CPU_BATCH_SAMPLES // (r.mppi.samples * r.mppi.horizon))
         else:
-            size = 100000
+            size = GUIDANCE_BATCH_FLIGHTS
         for i in range(0, len(g), size):
             yield g[i:i + size]
 
 
 def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: str = "auto", progress=None,
-                 block: int | None = None) -> dict:
+                 block: int | None = None, jobs: int | None = None, only=None) -> dict:
     """Fly a campaign's shard. Returns ``{"rows": [...], "meta": {...}}`` (rows ordered by flight).
 
-    ``device`` is ``cpu`` or ``cuda`` (resolved); ``solver`` ``auto`` | ``cpu`` | ``cuda`` picks the
-    batched MPPI solver. ``progress(done_flight_steps, total_flight_steps)`` reports progress.
+    ``device`` is ``cpu`` or ``cuda`` (resolved); ``solver`` ``auto`` | ``cpu`` | ``cuda`` | ``runner``
+    picks the engine (:func:`run_solvers`; ``runner``: the per-flight engine, :mod:`.perflight`, with
+    ``jobs`` processes, default the machine's cores). ``progress(done_flight_steps, total_flight_steps)``
+    reports progress. ``only``: fly just these flight numbers (a replay; the shard is then ignored).
     """
-    solver = resolve_solver(solver, device)
+    per_run, notes = run_solvers(spec, solver, device)
+    solver = resolve_solver(solver, device) if solver != "runner" else "runner"
+    jobs = default_jobs() if jobs is None else int(jobs)
+    if jobs < 1:
+        raise ConfigError(f"jobs: must be >= 1, got {jobs!r}")
     shard = parse_shard(shard, spec.flights)
     t0 = time.perf_counter()
-    cases = plan(spec, shard)
+    cases = plan(spec, shard) if only is None else [case_of_flight(spec, f) for f in only]
+    alone = [c for c in cases if per_run[c.run.name] == "runner"]
+    cases = [c for c in cases if per_run[c.run.name] != "runner"]
     factory = None
     if solver == "cuda":
         from .batched_cuda import CudaBatchedMPPI  # noqa: PLC0415
@@ -131,17 +175,29 @@ def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: 
     else:
         factory = CpuBatchedMPPI
     n_steps = max(1, int(round(spec.scenario.duration / spec.scenario.sim_dt)))
-    total = len(cases) * n_steps
+    total = (len(cases) + len(alone)) * n_steps
     done = [0]
     rows = []
-    for batch in batches(cases, solver):
+    backend = runner_backend() if alone else None
+    if alone:
+        def cb1(k, n):
+            if progress is not None:
+                progress(k * n_steps, total)
+
+        for c, r in zip(alone, fly_cases(spec, alone, jobs, backend, progress=cb1)):
+            row = labels(c)
+            row.update(r)
+            rows.append(row)
+        done[0] = len(alone) * n_steps
+    for batch in batches(cases, solver if solver != "runner" else "cpu"):
         base = done[0]
 
         def cb(k, n, base=base, m=len(batch)):
             if progress is not None:
                 progress(base + k * m, total)
 
-        res = fly_batch(batch, solver_factory=factory if batch[0].run.controller == "mppi" else None, progress=cb)
+        res = fly_batch(batch, solver_factory=factory if batch[0].run.controller == "mppi" else None, progress=cb,
+                        detectors=spec.detectors)
         done[0] = base + len(batch) * n_steps
         for c, r in zip(batch, res):
             row = labels(c)
@@ -152,8 +208,9 @@ def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: 
             "flights": spec.flights, "shard": list(shard), "variations": list(shard_variations(spec, shard)),
             "runs": [r.name for r in spec.runs], "paths": spec.path_names(), "baseline": spec.baseline, "sweep": {k: list(v) for k, v in
                                                                                    spec.sweep.items()},
-            "device": device, "solver": solver, "wall_time_s": time.perf_counter() - t0,
-            "n_flights": len(rows)}
+            "device": device, "solver": ",".join(dict.fromkeys(per_run.values())), "run_solvers": per_run,
+            "solver_notes": notes, "jobs": jobs if alone else None, "runner_backend": backend,
+            "source": spec.source or None, "wall_time_s": time.perf_counter() - t0, "n_flights": len(rows)}
     return {"rows": rows, "meta": meta}
 
 

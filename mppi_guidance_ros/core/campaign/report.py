@@ -8,7 +8,11 @@ Statistics (all deterministic, no resampling):
   the binomial order statistics, and the 5th/95th percentiles;
 * per run and sweep point: completion rate (Wilson), cost and cross-track-error percentiles;
 * a sweep: the median cost per value with its interquartile band and the value with the lowest
-  median (the recommendation), per run.
+  median (the recommendation), per run;
+* failure detectors (:mod:`.detectors`): per run and point, how many flights looped, stalled,
+  turned around or left the corridor, percentiles of the time over ideal and of the excursion;
+  and the worst flights of each run (:func:`worst_flights`) with the command that flies one
+  again alone.
 """
 
 from __future__ import annotations
@@ -23,12 +27,14 @@ import numpy as np
 from ..validation import ConfigError
 from .engine import FLIGHT_METRICS
 from .planner import COLUMNS, LABELS
+from .replay import replay_command
 from .spec import MAX_FLIGHTS
 
 Z95 = 1.959963984540054
-_INT = {"flight", "variation", "point", "seed", "samples"}
-_BOOL = {"completed"}
-_STR = {"run", "controller", "wind_model"}
+_INT = {"flight", "variation", "point", "seed", "samples", "n_legs", "loops"}
+_BOOL = {"completed", "stalled", "turned_around", "left_corridor", "acquired"}
+_STR = {"run", "controller", "wind_model", "family"}
+N_WORST = 3   # worst flights named per run
 
 
 def write_csv(rows, path: str) -> None:
@@ -326,7 +332,8 @@ def aggregate(rows, meta: dict) -> dict:
                  "samples": g[0]["samples"], "completion_rate": p, "completion_ci95": [lo, hi],
                  "cost": dict(_pct(cost), mean=float(cost.mean())),
                  "max_cross_track_error": _pct([r["max_cross_track_error"] for r in g]),
-                 "mean_cross_track_error": _pct([r["mean_cross_track_error"] for r in g])}
+                 "mean_cross_track_error": _pct([r["mean_cross_track_error"] for r in g]),
+                 "detectors": detector_counts(g)}
         per.append(entry)
     comparisons = []
     base = meta.get("baseline")
@@ -362,7 +369,53 @@ def aggregate(rows, meta: dict) -> dict:
     return {"campaign": meta["campaign"], "digest": meta["digest"], "scenario": meta["scenario"],
             "preset": meta["preset"], "variations": meta["flights"], "n_flights": len(rows),
             "device": meta.get("device"), "wall_time_s": meta.get("wall_time_s"), "runs": per,
-            "comparisons": comparisons, "sweeps": sweeps}
+            "comparisons": comparisons, "sweeps": sweeps, "worst_flights": worst_flights(rows, meta)}
+
+
+def fired_detectors(r) -> list:
+    """The detectors a row fired, by name (``not_completed`` first)."""
+    out = [] if r["completed"] else ["not_completed"]
+    if r.get("acquired") is False:
+        out.append("never_acquired")
+    if (r.get("loops") or 0) > 0:
+        out.append(f"loops={r['loops']}")
+    out += [k for k in ("stalled", "turned_around", "left_corridor") if r.get(k)]
+    return out
+
+
+def detector_counts(g) -> dict:
+    """Counts of the flights of ``g`` each detector fired on, and percentiles of the continuous ones."""
+    n = lambda f: int(sum(1 for r in g if f(r)))  # noqa: E731
+    return {"n": len(g), "not_completed": n(lambda r: not r["completed"]), "loops": n(lambda r: (r.get("loops") or 0) > 0),
+            "extra_turns": int(sum(r.get("loops") or 0 for r in g)), "stalled": n(lambda r: r.get("stalled")),
+            "turned_around": n(lambda r: r.get("turned_around")), "left_corridor": n(lambda r: r.get("left_corridor")),
+            "never_acquired": n(lambda r: r.get("acquired") is False), "any": n(lambda r: bool(fired_detectors(r))),
+            "time_over_ideal": _pct([np.nan if r.get("time_over_ideal") is None else r["time_over_ideal"] for r in g]),
+            "max_excursion": _pct([np.nan if r.get("max_excursion") is None else r["max_excursion"] for r in g]),
+            "max_tracking_error": _pct([np.nan if r.get("max_tracking_error") is None else r["max_tracking_error"]
+                                        for r in g])}
+
+
+def _badness(r):
+    toi = r.get("time_over_ideal")
+    return (not r["completed"], r.get("loops") or 0, bool(r.get("turned_around")), bool(r.get("stalled")),
+            bool(r.get("left_corridor")), math.inf if toi is None else toi, r.get("max_excursion") or 0.0,
+            -r["flight"])
+
+
+def worst_flights(rows, meta: dict, n: int = N_WORST) -> list:
+    """The ``n`` worst flights of each run (not completed, then more extra turns, turned around,
+    stalled, out of the corridor, then the time over ideal and the excursion), each with what fired and the
+    command that flies it again alone."""
+    out = []
+    for run in meta["runs"]:
+        g = sorted((r for r in rows if r["run"] == run), key=_badness, reverse=True)[:n]
+        for r in g:
+            out.append({"run": run, "flight": r["flight"], "variation": r["variation"], "family": r.get("family"),
+                        "fired": fired_detectors(r), "completed": r["completed"], "time_over_ideal": r.get("time_over_ideal"),
+                        "max_excursion": r.get("max_excursion"), "cost_sum": r["cost_sum"],
+                        "command": replay_command(meta, r["flight"])})
+    return out
 
 
 def by_bins(rows, run: str, xkey: str, ykey: str, bins):

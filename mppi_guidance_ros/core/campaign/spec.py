@@ -34,8 +34,15 @@ unknown keys refused, every error names the field and the value)::
     paths:                           # optional: every variation flown on every path (all runs), in
       turn_60: [[0, 0], [30, 0], [45, 26]]    # place of the scenario's waypoints [m]
       turn_120: [[0, 0], [30, 0], [15, 26]]
+    # or random missions: a path, start and wind per variation (:mod:`.missions` lists the keys)
+    # paths: {random: {families: [lap, survey], path_length: [40, 300], wind_ratio: [0, 0.9]}}
+    detectors: {corridor: 10.0}      # optional: the failure detectors' thresholds (:mod:`.detectors`)
 
-Reproducibility: variation ``i`` (its draws and its MPPI noise seed) comes from
+Every run of the scenario is accepted: the batched engines fly ``mppi`` and ``pursuit`` runs
+without the settings they refuse (:func:`batched_refusal`), the per-flight engine
+(:mod:`.perflight`) flies everything.
+
+Reproducibility: variation ``i`` (its draws, its mission and its MPPI noise seed) comes from
 ``numpy.random.default_rng([master_seed, i])`` with the draws in a fixed order, so any flight
 can be flown alone (:func:`flight_case`) and a shard holds exactly the flights the whole
 campaign would.
@@ -59,14 +66,32 @@ from ..path import Path
 from ..scenario import PRESETS, RunSpec, Scenario, load_scenario
 from ..settings import refused_by
 from ..wind import ConstantWind, GustWind, SinusoidWind
+from .detectors import DetectorSettings, parse_detectors
+from .missions import draw_mission, parse_random
 
 MAX_FLIGHTS = 10_000_000
 BATCHED_CONTROLLERS = ("mppi", "pursuit")   # what the batched engine implements
 # MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why
-# (core/settings.py): they refuse a non-zero value by name
+# (core/settings.py): they refuse a non-zero value by name; the per-flight engine flies them all
 UNBATCHED_MPPI = refused_by("batched_cpu")
+
+
+def batched_refusal(run: RunSpec) -> str | None:
+    """Why the batched engines cannot fly ``run`` (``None``: they can): its controller, the
+    cost_to_go term or an MPPI setting of :data:`UNBATCHED_MPPI`, named with the reason."""
+    if run.controller not in BATCHED_CONTROLLERS:
+        return (f"run {run.name!r} uses controller {run.controller!r}; the batched engine flies "
+                f"{', '.join(BATCHED_CONTROLLERS)}")
+    if run.controller == "mppi" and run.cost.cost_to_go:
+        return (f"run {run.name!r} uses the cost_to_go term, which the batched engines do not implement "
+                "(a grid per flight and wind estimate)")
+    for key, why in UNBATCHED_MPPI.items() if run.controller == "mppi" else ():
+        value = getattr(run.mppi, key)
+        if value:
+            return f"run {run.name!r} sets mppi.{key} {value!r}, which the batched engines do not implement ({why})"
+    return None
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
-        "description", "paths"}
+        "description", "paths", "detectors"}
 _VARY = {"wind", "initial_state", "mppi"}
 WIND_VARY_MODELS = ("constant", "sinusoid", "gust")
 _WIND_KEYS = {"model", "speed", "direction_deg", "amplitude", "frequency", "intensity"}
@@ -161,6 +186,9 @@ class CampaignSpec:
     description: str = ""
     paths: list = field(default_factory=list)     # [(name, Path)]; empty: the scenario's path
     raw: dict = field(default_factory=dict, repr=False)
+    missions: object = None       # MissionSettings of ``paths: {random: ...}`` (a path per variation), or None
+    detectors: DetectorSettings = field(default_factory=DetectorSettings)
+    source: str = ""              # the campaign file (or shipped name) as given, for replay commands
 
     @property
     def digest(self) -> str:
@@ -202,6 +230,7 @@ def load_campaign(path: str, preset: str | None = None, flights: int | None = No
     override the file's)."""
     if not isinstance(path, str) or not path or "\x00" in path:
         raise ConfigError(f"campaign file: expected a file path or a shipped campaign name, got {path!r}")
+    given = path
     if not (os.sep in path or path.endswith((".yaml", ".yml"))):
         named = os.path.join(campaign_dir(), path + ".yaml")
         if not os.path.isfile(named):
@@ -228,6 +257,7 @@ def load_campaign(path: str, preset: str | None = None, flights: int | None = No
             data["scenario"] = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(path)), scn))
     spec = parse_campaign(data)
     spec.raw["scenario"] = ref  # as written: the digest does not depend on where the checkout lives
+    spec.source = given
     return spec
 
 
@@ -268,18 +298,6 @@ def parse_campaign(data) -> CampaignSpec:
             runs.append(scn.run(rn))
         except ConfigError as exc:
             raise ConfigError(f"runs[{i}]: {exc}") from None
-        if runs[-1].controller not in BATCHED_CONTROLLERS:
-            raise ConfigError(f"runs[{i}]: run {rn!r} uses controller {runs[-1].controller!r}; the campaign engine "
-                              f"flies {', '.join(BATCHED_CONTROLLERS)}")
-        if runs[-1].controller == "mppi" and runs[-1].cost.cost_to_go:
-            raise ConfigError(f"runs[{i}]: run {rn!r} uses the cost_to_go term, which the campaign engines do not "
-                              "implement (a grid per flight and wind estimate); fly it with the scenario runner "
-                              "or the nodes")
-        for key, why in UNBATCHED_MPPI.items() if runs[-1].controller == "mppi" else ():
-            value = getattr(runs[-1].mppi, key)
-            if value:
-                raise ConfigError(f"runs[{i}]: run {rn!r} sets mppi.{key} {value!r}, which the campaign engines do "
-                                  f"not implement ({why}); fly it with the scenario runner or the nodes, or set it to 0")
     baseline = data.get("baseline")
     if baseline is not None and baseline not in run_names:
         raise ConfigError(f"baseline: {baseline!r} is not one of the runs ({', '.join(run_names)})")
@@ -360,11 +378,17 @@ def parse_campaign(data) -> CampaignSpec:
         vals = list(sweep.get(k, ())) + (list(mppi[k].args) if k in mppi else [])
         for v in vals:
             positive_int(v, f"{'sweep' if k in sweep else 'vary.mppi'}.{k}", MAX_SAMPLES)
-    paths = []
+    paths, missions = [], None
     pd = data.get("paths")
-    if pd is not None:
+    if isinstance(pd, dict) and "random" in pd and (pd["random"] is None or isinstance(pd["random"], dict)):
+        if len(pd) > 1:
+            raise ConfigError(f"paths: random missions fly alone, got other paths too "
+                              f"({', '.join(repr(k) for k in pd if k != 'random')})")
+        missions = parse_random(pd["random"], "paths.random", scn.airspeed, wind_varied=wind_model is not None)
+    elif pd is not None:
         if not isinstance(pd, dict) or not pd:
-            raise ConfigError(f"paths: expected a mapping of names to waypoint lists, got {pd!r}")
+            raise ConfigError(f"paths: expected a mapping of names to waypoint lists or {{random: {{...}}}}, "
+                              f"got {pd!r}")
         for pname, wp in pd.items():
             _name(pname, "paths: name")
             paths.append((pname, Path(wp, f"paths.{pname}")))
@@ -373,7 +397,8 @@ def parse_campaign(data) -> CampaignSpec:
         raise ConfigError(f"flights: {flights} variations x {len(runs)} runs x {n_points} sweep points x {n_paths} "
                           f"paths is more than {MAX_FLIGHTS} flights")
     spec = CampaignSpec(name, scn, ref, preset, runs, baseline, flights, int(seed), wind_model, wind, initial, mppi,
-                        sweep, description=desc, raw=raw, paths=paths)
+                        sweep, description=desc, raw=raw, paths=paths, missions=missions,
+                        detectors=parse_detectors(data.get("detectors"), "detectors"))
     # Every MPPI setting a flight can get must pass MPPIConfig's own validation: check the bounds now.
     for r in runs:
         if r.controller != "mppi":
@@ -406,6 +431,7 @@ class Variation:
     wind: object = None           # a WindModel, or None (the scenario's)
     wind_params: dict = field(default_factory=dict)
     mppi: dict = field(default_factory=dict)
+    mission: object = None        # a :class:`~.missions.Mission` (random missions), or None
 
 
 def draw_variation(spec: CampaignSpec, index: int) -> Variation:
@@ -436,6 +462,11 @@ def draw_variation(spec: CampaignSpec, index: int) -> Variation:
             p["gust_seed"] = gust_seed
         var.wind_params = p
     var.mppi = {k: spec.mppi[k].draw(rng) for k in MPPI_KEYS if k in spec.mppi}
+    if spec.missions is not None:   # last: the other draws are those of a campaign without missions
+        scn = spec.scenario
+        var.mission = draw_mission(spec.missions, rng, scn.airspeed, scn.sim_dt, scn.duration)
+        if var.mission.wind is not None:
+            var.wind, var.wind_params = var.mission.wind, dict(var.mission.wind_params)
     return var
 
 
@@ -465,8 +496,13 @@ def flight_case(spec: CampaignSpec, index: int, run: str | int = 0, sweep_index:
     pi = path if isinstance(path, int) else spec.path_names().index(path)
     if spec.paths:
         scn = replace(scn, path=spec.paths[pi][1])
+    if var.mission is not None:
+        m = var.mission
+        scn = replace(scn, name=f"{spec.name}_{index}", path=m.path, duration=m.duration,
+                      initial_state=mission_start(m, var))
     x0, y0, h0 = scn.initial_state
-    new_scn = replace(scn, initial_state=(x0 + var.dx, y0 + var.dy, h0 + math.radians(var.dheading_deg)))
+    new_scn = scn if var.mission is not None else replace(
+        scn, initial_state=(x0 + var.dx, y0 + var.dy, h0 + math.radians(var.dheading_deg)))
     wind = base_run.wind
     if var.wind is not None and base_run.wind is spec.scenario.wind:   # the run inherits the scenario's wind
         wind = var.wind
@@ -481,6 +517,15 @@ def flight_case(spec: CampaignSpec, index: int, run: str | int = 0, sweep_index:
     case = FlightCase(var, ri, sweep_index, pt if base_run.controller == "mppi" else {}, new_scn, run_spec, var.seed)
     case.path_index, case.path_name = pi, spec.path_names()[pi]
     return case
+
+
+def mission_start(mission, var: Variation) -> tuple:
+    """The start ``(x, y, heading [rad])`` of a mission with the variation's offsets: the heading in
+    degrees wrapped and converted as a scenario file's ``initial_state.heading_deg`` is, so a
+    written scenario (:mod:`.replay`) starts exactly there."""
+    x, y, deg = mission.start
+    deg = deg + var.dheading_deg
+    return (x + var.dx, y + var.dy, math.radians((deg + 180.0) % 360.0 - 180.0))
 
 
 def campaign_from_scenario(scenario: str, flights: int, preset: str = "paper", sweep: dict | None = None,

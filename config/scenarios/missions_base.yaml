@@ -1,0 +1,29 @@
+name: missions_base
+description: Not in the paper - the base of the random-mission campaign (config/campaigns/missions.yaml, which draws the path, start and wind of every flight) - the shipped MPPI (cost robust, the mppi_controller node's settings) against NPFG, L1 and pursuit, NDO on.
+duration: 180.0         # [s] upper bound; a mission flies at most 2.5 x its ideal time + 20 s, and ends when complete
+sim_dt: 0.01            # [s]
+airspeed: 10.0          # [m/s] V
+look_ahead: 5.0         # [m] R_la
+a_max: 30.0             # [m/s^2]
+pursuit: {gain: 2.0}
+ndo: {gain_x: 20.0, gain_y: 20.0}
+presets:
+  paper: {}             # config/mppi_controller.yaml's sizes (K 4096, N 100 at 0.01 s)
+  fast: {samples: 1024, horizon: 20, control_dt: 0.05, lambda_scale: 0.2}   # the demo's fast preset
+waypoints: [[0.0, 0.0], [40.0, 0.0], [40.0, 30.0]]   # replaced by every mission's path
+initial_state: {x: 0.0, y: -8.0, heading_deg: 90.0}
+score: {cost: wind_track}   # the wind-robust stage costs summed over sim steps (as trapezoid_strong_wind)
+mppi:                   # config/mppi_controller.yaml: K, N, control_dt, noise; cost robust adds the rest of its
+  samples: 4096         # settings (core/settings.py ROBUST_MPPI: lambda 1, R 1e-4, warm-up 10, saturated samples
+  horizon: 100          # and prefixes 3, rewarm_wind 0.5, plan_margin 0.2) and its terms (ROBUST_COST: cost-to-go 3)
+  control_dt: 0.01
+  noise_sigma: 10.0
+  nu: 1000.0
+  cost: {cost: robust}
+wind: {model: none}     # replaced by every mission's wind
+npfg: {period: 1.5, damping: 0.7}
+runs:
+  - {name: mppi_shipped, controller: mppi, wind_estimate: ndo}
+  - {name: npfg, controller: npfg, wind_estimate: ndo}
+  - {name: l1, controller: l1, wind_estimate: ndo}
+  - {name: pursuit, controller: pursuit}

@@ -1,0 +1,204 @@
+"""Failure detectors of one flight: pure functions over its trajectory, the same in every engine.
+
+A trajectory is a mapping of equal-length arrays sampled every ``sample_dt`` seconds from t = 0
+(the sim steps ``0, stride, 2 stride, ...`` until the flight ends; :func:`decimate`): ``t`` [s],
+``x``, ``y`` [m], ``heading`` [rad], ``arc`` (the virtual target's arc position along the path
+[m]) and the true wind ``wind_x``, ``wind_y`` [m/s]. The values are rounded to float32 first, so
+two engines whose trajectories agree to float64 round-off give the same detectors.
+
+"Acquired": from the first sample at which the target has advanced (the start lies off the path;
+the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
+
+``loops``
+    Extra full turns: the largest distance of the flown net heading change (unwrapped) from the
+    turn the path requires by then, plus :data:`LOOP_TOLERANCE_DEG`, over 360 deg, rounded down
+    (a corner taken the long way round is one). The path's requirement at a sample is
+    the range of the summed corner turns over the stretch ``[arc - 3 look_ahead, arc]`` (the
+    aircraft lags the target through a corner), plus the initial alignment to the first leg
+    (either way round when it is 90 deg or more); the crab angle in wind stays below 90 deg
+    and a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
+``stalled``, ``stall_time``
+    After acquisition, the target advanced less than ``stall_rate x stall_window`` over the
+    last ``stall_window`` seconds: whether, and for how many seconds [s].
+``turned_around``, ``against_time``
+    After acquisition, the ground velocity along the nearest leg of the stretch was below
+    ``-against_speed x airspeed`` for ``against_time`` seconds or more in a row: whether, and
+    the longest such spell [s].
+``time_over_ideal``
+    Completion time over the ideal time of the path in the flight's mean true wind
+    (:func:`~mppi_guidance_ros.core.campaign.missions.ideal_time`); ``None`` if not completed.
+``max_excursion``, ``left_corridor``
+    After acquisition, the largest distance [m] from the aircraft to the stretch of path behind
+    the target, and whether it exceeded ``corridor``.
+``acquired``, ``max_tracking_error``
+    Whether the target ever advanced (``False``: the flight never reached the path's start, the
+    virtual target stayed on the first waypoint); the largest distance to that stretch from the first
+    sample after acquisition within ``track_tol`` of it [m] (the path-following error, without the
+    approach from an off-path start; ``None`` if it never came that close).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from ..validation import ConfigError, check_keys, finite
+from .missions import ideal_time, turn_angles
+
+DETECTOR_METRICS = ("loops", "stalled", "stall_time", "turned_around", "against_time", "time_over_ideal",
+                    "max_excursion", "left_corridor", "acquired", "max_tracking_error")
+TRAJECTORY_KEYS = ("t", "x", "y", "heading", "arc", "wind_x", "wind_y")
+TWO_PI = 2.0 * math.pi
+LOOP_TOLERANCE_DEG = 90.0   # an excess of 270 deg or more is one extra turn, 630 two, ...
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """The detectors' thresholds (the campaign key ``detectors: {...}``)."""
+
+    sample_dt: float = 0.1        # [s] trajectory sampling (a whole number of sim steps)
+    stall_rate: float = 0.3       # [m/s]
+    stall_window: float = 3.0     # [s]
+    against_speed: float = 0.25   # fraction of the airspeed
+    against_time: float = 2.0     # [s]
+    corridor: float = 10.0        # [m]
+    track_tol: float = 1.0        # [m] tracking: from the first sample this close to the path after acquisition
+
+
+_BOUNDS = {"sample_dt": (1e-3, 10.0), "stall_rate": (0.0, 100.0), "stall_window": (0.01, 3600.0),
+           "against_speed": (0.0, 10.0), "against_time": (0.0, 3600.0), "corridor": (0.0, 1e6),
+           "track_tol": (1e-3, 1e3)}
+
+
+def parse_detectors(d, where: str = "detectors") -> DetectorSettings:
+    """Validate a ``detectors`` mapping (``None``: the defaults)."""
+    if d is None:
+        return DetectorSettings()
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a mapping of detector thresholds, got {d!r}")
+    check_keys(d, {f.name for f in fields(DetectorSettings)}, where)
+    kw = {}
+    for k, v in d.items():
+        v = finite(v, f"{where}.{k}")
+        lo, hi = _BOUNDS[k]
+        if not lo <= v <= hi:
+            raise ConfigError(f"{where}.{k}: must be in [{lo:g}, {hi:g}], got {v!r}")
+        kw[k] = float(v)
+    return replace(DetectorSettings(), **kw)
+
+
+def stride(settings: DetectorSettings, sim_dt: float) -> int:
+    """Sim steps per trajectory sample."""
+    return max(1, int(round(settings.sample_dt / sim_dt)))
+
+
+def decimate(series: dict, path, n_stride: int) -> dict:
+    """The trajectory of a :class:`~mppi_guidance_ros.core.runner.RunResult` ``series``: every
+    ``n_stride``-th row, the target's arc position recovered from its point by monotone progress
+    (:meth:`~mppi_guidance_ros.core.path.Path.locate_from`: a lap's end is not its start)."""
+    tx, ty = series["target_x"], series["target_y"]
+    arc = np.empty(len(tx))
+    seg, s = 0, 0.0
+    for i in range(len(tx)):
+        got = path.locate_from(seg, s, float(tx[i]), float(ty[i]), 1e-6)
+        if got is None:
+            got = path.locate(float(tx[i]), float(ty[i]), hint=seg)
+        seg, s = got
+        arc[i] = path.arc_start[seg] + s
+    out = {k: np.asarray(series[k])[::n_stride] for k in ("t", "x", "y", "heading", "wind_x", "wind_y")}
+    out["arc"] = arc[::n_stride]
+    return out
+
+
+def _stretch(path, a0: float, a1: float):
+    """Segments overlapping the arc range ``[a0, a1]`` with their clipped along-segment ranges."""
+    out = []
+    for j in range(path.n_segments):
+        lo, hi = max(a0 - path.arc_start[j], 0.0), min(a1 - path.arc_start[j], path.length[j])
+        if hi >= lo:
+            out.append((j, lo, hi))
+    return out
+
+
+def _nearest(path, stretch, x: float, y: float):
+    """``(distance, segment)`` from a point to the nearest part of a stretch."""
+    best = (math.inf, 0)
+    for j, lo, hi in stretch:
+        sx, sy = path.start[j]
+        dx, dy = path.direction[j]
+        s = min(max((x - sx) * dx + (y - sy) * dy, lo), hi)
+        d = math.hypot(x - sx - s * dx, y - sy - s * dy)
+        if d < best[0]:
+            best = (d, j)
+    return best
+
+
+def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complete,
+           settings: DetectorSettings = DetectorSettings()) -> dict:
+    """The :data:`DETECTOR_METRICS` of one flight's trajectory (see the module docstring)."""
+    tr = {k: np.asarray(traj[k], dtype=np.float32).astype(np.float64) for k in TRAJECTORY_KEYS}
+    n = tr["t"].size
+    out = {"loops": 0, "stalled": False, "stall_time": 0.0, "turned_around": False, "against_time": 0.0,
+           "time_over_ideal": None, "max_excursion": 0.0, "left_corridor": False, "acquired": False,
+           "max_tracking_error": None}
+    if n == 0:
+        return out
+    dt = round(float(tr["t"][1] - tr["t"][0]), 6) if n > 1 else settings.sample_dt   # [s] (float32 t: to 1 us)
+    arc, x, y = tr["arc"], tr["x"], tr["y"]
+    back = 3.0 * look_ahead
+    # loops
+    turns = turn_angles(path.waypoints) if path.n_segments > 1 else np.zeros(0)
+    corner_arc = path.arc_start[1:]
+    cum = np.concatenate([[0.0], np.cumsum(turns)])
+    a0 = math.remainder(float(path.heading[0]) - tr["heading"][0], TWO_PI)
+    init = (min(a0, a0 - math.copysign(TWO_PI, a0)), max(a0, a0 - math.copysign(TWO_PI, a0))) \
+        if abs(a0) >= 0.5 * math.pi else (a0, a0)
+    flown = np.unwrap(tr["heading"]) - tr["heading"][0]
+    i_lo = np.searchsorted(corner_arc, arc - back, side="right")
+    i_hi = np.searchsorted(corner_arc, arc, side="right")
+    excess = 0.0
+    for k in range(n):
+        window = cum[i_lo[k]:i_hi[k] + 1]
+        lo, hi = window.min() + init[0], window.max() + init[1]
+        f = flown[k]
+        excess = max(excess, lo - f, f - hi)
+    out["loops"] = int(math.floor((math.degrees(excess) + LOOP_TOLERANCE_DEG) / 360.0))
+    moved = np.flatnonzero(arc > arc[0] + 1e-9)
+    if moved.size == 0:
+        return out
+    k0 = int(moved[0])
+    out["acquired"] = True
+    # stalls
+    w = max(1, int(round(settings.stall_window / dt)))
+    if n - k0 > w:
+        adv = arc[k0 + w:] - arc[k0:n - w]
+        stall = adv < settings.stall_rate * settings.stall_window
+        out["stall_time"] = float(np.count_nonzero(stall) * dt)
+        out["stalled"] = bool(stall.any())
+    # excursion and direction
+    if n > 1:
+        vx, vy = np.gradient(x, dt), np.gradient(y, dt)
+    else:
+        vx = vy = np.zeros(n)
+    spell = longest = 0
+    exc = 0.0
+    track = None
+    for k in range(k0, n):
+        d, j = _nearest(path, _stretch(path, arc[k] - back, arc[k]), x[k], y[k])
+        exc = max(exc, d)
+        if track is not None or d <= settings.track_tol:
+            track = d if track is None else max(track, d)
+        along = vx[k] * path.direction[j, 0] + vy[k] * path.direction[j, 1]
+        spell = spell + 1 if along < -settings.against_speed * airspeed else 0
+        longest = max(longest, spell)
+    out["max_excursion"] = float(exc)
+    out["max_tracking_error"] = None if track is None else float(track)
+    out["left_corridor"] = bool(exc > settings.corridor)
+    out["against_time"] = float(longest * dt)
+    out["turned_around"] = bool(longest > 0 and longest * dt >= settings.against_time)
+    if time_to_complete is not None:
+        ideal = ideal_time(path.waypoints, airspeed, (float(tr["wind_x"].mean()), float(tr["wind_y"].mean())))
+        out["time_over_ideal"] = float(time_to_complete / ideal) if math.isfinite(ideal) and ideal > 0 else None
+    return out
