@@ -30,7 +30,7 @@ def _cost(cfg):
 
 def test_every_feature_a_cost_can_have_is_one_row_and_each_rows_example_turns_it_on():
     seen = set()
-    for cfg in ["pursuit", "complex", "robust", {"cost": "robust", "cost_to_go": {"weight": 1.0}}] + \
+    for cfg in ["pursuit", "complex", "robust", {"cost": "wind_track", "cost_to_go": {"weight": 1.0}}] + \
             [{"cost": "weights", "heading_error": {"weight": 1.0, "reference": r}} for r in HEADING_REFERENCES] + \
             [t.example for t in TERMS]:
         seen |= _cost(cfg).features()

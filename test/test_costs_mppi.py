@@ -53,7 +53,7 @@ def test_weighted_terms_los_squared_control_and_keep_out():
     ({"cost": "weights", "heading_error": {"reference": "north"}}, "cost.heading_error.reference"),
     ({"cost": "pursuit", "bogus": 1}, "cost: unknown key"),
     ({"cost": "weights", "keep_out": {"zones": [[0, 0, -1]]}}, "cost.keep_out.zones[0]"),
-    ({"cost": "robust", "completion": "pause"}, "cost.completion"),
+    ({"cost": "wind_track", "completion": "pause"}, "cost.completion"),
 ])
 def test_bad_cost_config(cfg, field):
     with pytest.raises(ConfigError) as e:
@@ -68,8 +68,8 @@ def test_completion_stop_ends_the_costs_and_hold_repeats_the_completing_step():
     done = np.zeros_like(q, dtype=bool)
     done[2:, 0] = True          # stays inside: done from its completing step on
     done[4, 1] = True
-    stop = cost_from_config({"cost": "robust", "completion": "stop"}, 10.0, 5.0, 2.0).complete_mask(q, done)
-    hold = cost_from_config({"cost": "robust"}, 10.0, 5.0, 2.0).complete_mask(q, done)
+    stop = cost_from_config({"cost": "wind_track", "completion": "stop"}, 10.0, 5.0, 2.0).complete_mask(q, done)
+    hold = cost_from_config({"cost": "wind_track"}, 10.0, 5.0, 2.0).complete_mask(q, done)
     np.testing.assert_array_equal(stop[:, 0], [1, 2, 0, 0, 0])
     np.testing.assert_array_equal(hold[:, 0], [1, 2, 3, 3, 3])
     np.testing.assert_array_equal(stop[:, 1], [10, 20, 30, 40, 0])
@@ -78,7 +78,7 @@ def test_completion_stop_ends_the_costs_and_hold_repeats_the_completing_step():
     np.testing.assert_array_equal(hold[:, 2], q[:, 2])
     # a step that leaves the circle again after completing is still done (the first completion counts)
     done[3, 0] = False
-    np.testing.assert_array_equal(hold[:, 0], cost_from_config({"cost": "robust"}, 10.0, 5.0, 2.0)
+    np.testing.assert_array_equal(hold[:, 0], cost_from_config({"cost": "wind_track"}, 10.0, 5.0, 2.0)
                                   .complete_mask(q, done)[:, 0])
     # the presets: the paper's stop, robust holds; describe() names a rule that is not the preset's
     for kind, rule in (("pursuit", "stop"), ("complex", "stop"), ("robust", "hold")):
@@ -109,7 +109,7 @@ def test_completion_hold_charges_a_sideways_entry_into_the_final_circle():
     assert np.argmax(done[:, 1]) == 0 and np.argmax(done[:, 0]) == 9
     totals = {}
     for rule in ("stop", "hold"):
-        cm = cost_from_config({"cost": "robust", "completion": rule}, 10.0, 5.0, 2.0)
+        cm = cost_from_config({"cost": "wind_track", "completion": rule}, 10.0, 5.0, 2.0)
         q = cm.stage(pa, px, py, psi, tx, ty, seg, np.zeros((n, 2)))
         totals[rule] = cm.complete_mask(q, done).sum(axis=0)
     assert totals["stop"][1] < totals["stop"][0]

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ros_fixtures import (REPO, VENV, RosHarness, colcon_build, make_odom, make_path, make_point,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, REPO, VENV, RosHarness, colcon_build, make_odom, make_path, make_point,  # noqa: I001
                           params, ros2_run_path, sourced_env, start, stop)
 
 from geometry_msgs.msg import AccelStamped, QuaternionStamped, TwistStamped  # noqa: E402
@@ -294,7 +294,7 @@ def test_mppi_loiters_on_the_circle_around_the_last_waypoint_in_a_closed_loop():
 def test_volatile_and_transient_local_path_publishers_are_both_accepted(h, capfd):
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
 
-    fast = params(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
+    fast = params(**PAPER_MPPI, samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
     ctrl = h.add(MppiControllerNode, parameter_overrides=fast)
     vol = h.probe.create_publisher(PathMsg, "path", PATH_VOLATILE_QOS)  # rclpy's default durability
     h.spin_until(lambda: vol.get_subscription_count() >= 1, what="graph")
@@ -371,7 +371,7 @@ def test_device_choice_logged_once_and_the_simulator_waits_quietly(h, capfd):
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
     from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: PLC0415
 
-    ctrl = h.add(MppiControllerNode, parameter_overrides=params(samples=64, horizon=10, device="auto"))
+    ctrl = h.add(MppiControllerNode, parameter_overrides=params(**PAPER_MPPI, samples=64, horizon=10, device="auto"))
     sim = h.add(UavSimulatorNode, parameter_overrides=params(command_timeout=0.01))
     h.spin_until(lambda: sim.counters.counts.get("waiting_for_first_command", 0) >= 5, timeout=20.0,
                  what="the simulator waiting for its first command")
@@ -391,7 +391,9 @@ def test_coupled_parameters_half_applied_by_set_parameters_but_not_by_set_parame
 
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
 
-    ctrl = h.add(MppiControllerNode, parameter_overrides=params(samples=64, horizon=10, device="cpu"))
+    zero = {f"cost__{k}": 0.0 for k in ("path_distance", "target_distance", "heading_error", "progress", "cost_to_go")}
+    ctrl = h.add(MppiControllerNode, parameter_overrides=params(**PAPER_MPPI, **zero, samples=64, horizon=10,
+                                                                device="cpu"))
     name = ctrl.get_fully_qualified_name()
     coupled = [Parameter("cost.type", value="weights").to_parameter_msg(),
                Parameter("cost.path_distance", value=1.0).to_parameter_msg()]

@@ -202,7 +202,7 @@ def test_kernel_plan_margin_matches_numpy(variant):
 
     path, state = SCENES["corner"]
     cfg = _config(plan_margin=0.25)
-    ref, ker = _pair("robust", path, cfg, **({"group": variant["group"]} if "group" in variant else {}))
+    ref, ker = _pair("wind_track", path, cfg, **({"group": variant["group"]} if "group" in variant else {}))
     rng = np.random.default_rng(zlib.crc32(b"margin"))
     target, _, noise = _inputs(path, state, cfg, rng)
     u = _f32(np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan))
@@ -214,7 +214,7 @@ def test_kernel_plan_margin_matches_numpy(variant):
     np.testing.assert_allclose(ker._kernel.update_sequence(u, noise, S_ref), u_ref, rtol=0, atol=2e-4 * cfg.noise_sigma)
     sat = _config(plan_margin=0.25, samples=3000, horizon=20, saturated_samples=True, saturated_prefixes=3,
                   warmup_iterations=2, lambda_=10.0)
-    ref, ker = _pair("robust", path, sat, seed=5, **variant)
+    ref, ker = _pair("wind_track", path, sat, seed=5, **variant)
     nz = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
     np.testing.assert_array_equal(nz[0][:, :sat.n_saturated], saturated_columns(sat))
     assert nz[0][0, 0] == 2 * sat.a_plan
@@ -316,7 +316,7 @@ def test_kernel_cost_to_go_term_matches_numpy(grid, scene, group, sub):
 
     path, state = SCENES[scene]
     cfg = _config()
-    spec = {"cost": "robust", "cost_to_go": {"weight": 2.0, "peak_substeps": sub}}
+    spec = {"cost": "wind_track", "cost_to_go": {"weight": 2.0, "peak_substeps": sub}}
     ref, ker = _pair(spec, path, cfg, group=group)
     rng = np.random.default_rng(zlib.crc32(f"ctg/{scene}".encode()))
     target, u, noise = _inputs(path, state, cfg, rng)
@@ -336,7 +336,7 @@ def test_auto_on_cuda_flies_the_cost_to_go_term_in_the_kernel():
     from mppi_guidance_ros.core.backend import cuda_status
 
     assert cuda_status()[0]
-    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0}}, V, R_LA, GAIN)
+    cm = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0}}, V, R_LA, GAIN)
     path, state = SCENES["corner"]
     m = MPPI(_config(samples=256), cm, path, V, R_LA, device="cuda", backend="auto")
     assert m.backend == "kernel" and m.fallback_reason is None
@@ -357,8 +357,8 @@ def _check_saturated_stream_and_step(variant, horizon, prefixes):
     cfg = _config(samples=3000, horizon=horizon, iterations=1, warmup_iterations=2, saturated_samples=True,
                   saturated_prefixes=prefixes, lambda_=10.0)
     n = cfg.n_saturated
-    ref, ker = _pair("robust", path, cfg, seed=5, **variant)
-    plain = _pair("robust", path, _config(samples=3000, horizon=horizon), seed=5)[1]
+    ref, ker = _pair("wind_track", path, cfg, seed=5, **variant)
+    plain = _pair("wind_track", path, _config(samples=3000, horizon=horizon), seed=5)[1]
     target, wind = _target(path, state), (0.5, 0.25)
     noises = [ker._kernel.sample_noise(j).get().astype(np.float64) for j in range(2)]
     for nz in noises:

@@ -51,16 +51,16 @@ COSTS = {
 }
 # Cost terms that are not in the paper (the wind envelope's), where this checkout's cost model has them.
 _EXTRA = {
-    "robust": {"cost": "robust"},
+    "robust": {"cost": "wind_track"},
     "course_squared_progress": {"cost": "weights", "progress": 2.0,
                                 "heading_error": {"weight": 1.0, "reference": "course", "form": "squared"}},
     "progress_target": {"cost": "weights", "target_distance": 0.1,
                         "progress": {"weight": 1.5, "reference": "target"}},
     # the corridor wall alone (no path_distance: the distance is computed for it) and with it
     "corridor_only": {"cost": "weights", "target_distance": 0.1, "corridor": {"weight": 20.0, "width": 0.25}},
-    "robust_corridor": {"cost": "robust", "corridor": {"weight": 5.0, "width": 0.5}},
+    "robust_corridor": {"cost": "wind_track", "corridor": {"weight": 5.0, "width": 0.5}},
     # the completion rule: robust holds the completing step's cost by default; stop and hold elsewhere
-    "robust_stop": {"cost": "robust", "completion": "stop"},
+    "robust_stop": {"cost": "wind_track", "completion": "stop"},
     "complex_hold_terminal": {"cost": "complex", "completion": "hold", "terminal_weight": 3.0},
 }
 for _name, _cfg in _EXTRA.items():
@@ -140,7 +140,7 @@ def test_jit_cost_to_go_term_equals_numpy_for_the_same_noise_and_grid(scene):
 
     path, state = SCENES[scene]
     cfg = _config()
-    ref, jit = _pair({"cost": "robust", "cost_to_go": {"weight": 2.0}}, path, cfg)
+    ref, jit = _pair({"cost": "wind_track", "cost_to_go": {"weight": 2.0}}, path, cfg)
     assert jit.backend == "jit"
     grid = value_grid(path, WIND, V, cfg.a_max, R_LA, CostToGoSettings(cell=1.0, heading_cell=30.0, margin=4.0))
     target, u, noise = _inputs(path, state, cfg, np.random.default_rng(zlib.crc32(scene.encode())))
@@ -260,7 +260,7 @@ def test_jit_plan_margin_equals_numpy_for_the_same_noise(scene):
     beyond a_max; then whole control steps on the jit's own noise (the saturated columns at +-2 a_plan)."""
     path, state = SCENES[scene]
     cfg = _config(plan_margin=0.25)
-    ref, jit = _pair("robust", path, cfg)
+    ref, jit = _pair("wind_track", path, cfg)
     rng = np.random.default_rng(zlib.crc32(f"margin/{scene}".encode()))
     target, _, noise = _inputs(path, state, cfg, rng)
     u = np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan)
@@ -271,7 +271,7 @@ def test_jit_plan_margin_equals_numpy_for_the_same_noise(scene):
     u_ref, _ = ref.update_sequence(u, du, S_ref)
     np.testing.assert_allclose(u_new, u_ref, rtol=0, atol=1e-9 * cfg.noise_sigma)
     sat = dict(saturated_samples=True, saturated_prefixes=2, warmup_iterations=2)
-    ref, jit = _pair("robust", path, _config(plan_margin=0.25, **sat), seed=4)
+    ref, jit = _pair("wind_track", path, _config(plan_margin=0.25, **sat), seed=4)
     assert np.any(u + 2 * cfg.a_max < cfg.a_plan)   # (a full turn of +2 a_max would not reach the bound here)
     jit.u, u_ref = u.copy(), u.copy()
     for it in range(2):

@@ -202,9 +202,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     cfg = MPPIConfig(samples=3000, horizon=100, control_dt=0.01, lambda_=1000.0, noise_sigma=10.0, nu=1000.0,
                      control_weight=0.01, a_max=30.0)
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
-            else {"cost": "robust"} if cost == "robust_final" else {"cost": "robust", "completion": "stop"}
-            if cost == "stop_final" else {"cost": "robust", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": "robust"} if cost == "robust_margin" else term(cost[5:]).example
+            else {"cost": "wind_track"} if cost == "robust_final" else {"cost": "wind_track", "completion": "stop"}
+            if cost == "stop_final" else {"cost": "wind_track", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
+            else {"cost": "wind_track"} if cost == "robust_margin" else term(cost[5:]).example
             if cost.startswith("term:") else {"cost": cost})   # track_only: the nearest
     # segment for the heading alone
     if cost == "robust_margin":
@@ -303,7 +303,7 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
     cfg = MPPIConfig(samples=9, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated,
                      saturated_prefixes=prefixes, plan_margin=margin)
     full = 2.0 * cfg.a_plan   # 50 without a margin
-    cm = cost_from_config({"cost": "robust"}, scn.airspeed, scn.look_ahead, 2.0)
+    cm = cost_from_config({"cost": "wind_track"}, scn.airspeed, scn.look_ahead, 2.0)
     m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
     prm, _ = mppi_fused.build_parameters(m)
     assert int(prm[0]["n_sat"]) == (2 if saturated else 0) and int(prm[0]["n_pre"]) == prefixes

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from ros_fixtures import ControllerRig, RosHarness, make_odom, make_point, params  # noqa: I001
+from ros_fixtures import PAPER_MPPI, ControllerRig, RosHarness, make_odom, make_point, params  # noqa: I001
 
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
@@ -21,7 +21,7 @@ from mppi_guidance_ros.nodes.conversions import set_stamp, stamp_ns  # noqa: E40
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: E402
 
 MS = 1_000_000
-FAST_MPPI = dict(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu", backend="array")
+FAST_MPPI = dict(**PAPER_MPPI, samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu", backend="array")
 
 
 @pytest.fixture

@@ -57,11 +57,11 @@ def test_the_peak_counts_the_completing_step_and_nothing_after_it():
 def test_bad_peak_substeps_are_refused_naming_the_field_and_the_value(bad):
     why = r"is outside \[1, 16\]" if isinstance(bad, int) and not isinstance(bad, bool) else "expected an integer"
     with pytest.raises(ConfigError, match=rf"cost.cost_to_go.peak_substeps: .*{why}"):
-        cost_from_config({"cost": "robust", "cost_to_go": {"weight": 1.0, "peak_substeps": bad}}, V, R_LA, 1.0)
+        cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 1.0, "peak_substeps": bad}}, V, R_LA, 1.0)
 
 
 def _mppi(backend, n):
-    cm = cost_from_config({"cost": "robust", "cost_to_go": {"weight": 3.0, "peak_substeps": n}}, V, R_LA, 1.0)
+    cm = cost_from_config({"cost": "wind_track", "cost_to_go": {"weight": 3.0, "peak_substeps": n}}, V, R_LA, 1.0)
     cfg = MPPIConfig(samples=67, horizon=11, control_dt=0.2, lambda_=1.0)   # long steps: kinks between samples
     return MPPI(cfg, cm, CORNER, V, R_LA, backend=backend)
 

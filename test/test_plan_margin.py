@@ -30,7 +30,7 @@ def _mppi(margin, backend="array", **kw):
     cfg = MPPIConfig(**{**dict(samples=512, horizon=20, control_dt=0.05, lambda_=1.0, noise_sigma=10.0,
                                control_weight=1e-4, warmup_iterations=10, saturated_samples=True,
                                saturated_prefixes=3, plan_margin=margin), **kw})
-    return MPPI(cfg, cost_from_config("robust", V, R_LA, 1.0), LINE, V, R_LA, backend=backend, seed=3)
+    return MPPI(cfg, cost_from_config("wind_track", V, R_LA, 1.0), LINE, V, R_LA, backend=backend, seed=3)
 
 
 def test_plan_margin_is_validated_by_name():

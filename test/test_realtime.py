@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, PointStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
-from ros_fixtures import (RosHarness, diag_level, diag_status, diag_values, make_accel, make_odom, make_path,
+from ros_fixtures import (PAPER_MPPI, RosHarness, diag_level, diag_status, diag_values, make_accel, make_odom, make_path,
                           make_point, params)
 
 from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, STREAM_QOS
@@ -28,7 +28,7 @@ from mppi_guidance_ros.nodes.deadline import DeadlineAdapter, fitting_samples
 from mppi_guidance_ros.nodes.stats import RollingStats
 from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode
 
-SMALL = dict(samples=64, horizon=10, warmup_iterations=1, device="cpu", backend="array", mode="realtime",
+SMALL = dict(**PAPER_MPPI, samples=64, horizon=10, warmup_iterations=1, device="cpu", backend="array", mode="realtime",
              use_sim_time=False, diagnostics_period=0.2)
 
 

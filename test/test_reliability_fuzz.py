@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ros_fixtures import RosHarness, make_odom, make_path, make_point, make_vector, params  # noqa: I001
+from ros_fixtures import PAPER_MPPI, RosHarness, make_odom, make_path, make_point, make_vector, params  # noqa: I001
 
 from geometry_msgs.msg import AccelStamped, PointStamped, Vector3Stamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -36,7 +36,7 @@ from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: E4
 EXAMPLES = 200  # per node and test: the whole file stays within ~15 s
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-FAST_MPPI = params(samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu",
+FAST_MPPI = params(**PAPER_MPPI, samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu",
                    use_wind_estimate=True)
 
 EXTREME = [math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -0.0, 0.0, 1e9, -1e9]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from ros_fixtures import ControllerRig, RosHarness, diag_message, diag_status, diag_values, make_odom, make_point, params  # noqa: I001,E501
+from ros_fixtures import PAPER_MPPI, ControllerRig, RosHarness, diag_message, diag_status, diag_values, make_odom, make_point, params  # noqa: I001,E501
 
 from mppi_guidance_ros.core.backend import cuda_status  # noqa: E402
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: E402
@@ -23,7 +23,8 @@ def h():
 
 
 def _rig(h, **kw):
-    over = params(samples=1024, horizon=20, control_dt=0.05, warmup_iterations=1, diagnostics_period=0.01, **kw)
+    over = params(**{**PAPER_MPPI, **kw}, samples=1024, horizon=20, control_dt=0.05, warmup_iterations=1,
+                  diagnostics_period=0.01)
     r = ControllerRig(h, MppiControllerNode, over)
 
     def fly(k):

@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from ros_fixtures import (ControllerRig, RosHarness, diag_level, diag_message, diag_status,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, ControllerRig, RosHarness, diag_level, diag_message, diag_status,  # noqa: I001
                           diag_values, make_accel, make_odom, make_path, make_point, make_vector, params)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -33,7 +33,7 @@ from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: E4
 
 MS = 1_000_000
 LINE = [[0.0, 0.0], [50.0, 50.0]]
-FAST_MPPI = dict(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
+FAST_MPPI = dict(**PAPER_MPPI, samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
 NAN, INF = float("nan"), float("inf")
 
 

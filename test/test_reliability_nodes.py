@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_fixtures import (EXECUTABLES, PACKAGE, VENV, RosHarness, colcon_build, diag_level, diag_message,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, EXECUTABLES, PACKAGE, VENV, RosHarness, colcon_build, diag_level, diag_message,  # noqa: I001
                           diag_status, diag_values, make_odom, make_path, make_point, params, ros2_run_path,
                           kill_with_stacks, sourced_env, start, stop)
 
@@ -178,7 +178,7 @@ def test_every_parameter_answers_a_batched_get_and_an_empty_list_sets_and_clears
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
 
     with RosHarness() as h:
-        node = h.add(MppiControllerNode, parameter_overrides=params(device="cpu", samples=64, horizon=10))
+        node = h.add(MppiControllerNode, parameter_overrides=params(**PAPER_MPPI, device="cpu", samples=64, horizon=10))
         base = f"{h.ns}/mppi_controller"
         names = _call(h, h.probe.create_client(ListParameters, f"{base}/list_parameters"),
                       ListParameters.Request()).result.names
@@ -293,7 +293,7 @@ def test_nodes_refuse_a_path_beyond_the_limit_and_keep_flying():
     from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: PLC0415
 
     with RosHarness() as h:
-        ctrl = h.add(MppiControllerNode, parameter_overrides=params(device="cpu", samples=64, horizon=10))
+        ctrl = h.add(MppiControllerNode, parameter_overrides=params(**PAPER_MPPI, device="cpu", samples=64, horizon=10))
         tgt = h.add(VirtualTargetNode, cli_args=["--ros-args", "-r", "path:=target_path"],
                     parameter_overrides=params(waypoints=[0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0]))
         diags = h.listen(DiagnosticArray, "/diagnostics")
@@ -326,7 +326,7 @@ def test_controller_survives_a_path_its_solver_refuses():
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
 
     with RosHarness() as h:
-        ctrl = h.add(MppiControllerNode, parameter_overrides=params(device="cpu", samples=64, horizon=10))
+        ctrl = h.add(MppiControllerNode, parameter_overrides=params(**PAPER_MPPI, device="cpu", samples=64, horizon=10))
         ctrl._on_path(make_path([(0.0, 0.0), (50.0, 0.0)]))
         first = ctrl.path
         real = ctrl.mppi.set_path

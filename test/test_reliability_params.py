@@ -17,7 +17,7 @@ import os
 
 import pytest
 
-from ros_fixtures import (REPO, ControllerRig, RosHarness, diag_level, diag_message, diag_status,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, REPO, ControllerRig, RosHarness, diag_level, diag_message, diag_status,  # noqa: I001
                           diag_values, make_odom, make_point, params)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -32,8 +32,8 @@ from mppi_guidance_ros.nodes.pursuit_guidance import PursuitGuidanceNode, pursui
 from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode, simulator_specs  # noqa: E402
 from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode, target_specs  # noqa: E402
 
-CPU = params(device="cpu")
-FAST = params(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
+CPU = params(**PAPER_MPPI, device="cpu")
+FAST = params(**PAPER_MPPI, samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
 NODES = [(UavSimulatorNode, simulator_specs, []), (NdoEstimatorNode, ndo_specs, []),
          (VirtualTargetNode, target_specs, []), (MppiControllerNode, mppi_specs, CPU),
          (PursuitGuidanceNode, pursuit_specs, [])]
@@ -118,7 +118,8 @@ INCONSISTENT = [
     (UavSimulatorNode, [], {"wind.f_min": 3.0, "wind.f_max": 2.0}, "wind.f_max"),
     (UavSimulatorNode, [], {"duration": 0.005}, "duration"),
     (MppiControllerNode, FAST, {"candidates_count": 100}, "candidates_count"),
-    (MppiControllerNode, FAST, {"cost.type": "weights"}, "zero"),
+    (MppiControllerNode, FAST, {"cost.type": "weights", "cost.path_distance": 0.0, "cost.target_distance": 0.0,
+                                "cost.heading_error": 0.0, "cost.progress": 0.0, "cost.cost_to_go": 0.0}, "zero"),
     (MppiControllerNode, FAST, {"cost.type": "weights", "cost.path_distance": 1.0,
                                 "cost.keep_out.zones": [1.0, 2.0]}, "cost.keep_out.zones"),
     (MppiControllerNode, CPU, {"backend": "kernel"}, "backend"),

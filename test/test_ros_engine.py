@@ -57,7 +57,8 @@ def test_ros_engine_equals_core_engine(scenario, runs):
 
 
 def test_ros_engine_flies_the_wind_baselines_and_the_robust_cost_like_the_core():
-    """The strong-wind scenario's robust MPPI (saturated samples, track reference, progress term), NPFG
+    """The strong-wind scenario's MPPI on the wind stage costs (wind_track: saturated samples, track reference,
+    progress term; the shipped robust adds the cost-to-go, whose grid the node computes in a worker), NPFG
     and L1 on the NDO: each run through its own node (l1_guidance, npfg_guidance; an earlier engine flew
     pursuit_guidance for both and dropped the robust cost's progress term) equals the core engine."""
     with open(os.path.join(scenario_dir(), "trapezoid_strong_wind.yaml"), encoding="utf-8") as fh:
@@ -65,7 +66,7 @@ def test_ros_engine_flies_the_wind_baselines_and_the_robust_cost_like_the_core()
     data["duration"] = 3.0
     data["mppi"].update(samples=256)
     scn = parse_scenario(data, preset="paper")
-    runs = ["mppi_robust", "npfg", "l1"]
+    runs = ["mppi_wind_track", "npfg", "l1"]
     core, ros = run_scenario(scn, seed=2, runs=runs), run_scenario_ros(scn, seed=2, runs=runs)
     _same(core, ros)
     assert len({round(r.cost_sum, 6) for r in core}) == 3   # three different controllers flew

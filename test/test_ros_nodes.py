@@ -9,7 +9,7 @@ import random
 import numpy as np
 import pytest
 
-from ros_fixtures import REPO, RosHarness, params  # noqa: I001  (sets the ROS environment first)
+from ros_fixtures import PAPER_MPPI, REPO, RosHarness, params  # noqa: I001  (sets the ROS environment first)
 
 import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -34,7 +34,7 @@ from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: E402
 from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: E402
 
 LINE = [0.0, 0.0, 50.0, 50.0]
-FAST_MPPI = params(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
+FAST_MPPI = params(**PAPER_MPPI, samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu")
 
 
 @pytest.fixture
@@ -314,7 +314,9 @@ def test_mppi_parameters_structural_read_only_tunables_validated_and_applied(h):
     assert not res.successful
     res = ctrl.set_parameters([Parameter("cost.type", value="fancy")])[0]
     assert not res.successful and "cost.type" in res.reason
-    res = ctrl.set_parameters([Parameter("cost.type", value="weights")])[0]  # all weights zero
+    zero = [Parameter(n, value=0.0) for n in ("cost.path_distance", "cost.target_distance", "cost.heading_error",
+                                              "cost.progress", "cost.cost_to_go")]
+    res = ctrl.set_parameters_atomically(zero + [Parameter("cost.type", value="weights")])  # all weights zero
     assert not res.successful and "zero" in res.reason
     assert ctrl.get_parameter("cost.type").value == "pursuit" and ctrl.mppi.cost.pursuit_effort == 1.0
     res = ctrl.set_parameters([Parameter("lambda", value=5.0), Parameter("noise_sigma", value=3.0)])[0]

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from ros_fixtures import ControllerRig, RosHarness, diag_level, diag_message, diag_status, make_odom, make_point, params  # noqa: E501,I001
+from ros_fixtures import PAPER_MPPI, ControllerRig, RosHarness, diag_level, diag_message, diag_status, make_odom, make_point, params  # noqa: E501,I001
 
 from rclpy.parameter import Parameter  # noqa: E402
 
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: E402
 
 MS = 1_000_000
-FAST = params(samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu", mode="lockstep",
+FAST = params(**PAPER_MPPI, samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu", mode="lockstep",
               odom_timeout=3600.0, **{"stall.min_rate": 1.0, "stall.warn_after": 0.5, "stall.error_after": 1.0})
 
 

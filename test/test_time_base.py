@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from ros_fixtures import (RosHarness, diag_level, diag_status, make_odom, make_path, make_point,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, RosHarness, diag_level, diag_status, make_odom, make_path, make_point,  # noqa: I001
                           params)
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -41,7 +41,7 @@ from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: E4
 MS = 1_000_000
 S = 1_000_000_000
 JUMP = 10 * S
-FAST_MPPI = dict(samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu")
+FAST_MPPI = dict(**PAPER_MPPI, samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu")
 
 
 # --------------------------------------------------------------------------- the rule itself

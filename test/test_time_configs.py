@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from ros_fixtures import (ControllerRig, RosHarness, diag_level, diag_message, diag_status, make_odom,  # noqa: I001
+from ros_fixtures import (PAPER_MPPI, ControllerRig, RosHarness, diag_level, diag_message, diag_status, make_odom,  # noqa: I001
                           make_point, params)
 
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -23,7 +23,7 @@ from mppi_guidance_ros.nodes.pursuit_guidance import PursuitGuidanceNode  # noqa
 
 MS = 1_000_000
 TIMEOUT = 0.3  # [s] odom_timeout
-FAST_MPPI = dict(samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu", backend="array",
+FAST_MPPI = dict(**PAPER_MPPI, samples=32, horizon=5, control_dt=0.05, warmup_iterations=1, device="cpu", backend="array",
                  mode="realtime")
 
 # (use_sim_time, what /clock does): absent, running on through the loss, or stopping with the odometry

@@ -14,14 +14,14 @@ from mppi_guidance_ros.core.mppi import MPPI
 
 V, R_LA, GAIN = 10.0, 5.0, 2.0
 COSTS = {
-    "robust": {"cost": "robust"},
+    "robust": {"cost": "wind_track"},
     "course_squared_progress_path": {"cost": "weights", "path_distance": 1.0, "progress": 3.0,
                                      "heading_error": {"weight": 2.0, "reference": "course", "form": "squared"}},
     "progress_target_only": {"cost": "weights", "progress": {"weight": 1.0, "reference": "target"}},
     # the track reference without the path-distance term: the kernel finds the nearest segment for it alone
     "track_only": {"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}},
     # the completion rule (the "final" scene completes inside the horizon): robust holds by default
-    "robust_stop": {"cost": "robust", "completion": "stop"},
+    "robust_stop": {"cost": "wind_track", "completion": "stop"},
     "complex_hold_terminal": {"cost": "complex", "completion": "hold", "terminal_weight": 3.0},
 }
 

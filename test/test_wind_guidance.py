@@ -78,12 +78,15 @@ def test_progress_term_along_track_and_towards_the_target():
 
 
 def test_robust_preset_and_the_paper_presets():
-    r = cost_from_config("robust", V, 5.0, 2.0)
+    r = cost_from_config("wind_track", V, 5.0, 2.0)
     assert (r.path_distance, r.target_distance, r.heading_error, r.heading_reference, r.progress,
-            r.progress_reference) == (1.0, ROBUST_PRESET["target_distance"], 1.0, "track",
-                                      ROBUST_PRESET["progress"]["weight"], "target")
-    assert r.name == "robust"
-    over = cost_from_config({"cost": "robust", "progress": {"weight": 3.0}, "heading_error": {"form": "squared"}},
+            r.progress_reference, r.cost_to_go) == (1.0, 0.5, 1.0, "track", 2.0, "target", 0.0)
+    assert r.name == "wind_track"
+    s = cost_from_config("robust", V, 5.0, 2.0)   # the shipped controller's terms
+    assert (s.path_distance, s.target_distance, s.heading_error, s.heading_reference, s.progress,
+            s.progress_reference, s.cost_to_go, s.completion) == (
+        1.0, ROBUST_PRESET["target_distance"], 1.0, "track", ROBUST_PRESET["progress"]["weight"], "path", 3.0, "hold")
+    over = cost_from_config({"cost": "wind_track", "progress": {"weight": 3.0}, "heading_error": {"form": "squared"}},
                             V, 5.0, 2.0)
     assert (over.progress, over.progress_reference, over.heading_form, over.heading_reference) == (
         3.0, "target", "squared", "track")
@@ -94,7 +97,7 @@ def test_robust_preset_and_the_paper_presets():
     with pytest.raises(ConfigError, match=r"^cost: unknown key"):
         cost_from_config({"cost": "complex", "progress": 1.0}, V, 5.0, 2.0)
     with pytest.raises(ConfigError, match=r"^cost.progress.reference"):
-        cost_from_config({"cost": "robust", "progress": {"reference": "north"}}, V, 5.0, 2.0)
+        cost_from_config({"cost": "wind_track", "progress": {"reference": "north"}}, V, 5.0, 2.0)
     with pytest.raises(ConfigError, match=r"^cost.heading_error.reference"):
         cost_from_config({"cost": "weights", "heading_error": {"reference": "rail"}}, V, 5.0, 2.0)
 
@@ -102,7 +105,7 @@ def test_robust_preset_and_the_paper_presets():
 def test_backend_dispatch_never_drops_a_term(monkeypatch):
     from mppi_guidance_ros.core import mppi as mppi_mod  # noqa: PLC0415
 
-    robust = cost_from_config("robust", V, 5.0, 2.0)
+    robust = cost_from_config("wind_track", V, 5.0, 2.0)
     assert missing_features(robust, "kernel") == [] and missing_features(robust, "jit") == []
     # A kernel without the wind terms (as the CUDA kernel was before them):
     old = mppi_mod.KERNEL_FEATURES["kernel"] - {"heading_error:course", "heading_error:track", "progress",
@@ -132,8 +135,8 @@ def test_corridor_term_is_a_quadratic_wall_outside_the_width():
     # outside the corner at (30, 20): the distance is to the vertex, 3 m -> 2 * 2^2
     assert _stage(c, 33, 20, 0.0, 25, 20, 2, (0.0, 0.0)) == pytest.approx(8.0)
     # on top of the robust preset it only adds: robust + 5 max(0, d - 0.5)^2 at d = 2 m
-    rc = cost_from_config({"cost": "robust", "corridor": {"weight": 5.0, "width": 0.5}}, V, 5.0, 2.0)
-    r = cost_from_config("robust", V, 5.0, 2.0)
+    rc = cost_from_config({"cost": "wind_track", "corridor": {"weight": 5.0, "width": 0.5}}, V, 5.0, 2.0)
+    r = cost_from_config("wind_track", V, 5.0, 2.0)
     args = (12, 2.0, 0.1, 15, 0, 0, (0.0, 3.0))
     assert _stage(rc, *args) - _stage(r, *args) == pytest.approx(5.0 * 1.5 ** 2, rel=1e-12)
     with pytest.raises(ConfigError, match=r"^cost.corridor.width"):
@@ -293,7 +296,7 @@ LINE_CROSS = {
              "control_weight": 0.0001},
     "runs": [{"name": "l1", "controller": "l1", "wind_estimate": "truth"},
              {"name": "npfg", "controller": "npfg", "wind_estimate": "truth", "npfg": {"period": 1.5}},
-             {"name": "robust", "controller": "mppi", "wind_estimate": "truth", "mppi": {"cost": {"cost": "robust"}}},
+             {"name": "robust", "controller": "mppi", "wind_estimate": "truth", "mppi": {"cost": {"cost": "wind_track"}}},
              {"name": "pursuit", "controller": "pursuit", "wind_estimate": "truth"}],
 }
 
@@ -359,7 +362,8 @@ def test_the_demo_strong_wind_scenario_flies_the_robust_cost_and_the_paper_scena
 
     scn = load_scenario("trapezoid_strong_wind")
     runs = {r.name: r for r in scn.runs}
-    assert runs["mppi_robust"].cost.name == "robust" and scn.score.name == "robust"
+    assert runs["mppi_robust"].cost.name == "robust" and scn.score.name == "wind_track"
+    assert runs["mppi_wind_track"].cost.name == "wind_track" and runs["mppi_wind_track"].cost.cost_to_go == 0.0
     assert runs["mppi_paper_cost"].cost.name == "complex"
     assert {r.controller for r in scn.runs} == {"mppi", "npfg", "l1", "pursuit"}
     assert all(r.wind_estimate == "ndo" for r in scn.runs if r.controller != "pursuit")
@@ -372,7 +376,7 @@ def test_the_demo_strong_wind_scenario_flies_the_robust_cost_and_the_paper_scena
 def _sat_mppi(backend, saturated, **kw):
     cfg = MPPIConfig(**{**dict(samples=64, horizon=20, control_dt=0.05, lambda_=0.01, noise_sigma=1.0,
                                control_weight=0.0, a_max=30.0, saturated_samples=saturated), **kw})
-    cm = cost_from_config({"cost": "robust"}, V, 5.0, 2.0)
+    cm = cost_from_config({"cost": "wind_track"}, V, 5.0, 2.0)
     return MPPI(cfg, cm, TRAP, V, 5.0, device="cpu", seed=3, backend=backend)
 
 
@@ -476,7 +480,7 @@ def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_miss
     from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
 
     scn = load_scenario("trapezoid_strong_wind", "fast")
-    run = scn.run("mppi_robust_ctg")
+    run = scn.run("mppi_robust")
     wind = (-9.0, 0.0)
     state, target = (30.9, 19.7, math.radians(20.0)), TargetState(2, 30.0 - 24.4)
     grid = value_grid(scn.path, wind, scn.airspeed, 30.0, scn.look_ahead, run.cost.cost_to_go_settings)
@@ -514,7 +518,7 @@ def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_u
         if not cuda_status()[0]:
             pytest.skip(f"needs CUDA: {cuda_status()[1]}")
     cfg = MPPIConfig(samples=64, horizon=10, lambda_=1.0, iterations=1, warmup_iterations=7, rewarm_wind=0.5)
-    m = MPPI(cfg, cost_from_config("robust", V, 5.0, 1.0), TRAP, V, 5.0, backend=backend,
+    m = MPPI(cfg, cost_from_config("wind_track", V, 5.0, 1.0), TRAP, V, 5.0, backend=backend,
              device="cuda" if backend == "kernel" else "cpu")
     fused = m._jit if backend == "jit" else m._kernel
     calls = []
@@ -534,7 +538,7 @@ def test_rewarm_wind_warms_up_again_when_the_estimate_moves_from_the_last_warm_u
     assert m.rewarms == 2
     m.reset()
     assert iterations((9.0, 9.0)) == (7, True) and m.rewarms == 0
-    off = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0, warmup_iterations=7), cost_from_config("robust", V, 5.0,
+    off = MPPI(MPPIConfig(samples=64, horizon=10, lambda_=1.0, warmup_iterations=7), cost_from_config("wind_track", V, 5.0,
                                                                                                     1.0), TRAP, V, 5.0)
     for w in winds:
         off.command((0.0, 0.0, 0.0), TargetState(0, 5.0), w)
@@ -551,10 +555,12 @@ def test_rewarm_wind_is_validated_by_name():
 @pytest.mark.parametrize("key, value, why", [("rewarm_wind", 0.5, "the flights of a batch share their iterations"),
                                              ("plan_margin", 0.05, "their plans stay within a_max")])
 def test_mppi_settings_the_campaign_engines_do_not_fly_are_refused_by_name(tmp_path, key, value, why):
-    """mppi.rewarm_wind and mppi.plan_margin: the campaign spec refuses a run that sets them, naming the run,
-    the setting, its value and why (fleet mode likewise: test_fleet.py)."""
+    """mppi.rewarm_wind and mppi.plan_margin: the batched campaign engines refuse a run that sets them, naming the
+    run, the setting, its value and why, and ``auto`` flies it on the per-flight engine (fleet mode's batched solve
+    likewise refuses: test_fleet.py)."""
     import yaml  # noqa: PLC0415
 
+    from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
     from mppi_guidance_ros.core.scenario import scenario_dir  # noqa: PLC0415
 
@@ -563,9 +569,11 @@ def test_mppi_settings_the_campaign_engines_do_not_fly_are_refused_by_name(tmp_p
     d["runs"] = [{"name": "rw", "controller": "mppi", "wind_estimate": "ndo", "mppi": {key: value}}]
     path = tmp_path / "rw.yaml"
     path.write_text(yaml.safe_dump(d), encoding="utf-8")
-    with pytest.raises(ConfigError, match=rf"runs\[0\]: run 'rw' sets mppi.{key} {value}, which the campaign engines "
-                                          rf"do not implement \({why}\)"):
-        parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["rw"]})
+    spec = parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["rw"]})
+    with pytest.raises(ConfigError, match=rf"solver: 'cpu' cannot fly run 'rw' sets mppi.{key} {value}, which the "
+                                          rf"batched engines do not implement \({why}\)"):
+        run_solvers(spec, "cpu", "cpu")
+    assert run_solvers(spec, "auto", "cpu")[0] == {"rw": "runner"}
 
 
 def test_rewarm_keeps_the_line_start_up_in_a_tail_cross_wind_at_npfgs():
