@@ -385,7 +385,9 @@ def test_every_node_exits_0_on_sigint_mid_flight_in_lockstep_and_realtime(instal
                            os.path.join(share, f"{exe}.yaml"), "-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock",
                            "-r", f"/diagnostics:={ns}/diagnostics"]
                     if exe == "uav_simulator":
-                        cmd += ["-p", f"mode:={mode}", "-p", "command_timeout:=0.2"]
+                        # the flights go on past completion (loitering): a lockstep flight can end before a
+                        # slow-starting node is heard at all
+                        cmd += ["-p", f"mode:={mode}", "-p", "command_timeout:=0.2", "-p", "stop_on_complete:=false"]
                     if exe == "mppi_controller":
                         cmd += ["-p", "device:=cpu", "-p", "backend:=array", "-p", "samples:=128", "-p", "horizon:=20",
                                 "-p", "control_dt:=0.05"]
