@@ -63,7 +63,11 @@ SCENES = {
     "final": (TRAP, (10.0, 20.5, math.pi - 0.05)),
     "zigzag": (ZIG, (1.0, 0.2, 0.0)),
     "far": (FAR, (1012.0, -1999.7, 0.05 + 2 * math.pi)),
+    # a start off the path, 10.6 m from waypoint 1, heading for the first leg ahead of it: the target
+    # waits on waypoint 1 until a rollout's circle meets the leg ahead of it
+    "approach": (TRAP, (8.0, -7.0, 1.2)),
 }
+APPROACH_STATE = SCENES["approach"][1]
 
 
 # -- device selection (runs in CI too) ------------------------------------------------------------
@@ -121,6 +125,8 @@ def _f32(a):
 def _target(path, state):
     """The virtual target of a UAV at ``state`` that has been following the path: from the
     projection of the position onto the path, advanced by the rule (as in the truth loop)."""
+    if state == APPROACH_STATE:   # the mission's start: the target still on waypoint 1
+        return TargetState(0, 0.0)
     vt = VirtualTarget(path, R_LA)
     seg, s = path.locate(state[0], state[1], tol=1e-12)  # the nearest segment
     vt.state = TargetState(seg, s)
@@ -229,7 +235,7 @@ def test_kernel_plan_margin_matches_numpy(variant):
     assert abs(res.accel) <= 30.0
 
 
-@pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far"])
+@pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far", "approach"])
 def test_test_scenes_exercise_segment_switches_and_completion(scene):
     """The scenes above cover what they claim (NumPy only: runs in CI too)."""
     path, state = SCENES[scene]
@@ -242,6 +248,20 @@ def test_test_scenes_exercise_segment_switches_and_completion(scene):
         assert switched > 0.5 and twice > 0.05
     if scene == "final":
         assert target.seg == path.n_segments - 1 and completed > 0.3
+    if scene == "approach":   # targets taken along from the first leg ahead of waypoint 1
+        assert (target.seg, target.s) == (0, 0.0) and _approach_taken(path, state, target, u, noise, cfg) > 0.3
+
+
+def _approach_taken(path, state, target, u, noise, cfg, wind=(1.0, -0.5)):
+    """The fraction of samples whose target left waypoint 1 though they never came within R_la of it."""
+    v = np.clip(noise + u[:, None], -cfg.a_max, cfg.a_max)
+    px, py, _ = rollout(state[0], state[1], state[2], v, wind[0], wind[1], V, cfg.control_dt)
+    pa = path.arrays(np)
+    seg, s = np.full(cfg.samples, target.seg), np.full(cfg.samples, target.s)
+    for t in range(cfg.horizon):
+        seg, s = advance_target(pa, px[t], py[t], seg, s, R_LA)
+    near = np.min(np.hypot(px - path.waypoints[0][0], py - path.waypoints[0][1]), axis=0) <= R_LA
+    return float(np.mean(((seg > 0) | (s > 0)) & ~near))
 
 
 @needs_cuda

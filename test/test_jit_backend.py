@@ -80,7 +80,11 @@ SCENES = {
     "final": (TRAP, (10.0, 20.5, math.pi - 0.05)),
     "zigzag": (ZIG, (1.0, 0.2, 0.0)),
     "far": (FAR, (1012.0, -1999.7, 0.05 + 2 * math.pi)),
+    # a start off the path, 10.6 m from waypoint 1, heading for the first leg ahead of it: the target
+    # waits on waypoint 1 until a rollout's circle meets the leg ahead of it
+    "approach": (TRAP, (8.0, -7.0, 1.2)),
 }
+APPROACH_STATE = SCENES["approach"][1]
 WIND = (1.0, -0.5)
 
 
@@ -98,6 +102,8 @@ def _pair(cost, path, cfg, seed=0):
 
 
 def _target(path, state):
+    if state == APPROACH_STATE:   # the mission's start: the target still on waypoint 1
+        return TargetState(0, 0.0)
     vt = VirtualTarget(path, R_LA)
     vt.state = TargetState(*path.locate(state[0], state[1], tol=1e-12))
     return vt.update(state[0], state[1])
@@ -182,6 +188,9 @@ def test_the_scenes_switch_segments_and_complete_inside_the_horizon(scene):
         assert np.mean(seg > target.seg) > 0.5 and np.mean(seg > target.seg + 1) > 0.05 and twice.any()
     if scene == "final":
         assert target.seg == m - 1 and np.mean(done) > 0.3
+    if scene == "approach":   # targets taken along from the first leg, never near waypoint 1
+        near = np.min(np.hypot(px - path.waypoints[0][0], py - path.waypoints[0][1]), axis=0) <= R_LA
+        assert (target.seg, target.s) == (0, 0.0) and np.mean(((seg > 0) | (s > 0)) & ~near) > 0.3
 
 
 def test_jit_sinc_fallback_for_large_turns_per_step_equals_numpy():

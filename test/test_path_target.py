@@ -108,3 +108,33 @@ def test_bad_waypoints_are_refused(wps, msg):
     with pytest.raises(ConfigError) as e:
         Path(wps)
     assert msg in str(e.value)
+
+
+def test_a_uav_that_reaches_the_first_leg_away_from_waypoint_1_takes_the_target_along():
+    # Start off the path: the UAV meets segment 1 at (6, 1), 6.1 m from waypoint 1, never within
+    # R_la = 3 of it. The circle crosses the leg at x = 6 -/+ sqrt(8): the target moves to the exit.
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    vt.update(6.0, 1.0)
+    assert vt.state.seg == 0 and math.isclose(vt.state.s, 6.0 + math.sqrt(8.0), rel_tol=1e-12)
+    # ... and onwards round the corner as before
+    vt.update(8.0, 0.0)
+    assert vt.state.seg == 1 and math.isclose(vt.point[1], math.sqrt(5.0), rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("uav", [(-4.0, 1.0),    # behind waypoint 1: the crossings lie before the target
+                                 (5.0, 3.5),     # beside the leg, the circle misses its line
+                                 (14.0, -1.0),   # the line's crossings lie beyond the segment's end
+                                 ])
+def test_a_target_outside_the_circle_waits_unless_the_circle_meets_its_segment_ahead(uav):
+    vt = VirtualTarget(Path(L_PATH), 3.0)
+    vt.update(*uav)
+    assert (vt.state.seg, vt.state.s) == (0, 0.0)
+
+
+def test_the_target_never_jumps_to_a_later_segment_the_uav_passes_near():
+    # An out-and-back: the UAV flies beside the return leg first; the target stays on leg 1
+    # wherever the circle meets only the other leg.
+    p = Path([[0.0, 0.0], [20.0, 0.0], [20.0, 4.0], [0.0, 4.0]])
+    vt = VirtualTarget(p, 3.0)
+    vt.update(10.0, 6.5)     # 2.5 m from the return leg, 6.5 m from the first one
+    assert (vt.state.seg, vt.state.s) == (0, 0.0)

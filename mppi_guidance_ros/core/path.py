@@ -7,7 +7,10 @@ Rule (the same in the truth loop, in every MPPI rollout and in the ROS node):
   UAV, it moves forward to the point where the path leaves that circle; if the
   current segment ends inside the circle, the target switches to the next segment
   at the waypoint and continues; it never moves backwards;
-* when the UAV is farther than ``R_la`` from the target, the target waits;
+* when the UAV is farther than ``R_la`` from the target but its circle meets the
+  target's segment ahead of the target (a start off the path that reaches the first
+  leg away from waypoint 1), the target moves forward to that crossing in the same way;
+* otherwise the target waits;
 * the target stops at the final waypoint; the task is complete when the target is
   there and the UAV is within ``R_la`` of it.
 
@@ -187,11 +190,15 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
     ``px, py, s``: float arrays (K,); ``seg``: int array (K,). Returns new ``(seg, s)``.
 
     With ``r = p - A_j``, ``b = r . D_j`` and ``c = |r|^2 - R^2``, the squared distance
-    from the UAV to the point at arc ``s`` is ``s^2 - 2 s b + c + R^2``: the target is
-    inside the circle iff ``s^2 - 2 s b + c < 0``, and the path leaves the circle at
-    ``s_exit = b + sqrt(b^2 - c)``. A segment switch happens when ``s_exit`` lies
-    beyond the segment's end; each pass handles one switch, so the loop runs at most
-    M times and usually once.
+    from the UAV to the point at arc ``s`` is ``s^2 - 2 s b + c + R^2``, and the segment's
+    line crosses the circle at ``s_entry, s_exit = b -/+ sqrt(b^2 - c)``. The target moves
+    to ``min(s_exit, L_j)`` when the circle meets the segment ahead of it (``b^2 > c``,
+    ``s_exit > s`` and ``s_entry <= L_j``): always when it is inside the circle (the
+    paper's rule), and also when the UAV reaches the segment ahead of a target it never
+    came near (a start off the path, away from the first waypoint), which would
+    otherwise wait for good. Outside those cases it waits; it never moves backwards. A
+    segment switch happens when ``s_exit`` lies beyond the segment's end; each pass
+    handles one switch, so the loop runs at most M times and usually once.
     """
     xp = get_array_module(px)
     m = pa.length.shape[0]
@@ -205,9 +212,11 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
         rx, ry = px - ax, py - ay
         b = rx * dx + ry * dy
         c = rx * rx + ry * ry - r2
-        if active is None:  # first pass: only targets inside the circle move, never backwards
-            active = s_new * (s_new - 2.0 * b) + c < 0.0
-        s_exit = b + xp.sqrt(xp.maximum(b * b - c, 0.0))
+        disc = b * b - c
+        root = xp.sqrt(xp.maximum(disc, 0.0))
+        s_exit = b + root
+        if active is None:  # first pass: the circle meets the segment ahead of the target (never backwards)
+            active = (disc > 0.0) & (s_exit > s_new) & (b - root <= length)
         s_new = xp.where(active, xp.minimum(xp.maximum(s_exit, s_new), length), s_new)
         switch = active & (s_exit > length) & (seg < m - 1)
         # NumPy: stop once no sample switches (usually after one pass). CuPy: run all M

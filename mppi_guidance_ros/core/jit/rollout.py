@@ -220,9 +220,11 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                     ry = w[_PY * LANES + j] - Ay[g]
                     bb = rx * Dx[g] + ry * Dy[g]
                     cc = rx * rx + ry * ry - R2
-                    inside = s * (s - 2.0 * bb) + cc < 0.0
-                    se = bb + math.sqrt(max(bb * bb - cc, 0.0))
+                    disc = bb * bb - cc
+                    root = math.sqrt(max(disc, 0.0))
+                    se = bb + root
                     L = Lg[g]
+                    inside = (disc > 0.0) & (se > s) & (bb - root <= L)  # the circle meets the segment ahead
                     w[_SS * LANES + j] = min(max(se, s), L) if inside else s
                     sw = inside & (se > L) & (g < M - 1)  # (no short-circuit: branch-free)
                     w[_SW * LANES + j] = 1.0 if sw else 0.0

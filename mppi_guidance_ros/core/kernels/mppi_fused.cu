@@ -279,9 +279,11 @@ HD void advance_target(const Geo& g, int M, float R2, float px, float py, int& s
   const float rx = px - g.Ax[seg], ry = py - g.Ay[seg];
   const float b = rx * g.Dx[seg] + ry * g.Dy[seg];
   const float c = rx * rx + ry * ry - R2;
-  if (!(s * (s - 2.0f * b) + c < 0.0f)) return;  // outside the circle: the target waits
-  const float s_exit = b + sqrtf(fmaxf(b * b - c, 0.0f));
+  const float disc = b * b - c;
+  const float root = sqrtf(fmaxf(disc, 0.0f));
+  const float s_exit = b + root;
   const float L = g.L[seg];
+  if (!(disc > 0.0f && s_exit > s && b - root <= L)) return;  // the circle misses the segment ahead: the target waits
   s = fminf(fmaxf(s_exit, s), L);
   if (!(s_exit > L && seg < M - 1)) return;
   seg += 1;
@@ -299,8 +301,10 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
   const float rx = px - c.ax, ry = py - c.ay;
   const float b = rx * c.dx + ry * c.dy;
   const float cc = rx * rx + ry * ry - R2;
-  if (!(s * (s - 2.0f * b) + cc < 0.0f)) return;  // outside the circle: the target waits
-  const float s_exit = b + sqrtf(fmaxf(b * b - cc, 0.0f));
+  const float disc = b * b - cc;
+  const float root = sqrtf(fmaxf(disc, 0.0f));
+  const float s_exit = b + root;
+  if (!(disc > 0.0f && s_exit > s && b - root <= c.L)) return;  // the circle misses the segment ahead: the target waits
   s = fminf(fmaxf(s_exit, s), c.L);
   if (!(s_exit > c.L && seg < M - 1)) return;
   seg += 1;
