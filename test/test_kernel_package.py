@@ -178,7 +178,7 @@ _TERM_COSTS = ["term:" + t.feature for t in TERMS if "kernel" in t.engines and "
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
-                                  "ctg", "ctg_peak", "ctg_final", "robust_margin"] + _TERM_COSTS)
+                                  "ctg", "ctg_peak", "ctg_final", "robust_margin", "robust_approach"] + _TERM_COSTS)
 def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
@@ -190,6 +190,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     path in the wind (``ctg_peak``: before a grid, the peak alone; ``ctg_final``: most rollouts complete).
     ``robust_margin``: ``plan_margin`` 0.2 with a plan partly beyond a_max (the samples clip to a_plan for the
     control cost, the kinematics to a_max).
+    ``robust_approach``: a start off the path 10.6 m from waypoint 1, the target still on it, heading for the
+    first leg ahead of it (the target is taken along where a rollout's circle meets the leg).
     Positions are 10 km from the origin, so the grid's origin is made relative like the geometry."""
     import numpy as np
 
@@ -204,7 +206,7 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "wind_track"} if cost == "robust_final" else {"cost": "wind_track", "completion": "stop"}
             if cost == "stop_final" else {"cost": "wind_track", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": "wind_track"} if cost == "robust_margin" else term(cost[5:]).example
+            else {"cost": "wind_track"} if cost in ("robust_margin", "robust_approach") else term(cost[5:]).example
             if cost.startswith("term:") else {"cost": cost})   # track_only: the nearest
     # segment for the heading alone
     if cost == "robust_margin":
@@ -216,6 +218,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     state, target, wind = (26.0, 12.0, 2.0344), TargetState(1, 16.0), (0.5, -0.3)
     if cost.endswith("_final"):  # 9 m before the final waypoint (0, 20), the target on the last leg's end
         state, target = (9.0, 20.4, math.pi - 0.05), TargetState(2, scn.path.length[2])
+    if cost == "robust_approach":
+        state, target = (8.0, -7.0, 1.2), TargetState(0, 0.0)
     u = rng.normal(0.0, 5.0, cfg.horizon).astype(np.float32).astype(np.float64)
     if cost == "robust_margin":
         u = np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan).astype(np.float32).astype(np.float64)
@@ -236,8 +240,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
                                                                                  margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_fused.build_parameters(ref)
-    assert cost.startswith("term:") or int(prm[0]["hold"]) == (cost in ("robust", "robust_final", "robust_margin")
-                                                               or cost.startswith("ctg"))
+    holds = cost in ("robust", "robust_final", "robust_margin", "robust_approach") or cost.startswith("ctg")
+    assert cost.startswith("term:") or int(prm[0]["hold"]) == holds
     assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
     assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
