@@ -476,7 +476,7 @@ class FusedMPPIKernel:
         ``MPPI.warm_step``, as ``MPPI.command``), then the warm-start shift."""
         self.launch_step(state, target, wind)
         seq, mn, mean, ess = self.finish_step()
-        seq = self.mppi.flyable(seq)   # (the plan may exceed a_max by plan_margin)
+        seq = self.mppi.flyable(seq)   # (the plan may exceed a_max by its margin)
         traj = predict_trajectory(state, wind, seq, self.mppi.airspeed, self.mppi.config.control_dt)
         return MPPIResult(float(seq[0]), mn, mean, ess, traj, seq, 0.0)
 

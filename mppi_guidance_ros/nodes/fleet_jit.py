@@ -1,7 +1,7 @@
 """The CPU fleet's per-vehicle MPPI (``backend: jit``): each vehicle its own full MPPI on the fused CPU kernel.
 
-Vehicle ``i`` flies the commands of a single jit controller with seed ``seed + i``, every setting included: the
-cost-to-go term (its own grid worker process, started with its MPPI), ``rewarm_wind`` and ``plan_margin``. One
+Vehicle ``i`` flies the commands of a single jit controller with seed ``seed + i``, every setting included (the
+cost-to-go term with its own grid worker process, started with its MPPI; the re-warm; the plan's margin). One
 vehicle's kernel already uses every core, so the vehicles of a tick are solved one after the other.
 """
 
