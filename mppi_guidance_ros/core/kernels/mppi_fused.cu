@@ -955,17 +955,20 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       const float rx = px - g.Ax[seg0], ry = py - g.Ay[seg0];
       const float b = rx * g.Dx[seg0] + ry * g.Dy[seg0];
       const float c = rx * rx + ry * ry - P.R2;
-      const float se = b + sqrtf(fmaxf(b * b - c, 0.0f));
+      const float disc = b * b - c;
+      const float root = sqrtf(fmaxf(disc, 0.0f));
+      const float se = b + root;                                // where the segment's line leaves the circle
+      const float en = disc > 0.0f ? b - root : MPPI_INF;       // where it enters (INF: the circle misses it)
       const float L0 = g.L[seg0];
       int my_seg = seg;
       float my_s = s;
       const int cnt = min(G, N - c0);
 #pragma unroll 4
       for (int j = 0; j < cnt; ++j) {  // the carried target state, step by step
-        const float bj = gget<G>(b, j), cj = gget<G>(c, j), sej = gget<G>(se, j);
+        const float enj = gget<G>(en, j), sej = gget<G>(se, j);
         const float pxj = gget<G>(px, j), pyj = gget<G>(py, j);
         if (seg == seg0) {
-          if (s * (s - 2.0f * bj) + cj < 0.0f) {
+          if (sej > s && enj <= L0) {   // the circle meets the segment ahead of the target (advance_target)
             s = fminf(fmaxf(sej, s), L0);
             if (sej > L0 && seg < M - 1) {
               seg += 1;
