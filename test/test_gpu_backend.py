@@ -33,6 +33,7 @@ V, R_LA, GAIN = 10.0, 5.0, 2.0
 TRAP = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
 ZIG = Path([[0, 0], [6, 0], [9, 5], [14, 5], [16, 0], [24, 2], [27, 6]])
 FAR = Path(TRAP.waypoints + np.array([1000.0, -2000.0]))
+HAIRPIN = Path([[0.0, 0.0], [30.0, 0.0], [30.0, 3.0], [0.0, 3.0]])
 
 COSTS = {
     "pursuit": {"cost": "pursuit"},
@@ -66,8 +67,13 @@ SCENES = {
     # a start off the path, 10.6 m from waypoint 1, heading for the first leg ahead of it: the target
     # waits on waypoint 1 until a rollout's circle meets the leg ahead of it
     "approach": (TRAP, (8.0, -7.0, 1.2)),
+    # an out-and-back whose return leg runs 3 m beside the first: the vehicle 2.2 m off the first leg, 0.8 m
+    # off the return leg, the target on the first leg; the nearest-leg terms see the first leg only
+    "hairpin": (HAIRPIN, (10.0, 2.2, 0.0)),
 }
-APPROACH_STATE = SCENES["approach"][1]
+# the scenes' targets where they are not the rule's from the nearest point of the path
+SCENE_TARGETS = {SCENES["approach"][1]: TargetState(0, 0.0),   # the mission's start: still on waypoint 1
+                 SCENES["hairpin"][1]: TargetState(0, 10.0 + math.sqrt(25.0 - 2.2 ** 2))}
 
 
 # -- device selection (runs in CI too) ------------------------------------------------------------
@@ -125,8 +131,8 @@ def _f32(a):
 def _target(path, state):
     """The virtual target of a UAV at ``state`` that has been following the path: from the
     projection of the position onto the path, advanced by the rule (as in the truth loop)."""
-    if state == APPROACH_STATE:   # the mission's start: the target still on waypoint 1
-        return TargetState(0, 0.0)
+    if state in SCENE_TARGETS:
+        return SCENE_TARGETS[state]
     vt = VirtualTarget(path, R_LA)
     seg, s = path.locate(state[0], state[1], tol=1e-12)  # the nearest segment
     vt.state = TargetState(seg, s)
@@ -235,7 +241,7 @@ def test_kernel_plan_margin_matches_numpy(variant):
     assert abs(res.accel) <= 30.0
 
 
-@pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far", "approach"])
+@pytest.mark.parametrize("scene", ["corner", "final", "zigzag", "far", "approach", "hairpin"])
 def test_test_scenes_exercise_segment_switches_and_completion(scene):
     """The scenes above cover what they claim (NumPy only: runs in CI too)."""
     path, state = SCENES[scene]
@@ -248,6 +254,8 @@ def test_test_scenes_exercise_segment_switches_and_completion(scene):
         assert switched > 0.5 and twice > 0.05
     if scene == "final":
         assert target.seg == path.n_segments - 1 and completed > 0.3
+    if scene == "hairpin":    # the rollouts beside the return leg, their targets on the first leg
+        assert (target.seg, switched) == (0, 0.0)
     if scene == "approach":   # targets taken along from the first leg ahead of waypoint 1
         assert (target.seg, target.s) == (0, 0.0) and _approach_taken(path, state, target, u, noise, cfg) > 0.3
 

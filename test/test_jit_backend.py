@@ -23,7 +23,7 @@ from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.dynamics import rollout
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
-from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget, advance_target
+from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget, advance_target, nearest_segment, window_start
 from mppi_guidance_ros.core.terms import TERMS
 
 NUMBA_OK, NUMBA_REASON = mppi_jit.numba_status()
@@ -34,6 +34,7 @@ V, R_LA, GAIN = 10.0, 5.0, 2.0
 TRAP = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
 ZIG = Path([[0, 0], [6, 0], [9, 5], [14, 5], [16, 0], [24, 2], [27, 6]])
 FAR = Path(TRAP.waypoints + np.array([1000.0, -2000.0]))
+HAIRPIN = Path([[0.0, 0.0], [30.0, 0.0], [30.0, 3.0], [0.0, 3.0]])
 COSTS = {
     "pursuit": {"cost": "pursuit"},
     "pursuit_terminal": {"cost": "pursuit", "terminal_weight": 5.0},
@@ -83,8 +84,13 @@ SCENES = {
     # a start off the path, 10.6 m from waypoint 1, heading for the first leg ahead of it: the target
     # waits on waypoint 1 until a rollout's circle meets the leg ahead of it
     "approach": (TRAP, (8.0, -7.0, 1.2)),
+    # an out-and-back whose return leg runs 3 m beside the first: the vehicle 2.2 m off the first leg, 0.8 m
+    # off the return leg, the target on the first leg; the nearest-leg terms see the first leg only
+    "hairpin": (HAIRPIN, (10.0, 2.2, 0.0)),
 }
-APPROACH_STATE = SCENES["approach"][1]
+# the scenes' targets where they are not the rule's from the nearest point of the path
+SCENE_TARGETS = {SCENES["approach"][1]: TargetState(0, 0.0),   # the mission's start: still on waypoint 1
+                 SCENES["hairpin"][1]: TargetState(0, 10.0 + math.sqrt(25.0 - 2.2 ** 2))}
 WIND = (1.0, -0.5)
 
 
@@ -102,8 +108,8 @@ def _pair(cost, path, cfg, seed=0):
 
 
 def _target(path, state):
-    if state == APPROACH_STATE:   # the mission's start: the target still on waypoint 1
-        return TargetState(0, 0.0)
+    if state in SCENE_TARGETS:
+        return SCENE_TARGETS[state]
     vt = VirtualTarget(path, R_LA)
     vt.state = TargetState(*path.locate(state[0], state[1], tol=1e-12))
     return vt.update(state[0], state[1])
@@ -188,6 +194,13 @@ def test_the_scenes_switch_segments_and_complete_inside_the_horizon(scene):
         assert np.mean(seg > target.seg) > 0.5 and np.mean(seg > target.seg + 1) > 0.05 and twice.any()
     if scene == "final":
         assert target.seg == m - 1 and np.mean(done) > 0.3
+    if scene == "hairpin":    # the window leaves the return leg out where it is the nearest
+        segs, ss = seg, s
+        lo = window_start(pa, segs, ss, 2.0 * R_LA)
+        whole = nearest_segment(pa, px[0], py[0], index=False)[0]   # the first step (the target on leg 1)
+        window = nearest_segment(pa, px[0], py[0], index=False, lo=np.zeros_like(lo), hi=np.zeros_like(segs))[0]
+        assert (target.seg, np.max(segs)) == (0, 0) and np.all(lo == 0)
+        assert np.mean(window > whole + 0.5) > 0.9
     if scene == "approach":   # targets taken along from the first leg, never near waypoint 1
         near = np.min(np.hypot(px - path.waypoints[0][0], py - path.waypoints[0][1]), axis=0) <= R_LA
         assert (target.seg, target.s) == (0, 0.0) and np.mean(((seg > 0) | (s > 0)) & ~near) > 0.3

@@ -54,6 +54,14 @@ def test_compile_options_carry_the_host_constants():
     opts = mppi_fused.compile_options(False)
     assert f"-DMPPI_TCH={mppi_fused.TCH}" in opts and f"-DMPPI_MAX_BLOCK={mppi_fused.MAX_BLOCK}" in opts
     assert "-DMPPI_FAST" not in opts and "-DMPPI_FAST" in mppi_fused.compile_options(True)
+    # the source's own defaults (the host builds of the tests) are the host's values too
+    from mppi_guidance_ros.core.path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL  # noqa: PLC0415
+
+    src = mppi_fused.kernel_source()
+    for name, value in (("MPPI_LEG_WINDOW", LEG_WINDOW), ("MPPI_NEAR_TIE_REL", NEAR_TIE_REL),
+                        ("MPPI_NEAR_TIE_ABS", NEAR_TIE_ABS)):
+        assert f"-D{name}={value!r}f" in opts
+        assert float(src.split(f"#define {name} ")[1].split()[0].rstrip("f")) == value, name
 
 
 def test_a_built_package_ships_the_cu_and_finds_it_with_importlib_resources(tmp_path):
@@ -178,7 +186,8 @@ _TERM_COSTS = ["term:" + t.feature for t in TERMS if "kernel" in t.engines and "
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
-                                  "ctg", "ctg_peak", "ctg_final", "robust_margin", "robust_approach"] + _TERM_COSTS)
+                                  "ctg", "ctg_peak", "ctg_final", "robust_margin", "robust_approach", "robust_hairpin"]
+                         + _TERM_COSTS)
 def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
     vector turned by angle addition (MPPI_ROT=1) with the target's segment in registers (MPPI_SEGREG=1;
@@ -191,7 +200,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     ``robust_margin``: ``plan_margin`` 0.2 with a plan partly beyond a_max (the samples clip to a_plan for the
     control cost, the kinematics to a_max).
     ``robust_approach``: a start off the path 10.6 m from waypoint 1, the target still on it, heading for the
-    first leg ahead of it (the target is taken along where a rollout's circle meets the leg).
+    first leg ahead of it (the target is taken along where a rollout's circle meets the leg). ``robust_hairpin``:
+    an out-and-back with its return leg 3 m beside the first, the vehicle between them, nearer the return leg,
+    the target on the first (the nearest-leg window leaves the return leg out).
     Positions are 10 km from the origin, so the grid's origin is made relative like the geometry."""
     import numpy as np
 
@@ -206,7 +217,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "wind_track"} if cost == "robust_final" else {"cost": "wind_track", "completion": "stop"}
             if cost == "stop_final" else {"cost": "wind_track", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": "wind_track"} if cost in ("robust_margin", "robust_approach") else term(cost[5:]).example
+            else {"cost": "wind_track"} if cost in ("robust_margin", "robust_approach", "robust_hairpin")
+            else term(cost[5:]).example
             if cost.startswith("term:") else {"cost": cost})   # track_only: the nearest
     # segment for the heading alone
     if cost == "robust_margin":
@@ -220,6 +232,12 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
         state, target = (9.0, 20.4, math.pi - 0.05), TargetState(2, scn.path.length[2])
     if cost == "robust_approach":
         state, target = (8.0, -7.0, 1.2), TargetState(0, 0.0)
+    if cost == "robust_hairpin":
+        from mppi_guidance_ros.core.path import Path  # noqa: PLC0415
+
+        ref = MPPI(cfg, cm, Path([[0.0, 0.0], [30.0, 0.0], [30.0, 3.0], [0.0, 3.0]]), scn.airspeed, scn.look_ahead,
+                   device="cpu", seed=0, backend="array")
+        state, target = (10.0, 2.2, 0.0), TargetState(0, 10.0 + math.sqrt(25.0 - 2.2 ** 2))
     u = rng.normal(0.0, 5.0, cfg.horizon).astype(np.float32).astype(np.float64)
     if cost == "robust_margin":
         u = np.clip(rng.normal(0.0, 30.0, cfg.horizon), -cfg.a_plan, cfg.a_plan).astype(np.float32).astype(np.float64)
@@ -240,7 +258,8 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
                                                                                  margin=4.0))
     S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
     prm, geo = mppi_fused.build_parameters(ref)
-    holds = cost in ("robust", "robust_final", "robust_margin", "robust_approach") or cost.startswith("ctg")
+    holds = cost in ("robust", "robust_final", "robust_margin", "robust_approach", "robust_hairpin") \
+        or cost.startswith("ctg")
     assert cost.startswith("term:") or int(prm[0]["hold"]) == holds
     assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mppi_guidance_ros.core.validation import ConfigError
-from mppi_guidance_ros.core.path import Path, VirtualTarget, advance_target
+from mppi_guidance_ros.core.path import Path, VirtualTarget, advance_target, nearest_segment, window_start
 
 L_PATH = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]
 
@@ -138,3 +138,30 @@ def test_the_target_never_jumps_to_a_later_segment_the_uav_passes_near():
     vt = VirtualTarget(p, 3.0)
     vt.update(10.0, 6.5)     # 2.5 m from the return leg, 6.5 m from the first one
     assert (vt.state.seg, vt.state.s) == (0, 0.0)
+
+
+def test_the_nearest_leg_window_walks_back_two_look_aheads_from_the_target():
+    p = Path([[0, 0], [10, 0], [13, 0], [14, 0], [30, 0]])   # segments of 10, 3, 1 and 16 m
+    pa = p.arrays(np)
+    seg = np.array([3, 3, 3, 2, 0])
+    s = np.array([12.0, 5.0, 0.5, 1.0, 4.0])
+    # 12 m into the last segment: only it; 5 m: back over 1 and 3 m (9 m < 10) into the 10-m one;
+    # 0.5 m: the same; 1 m into the 1-m segment: its start is 1 m back, the 3-m one's 4 m, the 10-m one's
+    lo = window_start(pa, seg, s, 10.0)
+    np.testing.assert_array_equal(lo, [3, 0, 0, 0, 0])
+    # 4.5 m back: 5 m into the last segment stays there; 0.5 m reaches back 0.5 + 1 + 3 = 4.5 m (not shorter:
+    # the 10-m segment is out); 1 m into the 1-m segment reaches the 10-m one (1 + 3 < 4.5)
+    np.testing.assert_array_equal(window_start(pa, seg, s, 4.5), [3, 3, 1, 0, 0])
+
+
+def test_the_nearest_leg_terms_measure_against_the_window_only():
+    # an out-and-back: 3 m between the legs; the UAV 0.8 m from the return leg, 2.2 m from the first
+    p = Path([[0.0, 0.0], [30.0, 0.0], [30.0, 3.0], [0.0, 3.0]])
+    pa = p.arrays(np)
+    x, y = np.array([10.0]), np.array([2.2])
+    d, near = nearest_segment(pa, x, y)
+    assert near[0] == 2 and d[0] == pytest.approx(0.8)
+    d, near = nearest_segment(pa, x, y, lo=np.array([0]), hi=np.array([0]))
+    assert near[0] == 0 and d[0] == pytest.approx(2.2)
+    d, near = nearest_segment(pa, x, y, lo=np.array([0]), hi=np.array([2]))   # the window reaches it
+    assert near[0] == 2 and d[0] == pytest.approx(0.8)

@@ -25,7 +25,7 @@ import numpy as np
 
 from .backend import get_array_module
 from .dynamics import rollout
-from .path import advance_target, nearest_segment
+from .path import LEG_WINDOW, advance_target, nearest_segment, window_start
 
 
 def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64):
@@ -44,7 +44,7 @@ def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64):
     return noise
 
 
-def rollout_peak(pa, start, px, py, done, substeps: int):
+def rollout_peak(pa, start, px, py, done, substeps: int, lo=None, hi=None):
     """The largest path distance of every rollout up to and including its completing step, measured at
     ``substeps`` points of each step's chord: ``f = 1/n, ..., 1`` of the way from the previous state
     (``start = (x0, y0)`` before step 0: numbers, or arrays of a step's shape) to the step's state
@@ -54,27 +54,28 @@ def rollout_peak(pa, start, px, py, done, substeps: int):
     falls between them (``core/cost_to_go``, "The peak between samples"). The chord is within a centimetre of
     the arc there (sagitta ``l^2 / 8 R``). The fused backends (jit, kernel) skip a chord whose ends have the
     same nearest segment: the distance to one segment is convex along it, so nothing between the ends is above
-    them, and the peak is the same."""
+    them, and the peak is the same. ``lo``, ``hi`` (N, ...): each step's nearest-leg window (its state and
+    the chord to it measure against segments ``lo..hi``; :func:`~mppi_guidance_ros.core.path.nearest_segment`)."""
     xp = get_array_module(px)
     before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
-    peak = (nearest_segment(pa, px, py, index=False)[0] * before).max(axis=0)
+    peak = (nearest_segment(pa, px, py, index=False, lo=lo, hi=hi)[0] * before).max(axis=0)
     if substeps > 1:
         qx, qy = xp.empty_like(px), xp.empty_like(py)   # the states before each step
         qx[0], qy[0] = start[0], start[1]
         qx[1:], qy[1:] = px[:-1], py[:-1]
         for i in range(1, substeps):
             f = i / substeps
-            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False)[0]
+            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False, lo=lo, hi=hi)[0]
             peak = xp.maximum(peak, (d * before).max(axis=0))
     return peak
 
 
-def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid):
+def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid, lo=None, hi=None):
     """``max(peak, J(x_N))`` per rollout: the path distance's peak up to the completing step
     (:func:`rollout_peak`, from ``start``), or the cost-to-go ``value_grid`` at the last state where the
     rollout has not completed the mission."""
     xp = get_array_module(px)
-    peak = rollout_peak(pa, start, px, py, done, substeps)
+    peak = rollout_peak(pa, start, px, py, done, substeps, lo, hi)
     jn = value_grid.lookup(px[-1], py[-1], psi[-1])
     return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
 
@@ -116,7 +117,8 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
         ss[t] = s
     tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
     ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
-    q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy))   # (N, A K)
+    lo = window_start(pa, segs, ss, LEG_WINDOW * look_ahead)          # the nearest-leg window: lo..segs
+    q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy), lo=lo)   # (N, A K)
     # Task completion inside the rollout: once the target sits on the final waypoint and the UAV is within
     # R_la of it, the task is over: costs stop there (as in the truth loop, which ends the run there) or hold
     # the completing step's (cost.completion).
@@ -130,7 +132,7 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
         S = S + cm.terminal_weight * q[-1]
     if cm.cost_to_go and value_grid is not None:
         S = S + cm.cost_to_go * n * peak_to_go(pa, (x0, y0), px, py, psi, done,
-                                               cm.cost_to_go_settings.peak_substeps, value_grid)
+                                               cm.cost_to_go_settings.peak_substeps, value_grid, lo, segs)
     S = S.reshape(a, k)
     r = c.control_weight
     if r:

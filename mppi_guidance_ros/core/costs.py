@@ -180,11 +180,14 @@ class CostModel:
             d["keep_out"] = {"penalty": self.keep_out_penalty, "zones": [list(z) for z in self.keep_out_zones]}
         return d
 
-    def stage(self, pa: PathArrays, px, py, psi, tx, ty, seg, accel, wind=(0.0, 0.0)):
+    def stage(self, pa: PathArrays, px, py, psi, tx, ty, seg, accel, wind=(0.0, 0.0), lo=None):
         """Stage cost at states ``(px, py, psi)`` with target ``(tx, ty)`` on segment ``seg``.
 
         ``wind`` ``(w_x, w_y)`` [m/s] (scalars, the estimate held over the horizon) enters the
-        course-referenced heading error and the progress term. Any broadcastable shapes;
+        course-referenced heading error and the progress term. ``lo``: the first segment of the
+        nearest-leg window (:func:`~mppi_guidance_ros.core.path.window_start`; the rollouts'): the
+        path distance, the corridor and the track heading measure against segments ``lo..seg``
+        only; ``None``: against the whole path (a flight's score). Any broadcastable shapes;
         NumPy or CuPy.
         """
         xp = get_array_module(px)
@@ -193,7 +196,7 @@ class CostModel:
         track = self.heading_error and self.heading_reference == "track"
         near = None
         if self.path_distance or self.corridor or track:
-            d, near = nearest_segment(pa, px, py, index=track)
+            d, near = nearest_segment(pa, px, py, index=track, lo=lo, hi=None if lo is None else seg)
             if self.path_distance:
                 cost = cost + self.path_distance * d
             if self.corridor:

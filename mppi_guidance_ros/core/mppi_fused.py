@@ -62,7 +62,7 @@ from .backend import DeviceError
 from .validation import ConfigError
 from .cost_to_go import PEAK_ONLY
 from .mppi_result import MPPIResult, predict_trajectory
-from .path import NEAR_TIE_ABS, NEAR_TIE_REL
+from .path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL
 from .terms import kernel_fields, term_bits
 
 _LOG = logging.getLogger(__name__)
@@ -148,7 +148,8 @@ def compile_options(fast_math: bool, defines: tuple = ()) -> tuple:
     """NVRTC options: the compile-time constants the host sizes its buffers with; ``defines``:
     further ``NAME=VALUE`` macros of the source (benchmarks' A/B variants, e.g. ``MPPI_ROT=0``)."""
     return ("--std=c++17", "--maxrregcount=128", f"-DMPPI_TCH={TCH}", f"-DMPPI_MAX_BLOCK={MAX_BLOCK}",
-            f"-DMPPI_NEAR_TIE_REL={NEAR_TIE_REL!r}f", f"-DMPPI_NEAR_TIE_ABS={NEAR_TIE_ABS!r}f") + (
+            f"-DMPPI_NEAR_TIE_REL={NEAR_TIE_REL!r}f", f"-DMPPI_NEAR_TIE_ABS={NEAR_TIE_ABS!r}f",
+            f"-DMPPI_LEG_WINDOW={LEG_WINDOW!r}f") + (
         ("-DMPPI_FAST",) if fast_math else ()) + tuple(f"-D{d}" for d in defines)
 
 

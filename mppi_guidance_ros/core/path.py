@@ -163,17 +163,47 @@ def path_distance(pa: PathArrays, px, py):
 NEAR_TIE_REL, NEAR_TIE_ABS = 1e-4, 1e-6  # [-], [m^2]
 
 
-def nearest_segment(pa: PathArrays, px, py, index: bool = True):
+# The stretch of path that the nearest-leg cost terms measure against (path distance, corridor, the
+# track heading, the cost-to-go term's peak): the virtual target's segment and the segments within
+# LEG_WINDOW look-ahead distances of path behind the target (:func:`window_start`). The vehicle flies
+# about R_la behind the target, a corner's lag adds about as much; beyond that a leg of the path is
+# another part of the mission -- the other lane of a survey, the return leg of an out-and-back, the
+# last leg of a closed lap beside the first -- and measuring against it pulls the vehicle there.
+LEG_WINDOW = 2.0   # [look-ahead distances]
+
+
+def window_start(pa: PathArrays, seg, s, back: float):
+    """The first segment of the nearest-leg window of targets ``(seg, s)``, elementwise: ``seg`` walked back
+    while the path from the segment's start to the target is shorter than ``back`` [m]
+    (``LEG_WINDOW x R_la``). The same walk, in the same order of sums, as the jit and the kernels."""
+    xp = get_array_module(s)
+    lo = seg
+    rem = s
+    for _ in range(pa.length.shape[0] - 1):
+        walk = (lo > 0) & (rem < back)
+        if xp is np and not walk.any():
+            break
+        lo = xp.where(walk, lo - 1, lo)
+        rem = xp.where(walk, rem + xp.take(pa.length, lo), rem)
+    return lo
+
+
+def nearest_segment(pa: PathArrays, px, py, index: bool = True, lo=None, hi=None):
     """``(distance, segment)``: the shortest distance from points ``(px, py)`` to the polyline and the
     segment that has it, elementwise (on a tie, :data:`NEAR_TIE_REL`, the later one: past the end of a
-    segment the next one is the track); with ``index=False`` the segment is ``None`` (not computed)."""
+    segment the next one is the track); with ``index=False`` the segment is ``None`` (not computed).
+    ``lo``, ``hi`` (int arrays broadcastable to ``px``, both or neither): only segments ``lo..hi`` count
+    (the nearest-leg window: :func:`window_start` and the target's segment)."""
     xp = get_array_module(px)
     best = seg = None
-    for j in range(pa.length.shape[0]):  # M is small; loop keeps memory at O(K N)
+    m = pa.length.shape[0]
+    for j in range(m):  # M is small; loop keeps memory at O(K N)
         rx = px - pa.start[j, 0]
         ry = py - pa.start[j, 1]
         s = xp.clip(rx * pa.direction[j, 0] + ry * pa.direction[j, 1], 0.0, pa.length[j])
         d2 = (rx - s * pa.direction[j, 0]) ** 2 + (ry - s * pa.direction[j, 1]) ** 2
+        if lo is not None and m > 1:
+            d2 = xp.where((lo <= j) & (j <= hi), d2, xp.inf)
         if best is None:
             best = d2
             seg = xp.zeros(xp.shape(d2), dtype=xp.int64) if index else None

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ..path import NEAR_TIE_ABS, NEAR_TIE_REL
+from ..path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL
 from ..philox import INV24, M0, M1, MASK32, W0, W1
 from . import lanemath
 from .lanemath import atan2, inline, log_u24, philox4x32_10, sincos, sincospi, wrap_angle
@@ -122,6 +122,7 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
     x0, y0, psi0, s0 = fp[FP_X0], fp[FP_Y0], fp[FP_PSI0], fp[FP_S0]
     wx, wy, dt, dtV, Vdt = fp[FP_WX], fp[FP_WY], fp[FP_DT], fp[FP_DTV], fp[FP_VDT]
     R2, a_max, sigma, lam = fp[FP_R2], fp[FP_A_MAX], fp[FP_SIGMA], fp[FP_LAM]
+    back = LEG_WINDOW * math.sqrt(R2)   # [m] the nearest-leg window's reach behind the target
     ctrl_w, nu_c, w_path, w_target = fp[FP_CTRL_W], fp[FP_NU_C], fp[FP_W_PATH], fp[FP_W_TARGET]
     w_head = fp[FP_W_HEAD]
     w_purs, purs_scale, w_ctrl = fp[FP_W_PURS], fp[FP_PURS_SCALE], fp[FP_W_CTRL]
@@ -154,6 +155,7 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
         near = np.zeros(LANES, dtype=np.int64)   # the nearest segment (reference track)
         nseg = np.zeros(LANES, dtype=np.int64)   # the nearest segment (lowest index on a tie) and the previous
         pseg = np.full(LANES, -1, dtype=np.int64)   # state's (-1: the start's, not computed)
+        wlo = np.zeros(LANES, dtype=np.int64)   # the first segment of the nearest-leg window (path.window_start)
         for j in range(LANES):
             w[_SS * LANES + j] = s0
             w[_QX * LANES + j] = x0   # the previous state (the chord of the peak's substeps)
@@ -258,9 +260,19 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                 w[_DY * LANES + j] = (Ay[g] + s * Dy[g]) - w[_PY * LANES + j]
                 w[_Q * LANES + j] = 0.0
             if w_path != 0.0 or w_corr != 0.0 or head_track or ctg:
-                for j in range(LANES):
+                ilo = M
+                ihi = 0
+                for j in range(LANES):   # the nearest-leg window: segments wlo .. sg (path.window_start)
                     w[_BEST * LANES + j] = np.inf
-                for i in range(M):
+                    g = sg[j]
+                    rem = w[_SS * LANES + j]
+                    while g > 0 and rem < back:
+                        g -= 1
+                        rem += Lg[g]
+                    wlo[j] = g
+                    ilo = min(ilo, g)
+                    ihi = max(ihi, sg[j])
+                for i in range(ilo, ihi + 1):
                     ax, ay, dx_, dy_, li = Ax[i], Ay[i], Dx[i], Dy[i], Lg[i]
                     for j in range(LANES):
                         rx = w[_PX * LANES + j] - ax
@@ -268,7 +280,7 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                         sp = min(max(rx * dx_ + ry * dy_, 0.0), li)
                         ex = rx - sp * dx_
                         ey = ry - sp * dy_
-                        d2 = ex * ex + ey * ey
+                        d2 = ex * ex + ey * ey if (wlo[j] <= i) & (i <= sg[j]) else np.inf
                         if head_track and d2 <= w[_BEST * LANES + j] * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS:
                             near[j] = i   # the nearest segment, the later on a tie (path.nearest_segment)
                         if d2 < w[_BEST * LANES + j]:
@@ -349,7 +361,7 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                         f = i_s / g_sub
                         bx, by = qx + f * cx, qy + f * cy
                         b2 = np.inf
-                        for i in range(M):
+                        for i in range(wlo[j], sg[j] + 1):
                             rx = bx - Ax[i]
                             ry = by - Ay[i]
                             sp = min(max(rx * Dx[i] + ry * Dy[i], 0.0), Lg[i])
@@ -445,7 +457,7 @@ def _sources_stamp() -> int:
     h = hashlib.sha256()
     with open(lanemath.__file__, "rb") as f:
         h.update(f.read())
-    h.update(repr((FLOAT_FIELDS, INT_FIELDS, (M0, M1, MASK32, W0, W1, INV24), (NEAR_TIE_ABS, NEAR_TIE_REL))).encode())
+    h.update(repr((FLOAT_FIELDS, INT_FIELDS, (M0, M1, MASK32, W0, W1, INV24), (NEAR_TIE_ABS, NEAR_TIE_REL, LEG_WINDOW))).encode())
     return int.from_bytes(h.digest()[:8], "little") >> 1
 
 

@@ -45,6 +45,10 @@
 #ifndef MPPI_NEAR_TIE_ABS
 #define MPPI_NEAR_TIE_ABS 1e-6f
 #endif
+// The nearest-leg window's reach behind the target, in look-ahead distances (core.path.LEG_WINDOW; the host passes it).
+#ifndef MPPI_LEG_WINDOW
+#define MPPI_LEG_WINDOW 2.0f
+#endif
 #ifndef MPPI_TERMS
 #define MPPI_TERMS 511
 #endif
@@ -313,10 +317,21 @@ HD void advance_target_reg(const Geo& g, int M, float R2, float px, float py, in
   c.load(g, seg);
 }
 
-// The path distance at (px, py) (core.path.nearest_segment).
-HD float path_distance(const Prm& P, const Geo& g, float px, float py) {
+// The first segment of the nearest-leg window of the target (seg, s) (core.path.window_start): seg walked
+// back while the path from the segment's start to the target is shorter than `back`.
+HD int window_lo(const Geo& g, float back, int seg, float s) {
+  float rem = s;
+  while (seg > 0 && rem < back) {
+    seg -= 1;
+    rem += g.L[seg];
+  }
+  return seg;
+}
+
+// The path distance at (px, py) to segments lo..hi (core.path.nearest_segment with the nearest-leg window).
+HD float path_distance(const Geo& g, float px, float py, int lo, int hi) {
   float best = MPPI_INF;
-  for (int j = 0; j < P.M; ++j) {
+  for (int j = lo; j <= hi; ++j) {
     const float rx = px - g.Ax[j], ry = py - g.Ay[j];
     const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
     const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
@@ -329,32 +344,35 @@ HD float path_distance(const Prm& P, const Geo& g, float px, float py) {
 // f = 1/n .. (n-1)/n from (qx, qy) to (px, py), n = P.g_sub (mppi.rollout_peak; 0 where n <= 1). Only where
 // the nearest segment changes along it (qseg != pseg): with one segment nearest at both ends the distance to
 // it is convex along the chord, so nothing between the ends is above them (the jit's rule too).
-HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, int qseg, float px, float py, int pseg) {
+// The inner points measure against the window lo..hi of the step's end (as its state does).
+HD float chord_peak(const Prm& P, const Geo& g, float qx, float qy, int qseg, float px, float py, int pseg, int lo,
+                    int hi) {
   float pk = 0.0f;
   if (qseg == pseg) return pk;
   for (int i = 1; i < P.g_sub; ++i) {
     const float f = (float)i / (float)P.g_sub;
-    pk = fmaxf(pk, path_distance(P, g, qx + f * (px - qx), qy + f * (py - qy)));
+    pk = fmaxf(pk, path_distance(g, qx + f * (px - qx), qy + f * (py - qy), lo, hi));
   }
   return pk;
 }
 
-// Stage cost q (CostModel.stage) at (px, py, psi) with the target (tx, ty) on segment seg and the
-// wind estimate (wx, wy) held over the horizon (course-referenced heading error, progress).
+// Stage cost q (CostModel.stage) at (px, py, psi) with the target (tx, ty) on segment seg, the nearest-leg
+// window lo..seg, and the wind estimate (wx, wy) held over the horizon (course-referenced heading error, progress).
 // ROT: (cpsi, spsi) is the heading's unit vector (cos psi, sin psi), and the line-of-sight angle
 // relative to the heading, wrap(los - psi), is atan2 of the target offset in the heading frame --
 // one atan2 and no wrap. (It differs from atan2(dy, dx) - psi only where the offset is exactly
 // zero, where the line of sight is undefined: there it is 0 instead of wrap(-psi).)
 template <bool ROT>
 HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, float cpsi, float spsi, float tx,
-                    float ty, int seg, float v, float wx, float wy, float* dpath = 0, int* dseg = 0) {
+                    float ty, int seg, int lo, float v, float wx, float wy, float* dpath = 0, int* dseg = 0) {
   float q = 0.0f;
   const bool track = MPPI_HAS(MPPI_T_HEAD) && P.w_head != 0.0f && P.head_track;
   int near = 0;  // the nearest segment (the later on a tie: core.path.nearest_segment, NEAR_TIE_*)
   const bool corr = MPPI_HAS(MPPI_T_CORR) && P.w_corr != 0.0f;
   if ((MPPI_HAS(MPPI_T_PATH) && P.w_path != 0.0f) || corr || track || dpath) {
     float best = MPPI_INF;
-    for (int j = 0; j < P.M; ++j) {
+    near = lo;
+    for (int j = lo; j <= seg; ++j) {
       const float rx = px - g.Ax[j], ry = py - g.Ay[j];
       const float sp = fminf(fmaxf(rx * g.Dx[j] + ry * g.Dy[j], 0.0f), g.L[j]);
       const float ex = rx - sp * g.Dx[j], ey = ry - sp * g.Dy[j];
@@ -427,6 +445,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   float qx = 0.0f, qy = 0.0f;  // the previous state (relative to the start): the chord of the peak's substeps
   int qseg = -1;               // its nearest segment (-1: the start's, not computed)
   const float Lend = g.L[M - 1];
+  const float back = MPPI_LEG_WINDOW * sqrtf(P.R2);  // the nearest-leg window's reach behind the target [m]
   const float wxdt = wx * P.dt, wydt = wy * P.dt;
   float X = 0.0f, Y = 0.0f, Hs = 0.0f, S = 0.0f, qlast = 0.0f, sdu2 = 0.0f, sudu = 0.0f, suu = 0.0f;
   float qh = 0.0f;  // the completing step's cost (completion "hold")
@@ -498,12 +517,13 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       }
       float dp = 0.0f;
       int ps = 0;  // the nearest segment (the peak's chords)
-      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, v, wx, wy, ctg ? &dp : 0,
+      const int lo = window_lo(g, back, seg, s);
+      float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, lo, v, wx, wy, ctg ? &dp : 0,
                                           ctg ? &ps : 0);
       if (ctg) {
         pk = fmaxf(pk, dp);
         if (P.g_sub > 1) {
-          pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps));
+          pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps, lo, seg));
           qseg = ps;
         }
         qx = px;
@@ -897,6 +917,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
   } else {
     const float psi0 = inp->psi0, wxdt = inp->wx * P.dt, wydt = inp->wy * P.dt;
     const float Lend = g.L[M - 1];
+    const float back = MPPI_LEG_WINDOW * sqrtf(P.R2);  // the nearest-leg window's reach behind the target [m]
     int seg = inp->seg0;
     float s = inp->s0;
     float Hc = 0.0f, Xc = 0.0f, Yc = 0.0f;
@@ -985,10 +1006,11 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       float q = 0.0f, dp = 0.0f;
       int ps = 0;  // the nearest segment (the peak's chords)
       bool done = false;
+      const int my_lo = window_lo(g, back, my_seg, my_s);
       if (vt) {
         const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
-        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, v, inp->wx, inp->wy, ctg ? &dp : 0,
-                              ctg ? &ps : 0);
+        q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, my_lo, v, inp->wx, inp->wy,
+                              ctg ? &dp : 0, ctg ? &ps : 0);
         const float ex = px - g.fx, ey = py - g.fy;
         done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
       }
@@ -1006,7 +1028,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       segl = __shfl_sync(0xffffffffu, ps, G - 1, G);
       if (ctg && vt && !fin && lig <= first) {  // up to and including the completing step
         pk = fmaxf(pk, dp);
-        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps));
+        if (P.g_sub > 1) pk = fmaxf(pk, chord_peak(P, g, qx, qy, qseg, px, py, ps, my_lo, my_seg));
       }
       if (t == N - 1) { pxN = px; pyN = py; psiN = psi; }
       if (fin) q = P.hold ? qh : 0.0f;
