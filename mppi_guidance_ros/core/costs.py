@@ -2,7 +2,10 @@
 
 A stage cost is ``sum_i w_i * term_i`` over named terms:
 
-``path_distance``      shortest distance to the polyline [m]
+``path_distance``      shortest distance to the polyline [m]; in the rollouts to the nearest-leg
+                       window, the target's segment and those within ``LEG_WINDOW`` R_la of path
+                       behind the target (:func:`~mppi_guidance_ros.core.path.window_start`; the
+                       corridor, the track heading and the cost-to-go peak too)
 ``corridor``           ``max(0, d - width)^2`` [m^2], ``d`` the path distance: nothing inside a
                        corridor of half-width ``width`` around the polyline, a quadratic wall
                        outside it (not in the paper: makes the planner turn early into a corner
