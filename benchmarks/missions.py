@@ -37,6 +37,7 @@ from mppi_guidance_ros.core.campaign import report
 from mppi_guidance_ros.core.campaign.planner import run_campaign
 from mppi_guidance_ros.core.campaign.replay import case_of_flight
 from mppi_guidance_ros.core.campaign.spec import load_campaign
+from mppi_guidance_ros.core.smoothness import SMOOTHNESS_METRICS
 
 SHIPPED, BASELINE = "mppi_shipped", "npfg"
 # The cross-track error compared: the path-following error once the flight has reached the path (the start lies
@@ -82,7 +83,9 @@ def run_stats(rows) -> dict:
             "never_tracked": sum(1 for x in xte if not math.isfinite(x)),
             "mean_xte_p50": _pct([r["mean_cross_track_error"] for r in rows], 50),
             "time_over_ideal_p50": _pct([_num(r.get("time_over_ideal")) for r in rows], 50),
-            "time_over_ideal_p95": _pct([_num(r.get("time_over_ideal")) for r in rows], 95)}
+            "time_over_ideal_p95": _pct([_num(r.get("time_over_ideal")) for r in rows], 95),
+            # the command's smoothness (core/smoothness.py), the median flight
+            **{f"{m}_p50": _pct([_num(r.get(m)) for r in rows], 50) for m in SMOOTHNESS_METRICS}}
 
 
 def against(rows, base) -> dict:
@@ -166,6 +169,15 @@ def report_md(rep, card: str) -> str:
                          f"{_f(s['time_over_ideal_p50'])} / {_f(s['time_over_ideal_p95'])} | "
                          f"{_r(s.get('xte_le_baseline'))} | {_r(s.get('time_le_1.1_baseline'))} |")
         lines.append("")
+    lines += ["## Command smoothness (the median flight)", "",
+              "What a vehicle with roll dynamics would be asked to fly (core/smoothness.py): RMS and mean magnitude "
+              "of the lateral-acceleration command, RMS of its change per simulation step, sign changes per second, "
+              "the bank angle of a coordinated turn at its largest value.", "",
+              "| controller | RMS command [m/s²] | mean abs command [m/s²] | RMS d(command)/dt [m/s³] | "
+              "sign changes per s | peak bank [deg] |", "|---|---|---|---|---|---|"]
+    for run, s in rep["groups"]["all"].items():
+        lines.append(f"| {run} | " + " | ".join(_f(s.get(f"{m}_p50")) for m in SMOOTHNESS_METRICS) + " |")
+    lines.append("")
     if "goals" in rep:
         lines += ["## Goals of the shipped MPPI", "", "| group | 100 % completed | 0 loops | 0 stalls | XTE <= NPFG's in "
                   ">= 90 % | time <= 1.1 x NPFG's in >= 95 % |", "|---|---|---|---|---|---|"]

@@ -27,6 +27,7 @@ from .l1_guidance import L1Guidance
 from .mppi import MPPI
 from .npfg import NPFG
 from .observer import DisturbanceObserver
+from .smoothness import command_smoothness
 from .path import Path, TargetState, VirtualTarget
 from .stall_watchdog import ERROR, arc_position
 from .pursuit import PursuitGuidance
@@ -59,9 +60,10 @@ class Recorder:
     a run's result holds (a list of tuples of Python floats took ~0.5 KiB a step).
     """
 
-    def __init__(self, score: CostModel, path: Path):
+    def __init__(self, score: CostModel, path: Path, sim_dt: float | None = None):
         self.score = score
         self.path = path
+        self.sim_dt = sim_dt   # [s] the step of the rows (the command's smoothness); None: from the rows' times
         self._data = np.empty((256, len(COLUMNS)))
         self.n_rows = 0
         self.mppi_times = []
@@ -91,6 +93,7 @@ class Recorder:
         data = self.rows.copy()
         series = {c: data[:, i] for i, c in enumerate(COLUMNS)}
         xte = self.path.distance(series["x"], series["y"]) if len(data) else np.zeros(0)
+        dt = self.sim_dt or (float(series["t"][1] - series["t"][0]) if len(data) > 1 else 1.0)
         return RunResult(
             name=name, controller=controller, cost_sum=float(series["cost"].sum()),
             completed=bool(completed), time_to_complete=time_to_complete,
@@ -99,7 +102,8 @@ class Recorder:
             max_abs_accel=float(np.abs(series["accel_cmd"]).max()) if len(data) else 0.0,
             wall_time_s=float(wall_time_s),
             mppi_ms_per_iteration=(float(np.median(self.mppi_times)) * 1e3 if self.mppi_times else None),
-            series=series, ess=np.array(self.ess), predictions=self.predictions)
+            series=series, ess=np.array(self.ess), predictions=self.predictions,
+            smoothness=command_smoothness(series["accel_cmd"], dt))
 
 
 @dataclass
@@ -118,12 +122,13 @@ class RunResult:
     ess: np.ndarray = field(repr=False, default=None)
     predictions: list = field(repr=False, default_factory=list)
     cost_to_go: dict | None = field(repr=False, default=None)  # the grids of the cost_to_go term, if any
+    smoothness: dict = field(repr=False, default_factory=dict)  # core.smoothness.SMOOTHNESS_METRICS of the command
 
     SUMMARY_KEYS = ("name", "controller", "cost_sum", "completed", "time_to_complete", "max_cross_track_error",
                     "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration")
 
     def summary(self) -> dict:
-        return {k: getattr(self, k) for k in self.SUMMARY_KEYS}
+        return {**{k: getattr(self, k) for k in self.SUMMARY_KEYS}, **self.smoothness}
 
 
 def make_controller(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int = 0, backend: str = "auto"):
@@ -173,7 +178,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
         ndo.reset(*sim.state, t=0.0)
     controller = make_controller(scn, run, device, seed, backend)
     period = control_period_steps(scn, run)
-    rec = Recorder(scn.score, scn.path)
+    rec = Recorder(scn.score, scn.path, scn.sim_dt)
     n_steps = step_count(scn.duration, scn.sim_dt)
     if progress is not None:
         progress(0.0)

@@ -44,7 +44,7 @@ class TopicRecorder(GuidanceNode):
         self.poses, self.targets, self.cmds, self.winds, self.ests = {}, {}, {}, {}, {}
         self.mppi = []                 # (k, solve_time_s, ess, trajectory or None), from the controller's hook
         self.keep_predictions = 10
-        self.rec = Recorder(scn.score, scn.path)
+        self.rec = Recorder(scn.score, scn.path, scn.sim_dt)
         self.row_k = 0                 # rows 0..row_k-1 are scored into self.rec, their messages dropped
         self._fill = (0.0, (0.0, 0.0), (0.0, 0.0))  # last accel, wind, estimate (the fill of missing ones)
         self.next_k = 0                # next pose the virtual target takes

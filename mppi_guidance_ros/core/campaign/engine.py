@@ -36,6 +36,7 @@ from ..validation import ConfigError
 from ..dynamics import step, wrap_angle
 from ..mppi import saturated_columns
 from ..path import advance_target, path_distance
+from ..smoothness import SMOOTHNESS_METRICS, SmoothnessAccumulator
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
 from .detectors import DETECTOR_METRICS, TRAJECTORY_KEYS, DetectorSettings, detect, stride
 
@@ -182,7 +183,7 @@ class CpuBatchedMPPI:
 
 
 FLIGHT_METRICS = ("cost_sum", "completed", "time_to_complete", "max_cross_track_error", "mean_cross_track_error",
-                  "max_abs_accel", "min_ess", "final_wind_error") + DETECTOR_METRICS
+                  "max_abs_accel", "min_ess", "final_wind_error") + SMOOTHNESS_METRICS + DETECTOR_METRICS
 
 
 def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSettings | None = None) -> list:
@@ -228,6 +229,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
     xte_sum = np.zeros(M)
     xte_max = np.zeros(M)
     amax = np.zeros(M)
+    smooth = SmoothnessAccumulator(M, scn.sim_dt)   # the commands' smoothness (core.smoothness)
     count = np.zeros(M, dtype=np.int64)
     min_ess = np.full(M, np.inf)
     completed = np.zeros(M, dtype=bool)
@@ -290,6 +292,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         xte_sum[act] += xte
         xte_max[act] = np.maximum(xte_max[act], xte)
         amax[act] = np.maximum(amax[act], np.abs(a))
+        smooth.add(act, a)
         count[act] += 1
         werr[act] = np.hypot(west[:, 0] - wt[:, 0], west[:, 1] - wt[:, 1])
         wxm, wym = winds(t + 0.5 * scn.sim_dt)
@@ -312,7 +315,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
                      "mean_cross_track_error": float(xte_sum[i] / n) if n else 0.0,
                      "max_abs_accel": float(amax[i]) if n else 0.0,
                      "min_ess": float(min_ess[i]) if math.isfinite(min_ess[i]) else None,
-                     "final_wind_error": float(werr[i])})
+                     "final_wind_error": float(werr[i]), **smooth.metrics(i)})
         nr = int(n_rec[i])
         traj = dict(zip(TRAJECTORY_KEYS[1:], rec[:, :nr, i]), t=np.arange(nr) * (n_stride * scn.sim_dt))
         rows[-1].update(detect(traj, path, scn.airspeed, R, rows[-1]["time_to_complete"], settings))

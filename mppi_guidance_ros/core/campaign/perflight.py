@@ -50,7 +50,7 @@ def result_row(res, case, settings: DetectorSettings) -> dict:
     row = {"cost_sum": res.cost_sum, "completed": res.completed, "time_to_complete": res.time_to_complete,
            "max_cross_track_error": res.max_cross_track_error, "mean_cross_track_error": res.mean_cross_track_error,
            "max_abs_accel": res.max_abs_accel, "min_ess": float(ess.min()) if ess.size else None,
-           "final_wind_error": werr}
+           "final_wind_error": werr, **res.smoothness}
     scn = case.scenario
     traj = decimate(s, scn.path, stride(settings, scn.sim_dt))
     row.update(detect(traj, scn.path, scn.airspeed, scn.look_ahead, res.time_to_complete, settings))
