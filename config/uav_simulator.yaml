@@ -8,6 +8,10 @@
     airspeed: 10.0              # [m/s] V
     sim_dt: 0.01                # [s] simulation step (read-only)
     a_max: 30.0                 # [m/s^2] commands are saturated at this lateral acceleration
+    vehicle:                    # roll dynamics between the command and the acceleration flown; 0: off (the paper's)
+      roll_time_constant: 0.0   # [s] roll loop time constant (typical fixed wing: 0.5)
+      roll_rate_max_deg: 0.0    # [deg/s] roll-rate limit (typical: 60)
+      roll_max_deg: 0.0         # [deg] bank-angle limit, a = g tan(roll) (typical: 45)
     initial:                    # read-only: applied at start
       x: 0.0                    # [m] east
       y: 0.0                    # [m] north

@@ -16,9 +16,11 @@ from mppi_guidance_ros.cli import main
 from mppi_guidance_ros.core import ConfigError, list_scenarios, load_scenario, parse_scenario
 from mppi_guidance_ros.core.runner import COLUMNS
 from mppi_guidance_ros.core.scenario import STUDIES, scenario_dir
+from mppi_guidance_ros.core.smoothness import SMOOTHNESS_METRICS
 
 SUMMARY_RUN_KEYS = {"name", "controller", "cost_sum", "completed", "time_to_complete", "max_cross_track_error",
-                    "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration"}
+                    "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration",
+                    *SMOOTHNESS_METRICS}
 
 
 def test_shipped_scenarios_load_in_both_presets_and_keep_the_papers_sizes():

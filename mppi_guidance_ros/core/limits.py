@@ -33,6 +33,9 @@ LIMITS: dict[str, tuple] = {
     "a_max": (0.01, 1000.0, "m/s^2"),
     "position": (-1e7, 1e7, "m"),           # initial.x / initial.y, waypoints, keep-out zones
     "heading": (-10.0, 10.0, "rad"),        # initial.yaw (the scenario wraps heading_deg into [-180, 180))
+    "roll_time_constant": (0.0, 10.0, "s"),   # the vehicle's roll lag (core/vehicle.py); 0: none
+    "roll_rate_max": (0.0, 1000.0, "deg/s"),  # 0: no roll-rate limit
+    "roll_max": (0.0, 89.0, "deg"),           # 0: no bank-angle limit (a_max alone)
     # wind
     "wind_speed": (-200.0, 200.0, "m/s"),   # constant x / y, sinusoid and gust mean, sinusoid amplitude
     "wind_frequency": (0.0, 1000.0, "Hz"),  # sinusoid frequency

@@ -171,7 +171,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     virtual target's arc position every sim step; when it reaches ERROR the run ends there, not
     completed (``watchdog.status`` says why): a stalled mission is not flown to ``duration``."""
     wall0 = time.perf_counter()
-    sim = Simulator(scn.airspeed, scn.sim_dt, scn.initial_state, run.wind, scn.a_max)
+    sim = Simulator(scn.airspeed, scn.sim_dt, scn.initial_state, run.wind, scn.a_max, scn.vehicle)
     target = VirtualTarget(scn.path, scn.look_ahead)
     ndo = DisturbanceObserver(scn.airspeed, *run.ndo_gain) if run.wind_estimate == "ndo" else None
     if ndo:

@@ -2,7 +2,9 @@
 
 Top-level keys (units): ``name``, ``description``, ``duration`` [s], ``sim_dt`` [s],
 ``airspeed`` [m/s], ``look_ahead`` [m], ``a_max`` [m/s^2] (vehicle limit, the
-simulator saturates commands at it), ``initial_state: {x, y, heading_deg}`` (ENU,
+simulator saturates commands at it), ``vehicle`` (its roll dynamics: ``ideal``, the paper's and the
+default, ``realistic`` or ``{roll_time_constant, roll_rate_max_deg, roll_max_deg}``:
+:mod:`~mppi_guidance_ros.core.vehicle`), ``initial_state: {x, y, heading_deg}`` (ENU,
 heading CCW from east), ``waypoints: [[x, y], ...]`` [m], ``wind: {model, ...}``,
 ``score: {cost, ...}``, ``ndo: {gain_x, gain_y}`` [1/s], ``pursuit: {gain}``,
 ``mppi: {...}`` (defaults for every MPPI run), ``presets: {paper: {...}, fast: {...}}``
@@ -40,6 +42,7 @@ import yaml
 from . import limits as lim
 from . import settings
 from .validation import ConfigError, check_keys, choice, finite, positive
+from .vehicle import IDEAL, RollDynamics, vehicle_from_config
 from .costs import CostModel, cost_from_config
 from .l1_guidance import L1Config
 from .mppi import MPPIConfig
@@ -52,8 +55,8 @@ WIND_ESTIMATES = ("none", "ndo", "truth")
 PRESETS = ("paper", "fast")
 DEFAULT_PRESETS = {"paper": {}, "fast": {"samples": 1024, "horizon": 20, "control_dt": 0.05,
                                          "lambda_scale": 0.2}}
-_TOP = {"name", "description", "duration", "sim_dt", "airspeed", "look_ahead", "a_max", "initial_state",
-        "waypoints", "wind", "score", "ndo", "pursuit", "mppi", "presets", "runs", "l1", "npfg"}
+_TOP = {"name", "description", "duration", "sim_dt", "airspeed", "look_ahead", "a_max", "vehicle",
+        "initial_state", "waypoints", "wind", "score", "ndo", "pursuit", "mppi", "presets", "runs", "l1", "npfg"}
 _RUN = {"name", "controller", "wind_estimate", "wind", "mppi", "pursuit", "ndo", "l1", "npfg"}
 
 
@@ -109,6 +112,7 @@ class Scenario:
     preset: str = "paper"
     source: str = ""
     warnings: list = field(default_factory=list)  # accepted, but worth saying (the CLI prints them)
+    vehicle: RollDynamics = IDEAL  # the truth vehicle's roll dynamics (core/vehicle.py)
 
     def run(self, name: str) -> RunSpec:
         for r in self.runs:
@@ -272,6 +276,7 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
     airspeed = _ranged(positive(data["airspeed"], "airspeed"), "airspeed")
     look_ahead = _ranged(positive(data["look_ahead"], "look_ahead"), "look_ahead")
     a_max = _ranged(positive(data.get("a_max", 30.0), "a_max"), "a_max")
+    vehicle = vehicle_from_config(data.get("vehicle"), "vehicle")
     ist = data.get("initial_state", {})
     if not isinstance(ist, dict):
         raise ConfigError(f"initial_state: expected {{x, y, heading_deg}}, got {ist!r}")
@@ -365,7 +370,7 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
     if duration / sim_dt > 10_000_000:
         raise ConfigError(f"duration: {duration} s is too long for sim_dt {sim_dt} (more than 1e7 steps)")
     return Scenario(name, desc, duration, sim_dt, airspeed, look_ahead, a_max, state, path, wind, score,
-                    runs, preset, warnings=warnings)
+                    runs, preset, warnings=warnings, vehicle=vehicle)
 
 
 def _ranged(v, name: str, where: str | None = None):

@@ -1,4 +1,5 @@
-"""Truth simulator: eqs. 1-3 with a wind model, exact-arc steps of ``sim_dt``."""
+"""Truth simulator: eqs. 1-3 with a wind model, exact-arc steps of ``sim_dt``; optionally the vehicle's
+roll dynamics (:mod:`~mppi_guidance_ros.core.vehicle`) between the command and the acceleration flown."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 
 from .validation import positive
 from .dynamics import step
+from .vehicle import IDEAL, RollDynamics
 from .wind import NoWind, WindModel
 
 
@@ -15,17 +17,19 @@ class Simulator:
     """One UAV. Time is ``steps * sim_dt`` (an integer count: no clock drift)."""
 
     def __init__(self, airspeed: float, sim_dt: float, initial_state=(0.0, 0.0, 0.0),
-                 wind: WindModel | None = None, a_max: float = math.inf):
+                 wind: WindModel | None = None, a_max: float = math.inf, roll: RollDynamics = IDEAL):
         self.airspeed = positive(airspeed, "airspeed")
         self.sim_dt = positive(sim_dt, "sim_dt")
         self.a_max = float(a_max)
         self.wind = wind or NoWind()
+        self.roll = roll
         self.initial_state = tuple(float(v) for v in initial_state)
         self.reset()
 
     def reset(self, state=None):
         self.state = np.array(state if state is not None else self.initial_state, dtype=float)
         self.steps = 0
+        self.accel = 0.0   # [m/s^2] the lateral acceleration flown over the last step (the roll state)
 
     @property
     def t(self) -> float:
@@ -39,14 +43,17 @@ class Simulator:
 
         With ``before`` and ``0 < split < 1``: ``before`` holds for the first ``split * sim_dt`` and
         ``accel`` for the rest (a command that arrived within the step), each part an exact arc
-        with the wind at its own midpoint."""
+        with the wind at its own midpoint. With roll dynamics each part flies the acceleration the
+        roll loop reaches over it (:meth:`RollDynamics.achieved`), held over the part."""
         x, y, psi = self.state
         t0, dt = self.t, self.sim_dt
         parts = ((before, split * dt), (accel, (1.0 - split) * dt)) if before is not None and 0.0 < split < 1.0 \
             else ((accel, dt),)
         for a, h in parts:
             wx, wy = self.wind(t0 + 0.5 * h)
-            x, y, psi = step(x, y, psi, np.float64(self.saturate(a)), wx, wy, self.airspeed, h)
+            flown = self.roll.achieved(self.accel, self.saturate(a), h)
+            x, y, psi = step(x, y, psi, np.float64(flown), wx, wy, self.airspeed, h)
+            self.accel = float(flown)
             t0 += h
         self.state = np.array([float(x), float(y), math.remainder(float(psi), 2.0 * math.pi)])
         self.steps += 1

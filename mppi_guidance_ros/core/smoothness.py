@@ -21,8 +21,9 @@ import math
 
 import numpy as np
 
+from .vehicle import G0
+
 SMOOTHNESS_METRICS = ("rms_command", "mean_abs_command", "rms_command_rate", "sign_changes_per_s", "peak_bank_deg")
-G0 = 9.80665   # [m/s^2] standard gravity
 
 
 class SmoothnessAccumulator:

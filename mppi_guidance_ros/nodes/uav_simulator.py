@@ -47,6 +47,7 @@ from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.runner import step_count
 from ..core.simulator import Simulator
+from ..core.vehicle import RollDynamics
 from ..core.wind import WIND_MODELS, wind_from_config
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, CLOCK_QOS, LATCHED_QOS, MAP_FRAME, STREAM_QOS
@@ -66,6 +67,13 @@ def simulator_specs() -> list[ParamSpec]:
         ParamSpec("sim_dt", 0.01, "simulation step", "s", *lo_hi("sim_dt"), read_only=True),
         ParamSpec("a_max", 30.0, "lateral-acceleration limit; commands are saturated at it", "m/s^2",
                   *lo_hi("a_max")),
+        ParamSpec("vehicle.roll_time_constant", 0.0, "roll loop time constant: the lateral acceleration flown "
+                  "follows the command through the bank angle (core/vehicle.py); 0: none, the paper's vehicle "
+                  "(typical fixed wing: 0.5)", "s", *lo_hi("roll_time_constant")),
+        ParamSpec("vehicle.roll_rate_max_deg", 0.0, "roll-rate limit; 0: none (typical: 60)", "deg/s",
+                  *lo_hi("roll_rate_max")),
+        ParamSpec("vehicle.roll_max_deg", 0.0, "bank-angle limit, a = g tan(roll); 0: none, a_max alone (typical: "
+                  "45)", "deg", *lo_hi("roll_max")),
         ParamSpec("initial.x", 0.0, "initial east position in map", "m", *lo_hi("position"), read_only=True),
         ParamSpec("initial.y", 0.0, "initial north position in map", "m", *lo_hi("position"), read_only=True),
         ParamSpec("initial.yaw", 0.0, "initial heading, CCW from east", "rad", *lo_hi("heading"), read_only=True),
@@ -180,13 +188,16 @@ class UavSimulatorNode(GuidanceNode):
             raise ConfigError(f"duration: {v['duration']} s is shorter than one sim_dt ({v['sim_dt']} s); "
                               "use 0 for no limit")
         wind = wind_from_config(wind_config(v), "wind")
+        roll = RollDynamics(v["vehicle.roll_time_constant"], v["vehicle.roll_rate_max_deg"],
+                            v["vehicle.roll_max_deg"])
         if self.sim is None:
             self.sim = Simulator(v["airspeed"], v["sim_dt"], (v["initial.x"], v["initial.y"], v["initial.yaw"]),
-                                 wind, v["a_max"])
+                                 wind, v["a_max"], roll)
             return
         self.sim.airspeed = v["airspeed"]
         self.sim.a_max = v["a_max"]
         self.sim.wind = wind
+        self.sim.roll = roll
         if "real_time_factor" in changed and self.mode == "realtime":
             self._step_timer.cancel()
             self._step_timer = self.create_timer(v["sim_dt"] / v["real_time_factor"], self._on_rt_tick,
@@ -234,7 +245,7 @@ class UavSimulatorNode(GuidanceNode):
         c, s = math.cos(psi), math.sin(psi)
         m.twist.twist.linear.x = c * vx + s * vy      # ground velocity in base_link
         m.twist.twist.linear.y = -s * vx + c * vy
-        m.twist.twist.angular.z = self._accel / sim.airspeed  # yaw rate over the last step
+        m.twist.twist.angular.z = sim.accel / sim.airspeed  # yaw rate over the last step (the acceleration flown)
         wx, wy = sim.wind(sim.t)
         w = self._wind
         w.header.stamp = m.header.stamp

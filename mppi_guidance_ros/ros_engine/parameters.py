@@ -27,7 +27,9 @@ def simulator_parameters(scn: Scenario, run: RunSpec, mode: str = "lockstep", re
          "initial.x": float(scn.initial_state[0]), "initial.y": float(scn.initial_state[1]),
          "initial.yaw": float(scn.initial_state[2]), "mode": mode, "real_time_factor": float(real_time_factor),
          "command_timeout": float(command_timeout), "duration": float(scn.duration),
-         "start_subscribers": int(start_subscribers)}
+         "start_subscribers": int(start_subscribers),
+         "vehicle.roll_time_constant": scn.vehicle.time_constant, "vehicle.roll_rate_max_deg": scn.vehicle.rate_max_deg,
+         "vehicle.roll_max_deg": scn.vehicle.roll_max_deg}
     w = run.wind.describe()
     p["wind.model"] = w["model"]
     for k, v in w.items():

@@ -230,6 +230,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
     xte_max = np.zeros(M)
     amax = np.zeros(M)
     smooth = SmoothnessAccumulator(M, scn.sim_dt)   # the commands' smoothness (core.smoothness)
+    flown = np.zeros(M)   # [m/s^2] the acceleration each vehicle flew over its last step (core.vehicle)
     count = np.zeros(M, dtype=np.int64)
     min_ess = np.full(M, np.inf)
     completed = np.zeros(M, dtype=bool)
@@ -296,7 +297,11 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         count[act] += 1
         werr[act] = np.hypot(west[:, 0] - wt[:, 0], west[:, 1] - wt[:, 1])
         wxm, wym = winds(t + 0.5 * scn.sim_dt)
-        nx, ny, npsi = step(xa, ya, pa_, a, wxm[act], wym[act], scn.airspeed, scn.sim_dt)
+        if scn.vehicle.active:   # the roll loop between the command and the acceleration flown
+            flown[act] = scn.vehicle.achieved(flown[act], a, scn.sim_dt)
+            nx, ny, npsi = step(xa, ya, pa_, flown[act], wxm[act], wym[act], scn.airspeed, scn.sim_dt)
+        else:
+            nx, ny, npsi = step(xa, ya, pa_, a, wxm[act], wym[act], scn.airspeed, scn.sim_dt)
         n_wrap = np.rint(npsi / TWO_PI)
         npsi = np.where(n_wrap != 0.0, npsi - n_wrap * TWO_PI, npsi)  # math.remainder(psi, 2 pi)
         X[act, 0], X[act, 1], X[act, 2] = nx, ny, npsi

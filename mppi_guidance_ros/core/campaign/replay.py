@@ -81,6 +81,8 @@ def scenario_data(spec: CampaignSpec, case) -> dict:
         deg = math.degrees(h)
     data["initial_state"] = {"x": float(x), "y": float(y), "heading_deg": float(deg)}
     data["wind"] = scn.wind.describe()
+    if scn.vehicle.active:
+        data["vehicle"] = scn.vehicle.to_dict()
     data["presets"] = {"paper": {}, "fast": {}}
     raw = next(r for r in data["runs"] if isinstance(r, dict) and r.get("name") == run.name)
     raw = copy.deepcopy(raw)

@@ -64,6 +64,7 @@ from ..validation import ConfigError, check_keys, choice, finite, positive, posi
 from ..mppi import MAX_SAMPLES, MPPIConfig
 from ..path import Path
 from ..scenario import PRESETS, RunSpec, Scenario, load_scenario
+from ..vehicle import vehicle_from_config
 from ..settings import refused_by
 from ..wind import ConstantWind, GustWind, SinusoidWind
 from .detectors import DetectorSettings, parse_detectors
@@ -91,7 +92,7 @@ def batched_refusal(run: RunSpec) -> str | None:
             return f"run {run.name!r} sets mppi.{key} {value!r}, which the batched engines do not implement ({why})"
     return None
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
-        "description", "paths", "detectors"}
+        "description", "paths", "detectors", "vehicle"}
 _VARY = {"wind", "initial_state", "mppi"}
 WIND_VARY_MODELS = ("constant", "sinusoid", "gust")
 _WIND_KEYS = {"model", "speed", "direction_deg", "amplitude", "frequency", "intensity"}
@@ -281,6 +282,8 @@ def parse_campaign(data) -> CampaignSpec:
         if dur / scn.sim_dt > 10_000_000:
             raise ConfigError(f"duration: {dur} s is too long for sim_dt {scn.sim_dt} (more than 1e7 steps)")
         scn = replace(scn, duration=dur)
+    if "vehicle" in data:   # the flights' vehicle instead of the scenario's (core/vehicle.py)
+        scn = replace(scn, vehicle=vehicle_from_config(data["vehicle"], "vehicle"))
     flights = positive_int(data["flights"], "flights", MAX_FLIGHTS)
     seed = data.get("master_seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:

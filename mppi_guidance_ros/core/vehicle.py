@@ -1,0 +1,98 @@
+"""The vehicle's roll dynamics: how the lateral acceleration it flies follows the command.
+
+The paper's vehicle (eqs. 1-3) turns at the commanded lateral acceleration at once. A fixed-wing vehicle
+turns by banking: in a coordinated turn ``a = g tan(phi)``, and its roll loop follows a bank-angle
+command with a time constant (ArduPilot's roll time constant, typically 0.5 s), a roll-rate limit and a
+bank-angle limit (PX4 maps the lateral-acceleration limit to ``g tan(roll_max)``). Here, over a step of
+``dt`` seconds from the flown acceleration ``a_prev`` under the (``a_max``-saturated) command ``a_cmd``:
+
+* ``phi = atan(a_prev / g)``, ``phi_c = atan(a_cmd / g)`` clipped to ``+-roll_max``;
+* ``dphi = (phi_c - phi) (1 - exp(-dt / tau))`` (the exact first-order response over the step), clipped
+  to ``+-roll_rate_max dt``;
+* the step flies ``a = g tan(phi + dphi)``.
+
+Each limit is off at 0; with all three off (:data:`IDEAL`) the vehicle flies the command itself, bit for
+bit the paper's. :data:`REALISTIC` is the setting the benchmarks fly beside the ideal one (tau 0.5 s,
+60 deg/s, 45 deg: ``a`` at most ``g``, a third of the paper's ``a_max``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import limits as lim
+from .validation import ConfigError, check_keys, finite
+
+G0 = 9.80665   # [m/s^2] standard gravity
+
+
+@dataclass(frozen=True)
+class RollDynamics:
+    """``time_constant`` tau [s], ``rate_max_deg`` [deg/s], ``roll_max_deg`` [deg]; 0 turns each off."""
+
+    time_constant: float = 0.0
+    rate_max_deg: float = 0.0
+    roll_max_deg: float = 0.0
+
+    def __post_init__(self):
+        for name, key, field_ in (("roll_time_constant", "time_constant", "roll_time_constant"),
+                                  ("roll_rate_max", "rate_max_deg", "roll_rate_max_deg"),
+                                  ("roll_max", "roll_max_deg", "roll_max_deg")):
+            where = f"vehicle.{field_}"
+            object.__setattr__(self, key, float(lim.check(name, finite(getattr(self, key), where), where)))
+
+    @property
+    def active(self) -> bool:
+        """Whether the vehicle differs from the paper's (some limit is on)."""
+        return self.time_constant > 0.0 or self.rate_max_deg > 0.0 or self.roll_max_deg > 0.0
+
+    def achieved(self, a_prev, a_cmd, dt: float):
+        """The lateral acceleration flown over a step of ``dt`` s (module docstring); numbers or arrays."""
+        if not self.active:
+            return a_cmd
+        phi = np.arctan(np.asarray(a_prev, dtype=np.float64) / G0)
+        phic = np.arctan(np.asarray(a_cmd, dtype=np.float64) / G0)
+        if self.roll_max_deg > 0.0:
+            r = math.radians(self.roll_max_deg)
+            phic = np.clip(phic, -r, r)
+        d = phic - phi
+        if self.time_constant > 0.0:
+            d = d * -math.expm1(-dt / self.time_constant)
+        if self.rate_max_deg > 0.0:
+            r = math.radians(self.rate_max_deg) * dt
+            d = np.clip(d, -r, r)
+        out = G0 * np.tan(phi + d)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def to_dict(self) -> dict:
+        return {"roll_time_constant": self.time_constant, "roll_rate_max_deg": self.rate_max_deg,
+                "roll_max_deg": self.roll_max_deg}
+
+
+IDEAL = RollDynamics()
+REALISTIC = RollDynamics(0.5, 60.0, 45.0)
+VEHICLES = {"ideal": IDEAL, "realistic": REALISTIC}
+_KEYS = {"roll_time_constant", "roll_rate_max_deg", "roll_max_deg"}
+
+
+def vehicle_from_config(v, where: str = "vehicle") -> RollDynamics:
+    """A scenario's ``vehicle``: ``ideal`` (the default), ``realistic`` or ``{roll_time_constant: s,
+    roll_rate_max_deg: deg/s, roll_max_deg: deg}`` (missing keys: 0, that limit off)."""
+    if v is None:
+        return IDEAL
+    if isinstance(v, str):
+        if v not in VEHICLES:
+            raise ConfigError(f"{where}: unknown vehicle {v!r}; expected one of {', '.join(VEHICLES)} or a mapping "
+                              f"of {', '.join(sorted(_KEYS))}")
+        return VEHICLES[v]
+    if not isinstance(v, dict):
+        raise ConfigError(f"{where}: expected a vehicle name or a mapping, got {v!r}")
+    check_keys(v, _KEYS, where)
+    try:
+        return RollDynamics(v.get("roll_time_constant", 0.0), v.get("roll_rate_max_deg", 0.0),
+                            v.get("roll_max_deg", 0.0))
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("vehicle.", f"{where}.", 1)) from None
