@@ -17,6 +17,7 @@ baselines are not batched), then writes into ``--out``:
   with NPFG's flight of the same mission).
 
     python benchmarks/missions.py --flights 200 --jobs 2 --out docs/results/missions
+    python benchmarks/missions.py --flights 200 --jobs 2 --vehicle realistic --out docs/results/missions_realistic
     python benchmarks/missions.py --flights 20 --out /tmp/m --reuse     # the report of an earlier run again
 
 A flight of the shipped MPPI is ``mppi_shipped`` (cost ``robust``: config/scenarios/missions_base.yaml).
@@ -38,6 +39,7 @@ from mppi_guidance_ros.core.campaign.planner import run_campaign
 from mppi_guidance_ros.core.campaign.replay import case_of_flight
 from mppi_guidance_ros.core.campaign.spec import load_campaign
 from mppi_guidance_ros.core.smoothness import SMOOTHNESS_METRICS
+from mppi_guidance_ros.core.vehicle import VEHICLES
 
 SHIPPED, BASELINE = "mppi_shipped", "npfg"
 # The cross-track error compared: the path-following error once the flight has reached the path (the start lies
@@ -52,6 +54,7 @@ def _xte(r):
 WIND_BANDS = ((0.0, 0.3), (0.3, 0.6), (0.6, 0.9 + 1e-9))
 GOALS = {"complete": 1.0, "xte_le_npfg": 0.90, "time_le_1.1_npfg": 0.95}
 TIME_SLACK = 1.1
+IDEAL_TEXT = "the paper's (ideal: the command flown at once)"
 
 
 def _num(v):
@@ -155,7 +158,8 @@ def _r(rate):
 
 def report_md(rep, card: str) -> str:
     lines = [f"# Random missions: {rep['campaign']}, {rep['flights']} missions", "",
-             f"{card}; wall time {_f(rep['wall_time_s'], '{:.0f}')} s with {rep['jobs']} processes.", ""]
+             f"{card}; wall time {_f(rep['wall_time_s'], '{:.0f}')} s with {rep['jobs']} processes. Vehicle: "
+             f"{rep.get('vehicle', IDEAL_TEXT)}.", ""]
     for gname, g in rep["groups"].items():
         lines += [f"## {gname}", "",
                   "| controller | flights | completed | never acquired | loops | stalls | turned around | out of corridor | "
@@ -270,8 +274,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--reuse", action="store_true", help="report on the flights.csv already in --out")
     p.add_argument("--gallery", type=int, default=6, help="worst missions of the shipped MPPI drawn again (0: none)")
+    p.add_argument("--vehicle", choices=tuple(VEHICLES), help="the vehicle's roll dynamics (core/vehicle.py; "
+                   "default: the campaign's, the paper's ideal vehicle)")
     a = p.parse_args(argv)
-    spec = load_campaign(a.campaign, flights=a.flights)
+    spec = load_campaign(a.campaign, flights=a.flights, vehicle=a.vehicle)
     os.makedirs(a.out, exist_ok=True)
     if a.reuse:
         part = report.read_part(a.out)
@@ -283,12 +289,16 @@ def main(argv=None) -> int:
     else:
         t0 = time.perf_counter()
         res = run_campaign(spec, jobs=a.jobs)
-        res["meta"]["replay_args"] = ["--campaign-file", a.campaign, "--flights", str(spec.flights)]
+        res["meta"]["replay_args"] = ["--campaign-file", a.campaign, "--flights", str(spec.flights)] + (
+            ["--vehicle", a.vehicle] if a.vehicle else [])
         report.write_part(res, a.out)
         rows, meta = res["rows"], res["meta"]
         print(f"missions: {len(rows)} flights in {time.perf_counter() - t0:.0f} s")
     rep = build_report(rows, meta)
     rep["machine"] = card_name()
+    veh = spec.scenario.vehicle
+    rep["vehicle"] = (f"roll time constant {veh.time_constant:g} s, roll rate <= {veh.rate_max_deg:g} deg/s, bank "
+                      f"<= {veh.roll_max_deg:g} deg (core/vehicle.py)") if veh.active else IDEAL_TEXT
     with open(os.path.join(a.out, "report.json"), "w", encoding="utf-8") as fh:
         json.dump(rep, fh, indent=1)
     md = report_md(rep, rep["machine"])

@@ -34,6 +34,7 @@ from .core.campaign.perflight import default_jobs
 from .core.campaign.planner import SOLVERS, parse_shard, run_campaign
 from .core.campaign.replay import case_of_flight, write_scenario
 from .core.campaign.spec import MPPI_KEYS, campaign_from_scenario, list_campaigns, load_campaign
+from .core.vehicle import VEHICLES
 from .core.validation import ConfigError
 from .cli_types import integer
 from .core.scenario import PRESETS
@@ -59,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", action="append", default=[], metavar="PARAM=V1,V2,...",
                    help=f"sweep an MPPI parameter ({', '.join(MPPI_KEYS)}); with --scenario")
     p.add_argument("--preset", choices=PRESETS, help="MPPI preset (default: the file's, else paper)")
+    p.add_argument("--vehicle", choices=tuple(VEHICLES), help="the vehicle's roll dynamics (core/vehicle.py; with "
+                   "--campaign-file; default: the file's, else the scenario's)")
     p.add_argument("--master-seed", type=_count0, default=0, help="with --scenario (default 0)")
     p.add_argument("--device", choices=DEVICES, default="auto")
     p.add_argument("--solver", choices=SOLVERS, default="auto",
@@ -304,6 +307,7 @@ def replay_args(a, spec) -> list:
         out = ["--scenario", a.scenario, "--master-seed", str(a.master_seed)] + (["--runs", a.runs] if a.runs else [])
         out += [f"--sweep={s}" for s in a.sweep]
     out += ["--flights", str(spec.flights)] + (["--preset", a.preset] if a.preset else [])
+    out += ["--vehicle", a.vehicle] if getattr(a, "vehicle", None) else []
     return out + (["--solver", a.solver] if a.solver != "auto" else [])
 
 
@@ -366,10 +370,12 @@ def _main(argv) -> int:
         if not a.output:
             raise ConfigError("--output: required (the directory the results go to)")
         shard = parse_shard(a.shard)
+        if a.vehicle and not a.campaign_file:
+            raise ConfigError("--vehicle: goes with --campaign-file (a scenario names its own vehicle)")
         if a.campaign_file:
             if a.runs or a.sweep:
                 raise ConfigError("--runs/--sweep: go with --scenario; a campaign file names its runs and sweep")
-            spec = load_campaign(a.campaign_file, preset=a.preset, flights=a.flights)
+            spec = load_campaign(a.campaign_file, preset=a.preset, flights=a.flights, vehicle=a.vehicle)
         else:
             if a.flights is None:
                 raise ConfigError("--flights: required with --scenario")

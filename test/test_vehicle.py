@@ -124,3 +124,17 @@ def test_the_simulator_node_declares_the_vehicle_with_units_and_ranges():
     p = simulator_parameters(scn, scn.run("pursuit"))
     assert (p["vehicle.roll_time_constant"], p["vehicle.roll_rate_max_deg"], p["vehicle.roll_max_deg"]) == \
         (0.5, 60.0, 45.0)
+
+
+def test_a_campaigns_vehicle_overrides_the_scenarios_and_its_replays_fly_it_again():
+    from mppi_guidance_ros.campaign_cli import build_parser, replay_args  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.replay import scenario_data  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.spec import flight_case, load_campaign  # noqa: PLC0415
+
+    spec = load_campaign("missions", flights=3, vehicle="realistic")
+    assert spec.scenario.vehicle == REALISTIC and load_campaign("missions", flights=3).scenario.vehicle == IDEAL
+    data = scenario_data(spec, flight_case(spec, 1))
+    assert vehicle_from_config(data["vehicle"]) == REALISTIC   # a flight's scenario file flies the same vehicle
+    a = build_parser().parse_args(["--campaign-file", "missions", "--flights", "3", "--vehicle", "realistic",
+                                   "--output", "x"])
+    assert replay_args(a, spec)[-2:] == ["--vehicle", "realistic"]

@@ -226,8 +226,9 @@ def list_campaigns() -> list:
     return sorted(f[:-5] for f in os.listdir(d) if f.endswith(".yaml")) if os.path.isdir(d) else []
 
 
-def load_campaign(path: str, preset: str | None = None, flights: int | None = None) -> CampaignSpec:
-    """Read and validate a campaign file, or a shipped campaign by name (``preset``/``flights``
+def load_campaign(path: str, preset: str | None = None, flights: int | None = None,
+                  vehicle: str | None = None) -> CampaignSpec:
+    """Read and validate a campaign file, or a shipped campaign by name (``preset``/``flights``/``vehicle``
     override the file's)."""
     if not isinstance(path, str) or not path or "\x00" in path:
         raise ConfigError(f"campaign file: expected a file path or a shipped campaign name, got {path!r}")
@@ -252,6 +253,8 @@ def load_campaign(path: str, preset: str | None = None, flights: int | None = No
             data["preset"] = preset
         if flights is not None:
             data["flights"] = flights
+        if vehicle is not None:
+            data["vehicle"] = vehicle
         ref = scn = data.get("scenario")
         if isinstance(scn, str) and (os.sep in scn or scn.endswith((".yaml", ".yml"))) and not os.path.isabs(scn):
             # a relative scenario file is relative to the campaign file
