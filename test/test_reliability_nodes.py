@@ -3,7 +3,7 @@
 * the controller's target state on paths that overlap or cross themselves (ROS == core);
 * a second publisher of ``odom`` (two simulators on one namespace) reported as ERROR;
 * parameters: every batched ``get_parameters`` answers (no uninitialized parameter), an
-  empty-list parameter can be set and cleared, ``qos_overrides.*`` is refused by name;
+  empty-list parameter can be set and cleared, ``qos_overrides.*`` of the odometry is taken, any other refused by name;
 * sizes: a path beyond ``MAX_WAYPOINTS`` is refused unread, the controller survives a path
   its solver cannot take;
 * every node exits 0 on SIGINT, in lockstep (sim time) and in real time (wall clock), as
@@ -233,17 +233,49 @@ def test_empty_list_from_the_command_line_and_integers_are_accepted():
         assert b.params["cost.keep_out.zones"] == [1.0, 2.0, 3.0]
 
 
-@pytest.mark.parametrize("node", ["virtual_target", "uav_simulator"])
-def test_qos_overrides_are_refused_by_name(node):
+@pytest.mark.parametrize("override, match", [
+    ("durability:=transient_local", r"subscription\.durability='transient_local': not a QoS override this node offers"),
+    ("depth:=0", r"qos_overrides\..*/odom\.subscription\.\*: .*depth 0: keep last needs a depth of at least 1"),
+    ("reliability:=sometimes", r"qos_overrides\..*/odom\.subscription\.\*: .*sometimes"),
+])
+def test_odometry_qos_overrides_are_validated_and_others_refused_by_name(override, match):
     from mppi_guidance_ros.nodes.params import ParameterError  # noqa: PLC0415
-    from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: PLC0415
     from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: PLC0415
 
-    cls = {"virtual_target": VirtualTargetNode, "uav_simulator": UavSimulatorNode}[node]
     with RosHarness() as h:
-        with pytest.raises(ParameterError, match=r"qos_overrides\./odom\.subscription\.depth=5: QoS overrides "
-                                                 r"are not supported"):
-            h.add(cls, cli_args=["--ros-args", "-p", "qos_overrides./odom.subscription.depth:=5"])
+        with pytest.raises(ParameterError, match=match):
+            h.add(VirtualTargetNode, cli_args=["--ros-args", "-p", f"qos_overrides.{h.ns}/odom.subscription.{override}"])
+        with pytest.raises(ParameterError, match=r"qos_overrides\..*/path\.subscription\.depth=5: not a QoS override"):
+            h.add(VirtualTargetNode, cli_args=["--ros-args", "-p", f"qos_overrides.{h.ns}/path.subscription.depth:=5"])
+
+
+def test_a_best_effort_odometry_source_gets_a_command_for_every_pose():
+    """A sensor-data (best-effort, keep last 5) odometry publisher -- a PX4 bridge, most drivers -- matches a
+    controller told ``qos_overrides.<ns>/odom.subscription.reliability: best_effort``, which then commands every
+    pose; without the override the two QoS are incompatible and it gets nothing (and says so)."""
+    from geometry_msgs.msg import AccelStamped, PointStamped  # noqa: PLC0415
+    from nav_msgs.msg import Odometry  # noqa: PLC0415
+    from rclpy.qos import ReliabilityPolicy, qos_profile_sensor_data  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.conventions import STREAM_QOS  # noqa: PLC0415
+    from mppi_guidance_ros.nodes.pursuit_guidance import PursuitGuidanceNode  # noqa: PLC0415
+
+    with RosHarness() as h:
+        node = h.add(PursuitGuidanceNode, cli_args=["--ros-args", "-p",
+                                                    f"qos_overrides.{h.ns}/odom.subscription.reliability:=best_effort"])
+        sub = next(s for s in node.subscriptions if s.topic_name == f"{h.ns}/odom")
+        assert sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        cmds = h.listen(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
+        po = h.probe.create_publisher(Odometry, "odom", qos_profile_sensor_data)
+        pt = h.probe.create_publisher(PointStamped, "virtual_target", STREAM_QOS)
+        h.spin_until(lambda: po.get_subscription_count() and pt.get_subscription_count(), what="graph")
+        h.spin_for(0.3)
+        for k in range(20):
+            ns = k * 20_000_000
+            pt.publish(make_point(ns, 0.2 * k + 5.0, 2.0))
+            po.publish(make_odom(ns, 0.2 * k, 0.0, 0.0))
+            h.spin_until(lambda k=k: len(cmds) >= k + 1, timeout=10.0, what=f"command {k}")
+        assert len(cmds) == 20 and all(c.accel.linear.y > 0.0 for c in cmds)   # the target is to the left
 
 
 # --------------------------------------------------------------------------- sizes
@@ -463,11 +495,11 @@ def test_a_process_with_qos_overrides_refuses_to_start_with_exit_code_1(install)
     import subprocess  # noqa: PLC0415
 
     res = subprocess.run([ros2_run_path(install, "virtual_target"), "--ros-args", "-p",
-                          "qos_overrides./odom.subscription.depth:=5"], env=sourced_env(install),
+                          "qos_overrides./odom.subscription.durability:=transient_local"], env=sourced_env(install),
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 1
-    assert "FATAL" in res.stderr + res.stdout and "qos_overrides./odom.subscription.depth=5: QoS overrides are not " \
-        "supported" in res.stderr + res.stdout
+    assert "FATAL" in res.stderr + res.stdout and "qos_overrides./odom.subscription.durability='transient_local': not " \
+        "a QoS override this node offers" in res.stderr + res.stdout
 
 
 def test_npfg_node_tracks_the_target_state_on_an_out_and_back_path():

@@ -16,7 +16,10 @@ from rclpy.clock import Clock, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.qos import QoSPolicyKind, QoSProfile
+from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverridingOptions, QosCallbackResult
 from rclpy.signals import SignalHandlerOptions
 
 from .conventions import DIAGNOSTICS_QOS, qos_mismatch
@@ -24,7 +27,16 @@ from .conversions import stamp_ns
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters, diagnostic_array, diagnostic_status
 from .graph_checks import SinglePublisherCheck
 from .input_checks import StampGate, odom_error
+from .params import QOS_OVERRIDE_POLICIES, QOS_OVERRIDE_TOPICS, ParameterError
 
+
+
+def _valid_qos(qos) -> QosCallbackResult:
+    """An overridden subscription QoS must keep at least one message (keep last with depth >= 1)."""
+    res = QosCallbackResult()
+    res.successful = not (qos.history.name == "KEEP_LAST" and qos.depth < 1)
+    res.reason = "" if res.successful else f"depth {qos.depth}: keep last needs a depth of at least 1"
+    return res
 
 class GuidanceNode(Node):
     """Base of our nodes: endpoints without rclpy's default QoS-event handlers, and a
@@ -315,7 +327,21 @@ class GuidanceNode(Node):
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         kwargs.setdefault("event_callbacks", SubscriptionEventCallbacks(use_default_callbacks=False))
-        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        if topic not in QOS_OVERRIDE_TOPICS:
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        # qos_overrides.<topic>.subscription.{history,depth,reliability} (rclpy's QoSOverridingOptions, which
+        # writes the overrides into the profile it is given: a copy, not the shared conventions profile)
+        q = qos_profile
+        qos_profile = QoSProfile(history=q.history, depth=q.depth, reliability=q.reliability, durability=q.durability,
+                                 lifespan=q.lifespan, deadline=q.deadline, liveliness=q.liveliness,
+                                 liveliness_lease_duration=q.liveliness_lease_duration,
+                                 avoid_ros_namespace_conventions=q.avoid_ros_namespace_conventions)
+        kwargs.setdefault("qos_overriding_options", QoSOverridingOptions(
+            [QoSPolicyKind[p.upper()] for p in QOS_OVERRIDE_POLICIES], callback=_valid_qos))
+        try:
+            return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+        except (InvalidQosOverridesError, InvalidParameterValueException, RuntimeError, ValueError, KeyError) as exc:
+            raise ParameterError(f"qos_overrides.{self.resolve_topic_name(topic)}.subscription.*: {exc}") from None
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))

@@ -190,20 +190,30 @@ def _array_value(spec: ParamSpec, p: Parameter):
     return None, f"{spec.name}: expected a list of numbers (e.g. [] or [1.0, 2.0, 3.0]), got {p.type_.name} {v!r}"
 
 
-def qos_override_error(node) -> str | None:
-    """Why the node refuses to start with ``qos_overrides.*`` parameters (or ``None``).
+# The subscriptions whose QoS a ``qos_overrides.<topic>.subscription.<policy>`` parameter may set (rclpy's
+# QoSOverridingOptions: history, depth, reliability): the odometry, which a best-effort driver (a PX4 bridge,
+# most sensor drivers) publishes. Every other topic's QoS is part of the node's contract (docs/NODES.md, QoS).
+QOS_OVERRIDE_TOPICS = ("odom",)
+QOS_OVERRIDE_POLICIES = ("history", "depth", "reliability")
 
-    The QoS of every topic is part of the node's contract (docs/NODES.md, QoS: the lockstep
-    handshake needs reliable delivery, the path needs transient-local), so rclpy's
-    ``QoSOverridingOptions`` are not offered; an override given anyway would otherwise be
-    silently ignored."""
+
+def qos_override_error(node) -> str | None:
+    """Why the node refuses to start with its ``qos_overrides.*`` parameters (or ``None``): an override of a
+    topic or policy other than those of :data:`QOS_OVERRIDE_TOPICS` / :data:`QOS_OVERRIDE_POLICIES` (rclpy would
+    ignore it silently), named with its value."""
     names = sorted(n for n in getattr(node, "_parameter_overrides", {}) if n.startswith("qos_overrides."))
-    if not names:
+    allowed = set()
+    for topic in QOS_OVERRIDE_TOPICS:
+        full = node.resolve_topic_name(topic)
+        allowed |= {f"qos_overrides.{full}.subscription.{p}" for p in QOS_OVERRIDE_POLICIES}
+    bad = [n for n in names if n not in allowed]
+    if not bad:
         return None
-    v = _plain(node._parameter_overrides[names[0]].value)
-    more = f" (and {len(names) - 1} more)" if len(names) > 1 else ""
-    return (f"{names[0]}={v!r}{more}: QoS overrides are not supported; this node's topic QoS are fixed "
-            "(docs/NODES.md, QoS): remove the qos_overrides.* parameters")
+    v = _plain(node._parameter_overrides[bad[0]].value)
+    more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+    ok = ", ".join(sorted(allowed))
+    return (f"{bad[0]}={v!r}{more}: not a QoS override this node offers; it takes {ok} (docs/NODES.md, QoS); "
+            "the other topics' QoS are fixed")
 
 
 class ParameterSet:
