@@ -50,7 +50,7 @@ def test_the_ros_packages_among_the_imports_are_known_to_this_environment():
     def is_ros(name):
         try:
             return os.path.exists(os.path.join(get_package_share_directory(name), "package.xml"))
-        except (PackageNotFoundError, ValueError):
+        except (PackageNotFoundError, ValueError, OSError):   # (OSError: no AMENT_PREFIX_PATH)
             return os.path.exists(os.path.join(sys.prefix, "share", name, "package.xml"))   # the PyPI wheels
 
     unknown = [n for n in sorted(_imports() - OPTIONAL - set(PY_KEYS)) if not is_ros(n)]
