@@ -38,7 +38,7 @@ def test_the_rate_and_bank_limits():
     for k in range(100):  # then held at 45 deg: a = g
         a = v.achieved(a, 30.0, DT)
     assert a == pytest.approx(G0, rel=1e-12)
-    assert REALISTIC == RollDynamics(0.5, 60.0, 45.0)
+    assert REALISTIC == RollDynamics(0.5, 60.0)   # the bank limited by a_max alone
 
 
 @pytest.mark.parametrize("bad, match", [({"roll_time_constant": -0.1}, "vehicle.roll_time_constant"),
@@ -52,7 +52,7 @@ def test_bad_vehicles_are_refused_naming_the_field(bad, match):
 
 def test_the_simulator_flies_the_acceleration_the_roll_loop_reaches():
     ideal = Simulator(10.0, DT, a_max=30.0)
-    slow = Simulator(10.0, DT, a_max=30.0, roll=REALISTIC)
+    slow = Simulator(10.0, DT, a_max=30.0, roll=RollDynamics(0.5, 60.0, 45.0))
     for _ in range(100):
         ideal.step(30.0)
         slow.step(30.0)
@@ -123,7 +123,7 @@ def test_the_simulator_node_declares_the_vehicle_with_units_and_ranges():
     scn = _scenario("realistic")
     p = simulator_parameters(scn, scn.run("pursuit"))
     assert (p["vehicle.roll_time_constant"], p["vehicle.roll_rate_max_deg"], p["vehicle.roll_max_deg"]) == \
-        (0.5, 60.0, 45.0)
+        (0.5, 60.0, 0.0)
 
 
 def test_a_campaigns_vehicle_overrides_the_scenarios_and_its_replays_fly_it_again():

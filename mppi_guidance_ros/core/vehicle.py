@@ -12,8 +12,9 @@ bank-angle limit (PX4 maps the lateral-acceleration limit to ``g tan(roll_max)``
 * the step flies ``a = g tan(phi + dphi)``.
 
 Each limit is off at 0; with all three off (:data:`IDEAL`) the vehicle flies the command itself, bit for
-bit the paper's. :data:`REALISTIC` is the setting the benchmarks fly beside the ideal one (tau 0.5 s,
-60 deg/s, 45 deg: ``a`` at most ``g``, a third of the paper's ``a_max``).
+bit the paper's. :data:`REALISTIC` is the setting the benchmarks fly beside the ideal one: tau 0.5 s and
+60 deg/s, the bank limited by ``a_max`` alone (``atan(a_max / g)``, 72 deg at the paper's 30 m/s^2; a
+vehicle with a lower bank limit has a lower ``a_max`` too, which its controllers must know).
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class RollDynamics:
 
 
 IDEAL = RollDynamics()
-REALISTIC = RollDynamics(0.5, 60.0, 45.0)
+REALISTIC = RollDynamics(0.5, 60.0)
 VEHICLES = {"ideal": IDEAL, "realistic": REALISTIC}
 _KEYS = {"roll_time_constant", "roll_rate_max_deg", "roll_max_deg"}
 
