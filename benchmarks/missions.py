@@ -39,7 +39,7 @@ from mppi_guidance_ros.core.campaign.planner import run_campaign
 from mppi_guidance_ros.core.campaign.replay import case_of_flight
 from mppi_guidance_ros.core.campaign.spec import load_campaign
 from mppi_guidance_ros.core.smoothness import SMOOTHNESS_METRICS
-from mppi_guidance_ros.core.vehicle import VEHICLES
+from mppi_guidance_ros.core.vehicle import IDEAL, VEHICLES
 
 SHIPPED, BASELINE = "mppi_shipped", "npfg"
 # The cross-track error compared: the path-following error once the flight has reached the path (the start lies
@@ -54,7 +54,6 @@ def _xte(r):
 WIND_BANDS = ((0.0, 0.3), (0.3, 0.6), (0.6, 0.9 + 1e-9))
 GOALS = {"complete": 1.0, "xte_le_npfg": 0.90, "time_le_1.1_npfg": 0.95}
 TIME_SLACK = 1.1
-IDEAL_TEXT = "the paper's (ideal: the command flown at once)"
 
 
 def _num(v):
@@ -159,7 +158,7 @@ def _r(rate):
 def report_md(rep, card: str) -> str:
     lines = [f"# Random missions: {rep['campaign']}, {rep['flights']} missions", "",
              f"{card}; wall time {_f(rep['wall_time_s'], '{:.0f}')} s with {rep['jobs']} processes. Vehicle: "
-             f"{rep.get('vehicle', IDEAL_TEXT)}.", ""]
+             f"{rep.get('vehicle', IDEAL.describe())}.", ""]
     for gname, g in rep["groups"].items():
         lines += [f"## {gname}", "",
                   "| controller | flights | completed | never acquired | loops | stalls | turned around | out of corridor | "
@@ -296,9 +295,7 @@ def main(argv=None) -> int:
         print(f"missions: {len(rows)} flights in {time.perf_counter() - t0:.0f} s")
     rep = build_report(rows, meta)
     rep["machine"] = card_name()
-    veh = spec.scenario.vehicle
-    rep["vehicle"] = (f"roll time constant {veh.time_constant:g} s, roll rate <= {veh.rate_max_deg:g} deg/s, bank "
-                      f"<= {veh.roll_max_deg:g} deg (core/vehicle.py)") if veh.active else IDEAL_TEXT
+    rep["vehicle"] = spec.scenario.vehicle.describe()
     with open(os.path.join(a.out, "report.json"), "w", encoding="utf-8") as fh:
         json.dump(rep, fh, indent=1)
     md = report_md(rep, rep["machine"])

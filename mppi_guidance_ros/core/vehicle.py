@@ -68,6 +68,15 @@ class RollDynamics:
         out = G0 * np.tan(phi + d)
         return float(out) if np.ndim(out) == 0 else out
 
+    def describe(self) -> str:
+        """In words, for reports."""
+        if not self.active:
+            return "the paper's (ideal: the command flown at once)"
+        parts = [f"roll time constant {self.time_constant:g} s" if self.time_constant else "no roll lag",
+                 f"roll rate <= {self.rate_max_deg:g} deg/s" if self.rate_max_deg else "no roll-rate limit",
+                 f"bank <= {self.roll_max_deg:g} deg" if self.roll_max_deg else "the bank limited by a_max"]
+        return ", ".join(parts) + " (core/vehicle.py)"
+
     def to_dict(self) -> dict:
         return {"roll_time_constant": self.time_constant, "roll_rate_max_deg": self.rate_max_deg,
                 "roll_max_deg": self.roll_max_deg}
