@@ -417,9 +417,11 @@ def test_every_node_exits_0_on_sigint_mid_flight_in_lockstep_and_realtime(instal
                            os.path.join(share, f"{exe}.yaml"), "-r", f"__ns:={ns}", "-r", f"/clock:={ns}/clock",
                            "-r", f"/diagnostics:={ns}/diagnostics"]
                     if exe == "uav_simulator":
-                        # the flights go on past completion (loitering): a lockstep flight can end before a
-                        # slow-starting node is heard at all
-                        cmd += ["-p", f"mode:={mode}", "-p", "command_timeout:=0.2", "-p", "stop_on_complete:=false"]
+                        cmd += ["-p", f"mode:={mode}", "-p", "command_timeout:=0.2"]
+                    if exe == "virtual_target":
+                        # a 300-m line (30 s of flight): a lockstep flight of the shipped trapezoid can end
+                        # before a slow-starting node is heard at all
+                        cmd += ["-p", "waypoints:=[0.0, 0.0, 300.0, 0.0]"]
                     if exe == "mppi_controller":
                         cmd += ["-p", "device:=cpu", "-p", "backend:=array", "-p", "samples:=128", "-p", "horizon:=20",
                                 "-p", "control_dt:=0.05"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import faulthandler
 import functools
+import os
 import signal
 import sys
 import threading
@@ -427,13 +428,32 @@ def run_node(node_cls, args=None, restore_signals: bool = True) -> int:
         rc = 1
     finally:
         executor.shutdown()
+        # The middleware's teardown of a node (Fast DDS deleting its participant) was seen to hang, rarely, on a
+        # loaded machine when every node of a flight stopped at once: a node process (``main``) exits after
+        # TEARDOWN_S anyway, with its code, rather than leave a stopped node running.
+        stuck = None
+        if not restore_signals:
+            stuck = threading.Timer(TEARDOWN_S, _exit_stuck, (name, rc))
+            stuck.daemon = True
+            stuck.start()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        if stuck is not None:
+            stuck.cancel()
         if restore_signals:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     return rc
+
+
+TEARDOWN_S = 5.0   # [s] the longest a stopping node waits for the middleware to release it
+
+
+def _exit_stuck(name: str, rc: int) -> None:
+    print(f"[WARN] {name}: the middleware did not release the node within {TEARDOWN_S:g} s of the stop; exiting "
+          f"with code {rc}", file=sys.stderr, flush=True)
+    os._exit(rc)
 
 
 def main_for(node_cls) -> Callable:
