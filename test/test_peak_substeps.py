@@ -106,3 +106,31 @@ def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_m
             assert r.completed
             out[n] = r.max_cross_track_error
         assert out[4] < 1.99 and out[1] > 2.03, (seed, out)
+
+
+def test_the_array_path_skips_only_chords_that_cannot_raise_the_peak():
+    """On NumPy the chord points are evaluated only where the nearest segment changes along the step (as the
+    jit and the kernel do): the peak equals the one over every chord, with and without the nearest-leg window."""
+    from mppi_guidance_ros.core.path import Path, nearest_segment, window_start  # noqa: PLC0415
+
+    path = Path([[0, 0], [6, 0], [9, 5], [14, 5], [16, 0], [24, 2], [27, 6]])
+    pa = path.arrays(np)
+    rng = np.random.default_rng(5)
+    n, k, dt = 30, 400, 0.05
+    psi = 0.3 + np.cumsum(rng.normal(0.0, 0.4, (n, k)), axis=0)
+    px = 0.5 + np.cumsum(10.0 * dt * np.cos(psi), axis=0)
+    py = 0.2 + np.cumsum(10.0 * dt * np.sin(psi), axis=0)
+    done = np.zeros((n, k), bool)
+    done[20:, :50] = True
+    seg = np.minimum(np.arange(n)[:, None] // 5 + np.zeros((1, k), np.int64), path.n_segments - 1)
+    s = np.full((n, k), 1.0)
+    for lo, hi in ((None, None), (window_start(pa, seg, s, 10.0), seg)):
+        got = rollout_peak(pa, (0.5, 0.2), px, py, done, 4, lo, hi)
+        before = (np.cumsum(done, axis=0) - done) == 0
+        qx, qy = np.vstack([np.full((1, k), 0.5), px[:-1]]), np.vstack([np.full((1, k), 0.2), py[:-1]])
+        want = (nearest_segment(pa, px, py, index=False, lo=lo, hi=hi)[0] * before).max(axis=0)
+        for i in range(1, 4):
+            f = i / 4
+            d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False, lo=lo, hi=hi)[0]
+            want = np.maximum(want, (d * before).max(axis=0))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

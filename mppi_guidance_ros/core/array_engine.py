@@ -54,19 +54,30 @@ def rollout_peak(pa, start, px, py, done, substeps: int, lo=None, hi=None):
     falls between them (``core/cost_to_go``, "The peak between samples"). The chord is within a centimetre of
     the arc there (sagitta ``l^2 / 8 R``). The fused backends (jit, kernel) skip a chord whose ends have the
     same nearest segment: the distance to one segment is convex along it, so nothing between the ends is above
-    them, and the peak is the same. ``lo``, ``hi`` (N, ...): each step's nearest-leg window (its state and
+    them, and the peak is the same (so does this function on NumPy rollouts (N, K)). ``lo``, ``hi`` (N, ...): each
+    step's nearest-leg window (its state and
     the chord to it measure against segments ``lo..hi``; :func:`~mppi_guidance_ros.core.path.nearest_segment`)."""
     xp = get_array_module(px)
     before = (xp.cumsum(done, axis=0) - done) == 0   # up to and including the completing step
-    peak = (nearest_segment(pa, px, py, index=False, lo=lo, hi=hi)[0] * before).max(axis=0)
+    skip = substeps > 1 and xp is np and px.ndim == 2   # NumPy: only the chords whose ends' nearest segments differ
+    d, near = nearest_segment(pa, px, py, index="first" if skip else False, lo=lo, hi=hi)
+    peak = (d * before).max(axis=0)
     if substeps > 1:
         qx, qy = xp.empty_like(px), xp.empty_like(py)   # the states before each step
         qx[0], qy[0] = start[0], start[1]
         qx[1:], qy[1:] = px[:-1], py[:-1]
+        if skip:   # (N, K): the chords to evaluate, gathered; the start's nearest segment counts as unknown
+            t_i, k_i = np.nonzero(np.concatenate([np.ones((1, near.shape[1]), bool), near[1:] != near[:-1]]))
+            px, py, qx, qy, before = px[t_i, k_i], py[t_i, k_i], qx[t_i, k_i], qy[t_i, k_i], before[t_i, k_i]
+            if lo is not None:
+                lo, hi = lo[t_i, k_i], hi[t_i, k_i]
         for i in range(1, substeps):
             f = i / substeps
             d = nearest_segment(pa, qx + f * (px - qx), qy + f * (py - qy), index=False, lo=lo, hi=hi)[0]
-            peak = xp.maximum(peak, (d * before).max(axis=0))
+            if skip:
+                np.maximum.at(peak, k_i, d * before)
+            else:
+                peak = xp.maximum(peak, (d * before).max(axis=0))
     return peak
 
 

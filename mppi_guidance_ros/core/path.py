@@ -188,10 +188,11 @@ def window_start(pa: PathArrays, seg, s, back: float):
     return lo
 
 
-def nearest_segment(pa: PathArrays, px, py, index: bool = True, lo=None, hi=None):
+def nearest_segment(pa: PathArrays, px, py, index=True, lo=None, hi=None):
     """``(distance, segment)``: the shortest distance from points ``(px, py)`` to the polyline and the
     segment that has it, elementwise (on a tie, :data:`NEAR_TIE_REL`, the later one: past the end of a
-    segment the next one is the track); with ``index=False`` the segment is ``None`` (not computed).
+    segment the next one is the track); with ``index=False`` the segment is ``None`` (not computed);
+    ``index="first"``: the first segment at the exact minimum (the peak's chords, as the fused backends).
     ``lo``, ``hi`` (int arrays broadcastable to ``px``, both or neither): only segments ``lo..hi`` count
     (the nearest-leg window: :func:`window_start` and the target's segment)."""
     xp = get_array_module(px)
@@ -208,7 +209,9 @@ def nearest_segment(pa: PathArrays, px, py, index: bool = True, lo=None, hi=None
             best = d2
             seg = xp.zeros(xp.shape(d2), dtype=xp.int64) if index else None
         else:
-            if index:
+            if index == "first":
+                seg = xp.where(d2 < best, j, seg)
+            elif index:
                 seg = xp.where(d2 <= best * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS, j, seg)
             best = xp.minimum(best, d2)
     return xp.sqrt(best), seg
