@@ -30,6 +30,7 @@ import json
 import math
 import os
 import sys
+import textwrap
 import time
 
 import numpy as np
@@ -250,7 +251,8 @@ def figures(rows, meta, rep, spec, out: str, gallery: int) -> None:
             row = next(r for r in rows if r["flight"] == c.flight)
             ax.plot(res.series["x"], res.series["y"], style, lw=1.2, label=f"{c.run.name}: {_xte(row):.1f} m")
         ax.set_aspect("equal")
-        ax.set_title(f"flight {w['flight']}: {w['family']}, {', '.join(w['fired']) or 'worst'}", fontsize=9)
+        ax.set_title(textwrap.fill(f"flight {w['flight']}: {w['family']}, {', '.join(w['fired']) or 'worst'}", 48),
+                     fontsize=8)
         ax.legend(fontsize=7)
     for ax in axes.ravel()[len(worst):]:
         ax.axis("off")
