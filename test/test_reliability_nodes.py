@@ -249,6 +249,15 @@ def test_odometry_qos_overrides_are_validated_and_others_refused_by_name(overrid
             h.add(VirtualTargetNode, cli_args=["--ros-args", "-p", f"qos_overrides.{h.ns}/path.subscription.depth:=5"])
 
 
+def test_an_odometry_qos_override_of_a_node_without_that_subscription_is_warned_as_ignored(capfd):
+    from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: PLC0415
+
+    with RosHarness() as h:
+        sim = h.add(UavSimulatorNode, cli_args=["--ros-args", "-p", f"qos_overrides.{h.ns}/odom.subscription.depth:=5"])
+        assert sim.counters.counts.get("parameter_unknown") == 1
+    assert "odom.subscription.depth': this node has no such subscription; ignored" in capfd.readouterr().err
+
+
 def test_a_best_effort_odometry_source_gets_a_command_for_every_pose():
     """A sensor-data (best-effort, keep last 5) odometry publisher -- a PX4 bridge, most drivers -- matches a
     controller told ``qos_overrides.<ns>/odom.subscription.reliability: best_effort``, which then commands every

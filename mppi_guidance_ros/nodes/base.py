@@ -31,13 +31,13 @@ from .input_checks import StampGate, odom_error
 from .params import QOS_OVERRIDE_POLICIES, QOS_OVERRIDE_TOPICS, ParameterError
 
 
-
 def _valid_qos(qos) -> QosCallbackResult:
     """An overridden subscription QoS must keep at least one message (keep last with depth >= 1)."""
     res = QosCallbackResult()
     res.successful = not (qos.history.name == "KEEP_LAST" and qos.depth < 1)
     res.reason = "" if res.successful else f"depth {qos.depth}: keep last needs a depth of at least 1"
     return res
+
 
 class GuidanceNode(Node):
     """Base of our nodes: endpoints without rclpy's default QoS-event handlers, and a
@@ -78,8 +78,19 @@ class GuidanceNode(Node):
                 if type(self) is cls:  # the outermost constructor cleans up, once
                     self._destroy_after_failed_init()
                 raise
+            if type(self) is cls:
+                self._warn_untaken_qos_overrides()
 
         cls.__init__ = guarded
+
+    def _warn_untaken_qos_overrides(self) -> None:
+        """A QoS override of a topic this node does not subscribe to (the simulator's ``odom``) is ignored: say so."""
+        for name in sorted(getattr(self, "_parameter_overrides", {})):
+            if name.startswith("qos_overrides.") and name not in self._parameters:
+                counters = getattr(self, "counters", None)
+                if counters is not None:
+                    counters.bump("parameter_unknown")
+                self.get_logger().warning(f"parameter {name!r}: this node has no such subscription; ignored")
 
     def _destroy_after_failed_init(self) -> None:
         try:
@@ -318,7 +329,8 @@ class GuidanceNode(Node):
             self.reset_time_base(f"node clock jumped back by {-jump.delta.nanoseconds / 1e9:.9f} s")
 
     def warn_unknown_parameters(self) -> None:
-        """A params-file or ``-p`` name that no parameter has (a typo) is ignored by rclpy: say so."""
+        """A params-file or ``-p`` name that no parameter has (a typo) is ignored by rclpy: say so. (The QoS
+        overrides are declared with their subscription, later: :meth:`_warn_untaken_qos_overrides`.)"""
         known = set(self._parameters)
         for name in sorted(getattr(self, "_parameter_overrides", {})):
             if name not in known and not name.startswith("qos_overrides."):
