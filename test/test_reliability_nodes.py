@@ -470,6 +470,8 @@ def test_every_node_exits_0_on_sigint_mid_flight_in_lockstep_and_realtime(instal
             for _, f in procs.values():
                 f.close()
     bad = {k: c for k, c in codes.items() if c != 0}
+    for key in bad:  # the whole log (its stacks) to the captured output: the assertion's text is cut
+        print(f"===== {key} exit {bad[key]}\n{log(key)}")
     assert not bad, {k: log(k)[-4000:] for k in bad}
     for key in procs:
         text = log(key)

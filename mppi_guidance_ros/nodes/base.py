@@ -26,6 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 from .conventions import DIAGNOSTICS_QOS, qos_mismatch
 from .conversions import stamp_ns
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters, diagnostic_array, diagnostic_status
+from .exit_guard import TeardownGuard
 from .graph_checks import SinglePublisherCheck
 from .input_checks import StampGate, odom_error
 from .params import QOS_OVERRIDE_POLICIES, QOS_OVERRIDE_TOPICS, ParameterError
@@ -439,20 +440,17 @@ def run_node(node_cls, args=None, restore_signals: bool = True) -> int:
         rclpy.logging.get_logger(name).fatal(f"{name}: {type(exc).__name__}: {exc}")
         rc = 1
     finally:
-        executor.shutdown()
         # The middleware's teardown of a node (Fast DDS deleting its participant) was seen to hang, rarely, on a
-        # loaded machine when every node of a flight stopped at once: a node process (``main``) exits after
-        # TEARDOWN_S anyway, with its code, rather than leave a stopped node running.
-        stuck = None
-        if not restore_signals:
-            stuck = threading.Timer(TEARDOWN_S, _exit_stuck, (name, rc))
-            stuck.daemon = True
-            stuck.start()
+        # loaded machine when every node of a flight stopped at once, in a call that holds the GIL: a node
+        # process (``main``) exits TEARDOWN_S after the stop anyway, with its code and its threads' stacks in
+        # the log, rather than leave a stopped node running (nodes/exit_guard.py).
+        guard = None if restore_signals else TeardownGuard(name, rc, TEARDOWN_S)
+        executor.shutdown(timeout_sec=TEARDOWN_S)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        if stuck is not None:
-            stuck.cancel()
+        if guard is not None:
+            guard.done()
         if restore_signals:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -460,12 +458,6 @@ def run_node(node_cls, args=None, restore_signals: bool = True) -> int:
 
 
 TEARDOWN_S = 5.0   # [s] the longest a stopping node waits for the middleware to release it
-
-
-def _exit_stuck(name: str, rc: int) -> None:
-    print(f"[WARN] {name}: the middleware did not release the node within {TEARDOWN_S:g} s of the stop; exiting "
-          f"with code {rc}", file=sys.stderr, flush=True)
-    os._exit(rc)
 
 
 def main_for(node_cls) -> Callable:
