@@ -4,6 +4,7 @@
     python benchmarks/bench_mppi.py                         # CPU: array (NumPy) and jit (Numba)
     python benchmarks/bench_mppi.py --profile               # + where the JIT backend's time goes
     python benchmarks/bench_mppi.py --threads 1,2           # the JIT backend on 1 and 2 threads
+    python benchmarks/bench_mppi.py --variants plain,roll,rate,sg9   # the roll model, the rate term, the smoothing
     python benchmarks/bench_mppi.py --device cuda --backends kernel --json out.json
 
 Trapezoid path, pursuit-equivalent cost (eq. 12), one ``MPPI.command`` call per iteration (noise,
@@ -31,14 +32,23 @@ from mppi_guidance_ros.core.path import TargetState
 
 
 COST = {"name": "pursuit"}  # --cost: the stage cost (pursuit = the scenario's eq. 12)
+# --variants: MPPI settings and cost terms flown beside the plain iteration (columns of the same backend)
+VARIANTS = {"plain": ({}, {}),
+            "roll": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {}),   # the rollouts' roll model
+            "rate": ({}, {"command_rate": 0.005}),                                   # the command-rate term
+            "sg9": ({"savgol_window": 9}, {}),                                       # the plan's smoothing
+            "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005})}
 
 
-def _controller(K, N, device, backend, control_dt, seed=0):
+def _controller(K, N, device, backend, control_dt, seed=0, variant="plain"):
     scn = load_scenario("trapezoid_pursuit", preset="paper")
     run = scn.run("mppi_lambda_1000")
-    cfg = replace(run.mppi, samples=K, horizon=N, control_dt=control_dt, warmup_iterations=1, iterations=1)
+    over_cfg, over_cost = VARIANTS[variant]
+    cfg = replace(run.mppi, samples=K, horizon=N, control_dt=control_dt, warmup_iterations=1, iterations=1,
+                  **over_cfg)
     cost = run.cost if COST["name"] == "pursuit" else cost_from_config(
         {"cost": COST["name"]}, scn.airspeed, scn.look_ahead, run.cost.pursuit_gain)
+    cost = replace(cost, **over_cost)
     m = MPPI(cfg, cost, scn.path, scn.airspeed, scn.look_ahead, device=device, backend=backend, seed=seed)
     # A state approaching the sharp corner, so targets switch segments inside the horizon.
     state, target = (26.0, 12.0, float(scn.path.heading[1])), TargetState(1, 16.0)
@@ -63,9 +73,11 @@ def _median_ms(fn, iters, warmup):
     return statistics.median(times) * 1e3
 
 
-def bench(K, N, device="cpu", backend="auto", iters=200, warmup=20, control_dt=0.05, threads=None):
-    """Median ms per ``MPPI.command()`` (one iteration) for one (K, N) and backend."""
-    m, state, target = _controller(K, N, device, backend, control_dt)
+def bench(K, N, device="cpu", backend="auto", iters=200, warmup=20, control_dt=0.05, threads=None, variant="plain"):
+    """Median ms per ``MPPI.command()`` (one iteration) for one (K, N), backend and variant."""
+    m, state, target = _controller(K, N, device, backend, control_dt, variant=variant)
+    if m.backend != backend and backend != "auto":
+        raise SystemExit(f"variant {variant}: backend {backend} ran {m.backend} ({m.fallback_reason})")
     if threads and m._jit is not None:
         m._jit.threads = threads
     return _median_ms(lambda: m.command(state, target), iters, warmup)
@@ -146,6 +158,8 @@ def main(argv=None):
                    "robust, ...")
     p.add_argument("--profile", action="store_true", help="break the JIT backend's time down (K=4096,N=100 and "
                    "K=1024,N=20)")
+    p.add_argument("--variants", default="plain", help="comma-separated variants of the iteration run side by side "
+                   f"per backend: {', '.join(VARIANTS)} (default: plain)")
     p.add_argument("--json", help="write the results here")
     a = p.parse_args(argv)
     COST["name"] = a.cost
@@ -175,11 +189,18 @@ def main(argv=None):
             threads = [int(v) for v in a.threads.split(",")]
         print(f"numba {numba.__version__}: compile or cache load {info['jit_compile_or_load_s']:.2f} s, "
               f"{info['jit_threads']} threads by default (cache {info['numba_cache_dir']})")
+    variants = a.variants.split(",")
+    for v in variants:
+        if v not in VARIANTS:
+            p.error(f"--variants: unknown variant {v!r} (expected {', '.join(VARIANTS)})")
+    info["variants"] = {v: {"mppi": VARIANTS[v][0], "cost": VARIANTS[v][1]} for v in variants}
     cols = []
     for b in backends:
         for th in (threads if b == "jit" else [None]):
-            cols.append((b, th))
-    names = [b if th is None else f"{b}/{th}t" for b, th in cols]
+            for v in variants:
+                cols.append((b, th, v))
+    names = [(b if th is None else f"{b}/{th}t") + ("" if v == "plain" and len(variants) == 1 else f"/{v}")
+             for b, th, v in cols]
     print(f"MPPI iteration, {a.cost} cost, median ms of {a.iters} after warm-up ({device}, {info['machine']}, "
           f"{info['cores']} cores, load {info['load_before'][0]:.2f}):")
     hdr = f"{'K':>7s} {'N':>4s} " + " ".join(f"{n:>11s}" for n in names)
@@ -190,12 +211,12 @@ def main(argv=None):
         dt = 0.01 if n >= 100 else 0.05
         for k in (int(v) for v in a.samples.split(",")):
             row = {"K": k, "N": n, "control_dt": dt, "ms_per_iteration": {}, "min_ms": {}, "cpu_ms": {}}
-            for (b, th), name in zip(cols, names):
+            for (b, th, v), name in zip(cols, names):
                 iters = a.iters if k * n <= 500_000 else max(20, a.iters // 10)
                 if b == "array":
                     iters = max(20, iters // 4) if k * n > 100_000 else iters
                 ms = bench(k, n, device, b, iters=iters, warmup=max(3, min(20, iters // 5)), control_dt=dt,
-                           threads=th)
+                           threads=th, variant=v)
                 row["ms_per_iteration"][name] = ms
                 row["min_ms"][name] = LAST["min_ms"]
                 row["cpu_ms"][name] = LAST["cpu_ms"]

@@ -2,10 +2,12 @@
 of roll time constants and roll-rate limits, as a markdown table (completion time, max cross-track error, sign
 changes of the command per second).
 
-The controllers' models do not know the roll loop: MPPI's rollouts and the guidance laws assume the commanded lateral
-acceleration is flown at once (the paper's vehicle).
+The guidance laws assume the commanded lateral acceleration is flown at once (the paper's vehicle); so do MPPI's
+rollouts unless a run's name carries ``+model`` (its rollouts fly the vehicle's roll model, ``mppi.roll_*`` set to the
+vehicle's) or ``+sgN`` (the plan smoothed by a Savitzky-Golay filter of N values, ``mppi.savgol_window``).
 
     python benchmarks/roll_lag.py                                    # trapezoid_strong_wind, fast preset
+    python benchmarks/roll_lag.py --runs mppi_robust,mppi_robust+model+sg9,npfg
     python benchmarks/roll_lag.py --scenario trapezoid_wind --runs mppi_with_ndo --preset paper
 """
 
@@ -17,6 +19,8 @@ import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from dataclasses import replace  # noqa: E402
+
 from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: E402
 from mppi_guidance_ros.core.scenario import parse_scenario, read_scenario_data  # noqa: E402
 
@@ -27,10 +31,28 @@ VEHICLES = [("ideal (the paper's)", {}), ("tau 0.1 s", {"roll_time_constant": 0.
             ("realistic: tau 0.5 s, 60 deg/s", {"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0})]
 
 
+def _variant(scn, spec: str):
+    """The run ``name[+model][+sgN]`` of ``scn`` (module docstring)."""
+    name, *mods = spec.split("+")
+    run = scn.run(name)
+    over = {}
+    for m in mods:
+        if m == "model":
+            over.update(roll_time_constant=scn.vehicle.time_constant, roll_rate_max_deg=scn.vehicle.rate_max_deg,
+                        roll_max_deg=scn.vehicle.roll_max_deg)
+        elif m.startswith("sg") and m[2:].isdigit():
+            over["savgol_window"] = int(m[2:])
+        else:
+            raise SystemExit(f"--runs: {spec!r}: unknown modifier {m!r} (model, sgN)")
+    if over and run.mppi is None:
+        raise SystemExit(f"--runs: {spec!r}: {name} is not an MPPI run")
+    return replace(run, mppi=replace(run.mppi, **over)) if over else run
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="trapezoid_strong_wind")
-    p.add_argument("--runs", default="mppi_robust,npfg,l1,pursuit")
+    p.add_argument("--runs", default="mppi_robust,mppi_robust+model,npfg,l1,pursuit")
     p.add_argument("--preset", default="fast", choices=("paper", "fast"))
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
@@ -44,7 +66,7 @@ def main(argv=None) -> int:
         scn = parse_scenario({**data, "vehicle": veh} if veh else data, a.preset)
         cells = []
         for rn in runs:
-            r = run_closed_loop(scn, scn.run(rn), seed=a.seed, keep_predictions=0)
+            r = run_closed_loop(scn, _variant(scn, rn), seed=a.seed, keep_predictions=0)
             t = f"{r.time_to_complete:.1f}" if r.completed else "X"
             cells.append(f"{t}, {r.max_cross_track_error:.2f}, {r.smoothness['sign_changes_per_s']:.1f}")
         print(f"| {label} | " + " | ".join(cells) + " |", flush=True)

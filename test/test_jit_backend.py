@@ -305,6 +305,66 @@ def test_jit_plan_margin_equals_numpy_for_the_same_noise(scene):
     np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0, atol=1e-9 * cfg.noise_sigma)
 
 
+ROLL_MODELS = {"lag": dict(roll_time_constant=0.5),
+               "lag_rate_bank": dict(roll_time_constant=0.4, roll_rate_max_deg=60.0, roll_max_deg=45.0),
+               "rate": dict(roll_rate_max_deg=30.0)}
+
+
+@pytest.mark.parametrize("model", sorted(ROLL_MODELS))
+@pytest.mark.parametrize("scene", ["corner", "zigzag", "final"])
+def test_jit_rollouts_with_the_roll_model_equal_numpy_for_the_same_noise(scene, model):
+    """mppi.roll_*: the commands flown through the roll model (vehicle.RollDynamics.achieved) from the flown
+    acceleration a0, on both engines; the costs differ from the paper's vehicle, and a0 matters."""
+    path, state = SCENES[scene]
+    cfg = _config(**ROLL_MODELS[model])
+    ref, jit = _pair("wind_track", path, cfg)
+    rng = np.random.default_rng(zlib.crc32(f"roll/{scene}/{model}".encode()))
+    target, u, noise = _inputs(path, state, cfg, rng)
+    for a0 in (0.0, 12.5, -30.0):
+        S_ref, du = ref.rollout_costs(state, target, WIND, u, noise, a0)
+        S, u_new, _ = jit._jit.iterate(state, target, WIND, u, noise, a0=a0)
+        assert _rel(S, S_ref) < 1e-9, (a0, _rel(S, S_ref))
+        u_ref, _ = ref.update_sequence(u, du, S_ref)
+        np.testing.assert_allclose(u_new, u_ref, rtol=0, atol=1e-9 * cfg.noise_sigma)
+    ideal, _ = _pair("wind_track", path, _config())
+    S_ideal, _ = ideal.rollout_costs(state, target, WIND, u, noise)
+    assert _rel(S_ref, S_ideal) > 1e-3       # the model changes the rollouts
+    assert _rel(ref.rollout_costs(state, target, WIND, u, noise, 0.0)[0], S_ref) > 1e-6   # and a0 does
+    # whole control steps: the measured a0 in the state's fourth entry, the prediction flown by the model
+    ref, jit = _pair("wind_track", path, _config(warmup_iterations=2, **ROLL_MODELS[model]), seed=3)
+    st = tuple(state) + (7.0,)
+    res_j = jit.command(st, target, WIND)
+    u_ref = np.zeros(cfg.horizon)
+    for it in range(2):
+        nz = philox.noise_np(3, it, cfg.samples, cfg.horizon, cfg.noise_sigma)
+        S_r, du = ref.rollout_costs(state, target, WIND, u_ref, nz, 7.0)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_r)
+    np.testing.assert_allclose(res_j.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0,
+                               atol=1e-9 * cfg.noise_sigma)
+    flown = ref.config.rollout_vehicle.flown_sequence(7.0, res_j.control_sequence[:, None], cfg.control_dt)[:, 0]
+    x, y, _ = rollout(state[0], state[1], state[2], flown[:, None], WIND[0], WIND[1], V, cfg.control_dt)
+    np.testing.assert_allclose(res_j.optimal_trajectory[1:, :2], np.c_[x[:, 0], y[:, 0]], atol=1e-9)
+
+
+@pytest.mark.parametrize("scene", ["corner", "final"])
+def test_jit_command_rate_term_from_the_last_command_equals_numpy(scene):
+    """cost.command_rate: (a_t - a_{t-1})^2 with a_{-1} the command given last (MPPI.last_command), on both
+    engines; the last command changes the costs."""
+    path, state = SCENES[scene]
+    cfg = _config(roll_time_constant=0.3)
+    ref, jit = _pair({"cost": "wind_track", "command_rate": 0.05}, path, cfg)
+    rng = np.random.default_rng(zlib.crc32(f"rate/{scene}".encode()))
+    target, u, noise = _inputs(path, state, cfg, rng)
+    costs = []
+    for last in (0.0, 17.0):
+        ref.last_command = jit.last_command = last
+        S_ref, _ = ref.rollout_costs(state, target, WIND, u, noise, 3.0)
+        S = jit._jit.rollout_costs(state, target, WIND, u, noise, a0=3.0)
+        assert _rel(S, S_ref) < 1e-9
+        costs.append(S_ref)
+    assert _rel(costs[1], costs[0]) > 1e-4
+
+
 def test_jit_command_equals_numpy_on_its_own_noise():
     """command(): the Philox stream, warm-up iterations on the first step, the update, the shift,
     the diagnostics and the prediction, three control steps."""

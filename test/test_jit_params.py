@@ -23,7 +23,7 @@ V, R_LA, GAIN = 11.0, 4.0, 1.5
 ZIG = Path([[0, 0], [6, 0], [9, 5], [14, 5], [16, 0], [24, 2], [27, 6]])
 ZONES = [[10.0, 1.0, 2.0], [25.0, 12.0, 3.0]]
 COST = {"cost": "weights", "path_distance": 1.25, "target_distance": 0.375, "pursuit_effort": 0.0625,
-        "control_effort": 0.03125, "terminal_weight": 2.5, "completion": "hold",
+        "control_effort": 0.03125, "command_rate": 0.1875, "terminal_weight": 2.5, "completion": "hold",
         "heading_error": {"weight": 0.875, "reference": "track", "form": "squared"},
         "progress": {"weight": 1.75, "reference": "target"}, "corridor": {"weight": 6.5, "width": 0.625},
         "keep_out": {"penalty": 500.0, "zones": ZONES},
@@ -34,7 +34,7 @@ STATE, TARGET, WIND, ITERATION = (1.5, -2.5, 0.75), TargetState(3, 1.25), (0.5, 
 def _mppi():
     cfg = MPPIConfig(samples=57, horizon=13, control_dt=0.03, lambda_=7.5, noise_sigma=4.5, nu=250.0,
                      control_weight=0.002, a_max=21.0, plan_margin=0.25, saturated_samples=True,
-                     saturated_prefixes=2)
+                     saturated_prefixes=2, roll_time_constant=0.4, roll_rate_max_deg=45.0, roll_max_deg=50.0)
     return MPPI(cfg, cost_from_config(COST, V, R_LA, GAIN), ZIG, V, R_LA, device="cpu", seed=2 ** 33 + 7,
                 backend="array")
 
@@ -49,11 +49,13 @@ def _expected(m, grid):
                   nu_c=0.5 * (1.0 - 1.0 / 250.0), w_path=1.25, w_target=0.375, w_head=0.875,
                   w_purs=0.0625 / cm.t_go, purs_scale=cm.pursuit_scale, w_ctrl=0.03125, w_term=2.5, ko_pen=500.0,
                   w_prog=1.75, cost_V=V, w_corr=6.5, corr_d0=0.625,
-                  w_ctg=3.5, g_x0=grid.x0, g_y0=grid.y0, g_inv=1.0 / grid.cell, g_cap=grid.cap)
+                  w_ctg=3.5, g_x0=grid.x0, g_y0=grid.y0, g_inv=1.0 / grid.cell, g_cap=grid.cap,
+                  a0=2.5, u_prev=-3.25, w_rate=0.1875, roll_k=-math.expm1(-0.03 / 0.4),
+                  roll_rate=math.radians(45.0) * 0.03, roll_max=math.radians(50.0))
     ints = dict(K=57, N=13, M=ZIG.n_segments, NZ=len(ZONES), seg0=3, key0=key0, key1=key1, it_lo=it_lo,
                 it_hi=it_hi, head_los=0, head_sq=1, taylor=int(21.0 * 0.03 / V <= 1.0), ext_noise=1, store_noise=0,
                 store_roll=1, head_course=1, prog_target=1, prof=0, n_sat=2, head_track=1, hold=1,
-                g_P=grid.shape[0], g_nx=grid.shape[1], g_ny=grid.shape[2], n_pre=2, g_sub=3)
+                g_P=grid.shape[0], g_nx=grid.shape[1], g_ny=grid.shape[2], n_pre=2, g_sub=3, roll=1)
     assert c.a_plan == floats["a_plan"] and cm.cost_to_go_settings.peak_substeps == ints["g_sub"]
     return floats, ints
 
@@ -80,7 +82,8 @@ def test_every_field_is_packed_at_its_slot_from_its_source(grid):
     m.value_grid = grid
     want_f, want_i = _expected(m, grid)
     assert set(want_f) == set(params.FLOAT_FIELDS) and set(want_i) == set(params.INT_FIELDS)
-    fp, ip, geo = params.build_parameters(m, STATE, TARGET, WIND, ITERATION, ext_noise=True, store_roll=True)
+    fp, ip, geo = params.build_parameters(m, STATE, TARGET, WIND, ITERATION, ext_noise=True, store_roll=True,
+                                          a0=2.5, u_prev=-3.25)
     assert fp.dtype == np.float64 and ip.dtype == np.int64
     assert fp.shape == (len(params.FLOAT_FIELDS),) and ip.shape == (len(params.INT_FIELDS),)
     for n, v in want_f.items():

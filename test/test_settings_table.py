@@ -29,6 +29,8 @@ HOST_SIDE = {
     ("mppi", "iterations"): "MPPI.command runs the iterations",
     ("mppi", "warmup_iterations"): "MPPI.command runs the iterations",
     ("mppi", "rewarm_wind"): "MPPI decides the warm-up (warm_step)",
+    ("mppi", "savgol_window"): "MPPI smooths the plan after the update (core/smoothing.py)",
+    ("mppi", "savgol_order"): "MPPI smooths the plan after the update (core/smoothing.py)",
     **{("cost_to_go", s.name): "the ValueProvider computes the grid with it" for s in settings.rows("cost_to_go")
        if s.name != "peak_substeps"},
 }
@@ -37,7 +39,7 @@ HOST_SIDE = {
 def _other(s: settings.Setting):
     """A valid value of ``s`` other than its default (and, for a choice, the node's)."""
     special = {("cost_to_go", "heading_cell"): 10.0, ("cost_to_go", "max_cells"): 2_000_000,
-               ("cost_to_go", "stall_policy"): 3.0, ("mppi", "control_dt"): 0.1}
+               ("cost_to_go", "stall_policy"): 3.0, ("mppi", "control_dt"): 0.1, ("mppi", "savgol_window"): 5}
     if (s.group, s.name) in special:
         return special[s.group, s.name]
     if s.type is bool:
@@ -234,7 +236,8 @@ def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
     from mppi_guidance_ros.core.campaign.spec import MPPI_KEYS, UNBATCHED_MPPI, batched_refusal  # noqa: PLC0415
 
     assert UNBATCHED_MPPI == settings.refused_by("batched_cpu") == settings.refused_by("batched_cuda")
-    assert set(UNBATCHED_MPPI) == {"rewarm_wind", "plan_margin"}
+    assert set(UNBATCHED_MPPI) == {"rewarm_wind", "plan_margin", "roll_time_constant", "roll_rate_max_deg",
+                                   "roll_max_deg", "savgol_window", "savgol_order"}
     # what a campaign varies per flight are rows the batched engines fly
     assert all(k in settings.keys("mppi") and "batched_cpu" in settings.row("mppi", k).engines for k in MPPI_KEYS)
     with open(os.path.join(REPO, "config", "scenarios", "line_pursuit.yaml"), encoding="utf-8") as fh:

@@ -92,7 +92,7 @@ def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid, lo=None,
 
 
 def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed: float, look_ahead: float,
-                  value_grid=None):
+                  value_grid=None, a0=0.0, u_prev=0.0):
     """Modified costs ``S`` (A, K), effective perturbations ``du`` (N, A, K) and the rollouts' positions
     ``(px, py)`` (N, A, K) of the sequences ``U`` (A, N) under ``noise`` (N, A, K), from ``state = (x0, y0,
     psi0)``, the virtual targets ``target = (seg, s)`` and the wind estimates ``wind = (wx, wy)`` (each a number
@@ -101,7 +101,10 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
     The samples clip to the plan's bound ``a_plan``, which gives ``du`` (the update and the control cost), and
     the rollouts fly them clipped to ``a_max`` (``plan_margin``, :meth:`MPPI.rollout_costs`). The wind
     estimate is held over the horizon; the virtual target advances inside every rollout (segment switches
-    included); with ``cost.cost_to_go`` and a ``value_grid`` the term ``w N max(peak, J(x_N))``.
+    included); with ``cost.cost_to_go`` and a ``value_grid`` the term ``w N max(peak, J(x_N))``. With the
+    rollouts' vehicle of ``config`` (``roll_*``) the commands are flown through its roll dynamics from the
+    accelerations ``a0`` flown now (a number or a column); the cost terms price the commands (the command-rate
+    term from ``u_prev``, the command given last: a number or a column).
     """
     xp = get_array_module(noise)
     c, cm = config, cost
@@ -114,7 +117,9 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
         v = xp.clip(v, -c.a_max, c.a_max)     # what the vehicle can fly (plan_margin)
     v = v.reshape(n, a * k)                   # the flights' samples side by side
     x0, y0, psi0, wx, wy, seg0, s0 = (_per_sample(x, k, xp) for x in (*state, *wind, *target))
-    px, py, psi = rollout(x0, y0, psi0, v, wx, wy, airspeed, c.control_dt, a_bound=c.a_max)
+    veh = c.rollout_vehicle
+    flown = veh.flown_sequence(_per_sample(a0, k, xp), v, c.control_dt) if veh.active else v
+    px, py, psi = rollout(x0, y0, psi0, flown, wx, wy, airspeed, c.control_dt, a_bound=c.a_max)
     # Virtual target inside every rollout (sequential in time, batched over samples).
     seg = xp.empty(a * k, dtype=xp.int64)
     seg[...] = seg0
@@ -129,7 +134,8 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
     tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
     ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
     lo = window_start(pa, segs, ss, LEG_WINDOW * look_ahead)          # the nearest-leg window: lo..segs
-    q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy), lo=lo)   # (N, A K)
+    q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy), lo=lo,
+                 accel_prev=_per_sample(u_prev, k, xp))   # (N, A K)
     # Task completion inside the rollout: once the target sits on the final waypoint and the UAV is within
     # R_la of it, the task is over: costs stop there (as in the truth loop, which ends the run there) or hold
     # the completing step's (cost.completion).

@@ -109,6 +109,7 @@ class CostModel:
     heading_form: str = "abs"
     pursuit_effort: float = 0.0
     control_effort: float = 0.0
+    command_rate: float = 0.0   # weight of (a_t - a_{t-1})^2, a_{-1} the command given last
     progress: float = 0.0
     progress_reference: str = "path"
     terminal_weight: float = 0.0
@@ -134,7 +135,8 @@ class CostModel:
 
     def term_names(self):
         return [n for n in ("path_distance", "corridor", "target_distance", "heading_error", "pursuit_effort",
-                            "control_effort", "progress", "cost_to_go") if getattr(self, n) != 0.0] + (
+                            "control_effort", "command_rate", "progress", "cost_to_go")
+                if getattr(self, n) != 0.0] + (
             ["keep_out"] if self.keep_out_penalty and self.keep_out_zones else [])
 
     def features(self) -> frozenset:
@@ -165,7 +167,8 @@ class CostModel:
 
     def describe(self) -> dict:
         d = {"cost": self.name}
-        for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort", "terminal_weight"):
+        for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort", "command_rate",
+                  "terminal_weight"):
             if getattr(self, n):
                 d[n] = getattr(self, n)
         if self.completion != PRESET_COMPLETION.get(self.name, "stop"):
@@ -183,15 +186,17 @@ class CostModel:
             d["keep_out"] = {"penalty": self.keep_out_penalty, "zones": [list(z) for z in self.keep_out_zones]}
         return d
 
-    def stage(self, pa: PathArrays, px, py, psi, tx, ty, seg, accel, wind=(0.0, 0.0), lo=None):
+    def stage(self, pa: PathArrays, px, py, psi, tx, ty, seg, accel, wind=(0.0, 0.0), lo=None, accel_prev=None):
         """Stage cost at states ``(px, py, psi)`` with target ``(tx, ty)`` on segment ``seg``.
 
         ``wind`` ``(w_x, w_y)`` [m/s] (scalars, the estimate held over the horizon) enters the
         course-referenced heading error and the progress term. ``lo``: the first segment of the
         nearest-leg window (:func:`~mppi_guidance_ros.core.path.window_start`; the rollouts'): the
         path distance, the corridor and the track heading measure against segments ``lo..seg``
-        only; ``None``: against the whole path (a flight's score). Any broadcastable shapes;
-        NumPy or CuPy.
+        only; ``None``: against the whole path (a flight's score). ``accel`` is time-major where the
+        command-rate term is on: it prices ``(a_t - a_{t-1})^2`` along axis 0, ``a_{-1}`` being
+        ``accel_prev`` (the command given last: a number or a step's shape; ``None``: the first step
+        unpriced). Any broadcastable shapes; NumPy or CuPy.
         """
         xp = get_array_module(px)
         cost = xp.zeros_like(px)
@@ -226,6 +231,11 @@ class CostModel:
             cost = cost + (self.pursuit_effort / self.t_go) * u * u
         if self.control_effort:
             cost = cost + self.control_effort * accel * accel
+        if self.command_rate:
+            da = xp.empty_like(accel)
+            da[1:] = accel[1:] - accel[:-1]
+            da[0] = 0.0 if accel_prev is None else accel[0] - accel_prev
+            cost = cost + self.command_rate * da * da
         if self.progress:
             if self.progress_reference == "target":
                 dx, dy = tx - px, ty - py
@@ -241,7 +251,7 @@ class CostModel:
 
 
 _WEIGHT_KEYS = {"path_distance", "corridor", "target_distance", "heading_error", "pursuit_effort",
-                "control_effort", "progress", "terminal_weight", "keep_out", "cost_to_go"}
+                "control_effort", "command_rate", "progress", "terminal_weight", "keep_out", "cost_to_go"}
 
 
 def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: float,
@@ -288,7 +298,7 @@ def cost_from_config(cfg, airspeed: float, look_ahead: float, pursuit_gain: floa
                 over[key] = {**base_term, "weight": over[key]}
         cfg = {**cfg, **preset, **over}
     kw = {}
-    for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort"):
+    for n in ("path_distance", "target_distance", "pursuit_effort", "control_effort", "command_rate"):
         kw[n] = non_negative(cfg.get(n, 0.0), f"{where}.{n}")
     he = cfg.get("heading_error", 0.0)
     if isinstance(he, dict):

@@ -42,8 +42,11 @@ from .cost_to_go import ValueProvider
 from .costs import CostModel
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
 from .path import Path, TargetState
-from .settings import MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, rows, table_dataclass, validate  # noqa: F401
+from .settings import (MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, refused_values, rows, table_dataclass,  # noqa: F401
+                       validate)
+from .smoothing import PlanSmoother
 from .terms import engine_features
+from .vehicle import RollDynamics
 
 # Cost features (:meth:`CostModel.features`) each fused-kernel backend implements, from the table of
 # cost terms (core/terms.py). A cost that uses anything else runs on the array path (backend ``auto``)
@@ -179,6 +182,11 @@ class MPPIConfig:
         return self.a_max * (1.0 + self.plan_margin)
 
     @property
+    def rollout_vehicle(self) -> RollDynamics:
+        """The vehicle the rollouts fly (``roll_*``; :data:`~mppi_guidance_ros.core.vehicle.IDEAL`: the paper's)."""
+        return RollDynamics(self.roll_time_constant, self.roll_rate_max_deg, self.roll_max_deg)
+
+    @property
     def n_saturated(self) -> int:
         """How many of the K samples are deterministic (:func:`saturated_columns`): 2 with
         ``saturated_samples``, plus 2 per saturated prefix."""
@@ -193,6 +201,11 @@ class MPPIConfig:
         if sp and self.horizon < sp + 1:
             raise ConfigError(f"{w}.saturated_prefixes: {sp} prefixes need horizon >= {sp + 1} (each at least "
                               f"one step, all different), got horizon {self.horizon}")
+        win = self.savgol_window
+        if win and (win < 3 or win % 2 == 0):
+            raise ConfigError(f"{w}.savgol_window: must be 0 (off) or odd and >= 3, got {win}")
+        if win and self.savgol_order >= win:
+            raise ConfigError(f"{w}.savgol_order: must be below savgol_window ({win}), got {self.savgol_order}")
         if self.n_saturated and self.samples < self.n_saturated + 1:
             which = "saturated_samples" if not sp else "saturated_prefixes"
             raise ConfigError(f"{w}.{which}: needs samples >= {self.n_saturated + 1} ({self.n_saturated} of them "
@@ -247,7 +260,8 @@ class MPPI:
         self.fallback_reason = None  # why ``auto`` chose the array path over a kernel, if it did
         if backend not in BACKENDS:
             raise ConfigError(f"backend: unknown value {backend!r} (expected one of {', '.join(BACKENDS)})")
-        if backend == "auto":
+        auto = backend == "auto"
+        if auto:
             backend = auto_backend(device)
             if backend != "array" and missing_features(cost, backend):
                 why = f"cost terms {', '.join(missing_features(cost, backend))} are not in the {backend} backend"
@@ -264,6 +278,23 @@ class MPPI:
         elif backend in KERNEL_FEATURES and missing_features(cost, backend):
             raise ConfigError(f"backend: {backend!r} does not implement the cost terms "
                               f"{', '.join(missing_features(cost, backend))} (use backend 'auto' or 'array')")
+        refused = refused_values(self.config, backend) if backend != "array" else {}
+        if refused and self.fallback_reason is None and auto:
+            from .mppi_jit import numba_status  # noqa: PLC0415
+
+            why = "; ".join(f"{k} ({v})" for k, v in refused.items())
+            if backend == "kernel" and numba_status()[0] and not missing_features(cost, "jit") \
+                    and not refused_values(self.config, "jit"):
+                self.fallback_reason = f"the kernel backend does not fly {why}; using the CPU jit backend"
+                backend, device = "jit", "cpu"
+            else:
+                self.fallback_reason = f"the {backend} backend does not fly {why}; using the array path"
+                backend = "array"
+            _LOG.info("MPPI: %s", self.fallback_reason)
+        elif refused:
+            k, v = next(iter(refused.items()))
+            raise ConfigError(f"mppi.{k}: backend {backend!r} does not fly it ({v}), got {getattr(self.config, k)!r} "
+                              "(use backend 'auto', 'jit' or 'array')")
         self.backend = backend
         self.device = device
         self.xp = array_module(device)
@@ -314,12 +345,20 @@ class MPPI:
         self.warm_step = True     # this step runs warmup_iterations (the first after a reset; see rewarm_wind)
         self._warm_wind = None    # the wind estimate of the last warm-up
         self.rewarms = 0          # warm-ups after the first (rewarm_wind)
+        self.flown = 0.0          # [m/s^2] the acceleration the rollouts' vehicle flies now, by its model
+        self.last_command = 0.0   # [m/s^2] the command given last (the command-rate term's a_-1)
+        self._make_smoother()
         if getattr(self, "cost_to_go", None) is not None:
             self.cost_to_go.restart()   # the stall detector's history belongs to the run before the reset
         if self._kernel is not None:
             self._kernel.reset()
         if self._jit is not None:
             self._jit.reset()
+
+    def _make_smoother(self):
+        """The plan's Savitzky-Golay filter of ``savgol_*`` (``None``: off), its history empty."""
+        c = self.config
+        self.smoother = PlanSmoother(c.savgol_window, c.savgol_order) if c.savgol_window else None
 
     def set_path(self, path: Path):
         self.path = path
@@ -345,7 +384,13 @@ class MPPI:
         config = config.validated()
         if (config.samples, config.horizon) != (self.config.samples, self.config.horizon):
             raise ConfigError("samples/horizon: structural sizes are fixed after construction")
+        for k, why in (refused_values(config, self.backend) if self.backend != "array" else {}).items():
+            raise ConfigError(f"mppi.{k}: backend {self.backend!r} does not fly it ({why}), got {getattr(config, k)!r}")
+        smoothing = (config.savgol_window, config.savgol_order) != (self.config.savgol_window,
+                                                                     self.config.savgol_order)
         self.config = config
+        if smoothing:
+            self._make_smoother()
         if cost is not None:
             if self._kernel is not None and missing_features(cost, self.backend):
                 # The kernel would ignore these terms: continue on the array path instead.
@@ -377,7 +422,7 @@ class MPPI:
         sat = saturated_columns(c, self.xp, self.dtype) if c.n_saturated else None
         return ae.draw_noise([self.rng], c.noise_sigma, (c.horizon, c.samples), sat, self.dtype)[:, 0]
 
-    def rollout_costs(self, state, target: TargetState, wind, u, noise):
+    def rollout_costs(self, state, target: TargetState, wind, u, noise, a0: float = 0.0):
         """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K): the array
         engine's (:func:`~mppi_guidance_ros.core.array_engine.rollout_costs`) for one flight.
 
@@ -391,7 +436,8 @@ class MPPI:
         S, du, px, py = ae.rollout_costs(
             u[None], noise[:, None], (x0, y0, psi0), (int(target.seg), float(target.s)),
             (float(wind[0]), float(wind[1])), self.config.nu, self.config, self.cost,
-            self.path.arrays(get_array_module(noise), self.dtype), self.airspeed, self.look_ahead, self.value_grid)
+            self.path.arrays(get_array_module(noise), self.dtype), self.airspeed, self.look_ahead, self.value_grid,
+            a0=a0, u_prev=self.last_command)
         if self.keep_rollouts:
             self._last_rollout = (x0, y0, px[:, 0], py[:, 0])
         return S[0], du[:, 0]
@@ -405,9 +451,11 @@ class MPPI:
         u_new, w = ae.update(u[None], du[:, None], S[None], self.config.lambda_)
         return u_new[0], w[0]
 
-    def predict(self, state, wind, u):
-        """Trajectory (N+1, 3) predicted from ``state`` under the sequence ``u``."""
-        return predict_trajectory(state, wind, u, self.airspeed, self.config.control_dt)
+    def predict(self, state, wind, u, a0: float = 0.0):
+        """Trajectory (N+1, 3) predicted from ``state`` under the sequence ``u`` (flown by the rollouts' vehicle
+        from the acceleration ``a0``)."""
+        return predict_trajectory(state[:3], wind, u, self.airspeed, self.config.control_dt,
+                                  self.config.rollout_vehicle, a0)
 
     def candidate_trajectories(self, count: int):
         """Up to ``count`` sampled trajectories of the last iteration, evenly downsampled.
@@ -432,6 +480,7 @@ class MPPI:
         """One control step of Algorithm 1 from ``state = (x, y, psi)``; ``now`` [s] is the clock of the
         cost-to-go grid's delay (by default the control steps times ``control_dt``)."""
         t0 = time.perf_counter()
+        state, a0 = self._split_state(state)
         self._decide_warm_up(wind)
         if self.cost_to_go is not None:
             now = self.steps * self.config.control_dt if now is None else now
@@ -440,29 +489,50 @@ class MPPI:
         if self._kernel is not None:
             res = self._kernel.command(state, target, wind)
         elif self._jit is not None:
-            seq, mn, mean, ess = self._jit.command(state, target, wind)
+            seq, mn, mean, ess = self._jit.command(state, target, wind, a0)
+            if self.smoother is not None:
+                seq = self.smoother.smooth(seq)
             self.u = seq
             fly = self.flyable(seq)
-            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly), fly, 0.0)
+            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly, a0), fly, 0.0)
             self.shift()
         else:
             iters = self.config.warmup_iterations if self.warm_step else self.config.iterations
             for _ in range(iters):
                 noise = self.sample_noise()
-                S, du = self.rollout_costs(state, target, wind, self.u, noise)
+                S, du = self.rollout_costs(state, target, wind, self.u, noise, a0)
                 self.u, w = self.update_sequence(self.u, du, S)
             ess = float(ae.effective_sample_size(w))
+            if self.smoother is not None:
+                self.u = self.xp.asarray(self.smoother.smooth(to_numpy(self.u)), dtype=self.dtype)
             seq = self.flyable(to_numpy(self.u).astype(float))
             res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
-                             self.predict(state, wind, seq), seq, 0.0)
+                             self.predict(state, wind, seq, a0), seq, 0.0)
             self.shift()
         if self.cost_to_go is not None:
             a = self.cost_to_go.policy(state, wind, now)
             if a is not None:   # stalled: the grid's policy flies its manoeuvre (ValueProvider.policy)
                 res.accel, res.override = a, "cost_to_go policy"
+        veh = self.config.rollout_vehicle
+        self.flown = veh.achieved(a0, res.accel, self.config.control_dt) if veh.active else float(res.accel)
+        self.last_command = float(res.accel)
+        if self.smoother is not None:
+            self.smoother.given(res.accel)
         res.solve_time_s = time.perf_counter() - t0
         self.steps += 1
         return res
+
+    def _split_state(self, state):
+        """``((x, y, psi), a0)`` of a state ``(x, y, psi)`` or ``(x, y, psi, a)``: ``a`` [m/s^2] the lateral
+        acceleration the vehicle flies now (the roll state of the rollouts' vehicle, ``roll_*``: from the yaw
+        rate, ``a = V psi_dot``); without it, :attr:`flown`, the model's own prediction of it from the
+        commands it gave. Clipped to ``+-a_max``, as the vehicle flies."""
+        if len(state) > 3:
+            a0 = float(state[3])
+            state = state[:3]
+        else:
+            a0 = self.flown
+        return state, min(max(a0, -self.config.a_max), self.config.a_max)
 
     def flyable(self, seq: np.ndarray) -> np.ndarray:
         """A copy of the plan ``seq`` (N,) as the vehicle flies it: clipped to ``a_max`` (the plan itself may

@@ -29,13 +29,17 @@ class MPPIResult:
     override: str | None = None  # what commanded ``accel`` instead of MPPI's plan, if anything did
 
 
-def predict_trajectory(state, wind, u, airspeed: float, control_dt: float) -> np.ndarray:
+def predict_trajectory(state, wind, u, airspeed: float, control_dt: float, vehicle=None,
+                       a0: float = 0.0) -> np.ndarray:
     """Trajectory ``(N+1, 3)`` (x, y, psi; NumPy) from ``state`` under the sequence ``u`` (N,).
 
     ``u`` may be a NumPy or CuPy array; the wind ``(wx, wy)`` [m/s] is held over the horizon
-    (exact-arc steps of ``control_dt``, :func:`~mppi_guidance_ros.core.dynamics.rollout`).
+    (exact-arc steps of ``control_dt``, :func:`~mppi_guidance_ros.core.dynamics.rollout`); with a
+    ``vehicle`` (:class:`~mppi_guidance_ros.core.vehicle.RollDynamics`) the commands are flown through its
+    roll dynamics from the acceleration ``a0``.
     """
-    x, y, psi = rollout(float(state[0]), float(state[1]), float(state[2]), u[:, None],
+    flown = u[:, None] if vehicle is None else vehicle.flown_sequence(a0, u[:, None], control_dt)
+    x, y, psi = rollout(float(state[0]), float(state[1]), float(state[2]), flown,
                         float(wind[0]), float(wind[1]), airspeed, control_dt)
     traj = np.empty((u.shape[0] + 1, 3))
     traj[0] = state

@@ -151,10 +151,11 @@ def control_period_steps(scn: Scenario, run: RunSpec) -> int:
     return max(1, int(round(run.mppi.control_dt / scn.sim_dt)))
 
 
-def compute_command(controller, state, target: TargetState, target_point, wind_est):
-    """``(accel, mppi_result_or_None)`` for any controller type (L1 and NPFG use the wind estimate)."""
+def compute_command(controller, state, target: TargetState, target_point, wind_est, flown: float = 0.0):
+    """``(accel, mppi_result_or_None)`` for any controller type (L1 and NPFG use the wind estimate; MPPI the
+    acceleration ``flown`` now as well, the roll state of its rollouts' vehicle)."""
     if isinstance(controller, MPPI):
-        res = controller.command(state, target, wind_est)
+        res = controller.command((state[0], state[1], state[2], flown), target, wind_est)
         return res.accel, res
     if isinstance(controller, L1Guidance):
         return controller.command(state[0], state[1], state[2], target_point[0], target_point[1], wind_est), None
@@ -201,7 +202,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
         else:
             west = (0.0, 0.0)
         if k % period == 0:
-            accel, res = compute_command(controller, state, ts, target.point, west)
+            accel, res = compute_command(controller, state, ts, target.point, west, sim.accel)
             if res is not None:
                 rec.mppi_times.append(res.solve_time_s)
                 rec.ess.append(res.ess)

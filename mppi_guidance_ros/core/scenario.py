@@ -17,7 +17,7 @@ defaults for every run) tune the baselines of :mod:`~mppi_guidance_ros.core.l1_g
 An MPPI run whose cost is ``robust`` flies the controller ``mppi_controller`` ships: the preset's cost
 terms and, beneath the file's own ``mppi`` keys (top level, then the run's), its sampling settings
 (:data:`~mppi_guidance_ros.core.settings.ROBUST_MPPI`); the ``paper`` and ``fast`` presets then set the
-sizes as for any run. The ``score`` takes stage costs only (not the rollout term ``cost_to_go``).
+sizes as for any run. The ``score`` takes stage costs only (not the rollout terms ``cost_to_go`` and ``command_rate``).
 
 Every number is checked against the range of :data:`~mppi_guidance_ros.core.limits.LIMITS`
 or, for the MPPI settings and the cost's knobs, of their rows in :mod:`~mppi_guidance_ros.core.settings`:
@@ -299,6 +299,10 @@ def parse_scenario(data, preset: str = "paper") -> Scenario:
         raise ConfigError(f"score.cost_to_go: {score.cost_to_go!r}, but the score sums stage costs over the flight "
                           "and the cost-to-go term prices rollouts; set score.cost_to_go: 0 (robust's stage terms) or "
                           "score with wind_track")
+    if score.command_rate:
+        raise ConfigError(f"score.command_rate: {score.command_rate!r}, but the score sums stage costs of states one "
+                          "step at a time and the term prices a rollout's changes of command; the command's smoothness "
+                          "is in every run's summary (rms_command_rate, sign_changes_per_s)")
     ndo = _ndo(data.get("ndo", {}), "ndo", (20.0, 20.0))
     presets = copy.deepcopy(DEFAULT_PRESETS)
     pr = data.get("presets", {}) or {}

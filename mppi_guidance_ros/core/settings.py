@@ -36,6 +36,7 @@ from .limits import LIMITS
 MAX_SAMPLES = 1 << 24
 MAX_HORIZON = 10000
 MAX_PREFIXES = 16
+MAX_SAVGOL_WINDOW = 51  # MPPIConfig.savgol_window: the widest filter
 MAX_PEAK_SUBSTEPS = 16  # CostToGoSettings.peak_substeps: the most points per step
 
 NODE_COST_TYPES = ("pursuit", "complex", "robust", "weights")   # the node's cost.type
@@ -184,6 +185,14 @@ _RW = ("robust", "weights")
 _PAPER = ("the node flies the paper's sizes (K = 4096, N = 100 at 0.01 s: a 1-s horizon); the core's are the fast "
           "preset's")
 
+_ROLL_REFUSED = (("kernel", "the CUDA rollouts fly the paper's vehicle (the command at once)"),
+                 ("batched_cpu", "the batched rollouts fly the paper's vehicle (the command at once)"),
+                 ("batched_cuda", "the batched rollouts fly the paper's vehicle (the command at once)"))
+
+_SMOOTH_REFUSED = (("kernel", "the CUDA kernel keeps its plan on the device"),
+                   ("batched_cpu", "the batched solves keep no history of each flight's commands"),
+                   ("batched_cuda", "the batched solves keep no history of each flight's commands"))
+
 SETTINGS: tuple[Setting, ...] = (
     # ------------------------------------------------------------------ mppi: MPPIConfig
     Setting("samples", int, 1024, 1, MAX_SAMPLES, "", "number of sampled control sequences K (structural)",
@@ -220,6 +229,19 @@ SETTINGS: tuple[Setting, ...] = (
             "clipped samples just inside it; 0: the plan stays within a_max", node_default=_robust("plan_margin"),
             note=_ROBUST_NOTE,
             refused=tuple((e, "their plans stay within a_max") for e in BATCHED)),
+    Setting("roll_time_constant", float, 0.0, *_lim("roll_time_constant"), "s", "the rollouts' model of the "
+            "vehicle's roll loop (core/vehicle.py): the lateral acceleration flown follows the command through the "
+            "bank angle with this time constant, from the one flown now (0 with the two below: the paper's vehicle, "
+            "the command flown at once)", refused=_ROLL_REFUSED),
+    Setting("roll_rate_max_deg", float, 0.0, *_lim("roll_rate_max"), "deg/s", "the rollouts' model of the "
+            "vehicle's roll-rate limit (0: none)", refused=_ROLL_REFUSED),
+    Setting("roll_max_deg", float, 0.0, *_lim("roll_max"), "deg", "the rollouts' model of the vehicle's bank "
+            "limit (0: a_max alone)", refused=_ROLL_REFUSED),
+    Setting("savgol_window", int, 0, 0, MAX_SAVGOL_WINDOW, "", "smoothing of the plan after each update (core/"
+            "smoothing.py): the Savitzky-Golay filter over this many values (odd, >= 3) of the commands given and the "
+            "plan, which then flies and is the warm start (0: off, the paper's)", refused=_SMOOTH_REFUSED),
+    Setting("savgol_order", int, 2, 0, MAX_SAVGOL_WINDOW - 1, "", "the degree of the Savitzky-Golay filter's "
+            "polynomial (< savgol_window)", refused=_SMOOTH_REFUSED),
     # ------------------------------------------------------------------ cost: the cost mapping's knobs
     Setting("cost", str, "weights", None, None, "", "cost preset: pursuit (eq. 12), complex (eq. 13), robust "
             "(the shipped controller: the cost.* weights below default to its terms, and a weight given overrides "
@@ -253,6 +275,12 @@ SETTINGS: tuple[Setting, ...] = (
             group="cost", presets=_RW),
     Setting("control_effort", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: a^2", group="cost",
             presets=_RW),
+    Setting("command_rate", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: (a_t - a_(t-1))^2 "
+            "per step, a_(-1) the command given last (smooth commands; the CUDA kernels lack it: a cost with it "
+            "runs on the CPU jit backend)", group="cost", presets=_RW,
+            refused=(("kernel", "the CUDA kernels do not implement it"),
+                     ("batched_cpu", "the batched solves do not carry each flight's last command"),
+                     ("batched_cuda", "the CUDA kernels do not implement it"))),
     Setting("progress", float, 0.0, *_lim("cost_weight"), "", "robust, weights: progress shortfall max(0, 1 - v_along / V) "
             "per step", group="cost", key="progress.weight", presets=_RW,
             node_default=_robust("progress.weight"), note=_ROBUST_NOTE),
@@ -336,6 +364,13 @@ def node_rows() -> tuple[Setting, ...]:
 def refused_by(engine: str, group: str = "mppi") -> dict:
     """``{attr: why}`` of the rows of ``group`` that ``engine`` refuses: a non-zero value is refused by name."""
     return {s.attr: dict(s.refused)[engine] for s in rows(group) if engine in dict(s.refused)}
+
+
+def refused_values(obj, engine: str, group: str = "mppi") -> dict:
+    """``{name: why}`` of the rows of ``group`` that ``engine`` refuses and ``obj`` (a :func:`table_dataclass`)
+    sets away from their default."""
+    return {s.name: dict(s.refused)[engine] for s in rows(group)
+            if engine in dict(s.refused) and getattr(obj, s.attr) != s.default}
 
 
 def keys(group: str) -> tuple:

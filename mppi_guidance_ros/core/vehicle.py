@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import limits as lim
+from .backend import get_array_module
 from .validation import ConfigError, check_keys, finite
 
 G0 = 9.80665   # [m/s^2] standard gravity
@@ -51,22 +52,38 @@ class RollDynamics:
         return self.time_constant > 0.0 or self.rate_max_deg > 0.0 or self.roll_max_deg > 0.0
 
     def achieved(self, a_prev, a_cmd, dt: float):
-        """The lateral acceleration flown over a step of ``dt`` s (module docstring); numbers or arrays."""
+        """The lateral acceleration flown over a step of ``dt`` s (module docstring); numbers or arrays
+        (NumPy or CuPy: the array module of ``a_cmd``)."""
         if not self.active:
             return a_cmd
-        phi = np.arctan(np.asarray(a_prev, dtype=np.float64) / G0)
-        phic = np.arctan(np.asarray(a_cmd, dtype=np.float64) / G0)
+        xp = get_array_module(a_cmd) if hasattr(a_cmd, "shape") else np
+        phi = xp.arctan(xp.asarray(a_prev, dtype=xp.float64) / G0)
+        phic = xp.arctan(xp.asarray(a_cmd, dtype=xp.float64) / G0)
         if self.roll_max_deg > 0.0:
             r = math.radians(self.roll_max_deg)
-            phic = np.clip(phic, -r, r)
+            phic = xp.clip(phic, -r, r)
         d = phic - phi
         if self.time_constant > 0.0:
             d = d * -math.expm1(-dt / self.time_constant)
         if self.rate_max_deg > 0.0:
             r = math.radians(self.rate_max_deg) * dt
-            d = np.clip(d, -r, r)
-        out = G0 * np.tan(phi + d)
-        return float(out) if np.ndim(out) == 0 else out
+            d = xp.clip(d, -r, r)
+        out = G0 * xp.tan(phi + d)
+        return float(out) if out.ndim == 0 else out
+
+    def flown_sequence(self, a0, commands, dt: float):
+        """The accelerations flown ``(N, ...)`` over N steps of ``dt`` under ``commands`` ``(N, ...)`` (NumPy or
+        CuPy), from the flown ``a0`` (a number or an array of a step's shape): the rollouts' model of this
+        vehicle (:meth:`achieved` step by step). Without dynamics, ``commands`` itself."""
+        if not self.active:
+            return commands
+        xp = get_array_module(commands)
+        out = xp.empty_like(commands)
+        a = a0
+        for t in range(commands.shape[0]):
+            a = self.achieved(a, commands[t], dt)
+            out[t] = a
+        return out
 
     def describe(self) -> str:
         """In words, for reports."""

@@ -144,11 +144,18 @@ class FleetControl:
                                   f"fly the cost-to-go term (one grid per vehicle and wind estimate), got "
                                   f"{node.cost.cost_to_go!r}; set it to 0, or fly the fleet on the CPU with backend "
                                   "jit (each vehicle its own MPPI)")
-            from ..core.campaign.spec import UNBATCHED_MPPI  # noqa: PLC0415
+            from ..core.campaign.spec import UNBATCHED_COST, UNBATCHED_MPPI  # noqa: PLC0415
+            from ..core.settings import refused_values  # noqa: PLC0415
 
-            for key, why in UNBATCHED_MPPI.items():
-                value = getattr(node.config, key)
+            for key, why in UNBATCHED_COST.items():
+                value = getattr(node.cost, key)
                 if value:
+                    raise ConfigError(f"cost.{key}: fleet mode's batched solve ({backend} on {self.device}) does not "
+                                      f"fly it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU with "
+                                      "backend jit")
+            for key, why in refused_values(node.config, "batched_cpu").items():
+                value = getattr(node.config, key)
+                if key in UNBATCHED_MPPI:
                     raise ConfigError(f"{key}: fleet mode's batched solve ({backend} on {self.device}) does not fly "
                                       f"it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU with "
                                       "backend jit")

@@ -114,6 +114,7 @@ class GuidanceInputs:
         self.last_rx_ns = [None, None, None]     # node-clock time of the newest accepted message per input
         self.last_rx_steady = [None, None, None]  # steady time of the same
         self.odom_stale = False
+        self.yaw_rate = math.nan     # [rad/s] the newest odometry's twist.angular.z (NaN: none yet, or not finite)
         self.wind_stale = False
         self._last_wind = None       # value of the newest accepted estimate
         self._first_unanswered = None  # first pose stamp after the newest estimate's
@@ -209,6 +210,8 @@ class GuidanceInputs:
             self._first_unanswered = ns
         q = msg.pose.pose.orientation
         p = msg.pose.pose.position
+        r = msg.twist.twist.angular.z
+        self.yaw_rate = r if math.isfinite(r) else math.nan
         self._push(0, ns, (p.x, p.y, quaternion_to_yaw(q.x, q.y, q.z, q.w)))
 
     def _on_target(self, msg) -> None:

@@ -285,6 +285,9 @@ class MppiControllerNode(GuidanceNode):
         elif self._last_solve_ns is not None and 0 <= ns - self._last_solve_ns < self._ctrl_ns - 1000:
             return self._accel  # between control ticks: hold
         state = np.array(pose, dtype=float)
+        if self.mppi is not None and self.mppi.config.rollout_vehicle.active and math.isfinite(self.inputs.yaw_rate):
+            # the rollouts' roll model starts from the acceleration flown now: V psi_dot (eqs. 1-3)
+            state = np.append(state, self.params["airspeed"] * self.inputs.yaw_rate)
         want_candidates = bool(self.params["publish_candidates"] and self.cand_pub.get_subscription_count())
         if self.rt.realtime:
             return self.rt.submit(ns, state, ts, wind, want_candidates)  # answered by _solve_done

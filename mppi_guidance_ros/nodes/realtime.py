@@ -278,7 +278,7 @@ class RealtimeControl:
         self._align_warm_start(inst, ns)
         delay = 0.0 if cold else self.compensation()
         if delay > 0.0:
-            state = self._predict(state, held, wind, delay)
+            state = (*self._predict(state, held, wind, delay), *state[3:])   # (the flown acceleration kept)
         self.compensated_s = delay
         node.mppi, full = inst, node.mppi
         try:

@@ -65,7 +65,7 @@ from ..mppi import MAX_SAMPLES, MPPIConfig
 from ..path import Path
 from ..scenario import PRESETS, RunSpec, Scenario, load_scenario
 from ..vehicle import vehicle_from_config
-from ..settings import refused_by
+from ..settings import refused_by, refused_values
 from ..wind import ConstantWind, GustWind, SinusoidWind
 from .detectors import DetectorSettings, parse_detectors
 from .missions import draw_mission, parse_random
@@ -75,6 +75,7 @@ BATCHED_CONTROLLERS = ("mppi", "pursuit")   # what the batched engine implements
 # MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why
 # (core/settings.py): they refuse a non-zero value by name; the per-flight engine flies them all
 UNBATCHED_MPPI = refused_by("batched_cpu")
+UNBATCHED_COST = {k: v for k, v in refused_by("batched_cpu", "cost").items() if k != "cost_to_go"}   # (its own check)
 
 
 def batched_refusal(run: RunSpec) -> str | None:
@@ -86,10 +87,13 @@ def batched_refusal(run: RunSpec) -> str | None:
     if run.controller == "mppi" and run.cost.cost_to_go:
         return (f"run {run.name!r} uses the cost_to_go term, which the batched engines do not implement "
                 "(a grid per flight and wind estimate)")
-    for key, why in UNBATCHED_MPPI.items() if run.controller == "mppi" else ():
-        value = getattr(run.mppi, key)
+    for key, why in UNBATCHED_COST.items() if run.controller == "mppi" else ():
+        value = getattr(run.cost, key)
         if value:
-            return f"run {run.name!r} sets mppi.{key} {value!r}, which the batched engines do not implement ({why})"
+            return f"run {run.name!r} sets cost {key} {value!r}, which the batched engines do not implement ({why})"
+    for key, why in refused_values(run.mppi, "batched_cpu").items() if run.controller == "mppi" else ():
+        value = getattr(run.mppi, key)
+        return f"run {run.name!r} sets mppi.{key} {value!r}, which the batched engines do not implement ({why})"
     return None
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
         "description", "paths", "detectors", "vehicle"}

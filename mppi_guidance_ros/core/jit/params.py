@@ -11,6 +11,8 @@ last two also in place on every call (:meth:`JitMPPI._params <.solver.JitMPPI._p
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..cost_to_go import PEAK_ONLY
@@ -26,7 +28,9 @@ FLOAT_FIELDS = (
     "w_path", "w_target", "w_head", "w_purs", "purs_scale", "w_ctrl", "w_term", "ko_pen", "w_prog", "cost_V",
     "w_corr", "corr_d0",   # the cost terms' fields (core/terms.py: kernel_fields)
     "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap",   # the cost-to-go term and its grid (write_grid)
-    "a_plan")
+    "a_plan",
+    "a0", "roll_k", "roll_rate", "roll_max",
+    "w_rate", "u_prev")   # the command-rate term (jit and array only) and the command given last (write_step)   # the rollouts' vehicle: the flown acceleration now (write_step), its model
 INT_FIELDS = (
     "K", "N", "M", "NZ",   # samples, horizon, path segments, keep-out zones
     "seg0", "key0", "key1", "it_lo", "it_hi",   # the target's segment, the seed, the iteration (Philox key, counter)
@@ -34,7 +38,7 @@ INT_FIELDS = (
     "ext_noise", "store_noise", "store_roll",   # noise passed in, noise and rollouts kept (write_step)
     "head_course", "prog_target", "prof", "n_sat", "head_track", "hold",
     "g_P", "g_nx", "g_ny",   # the cost-to-go grid's shape (write_grid; g_nx = 0: no grid)
-    "n_pre", "g_sub")
+    "n_pre", "g_sub", "roll")
 FP_SLOT = {n: i for i, n in enumerate(FLOAT_FIELDS)}
 IP_SLOT = {n: i for i, n in enumerate(INT_FIELDS)}
 SLOT_CONSTANTS = {**{f"FP_{n.upper()}": i for n, i in FP_SLOT.items()},
@@ -45,7 +49,7 @@ if len(FP_SLOT) != len(FLOAT_FIELDS) or len(IP_SLOT) != len(INT_FIELDS) \
 globals().update(SLOT_CONSTANTS)
 # The fields that write_step and write_grid set on every call; build_parameters packs the others from the config.
 STEP_FIELDS = ("x0", "y0", "psi0", "s0", "wx", "wy", "seg0", "it_lo", "it_hi", "ext_noise", "store_noise",
-               "store_roll")
+               "store_roll", "a0", "u_prev")
 GRID_FIELDS = ("w_ctg", "g_x0", "g_y0", "g_inv", "g_cap", "g_P", "g_nx", "g_ny")
 NO_GRID = np.zeros(1)   # the kernel's grid argument where it has no grid (g_nx = 0)
 
@@ -64,7 +68,13 @@ def config_fields(m) -> tuple[dict, dict]:
     floats = dict(dt=c.control_dt, dtV=c.control_dt / m.airspeed,
                   Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
                   sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu))
+    floats["w_rate"] = cm.command_rate   # (a term the CUDA kernels lack: not among kernel_fields)
+    veh = c.rollout_vehicle   # the roll model (core/vehicle.py RollDynamics.achieved): each limit off is no limit
+    floats.update(roll_k=-math.expm1(-c.control_dt / veh.time_constant) if veh.time_constant > 0 else 1.0,
+                  roll_rate=math.radians(veh.rate_max_deg) * c.control_dt if veh.rate_max_deg > 0 else math.inf,
+                  roll_max=math.radians(veh.roll_max_deg) if veh.roll_max_deg > 0 else math.inf)
     ints = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), key0=seed_lo, key1=seed_hi,
+                roll=int(veh.active),
                 taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), prof=0,
                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
                 g_sub=cm.cost_to_go_settings.peak_substeps)
@@ -87,9 +97,11 @@ def _pack(fields, slots, values, dtype):
     return out
 
 
-def write_step(fp, ip, state, target, wind, iteration: int, ext_noise=False, store_noise=False, store_roll=False):
+def write_step(fp, ip, state, target, wind, iteration: int, ext_noise=False, store_noise=False, store_roll=False,
+               a0: float = 0.0, u_prev: float = 0.0):
     """The fields of one iteration's inputs (:data:`STEP_FIELDS`), in place."""
-    fp[FP_X0], fp[FP_Y0], fp[FP_PSI0] = float(state[0]), float(state[1]), float(state[2])
+    fp[FP_X0], fp[FP_Y0], fp[FP_PSI0], fp[FP_A0] = float(state[0]), float(state[1]), float(state[2]), float(a0)
+    fp[FP_U_PREV] = float(u_prev)
     fp[FP_S0], fp[FP_WX], fp[FP_WY] = float(target.s), float(wind[0]), float(wind[1])
     it_lo, it_hi = split64(iteration)
     ip[IP_SEG0], ip[IP_IT_LO], ip[IP_IT_HI] = int(target.seg), it_lo, it_hi
@@ -112,12 +124,12 @@ def write_grid(fp, ip, m):
 
 
 def build_parameters(m, state, target, wind, iteration: int, ext_noise=False, store_noise=False,
-                     store_roll=False):
+                     store_roll=False, a0: float = 0.0, u_prev: float = 0.0):
     """The float64 / int64 parameter vectors and the geometry of an ``MPPI`` for one iteration."""
     floats, ints = config_fields(m)
     fp = _pack(FLOAT_FIELDS, FP_SLOT, floats, np.float64)
     ip = _pack(INT_FIELDS, IP_SLOT, ints, np.int64)
-    write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll)
+    write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll, a0, u_prev)
     write_grid(fp, ip, m)
     cm, path = m.cost, m.path
     z = np.asarray(_zones(cm), dtype=np.float64).reshape(-1, 3)

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL
 from ..philox import INV24, M0, M1, MASK32, W0, W1
+from ..vehicle import G0
 from . import lanemath
 from .lanemath import atan2, inline, log_u24, philox4x32_10, sincos, sincospi, wrap_angle
 from .numba_env import NUMBA_OK, NUMBA_REASON, njit
@@ -28,7 +29,8 @@ from .params import (  # the parameter vectors' slots (compile-time constants)
     FP_W_CTG, FP_W_CTRL, FP_W_HEAD, FP_W_PATH, FP_W_PROG, FP_W_PURS, FP_W_TARGET, FP_W_TERM, FP_X0, FP_Y0,
     IP_EXT_NOISE, IP_G_NX, IP_G_NY, IP_G_P, IP_G_SUB, IP_HEAD_COURSE, IP_HEAD_LOS, IP_HEAD_SQ, IP_HEAD_TRACK,
     IP_HOLD, IP_IT_HI, IP_IT_LO, IP_K, IP_KEY0, IP_KEY1, IP_M, IP_N, IP_NZ, IP_N_PRE, IP_N_SAT, IP_PROF,
-    IP_PROG_TARGET, IP_SEG0, IP_STORE_NOISE, IP_STORE_ROLL, IP_TAYLOR,
+    IP_PROG_TARGET, IP_SEG0, IP_STORE_NOISE, IP_STORE_ROLL, IP_TAYLOR, FP_A0, FP_ROLL_K, FP_ROLL_RATE,
+    FP_ROLL_MAX, IP_ROLL, FP_W_RATE, FP_U_PREV,
     FLOAT_FIELDS, INT_FIELDS, NO_GRID)
 
 _LOG = logging.getLogger(__name__)
@@ -38,8 +40,8 @@ _S8 = _U(8)
 
 # Rows of a block's scratch vector (each LANES long); the noise and du follow.
 (_X, _Y, _HS, _SS, _SDU2, _SUDU, _ACC, _QL, _PX, _PY, _PS, _VV, _Q, _BEST, _DX, _DY, _LOS, _VGX, _VGY,
- _FIN, _SW, _E, _R0, _R1, _QH, _PK, _QX, _QY) = range(28)
-_NROWS = 28
+ _FIN, _SW, _E, _R0, _R1, _QH, _PK, _QX, _QY, _AF, _VP) = range(30)
+_NROWS = 30
 
 
 @inline
@@ -71,11 +73,16 @@ def value_at(vg, x, y, psi, gx0, gy0, ginv, P, nx, ny, cap):
 
 
 @inline
-def kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, taylor):
+def kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, taylor, roll, roll_k, roll_rate,
+               roll_max):
     """One rollout step of the block's lanes (``dynamics.rollout``): each sample ``ut + noise`` clipped to
     the plan's bound (its ``du`` into ``dub[do:]`` and the lane's control sums), flown clipped to ``a_max``
     along the exact arc with the wind's drift ``(offx, offy)``; the chord factor ``sin(h/2) / (h/2)`` is its
-    Taylor series with ``taylor`` (``|h| <= 1``; a constant at each call, so that the loop is branch-free)."""
+    Taylor series with ``taylor`` (``|h| <= 1``; a constant at each call, so that the loop is branch-free).
+    With ``roll`` the command is flown through the roll model from the lane's bank angle (``vehicle.RollDynamics
+    .achieved``, which recovers the bank from the acceleration: the same to rounding; ``roll_k`` the lag's factor
+    over a step, ``roll_rate`` the bank change a step may make, ``roll_max`` the bank limit [rad]), with the lane
+    math's atan2 and sincos; the cost terms price the command."""
     for j in range(LANES):
         v = min(max(nzb[no + j] + ut, -a_plan), a_plan)
         du = v - ut
@@ -83,6 +90,14 @@ def kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_ma
         dub[do + j] = du
         w[_SDU2 * LANES + j] += du * du
         w[_SUDU * LANES + j] += ut * du
+        w[_VV * LANES + j] = v
+        if roll:   # the lane's bank angle phi (row _AF): a = g tan(phi)
+            phi = w[_AF * LANES + j]
+            d = (min(max(atan2(v, G0), -roll_max), roll_max) - phi) * roll_k
+            phi = phi + min(max(d, -roll_rate), roll_rate)
+            w[_AF * LANES + j] = phi
+            sp, cp = sincos(phi)
+            v = G0 * (sp / cp)
         h = v * dtV
         hsum = w[_HS * LANES + j] + h
         w[_HS * LANES + j] = hsum
@@ -102,7 +117,6 @@ def kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_ma
         w[_PX * LANES + j] = xs + offx
         w[_PY * LANES + j] = ys + offy
         w[_PS * LANES + j] = psi
-        w[_VV * LANES + j] = v
 
 
 @njit(nogil=True, cache=True, error_model="numpy")
@@ -130,6 +144,10 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
     w_corr, corr_d0 = fp[FP_W_CORR], fp[FP_CORR_D0]
     w_ctg, gx0, gy0, ginv, gcap = fp[FP_W_CTG], fp[FP_G_X0], fp[FP_G_Y0], fp[FP_G_INV], fp[FP_G_CAP]
     a_plan = fp[FP_A_PLAN]   # the plan's bound (MPPIConfig.a_plan): samples clip to it, the kinematics to a_max
+    roll = ip[IP_ROLL] != 0   # the rollouts' vehicle: its roll model, from the bank of the acceleration flown now
+    phi0 = math.atan(fp[FP_A0] / G0)
+    roll_k, roll_rate, roll_max = fp[FP_ROLL_K], fp[FP_ROLL_RATE], fp[FP_ROLL_MAX]
+    w_rate, u_prev = fp[FP_W_RATE], fp[FP_U_PREV]   # the command-rate term, the command given last
     gP, gnx, gny = ip[IP_G_P], ip[IP_G_NX], ip[IP_G_NY]
     g_sub = ip[IP_G_SUB]   # cost_to_go.peak_substeps: the peak at this many points of every step's chord
     ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
@@ -160,6 +178,8 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
             w[_SS * LANES + j] = s0
             w[_QX * LANES + j] = x0   # the previous state (the chord of the peak's substeps)
             w[_QY * LANES + j] = y0
+            w[_AF * LANES + j] = phi0
+            w[_VP * LANES + j] = u_prev
         # ---- noise (N rows), lanes >= nb get zeros ------------------------------------
         if ext_noise:
             for t in range(N):
@@ -208,10 +228,18 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
             no = t * LANES
             do = t * LANES
             # ---- kinematics (dynamics.rollout)
-            if taylor:
-                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, True)
+            if roll and taylor:
+                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, True, True,
+                           roll_k, roll_rate, roll_max)
+            elif roll:
+                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, False, True,
+                           roll_k, roll_rate, roll_max)
+            elif taylor:
+                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, True, False,
+                           roll_k, roll_rate, roll_max)
             else:
-                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, False)
+                kinematics(w, dub, nzb, no, do, ut, offx, offy, psi0, dtV, Vdt, a_plan, a_max, False, False,
+                           roll_k, roll_rate, roll_max)
             # ---- the first pass of the target rule (path.advance_target) --------------------
             nsw = 0
             if do_target:
@@ -324,6 +352,11 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                 for j in range(LANES):
                     v = w[_VV * LANES + j]
                     w[_Q * LANES + j] = w[_Q * LANES + j] + w_ctrl * v * v
+            if w_rate != 0.0:   # (a_t - a_{t-1})^2, from the command given last
+                for j in range(LANES):
+                    dv = w[_VV * LANES + j] - w[_VP * LANES + j]
+                    w[_Q * LANES + j] = w[_Q * LANES + j] + w_rate * (dv * dv)
+                    w[_VP * LANES + j] = w[_VV * LANES + j]
             if w_prog != 0.0:
                 if prog_target:  # progress towards the target
                     for j in range(LANES):
@@ -457,7 +490,7 @@ def _sources_stamp() -> int:
     h = hashlib.sha256()
     with open(lanemath.__file__, "rb") as f:
         h.update(f.read())
-    h.update(repr((FLOAT_FIELDS, INT_FIELDS, (M0, M1, MASK32, W0, W1, INV24), (NEAR_TIE_ABS, NEAR_TIE_REL, LEG_WINDOW))).encode())
+    h.update(repr((FLOAT_FIELDS, INT_FIELDS, (M0, M1, MASK32, W0, W1, INV24), (NEAR_TIE_ABS, NEAR_TIE_REL, LEG_WINDOW), G0)).encode())
     return int.from_bytes(h.digest()[:8], "little") >> 1
 
 

@@ -46,23 +46,26 @@ class JitMPPI:
     def reset(self):
         self._iter = 0
 
-    def _params(self, state, target, wind, iteration, ext_noise=False, store_noise=False, store_roll=False):
+    def _params(self, state, target, wind, iteration, ext_noise=False, store_noise=False, store_roll=False,
+                a0: float = 0.0):
+        u_prev = self.mppi.last_command
         """:func:`build_parameters`, rebuilt only when the config, cost, path or sizes change (run-time
         changes are picked up at the next call); the per-call fields are written in place."""
         m = self.mppi
         key = (m.config, m.path, m.airspeed, m.look_ahead, m.seed, tuple(vars(m.cost).values()))
         if self._key is None or self._key[0] is not key[0] or self._key[1] is not key[1] or self._key[2:] != key[2:]:
-            self._fp, self._ip, self._geo = build_parameters(m, state, target, wind, iteration)
+            self._fp, self._ip, self._geo = build_parameters(m, state, target, wind, iteration, a0=a0, u_prev=u_prev)
             self._key = key
         fp, ip = self._fp, self._ip
-        write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll)
+        write_step(fp, ip, state, target, wind, iteration, ext_noise, store_noise, store_roll, a0, u_prev)
         self._vg = write_grid(fp, ip, m)
         return fp, ip, self._geo
 
     def set_path(self, path):
         pass
 
-    def iterate(self, state, target, wind, u, noise=None, iteration=None, noise_out=None, rollouts=None):
+    def iterate(self, state, target, wind, u, noise=None, iteration=None, noise_out=None, rollouts=None,
+                a0: float = 0.0):
         """One fused iteration from the sequence ``u``: ``(S, u_new, (min, mean, ess))``.
 
         ``noise`` (N, K): external (already scaled) noise instead of the Philox stream of
@@ -72,7 +75,7 @@ class JitMPPI:
         m = self.mppi
         it = self._iter if iteration is None else int(iteration)
         fp, ip, geo = self._params(state, target, wind, it, ext_noise=noise is not None,
-                                   store_noise=noise_out is not None, store_roll=rollouts is not None)
+                                   store_noise=noise_out is not None, store_roll=rollouts is not None, a0=a0)
         ext = _DUMMY2 if noise is None else np.ascontiguousarray(noise, dtype=np.float64)
         if noise is not None and ext.shape != (m.config.horizon, m.config.samples):
             raise ValueError(f"noise: expected shape {(m.config.horizon, m.config.samples)}, got {ext.shape}")
@@ -85,9 +88,9 @@ class JitMPPI:
         _combine(self._part, u, m.config.lambda_, m.config.samples, u_new, self._stats)
         return self._S.copy(), u_new, (float(self._stats[0]), float(self._stats[1]), float(self._stats[2]))
 
-    def rollout_costs(self, state, target, wind, u, noise):
+    def rollout_costs(self, state, target, wind, u, noise, a0: float = 0.0):
         """Modified costs ``S`` (K,) of ``MPPI.rollout_costs`` for external noise ``(N, K)``."""
-        return self.iterate(state, target, wind, u, noise)[0]
+        return self.iterate(state, target, wind, u, noise, a0=a0)[0]
 
     def sample_noise(self, it_off: int = 0):
         """The noise ``(N, K)`` that the next control step's iteration ``it_off`` draws."""
@@ -99,7 +102,7 @@ class JitMPPI:
                      iteration=self._iter + it_off, noise_out=out)
         return out
 
-    def command(self, state, target, wind=(0.0, 0.0)):
+    def command(self, state, target, wind=(0.0, 0.0), a0: float = 0.0):
         """``iterations`` fused iterations (``warmup_iterations`` on a warm-up step, ``MPPI.warm_step``):
         returns ``(u_new, min, mean, ess)``; the caller shifts the sequence."""
         m = self.mppi
@@ -111,7 +114,7 @@ class JitMPPI:
         for j in range(iters):
             if m.keep_rollouts and j == iters - 1:
                 rollouts = (np.empty((N, K)), np.empty((N, K)))
-            fp, ip, geo = self._params(state, target, wind, self._iter, store_roll=rollouts is not None)
+            fp, ip, geo = self._params(state, target, wind, self._iter, store_roll=rollouts is not None, a0=a0)
             rx, ry = (_DUMMY2, _DUMMY2) if rollouts is None else rollouts
             run_iteration(fp, ip, geo, self._vg, u, _DUMMY2, self._S, self._part, _DUMMY2, rx, ry, self.threads)
             u_new = np.empty(N)

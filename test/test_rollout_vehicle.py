@@ -1,0 +1,131 @@
+"""The rollouts' vehicle (``mppi.roll_*``) and the command-rate term (``cost.command_rate``): the model the
+rollouts fly is the truth simulator's, the engines that do not fly them refuse them by name, and the closed
+loop with a lagging vehicle is better with the model than without it."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core import mppi_jit
+from mppi_guidance_ros.core.costs import cost_from_config
+from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
+from mppi_guidance_ros.core.path import Path, TargetState
+from mppi_guidance_ros.core.settings import refused_values
+from mppi_guidance_ros.core.validation import ConfigError
+from mppi_guidance_ros.core.vehicle import REALISTIC, RollDynamics
+
+V, R_LA = 10.0, 5.0
+PATH = Path([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0]])
+NUMBA_OK = mppi_jit.numba_status()[0]
+
+
+def _mppi(backend="array", device="cpu", cost=None, **kw):
+    cfg = MPPIConfig(samples=64, horizon=10, **kw)
+    cm = cost_from_config(cost or {"cost": "wind_track"}, V, R_LA, 2.0)
+    return MPPI(cfg, cm, PATH, V, R_LA, device=device, backend=backend)
+
+
+def test_the_flown_sequence_is_the_simulators_step_by_step():
+    v = RollDynamics(0.4, 45.0, 50.0)
+    cmds = np.random.default_rng(0).uniform(-30, 30, (25, 7))
+    got = v.flown_sequence(np.full(7, 4.0), cmds, 0.05)
+    a = np.full(7, 4.0)
+    for t in range(25):
+        a = v.achieved(a, cmds[t], 0.05)
+        np.testing.assert_array_equal(got[t], a)
+    assert RollDynamics().flown_sequence(0.0, cmds, 0.05) is cmds   # the paper's vehicle: the commands
+
+
+def test_the_config_carries_the_model_and_validates_it_by_name():
+    cfg = MPPIConfig(roll_time_constant=0.5, roll_rate_max_deg=60.0)
+    assert cfg.rollout_vehicle == REALISTIC and not MPPIConfig().rollout_vehicle.active
+    with pytest.raises(ConfigError, match=r"mppi\.roll_time_constant: -0\.1 is outside \[0, 10\] s"):
+        MPPIConfig.from_dict({"roll_time_constant": -0.1})
+    with pytest.raises(ConfigError, match=r"mppi\.roll_max_deg: 95\.0 is outside \[0, 89\] deg"):
+        MPPIConfig.from_dict({"roll_max_deg": 95.0})
+
+
+def test_the_kernel_refuses_the_model_by_name_and_auto_on_cuda_flies_the_jit():
+    cfg = MPPIConfig(roll_time_constant=0.5)
+    assert set(refused_values(cfg, "kernel")) == {"roll_time_constant"} and not refused_values(cfg, "jit")
+    with pytest.raises(ConfigError, match=r"mppi\.roll_time_constant: backend 'kernel' does not fly it \(the CUDA "
+                                          r"rollouts fly the paper's vehicle"):
+        _mppi("kernel", "cuda", roll_time_constant=0.5)
+    if not NUMBA_OK:
+        pytest.skip("numba: the CPU fallback of auto on cuda is the jit")
+    m = _mppi("auto", "cuda", roll_time_constant=0.5)   # (no CUDA needed: nothing of the kernel is built)
+    assert (m.backend, m.device) == ("jit", "cpu")
+    assert "kernel backend does not fly roll_time_constant" in m.fallback_reason
+    m = _mppi("auto", "cuda", cost={"cost": "wind_track", "command_rate": 0.01})
+    assert (m.backend, m.device) == ("jit", "cpu") and "command_rate" in m.fallback_reason
+
+
+def test_a_run_time_change_to_a_refused_setting_is_refused_and_changes_nothing():
+    if not NUMBA_OK:
+        pytest.skip("numba")
+    m = _mppi("jit")
+    m.backend = "kernel"   # (as a kernel instance: update_config consults the backend's refusals)
+    with pytest.raises(ConfigError, match=r"mppi\.roll_rate_max_deg: backend 'kernel' does not fly it"):
+        m.update_config(MPPIConfig(samples=64, horizon=10, roll_rate_max_deg=60.0))
+    assert not m.config.rollout_vehicle.active
+
+
+def test_the_model_starts_from_the_measured_acceleration_or_its_own_prediction():
+    """The fourth entry of the state is the acceleration flown now; without it, the model's prediction from
+    the commands it gave (``MPPI.flown``); either is clipped to a_max."""
+    m = _mppi(roll_time_constant=0.5, a_max=20.0)
+    ts = TargetState(0, 0.0)
+    r1 = m.command((0.0, 3.0, 0.0), ts)
+    assert m.flown == pytest.approx(m.config.rollout_vehicle.achieved(0.0, r1.accel, m.config.control_dt))
+    assert m.last_command == r1.accel
+    assert m._split_state((1.0, 2.0, 0.3, 55.0)) == ((1.0, 2.0, 0.3), 20.0)
+    assert m._split_state((1.0, 2.0, 0.3)) == ((1.0, 2.0, 0.3), m.flown)
+    m.reset()
+    assert (m.flown, m.last_command) == (0.0, 0.0)
+
+
+def test_a_score_refuses_the_command_rate_term(tmp_path):
+    import yaml  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.scenario import load_scenario, scenario_dir  # noqa: PLC0415
+
+    with open(f"{scenario_dir()}/line_pursuit.yaml", encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    data["score"] = {"cost": "weights", "path_distance": 1.0, "command_rate": 0.1}
+    f = tmp_path / "s.yaml"
+    f.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=r"score\.command_rate: 0\.1, but the score sums stage costs"):
+        load_scenario(str(f))
+
+
+def test_the_batched_engines_refuse_the_command_rate_term_by_name():
+    from mppi_guidance_ros.core.campaign.spec import UNBATCHED_COST, batched_refusal  # noqa: PLC0415
+    from mppi_guidance_ros.core.scenario import RunSpec  # noqa: PLC0415
+
+    assert set(UNBATCHED_COST) == {"command_rate"}
+    from mppi_guidance_ros.core.wind import NoWind  # noqa: PLC0415
+
+    run = RunSpec(name="m", controller="mppi", wind_estimate="truth", wind=NoWind(), mppi=MPPIConfig(),
+                  cost=cost_from_config({"cost": "wind_track", "command_rate": 0.01}, V, R_LA, 2.0),
+                  pursuit_gain=2.0, ndo_gain=(20.0, 20.0))
+    assert "sets cost command_rate 0.01, which the batched engines do not implement" in batched_refusal(run)
+
+
+@pytest.mark.skipif(not NUMBA_OK, reason="numba: the closed loop flies the jit")
+def test_with_a_lagging_vehicle_the_model_tracks_better_than_the_paper_model():
+    """A 60 m leg and a 90-degree corner, the realistic vehicle (0.5 s, 60 deg/s): the rollouts that know the
+    lag fly the corner with a smaller peak cross-track error than those that do not (the same seed)."""
+    from dataclasses import replace  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
+    from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
+
+    scn = load_scenario("trapezoid_strong_wind", preset="fast")
+    scn = replace(scn, vehicle=REALISTIC, duration=20.0)
+    run = next(r for r in scn.runs if r.controller == "mppi")
+    plain = run_closed_loop(scn, run, backend="jit", keep_predictions=0)
+    lag = run_closed_loop(scn, replace(run, mppi=replace(run.mppi, roll_time_constant=0.5, roll_rate_max_deg=60.0)),
+                          backend="jit", keep_predictions=0)
+    assert lag.max_cross_track_error < plain.max_cross_track_error, (lag.max_cross_track_error,
+                                                                     plain.max_cross_track_error)
