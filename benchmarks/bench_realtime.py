@@ -68,6 +68,9 @@ CONFIGS = {
     "shipped_sub1": {"cost.cost_to_go_peak_substeps": 1},
     "fast_r2": {**FAST, "control_weight": 0.01},   # ... with R = 0.01, the pursuit studies' (the shipped file: 1e-4)
     "shipped_r2": {"control_weight": 0.01},
+    # a vehicle with roll dynamics (--vehicle realistic): the rollouts fly its roll model, the plan smoothed
+    "fast_vehicle": {**FAST, "roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "savgol_window": 9},
+    "shipped_vehicle": {"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "savgol_window": 9},
 }
 
 
@@ -431,6 +434,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="realtime flights per configuration (medians)")
     ap.add_argument("--wind", help="a constant wind X,Y [m/s] for the simulator (default: the shipped file's, none)")
     ap.add_argument("--duration", type=float, default=30.0, help="the simulator's duration [s of sim time]")
+    ap.add_argument("--vehicle", choices=("ideal", "realistic"), default="ideal",
+                    help="the simulator's roll dynamics (core/vehicle.py; realistic: 0.5 s, 60 deg/s)")
     a = ap.parse_args(argv)
     global TRACE_DIR
     TRACE_DIR = a.trace
@@ -441,6 +446,8 @@ def main(argv=None) -> int:
         except ValueError:
             ap.error(f"--wind: expected X,Y in m/s, got {a.wind!r}")
         SIM_EXTRA.update({"wind.model": "constant", "wind.x": wx, "wind.y": wy})
+    if a.vehicle == "realistic":
+        SIM_EXTRA.update({"vehicle.roll_time_constant": 0.5, "vehicle.roll_rate_max_deg": 60.0})
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     t0 = time.monotonic()
     tmp = tempfile.mkdtemp(prefix="bench_realtime_")

@@ -30,6 +30,7 @@
     roll_time_constant: 0.0     # [s] the rollouts' roll model (core/vehicle.py): set these three to the vehicle's roll
     roll_rate_max_deg: 0.0      # [deg/s]   loop (config/vehicle.yaml does); 0: the paper's vehicle. CPU backends only
     roll_max_deg: 0.0           # [deg]     (on CUDA, backend auto then runs the CPU jit)
+    noise_correlation: 0.0      # smoothed sampling: each sample's noise an autoregression over the horizon (0: white)
     savgol_window: 0            # the plan smoothed by a Savitzky-Golay filter of this many values (odd; 0: off). CPU
     savgol_order: 2             #   backends only, as the roll model
     cost:

@@ -8,3 +8,22 @@
 /**:
   ros__parameters:
     use_sim_time: false
+# A vehicle turns by banking, through its roll loop. The controller's rollouts fly a model of that loop (set the three
+# roll_* values to your vehicle's: ArduPilot's roll time constant, the roll-rate and bank limits of PX4 or ArduPilot;
+# core/vehicle.py), its noise is correlated over the horizon and its plan smoothed (noise_correlation, savgol_window);
+# a simulator used with this file flies the same vehicle. Over the 200 random missions on that vehicle this controller
+# completes nearly all where the one without the model completes almost none (docs/RESULTS.md, "A vehicle with roll
+# dynamics"). The CUDA kernel flies none of the three yet: on a GPU, backend auto flies the CPU jit (said at start).
+/**/mppi_controller:
+  ros__parameters:
+    roll_time_constant: 0.5     # [s]
+    roll_rate_max_deg: 60.0     # [deg/s]
+    roll_max_deg: 0.0           # [deg] (0: the bank limited by a_max alone)
+    noise_correlation: 0.8      # smoothed sampling: each sample's noise correlated over about 5 steps
+    savgol_window: 9            # the plan's Savitzky-Golay smoothing over 9 values (the last commands, then the plan)
+/**/uav_simulator:
+  ros__parameters:
+    vehicle:
+      roll_time_constant: 0.5
+      roll_rate_max_deg: 60.0
+      roll_max_deg: 0.0

@@ -41,6 +41,7 @@ import sys
 import time
 
 from .core.backend import DeviceError, resolve_device
+from .core.mppi import BACKENDS, resolve_backend
 from .core.validation import ConfigError
 from .cli_types import integer, number
 from .core.limits import LIMITS
@@ -74,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-running", action="store_true",
                    help="after completion keep flying (on_complete behaviour) until SIGINT")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="MPPI device (default auto)")
-    p.add_argument("--backend", choices=("auto", "array", "kernel"), default="auto", help="MPPI backend")
+    p.add_argument("--backend", choices=BACKENDS, default="auto",
+                   help="MPPI backend (auto: kernel on CUDA; on the CPU jit where numba imports, else array)")
     p.add_argument("--preset", choices=("auto",) + PRESETS, default="auto",
                    help="MPPI sizes: paper or fast; auto = paper on CUDA, fast on the CPU")
     p.add_argument("--seed", type=_seed, default=0, help="MPPI noise seed (default 0)")
@@ -134,9 +136,12 @@ def main(argv=None) -> int:
                 raise ConfigError(f"--record: folder {folder!r} does not exist")
         device = resolve_device(args.device, log=lambda m: print(f"{PROG}: {m}", flush=True))
         preset = args.preset if args.preset != "auto" else ("paper" if device == "cuda" else "fast")
-        backend = args.backend if args.backend != "auto" else ("kernel" if device == "cuda" else "array")
-        if backend == "kernel" and device != "cuda":
+        if args.backend == "kernel" and device != "cuda":
             raise ConfigError("--backend: 'kernel' needs --device cuda")
+        try:   # auto: the kernel on CUDA; on the CPU the jit where numba imports, else the array path
+            backend = resolve_backend(args.backend, device, log=lambda m: print(f"{PROG}: {m}", flush=True))
+        except ConfigError as exc:
+            raise ConfigError(f"--{exc}") from None
         scn = load_scenario(source, preset=preset)
         run = scn.run(run.name)
     except (ConfigError, DeviceError) as exc:

@@ -363,7 +363,7 @@ def test_shipped_campaign_files_validate():
 
     for n in names:
         spec = load_campaign(os.path.join(d, n))
-        assert spec.flights == (200 if n == "missions.yaml" else 1000) and spec.baseline in [r.name for r in spec.runs]
+        assert spec.flights == (200 if n.startswith("missions") else 1000) and spec.baseline in [r.name for r in spec.runs]
 
 
 # -- CUDA ------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ import pytest
 
 from mppi_guidance_ros.core import mppi as mppi_mod
 from mppi_guidance_ros.core import mppi_jit, philox
+from mppi_guidance_ros.core.array_engine import correlate
 from mppi_guidance_ros.core.backend import cuda_status
 from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import cost_from_config
@@ -363,6 +364,30 @@ def test_jit_command_rate_term_from_the_last_command_equals_numpy(scene):
         assert _rel(S, S_ref) < 1e-9
         costs.append(S_ref)
     assert _rel(costs[1], costs[0]) > 1e-4
+
+
+@pytest.mark.parametrize("corr", [0.6, 0.95])
+def test_jit_smoothed_sampling_equals_numpy_on_its_own_noise(corr):
+    """mppi.noise_correlation: the jit's Philox noise correlated along time as the array path's
+    (array_engine.correlate), before the saturated columns; two warm-up iterations."""
+    path, state = SCENES["corner"]
+    cfg = _config(noise_correlation=corr, saturated_samples=True, saturated_prefixes=1, warmup_iterations=2)
+    ref, jit = _pair("wind_track", path, cfg, seed=5)
+    target = _target(path, state)
+    u_ref = np.zeros(cfg.horizon)
+    for it in range(2):
+        nz = correlate(philox.noise_np(5, it, cfg.samples, cfg.horizon, cfg.noise_sigma), corr)
+        nz[:, :ref.config.n_saturated] = mppi_mod.saturated_columns(ref.config)
+        S_ref, du = ref.rollout_costs(state, target, WIND, u_ref, nz)
+        u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
+    res = jit.command(state, target, WIND)
+    np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0, atol=1e-9 * cfg.noise_sigma)
+    out = np.empty((cfg.horizon, cfg.samples))
+    jit._jit.iterate(state, target, WIND, np.zeros(cfg.horizon), iteration=0, noise_out=out)
+    k = ref.config.n_saturated   # the drawn noise: lag-1 correlation c, the variance kept
+    lag1 = np.mean(out[1:, k:] * out[:-1, k:]) / np.mean(out[:-1, k:] ** 2)
+    assert lag1 == pytest.approx(corr, abs=0.03)
+    assert np.std(out[:, k:]) == pytest.approx(cfg.noise_sigma, rel=0.05)
 
 
 def test_jit_command_equals_numpy_on_its_own_noise():

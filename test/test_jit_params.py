@@ -34,7 +34,7 @@ STATE, TARGET, WIND, ITERATION = (1.5, -2.5, 0.75), TargetState(3, 1.25), (0.5, 
 def _mppi():
     cfg = MPPIConfig(samples=57, horizon=13, control_dt=0.03, lambda_=7.5, noise_sigma=4.5, nu=250.0,
                      control_weight=0.002, a_max=21.0, plan_margin=0.25, saturated_samples=True,
-                     saturated_prefixes=2, roll_time_constant=0.4, roll_rate_max_deg=45.0, roll_max_deg=50.0)
+                     saturated_prefixes=2, noise_correlation=0.5, roll_time_constant=0.4, roll_rate_max_deg=45.0, roll_max_deg=50.0)
     return MPPI(cfg, cost_from_config(COST, V, R_LA, GAIN), ZIG, V, R_LA, device="cpu", seed=2 ** 33 + 7,
                 backend="array")
 
@@ -51,7 +51,7 @@ def _expected(m, grid):
                   w_prog=1.75, cost_V=V, w_corr=6.5, corr_d0=0.625,
                   w_ctg=3.5, g_x0=grid.x0, g_y0=grid.y0, g_inv=1.0 / grid.cell, g_cap=grid.cap,
                   a0=2.5, u_prev=-3.25, w_rate=0.1875, roll_k=-math.expm1(-0.03 / 0.4),
-                  roll_rate=math.radians(45.0) * 0.03, roll_max=math.radians(50.0))
+                  roll_rate=math.radians(45.0) * 0.03, roll_max=math.radians(50.0), nz_c=0.5, nz_b=math.sqrt(0.75))
     ints = dict(K=57, N=13, M=ZIG.n_segments, NZ=len(ZONES), seg0=3, key0=key0, key1=key1, it_lo=it_lo,
                 it_hi=it_hi, head_los=0, head_sq=1, taylor=int(21.0 * 0.03 / V <= 1.0), ext_noise=1, store_noise=0,
                 store_roll=1, head_course=1, prog_target=1, prof=0, n_sat=2, head_track=1, hold=1,

@@ -237,7 +237,7 @@ def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
 
     assert UNBATCHED_MPPI == settings.refused_by("batched_cpu") == settings.refused_by("batched_cuda")
     assert set(UNBATCHED_MPPI) == {"rewarm_wind", "plan_margin", "roll_time_constant", "roll_rate_max_deg",
-                                   "roll_max_deg", "savgol_window", "savgol_order"}
+                                   "roll_max_deg", "noise_correlation", "savgol_window", "savgol_order"}
     # what a campaign varies per flight are rows the batched engines fly
     assert all(k in settings.keys("mppi") and "batched_cpu" in settings.row("mppi", k).engines for k in MPPI_KEYS)
     with open(os.path.join(REPO, "config", "scenarios", "line_pursuit.yaml"), encoding="utf-8") as fh:

@@ -159,3 +159,43 @@ def test_the_shipped_params_sets_simulation_and_vehicle(files, sim):
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_the_vehicle_set_flies_the_controller_that_models_the_roll_loop_and_the_simulator_that_has_it():
+    """config/vehicle.yaml after the nodes' own files: the controller's rollouts model the realistic vehicle's
+    roll loop and smooth the plan (on the CPU jit), the simulator flies that vehicle."""
+    import os  # noqa: PLC0415
+
+    import rclpy  # noqa: PLC0415
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.path import Path  # noqa: PLC0415
+    from mppi_guidance_ros.core.vehicle import REALISTIC  # noqa: PLC0415
+    from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
+    from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: PLC0415
+
+    cfg = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config")
+    for cls, own in ((MppiControllerNode, "mppi_controller.yaml"), (UavSimulatorNode, "uav_simulator.yaml")):
+        args = ["--ros-args", "--params-file", os.path.join(cfg, own), "--params-file",
+                os.path.join(cfg, "vehicle.yaml"), "-p", "device:=cpu"] if cls is MppiControllerNode else [
+            "--ros-args", "--params-file", os.path.join(cfg, own), "--params-file", os.path.join(cfg, "vehicle.yaml")]
+        ctx = rclpy.Context()
+        rclpy.init(args=args, context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = cls(context=ctx, namespace="/uav8")
+            try:
+                assert node.get_parameter("use_sim_time").value is False
+                if cls is MppiControllerNode:
+                    assert node.config.rollout_vehicle == REALISTIC and node.config.savgol_window == 9
+                    assert node.config.noise_correlation == 0.8
+                    m = node._new_mppi(Path([[0.0, 0.0], [50.0, 0.0]]))   # what a path builds
+                    try:
+                        assert m.smoother is not None and m.backend in ("jit", "array")
+                    finally:
+                        m.close()
+                else:
+                    assert node.sim.roll == REALISTIC
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)

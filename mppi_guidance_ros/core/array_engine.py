@@ -28,19 +28,31 @@ from .dynamics import rollout
 from .path import LEG_WINDOW, advance_target, nearest_segment, window_start
 
 
-def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64):
+def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64, correlation: float = 0.0):
     """The noise ``(N, A, K)`` of the flights whose generators are ``rngs`` (one each, in flight order):
-    ``standard_normal((N, K))`` of each generator times ``sigma`` (a number or a column); with ``saturated``
-    ``(N, n)`` (:func:`~mppi_guidance_ros.core.mppi.saturated_columns`) the first n samples of every flight
-    are those instead."""
+    ``standard_normal((N, K))`` of each generator times ``sigma`` (a number or a column), with ``correlation``
+    c the autoregression :func:`correlate` along time; with ``saturated`` ``(N, n)``
+    (:func:`~mppi_guidance_ros.core.mppi.saturated_columns`) the first n samples of every flight are those
+    instead."""
     if len(rngs) == 1:
         noise = rngs[0].standard_normal(shape, dtype=dtype)[:, None, :]
     else:
         draws = [r.standard_normal(shape, dtype=dtype) for r in rngs]
         noise = get_array_module(draws[0]).stack(draws, axis=1)
     noise *= sigma
+    if correlation:
+        correlate(noise, correlation)
     if saturated is not None:
         noise[:, :, :saturated.shape[1]] = saturated[:, None, :]
+    return noise
+
+
+def correlate(noise, c: float):
+    """Smoothed sampling, in place on white noise ``(N, ...)``: ``e_0 = n_0``, ``e_t = c e_(t-1) + sqrt(1 - c^2)
+    n_t`` (a first-order autoregression along time: the same variance, correlation ``c^k`` k steps apart)."""
+    b = (1.0 - c * c) ** 0.5
+    for t in range(1, noise.shape[0]):
+        noise[t] = c * noise[t - 1] + b * noise[t]
     return noise
 
 

@@ -417,10 +417,12 @@ class MPPI:
     def sample_noise(self):
         """Gaussian perturbations, shape ``(N, K)`` (time first, samples contiguous); with
         ``saturated_samples`` / ``saturated_prefixes`` the first ``n_saturated`` columns are
-        :func:`saturated_columns` instead (:func:`~mppi_guidance_ros.core.array_engine.draw_noise`)."""
+        :func:`saturated_columns` instead (:func:`~mppi_guidance_ros.core.array_engine.draw_noise`), with
+        ``noise_correlation`` correlated along time (smoothed sampling, :func:`~.array_engine.correlate`)."""
         c = self.config
         sat = saturated_columns(c, self.xp, self.dtype) if c.n_saturated else None
-        return ae.draw_noise([self.rng], c.noise_sigma, (c.horizon, c.samples), sat, self.dtype)[:, 0]
+        return ae.draw_noise([self.rng], c.noise_sigma, (c.horizon, c.samples), sat, self.dtype,
+                             c.noise_correlation)[:, 0]
 
     def rollout_costs(self, state, target: TargetState, wind, u, noise, a0: float = 0.0):
         """Modified costs ``S`` (K,) and effective perturbations ``du`` (N, K) for ``noise`` (N, K): the array

@@ -193,6 +193,10 @@ _SMOOTH_REFUSED = (("kernel", "the CUDA kernel keeps its plan on the device"),
                    ("batched_cpu", "the batched solves keep no history of each flight's commands"),
                    ("batched_cuda", "the batched solves keep no history of each flight's commands"))
 
+_SMOOTH_REFUSED_NOISE = (("kernel", "the CUDA kernel draws white noise"),
+                         ("batched_cpu", "the batched solves draw white noise"),
+                         ("batched_cuda", "the batched solves draw white noise"))
+
 SETTINGS: tuple[Setting, ...] = (
     # ------------------------------------------------------------------ mppi: MPPIConfig
     Setting("samples", int, 1024, 1, MAX_SAMPLES, "", "number of sampled control sequences K (structural)",
@@ -237,6 +241,9 @@ SETTINGS: tuple[Setting, ...] = (
             "vehicle's roll-rate limit (0: none)", refused=_ROLL_REFUSED),
     Setting("roll_max_deg", float, 0.0, *_lim("roll_max"), "deg", "the rollouts' model of the vehicle's bank "
             "limit (0: a_max alone)", refused=_ROLL_REFUSED),
+    Setting("noise_correlation", float, 0.0, 0.0, 0.99, "", "smoothed sampling: each sample's noise is a first-order "
+            "autoregression over the horizon, e_t = c e_(t-1) + sqrt(1 - c^2) n_t (the same variance, correlated over "
+            "about 1 / (1 - c) steps; 0: white noise, the paper's)", refused=_SMOOTH_REFUSED_NOISE),
     Setting("savgol_window", int, 0, 0, MAX_SAVGOL_WINDOW, "", "smoothing of the plan after each update (core/"
             "smoothing.py): the Savitzky-Golay filter over this many values (odd, >= 3) of the commands given and the "
             "plan, which then flies and is the warm start (0: off, the paper's)", refused=_SMOOTH_REFUSED),

@@ -30,7 +30,8 @@ FLOAT_FIELDS = (
     "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap",   # the cost-to-go term and its grid (write_grid)
     "a_plan",
     "a0", "roll_k", "roll_rate", "roll_max",
-    "w_rate", "u_prev")   # the command-rate term (jit and array only) and the command given last (write_step)   # the rollouts' vehicle: the flown acceleration now (write_step), its model
+    "w_rate", "u_prev",
+    "nz_c", "nz_b")   # smoothed sampling: the noise's autoregression e_t = nz_c e_(t-1) + nz_b n_t   # the command-rate term (jit and array only) and the command given last (write_step)   # the rollouts' vehicle: the flown acceleration now (write_step), its model
 INT_FIELDS = (
     "K", "N", "M", "NZ",   # samples, horizon, path segments, keep-out zones
     "seg0", "key0", "key1", "it_lo", "it_hi",   # the target's segment, the seed, the iteration (Philox key, counter)
@@ -68,6 +69,7 @@ def config_fields(m) -> tuple[dict, dict]:
     floats = dict(dt=c.control_dt, dtV=c.control_dt / m.airspeed,
                   Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
                   sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu))
+    floats.update(nz_c=c.noise_correlation, nz_b=(1.0 - c.noise_correlation ** 2) ** 0.5)
     floats["w_rate"] = cm.command_rate   # (a term the CUDA kernels lack: not among kernel_fields)
     veh = c.rollout_vehicle   # the roll model (core/vehicle.py RollDynamics.achieved): each limit off is no limit
     floats.update(roll_k=-math.expm1(-c.control_dt / veh.time_constant) if veh.time_constant > 0 else 1.0,

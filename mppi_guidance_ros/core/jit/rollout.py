@@ -30,7 +30,7 @@ from .params import (  # the parameter vectors' slots (compile-time constants)
     IP_EXT_NOISE, IP_G_NX, IP_G_NY, IP_G_P, IP_G_SUB, IP_HEAD_COURSE, IP_HEAD_LOS, IP_HEAD_SQ, IP_HEAD_TRACK,
     IP_HOLD, IP_IT_HI, IP_IT_LO, IP_K, IP_KEY0, IP_KEY1, IP_M, IP_N, IP_NZ, IP_N_PRE, IP_N_SAT, IP_PROF,
     IP_PROG_TARGET, IP_SEG0, IP_STORE_NOISE, IP_STORE_ROLL, IP_TAYLOR, FP_A0, FP_ROLL_K, FP_ROLL_RATE,
-    FP_ROLL_MAX, IP_ROLL, FP_W_RATE, FP_U_PREV,
+    FP_ROLL_MAX, IP_ROLL, FP_W_RATE, FP_U_PREV, FP_NZ_C, FP_NZ_B,
     FLOAT_FIELDS, INT_FIELDS, NO_GRID)
 
 _LOG = logging.getLogger(__name__)
@@ -148,6 +148,7 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
     phi0 = math.atan(fp[FP_A0] / G0)
     roll_k, roll_rate, roll_max = fp[FP_ROLL_K], fp[FP_ROLL_RATE], fp[FP_ROLL_MAX]
     w_rate, u_prev = fp[FP_W_RATE], fp[FP_U_PREV]   # the command-rate term, the command given last
+    nz_c, nz_b = fp[FP_NZ_C], fp[FP_NZ_B]   # smoothed sampling
     gP, gnx, gny = ip[IP_G_P], ip[IP_G_NX], ip[IP_G_NY]
     g_sub = ip[IP_G_SUB]   # cost_to_go.peak_substeps: the peak at this many points of every step's chord
     ctg = w_ctg != 0.0   # the cost-to-go term: w N max(peak d, J(x_N)); no grid (g_nx = 0): J = 0
@@ -204,6 +205,10 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                     nzb[o + LANES + j] = ra * sa
                     nzb[o + 2 * LANES + j] = rb * cb
                     nzb[o + 3 * LANES + j] = rb * sb
+            if nz_c != 0.0:   # smoothed sampling (array_engine.correlate)
+                for t in range(1, N):
+                    for j in range(LANES):
+                        nzb[t * LANES + j] = nz_c * nzb[(t - 1) * LANES + j] + nz_b * nzb[t * LANES + j]
             for t in range(N):
                 for j in range(nb, LANES):
                     nzb[t * LANES + j] = 0.0
