@@ -37,6 +37,9 @@ VARIANTS = {"plain": ({}, {}),
             "roll": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {}),   # the rollouts' roll model
             "rate": ({}, {"command_rate": 0.005}),                                   # the command-rate term
             "sg9": ({"savgol_window": 9}, {}),                                       # the plan's smoothing
+            "corr": ({"noise_correlation": 0.8}, {}),                                # smoothed sampling
+            "vehicle": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "noise_correlation": 0.8,
+                         "savgol_window": 9}, {}),                                   # config/vehicle.yaml's
             "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005})}
 
 

@@ -4,7 +4,8 @@ changes of the command per second).
 
 The guidance laws assume the commanded lateral acceleration is flown at once (the paper's vehicle); so do MPPI's
 rollouts unless a run's name carries ``+model`` (its rollouts fly the vehicle's roll model, ``mppi.roll_*`` set to the
-vehicle's) or ``+sgN`` (the plan smoothed by a Savitzky-Golay filter of N values, ``mppi.savgol_window``).
+vehicle's), ``+vehicle`` (that and config/vehicle.yaml's smoothing: ``noise_correlation`` 0.8, ``savgol_window`` 9) or
+``+sgN`` (the plan smoothed by a Savitzky-Golay filter of N values, ``mppi.savgol_window``).
 
     python benchmarks/roll_lag.py                                    # trapezoid_strong_wind, fast preset
     python benchmarks/roll_lag.py --runs mppi_robust,mppi_robust+model+sg9,npfg
@@ -40,10 +41,13 @@ def _variant(scn, spec: str):
         if m == "model":
             over.update(roll_time_constant=scn.vehicle.time_constant, roll_rate_max_deg=scn.vehicle.rate_max_deg,
                         roll_max_deg=scn.vehicle.roll_max_deg)
+        elif m == "vehicle":   # config/vehicle.yaml's controller: the model, correlated noise, the smoothing
+            over.update(roll_time_constant=scn.vehicle.time_constant, roll_rate_max_deg=scn.vehicle.rate_max_deg,
+                        roll_max_deg=scn.vehicle.roll_max_deg, noise_correlation=0.8, savgol_window=9)
         elif m.startswith("sg") and m[2:].isdigit():
             over["savgol_window"] = int(m[2:])
         else:
-            raise SystemExit(f"--runs: {spec!r}: unknown modifier {m!r} (model, sgN)")
+            raise SystemExit(f"--runs: {spec!r}: unknown modifier {m!r} (model, vehicle, sgN)")
     if over and run.mppi is None:
         raise SystemExit(f"--runs: {spec!r}: {name} is not an MPPI run")
     return replace(run, mppi=replace(run.mppi, **over)) if over else run
@@ -52,7 +56,7 @@ def _variant(scn, spec: str):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="trapezoid_strong_wind")
-    p.add_argument("--runs", default="mppi_robust,mppi_robust+model,npfg,l1,pursuit")
+    p.add_argument("--runs", default="mppi_robust,mppi_robust+model,mppi_robust+vehicle,npfg,l1,pursuit")
     p.add_argument("--preset", default="fast", choices=("paper", "fast"))
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
