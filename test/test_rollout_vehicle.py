@@ -129,3 +129,30 @@ def test_with_a_lagging_vehicle_the_model_tracks_better_than_the_paper_model():
                           backend="jit", keep_predictions=0)
     assert lag.max_cross_track_error < plain.max_cross_track_error, (lag.max_cross_track_error,
                                                                      plain.max_cross_track_error)
+
+
+def test_the_controller_node_starts_the_roll_model_from_the_odometrys_yaw_rate():
+    """mppi_controller with roll_*: the state it solves from carries V x twist.angular.z of the pose (the
+    acceleration flown); without the model, the plain pose."""
+    pytest.importorskip("rclpy")
+    from ros_fixtures import ControllerRig, RosHarness, make_odom, make_point, params  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.conversions import stamp_ns  # noqa: PLC0415
+    from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
+
+    base = dict(samples=64, horizon=10, control_dt=0.05, warmup_iterations=1, device="cpu", backend="array",
+                use_sim_time=False, mode="lockstep", airspeed=10.0)
+    for over, want in ((dict(roll_time_constant=0.5), 4), ({}, 3)):
+        with RosHarness() as h:
+            rig = ControllerRig(h, MppiControllerNode, params(**base, **over))
+            seen = []
+            real = rig.node.mppi.command
+            rig.node.mppi.command = lambda state, *a, **k: (seen.append(tuple(state)), real(state, *a, **k))[1]
+            odom = make_odom(10_000_000, 1.0, 0.5, 0.3)
+            odom.twist.twist.angular.z = 0.75   # [rad/s]: 7.5 m/s^2 flown at 10 m/s
+            rig.po.publish(odom)
+            rig.pt.publish(make_point(10_000_000, 6.0, 0.5))
+            h.spin_until(lambda: any(stamp_ns(c.header.stamp) == 10_000_000 for c in rig.cmds), what="command")
+            assert len(seen[0]) == want, seen
+            if want == 4:
+                assert seen[0][3] == pytest.approx(7.5)
