@@ -156,3 +156,32 @@ def test_the_controller_node_starts_the_roll_model_from_the_odometrys_yaw_rate()
             assert len(seen[0]) == want, seen
             if want == 4:
                 assert seen[0][3] == pytest.approx(7.5)
+
+
+def test_on_cuda_the_node_also_prepares_the_jit_that_flies_what_the_kernel_refuses(monkeypatch):
+    """backend auto on CUDA with settings the kernel does not fly: the node compiles the CPU jit too before it
+    subscribes, so that the first path does not wait on a compile (the device itself is stood in for)."""
+    pytest.importorskip("rclpy")
+    if not NUMBA_OK:
+        pytest.skip("numba")
+    import rclpy  # noqa: PLC0415
+
+    from ros_fixtures import params  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes import mppi_controller as mc  # noqa: PLC0415
+
+    prepared = []
+    monkeypatch.setattr(mc, "resolve_device", lambda *a, **k: "cuda")
+    monkeypatch.setattr(mc, "resolve_backend", lambda *a, **k: "kernel")
+    monkeypatch.setattr(mc, "check_mppi_memory", lambda *a, **k: None)
+    monkeypatch.setattr(mc, "prepare_backend", lambda b: prepared.append(b) or 0.0)
+    for over, want in ((dict(roll_time_constant=0.5), ["kernel", "jit"]), ({}, ["kernel"])):
+        prepared.clear()
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        try:
+            node = mc.MppiControllerNode(context=ctx, parameter_overrides=params(samples=64, horizon=10, **over))
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+        assert prepared == want

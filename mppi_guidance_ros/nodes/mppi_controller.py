@@ -36,7 +36,7 @@ from ..core import settings
 from ..core.cost_to_go import STATUS_LEVEL
 from ..core.costs import cost_from_config
 from ..core.limits import check_mppi_memory, lo_hi
-from ..core.mppi import MPPI, MPPIConfig, prepare_backend, resolve_backend
+from ..core.mppi import MPPI, MPPIConfig, missing_features, prepare_backend, resolve_backend
 from ..core.path import TargetTracker
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, LOCATE_TOL, MAP_FRAME
@@ -167,6 +167,12 @@ class MppiControllerNode(GuidanceNode):
         self.backend = resolve_backend(p["backend"], self.device)
         check_mppi_memory(p["samples"], p["horizon"], self.device, self.backend, where="mppi_controller")
         self.compile_backend(self.backend)
+        if self.backend == "kernel" and p["backend"] == "auto" and (
+                settings.refused_values(self.config, "kernel") or missing_features(self.cost, "kernel")):
+            from ..core.mppi_jit import numba_status  # noqa: PLC0415
+
+            if numba_status()[0]:   # MPPI will fly the CPU jit (settings or cost terms the kernel lacks)
+                self.compile_backend("jit")
         self.setpoints = SetpointOutputs(self, lambda: self.params["airspeed"], p["map_frame"], p["base_frame"])
         self.inputs = GuidanceInputs(self, self.setpoints.wrap(self._on_inputs), p["use_wind_estimate"],
                                      p["map_frame"], p["base_frame"], self._max_wind, on_recover=self._cold_start,
