@@ -7,6 +7,8 @@ stamped odometry arrives is reported (WARN, then ERROR), naming the fix.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 
 import pytest
@@ -137,65 +139,52 @@ def test_a_clock_that_stops_while_wall_stamped_odometry_goes_on_is_reported_and_
         assert not f.rig.node.inputs.odom_stale
 
 
-@pytest.mark.parametrize("files,sim", [(("pursuit_guidance.yaml",), True),
-                                       (("pursuit_guidance.yaml", "vehicle.yaml"), False)], ids=["simulation", "vehicle"])
-def test_the_shipped_params_sets_simulation_and_vehicle(files, sim):
-    """config/<node>.yaml is the simulation set (sim time); config/vehicle.yaml after it flies on the wall clock."""
-    import os  # noqa: PLC0415
-
+@contextlib.contextmanager
+def _node_from_files(cls, files, namespace, *extra):
+    """A node of ``cls`` given the shipped params ``files`` (config/, in order) and ``extra`` ROS arguments."""
     import rclpy  # noqa: PLC0415
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
 
     cfg = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config")
-    args = ["--ros-args"] + [a for f in files for a in ("--params-file", os.path.join(cfg, f))]
+    args = ["--ros-args"] + [a for f in files for a in ("--params-file", os.path.join(cfg, f))] + list(extra)
     ctx = rclpy.Context()
     rclpy.init(args=args, context=ctx, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = PursuitGuidanceNode(context=ctx, namespace="/uav7")
+        node = cls(context=ctx, namespace=namespace)
         try:
-            assert node.get_parameter("use_sim_time").value is sim
-            assert node.params["gain"] == 2.0  # the node's own file still applies
+            yield node
         finally:
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.parametrize("files,sim", [(("pursuit_guidance.yaml",), True),
+                                       (("pursuit_guidance.yaml", "vehicle.yaml"), False)], ids=["simulation", "vehicle"])
+def test_the_shipped_params_sets_simulation_and_vehicle(files, sim):
+    """config/<node>.yaml is the simulation set (sim time); config/vehicle.yaml after it flies on the wall clock."""
+    with _node_from_files(PursuitGuidanceNode, files, "/uav7") as node:
+        assert node.get_parameter("use_sim_time").value is sim
+        assert node.params["gain"] == 2.0  # the node's own file still applies
+
+
 def test_the_vehicle_set_flies_the_controller_that_models_the_roll_loop_and_the_simulator_that_has_it():
     """config/vehicle.yaml after the nodes' own files: the controller's rollouts model the realistic vehicle's
     roll loop and smooth the plan (on the CPU jit), the simulator flies that vehicle."""
-    import os  # noqa: PLC0415
-
-    import rclpy  # noqa: PLC0415
-    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
-
     from mppi_guidance_ros.core.path import Path  # noqa: PLC0415
     from mppi_guidance_ros.core.vehicle import REALISTIC  # noqa: PLC0415
-    from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
     from mppi_guidance_ros.nodes.uav_simulator import UavSimulatorNode  # noqa: PLC0415
 
-    cfg = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config")
-    for cls, own in ((MppiControllerNode, "mppi_controller.yaml"), (UavSimulatorNode, "uav_simulator.yaml")):
-        args = ["--ros-args", "--params-file", os.path.join(cfg, own), "--params-file",
-                os.path.join(cfg, "vehicle.yaml"), "-p", "device:=cpu"] if cls is MppiControllerNode else [
-            "--ros-args", "--params-file", os.path.join(cfg, own), "--params-file", os.path.join(cfg, "vehicle.yaml")]
-        ctx = rclpy.Context()
-        rclpy.init(args=args, context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    with _node_from_files(MppiControllerNode, ("mppi_controller.yaml", "vehicle.yaml"), "/uav8",
+                          "-p", "device:=cpu") as node:
+        assert node.get_parameter("use_sim_time").value is False
+        assert node.config.rollout_vehicle == REALISTIC and node.config.savgol_window == 9
+        assert node.config.noise_correlation == 0.8
+        m = node._new_mppi(Path([[0.0, 0.0], [50.0, 0.0]]))   # what a path builds
         try:
-            node = cls(context=ctx, namespace="/uav8")
-            try:
-                assert node.get_parameter("use_sim_time").value is False
-                if cls is MppiControllerNode:
-                    assert node.config.rollout_vehicle == REALISTIC and node.config.savgol_window == 9
-                    assert node.config.noise_correlation == 0.8
-                    m = node._new_mppi(Path([[0.0, 0.0], [50.0, 0.0]]))   # what a path builds
-                    try:
-                        assert m.smoother is not None and m.backend in ("jit", "array")
-                    finally:
-                        m.close()
-                else:
-                    assert node.sim.roll == REALISTIC
-            finally:
-                node.destroy_node()
+            assert m.smoother is not None and m.backend in ("jit", "array")
         finally:
-            rclpy.try_shutdown(context=ctx)
+            m.close()
+    with _node_from_files(UavSimulatorNode, ("uav_simulator.yaml", "vehicle.yaml"), "/uav8") as node:
+        assert node.get_parameter("use_sim_time").value is False
+        assert node.sim.roll == REALISTIC

@@ -384,7 +384,9 @@ class MPPI:
         config = config.validated()
         if (config.samples, config.horizon) != (self.config.samples, self.config.horizon):
             raise ConfigError("samples/horizon: structural sizes are fixed after construction")
-        for k, why in (refused_values(config, self.backend) if self.backend != "array" else {}).items():
+        refused = refused_values(config, self.backend) if self.backend != "array" else {}
+        if refused:
+            k, why = next(iter(refused.items()))
             raise ConfigError(f"mppi.{k}: backend {self.backend!r} does not fly it ({why}), got {getattr(config, k)!r}")
         smoothing = (config.savgol_window, config.savgol_order) != (self.config.savgol_window,
                                                                      self.config.savgol_order)
