@@ -89,7 +89,7 @@ def _spread(d, flights):
 def _old_batched_fn(old_dir):
     import cupy as cp
 
-    from mppi_guidance_ros.core.mppi_fused import compile_options
+    from mppi_guidance_ros.core.fused_params import compile_options
 
     src = open(os.path.join(old_dir, "mppi_fused.cu")).read() + "\n" + open(os.path.join(old_dir, "mppi_batched.cu")).read()
     mod = cp.RawModule(code=src, options=compile_options(False))
@@ -99,7 +99,7 @@ def _old_batched_fn(old_dir):
 def _old_iter_fn(old_dir):
     import cupy as cp
 
-    from mppi_guidance_ros.core.mppi_fused import compile_options
+    from mppi_guidance_ros.core.fused_params import compile_options
 
     src = open(os.path.join(old_dir, "mppi_fused.cu")).read()
     mod = cp.RawModule(code=src, options=compile_options(False), name_expressions=["mppi_iter<0>"])

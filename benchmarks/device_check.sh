@@ -19,7 +19,7 @@ cd out/head   # the committed tree (HEAD), not the working tree's edits in progr
 export PYTHONPATH=$PWD
 timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider test/test_cost_terms.py test/test_gpu_backend.py \
   test/test_kernel_package.py test/test_wind_gpu.py test/test_reliability_gpu.py test/test_settings_table.py \
-  test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py test/test_plan_margin.py test/test_peak_substeps.py \
+  test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py test/test_plan_margin.py test/test_peak_substeps.py test/test_rollout_vehicle.py test/test_jit_backend.py test/test_gpu_flyable.py test/test_smoothing.py \
   > $OUT/tests.txt 2>&1
 echo "tests rc=$? $(( $(date +%s) - T0 )) s" >> $OUT/tests.txt
 tail -5 $OUT/tests.txt

@@ -46,7 +46,7 @@ def test_layout_executables_config_and_index(install):
     assert os.path.isfile(os.path.join(share, "config", "scenarios", "line_wind.yaml"))
     assert os.path.isfile(os.path.join(share, "package.xml"))
     # the fused kernel's CUDA source is package data, found through importlib.resources in the install
-    code = ("import mppi_guidance_ros.core.mppi_fused as m, importlib.resources as r; "
+    code = ("import mppi_guidance_ros.core.fused_params as m, importlib.resources as r; "
             "print(r.files(m.KERNEL_PACKAGE).joinpath(m.KERNEL_FILE)); m.kernel_source()")
     out = subprocess.run([os.path.join(VENV, "bin", "python"), "-c", code], env=sourced_env(install), check=True,
                          capture_output=True, text=True, timeout=120, cwd=install).stdout.strip()

@@ -15,7 +15,7 @@ import pytest
 from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.costs import HEADING_REFERENCES, cost_from_config
 from mppi_guidance_ros.core.mppi import KERNEL_FEATURES, MPPI, MPPIConfig
-from mppi_guidance_ros.core.mppi_fused import PRM_FIELDS, TERM_BITS, build_parameters, kernel_source
+from mppi_guidance_ros.core.fused_params import PRM_FIELDS, TERM_BITS, build_parameters, kernel_source
 from mppi_guidance_ros.core.path import Path
 from mppi_guidance_ros.core.terms import ENGINES, TERMS, engine_features, term
 

@@ -4,8 +4,8 @@
   and in a built copy of the package (``setup.py build_py``: what every install copies), and its
   ``struct Prm`` matches the host's parameter block;
 * the source still compiles as plain C++ (the host emulation its header promises) where g++ is;
-* the core's module imports (lazy ones included) form no cycle: ``mppi_fused`` sits above
-  ``mppi_result``, not above ``mppi``.
+* the core's module imports (lazy ones included) form no cycle: the kernel's hosts (``mppi_fused``,
+  ``fused_params``) sit below ``mppi``.
 """
 
 from __future__ import annotations
@@ -19,45 +19,46 @@ import sys
 
 import pytest
 
-from mppi_guidance_ros.core import mppi_fused
+from mppi_guidance_ros.core import fused_params
 from mppi_guidance_ros.core.terms import TERMS, term
 from mppi_guidance_ros.core.backend import DeviceError
+from mppi_guidance_ros.core.vehicle import G0
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CORE = os.path.join(ROOT, "mppi_guidance_ros", "core")
 
 
 def test_kernel_source_is_read_from_the_package_and_matches_the_host_struct():
-    src = mppi_fused.kernel_source()
+    src = fused_params.kernel_source()
     assert "__global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(" in src
     assert "mppi_group(" in src and 'extern "C" __global__ void gen_noise(' in src
-    fields = mppi_fused.prm_struct_fields(src)
-    assert [n for _, n in fields] == [n for n, _ in mppi_fused.PRM_FIELDS]
+    fields = fused_params.prm_struct_fields(src)
+    assert [n for _, n in fields] == [n for n, _ in fused_params.PRM_FIELDS]
     assert {t for t, _ in fields} == {"int", "unsigned int", "float"}
     # the file sits in the package (not a string in Python any more)
-    assert os.path.isfile(os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE))
+    assert os.path.isfile(os.path.join(CORE, "kernels", fused_params.KERNEL_FILE))
 
 
 def test_a_struct_that_drifts_from_the_host_layout_is_refused_naming_both():
-    src = mppi_fused.kernel_source()
+    src = fused_params.kernel_source()
     drifted = src.replace("  float sigma;\n", "  float sigma;\n  float extra;\n", 1)
     assert drifted != src
     with pytest.raises(DeviceError, match=r"struct Prm in x\.cu .*'extra'.*PRM_FIELDS"):
-        mppi_fused.check_kernel_source(drifted, "x.cu")
+        fused_params.check_kernel_source(drifted, "x.cu")
     swapped = src.replace("  float dtV;\n  float Vdt;\n", "  float Vdt;\n  float dtV;\n", 1)
     assert swapped != src
     with pytest.raises(DeviceError, match="struct Prm"):
-        mppi_fused.check_kernel_source(swapped)
+        fused_params.check_kernel_source(swapped)
 
 
 def test_compile_options_carry_the_host_constants():
-    opts = mppi_fused.compile_options(False)
-    assert f"-DMPPI_TCH={mppi_fused.TCH}" in opts and f"-DMPPI_MAX_BLOCK={mppi_fused.MAX_BLOCK}" in opts
-    assert "-DMPPI_FAST" not in opts and "-DMPPI_FAST" in mppi_fused.compile_options(True)
+    opts = fused_params.compile_options(False)
+    assert f"-DMPPI_TCH={fused_params.TCH}" in opts and f"-DMPPI_MAX_BLOCK={fused_params.MAX_BLOCK}" in opts
+    assert "-DMPPI_FAST" not in opts and "-DMPPI_FAST" in fused_params.compile_options(True)
     # the source's own defaults (the host builds of the tests) are the host's values too
     from mppi_guidance_ros.core.path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL  # noqa: PLC0415
 
-    src = mppi_fused.kernel_source()
+    src = fused_params.kernel_source()
     for name, value in (("MPPI_LEG_WINDOW", LEG_WINDOW), ("MPPI_NEAR_TIE_REL", NEAR_TIE_REL),
                         ("MPPI_NEAR_TIE_ABS", NEAR_TIE_ABS)):
         assert f"-D{name}={value!r}f" in opts
@@ -68,9 +69,9 @@ def test_a_built_package_ships_the_cu_and_finds_it_with_importlib_resources(tmp_
     lib = tmp_path / "lib"
     subprocess.run([sys.executable, "setup.py", "-q", "build_py", "--build-lib", str(lib)], cwd=ROOT, check=True,
                    capture_output=True, timeout=120)
-    shipped = lib / "mppi_guidance_ros" / "core" / "kernels" / mppi_fused.KERNEL_FILE
+    shipped = lib / "mppi_guidance_ros" / "core" / "kernels" / fused_params.KERNEL_FILE
     assert shipped.is_file()
-    code = ("import mppi_guidance_ros.core.mppi_fused as m, importlib.resources as r; "
+    code = ("import mppi_guidance_ros.core.fused_params as m, importlib.resources as r; "
             "print(r.files(m.KERNEL_PACKAGE).joinpath(m.KERNEL_FILE)); print(len(m.kernel_source()))")
     env = dict(os.environ, PYTHONPATH=str(lib))
     out = subprocess.run([sys.executable, "-c", code], cwd=str(tmp_path), env=env, check=True, capture_output=True,
@@ -81,7 +82,7 @@ def test_a_built_package_ships_the_cu_and_finds_it_with_importlib_resources(tmp_
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 def test_the_kernel_source_compiles_as_plain_cpp(tmp_path):
-    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", fused_params.KERNEL_FILE)
     res = subprocess.run(["g++", "-std=c++17", "-fsyntax-only", "-Wno-unknown-pragmas", "-x", "c++", src],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -103,7 +104,7 @@ def _imports(path: str) -> set:
 def test_the_core_import_graph_has_no_cycle():
     mods = {f[:-3] for f in os.listdir(CORE) if f.endswith(".py") and f != "__init__.py"}
     graph = {m: _imports(os.path.join(CORE, m + ".py")) & mods for m in mods}
-    assert "mppi" not in graph["mppi_fused"] and "mppi_result" in graph["mppi_fused"]
+    assert "mppi" not in graph["mppi_fused"] | graph["fused_params"]   # (the host returns numbers; MPPI the result)
     assert graph["mppi_result"] <= {"backend", "dynamics"}
     state = {}
 
@@ -156,7 +157,7 @@ int main() {
   for (int k = 0; k < P.K; ++k) {
     NoiseArray na{noise.data(), P.K, P.N, k, true};
     printf("%.9g\n", rollout_sample(P, geo, U.data(), I.psi0, I.wx, I.wy, I.seg0, I.s0, na, (float*)0, k, (float*)0, 0,
-                                    vg.data()));
+                                    vg.data(), I.phi0, I.u_prev));
   }
   return 0;
 }
@@ -170,7 +171,7 @@ _FORMS = (("default", []), ("segreg0", ["-DMPPI_SEGREG=0"]), ("rot0", ["-DMPPI_R
 def host_kernels(tmp_path_factory):
     """The harness compiled once per form of the source (the costs are data, not code)."""
     d = tmp_path_factory.mktemp("host_kernel")
-    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", fused_params.KERNEL_FILE)
     (d / "h.cpp").write_text(_HARNESS.replace("KERNEL", f'"{src}"'))
     exes = {}
     for name, flags in _FORMS:
@@ -186,7 +187,8 @@ _TERM_COSTS = ["term:" + t.feature for t in TERMS if "kernel" in t.engines and "
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
 @pytest.mark.parametrize("cost", ["pursuit", "complex", "robust", "track_only", "robust_final", "stop_final",
-                                  "ctg", "ctg_peak", "ctg_final", "robust_margin", "robust_approach", "robust_hairpin"]
+                                  "ctg", "ctg_peak", "ctg_final", "robust_margin", "robust_approach", "robust_hairpin",
+                                  "roll", "roll_bank", "roll_rate"]
                          + _TERM_COSTS)
 def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     """The rollout of mppi_fused.cu compiled on the host, in its three forms -- the heading as a unit
@@ -203,6 +205,9 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     first leg ahead of it (the target is taken along where a rollout's circle meets the leg). ``robust_hairpin``:
     an out-and-back with its return leg 3 m beside the first, the vehicle between them, nearer the return leg,
     the target on the first (the nearest-leg window leaves the return leg out).
+    ``roll``: the rollouts' roll model (0.5 s, 60 deg/s) from 12 m/s^2 flown now; ``roll_bank``: a 30-deg bank
+    limit and no rate limit from -8 m/s^2; ``roll_rate``: the command-rate term with the roll model, from a last
+    command of 5 m/s^2 (both carried in the inputs: the bank angle, the previous command).
     Positions are 10 km from the origin, so the grid's origin is made relative like the geometry."""
     import numpy as np
 
@@ -217,12 +222,19 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
     spec = ({"cost": "weights", "heading_error": {"weight": 1.0, "reference": "track"}} if cost == "track_only"
             else {"cost": "wind_track"} if cost == "robust_final" else {"cost": "wind_track", "completion": "stop"}
             if cost == "stop_final" else {"cost": "wind_track", "cost_to_go": {"weight": 3.0}} if cost.startswith("ctg")
-            else {"cost": "wind_track"} if cost in ("robust_margin", "robust_approach", "robust_hairpin")
+            else {"cost": "wind_track"} if cost in ("robust_margin", "robust_approach", "robust_hairpin", "roll",
+                                                    "roll_bank")
+            else {"cost": "wind_track", "command_rate": 0.05} if cost == "roll_rate"
             else term(cost[5:]).example
             if cost.startswith("term:") else {"cost": cost})   # track_only: the nearest
     # segment for the heading alone
     if cost == "robust_margin":
         cfg = MPPIConfig(**{**vars(cfg), "plan_margin": 0.2})
+    roll = {"roll": dict(roll_time_constant=0.5, roll_rate_max_deg=60.0), "roll_rate": dict(roll_time_constant=0.5),
+            "roll_bank": dict(roll_time_constant=0.3, roll_max_deg=30.0)}.get(cost)
+    if roll:
+        cfg = MPPIConfig(**{**vars(cfg), **roll})
+    a0 = {"roll": 12.0, "roll_bank": -8.0, "roll_rate": 3.0}.get(cost, 0.0)
     cm = cost_from_config(spec, scn.airspeed, scn.look_ahead, 2.0)
     cm.terminal_weight = 2.0
     ref = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=0, backend="array")
@@ -256,18 +268,24 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
         ref.value_grid = PEAK_ONLY if cost == "ctg_peak" else value_grid(
             path, wind, scn.airspeed, cfg.a_max, scn.look_ahead, CostToGoSettings(cell=1.0, heading_cell=30.0,
                                                                                  margin=4.0))
-    S_ref, _ = ref.rollout_costs(state, target, wind, u, noise)
-    prm, geo = mppi_fused.build_parameters(ref)
-    holds = cost in ("robust", "robust_final", "robust_margin", "robust_approach", "robust_hairpin") \
+    if cost == "roll_rate":
+        ref.last_command = 5.0
+    S_ref, _ = ref.rollout_costs(state, target, wind, u, noise, a0)
+    prm, geo = fused_params.build_parameters(ref)
+    assert int(prm[0]["roll"]) == bool(roll) and (float(prm[0]["w_rate"]) > 0) == (cost in ("roll_rate",
+                                                                                            "term:command_rate"))
+    holds = cost in ("robust", "robust_final", "robust_margin", "robust_approach", "robust_hairpin", "roll", "roll_bank",
+                     "roll_rate") \
         or cost.startswith("ctg")
     assert cost.startswith("term:") or int(prm[0]["hold"]) == holds
     assert float(prm[0]["a_plan"]) == pytest.approx(cfg.a_plan)
     assert (float(prm[0]["w_ctg"]) == 3.0) == cost.startswith("ctg")
     assert (int(prm[0]["g_nx"]) > 0) == (cost in ("ctg", "ctg_final"))
-    vg = mppi_fused.value_grid_array(ref)
+    vg = fused_params.value_grid_array(ref)
     vg = np.zeros(0, np.float32) if vg is None else vg
-    inp = np.zeros(1, mppi_fused.INP_DTYPE)
-    inp[0] = (state[0], state[1], state[2], target.s, wind[0], wind[1], target.seg, 0, 0, 0)
+    inp = np.zeros(1, fused_params.INP_DTYPE)
+    inp[0] = (state[0], state[1], state[2], target.s, wind[0], wind[1], target.seg, 0, 0, math.atan(a0 / G0),
+              ref.last_command, 0)
     blob = (prm.tobytes() + np.int32(geo.size).tobytes() + geo.astype(np.float64).tobytes() + inp.tobytes()
             + u.astype(np.float32).tobytes() + noise.astype(np.float32).tobytes()
             + np.int32(vg.size).tobytes() + vg.tobytes())
@@ -288,33 +306,35 @@ def test_host_rollout_variants_match_numpy_and_each_other(host_kernels, cost):
 _NOISE_HARNESS = r"""
 #include <cstdio>
 #include KERNEL
-// stdin: Prm bytes. stdout: the noise (time-major, N x K) of NoisePhilox as the kernels construct it.
+#include <vector>
+// stdin: Prm bytes. stdout: the noise (time-major, N x K) of NoisePhilox as the kernels construct it and use it
+// (sample_noise: gen_noise's, smoothed with P.nz_c).
 int main() {
   Prm P;
   if (fread(&P, sizeof P, 1, stdin) != 1) return 2;
-  for (int t0 = 0; t0 < P.N; t0 += 4)
-    for (int j = 0; j < 4 && t0 + j < P.N; ++j)
-      for (int k = 0; k < P.K; ++k) {
-        NoisePhilox nph{(unsigned)k, 5u, 0u, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
-                        saturated_steps(P, k)};
-        float n[4];
-        nph.get4(t0, n);
-        printf("%.9g\n", n[j]);
-      }
+  std::vector<float> out((size_t)P.N * P.K);
+  for (int k = 0; k < P.K; ++k) {
+    NoisePhilox nph{(unsigned)k, 5u, 0u, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k), saturated_steps(P, k)};
+    sample_noise(P, nph, out.data() + k, (unsigned long long)P.K);
+  }
+  for (float v : out) printf("%.9g\n", v);
   return 0;
 }
 """
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="g++ not installed")
-@pytest.mark.parametrize("saturated, prefixes, margin", [(False, 0, 0.0), (True, 0, 0.0), (True, 2, 0.0),
-                                                     (False, 1, 0.0), (True, 2, 0.2)])
+@pytest.mark.parametrize("saturated, prefixes, margin, corr", [(False, 0, 0.0, 0.0), (True, 0, 0.0, 0.0),
+                                                           (True, 2, 0.0, 0.0), (False, 1, 0.0, 0.0),
+                                                           (True, 2, 0.2, 0.0), (False, 0, 0.0, 0.8), (True, 1, 0.0, 0.6)])
 def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_front(tmp_path, saturated, prefixes,
-                                                                                    margin):
+                                                                                    margin, corr):
     """mppi_fused.cu's noise source on the host: the Philox stream of core.philox for every sample, except
     that with ``saturated_samples`` samples 0 and 1 are +-2 a_max at every step and with ``saturated_prefixes``
     the next pairs are +-2 a_max for their first j N // (P + 1) steps and 0 after them
-    (core.mppi.saturated_columns), what the jit and array backends draw too; with ``plan_margin`` +-2 a_plan."""
+    (core.mppi.saturated_columns), what the jit and array backends draw too; with ``plan_margin`` +-2 a_plan.
+    With ``noise_correlation`` the Gaussian samples are smoothed along time (array_engine.correlate), the
+    saturated ones are not."""
     import numpy as np
 
     from mppi_guidance_ros.core import load_scenario
@@ -323,20 +343,24 @@ def test_host_kernel_noise_is_the_philox_stream_with_the_saturated_samples_in_fr
     from mppi_guidance_ros.core.philox import noise_np
 
     scn = load_scenario("trapezoid_pursuit", preset="fast")
+    from mppi_guidance_ros.core.array_engine import correlate
+
     cfg = MPPIConfig(samples=9, horizon=10, noise_sigma=3.0, a_max=25.0, saturated_samples=saturated,
-                     saturated_prefixes=prefixes, plan_margin=margin)
+                     saturated_prefixes=prefixes, plan_margin=margin, noise_correlation=corr)
     full = 2.0 * cfg.a_plan   # 50 without a margin
     cm = cost_from_config({"cost": "wind_track"}, scn.airspeed, scn.look_ahead, 2.0)
     m = MPPI(cfg, cm, scn.path, scn.airspeed, scn.look_ahead, device="cpu", seed=123, backend="array")
-    prm, _ = mppi_fused.build_parameters(m)
+    prm, _ = fused_params.build_parameters(m)
     assert int(prm[0]["n_sat"]) == (2 if saturated else 0) and int(prm[0]["n_pre"]) == prefixes
-    src = os.path.join(CORE, "kernels", mppi_fused.KERNEL_FILE)
+    src = os.path.join(CORE, "kernels", fused_params.KERNEL_FILE)
     (tmp_path / "n.cpp").write_text(_NOISE_HARNESS.replace("KERNEL", f'"{src}"'))
     subprocess.run(["g++", "-O2", "-std=c++17", "-Wno-unknown-pragmas", "-o", str(tmp_path / "n"),
                     str(tmp_path / "n.cpp")], check=True, capture_output=True, timeout=120)
     res = subprocess.run([str(tmp_path / "n")], input=prm.tobytes(), capture_output=True, check=True, timeout=60)
     got = np.array(res.stdout.split(), dtype=np.float64).reshape(cfg.horizon, cfg.samples)
     want = noise_np(123, 5, cfg.samples, cfg.horizon, cfg.noise_sigma)
+    if corr:
+        correlate(want, corr)
     n = cfg.n_saturated
     want[:, :n] = saturated_columns(cfg)
     if saturated:
@@ -381,17 +405,17 @@ def test_the_shipped_kernels_compile_with_nvrtc_without_a_gpu(module, fast_math)
 
     lib = _nvrtc()
     if module == "single":
-        src = mppi_fused.kernel_source()
+        src = fused_params.kernel_source()
         names = ([f"mppi_iter<{m}>" for m in range(5)] + ["gen_noise"]
-                 + [f"mppi_group<{g},{m}>" for g in mppi_fused.GROUPS[1:] for m in (0, 2, 3)])
+                 + [f"mppi_group<{g},{m}>" for g in fused_params.GROUPS[1:] for m in (0, 2, 3)])
     else:
-        src = mppi_fused.kernel_source() + "\n" + batched_cuda.batched_source()
+        src = fused_params.kernel_source() + "\n" + batched_cuda.batched_source()
         names = ["mppi_batched<0>", "mppi_batched<1>"]
     prog = ctypes.c_void_p()
     assert lib.nvrtcCreateProgram(ctypes.byref(prog), src.encode(), b"mppi.cu", 0, None, None) == 0
     for n in names:
         assert lib.nvrtcAddNameExpression(prog, n.encode()) == 0
-    opts = [b"--gpu-architecture=compute_90"] + [o.encode() for o in mppi_fused.compile_options(fast_math)]
+    opts = [b"--gpu-architecture=compute_90"] + [o.encode() for o in fused_params.compile_options(fast_math)]
     rc = lib.nvrtcCompileProgram(prog, len(opts), (ctypes.c_char_p * len(opts))(*opts))
     size = ctypes.c_size_t()
     lib.nvrtcGetProgramLogSize(prog, ctypes.byref(size))

@@ -46,27 +46,28 @@ def test_the_config_carries_the_model_and_validates_it_by_name():
         MPPIConfig.from_dict({"roll_max_deg": 95.0})
 
 
-def test_the_kernel_refuses_the_model_by_name_and_auto_on_cuda_flies_the_jit():
-    cfg = MPPIConfig(roll_time_constant=0.5)
-    assert set(refused_values(cfg, "kernel")) == {"roll_time_constant"} and not refused_values(cfg, "jit")
-    with pytest.raises(ConfigError, match=r"mppi\.roll_time_constant: backend 'kernel' does not fly it \(the CUDA "
-                                          r"rollouts fly the paper's vehicle"):
-        _mppi("kernel", "cuda", roll_time_constant=0.5)
-    if not NUMBA_OK:
-        pytest.skip("numba: the CPU fallback of auto on cuda is the jit")
-    m = _mppi("auto", "cuda", roll_time_constant=0.5)   # (no CUDA needed: nothing of the kernel is built)
-    assert (m.backend, m.device) == ("jit", "cpu")
-    assert "kernel backend does not fly roll_time_constant" in m.fallback_reason
-    m = _mppi("auto", "cuda", cost={"cost": "wind_track", "command_rate": 0.01})
-    assert (m.backend, m.device) == ("jit", "cpu") and "command_rate" in m.fallback_reason
+def test_every_single_flight_engine_flies_the_model_and_the_batched_engines_refuse_it_by_name():
+    from mppi_guidance_ros.core.fused_params import serial_features  # noqa: PLC0415
+
+    cfg = MPPIConfig(roll_time_constant=0.5, noise_correlation=0.5, savgol_window=5)
+    assert not refused_values(cfg, "kernel") and not refused_values(cfg, "jit")
+    for engine in ("batched_cpu", "batched_cuda"):
+        assert set(refused_values(cfg, engine)) == {"roll_time_constant", "noise_correlation", "savgol_window"}
+    m = _mppi("array", cost={"cost": "wind_track", "command_rate": 0.01}, roll_time_constant=0.5)
+    # the CUDA kernel flies these in its one-thread-per-sample layout only
+    assert serial_features(m) == ["roll model (mppi.roll_*)", "cost.command_rate"]
+    assert serial_features(_mppi("array")) == []
 
 
-def test_a_run_time_change_to_a_refused_setting_is_refused_and_changes_nothing():
+def test_a_run_time_change_to_a_refused_setting_is_refused_and_changes_nothing(monkeypatch):
     if not NUMBA_OK:
         pytest.skip("numba")
+    from mppi_guidance_ros.core import mppi as mppi_mod  # noqa: PLC0415
+
     m = _mppi("jit")
-    m.backend = "kernel"   # (as a kernel instance: update_config consults the backend's refusals)
-    with pytest.raises(ConfigError, match=r"mppi\.roll_rate_max_deg: backend 'kernel' does not fly it"):
+    monkeypatch.setattr(mppi_mod, "refused_values", lambda cfg, engine: {"roll_rate_max_deg": "a refusal"}
+                        if cfg.roll_rate_max_deg else {})   # (no engine of MPPI refuses a setting of the table now)
+    with pytest.raises(ConfigError, match=r"mppi\.roll_rate_max_deg: backend 'jit' does not fly it \(a refusal\)"):
         m.update_config(MPPIConfig(samples=64, horizon=10, roll_rate_max_deg=60.0))
     assert not m.config.rollout_vehicle.active
 
@@ -160,7 +161,8 @@ def test_the_controller_node_starts_the_roll_model_from_the_odometrys_yaw_rate()
 
 def test_on_cuda_the_node_also_prepares_the_jit_that_flies_what_the_kernel_refuses(monkeypatch):
     """backend auto on CUDA with settings the kernel does not fly: the node compiles the CPU jit too before it
-    subscribes, so that the first path does not wait on a compile (the device itself is stood in for)."""
+    subscribes, so that the first path does not wait on a compile (the device itself is stood in for, and so is
+    a refusal: the kernel flies every setting of the table now)."""
     pytest.importorskip("rclpy")
     if not NUMBA_OK:
         pytest.skip("numba")
@@ -175,6 +177,8 @@ def test_on_cuda_the_node_also_prepares_the_jit_that_flies_what_the_kernel_refus
     monkeypatch.setattr(mc, "resolve_backend", lambda *a, **k: "kernel")
     monkeypatch.setattr(mc, "check_mppi_memory", lambda *a, **k: None)
     monkeypatch.setattr(mc, "prepare_backend", lambda b: prepared.append(b) or 0.0)
+    monkeypatch.setattr(mc.settings, "refused_values", lambda cfg, engine: {"roll_time_constant": "a refusal"}
+                        if cfg.roll_time_constant else {})
     for over, want in ((dict(roll_time_constant=0.5), ["kernel", "jit"]), ({}, ["kernel"])):
         prepared.clear()
         ctx = rclpy.Context()

@@ -264,7 +264,7 @@ def _packed(m, engine):
 
         fp, ip, geo = build_parameters(m, (1.0, 2.0, 0.3), TargetState(0, 3.0), (1.0, -0.5), 0)
         return fp.tobytes() + ip.tobytes() + geo.tobytes()
-    from mppi_guidance_ros.core.mppi_fused import build_parameters  # noqa: PLC0415
+    from mppi_guidance_ros.core.fused_params import build_parameters  # noqa: PLC0415
 
     prm, geo = build_parameters(m)
     return prm.tobytes() + geo.tobytes()

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from mppi_guidance_ros.core import mppi_jit
+from mppi_guidance_ros.core.backend import cuda_status
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState
@@ -50,15 +51,19 @@ def test_the_history_holds_the_last_commands_given():
 
 def _mppi(backend, **kw):
     cfg = MPPIConfig(samples=96, horizon=12, warmup_iterations=2, **kw)
-    return MPPI(cfg, cost_from_config({"cost": "wind_track"}, V, R_LA, 2.0), PATH, V, R_LA, backend=backend)
+    return MPPI(cfg, cost_from_config({"cost": "wind_track"}, V, R_LA, 2.0), PATH, V, R_LA, backend=backend,
+                device="cuda" if backend == "kernel" else "cpu")
 
 
-@pytest.mark.parametrize("backend", ["array", "jit"])
+@pytest.mark.parametrize("backend", ["array", "jit", "kernel"])
 def test_the_smoothed_plan_flies_and_is_the_warm_start(backend):
     """The same noise with and without the filter: the smoothed plan is the filter of the plain one (the first
-    step), its first element is the command, the next step starts from it, and the history is the commands."""
+    step), its first element is the command, the next step starts from it (the kernel's: copied in by the next
+    step from the host, float32), and the history is the commands; a second step flies from that warm start."""
     if backend == "jit" and not NUMBA_OK:
         pytest.skip("numba")
+    if backend == "kernel" and not cuda_status()[0]:
+        pytest.skip(f"CUDA backend unavailable: {cuda_status()[1]}")
     plain, smooth = _mppi(backend), _mppi(backend, savgol_window=7, savgol_order=2)
     state, ts = (5.0, 2.0, 0.2), TargetState(0, 8.0)
     r0, r1 = plain.command(state, ts, (1.0, -2.0)), smooth.command(state, ts, (1.0, -2.0))
@@ -66,17 +71,32 @@ def test_the_smoothed_plan_flies_and_is_the_warm_start(backend):
     np.testing.assert_allclose(r1.control_sequence, want, rtol=0, atol=1e-12)
     assert r1.accel == want[0] and smooth.last_command == want[0]
     np.testing.assert_array_equal(smooth.smoother.history, [0.0, 0.0, want[0]])
-    np.testing.assert_allclose(np.asarray(smooth.u), np.r_[want[1:], want[-1]], atol=1e-12)   # the warm start
+    tol = 1e-5 * 30.0 if backend == "kernel" else 1e-12
+    np.testing.assert_allclose(smooth.sequence(), np.r_[want[1:], want[-1]], atol=tol)   # the warm start
+    # the next step starts from the smoothed warm start: the same as a plain instance handed that plan
+    plain.set_sequence(smooth.sequence())
+    plain.last_command = smooth.last_command
+    r2, r3 = plain.command(state, ts, (1.0, -2.0)), smooth.command(state, ts, (1.0, -2.0))
+    history = np.array([0.0, 0.0, want[0]])
+    want2 = np.clip(_smoothed(history, r2), -30.0, 30.0)
+    np.testing.assert_allclose(r3.control_sequence, want2, rtol=0, atol=tol)
     smooth.reset()
     np.testing.assert_array_equal(smooth.smoother.history, np.zeros(3))
 
 
-def test_bad_filters_are_refused_by_name_and_the_kernel_refuses_the_filter():
+def _smoothed(history, res):
+    s = PlanSmoother(7, 2)
+    s.history = history.copy()
+    return s.smooth(res.control_sequence)
+
+
+def test_bad_filters_are_refused_by_name_and_the_batched_engines_refuse_the_filter():
     with pytest.raises(ConfigError, match=r"mppi\.savgol_window: must be 0 \(off\) or odd and >= 3, got 8"):
         MPPIConfig(savgol_window=8).validated()
     with pytest.raises(ConfigError, match=r"mppi\.savgol_order: must be below savgol_window \(5\), got 5"):
         MPPIConfig.from_dict({"savgol_window": 5, "savgol_order": 5})
-    with pytest.raises(ConfigError, match=r"mppi\.savgol_window: backend 'kernel' does not fly it \(the CUDA kernel "
-                                          r"keeps its plan on the device\)"):
-        MPPI(MPPIConfig(savgol_window=5), cost_from_config({"cost": "wind_track"}, V, R_LA, 2.0), PATH, V, R_LA,
-             device="cuda", backend="kernel")
+    from mppi_guidance_ros.core.settings import refused_values  # noqa: PLC0415
+
+    for engine in ("batched_cpu", "batched_cuda"):
+        assert refused_values(MPPIConfig(savgol_window=5), engine) == {
+            "savgol_window": "the batched solves keep no history of each flight's commands"}

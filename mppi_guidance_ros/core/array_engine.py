@@ -50,10 +50,26 @@ def draw_noise(rngs, sigma, shape, saturated=None, dtype=np.float64, correlation
 def correlate(noise, c: float):
     """Smoothed sampling, in place on white noise ``(N, ...)``: ``e_0 = n_0``, ``e_t = c e_(t-1) + sqrt(1 - c^2)
     n_t`` (a first-order autoregression along time: the same variance, correlation ``c^k`` k steps apart)."""
-    b = (1.0 - c * c) ** 0.5
+    b = innovation_weight(c)
     for t in range(1, noise.shape[0]):
         noise[t] = c * noise[t - 1] + b * noise[t]
     return noise
+
+
+def innovation_weight(c: float) -> float:
+    """The weight ``sqrt(1 - c^2)`` of each fresh draw in :func:`correlate`'s autoregression."""
+    return (1.0 - c * c) ** 0.5
+
+
+def model_fields(config) -> dict:
+    """The fused kernels' fields of the rollouts' model of an :class:`~mppi_guidance_ros.core.mppi.MPPIConfig`
+    (the jit's and the CUDA kernel's, one packing): ``roll`` (the roll model on), ``roll_k``, ``roll_rate``,
+    ``roll_max`` (:meth:`~mppi_guidance_ros.core.vehicle.RollDynamics.step_constants`) and the smoothed
+    sampling's ``nz_c``, ``nz_b`` (:func:`correlate`)."""
+    veh = config.rollout_vehicle
+    k, rate, bank = veh.step_constants(config.control_dt)
+    c = config.noise_correlation
+    return dict(roll=int(veh.active), roll_k=k, roll_rate=rate, roll_max=bank, nz_c=c, nz_b=innovation_weight(c))
 
 
 def rollout_peak(pa, start, px, py, done, substeps: int, lo=None, hi=None):

@@ -108,9 +108,9 @@ def prepare_backend(backend: str) -> float:
 
         compile_kernel()
     elif backend == "kernel":
-        from .mppi_fused import _module  # noqa: PLC0415
+        from .fused_params import compiled_module  # noqa: PLC0415
 
-        _module(False)  # MPPI's kernel runs without fast math
+        compiled_module(False)  # MPPI's kernel runs without fast math
     return time.perf_counter() - t0
 
 
@@ -490,8 +490,13 @@ class MPPI:
             now = self.steps * self.config.control_dt if now is None else now
             arc = float(self.path.arc_start[int(target.seg)]) + float(target.s)
             self.value_grid = self.cost_to_go.update(self.path.waypoints, wind, now, arc)
-        if self._kernel is not None:
-            res = self._kernel.command(state, target, wind)
+        if self._kernel is not None:   # (the kernel shifts its plan on the device)
+            seq, mn, mean, ess = self._kernel.solve(state, target, wind, a0, self.last_command)
+            if self.smoother is not None:
+                seq = self.smoother.smooth(seq)
+                self._kernel.set_next_plan(seq)
+            fly = self.flyable(seq)
+            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly, a0), fly, 0.0)
         elif self._jit is not None:
             seq, mn, mean, ess = self._jit.command(state, target, wind, a0)
             if self.smoother is not None:

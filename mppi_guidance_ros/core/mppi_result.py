@@ -1,7 +1,6 @@
 """What one MPPI control step returns, and the trajectory predicted under a control sequence.
 
-Below both MPPI back ends (:mod:`~mppi_guidance_ros.core.mppi` and
-:mod:`~mppi_guidance_ros.core.mppi_fused`): each builds an :class:`MPPIResult`, and both predict
+Below :mod:`~mppi_guidance_ros.core.mppi`, which builds an :class:`MPPIResult` for every backend and predicts
 the optimal trajectory on the host with the same float64 code (:func:`predict_trajectory`).
 """
 

@@ -185,16 +185,13 @@ _RW = ("robust", "weights")
 _PAPER = ("the node flies the paper's sizes (K = 4096, N = 100 at 0.01 s: a 1-s horizon); the core's are the fast "
           "preset's")
 
-_ROLL_REFUSED = (("kernel", "the CUDA rollouts fly the paper's vehicle (the command at once)"),
-                 ("batched_cpu", "the batched rollouts fly the paper's vehicle (the command at once)"),
+_ROLL_REFUSED = (("batched_cpu", "the batched rollouts fly the paper's vehicle (the command at once)"),
                  ("batched_cuda", "the batched rollouts fly the paper's vehicle (the command at once)"))
 
-_SMOOTH_REFUSED = (("kernel", "the CUDA kernel keeps its plan on the device"),
-                   ("batched_cpu", "the batched solves keep no history of each flight's commands"),
+_SMOOTH_REFUSED = (("batched_cpu", "the batched solves keep no history of each flight's commands"),
                    ("batched_cuda", "the batched solves keep no history of each flight's commands"))
 
-_SMOOTH_REFUSED_NOISE = (("kernel", "the CUDA kernel draws white noise"),
-                         ("batched_cpu", "the batched solves draw white noise"),
+_SMOOTH_REFUSED_NOISE = (("batched_cpu", "the batched solves draw white noise"),
                          ("batched_cuda", "the batched solves draw white noise"))
 
 SETTINGS: tuple[Setting, ...] = (
@@ -283,11 +280,9 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("control_effort", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: a^2", group="cost",
             presets=_RW),
     Setting("command_rate", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: (a_t - a_(t-1))^2 "
-            "per step, a_(-1) the command given last (smooth commands; the CUDA kernels lack it: a cost with it "
-            "runs on the CPU jit backend)", group="cost", presets=_RW,
-            refused=(("kernel", "the CUDA kernels do not implement it"),
-                     ("batched_cpu", "the batched solves do not carry each flight's last command"),
-                     ("batched_cuda", "the CUDA kernels do not implement it"))),
+            "per step, a_(-1) the command given last (smooth commands)", group="cost", presets=_RW,
+            refused=(("batched_cpu", "the batched solves do not carry each flight's last command"),
+                     ("batched_cuda", "the batched solves do not carry each flight's last command"))),
     Setting("progress", float, 0.0, *_lim("cost_weight"), "", "robust, weights: progress shortfall max(0, 1 - v_along / V) "
             "per step", group="cost", key="progress.weight", presets=_RW,
             node_default=_robust("progress.weight"), note=_ROBUST_NOTE),

@@ -90,8 +90,8 @@ TERMS: tuple[Term, ...] = (
          kernel=("w_ctrl",), pack=lambda cm: dict(w_ctrl=cm.control_effort), bit=16),
     Term("command_rate", ("command_rate",), ("control", "previous_command"),
          {"cost": "weights", "path_distance": 1.0, "command_rate": 0.05},
-         engines=frozenset({"array", "jit"}),
-         note="the CUDA kernels lack it: a cost with it runs on the CPU jit backend (backend auto) or is refused"),
+         kernel=("w_rate",), pack=lambda cm: dict(w_rate=cm.command_rate), bit=512,
+         note="the kernel's one-thread-per-sample layout carries the previous command (the host picks it)"),
     Term("progress", ("progress", "progress_reference", "airspeed"), ("ground_velocity", "segment_direction"),
          {"cost": "weights", "path_distance": 0.5, "progress": {"weight": 2.0, "reference": "path"}},
          kernel=("w_prog", "prog_target", "cost_V"), pack=_prog, bit=32),
@@ -111,7 +111,7 @@ TERMS: tuple[Term, ...] = (
     Term("cost_to_go", ("cost_to_go", "cost_to_go_settings"), ("rollout_peak", "value_grid"),
          {"cost": "robust", "cost_to_go": {"weight": 3.0}},
          kernel=("w_ctg", "g_sub"), bit=128,
-         note="packed with its grid (mppi_fused.build_parameters): the grid is the solver's, not the cost's"),
+         note="packed with its grid (fused_params.build_parameters): the grid is the solver's, not the cost's"),
 )
 
 _BY_FEATURE = {t.feature: t for t in TERMS}
@@ -139,7 +139,7 @@ def kernel_fields(cm) -> dict:
 
 def term_bits() -> tuple:
     """``(Prm weight field, MPPI_T_* bit)`` of every maskable term: the batched kernel compiles those whose
-    weight is not zero (``mppi_fused.terms_mask``)."""
+    weight is not zero (``fused_params.terms_mask``)."""
     seen = {}
     for t in TERMS:
         if t.bit and t.kernel:

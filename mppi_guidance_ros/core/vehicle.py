@@ -71,6 +71,13 @@ class RollDynamics:
         out = G0 * xp.tan(phi + d)
         return float(out) if out.ndim == 0 else out
 
+    def step_constants(self, dt: float) -> tuple[float, float, float]:
+        """``(k, rate, bank)`` of a step of ``dt`` s as the fused kernels carry the bank angle ``phi``: ``phi +=
+        clip((clip(atan(a_cmd / g), +-bank) - phi) k, +-rate)``; a limit that is off is ``inf`` (``k`` 1: no lag)."""
+        return (-math.expm1(-dt / self.time_constant) if self.time_constant > 0 else 1.0,
+                math.radians(self.rate_max_deg) * dt if self.rate_max_deg > 0 else math.inf,
+                math.radians(self.roll_max_deg) if self.roll_max_deg > 0 else math.inf)
+
     def flown_sequence(self, a0, commands, dt: float):
         """The accelerations flown ``(N, ...)`` over N steps of ``dt`` under ``commands`` ``(N, ...)`` (NumPy or
         CuPy), from the flown ``a0`` (a number or an array of a step's shape): the rollouts' model of this

@@ -21,8 +21,8 @@ import numpy as np
 
 from ..backend import DeviceError
 from ..validation import ConfigError
-from ..mppi_fused import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, kernel_source,
-                         smem_bytes, terms_mask)
+from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, kernel_source,
+                           smem_bytes, terms_mask)
 
 BATCHED_FILE = "mppi_batched.cu"
 FPRM_DTYPE = np.dtype([("K", "i4"), ("seed_lo", "u4"), ("seed_hi", "u4"), ("sigma", "f4"), ("inv_lambda", "f4"),
@@ -34,7 +34,7 @@ _MODULE = {}
 def batched_source() -> str:
     from importlib import resources  # noqa: PLC0415
 
-    from ..mppi_fused import KERNEL_PACKAGE  # noqa: PLC0415
+    from ..fused_params import KERNEL_PACKAGE  # noqa: PLC0415
 
     try:
         return resources.files(KERNEL_PACKAGE).joinpath(BATCHED_FILE).read_text(encoding="utf-8")

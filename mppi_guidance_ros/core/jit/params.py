@@ -11,12 +11,11 @@ last two also in place on every call (:meth:`JitMPPI._params <.solver.JitMPPI._p
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..cost_to_go import PEAK_ONLY
 from ..philox import split64
+from ..array_engine import model_fields
 from ..terms import kernel_fields
 
 # The parameter vectors: one float64 and one int64 array (one compiled signature for everything). This table
@@ -29,9 +28,9 @@ FLOAT_FIELDS = (
     "w_corr", "corr_d0",   # the cost terms' fields (core/terms.py: kernel_fields)
     "w_ctg", "g_x0", "g_y0", "g_inv", "g_cap",   # the cost-to-go term and its grid (write_grid)
     "a_plan",
-    "a0", "roll_k", "roll_rate", "roll_max",
-    "w_rate", "u_prev",
-    "nz_c", "nz_b")   # smoothed sampling: the noise's autoregression e_t = nz_c e_(t-1) + nz_b n_t   # the command-rate term (jit and array only) and the command given last (write_step)   # the rollouts' vehicle: the flown acceleration now (write_step), its model
+    "a0", "roll_k", "roll_rate", "roll_max",   # the rollouts' vehicle: the flown acceleration now (write_step), its model
+    "w_rate", "u_prev",   # the command-rate term and the command given last (write_step)
+    "nz_c", "nz_b")   # smoothed sampling: the noise's autoregression e_t = nz_c e_(t-1) + nz_b n_t
 INT_FIELDS = (
     "K", "N", "M", "NZ",   # samples, horizon, path segments, keep-out zones
     "seg0", "key0", "key1", "it_lo", "it_hi",   # the target's segment, the seed, the iteration (Philox key, counter)
@@ -69,18 +68,12 @@ def config_fields(m) -> tuple[dict, dict]:
     floats = dict(dt=c.control_dt, dtV=c.control_dt / m.airspeed,
                   Vdt=m.airspeed * c.control_dt, R2=m.look_ahead ** 2, a_max=c.a_max, a_plan=c.a_plan,
                   sigma=c.noise_sigma, lam=c.lambda_, ctrl_w=c.control_weight, nu_c=0.5 * (1.0 - 1.0 / c.nu))
-    floats.update(nz_c=c.noise_correlation, nz_b=(1.0 - c.noise_correlation ** 2) ** 0.5)
-    floats["w_rate"] = cm.command_rate   # (a term the CUDA kernels lack: not among kernel_fields)
-    veh = c.rollout_vehicle   # the roll model (core/vehicle.py RollDynamics.achieved): each limit off is no limit
-    floats.update(roll_k=-math.expm1(-c.control_dt / veh.time_constant) if veh.time_constant > 0 else 1.0,
-                  roll_rate=math.radians(veh.rate_max_deg) * c.control_dt if veh.rate_max_deg > 0 else math.inf,
-                  roll_max=math.radians(veh.roll_max_deg) if veh.roll_max_deg > 0 else math.inf)
     ints = dict(K=c.samples, N=c.horizon, M=path.n_segments, NZ=len(zones), key0=seed_lo, key1=seed_hi,
-                roll=int(veh.active),
                 taylor=int(c.a_max * c.control_dt / m.airspeed <= 1.0), prof=0,
                 n_sat=2 if c.saturated_samples else 0, n_pre=c.saturated_prefixes,
                 g_sub=cm.cost_to_go_settings.peak_substeps)
-    for k, v in kernel_fields(cm).items():  # the cost terms' fields (core/terms.py), as the CUDA kernel's
+    # the rollouts' model and the cost terms' fields (array_engine.model_fields, core/terms.py), as the CUDA kernel's
+    for k, v in {**model_fields(c), **kernel_fields(cm)}.items():
         if k in FP_SLOT:
             floats[k] = v
         elif k in IP_SLOT:

@@ -78,7 +78,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   float S = MPPI_INF;
   if (valid) {
     S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nph, (float*)0, k,
-                       KEEP ? dus + tid : (float*)0, ld);
+                       KEEP ? dus + tid : (float*)0, ld, (const float*)0, inp->phi0, inp->u_prev);
   } else if (KEEP) {
     for (int t = 0; t < N; ++t) dus[t * ld + tid] = 0.0f;
   }

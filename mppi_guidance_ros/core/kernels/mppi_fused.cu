@@ -38,6 +38,7 @@
 #define MPPI_T_KO 64
 #define MPPI_T_CTG 128
 #define MPPI_T_CORR 256
+#define MPPI_T_RATE 512
 // The nearest segment's tie rule (core.path.NEAR_TIE_REL / NEAR_TIE_ABS; the host passes its values).
 #ifndef MPPI_NEAR_TIE_REL
 #define MPPI_NEAR_TIE_REL 1e-4f
@@ -50,8 +51,10 @@
 #define MPPI_LEG_WINDOW 2.0f
 #endif
 #ifndef MPPI_TERMS
-#define MPPI_TERMS 511
+#define MPPI_TERMS 1023
 #endif
+// Standard gravity (core.vehicle.G0): the roll model's a = g tan(phi).
+#define MPPI_G0 9.80665f
 #define MPPI_HAS(bit) ((MPPI_TERMS & (bit)) != 0)
 #ifndef MPPI_TCH
 #define MPPI_TCH 32
@@ -129,6 +132,13 @@ struct Prm {
   int g_sub;       // cost_to_go.peak_substeps: the peak at this many points of every step's chord (mppi.rollout_peak)
   float w_corr;    // corridor: w_corr max(0, d - corr_d0)^2, d the path distance (0: off)
   float corr_d0;
+  float w_rate;    // command_rate: w_rate (a_t - a_(t-1))^2 per step, a_(-1) = Inp.u_prev (0: off)
+  int roll;        // the rollouts' vehicle (MPPIConfig.rollout_vehicle): 1 flies the command through the roll
+  float roll_k;    //   model from Inp.phi0: the lag's factor over a step 1 - exp(-dt / tau) (1: no lag),
+  float roll_rate; //   the bank change one step may make [rad] (inf: none) and the bank limit [rad] (inf: none)
+  float roll_max;
+  float nz_c;      // smoothed sampling (MPPIConfig.noise_correlation): the Philox noise e_t = nz_c e_(t-1) + nz_b n_t
+  float nz_b;      //   (0: white noise)
 };
 
 
@@ -136,7 +146,10 @@ struct Inp {
   double x0, y0;
   float psi0, s0, wx, wy;
   int seg0;
-  unsigned it_lo, it_hi, pad;
+  unsigned it_lo, it_hi;
+  float phi0;    // the bank angle flown now, atan(a0 / g) (the roll model's start)
+  float u_prev;  // the command given last (the command_rate term's a_(-1))
+  unsigned pad;
 };
 
 #define TCH MPPI_TCH
@@ -200,7 +213,29 @@ struct NoisePhilox {
     box_muller(o2, o3, z2, z3);
     n[0] = sigma * z0; n[1] = sigma * z1; n[2] = sigma * z2; n[3] = sigma * z3;
   }
+  // Whether the consumer filters these values into the smoothed noise (P.nz_c): the Gaussian draws, not the
+  // saturated samples' constants (the jit and the array path set those after the filter).
+  HD bool filtered() const { return fixed == 0.0f; }
 };
+
+// Smoothed sampling (array_engine.correlate): the noise value of step t from the draw nt, the previous step's
+// value e (updated): e_0 = n_0, e_t = nz_c e_(t-1) + nz_b n_t.
+HD float correlated(const Prm& P, int t, float nt, float& e) {
+  e = t == 0 ? nt : P.nz_c * e + P.nz_b * nt;
+  return e;
+}
+
+// The N noise values of sample nph.k as the rollout uses them (smoothed with P.nz_c), into out[t * stride].
+HD void sample_noise(const Prm& P, const NoisePhilox& nph, float* out, unsigned long long stride) {
+  const bool smooth = P.nz_c != 0.0f && nph.filtered();
+  float ez = 0.0f;
+  for (int t0 = 0; t0 < P.N; t0 += 4) {
+    float n[4];
+    nph.get4(t0, n);
+    for (int j = 0; j < 4 && t0 + j < P.N; ++j)
+      out[(unsigned long long)(t0 + j) * stride] = smooth ? correlated(P, t0 + j, n[j], ez) : n[j];
+  }
+}
 
 // Noise read from a time-major (N, K) array.
 struct NoiseArray {
@@ -214,6 +249,7 @@ struct NoiseArray {
       n[j] = (valid && t < N) ? p[(unsigned long long)t * K + k] : 0.0f;
     }
   }
+  HD bool filtered() const { return false; }  // (passed in as it is drawn)
 };
 
 // The 64-bit iteration counter (lo, hi) of the noise stream for iteration it_off of this call.
@@ -435,10 +471,13 @@ HD float stage_cost(const Prm& P, const Geo& g, float px, float py, float psi, f
 // the update pass then reads it instead of regenerating the noise).
 // cost_to_go (vg: the grid, read where P.g_nx > 0): w_ctg N max(the path distance's peak up to the completing
 // step, J(x_N) where the rollout has not completed).
+// P.roll: the command flies through the roll model from the bank angle phi0 (vehicle.RollDynamics.achieved;
+// the costs price the command); P.w_rate: the command-rate term from the command given last u_prev;
+// P.nz_c: the noise drawn here (ns.filtered()) is smoothed along time before it is used or stored.
 template <class NS>
 HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, float wx, float wy,
                         int seg, float s, const NS& ns, float* store, int k, float* dus = 0, int ld = 0,
-                        const float* __restrict__ vg = 0) {
+                        const float* __restrict__ vg = 0, float phi0 = 0.0f, float u_prev = 0.0f) {
   const int N = P.N, M = P.M;
   const bool ctg = MPPI_HAS(MPPI_T_CTG) && P.w_ctg != 0.0f;
   float pk = 0.0f, psiN = psi0, pxN = 0.0f, pyN = 0.0f;
@@ -455,8 +494,12 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   if (MPPI_ROT) MPPI_SINCOS(psi0, &sh, &ch);
   SegReg sr;
   if (MPPI_SEGREG) sr.load(g, seg);
-  // One time step t with its noise nt (the body of both loop forms below).
-  auto step = [&](const int t, const float nt) {
+  const bool smooth = P.nz_c != 0.0f && ns.filtered();
+  float ez = 0.0f;                     // the smoothed noise's previous value
+  float phi = phi0, vprev = u_prev;    // the bank angle flown; the previous step's command
+  // One time step t with its noise draw nraw (the body of both loop forms below).
+  auto step = [&](const int t, const float nraw) {
+    const float nt = smooth ? correlated(P, t, nraw, ez) : nraw;
     if (store) store[(unsigned long long)t * P.K + k] = nt;
     const float ut = U[t];
     const float vp = fminf(fmaxf(ut + nt, -P.a_plan), P.a_plan);
@@ -466,8 +509,14 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
     sdu2 += du * du;
     sudu += ut * du;
     suu += ut * ut;
+    float vf = v;  // the acceleration flown
+    if (P.roll) {  // the roll model (vehicle.RollDynamics.achieved, the bank carried as the jit does)
+      const float d = (fminf(fmaxf(atan2f(v, MPPI_G0), -P.roll_max), P.roll_max) - phi) * P.roll_k;
+      phi += fminf(fmaxf(d, -P.roll_rate), P.roll_rate);
+      vf = MPPI_G0 * tanf(phi);
+    }
     // exact arc (dynamics.rollout): chord V dt sinc(h/2) along the mid heading psi - h/2
-    const float h = v * P.dtV;
+    const float h = vf * P.dtV;
     Hs += h;
     const float psi = psi0 + Hs;
     float sc, sn, cs;
@@ -520,6 +569,10 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       const int lo = window_lo(g, back, seg, s);
       float q = stage_cost<MPPI_ROT != 0>(P, g, px, py, psi, ch, sh, tx, ty, seg, lo, v, wx, wy, ctg ? &dp : 0,
                                           ctg ? &ps : 0);
+      if (MPPI_HAS(MPPI_T_RATE) && P.w_rate != 0.0f) {  // the command rate (CostModel.stage: command_rate)
+        const float dv = v - vprev;
+        q += P.w_rate * dv * dv;
+      }
       if (ctg) {
         pk = fmaxf(pk, dp);
         if (P.g_sub > 1) {
@@ -541,6 +594,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
       S += qh;
       if (t == N - 1) qlast = qh;
     }
+    vprev = v;
   };
 #if MPPI_UNROLL4
   // four steps per noise draw, unrolled: the noise stays in registers by position
@@ -709,6 +763,8 @@ __device__ __forceinline__ void update_row_regen(const Prm& P, const float* U, c
                                                  float* prow) {
   const int tid = threadIdx.x, nthr = blockDim.x, N = P.N;
   const int lane = tid & 31, warp = tid >> 5, nwarp = nthr >> 5;
+  const bool smooth = P.nz_c != 0.0f && ns.filtered();
+  float ez = 0.0f;  // the smoothed noise's previous value (rollout_sample's filter, drawn again)
   for (int t0 = 0; t0 < N; t0 += 4) {
     float n[4];
     ns.get4(t0, n);
@@ -717,7 +773,8 @@ __device__ __forceinline__ void update_row_regen(const Prm& P, const float* U, c
       const int t = t0 + j;
       if (t < N) {
         const float ut = U[t];
-        const float vp = fminf(fmaxf(ut + n[j], -P.a_plan), P.a_plan);
+        const float nt = smooth ? correlated(P, t, n[j], ez) : n[j];
+        const float vp = fminf(fmaxf(ut + nt, -P.a_plan), P.a_plan);
         const float val = warp_sum(e * (vp - ut));
         if (lane == 0) wred[warp * TCH + (t & (TCH - 1))] = val;
       }
@@ -825,10 +882,11 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
       S = Sin[k];
     } else if (MODE == 2) {
       S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nar, (float*)0, k, (float*)0, 0,
-                         vg);
+                         vg, inp->phi0, inp->u_prev);
     } else {
       S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nph,
-                         MODE == 1 ? noise : (float*)0, k, MODE == 4 ? dus + tid : (float*)0, ld, vg);
+                         MODE == 1 ? noise : (float*)0, k, MODE == 4 ? dus + tid : (float*)0, ld, vg, inp->phi0,
+                         inp->u_prev);
     }
     if (MODE != 3) Sout[k] = S;
   } else if (MODE == 4) {
@@ -856,6 +914,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
 // the speculative first pass of the target rule and the costs run in parallel over time; only
 // the target's state (seg, s) is carried step by step, redundantly on the G lanes, with the
 // full rule where a segment switch happens. du stays in shared memory for the update.
+// Not here: the roll model, the command-rate term and smoothed sampling (step-by-step recurrences; the host
+// runs mppi_iter where any is on, mppi_fused.serial_features).
 // MODE 0: Philox noise; 2: noise from `noise`; 3: costs from `Sin`, noise from `noise`.
 // Dynamic shared memory: geometry (gsz) | du (SPB * N) | e (SPB, padded) | N (+ pad) | nwarp * 128.
 template <int G>
@@ -1065,7 +1125,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
   if (last_block(counter, &flag)) combine(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter);
 }
 
-// The noise that mppi_iter<0/1> draws for iteration inp->it + it_off, as an (N, K) array.
+// The noise that mppi_iter<0/1> draws for iteration inp->it + it_off, as an (N, K) array (smoothed with P.nz_c).
 extern "C" __global__ void gen_noise(const Prm* __restrict__ prm, const Inp* __restrict__ inp,
                                      float* __restrict__ out, int it_off) {
   const Prm P = *prm;
@@ -1075,12 +1135,6 @@ extern "C" __global__ void gen_noise(const Prm* __restrict__ prm, const Inp* __r
   iteration_key(*inp, it_off, it_lo, it_hi);
   NoisePhilox nph{(unsigned)k, it_lo, it_hi, P.seed_lo, P.seed_hi, P.sigma, saturated_noise(P, k),
                   saturated_steps(P, k)};
-  for (int t0 = 0; t0 < P.N; t0 += 4) {
-    float n[4];
-    nph.get4(t0, n);
-#pragma unroll
-    for (int j = 0; j < 4; ++j)
-      if (t0 + j < P.N) out[(unsigned long long)(t0 + j) * P.K + k] = n[j];
-  }
+  sample_noise(P, nph, out + k, (unsigned long long)P.K);
 }
 #endif
