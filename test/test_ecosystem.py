@@ -417,10 +417,9 @@ def test_coupled_parameters_half_applied_by_set_parameters_but_not_by_set_parame
 
 def test_the_same_path_republished_later_restarts_the_mission_once(h):
     """A latched message reaches both path subscriptions (taken once); the same path published again
-    later (a mission restart) is a new message."""
+    (a mission restart) is a new publication, taken at once."""
     from nav_msgs.msg import Odometry  # noqa: PLC0415
 
-    from mppi_guidance_ros.nodes import path_input  # noqa: PLC0415
     from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: PLC0415
 
     vt = h.add(VirtualTargetNode)
@@ -434,8 +433,7 @@ def test_the_same_path_republished_later_restarts_the_mission_once(h):
     wp.publish(msg)
     h.spin_until(lambda: vt.path_input.duplicates == 1, what="the twin copy dropped")
     assert len(restarts) == 1
-    vt.path_input._last_t -= path_input.DUPLICATE_WINDOW  # as if published a while later
-    wp.publish(msg)
+    wp.publish(msg)   # the same path published again: a new publication
     h.spin_until(lambda: len(restarts) == 2, what="the restart")
     assert po.get_subscription_count() >= 1
 

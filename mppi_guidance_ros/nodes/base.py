@@ -1,4 +1,5 @@
-"""The node base class (``GuidanceNode``: QoS checks, watchdog tick, diagnostics publishing) and the ``main()`` idiom."""
+"""The node base class (``GuidanceNode``: QoS checks, watchdog tick, diagnostics publishing, the life cycle of
+:mod:`.managed`) and the ``main()`` idiom."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN, Counters, diagnostic_ar
 from .exit_guard import TeardownGuard
 from .graph_checks import SinglePublisherCheck
 from .input_checks import StampGate, odom_error
+from .managed import ManagedNode
 from .params import QOS_OVERRIDE_POLICIES, QOS_OVERRIDE_TOPICS, ParameterError
 
 
@@ -40,9 +42,10 @@ def _valid_qos(qos) -> QosCallbackResult:
     return res
 
 
-class GuidanceNode(Node):
-    """Base of our nodes: endpoints without rclpy's default QoS-event handlers, and a
-    periodic QoS compatibility check instead.
+class GuidanceNode(ManagedNode, Node):
+    """Base of our nodes: lifecycle nodes (:mod:`.managed`: the ``lifecycle`` parameter; the node's subscriptions,
+    timers and publishers do nothing unless active, ``/diagnostics`` and the base's own timers excepted),
+    endpoints without rclpy's default QoS-event handlers, and a periodic QoS compatibility check instead.
 
     rclpy attaches two event handlers (incompatible QoS, incompatible type) to every
     publisher and subscription by default; a SingleThreadedExecutor rebuilds its wait set
@@ -81,6 +84,8 @@ class GuidanceNode(Node):
                 raise
             if type(self) is cls:
                 self._warn_untaken_qos_overrides()
+                if not self.managed:
+                    self.activate_unmanaged()
 
         cls.__init__ = guarded
 
@@ -103,17 +108,18 @@ class GuidanceNode(Node):
                 pass
 
     def __init__(self, node_name: str, **kwargs):
-        super().__init__(node_name, **kwargs)
+        Node.__init__(self, node_name, **kwargs)
+        self._init_lifecycle()
         self._qos_warned = set()
         self.publisher_check = SinglePublisherCheck(self)  # one simulator per namespace (odom)
         self.counters = Counters(self)
         self._steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(self.qos_check_period, self._check_qos, clock=self._steady_clock)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_timer(self.qos_check_period, self._check_qos, clock=self._steady_clock, always=True)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS, always=True)
         self._last_diag_ns = None      # stamp of the last data-driven diagnostics
         self._last_diag_wall = time.monotonic()
         self._diag_counts = {}         # counters at the last diagnostics (what is new since)
-        self.create_timer(self.watchdog_period, self._on_watchdog_tick, clock=self._steady_clock)
+        self.create_timer(self.watchdog_period, self._on_watchdog_tick, clock=self._steady_clock, always=True)
         self.stamp_gate = StampGate()  # the time-base rules of this node's inputs
         self._clock_ns = None          # node clock at the last look, and the steady time it last moved
         self._clock_moved = time.monotonic()
@@ -142,6 +148,10 @@ class GuidanceNode(Node):
             self._diag_counts = dict(self.counters.counts)
             return
         level, message, values = self.health()
+        if self.managed:
+            values = {**values, "lifecycle": self.lifecycle_state}
+            if not self.active:   # nothing is commanded or updated: the inputs' ages mean nothing yet
+                level, message = DIAG_OK, f"{self.lifecycle_state} (lifecycle): inputs and outputs off"
         grew = [k for k, v in sorted(self.counters.counts.items())
                 if v != self._diag_counts.get(k, 0) and k not in Counters.INFO]
         self._diag_counts = dict(self.counters.counts)
@@ -181,7 +191,8 @@ class GuidanceNode(Node):
             if self.poll_late:
                 self._unblocked = tick
             self.clock_now()
-            self.watchdog()
+            if self.active:
+                self.watchdog()
             # No diagnostics for a diagnostics_period (at least 1 s) of wall time (no data, or
             # only bad data): publish one from here, stamped with the node clock.
             if time.monotonic() - self._last_diag_wall >= max(params["diagnostics_period"],
@@ -339,7 +350,16 @@ class GuidanceNode(Node):
                 self.get_logger().warning(f"parameter {name!r} is not a parameter of this node; ignored "
                                           "(a typo in a params file?)")
 
+    def on_cleaned_up(self) -> None:
+        self.on_time_base_reset()
+
+    def create_timer(self, timer_period_sec, callback, *args, always: bool = False, **kwargs):
+        """``always``: the base's own timers (QoS check, watchdog and diagnostics), which run in every state."""
+        return super().create_timer(timer_period_sec, callback if always else self.gate_timer(callback), *args,
+                                    **kwargs)
+
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        callback = self.gate_subscription(callback, qos_profile, topic)
         kwargs.setdefault("event_callbacks", SubscriptionEventCallbacks(use_default_callbacks=False))
         if topic not in QOS_OVERRIDE_TOPICS:
             return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
@@ -357,9 +377,11 @@ class GuidanceNode(Node):
         except (InvalidQosOverridesError, InvalidParameterValueException, RuntimeError, ValueError, KeyError) as exc:
             raise ParameterError(f"qos_overrides.{self.resolve_topic_name(topic)}.subscription.*: {exc}") from None
 
-    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+    def create_publisher(self, msg_type, topic, qos_profile, *, always: bool = False, **kwargs):
+        """``always``: /diagnostics, which publishes in every state."""
         kwargs.setdefault("event_callbacks", PublisherEventCallbacks(use_default_callbacks=False))
-        return super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        return pub if always else self.gate_publisher(pub, qos_profile)
 
     def _check_qos(self) -> None:
         self.publisher_check.poll()

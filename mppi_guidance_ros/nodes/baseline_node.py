@@ -20,6 +20,10 @@ class BaselineGuidanceNode(GuidanceNode):
         self._last_accel = accel
         return accel
 
+    def on_deactivating(self) -> None:
+        """Deactivate: one zero command (wings level) before the outputs stop."""
+        self.inputs.command_zero()
+
     def _max_wind(self) -> float:
         """Wind estimates faster than ``max_wind`` (0: twice the airspeed) are rejected."""
         m = self.params["max_wind"]

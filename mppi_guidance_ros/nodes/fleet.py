@@ -521,6 +521,11 @@ class FleetControl:
         if self.rt is not None and self.rt.level()[0] > self.rt.last_level:
             self.node.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now
 
+    def command_zero(self) -> None:
+        """One zero command to every vehicle (the node is being deactivated)."""
+        for v in self.vehicles:
+            v.inputs.command_zero()
+
     def reset_time_base(self) -> None:
         """The node clock jumped back (every vehicle's time base changed): reset every vehicle."""
         for v in self.vehicles:

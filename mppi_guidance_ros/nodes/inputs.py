@@ -387,10 +387,17 @@ class GuidanceInputs:
                                          "odometry arrives")
             self.node.publish_diagnostics(None)  # the ERROR goes out now, not at the next period
         self.counters.bump("odom_stale")
-        z = self._zero
-        # stamped with the node clock; while it stands still, on the inputs' base (the last pose's
-        # stamp plus the steady time since it came), never 0
+        self.command_zero(now, age)
+
+    def command_zero(self, now: int | None = None, age: float | None = None) -> None:
+        """Publish a zero command, stamped with the node clock; while it stands still, on the inputs' base (the
+        last pose's stamp plus the steady time since it came), never 0."""
+        now = self.node.clock_now() if now is None else now
         base = self.last_input_ns[0]
+        if age is None:
+            rx = self.last_rx_ns[0]
+            age = 0.0 if rx is None else self.node.input_age(rx, self.last_rx_steady[0])
+        z = self._zero
         set_stamp(z.header.stamp, now if self.node.clock_running() or base is None else base + int(age * 1e9))
         self.pub.publish(z)
 

@@ -166,13 +166,7 @@ class MppiControllerNode(GuidanceNode):
             self.get_logger().info(self.device_note)
         self.backend = resolve_backend(p["backend"], self.device)
         check_mppi_memory(p["samples"], p["horizon"], self.device, self.backend, where="mppi_controller")
-        self.compile_backend(self.backend)
-        if self.backend == "kernel" and p["backend"] == "auto" and (
-                settings.refused_values(self.config, "kernel") or missing_features(self.cost, "kernel")):
-            from ..core.mppi_jit import numba_status  # noqa: PLC0415
-
-            if numba_status()[0]:   # MPPI will fly the CPU jit (settings or cost terms the kernel lacks)
-                self.compile_backend("jit")
+        self.when_configured(self._prepare_backends)   # (unmanaged: now, before any endpoint exists)
         self.setpoints = SetpointOutputs(self, lambda: self.params["airspeed"], p["map_frame"], p["base_frame"])
         self.inputs = GuidanceInputs(self, self.setpoints.wrap(self._on_inputs), p["use_wind_estimate"],
                                      p["map_frame"], p["base_frame"], self._max_wind, on_recover=self._cold_start,
@@ -186,6 +180,23 @@ class MppiControllerNode(GuidanceNode):
         self.get_logger().info(f"MPPI K={p['samples']} N={p['horizon']} control_dt={p['control_dt']} s on "
                                f"{self.device} ({self.backend}), cost {p['cost.type']}, mode {self.rt.mode}"
                                + (" (auto, use_sim_time)" if p["mode"] == "auto" and self.rt.mode == "lockstep" else ""))
+
+    def _prepare_backends(self) -> None:
+        """Compile the solver's backend, and on CUDA the CPU jit too where the kernel would not fly the settings."""
+        self.compile_backend(self.backend)
+        if self.backend == "kernel" and self.params["backend"] == "auto" and (
+                settings.refused_values(self.config, "kernel") or missing_features(self.cost, "kernel")):
+            from ..core.mppi_jit import numba_status  # noqa: PLC0415
+
+            if numba_status()[0]:   # MPPI will fly the CPU jit (settings or cost terms the kernel lacks)
+                self.compile_backend("jit")
+
+    def on_deactivating(self) -> None:
+        """Deactivate: one zero command (wings level) before the outputs stop (fleet mode: every vehicle's)."""
+        if self.fleet is not None:
+            self.fleet.command_zero()
+        else:
+            self.inputs.command_zero()
 
     def compile_backend(self, backend: str) -> None:
         """Compile the solver's ``backend`` before any endpoint exists: a simulator that waits for its

@@ -3,9 +3,11 @@
 A transient-local subscription gets the last path of a latched publisher even when it
 joined late, but cannot match a volatile publisher (the rclpy/rclcpp default); a volatile
 subscription matches both but gets no history. :func:`subscribe_path` creates both on the
-same topic and passes each message on once (a latched publisher's message arrives on both:
-a second copy equal byte for byte or field for field within :data:`DUPLICATE_WINDOW` seconds
-is dropped; the same path published again later is a new message, e.g. a mission restart), and
+same topic and passes each message on once (a latched publisher's message arrives on both: the
+second copy of one publication -- the same source timestamp and publication sequence number, however
+late it is taken, e.g. behind a first CUDA launch that held the executor for a second -- is dropped,
+and where the middleware gives no source timestamp, a copy equal byte for byte or field for field within
+:data:`DUPLICATE_WINDOW` seconds; the same path published again is a new message, e.g. a mission restart), and
 tells the node's QoS check that the transient-local one is paired (no "volatile publisher"
 warning for it). After the callback, when ``accepted()`` returned a new object (the node took
 the path), one INFO line names it: at most one line per ``PATH_LOG_INTERVAL``, the next one
@@ -37,6 +39,18 @@ def describe_path(path) -> str:
             f"({wp[-1][0]:.6g}, {wp[-1][1]:.6g})")
 
 
+def _publication(info) -> tuple | None:
+    """``(source timestamp, publication sequence number)`` of a message's MessageInfo: one publication, whichever
+    subscription takes it; ``None`` where the middleware gives no source timestamp."""
+    try:
+        ts = int(info["source_timestamp"])
+    except (TypeError, KeyError, ValueError):
+        return None
+    if ts <= 0:
+        return None
+    return ts, info.get("publication_sequence_number")
+
+
 class PathInput:
     """The two subscriptions of one path topic (see the module docstring)."""
 
@@ -47,6 +61,7 @@ class PathInput:
         self.node, self.callback, self.accepted, self.what = node, callback, accepted, what
         self._last = None
         self._last_t = 0.0
+        self._seen = []              # (source timestamp, publication sequence number) of the last publications taken
         self.duplicates = 0
         self.accepted_count = 0      # paths the node took
         self._logged_t = None        # steady time of the last "new path accepted" line
@@ -58,11 +73,18 @@ class PathInput:
             paired = node._qos_paired = set()
         paired.add(id(self.latched))
 
-    def _on_msg(self, msg) -> None:
+    def _on_msg(self, msg, info) -> None:
         now = time.monotonic()
-        if self._last is not None and now - self._last_t < DUPLICATE_WINDOW and msg == self._last:
+        ident = _publication(info)
+        if ident is not None:
+            twin = ident in self._seen
+        else:
+            twin = self._last is not None and now - self._last_t < DUPLICATE_WINDOW and msg == self._last
+        if twin:
             self.duplicates += 1  # the same message through the other subscription
             return
+        if ident is not None:
+            self._seen = (self._seen + [ident])[-8:]
         self._last = bytes(msg) if isinstance(msg, (bytes, bytearray, memoryview)) else msg
         self._last_t = now
         before = self.accepted() if self.accepted is not None else None
