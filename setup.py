@@ -16,6 +16,7 @@ setup(
         ('share/' + package_name + '/config/campaigns', sorted(glob('config/campaigns/*.yaml'))),
         ('share/' + package_name + '/config/rviz', sorted(glob('config/rviz/*.rviz'))),
         ('share/' + package_name + '/rosdep', sorted(glob('rosdep/*.yaml'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     package_data={package_name + '.core.kernels': ['*.cu']},
     include_package_data=False,

@@ -8,12 +8,18 @@
 /**:
   ros__parameters:
     use_sim_time: false
+# The autopilot's odometry stamps are the wall clock's, not whole simulator steps: no snapping of observation times
+# (the simulation set snaps them to the simulator's 0.01 s for a lockstep time base; jittered wall-clock stamps would
+# fall on one step twice and be refused as not after the last one).
+/**/ndo_estimator:
+  ros__parameters:
+    stamp_period: 0.0
 # A vehicle turns by banking, through its roll loop. The controller's rollouts fly a model of that loop (set the three
 # roll_* values to your vehicle's: ArduPilot's roll time constant, the roll-rate and bank limits of PX4 or ArduPilot;
 # core/vehicle.py), its noise is correlated over the horizon and its plan smoothed (noise_correlation, savgol_window);
 # a simulator used with this file flies the same vehicle. Over the 200 random missions on that vehicle this controller
 # completes nearly all where the one without the model completes almost none (docs/RESULTS.md, "A vehicle with roll
-# dynamics"). The CUDA kernel flies none of the three yet: on a GPU, backend auto flies the CPU jit (said at start).
+# dynamics"). Every backend flies them (on the CUDA kernel: one thread per sample).
 /**/mppi_controller:
   ros__parameters:
     roll_time_constant: 0.5     # [s]

@@ -11,6 +11,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY_KEYS = {"numpy": "python3-numpy", "numba": "python3-numba", "yaml": "python3-yaml",
            "matplotlib": "python3-matplotlib", "mcap": "python3-mcap-pip", "mcap_ros2": "python3-mcap-ros2-support-pip"}
 OPTIONAL = {"cupy"}   # setup.py extras_require["gpu"]: every use is guarded (cuda_status)
+# ROS packages that are not on PyPI (apt's ros-jazzy-launch-ros has them): imported by launch_support.py alone,
+# which only the launch files import
+NOT_ON_PYPI = {"launch", "launch_ros"}
 
 
 def _imports() -> set:
@@ -53,5 +56,22 @@ def test_the_ros_packages_among_the_imports_are_known_to_this_environment():
         except (PackageNotFoundError, ValueError, OSError):   # (OSError: no AMENT_PREFIX_PATH)
             return os.path.exists(os.path.join(sys.prefix, "share", name, "package.xml"))   # the PyPI wheels
 
-    unknown = [n for n in sorted(_imports() - OPTIONAL - set(PY_KEYS)) if not is_ros(n)]
+    unknown = [n for n in sorted(_imports() - OPTIONAL - set(PY_KEYS) - NOT_ON_PYPI) if not is_ros(n)]
     assert not unknown, unknown
+
+
+def test_only_the_launch_support_imports_the_launch_system():
+    """``launch`` / ``launch_ros`` are not on PyPI: no module but launch_support.py may need them."""
+    users = []
+    for d, _, files in os.walk(os.path.join(ROOT, "mppi_guidance_ros")):
+        for f in files:
+            if f.endswith(".py"):
+                path = os.path.join(d, f)
+                with open(path, encoding="utf-8") as fh:
+                    tree = ast.parse(fh.read())
+                mods = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+                mods |= {n.module.split(".")[0] for n in ast.walk(tree)
+                         if isinstance(n, ast.ImportFrom) and n.level == 0 and n.module}
+                if mods & NOT_ON_PYPI:
+                    users.append(os.path.relpath(path, ROOT))
+    assert users == [os.path.join("mppi_guidance_ros", "launch_support.py")], users

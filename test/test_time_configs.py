@@ -188,3 +188,18 @@ def test_the_vehicle_set_flies_the_controller_that_models_the_roll_loop_and_the_
     with _node_from_files(UavSimulatorNode, ("uav_simulator.yaml", "vehicle.yaml"), "/uav8") as node:
         assert node.get_parameter("use_sim_time").value is False
         assert node.sim.roll == REALISTIC
+
+
+def test_the_vehicle_set_takes_every_wall_clock_odometry_stamp_in_the_observer():
+    """On the wall clock the observer must not snap observation times to the simulator's 0.01 s: of two poses 4 ms
+    apart (a 250 Hz or jittered autopilot) the simulation set refuses the second (one step twice), the vehicle set
+    takes both."""
+    from mppi_guidance_ros.nodes.ndo_estimator import NdoEstimatorNode  # noqa: PLC0415
+
+    t0 = 1_798_000_000_000_000_000
+    for files, refused in ((("ndo_estimator.yaml",), 1), (("ndo_estimator.yaml", "vehicle.yaml"), 0)):
+        with _node_from_files(NdoEstimatorNode, files, "/uav9") as node:
+            for k, dt in enumerate((0, 4_000_000, 11_000_000)):
+                node._on_odom(make_odom(t0 + dt, 0.1 * k, 0.0, 0.0))
+            assert node.counters.counts.get("odom_stamp_backwards", 0) == refused, files
+            assert node.params["stamp_period"] == (0.01 if refused else 0.0)
