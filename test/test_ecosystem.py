@@ -416,26 +416,39 @@ def test_coupled_parameters_half_applied_by_set_parameters_but_not_by_set_parame
 
 
 def test_the_same_path_republished_later_restarts_the_mission_once(h):
-    """A latched message reaches both path subscriptions (taken once); the same path published again
-    (a mission restart) is a new publication, taken at once."""
+    """A latched message reaches both path subscriptions (taken once, however late the second copy is taken: here
+    3 s of steady time after the first, as behind a first CUDA launch that held the executor); the same path
+    published again (a mission restart) is a new message, taken at once."""
     from nav_msgs.msg import Odometry  # noqa: PLC0415
 
+    from mppi_guidance_ros.nodes import path_input  # noqa: PLC0415
     from mppi_guidance_ros.nodes.virtual_target import VirtualTargetNode  # noqa: PLC0415
 
     vt = h.add(VirtualTargetNode)
-    restarts = []
+    restarts, late = [], [0.0]
     orig = vt._restart
-    vt._restart = lambda: (restarts.append(1), orig())[1]
-    wp = h.probe.create_publisher(PathMsg, "waypoints_in", LATCHED_QOS)
-    po = h.probe.create_publisher(Odometry, "odom", STREAM_QOS)
-    h.spin_until(lambda: wp.get_subscription_count() >= 2, what="both path subscriptions")
-    msg = make_path(LINE)
-    wp.publish(msg)
-    h.spin_until(lambda: vt.path_input.duplicates == 1, what="the twin copy dropped")
-    assert len(restarts) == 1
-    wp.publish(msg)   # the same path published again: a new publication
-    h.spin_until(lambda: len(restarts) == 2, what="the restart")
-    assert po.get_subscription_count() >= 1
+    real = path_input.time.monotonic
+    path_input.time = type("T", (), {"monotonic": staticmethod(lambda: real() + late[0])})   # (this module only)
+    try:
+        def restart():
+            restarts.append(1)
+            late[0] += 3.0 * path_input.DUPLICATE_WINDOW   # the twin, if any, comes 3 s later
+            orig()
+        vt._restart = restart
+        wp = h.probe.create_publisher(PathMsg, "waypoints_in", LATCHED_QOS)
+        po = h.probe.create_publisher(Odometry, "odom", STREAM_QOS)
+        h.spin_until(lambda: wp.get_subscription_count() >= 2, what="both path subscriptions")
+        msg = make_path(LINE)
+        wp.publish(msg)
+        h.spin_until(lambda: vt.path_input.duplicates == 1, what="the twin copy dropped")
+        assert len(restarts) == 1
+        wp.publish(msg)   # the same path published again, at once
+        h.spin_until(lambda: len(restarts) == 2 and vt.path_input.duplicates == 2, what="the restart")
+        h.spin_for(0.2)
+        assert len(restarts) == 2
+        assert po.get_subscription_count() >= 1
+    finally:
+        path_input.time = __import__("time")
 
 
 def test_record_paths_one_file_per_run():

@@ -45,7 +45,7 @@ def test_a_path_flood_logs_one_line_per_interval_and_counts_the_rest(monkeypatch
 
     pi = PathInput(node, "path", take, lambda: current[0], raw=True)
     for k in range(400):  # a new path every 50 ms for 20 s
-        pi._on_msg(bytes([k % 250 + 1, k // 250]), None)
+        pi._on_msg(bytes([k % 250 + 1, k // 250]))
         clock[0] += 0.05
     lines = list(node.logger.lines)
     assert pi.accepted_count == 400
@@ -56,7 +56,7 @@ def test_a_path_flood_logs_one_line_per_interval_and_counts_the_rest(monkeypatch
     assert 400 - int(PATH_LOG_INTERVAL / 0.05) <= counted <= 400
     # the next path after a quiet interval is logged at once, counting the flood's unlogged tail
     clock[0] += 2 * PATH_LOG_INTERVAL
-    pi._on_msg(bytes([7, 0]), None)
+    pi._on_msg(bytes([7, 0]))
     assert len(node.logger.lines) == len(lines) + 1
     assert counted + _more(node.logger.lines[-1]) + 1 == 401
 
@@ -69,31 +69,6 @@ def test_every_path_of_a_slow_stream_is_logged(monkeypatch):
     clock = [0.0]
     monkeypatch.setattr(path_input.time, "monotonic", lambda: clock[0])
     for k in range(5):
-        pi._on_msg(bytes([k + 1]), None)
+        pi._on_msg(bytes([k + 1]))
         clock[0] += PATH_LOG_INTERVAL + 0.01
     assert len(node.logger.lines) == 5 and all("more accepted" not in ln for ln in node.logger.lines)
-
-
-def test_the_twin_of_one_publication_is_dropped_however_late_and_a_new_publication_is_taken(monkeypatch):
-    """A latched path reaches both subscriptions; the second copy can be taken seconds later (a first CUDA launch
-    held the executor): the same source timestamp and sequence number is the same publication, dropped. The same
-    bytes published again are a new publication (a mission restart), taken at once."""
-    clock = [0.0]
-    monkeypatch.setattr(path_input.time, "monotonic", lambda: clock[0])
-    node = _Node()
-    taken = []
-    pi = PathInput(node, "path", taken.append, None, raw=True)
-    first = {"source_timestamp": 1_700_000_000_000_000_000, "publication_sequence_number": 1}
-    pi._on_msg(b"\x01\x02", first)
-    clock[0] += 3.0 * path_input.DUPLICATE_WINDOW
-    pi._on_msg(b"\x01\x02", dict(first))   # the twin, late
-    assert (len(taken), pi.duplicates) == (1, 1)
-    pi._on_msg(b"\x01\x02", {"source_timestamp": first["source_timestamp"] + 5, "publication_sequence_number": 2})
-    assert (len(taken), pi.duplicates) == (2, 1)
-    # without a source timestamp: equal copies within the window are twins, later ones new
-    pi._on_msg(b"\x03", {"source_timestamp": 0, "publication_sequence_number": None})
-    pi._on_msg(b"\x03", None)
-    assert (len(taken), pi.duplicates) == (3, 2)
-    clock[0] += 2.0 * path_input.DUPLICATE_WINDOW
-    pi._on_msg(b"\x03", None)
-    assert len(taken) == 4

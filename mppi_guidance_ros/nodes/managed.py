@@ -140,11 +140,11 @@ class ManagedNode(LifecycleNodeMixin):
         if not self._gates():
             return callback
 
-        def gated(*args):
+        def gate():
             if self.active:
-                return callback(*args)
+                return callback()
             return None
-        return gated
+        return gate   # (no arguments: the executors, the events executor too, call a timer's callback bare)
 
     def gate_publisher(self, pub, qos_profile):
         if not self._gates():

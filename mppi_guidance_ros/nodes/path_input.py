@@ -3,12 +3,13 @@
 A transient-local subscription gets the last path of a latched publisher even when it
 joined late, but cannot match a volatile publisher (the rclpy/rclcpp default); a volatile
 subscription matches both but gets no history. :func:`subscribe_path` creates both on the
-same topic and passes each message on once (a latched publisher's message arrives on both: the
-second copy of one publication -- the same source timestamp and publication sequence number, however
-late it is taken, e.g. behind a first CUDA launch that held the executor for a second -- is dropped,
-and where the middleware gives no source timestamp, a copy equal byte for byte or field for field within
-:data:`DUPLICATE_WINDOW` seconds; the same path published again is a new message, e.g. a mission restart), and
-tells the node's QoS check that the transient-local one is paired (no "volatile publisher"
+same topic and passes each message on once. A latched publisher's message arrives on both: where every
+publisher of the topic is transient-local (the graph says so), the volatile copy is dropped however late it is
+taken (behind a first CUDA launch that held the executor for over a second, it used to count as a new path);
+with volatile publishers too, a copy equal byte for byte or field for field to the last message within
+:data:`DUPLICATE_WINDOW` seconds is dropped. The same path published again is a new message, e.g. a mission
+restart. (The twins are not told by their MessageInfo: rclpy's events executor cannot call a subscription
+callback that takes it.) It also tells the node's QoS check that the transient-local one is paired (no "volatile publisher"
 warning for it). After the callback, when ``accepted()`` returned a new object (the node took
 the path), one INFO line names it: at most one line per ``PATH_LOG_INTERVAL``, the next one
 saying how many more were accepted meanwhile.
@@ -39,18 +40,6 @@ def describe_path(path) -> str:
             f"({wp[-1][0]:.6g}, {wp[-1][1]:.6g})")
 
 
-def _publication(info) -> tuple | None:
-    """``(source timestamp, publication sequence number)`` of a message's MessageInfo: one publication, whichever
-    subscription takes it; ``None`` where the middleware gives no source timestamp."""
-    try:
-        ts = int(info["source_timestamp"])
-    except (TypeError, KeyError, ValueError):
-        return None
-    if ts <= 0:
-        return None
-    return ts, info.get("publication_sequence_number")
-
-
 class PathInput:
     """The two subscriptions of one path topic (see the module docstring)."""
 
@@ -61,30 +50,42 @@ class PathInput:
         self.node, self.callback, self.accepted, self.what = node, callback, accepted, what
         self._last = None
         self._last_t = 0.0
-        self._seen = []              # (source timestamp, publication sequence number) of the last publications taken
         self.duplicates = 0
         self.accepted_count = 0      # paths the node took
         self._logged_t = None        # steady time of the last "new path accepted" line
         self._unlogged = 0           # paths accepted since it, not logged
-        self.latched = node.create_subscription(msg_type, topic, self._on_msg, LATCHED_QOS, raw=raw)
-        self.volatile = node.create_subscription(msg_type, topic, self._on_msg, PATH_VOLATILE_QOS, raw=raw)
+        self.latched = node.create_subscription(msg_type, topic, self._on_latched, LATCHED_QOS, raw=raw)
+        self.volatile = node.create_subscription(msg_type, topic, self._on_volatile, PATH_VOLATILE_QOS, raw=raw)
         paired = getattr(node, "_qos_paired", None)
         if paired is None:
             paired = node._qos_paired = set()
         paired.add(id(self.latched))
 
-    def _on_msg(self, msg, info) -> None:
+    def _on_latched(self, msg) -> None:
+        """The transient-local subscription's message: every publication of a latched publisher."""
+        self._on_msg(msg, twins_by_content=not self._latched_publishers_only())
+
+    def _on_volatile(self, msg) -> None:
+        """The volatile subscription's message: the latched one takes it where every publisher of the topic is
+        transient-local."""
+        if self._latched_publishers_only():
+            self.duplicates += 1
+            return
+        self._on_msg(msg)
+
+    def _latched_publishers_only(self) -> bool:
+        try:
+            infos = self.node.get_publishers_info_by_topic(self.volatile.topic_name)
+        except Exception:  # noqa: BLE001 - a graph query during shutdown: the content rule decides
+            return False
+        return bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+
+    def _on_msg(self, msg, twins_by_content: bool = True) -> None:
         now = time.monotonic()
-        ident = _publication(info)
-        if ident is not None:
-            twin = ident in self._seen
-        else:
-            twin = self._last is not None and now - self._last_t < DUPLICATE_WINDOW and msg == self._last
-        if twin:
+        if twins_by_content and self._last is not None and now - self._last_t < DUPLICATE_WINDOW \
+                and msg == self._last:
             self.duplicates += 1  # the same message through the other subscription
             return
-        if ident is not None:
-            self._seen = (self._seen + [ident])[-8:]
         self._last = bytes(msg) if isinstance(msg, (bytes, bytearray, memoryview)) else msg
         self._last_t = now
         before = self.accepted() if self.accepted is not None else None
