@@ -39,6 +39,8 @@
     start_subscribers: 0        # wait for this many odom subscribers before the first state (read-only)
     start_timeout: 10.0         # [s, wall] realtime: then start anyway (warned); lockstep keeps waiting (read-only)
     command_max_age: 0.5        # [s, stamps] realtime: a command answering an older pose is stale
+    realtime_start: auto        # realtime: auto | first_command (owning /clock: the clock waits at 0 for the first
+                                #   command, no unguided start) | at_once (fly from the start); read-only
     command_timing: arrival     # realtime: arrival (a command acts from when it arrives, as on a vehicle) | tick
     map_frame: map
     base_frame: base_link

@@ -120,6 +120,36 @@ def test_simulator_lockstep_publishes_clock_odom_wind_and_waits_for_the_command(
     h.spin_until(lambda: any(stamp_ns(c.clock) == 10_000_000 for c in clocks), what="/clock at 0.01 s")
 
 
+@pytest.mark.parametrize("start", ["auto", "at_once"])
+def test_realtime_simulator_owning_the_clock_starts_with_the_first_command(h, start):
+    """realtime_start auto (the simulator owns /clock): the clock stands at 0 and the initial state is republished
+    until the first command, then the vehicle flies; at_once: it flies from the start without one."""
+    sim = h.add(UavSimulatorNode, parameter_overrides=params(mode="realtime", realtime_start=start))
+    odoms = h.listen(Odometry, "odom", STREAM_QOS)
+    h.spin_for(0.4)
+    if start == "at_once":
+        assert sim.sim.steps > 10
+        return
+    assert sim.sim.steps == 0 and len(odoms) >= 3 and {stamp_ns(m.header.stamp) for m in odoms} == {0}
+    pub = h.probe.create_publisher(AccelStamped, "cmd/lateral_accel", STREAM_QOS)
+    cmd = AccelStamped()
+    cmd.header.frame_id = "base_link"
+    set_stamp(cmd.header.stamp, 0)
+    cmd.accel.linear.y = 3.0
+    pub.publish(cmd)
+    h.spin_until(lambda: sim.sim.steps > 5, what="the flight started by the first command")
+    assert odoms[-1].pose.pose.position.x > 0.0
+
+
+def test_realtime_start_on_the_first_command_needs_the_simulators_clock(h):
+    with pytest.raises(Exception, match="realtime_start: first_command needs publish_clock true"):
+        h.add(UavSimulatorNode, parameter_overrides=params(mode="realtime", realtime_start="first_command",
+                                                             publish_clock=False, use_sim_time=False))
+    sim = h.add(UavSimulatorNode, node_name="wall", parameter_overrides=params(mode="realtime", publish_clock=False,
+                                                                                  use_sim_time=False))
+    assert not sim.hold_start   # auto on the node clock: at once
+
+
 def test_simulator_command_timeout_reuses_then_holds_zero(h):
     sim = h.add(UavSimulatorNode, parameter_overrides=params(command_timeout=0.02, command_hold_time=0.02))
     odoms = h.listen(Odometry, "odom", STREAM_QOS)

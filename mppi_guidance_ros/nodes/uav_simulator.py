@@ -25,6 +25,12 @@ Time is ``steps * sim_dt`` (integer nanoseconds in the stamps). Modes:
     counted and warned. Stamps are sim time when the simulator owns ``/clock``
     (``publish_clock``), else the node clock (a stand-in for a real vehicle). The odom ->
     command latency is measured (last 1000: p50/p95/p99/max in diagnostics).
+    ``realtime_start``: owning ``/clock`` (``auto``, ``first_command``), the simulation starts
+    with the first command: until it comes the clock stands at 0 and the initial state is
+    republished every ``HOLD_REPUBLISH`` wall seconds, so a controller that starts or compiles
+    late does not leave the vehicle flying unguided; ``at_once`` (and ``auto`` on the node clock,
+    which does not wait, as a vehicle in the air does not): it flies from the start, with zero
+    command until one comes.
 
 With ``stop_on_complete`` the simulator stops stepping when ``guidance/complete`` is
 true; ``duration`` > 0 stops it at that sim time.
@@ -108,6 +114,10 @@ def simulator_specs() -> list[ParamSpec]:
                   "(warned); lockstep keeps waiting (warned once)", "s", 0.0, 3600.0, read_only=True),
         ParamSpec("command_max_age", 0.5, "realtime: a command answering a pose older than this (stamp time) is "
                   "stale", "s", 1e-3, 3600.0),
+        ParamSpec("realtime_start", "auto", "realtime: first_command (the clock stands at 0, the initial state "
+                  "republished, until the first command; needs publish_clock), at_once (fly from the start, zero "
+                  "command until one comes) or auto (first_command when the simulator owns /clock, else at_once)",
+                  "", choices=("auto", "first_command", "at_once"), read_only=True),
         ParamSpec("command_timing", "arrival", "realtime: arrival (a new command takes effect when it arrives: "
                   "the previous one holds for that part of the step, as on a vehicle) or tick (it acts over the "
                   "whole step it arrived in, from the step's start)", "", choices=("arrival", "tick")),
@@ -155,6 +165,12 @@ class UavSimulatorNode(GuidanceNode):
         if abs(self._dt_ns / 1e9 - p["sim_dt"]) > 1e-12:
             raise ConfigError(f"sim_dt: {p['sim_dt']} is not a whole number of nanoseconds")
         self.mode = p["mode"]
+        if p["realtime_start"] == "first_command" and not p["publish_clock"]:
+            raise ConfigError("realtime_start: first_command needs publish_clock true (the simulator's own clock, "
+                              "which can wait); on the node clock a pause would be a gap in the odometry's time "
+                              "that the wind observer reads as the vehicle standing still: use at_once or auto")
+        self.hold_start = self.mode == "realtime" and p["realtime_start"] != "at_once" and p["publish_clock"]
+        self._hold_wall = None        # realtime hold: steady time of the last republished initial state
         self.odom_pub = self.create_publisher(Odometry, "odom", STREAM_QOS)
         self.wind_pub = self.create_publisher(Vector3Stamped, "wind/true", STREAM_QOS)
         self.wind_arrow = WindArrow(self, "wind/true_marker", (0.2, 0.5, 1.0), "wind_true")
@@ -277,6 +293,7 @@ class UavSimulatorNode(GuidanceNode):
         self._maybe_diagnostics()
 
     # ---------------------------------------------------------------- inputs
+    HOLD_REPUBLISH = 0.05  # [s, steady] realtime_start: the held initial state this often
     CMD_DRAIN = 1000  # most commands taken per executor wake-up (10 queues of depth 100; ~10 ms)
 
     def _on_cmd_queue(self, msg: AccelStamped) -> None:
@@ -425,8 +442,15 @@ class UavSimulatorNode(GuidanceNode):
             self.started = True
             self.publish_state()
             return
-        why = "cmd/lateral_accel: stale command"
         now = time.monotonic()
+        if self.hold_start and not self._have_cmd:   # the simulation starts with the first command
+            if self._hold_wall is None or now - self._hold_wall >= self.HOLD_REPUBLISH:
+                if self._hold_wall is None:
+                    self.get_logger().info("holding the initial state until the first command (realtime_start)")
+                self._hold_wall = now
+                self.publish_state()
+            return
+        why = "cmd/lateral_accel: stale command"
         prev_tick, self._tick_wall = self._tick_wall, now
         if self._rt_cmd is not None:
             a, step, ns, arrival = self._rt_cmd
