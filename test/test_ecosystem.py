@@ -143,6 +143,32 @@ def test_demo_record_writes_mcap_whose_odometry_equals_the_csv(tmp_path, capsys)
         assert math.remainder(psi - float(row["heading"]), 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
 
 
+@pytest.mark.parametrize("log_clock", ["node", "system"])
+def test_the_recordings_log_times_are_the_node_clock_or_the_system_clock(h, tmp_path, log_clock):
+    """Under sim time with the clock at 0 a recording's log times are the run's own time (0); with the system clock
+    (the in-process stack's real-time runs) they are the date it was recorded."""
+    import time  # noqa: PLC0415
+
+    from std_msgs.msg import String  # noqa: PLC0415
+
+    from mppi_guidance_ros.recording import McapRecorder, read_messages  # noqa: PLC0415
+
+    path = str(tmp_path / "r.mcap")
+    rec = h.add(McapRecorder, path=path, topics={f"{h.ns}/x": String}, discover=False, log_clock=log_clock,
+                parameter_overrides=params(use_sim_time=True))
+    pub = h.probe.create_publisher(String, "x", 10)
+    h.spin_until(lambda: pub.get_subscription_count() > 0, what="the recorder's subscription")
+    t0 = time.time_ns()
+    pub.publish(String(data="a"))
+    h.spin_until(lambda: rec.counts.get(f"{h.ns}/x"), what="the message recorded")
+    rec.file.close()
+    (_, _, log_ns), = list(read_messages(path))
+    if log_clock == "node":
+        assert log_ns == 0
+    else:
+        assert t0 - 1_000_000_000 < log_ns < time.time_ns() + 1_000_000_000
+
+
 def test_wind_marker_arrow_starts_at_the_vehicle_along_the_wind(h):
     from nav_msgs.msg import Odometry  # noqa: PLC0415
     from visualization_msgs.msg import Marker  # noqa: PLC0415

@@ -1,7 +1,8 @@
 """:class:`McapRecorder` is an rclpy node that subscribes to topics *raw* (the serialized CDR
 bytes, no deserialization) and writes each message into an :class:`~.writer.McapFile` with its topic,
 its schema (the ``ros2msg`` text of the type with every dependency, as rosbag2 writes it) and the receive
-time on the node clock (sim time under ``use_sim_time``). Topics come from an explicit list
+time on the node clock (sim time under ``use_sim_time``: a lockstep run's log times are its own time, from 0) or,
+with ``log_clock="system"``, on the system clock (a real-time run: tools then show the date it was flown). Topics come from an explicit list
 (``topics``: name -> message class, subscribed at once, so a lockstep run loses nothing) and,
 with ``discover``, from the graph: every topic under the ``scope`` prefixes that appears later
 (its QoS follows the publishers': a transient-local publisher gets a transient-local
@@ -41,8 +42,11 @@ class McapRecorder(_node_base()):
 
     def __init__(self, path: str, topics: dict | None = None, latched=(), scope=(), strip_prefix: str = "",
                  discover: bool = True, discover_period: float = 0.5, node_name: str = "mcap_recorder",
-                 exclude_suffixes=EXCLUDED_SUFFIXES, **kwargs):
+                 exclude_suffixes=EXCLUDED_SUFFIXES, log_clock: str = "node", **kwargs):
         super().__init__(node_name, **kwargs)
+        if log_clock not in ("node", "system"):
+            raise RecordingError(f"log_clock: {log_clock!r} is not node or system")
+        self.log_clock = log_clock
         self.exclude_suffixes = tuple(exclude_suffixes)
         from rclpy.clock import Clock, ClockType  # noqa: PLC0415
 
@@ -78,7 +82,10 @@ class McapRecorder(_node_base()):
                          else DurabilityPolicy.VOLATILE)
         name = self.recorded_name(topic)
         cid = self.file.channel(name, type_name(cls), transient_local, reliable)
-        f, clock = self.file, self.get_clock()
+        f = self.file
+        from rclpy.clock import Clock, ClockType  # noqa: PLC0415
+
+        clock = self.get_clock() if self.log_clock == "node" else Clock(clock_type=ClockType.SYSTEM_TIME)
 
         def cb(data, name=name, cid=cid):
             f.write(name, cid, data, clock.now().nanoseconds)

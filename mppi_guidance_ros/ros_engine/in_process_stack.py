@@ -158,6 +158,7 @@ class InProcessStack:
         scope = [ns if ns != "/" else "/", rec.resolve_topic_name("/clock"), rec.resolve_topic_name("/diagnostics")]
         return McapRecorder(self.record, topics=topics, scope=scope,
                             strip_prefix=self.namespace if self.isolate else "",
+                            log_clock="system" if self.mode == "realtime" else "node",   # (real time: the date)
                             parameter_overrides=_overrides({}, lean=self.lean), cli_args=remap, **common)
 
     def drain_recording(self, timeout: float = 3.0) -> bool:
