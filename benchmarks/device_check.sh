@@ -38,8 +38,8 @@ PYTHONPATH=. timeout 120 python3 benchmarks/bench_mppi.py --device cuda --backen
   --horizons 20,100 --variants plain,roll,corr,sg9,rate,vehicle --json $OUT/variants.json > $OUT/variants.txt 2>&1
 MPPI_CUDA_GROUP=1 PYTHONPATH=. timeout 60 python3 benchmarks/bench_mppi.py --device cuda --backends kernel \
   --samples 1024,4096 --horizons 20,100 --variants plain,sg9 --json $OUT/variants_g1.json > $OUT/variants_g1.txt 2>&1
-tail -30 $OUT/variants.txt $OUT/variants_g1.txt
+tail -n 30 $OUT/variants.txt $OUT/variants_g1.txt
 if [ "${KV:-0}" = 1 ]; then
   PYTHONPATH=. timeout 60 python3 benchmarks/bench_kernel_variants.py --out /tmp/kv --old ../old/mppi_guidance_ros/core/kernels --quick > $OUT/kv.txt 2>&1
-  tail -30 $OUT/kv.txt
+  tail -n 30 $OUT/kv.txt
 fi

@@ -138,3 +138,21 @@ def test_a_campaigns_vehicle_overrides_the_scenarios_and_its_replays_fly_it_agai
     a = build_parser().parse_args(["--campaign-file", "missions", "--flights", "3", "--vehicle", "realistic",
                                    "--output", "x"])
     assert replay_args(a, spec)[-2:] == ["--vehicle", "realistic"]
+
+
+@pytest.mark.parametrize("veh", [REALISTIC, RollDynamics(0.3, 0.0, 30.0), RollDynamics(0.0, 45.0, 0.0)])
+def test_one_plans_flown_sequence_in_numbers_equals_the_array_form(veh):
+    """A prediction's one plan is flown with plain floats (the bank angle carried); the array form recomputes the
+    bank from the acceleration at every step: the same to rounding, and numbers through achieved too."""
+    import numpy as np  # noqa: PLC0415
+
+    u = np.random.default_rng(3).normal(0.0, 15.0, 80)
+    many = veh.flown_sequence(np.full(3, 4.0), np.repeat(u[:, None], 3, axis=1), 0.02)   # (N, 3): the array form
+    for one in (veh.flown_sequence(4.0, u, 0.02), veh.flown_sequence(4.0, u[:, None], 0.02)[:, 0]):
+        np.testing.assert_allclose(one, many[:, 0], rtol=0, atol=1e-12)
+    a, seq = 4.0, []
+    for c in u:
+        a = veh.achieved(a, float(c), 0.02)
+        seq.append(a)
+    assert isinstance(a, float)
+    np.testing.assert_allclose(seq, many[:, 1], rtol=0, atol=1e-12)

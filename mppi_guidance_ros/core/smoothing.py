@@ -33,16 +33,25 @@ class PlanSmoother:
 
     def reset(self) -> None:
         self.history = np.zeros(self.window // 2)
+        self._kernel = self.weights[::-1].copy()
+        self._x = None   # the filter's input: history | plan | its last value held
 
     def smooth(self, plan) -> np.ndarray:
         """The smoothed plan ``(N,)`` (float64 NumPy) of ``plan`` (N,)."""
         h = self.window // 2
         u = np.asarray(plan, dtype=np.float64)
-        x = np.concatenate([self.history, u, np.full(h, u[-1])])
+        n = u.shape[0]
+        if self._x is None or self._x.shape[0] != n + 2 * h:
+            self._x = np.empty(n + 2 * h)
+        x = self._x
+        x[:h] = self.history
+        x[h:h + n] = u
+        x[h + n:] = u[-1]
         # correlate with the weights: out[i] = sum_j w[j] x[i + j], the window centred on plan element i
-        return np.convolve(x, self.weights[::-1], mode="valid")
+        return np.convolve(x, self._kernel, mode="valid")
 
     def given(self, command: float) -> None:
         """The command the controller gave (the history's newest)."""
         if self.history.size:
-            self.history = np.append(self.history[1:], float(command))
+            self.history[:-1] = self.history[1:]
+            self.history[-1] = float(command)

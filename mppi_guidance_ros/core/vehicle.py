@@ -56,6 +56,8 @@ class RollDynamics:
         (NumPy or CuPy: the array module of ``a_cmd``)."""
         if not self.active:
             return a_cmd
+        if not hasattr(a_cmd, "shape") and not hasattr(a_prev, "shape"):   # numbers: without the array module
+            return float(self._flown_list(float(a_prev), [float(a_cmd)], dt)[0])
         xp = get_array_module(a_cmd) if hasattr(a_cmd, "shape") else np
         phi = xp.arctan(xp.asarray(a_prev, dtype=xp.float64) / G0)
         phic = xp.arctan(xp.asarray(a_cmd, dtype=xp.float64) / G0)
@@ -78,12 +80,29 @@ class RollDynamics:
                 math.radians(self.rate_max_deg) * dt if self.rate_max_deg > 0 else math.inf,
                 math.radians(self.roll_max_deg) if self.roll_max_deg > 0 else math.inf)
 
+    def _flown_list(self, a0: float, commands, dt: float) -> list:
+        """:meth:`achieved` step by step over one sequence of numbers, the bank angle carried (as the fused
+        kernels do; the same to rounding): plain floats, ~50x faster than the array form for one plan."""
+        k, rate, bank = self.step_constants(dt)
+        atan, tan = math.atan, math.tan
+        phi = atan(a0 / G0)
+        out = []
+        for c in commands:
+            d = (min(max(atan(c / G0), -bank), bank) - phi) * k
+            phi += min(max(d, -rate), rate)
+            out.append(G0 * tan(phi))
+        return out
+
     def flown_sequence(self, a0, commands, dt: float):
         """The accelerations flown ``(N, ...)`` over N steps of ``dt`` under ``commands`` ``(N, ...)`` (NumPy or
         CuPy), from the flown ``a0`` (a number or an array of a step's shape): the rollouts' model of this
         vehicle (:meth:`achieved` step by step). Without dynamics, ``commands`` itself."""
         if not self.active:
             return commands
+        if isinstance(commands, np.ndarray) and commands.size == commands.shape[0] and np.ndim(a0) == 0:
+            # one plan (N,) or (N, 1) on the host (a prediction): numbers, not arrays, step by step
+            flown = self._flown_list(float(a0), commands.reshape(-1).tolist(), dt)
+            return np.asarray(flown, dtype=commands.dtype).reshape(commands.shape)
         xp = get_array_module(commands)
         out = xp.empty_like(commands)
         a = a0
