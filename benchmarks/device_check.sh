@@ -9,7 +9,7 @@
 # Writes $OUT/tests.txt, $OUT/bench.txt (nvidia-smi, bench_gpu closed loop of both trees, the array path's paper
 # preset left out), $OUT/variants.txt and .json (bench_mppi's flyable-command variants on the kernel) and, with KV=1,
 # $OUT/kv.txt (bench_kernel_variants with the earlier kernel sources, where their struct Prm is this host's).
-# TEST_S bounds the tests [s].
+# TEST_S bounds the tests [s]; TESTS replaces the test files; BENCH_ROUNDS=0 leaves the closed-loop comparison out.
 set -u
 cd "$(dirname "$(readlink -f "$0")")/.."
 python3 -m pip install -q --no-index --no-deps --no-compile .whl/*.whl > /tmp/pip.txt 2>&1 || tail -3 /tmp/pip.txt
@@ -19,14 +19,16 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$((RANDOM%102)) PYT
 T0=$(date +%s)
 cd out/head   # the committed tree (HEAD), not the working tree's edits in progress
 export PYTHONPATH=$PWD
-timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider test/test_cost_terms.py test/test_gpu_backend.py \
-  test/test_kernel_package.py test/test_wind_gpu.py test/test_reliability_gpu.py test/test_settings_table.py \
-  test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py test/test_plan_margin.py test/test_peak_substeps.py test/test_rollout_vehicle.py test/test_jit_backend.py test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py \
+TESTS=${TESTS:-"test/test_cost_terms.py test/test_gpu_backend.py test/test_kernel_package.py test/test_wind_gpu.py \
+  test/test_reliability_gpu.py test/test_settings_table.py test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py \
+  test/test_plan_margin.py test/test_peak_substeps.py test/test_rollout_vehicle.py test/test_jit_backend.py \
+  test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py"}
+timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider $TESTS \
   > $OUT/tests.txt 2>&1
 echo "tests rc=$? $(( $(date +%s) - T0 )) s" >> $OUT/tests.txt
 tail -5 $OUT/tests.txt
 cd ../..
-for round in 1; do
+for round in $(seq 1 ${BENCH_ROUNDS:-1}); do
   for tree in new old; do
     P=out/head; [ $tree = old ] && P=out/old
     echo "=== $tree round $round" >> $B
