@@ -1,7 +1,7 @@
 """The fused CUDA kernel's flyable-command settings against the float64 array path: the rollouts' roll model
 (``mppi.roll_*``), the command-rate term, smoothed sampling (``mppi.noise_correlation``) and the plan's
-Savitzky-Golay smoothing (``mppi.savgol_*``; its own tests are in test_smoothing.py), in both kernel layouts (one
-thread per sample, and G lanes per sample: the recurrences carried or scanned across the lanes).
+Savitzky-Golay smoothing (``mppi.savgol_*``; its own tests are in test_smoothing.py), and the layout the kernel
+flies them in (one thread per sample, whatever the sizes would pick).
 
 The CUDA tests skip with the reason from ``cuda_status()`` where CuPy or a CUDA device is absent (CI); the
 arithmetic of the rollout is also checked on the host, compiled as plain C++ (test_kernel_package.py).
@@ -71,16 +71,16 @@ def _assert_costs_close(S_ker, S_ref, rtol=5e-5, max_outliers=0.002):
     assert np.mean(rel > rtol) <= max_outliers, (np.mean(rel > rtol), rel.max())
 
 
-@pytest.mark.parametrize("group", [1, 8, 32])
+@pytest.mark.parametrize("group", [1, 8])
 @pytest.mark.parametrize("model", sorted(ROLL_MODELS))
 @pytest.mark.parametrize("scene", sorted(SCENES))
 def test_kernel_rollouts_with_the_roll_model_equal_numpy(scene, model, group):
     """The commands flown through the roll model from the flown acceleration a0 (the bank angle in the
-    inputs), in both layouts (G lanes: the bank carried step by step across the lanes)."""
+    inputs); asked for 8 lanes per sample the kernel flies one thread per sample (the model is a recurrence)."""
     path, state = SCENES[scene]
     cfg = _config(**ROLL_MODELS[model])
     ref, ker = _pair("wind_track", path, cfg, group=group)
-    assert ker._kernel.group == group
+    assert ker._kernel.group == 1
     rng = np.random.default_rng(zlib.crc32(f"roll/{scene}/{model}".encode()))
     target = _target(path, state)
     u = _f32(rng.normal(0.0, 5.0, cfg.horizon))
@@ -95,12 +95,11 @@ def test_kernel_rollouts_with_the_roll_model_equal_numpy(scene, model, group):
     assert np.median(np.abs(ideal.rollout_costs(state, target, WIND, u, noise)[0] - S_ref) / np.abs(S_ref)) > 1e-3
 
 
-@pytest.mark.parametrize("group", [1, 4, 32])
 @pytest.mark.parametrize("scene", sorted(SCENES))
-def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene, group):
+def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene):
     path, state = SCENES[scene]
     cfg = _config(roll_time_constant=0.3)
-    ref, ker = _pair({"cost": "wind_track", "command_rate": 0.05}, path, cfg, group=group)
+    ref, ker = _pair({"cost": "wind_track", "command_rate": 0.05}, path, cfg)
     rng = np.random.default_rng(zlib.crc32(f"rate/{scene}".encode()))
     target = _target(path, state)
     u = _f32(rng.normal(0.0, 5.0, cfg.horizon))
@@ -114,8 +113,7 @@ def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene, grou
     assert np.median(np.abs(costs[1] - costs[0]) / np.abs(costs[0])) > 1e-4
 
 
-@pytest.mark.parametrize("variant", [{}, {"noise": "regen"}, {"noise": "kept"}, {"noise": "stored"}, {"group": 2},
-                                     {"group": 8}, {"group": 32}])
+@pytest.mark.parametrize("variant", [{}, {"noise": "regen"}, {"noise": "kept"}, {"noise": "stored"}, {"group": 8}])
 @pytest.mark.parametrize("corr", [0.6, 0.95])
 def test_kernel_smoothed_sampling_equals_numpy_on_its_own_noise(corr, variant):
     """The kernel's Philox noise smoothed along time as the array path's (array_engine.correlate), the
@@ -143,20 +141,21 @@ def test_kernel_smoothed_sampling_equals_numpy_on_its_own_noise(corr, variant):
         np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0,
                                    atol=2e-3 * cfg.noise_sigma)
         u_ref = np.r_[res.control_sequence[1:], res.control_sequence[-1]]   # follow the kernel
+    assert k.group == 1
 
 
-def test_the_settings_switch_on_and_off_at_run_time_in_the_g_lane_layout():
-    """A kernel of 8 lanes per sample with the roll model, smoothed sampling and the rate term switched on and off
-    between steps (update_config): each step equals the array path's on the kernel's own noise."""
+def test_the_layout_follows_the_settings_at_run_time():
+    """A kernel sized for 8 lanes per sample runs one thread per sample while the roll model is on, and its
+    lanes again once it is off; each step equals the array path's on the kernel's own noise."""
     path, state = SCENES["corner"]
     cfg = _config(samples=1024, horizon=40)
     ref, ker = _pair("wind_track", path, cfg, seed=2)
     k = ker._kernel
-    assert k.group > 1
     target = _target(path, state)
+    groups = []
     u_ref = np.zeros(cfg.horizon)
-    for over in ({}, {"roll_time_constant": 0.5, "noise_correlation": 0.7}, {"roll_rate_max_deg": 40.0}, {}):
-        c = _config(samples=1024, horizon=40, **over)
+    for step, roll in enumerate((0.0, 0.5, 0.5, 0.0)):
+        c = _config(samples=1024, horizon=40, roll_time_constant=roll)
         ker.update_config(c)
         ref.update_config(c)
         nz = k.sample_noise(0).get().astype(np.float64)
@@ -164,9 +163,11 @@ def test_the_settings_switch_on_and_off_at_run_time_in_the_g_lane_layout():
         S_ref, du = ref.rollout_costs(state, target, WIND, u_ref, nz, a0)
         u_ref, _ = ref.update_sequence(u_ref, du, S_ref)
         res = ker.command(state, target, WIND)
+        groups.append(k.group)
         np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0,
                                    atol=2e-3 * cfg.noise_sigma)
         u_ref = np.r_[res.control_sequence[1:], res.control_sequence[-1]]
+    assert groups[1:3] == [1, 1] and groups[0] == groups[3] > 1
 
 
 def test_the_vehicle_preset_flies_in_closed_loop_on_the_kernel_as_on_the_jit():

@@ -47,12 +47,16 @@ def test_the_config_carries_the_model_and_validates_it_by_name():
 
 
 def test_every_single_flight_engine_flies_the_model_and_the_batched_engines_refuse_it_by_name():
+    from mppi_guidance_ros.core.fused_params import serial_features  # noqa: PLC0415
+
     cfg = MPPIConfig(roll_time_constant=0.5, noise_correlation=0.5, savgol_window=5)
     assert not refused_values(cfg, "kernel") and not refused_values(cfg, "jit")
     for engine in ("batched_cpu", "batched_cuda"):
         assert set(refused_values(cfg, engine)) == {"roll_time_constant", "noise_correlation", "savgol_window"}
-    assert not refused_values(cost_from_config({"cost": "wind_track", "command_rate": 0.01}, V, R_LA, 2.0),
-                              "kernel", group="cost")
+    m = _mppi("array", cost={"cost": "wind_track", "command_rate": 0.01}, roll_time_constant=0.5)
+    # the CUDA kernel flies these in its one-thread-per-sample layout only
+    assert serial_features(m) == ["roll model (mppi.roll_*)", "cost.command_rate"]
+    assert serial_features(_mppi("array")) == []
 
 
 def test_a_run_time_change_to_a_refused_setting_is_refused_and_changes_nothing(monkeypatch):

@@ -149,6 +149,16 @@ def terms_mask(prm) -> int:
     return sum(bit for name, bit in TERM_BITS if float(p[name]) != 0.0)
 
 
+def serial_features(m) -> list:
+    """What of an ``MPPI`` only the one-thread-per-sample layout flies (``mppi_iter``; the G-lane layout runs
+    the time steps in parallel and has none of these recurrences): setting names, empty where none is on."""
+    c = m.config
+    out = [n for n, on in (("roll model (mppi.roll_*)", c.rollout_vehicle.active),
+                           ("mppi.noise_correlation", c.noise_correlation != 0.0),
+                           ("cost.command_rate", m.cost.command_rate != 0.0)) if on]
+    return out
+
+
 def default_group(samples: int, horizon: int) -> int:
     """Lanes per sample G: the largest power of two <= min(32, N) with K G <= 2^15 (N <= 32) or
     2^16 (longer horizons) -- the best or within 5 % of the best measured on H100 over

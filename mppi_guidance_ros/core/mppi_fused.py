@@ -28,6 +28,10 @@ Two layouts of the same function (``group`` G, chosen from K and N by :func:`def
   of the target rule and the costs run in parallel over time, and only the target's
   ``(segment, s)`` is carried step by step; ``du`` stays in shared memory.
 
+The roll model of the rollouts' vehicle, the command-rate term and smoothed sampling are step-by-step
+recurrences along the horizon: where any is on (:func:`serial_features`) the host runs ``mppi_iter``,
+whatever the sizes.
+
 Per control step the host writes the state/target/wind/iteration, the acceleration flown now and the
 command given last (56 bytes, pinned, one copy node) and the last kernel writes the ``N + 3`` result
 floats straight into mapped pinned host memory; the step (copy, ``iterations`` kernels) is replayed as one
@@ -59,8 +63,8 @@ import numpy as np
 
 from .backend import DeviceError
 from .fused_params import (GROUPS, INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, MODE_OF_NOISE, NOISE_MODES, PRM_DTYPE,
-                           ZERO_COPY, build_parameters, compiled_module, default_block, default_group, smem_bytes,
-                           value_grid_array, wrap_heading)
+                           ZERO_COPY, build_parameters, compiled_module, default_block, default_group, serial_features,
+                           smem_bytes, value_grid_array, wrap_heading)
 from .validation import ConfigError
 from .vehicle import G0
 
@@ -74,7 +78,7 @@ class FusedMPPIKernel:
     (object identity plus the cost's fields are compared, a few microseconds).
 
     Options (benchmarks): ``group`` lanes per sample, 1 (one thread per sample) to 32 (env
-    ``MPPI_CUDA_GROUP``); ``block`` threads per block (env ``MPPI_CUDA_BLOCK``); ``graph`` (replay
+    ``MPPI_CUDA_GROUP``; with :func:`serial_features` on, 1 whatever is asked); ``block`` threads per block (env ``MPPI_CUDA_BLOCK``); ``graph`` (replay
     each control step as a CUDA graph); ``zero_copy`` ``results`` | ``none`` | ``all`` (what the
     kernels access in mapped pinned host memory); ``noise`` ``regen`` | ``stored``
     | ``kept`` | ``auto`` (group 1 only; ``auto``: ``kept`` -- du in shared memory for the update
@@ -116,7 +120,8 @@ class FusedMPPIKernel:
         self._fn_noise = self._mod.get_function("gen_noise")
         self._stream = cp.cuda.Stream(non_blocking=True)
         K, N = self.K, self.N
-        self._init_layout(self._want_group)
+        self.group = None
+        self._set_layout(1 if serial_features(mppi) else self._want_group)
         with self._stream:
             self._prm = cp.zeros(PRM_DTYPE.itemsize // 4, dtype=cp.uint32)
             # the inputs and the nominal sequence side by side: with the plan's smoothing the host's warm start
@@ -150,8 +155,13 @@ class FusedMPPIKernel:
         self._stream.synchronize()
 
     # -- configuration -----------------------------------------------------------------------
-    def _init_layout(self, group: int):
-        """Lanes per sample ``group``: its block, grid, kernels and partial rows."""
+    def _set_layout(self, group: int):
+        """Lanes per sample ``group``, its block, grid, kernels and partial rows (a change recaptures the graphs)."""
+        if group == self.group:
+            return
+        if self.group is not None:
+            _LOG.info("MPPI kernel: %s", "one thread per sample: " + ", ".join(serial_features(self.mppi))
+                      if group == 1 else f"{group} lanes per sample again")
         block = self._want_block or default_block(self.K, group)
         if block % group:
             raise ConfigError(f"block: {block} threads do not hold whole samples of {group} lanes")
@@ -166,6 +176,8 @@ class FusedMPPIKernel:
         with self._stream:
             self._part = self.cp.zeros(grid * (self.N + 4), dtype=self.cp.float32)
         self.group, self.block, self.spb, self.grid, self._fn = group, block, spb, grid, fn
+        self._graphs = {}
+        self._cfg = None   # the shared memory and the noise mode follow the layout: _sync_config again
 
     @staticmethod
     def _signature(m):
@@ -189,6 +201,10 @@ class FusedMPPIKernel:
         c, path = m.config, m.path
         if (c.samples, c.horizon) != (self.K, self.N):
             raise ConfigError("samples/horizon: structural sizes are fixed after construction")
+        serial = serial_features(m)
+        if serial and self._want_group != 1 and self.noise in ("stored", "kept"):  # pragma: no cover - guarded above
+            raise ConfigError(f"noise: {self.noise!r} with group {self._want_group}")
+        self._set_layout(1 if serial else self._want_group)
         prm, geo = build_parameters(m)
         geo_zones = int(prm[0]['NZ'])
         gsz = geo.size + (geo.size & 1)

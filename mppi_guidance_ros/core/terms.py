@@ -91,7 +91,7 @@ TERMS: tuple[Term, ...] = (
     Term("command_rate", ("command_rate",), ("control", "previous_command"),
          {"cost": "weights", "path_distance": 1.0, "command_rate": 0.05},
          kernel=("w_rate",), pack=lambda cm: dict(w_rate=cm.command_rate), bit=512,
-         note="the previous command: the inputs' u_prev, then each step's (the G-lane layout: the lane before's)"),
+         note="the kernel's one-thread-per-sample layout carries the previous command (the host picks it)"),
     Term("progress", ("progress", "progress_reference", "airspeed"), ("ground_velocity", "segment_direction"),
          {"cost": "weights", "path_distance": 0.5, "progress": {"weight": 2.0, "reference": "path"}},
          kernel=("w_prog", "prog_target", "cost_V"), pack=_prog, bit=32),

@@ -914,9 +914,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
 // the speculative first pass of the target rule and the costs run in parallel over time; only
 // the target's state (seg, s) is carried step by step, redundantly on the G lanes, with the
 // full rule where a segment switch happens. du stays in shared memory for the update.
-// The step-by-step recurrences across the lanes: smoothed sampling (an affine map per step, scanned over the
-// chunk), the roll model (its bank angle carried step by step, as the target is: it has limits) and the
-// command-rate term (the lane before's command, the previous chunk's last, or Inp.u_prev).
+// Not here: the roll model, the command-rate term and smoothed sampling (step-by-step recurrences; the host
+// runs mppi_iter where any is on, mppi_fused.serial_features).
 // MODE 0: Philox noise; 2: noise from `noise`; 3: costs from `Sin`, noise from `noise`.
 // Dynamic shared memory: geometry (gsz) | du (SPB * N) | e (SPB, padded) | N (+ pad) | nwarp * 128.
 template <int G>
@@ -988,9 +987,6 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     float pk = 0.0f, pxN = 0.0f, pyN = 0.0f, psiN = 0.0f;  // cost_to_go: this lane's peak; the last state
     float pxl = 0.0f, pyl = 0.0f;  // the previous chunk's last state (relative to the start; the peak's chords)
     int segl = -1;                 // and its nearest segment (-1: the start's, not computed)
-    float ecarry = 0.0f;           // smoothed sampling: the previous chunk's last noise value
-    float phi = inp->phi0;         // the roll model: the bank angle after the previous chunk (every lane)
-    float vlast = inp->u_prev;     // the command-rate term: the previous chunk's last command
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
       const bool vt = t < N;
@@ -1002,19 +998,7 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         float z0, z1;
         box_muller((t & 2) ? o2 : o0, (t & 2) ? o3 : o1, z0, z1);
         n = P.sigma * ((t & 1) ? z1 : z0);
-        const bool fixed = k < P.n_sat + 2 * P.n_pre;
-        if (fixed) n = t < saturated_steps(P, k) ? saturated_noise(P, k) : 0.0f;
-        if (P.nz_c != 0.0f) {  // smoothed sampling: e_t = c e_(t-1) + b n_t (e_0 = n_0), scanned (P is uniform)
-          float A = t == 0 ? 0.0f : P.nz_c, B = t == 0 ? n : P.nz_b * n;   // this step's map e -> A e + B
-#pragma unroll
-          for (int d = 1; d < G; d <<= 1) {  // inclusive scan of the maps (every lane: no divergence)
-            const float Au = __shfl_up_sync(0xffffffffu, A, d, G), Bu = __shfl_up_sync(0xffffffffu, B, d, G);
-            if (lig >= d) { B = A * Bu + B; A = A * Au; }
-          }
-          const float e = A * ecarry + B;
-          ecarry = gget<G>(e, G - 1);
-          if (!fixed) n = e;   // (the saturated samples are not filtered)
-        }
+        if (k < P.n_sat + 2 * P.n_pre) n = t < saturated_steps(P, k) ? saturated_noise(P, k) : 0.0f;
       } else {
         n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
       }
@@ -1026,22 +1010,8 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       sdu2 += du * du;
       sudu += ut * du;
       suu += ut * ut;
-      float vf = v;  // the acceleration flown
-      if (P.roll) {  // the roll model: the bank angle step by step over the chunk (limits: no scan)
-        const float pc = fminf(fmaxf(atan2f(v, MPPI_G0), -P.roll_max), P.roll_max);
-        float my_phi = phi;
-        for (int j = 0; j < G; ++j) {
-          const float d = (gget<G>(pc, j) - phi) * P.roll_k;
-          phi += fminf(fmaxf(d, -P.roll_rate), P.roll_rate);
-          if (lig == j) my_phi = phi;
-        }
-        vf = MPPI_G0 * tanf(my_phi);
-      }
-      const float vup = __shfl_up_sync(0xffffffffu, v, 1, G);   // (every lane shuffles: no divergence)
-      const float vprev = lig == 0 ? vlast : vup;                 // the command-rate term's previous command
-      vlast = gget<G>(v, G - 1);
       // exact arc, prefix sums over the chunk
-      const float h = vt ? vf * P.dtV : 0.0f;
+      const float h = vt ? v * P.dtV : 0.0f;
       const float Hs = gscan<G>(h, lig) + Hc;
       const float psi = psi0 + Hs;
       const float mid = psi - 0.5f * h;
@@ -1101,7 +1071,6 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
         q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, my_lo, v, inp->wx, inp->wy,
                               ctg ? &dp : 0, ctg ? &ps : 0);
-        if (MPPI_HAS(MPPI_T_RATE) && P.w_rate != 0.0f) q += P.w_rate * (v - vprev) * (v - vprev);
         const float ex = px - g.fx, ey = py - g.fy;
         done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
       }
