@@ -36,7 +36,8 @@ Per control step the host writes the state/target/wind/iteration, the accelerati
 command given last (56 bytes, pinned, one copy node) and the last kernel writes the ``N + 3`` result
 floats straight into mapped pinned host memory; the step (copy, ``iterations`` kernels) is replayed as one
 CUDA graph. With the plan's smoothing (``savgol_window``) the host smooths the result and writes the next
-warm start into pinned memory beside the inputs, and the next step's one copy node takes both (no wait). The predicted optimal trajectory is computed on the host from those N controls by
+warm start into pinned memory, which the next step's graph copies in ahead of its kernels (one more copy
+node, no wait). The predicted optimal trajectory is computed on the host from those N controls by
 :meth:`MPPI.predict <mppi_guidance_ros.core.mppi.MPPI.predict>` (the CPU code, so it is the reference's own).
 
 The device code is the CUDA file ``core/kernels/mppi_fused.cu``; its host contract (the source, the
@@ -124,21 +125,18 @@ class FusedMPPIKernel:
         self._set_layout(1 if serial_features(mppi) else self._want_group)
         with self._stream:
             self._prm = cp.zeros(PRM_DTYPE.itemsize // 4, dtype=cp.uint32)
-            # the inputs and the nominal sequence side by side: with the plan's smoothing the host's warm start
-            # goes in with the inputs, in their one copy node
-            iw = INP_DTYPE.itemsize // 4
-            self._inpU = cp.zeros(iw + N, dtype=cp.uint32)
-            self._inp = self._inpU[:iw]
-            self._U = self._inpU[iw:].view(cp.float32)
+            self._inp = cp.zeros(INP_DTYPE.itemsize // 4, dtype=cp.uint32)
+            self._U = cp.zeros(N, dtype=cp.float32)
             self._S = cp.zeros(K, dtype=cp.float32)
             self._counter = cp.zeros(1, dtype=cp.uint32)
             self._res = cp.zeros(N + 4, dtype=cp.float32)
             self._noise_buf = cp.zeros(N * K, dtype=cp.float32) if self.mode == 1 else self._S
-        self._inp_mem = cp.cuda.alloc_pinned_memory(INP_DTYPE.itemsize + N * 4)   # inputs | the host's warm start
+        self._inp_mem = cp.cuda.alloc_pinned_memory(INP_DTYPE.itemsize)
         self._inp_host = np.frombuffer(self._inp_mem, INP_DTYPE, 1)
-        self._U_host = np.frombuffer(self._inp_mem, np.float32, N, offset=INP_DTYPE.itemsize)
         self._res_mem = cp.cuda.alloc_pinned_memory((N + 4) * 4)
         self._res_host = np.frombuffer(self._res_mem, np.float32, N + 4)
+        self._U_mem = cp.cuda.alloc_pinned_memory(N * 4)   # the next warm start, where the host smooths the plan
+        self._U_host = np.frombuffer(self._U_mem, np.float32, N)
         self._U_host[:] = 0.0
         self._host_plan = False   # whether the last step's warm start came from the host (_U_host)
         self._iter = 0
@@ -252,10 +250,10 @@ class FusedMPPIKernel:
         rt = self.cp.cuda.runtime
         s = self._stream.ptr
         inp, res = self.step_pointers()
-        if self.zero_copy != "all" or upload:   # (zero_copy 'all' and the host's plan: the plan alone)
-            size = (INP_DTYPE.itemsize if self.zero_copy != "all" else 0) + (self.N * 4 if upload else 0)
-            off = 0 if self.zero_copy != "all" else INP_DTYPE.itemsize
-            rt.memcpyAsync(self._inpU.data.ptr + off, self._inp_mem.ptr + off, size, rt.memcpyHostToDevice, s)
+        if self.zero_copy != "all":
+            rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, INP_DTYPE.itemsize, rt.memcpyHostToDevice, s)
+        if upload:
+            rt.memcpyAsync(self._U.data.ptr, self._U_mem.ptr, self.N * 4, rt.memcpyHostToDevice, s)
         for j in range(iters):
             self._launch(self.mode, self._U, self._noise_buf, self._S, self._S, res, j, int(j == iters - 1), inp)
         if self.zero_copy == "none":
@@ -338,7 +336,7 @@ class FusedMPPIKernel:
         return self.finish_step()
 
     def set_next_plan(self, seq) -> None:
-        """The warm start of the next step: ``seq`` (N,) shifted, copied in with the next step's inputs (no wait;
+        """The warm start of the next step: ``seq`` (N,) shifted, copied in by the next step's graph (no wait;
         the host's pinned copy is free once :meth:`finish_step` has returned)."""
         u = self._U_host
         u[:-1] = seq[1:]
