@@ -27,6 +27,7 @@ parallel CPU backend (Numba, ``backend='jit'``) in :mod:`mppi_guidance_ros.core.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -181,9 +182,10 @@ class MPPIConfig:
         rollouts and the command clip to ``a_max``; see :meth:`MPPI.rollout_costs`."""
         return self.a_max * (1.0 + self.plan_margin)
 
-    @property
+    @functools.cached_property
     def rollout_vehicle(self) -> RollDynamics:
-        """The vehicle the rollouts fly (``roll_*``; :data:`~mppi_guidance_ros.core.vehicle.IDEAL`: the paper's)."""
+        """The vehicle the rollouts fly (``roll_*``; :data:`~mppi_guidance_ros.core.vehicle.IDEAL`: the paper's); built
+        once per config (every control step reads it)."""
         return RollDynamics(self.roll_time_constant, self.roll_rate_max_deg, self.roll_max_deg)
 
     @property
