@@ -28,11 +28,11 @@
     rewarm_wind: 0.5            # [m/s] warm up again (warmup_iterations) when the wind estimate moves this far
     plan_margin: 0.2            # the plan may reach 20 % past a_max (samples and commands are clipped to a_max)
     roll_time_constant: 0.0     # [s] the rollouts' roll model (core/vehicle.py): set these three to the vehicle's roll
-    roll_rate_max_deg: 0.0      # [deg/s]   loop (config/vehicle.yaml does); 0: the paper's vehicle. CPU backends only
-    roll_max_deg: 0.0           # [deg]     (on CUDA, backend auto then runs the CPU jit)
+    roll_rate_max_deg: 0.0      # [deg/s]   loop (config/vehicle.yaml does); 0: the paper's vehicle
+    roll_max_deg: 0.0           # [deg]
     noise_correlation: 0.0      # smoothed sampling: each sample's noise an autoregression over the horizon (0: white)
-    savgol_window: 0            # the plan smoothed by a Savitzky-Golay filter of this many values (odd; 0: off). CPU
-    savgol_order: 2             #   backends only, as the roll model
+    savgol_window: 0            # the plan smoothed by a Savitzky-Golay filter of this many values (odd; 0: off;
+    savgol_order: 2             #   config/vehicle.yaml smooths: docs/RESULTS.md)
     cost:
       type: robust              # robust (the shipped preset; the weights below are its terms) | weights | pursuit (eq. 12) | complex (eq. 13)
       gain: 2.0                 # pursuit gain k in the pursuit-effort term
@@ -45,7 +45,7 @@
       heading_form: abs         # abs | squared
       pursuit_effort: 0.0
       control_effort: 0.0
-      command_rate: 0.0         # [1/(m/s^2)^2] (a_t - a_(t-1))^2 per rollout step (CPU backends only)
+      command_rate: 0.0         # [1/(m/s^2)^2] (a_t - a_(t-1))^2 per rollout step
       progress: 1.0             # shortfall of the along-track (or towards-target) ground speed
       progress_reference: path  # path | target
       corridor: 0.0             # [1/m^2] w max(0, d - corridor_width)^2 (see docs/RESULTS.md "Wind envelope")

@@ -25,8 +25,8 @@
     roll_time_constant: 0.5     # [s]
     roll_rate_max_deg: 60.0     # [deg/s]
     roll_max_deg: 0.0           # [deg] (0: the bank limited by a_max alone)
-    noise_correlation: 0.8      # smoothed sampling: each sample's noise correlated over about 5 steps
-    savgol_window: 9            # the plan's Savitzky-Golay smoothing over 9 values (the last commands, then the plan)
+    noise_correlation: 0.9      # smoothed sampling: each sample's noise correlated over about 10 steps
+    savgol_window: 15           # the plan's Savitzky-Golay smoothing over 15 values (the last commands, then the plan)
 /**/uav_simulator:
   ros__parameters:
     vehicle:

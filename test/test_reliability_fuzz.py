@@ -159,7 +159,7 @@ def _still_answers(h, node):
         h.spin_until(lambda: cmd.get_subscription_count(), what="subscription")
         steps = node.sim.steps
         m = AccelStamped()
-        m.header.frame_id = "base_link"
+        m.header.frame_id = node.params["base_frame"]   # (the fuzzing may have left another frame)
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(node.step_ns, 1_000_000_000)
         cmd.publish(m)
         h.spin_until(lambda: node.sim.steps == steps + 1, what="a step")

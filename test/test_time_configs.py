@@ -178,8 +178,8 @@ def test_the_vehicle_set_flies_the_controller_that_models_the_roll_loop_and_the_
     with _node_from_files(MppiControllerNode, ("mppi_controller.yaml", "vehicle.yaml"), "/uav8",
                           "-p", "device:=cpu") as node:
         assert node.get_parameter("use_sim_time").value is False
-        assert node.config.rollout_vehicle == REALISTIC and node.config.savgol_window == 9
-        assert node.config.noise_correlation == 0.8
+        assert node.config.rollout_vehicle == REALISTIC and node.config.savgol_window == 15
+        assert node.config.noise_correlation == 0.9
         m = node._new_mppi(Path([[0.0, 0.0], [50.0, 0.0]]))   # what a path builds
         try:
             assert m.smoother is not None and m.backend in ("jit", "array")

@@ -28,9 +28,9 @@ runs:
   - {name: l1, controller: l1, wind_estimate: ndo}
   - {name: pursuit, controller: pursuit}
   # the shipped MPPI for a vehicle with roll dynamics (config/campaigns/missions_vehicle.yaml, config/vehicle.yaml): its
-  # rollouts fly the realistic vehicle's roll loop (0.5 s, 60 deg/s), its noise is correlated over the horizon and its
-  # plan smoothed (Savitzky-Golay over 9 values)
+  # rollouts fly the realistic vehicle's roll loop (0.5 s, 60 deg/s), its noise is correlated over the horizon (0.9) and
+  # its plan smoothed (Savitzky-Golay over 15 values)
   - {name: mppi_vehicle, controller: mppi, wind_estimate: ndo,
-     mppi: {roll_time_constant: 0.5, roll_rate_max_deg: 60.0, noise_correlation: 0.8, savgol_window: 9}}
+     mppi: {roll_time_constant: 0.5, roll_rate_max_deg: 60.0, noise_correlation: 0.9, savgol_window: 15}}
   # the same smoothing on the paper's vehicle (config/campaigns/missions_smooth.yaml)
   - {name: mppi_smooth, controller: mppi, wind_estimate: ndo, mppi: {noise_correlation: 0.8, savgol_window: 9}}

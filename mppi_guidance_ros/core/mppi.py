@@ -136,6 +136,11 @@ def saturated_prefix_length(j: int, prefixes: int, horizon: int) -> int:
     return (j * horizon) // (prefixes + 1)
 
 
+@functools.lru_cache(maxsize=64)
+def _vehicle(tau: float, rate: float, bank: float) -> RollDynamics:
+    return RollDynamics(tau, rate, bank)
+
+
 def saturated_columns(config: "MPPIConfig", xp=np, dtype=np.float64):
     """The noise ``(N, n)`` of the ``n = config.n_saturated`` deterministic samples, which every
     backend draws in place of the Gaussian noise of samples ``0 .. n - 1``:
@@ -182,11 +187,11 @@ class MPPIConfig:
         rollouts and the command clip to ``a_max``; see :meth:`MPPI.rollout_costs`."""
         return self.a_max * (1.0 + self.plan_margin)
 
-    @functools.cached_property
+    @property
     def rollout_vehicle(self) -> RollDynamics:
-        """The vehicle the rollouts fly (``roll_*``; :data:`~mppi_guidance_ros.core.vehicle.IDEAL`: the paper's); built
-        once per config (every control step reads it)."""
-        return RollDynamics(self.roll_time_constant, self.roll_rate_max_deg, self.roll_max_deg)
+        """The vehicle the rollouts fly (``roll_*``; :data:`~mppi_guidance_ros.core.vehicle.IDEAL`: the paper's); one
+        object per set of values (every control step reads it)."""
+        return _vehicle(self.roll_time_constant, self.roll_rate_max_deg, self.roll_max_deg)
 
     @property
     def n_saturated(self) -> int:

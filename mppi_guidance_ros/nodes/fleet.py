@@ -32,9 +32,9 @@ first step after a cold start (``warmup_iterations``) are solved in separate cal
 On the CPU with ``backend: auto`` (numba importable) or ``jit``, each vehicle runs its own MPPI on the
 fused CPU kernel, one after the other within the tick (one vehicle's kernel already uses every
 core); vehicle ``i`` then flies exactly the commands of a single jit controller with seed ``i``, every
-setting included (the cost-to-go term with a grid worker per vehicle, the re-warm, the plan's margin). The
-batched solves (``backend: array`` on the CPU, the fused kernel on CUDA) refuse those three by name
-(``core/settings.py``, the rows' ``refused``).
+setting included (the cost-to-go term with a grid worker per vehicle, the re-warm, the plan's margin, the roll
+model and both smoothings). The batched solves (``backend: array`` on the CPU, the fused kernel on CUDA) refuse
+those by name (``core/settings.py``, the rows' ``refused``).
 
 Refused at start, with the reason (docs/NODES.md, "Fleet"): ``deadline_policy: adapt`` (the batch
 does not shrink its work), ``on_complete: loiter``, ``publish_candidates``, backend ``array`` on CUDA,
