@@ -21,6 +21,11 @@ ROS_PIP_PACKAGES := 'ros-jazzy-rclpy[fastrtps]==7.1.6' 'ros-jazzy-common-interfa
 	'numba==0.68.1' 'llvmlite==0.50.0'
 TEST_PIP_PACKAGES := 'pytest==9.2.0' 'hypothesis==6.173.3' 'sortedcontainers==2.4.0' 'iniconfig==2.3.1' \
 	'pluggy==1.7.0' 'packaging==26.4'
+# The optional Ray executor of the campaigns (setup.py extras_require["ray"]), tested in CI on a local instance.
+RAY_PIP_PACKAGES := 'ray==2.61.0' 'click==8.5.1' 'filelock==4.7.0' 'jsonschema==4.26.0' \
+	'jsonschema-specifications==2025.9.1' 'msgpack==1.2.4' 'protobuf==7.37.1' 'requests==2.34.2' 'attrs==26.1.0' \
+	'referencing==0.37.0' 'rpds-py==2026.9.1' 'certifi==2026.10.19.post1' 'charset-normalizer==3.5.3' 'idna==3.22' \
+	'urllib3==2.8.1' 'typing_extensions==4.16.0'
 
 .PHONY: venv demo test build bench clean distclean
 
@@ -42,7 +47,7 @@ $(VENV)/.stamp: setup.py package.xml
 	  fi; \
 	fi
 	$(VENV)/bin/python -m pip install --upgrade pip
-	$(VENV)/bin/python -m pip install $(ROS_PIP_PACKAGES) $(TEST_PIP_PACKAGES)
+	$(VENV)/bin/python -m pip install $(ROS_PIP_PACKAGES) $(TEST_PIP_PACKAGES) $(RAY_PIP_PACKAGES)
 	$(VENV)/bin/python -m pip install --no-build-isolation --no-deps -e .
 	@# The ROS wheels ship share/*/package.xml: keep colcon from crawling into the venv.
 	touch $(VENV)/COLCON_IGNORE

@@ -23,6 +23,7 @@ setup(
     install_requires=['setuptools', 'numpy', 'pyyaml', 'matplotlib', 'mcap', 'mcap-ros2-support', 'numba'],
     extras_require={
         'gpu': ['cupy-cuda12x'],
+        'ray': ['ray'],
         'test': ['pytest', 'hypothesis'],
     },
     zip_safe=True,

@@ -8,7 +8,8 @@ flew before it).
         [--gap 2.0] [--controller-args "-p device:=cpu ..."] [--sim-args "-p realtime_start:=at_once"]
 
 ``sim_first``: the simulator, then the target, the NDO and the controller ``--gap`` s apart (the controller last:
-its first start compiles the solver); ``sim_last``: the others first, the simulator last.
+its first start compiles the solver); ``sim_last``: the others first, the simulator last; ``random``: a random order
+of the four each flight (``--seed``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import random
 import shlex
 import sys
 import tempfile
@@ -57,7 +59,10 @@ def _xte(path: Path, xs, ys) -> float:
     return best
 
 
-def fly(install: str, order: str, gap: float, ctrl_args: list, sim_args: list, timeout: float, logs: str) -> dict:
+def fly(install: str, order, gap: float, ctrl_args: list, sim_args: list, timeout: float, logs: str) -> dict:
+    """One flight; ``order``: a name of :data:`ORDERS` or a tuple of the four node names."""
+    names = ORDERS[order] if isinstance(order, str) else tuple(order)
+    label = order if isinstance(order, str) else ",".join(n.split("_")[0] for n in names)
     env = sourced_env(install)
     cfg = os.path.join(install, "mppi_guidance_ros", "share", "mppi_guidance_ros", "config")
     rclpy.init()
@@ -74,12 +79,12 @@ def fly(install: str, order: str, gap: float, ctrl_args: list, sim_args: list, t
     procs = []
     t_sim = None
     try:
-        for i, name in enumerate(ORDERS[order]):
+        for i, name in enumerate(names):
             extra = (["-p", "mode:=realtime"] + sim_args) if name == "uav_simulator" else (
                 ctrl_args if name == "mppi_controller" else [])
             cmd = [ros2_run_path(install, name), "--ros-args", "--params-file", os.path.join(cfg, f"{name}.yaml"),
                    "-r", f"__ns:={NS}"] + extra
-            procs.append(start(cmd, env, os.path.join(logs, f"{order}_{name}.log")))
+            procs.append(start(cmd, env, os.path.join(logs, f"{label.replace(',', '-')}_{name}.log")))
             if name == "uav_simulator":
                 t_sim = time.monotonic()
             if i < 3:
@@ -103,7 +108,7 @@ def fly(install: str, order: str, gap: float, ctrl_args: list, sim_args: list, t
     before = [(x, y) for t, x, y in poses if first_cmd is None or t < first_cmd]
     moved = max((math.hypot(x - before[0][0], y - before[0][1]) for x, y in before), default=0.0) if before else 0.0
     xs, ys = [p[1] for p in poses], [p[2] for p in poses]
-    return {"order": order, "completed": bool(done), "flight_s": (done[0] - (first_cmd or done[0])) if done else None,
+    return {"order": label, "completed": bool(done), "flight_s": (done[0] - (first_cmd or done[0])) if done else None,
             "max_xte_m": _xte(Path(np.array(TRAPEZOID)), xs, ys) if poses else None,
             "first_command_after_sim_start_s": (first_cmd - t_sim) if first_cmd and t_sim else None,
             "moved_before_first_command_m": moved, "poses": len(poses)}
@@ -112,7 +117,8 @@ def fly(install: str, order: str, gap: float, ctrl_args: list, sim_args: list, t
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--install", help="a colcon install of this package (default: build one in a temp folder)")
-    ap.add_argument("--orders", default="sim_first,sim_last")
+    ap.add_argument("--orders", default="sim_first,sim_last", help="comma-separated: sim_first, sim_last, random")
+    ap.add_argument("--seed", type=int, default=0, help="the random orders' seed")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--gap", type=float, default=2.0, help="seconds between starting two nodes")
     ap.add_argument("--controller-args", default="-p device:=cpu")
@@ -123,8 +129,13 @@ def main(argv=None) -> int:
     tmp = tempfile.mkdtemp(prefix="start_orders_")
     install = a.install or colcon_build(tmp)
     rows = []
+    rng = random.Random(a.seed)
     for r in range(a.repeats):
         for order in a.orders.split(","):
+            if order == "random":
+                order = tuple(rng.sample(ORDERS["sim_first"], 4))
+            elif order not in ORDERS:
+                ap.error(f"--orders: unknown order {order!r} (expected sim_first, sim_last or random)")
             row = fly(install, order, a.gap, shlex.split(a.controller_args), shlex.split(a.sim_args), a.timeout, tmp)
             row["repeat"] = r
             rows.append(row)

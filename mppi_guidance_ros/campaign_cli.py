@@ -7,6 +7,8 @@
     mppi_guidance_campaign merge parts/0 parts/1 parts/2 parts/3 --output results/mc
     mppi_guidance_campaign --campaign-file missions --solver runner --jobs 2 --output results/missions
     mppi_guidance_campaign --campaign-file missions --flight 17 --output replay_17   # one flight again
+    mppi_guidance_campaign --campaign-file missions --executor ray --workers 8 --output results/missions
+    mppi_guidance_campaign --campaign-file missions --executor ray --address auto --workers 16 --output r   # a cluster
 
 Writes ``flights.csv`` (one row per flight), ``part.json`` (what was flown: the campaign's
 digest, the shard, the device) and, for a whole campaign or a merge, ``summary.json`` (win rates
@@ -73,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flight", type=_count0f, help="fly this flight number alone: its row, scenario.yaml and "
                                                    "the mppi_guidance_demo command")
     p.add_argument("--shard", default="0/1", help="fly variations i, i+n, ... of the campaign (i/n)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local (this process and its --jobs) or ray (the campaign's shards as Ray tasks, one GPU or "
+                        "CPU each, merged as 'merge' does: the same result; pip install ray)")
+    p.add_argument("--workers", type=_workers, help="ray: the shards' parallel workers (a local Ray instance gets this "
+                                                   "many CPUs; default: the GPUs on CUDA, else the cores)")
+    p.add_argument("--address", help="ray: a running cluster's head (host:port, or auto); default: a local instance "
+                                     "for this run")
     p.add_argument("--output", help="output directory (required unless --list)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -91,6 +100,7 @@ _count = integer("--flights", 1)
 _count0 = integer("--master-seed", 0, 2**63 - 1, "2^63)")
 _count0f = integer("--flight", 0)
 _jobs = integer("--jobs", 1, 4096)
+_workers = integer("--workers", 1, 4096)
 
 
 def parse_sweep(items) -> dict:
@@ -334,6 +344,12 @@ def _on_sigterm(signum, frame):
     raise _Terminated()
 
 
+def _gpu_count() -> int:
+    import cupy as cp  # noqa: PLC0415
+
+    return int(cp.cuda.runtime.getDeviceCount())
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     main_thread = threading.current_thread() is threading.main_thread()
@@ -383,6 +399,11 @@ def _main(argv) -> int:
             spec = campaign_from_scenario(a.scenario, a.flights, preset=a.preset or "paper",
                                           sweep=parse_sweep(a.sweep), master_seed=a.master_seed, runs=runs)
         shard = parse_shard(a.shard, spec.flights)
+        if a.executor == "ray" and (shard != (0, 1) or a.flight is not None):
+            raise ConfigError("--executor ray: flies the whole campaign in its own shards; leave out --shard and "
+                              "--flight")
+        if a.executor != "ray" and (a.workers or a.address):
+            raise ConfigError("--workers/--address: go with --executor ray")
         if a.flight is not None:
             case_of_flight(spec, a.flight)   # a number the campaign does not fly: refused before any work
             if shard != (0, 1):
@@ -394,7 +415,14 @@ def _main(argv) -> int:
         if a.flight is not None:
             return _replay(spec, a, device)
         prog = Progress(f"{spec.name[:30]} {shard[0]}/{shard[1]}", quiet=a.quiet)
-        result = run_campaign(spec, device=device, shard=shard, solver=a.solver, progress=prog, jobs=a.jobs)
+        if a.executor == "ray":
+            from .campaign_ray import run_on_ray  # noqa: PLC0415
+
+            workers = a.workers or (_gpu_count() if device == "cuda" else default_jobs())
+            prog.label = f"{spec.name[:30]} on ray ({workers} workers)"
+            result = run_on_ray(spec, device, a.solver, workers, a.address, a.jobs, progress=prog)
+        else:
+            result = run_campaign(spec, device=device, shard=shard, solver=a.solver, progress=prog, jobs=a.jobs)
         result["meta"]["replay_args"] = replay_args(a, spec)
         if shard[1] > 1:
             report.write_part(result, a.output)

@@ -10,7 +10,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Python libraries -> their rosdep keys (docs/NODES.md, packaging; the -pip keys: rosdep/mppi_guidance_ros.yaml)
 PY_KEYS = {"numpy": "python3-numpy", "numba": "python3-numba", "yaml": "python3-yaml",
            "matplotlib": "python3-matplotlib", "mcap": "python3-mcap-pip", "mcap_ros2": "python3-mcap-ros2-support-pip"}
-OPTIONAL = {"cupy"}   # setup.py extras_require["gpu"]: every use is guarded (cuda_status)
+OPTIONAL = {"cupy", "ray"}   # setup.py extras_require["gpu"], ["ray"]: every use is guarded (cuda_status, ray_status)
 # ROS packages that are not on PyPI (apt's ros-jazzy-launch-ros has them): imported by launch_support.py alone,
 # which only the launch files import
 NOT_ON_PYPI = {"launch", "launch_ros"}
