@@ -4,7 +4,7 @@ changes of the command per second).
 
 The guidance laws assume the commanded lateral acceleration is flown at once (the paper's vehicle); so do MPPI's
 rollouts unless a run's name carries ``+model`` (its rollouts fly the vehicle's roll model, ``mppi.roll_*`` set to the
-vehicle's), ``+vehicle`` (that and config/vehicle.yaml's smoothing: ``noise_correlation`` 0.8, ``savgol_window`` 9) or
+vehicle's), ``+vehicle`` (that and config/vehicle.yaml's smoothing, read from the file: ``noise_correlation``, ``savgol_window``) or
 ``+sgN`` (the plan smoothed by a Savitzky-Golay filter of N values, ``mppi.savgol_window``).
 
     python benchmarks/roll_lag.py                                    # trapezoid_strong_wind, fast preset
@@ -25,6 +25,16 @@ from dataclasses import replace  # noqa: E402
 from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: E402
 from mppi_guidance_ros.core.scenario import parse_scenario, read_scenario_data  # noqa: E402
 
+def vehicle_smoothing() -> dict:
+    """config/vehicle.yaml's smoothing settings of the controller (the file is their one home)."""
+    import yaml  # noqa: PLC0415
+
+    with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "config", "vehicle.yaml"),
+              encoding="utf-8") as fh:
+        p = yaml.safe_load(fh)["/**/mppi_controller"]["ros__parameters"]
+    return {k: p[k] for k in ("noise_correlation", "savgol_window")}
+
+
 VEHICLES = [("ideal (the paper's)", {}), ("tau 0.1 s", {"roll_time_constant": 0.1}),
             ("tau 0.3 s", {"roll_time_constant": 0.3}), ("tau 0.5 s", {"roll_time_constant": 0.5}),
             ("roll rate <= 180 deg/s", {"roll_rate_max_deg": 180.0}),
@@ -43,7 +53,7 @@ def _variant(scn, spec: str):
                         roll_max_deg=scn.vehicle.roll_max_deg)
         elif m == "vehicle":   # config/vehicle.yaml's controller: the model, correlated noise, the smoothing
             over.update(roll_time_constant=scn.vehicle.time_constant, roll_rate_max_deg=scn.vehicle.rate_max_deg,
-                        roll_max_deg=scn.vehicle.roll_max_deg, noise_correlation=0.8, savgol_window=9)
+                        roll_max_deg=scn.vehicle.roll_max_deg, **vehicle_smoothing())
         elif m.startswith("sg") and m[2:].isdigit():
             over["savgol_window"] = int(m[2:])
         else:
