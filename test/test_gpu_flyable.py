@@ -17,58 +17,17 @@ import pytest
 from mppi_guidance_ros.core import philox
 from mppi_guidance_ros.core.array_engine import correlate
 from mppi_guidance_ros.core.backend import cuda_status
-from mppi_guidance_ros.core.costs import cost_from_config
-from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig, saturated_columns
-from mppi_guidance_ros.core.path import Path, TargetState, VirtualTarget
+from mppi_guidance_ros.core.mppi import saturated_columns
+from test_gpu_backend import TRAP, _assert_costs_close, _config, _f32, _pair, _target   # (the kernel tests' helpers)
 
 CUDA_OK, CUDA_REASON = cuda_status()
 pytestmark = pytest.mark.skipif(not CUDA_OK, reason=f"CUDA backend unavailable: {CUDA_REASON}")
 
-V, R_LA, GAIN = 10.0, 5.0, 2.0
-TRAP = Path([[0, 0], [20, 0], [30, 20], [0, 20]])
 SCENES = {"corner": (TRAP, (12.0, 0.3, 0.05)), "final": (TRAP, (10.0, 20.5, math.pi - 0.05))}
 ROLL_MODELS = {"lag": dict(roll_time_constant=0.5),
                "lag_rate_bank": dict(roll_time_constant=0.4, roll_rate_max_deg=60.0, roll_max_deg=45.0),
                "rate": dict(roll_rate_max_deg=30.0)}
 WIND = (1.0, -0.5)
-
-
-def _config(**kw):
-    base = dict(samples=2048, horizon=60, control_dt=0.02, lambda_=1000.0, noise_sigma=10.0, nu=1000.0,
-                control_weight=0.01, a_max=30.0)
-    base.update(kw)
-    return MPPIConfig(**base)
-
-
-def _pair(cost, path, cfg, seed=0, **kernel_kw):
-    cm = cost_from_config(cost, V, R_LA, GAIN)
-    ref = MPPI(cfg, cm, path, V, R_LA, device="cpu", seed=seed, backend="array")
-    ker = MPPI(cfg, cm, path, V, R_LA, device="cuda", seed=seed, backend="kernel")
-    if kernel_kw:
-        from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel  # noqa: PLC0415
-
-        ker._kernel = FusedMPPIKernel(ker, **kernel_kw)
-        ker._kernel.reset()
-    return ref, ker
-
-
-def _target(path, state):
-    vt = VirtualTarget(path, R_LA)
-    seg, s = path.locate(state[0], state[1], tol=1e-12)
-    vt.state = TargetState(seg, s)
-    return vt.update(state[0], state[1])
-
-
-def _f32(a):
-    return np.asarray(a, dtype=np.float32).astype(np.float64)
-
-
-def _assert_costs_close(S_ker, S_ref, rtol=5e-5, max_outliers=0.002):
-    S_ker = np.asarray(S_ker, dtype=np.float64)
-    scale = np.abs(S_ref) + 1e-3 * np.mean(np.abs(S_ref))
-    rel = np.abs(S_ker - S_ref) / scale
-    assert np.median(rel) < 1e-5, np.median(rel)
-    assert np.mean(rel > rtol) <= max_outliers, (np.mean(rel > rtol), rel.max())
 
 
 @pytest.mark.parametrize("group", [1, 8])
