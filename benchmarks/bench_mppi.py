@@ -39,7 +39,7 @@ VARIANTS = {"plain": ({}, {}),
             "sg9": ({"savgol_window": 9}, {}),                                       # the plan's smoothing
             "corr": ({"noise_correlation": 0.8}, {}),                                # smoothed sampling
             "vehicle": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "noise_correlation": 0.8,
-                         "savgol_window": 9}, {}),                                   # config/vehicle.yaml's
+                         "savgol_window": 9}, {}),                                   # all three
             "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005})}
 
 
