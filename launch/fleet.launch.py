@@ -3,8 +3,8 @@
 Every vehicle gets its virtual target, NDO and simulator in its namespace (vehicle.launch.py's nodes, in real time
 on the wall clock: the simulators do not publish /clock), vehicle ``i`` (0-based) started and flying the shipped
 path ``5 i`` m north of vehicle 0's; ONE ``mppi_controller`` (fleet mode, docs/NODES.md "Fleet") serves them all.
-On CUDA the fleet's batched kernel flies the shipped controller without the cost-to-go term, ``rewarm_wind``,
-``plan_margin`` and the smoothings (it refuses them); the per-vehicle CPU jit flies everything (``device:=cpu``).
+Every engine of the fleet (the batched kernel on CUDA, the per-vehicle jit on the CPU) flies the shipped controller
+as the file sets it.
 """
 
 from launch import LaunchDescription

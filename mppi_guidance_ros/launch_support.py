@@ -103,9 +103,6 @@ def fleet_nodes(context):
     device = arg(context, "device")
     if device:
         ctrl["device"] = device
-    if device != "cpu":   # the batched kernel refuses these (the CPU jit flies them)
-        ctrl.update({"cost.cost_to_go": 0.0, "rewarm_wind": 0.0, "plan_margin": 0.0, "noise_correlation": 0.0,
-                     "savgol_window": 0})
     nodes.append(Node(package=PACKAGE, executable="mppi_controller", name="mppi_controller",
                       parameters=[os.path.join(folder, "config", "mppi_controller.yaml"), ctrl],
                       arguments=["--ros-args", "--log-level", arg(context, "log_level")],

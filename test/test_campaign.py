@@ -24,6 +24,7 @@ from mppi_guidance_ros.core.backend import cuda_status
 from mppi_guidance_ros.core.campaign import (draw_variation, flight_case, merge_parts, parse_campaign, plan,
                                              run_campaign)
 from mppi_guidance_ros.core.campaign import engine as eng
+from mppi_guidance_ros.core.campaign import planner
 from mppi_guidance_ros.core.campaign import report
 from mppi_guidance_ros.core.validation import ConfigError
 from mppi_guidance_ros.core.runner import run_closed_loop
@@ -254,12 +255,15 @@ def test_campaign_validation_names_field_and_value(change, match):
         parse_campaign(dict(WIND_CAMPAIGN, **change))
 
 
-def test_controllers_the_batched_engine_does_not_fly_are_refused_by_the_batched_solver_alone():
-    # the campaign accepts them (the per-flight engine flies every run); solver cpu refuses them by name
+def test_a_controller_the_batched_engine_does_not_fly_is_refused_by_the_batched_solver_alone():
+    # every scenario controller is batched (test_campaign_baselines.py); a run of any other controller is refused
+    # by name by solver cpu, and auto sends it to the per-flight engine with the reason
     spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "runs": ["npfg"], "duration": 0.05})
-    with pytest.raises(ConfigError, match=r"solver: 'cpu' cannot fly run 'npfg' uses controller 'npfg'; the batched "
-                                          r"engine flies mppi, pursuit; use solver 'runner'"):
+    spec.runs = [dataclasses.replace(spec.runs[0], name="other", controller="other")]
+    why = "run 'other' uses controller 'other'; the batched engine flies mppi, pursuit, l1, npfg"
+    with pytest.raises(ConfigError, match=f"solver: 'cpu' cannot fly {why}; use solver 'runner'"):
         run_campaign(spec, solver="cpu")
+    assert planner.run_solvers(spec, "auto", "cpu") == ({"other": "runner"}, {"other": why})
 
 
 def test_cli_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys):

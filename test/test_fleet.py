@@ -141,8 +141,7 @@ def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, 
 
 def test_the_per_vehicle_jit_fleet_flies_the_shipped_controller_with_a_grid_worker_per_vehicle():
     """The node's defaults (robust: the cost-to-go term, rewarm_wind, plan_margin, the saturated prefixes) in fleet
-    mode on the CPU kernel: each vehicle's own MPPI flies them, its grid computed by its own worker; the batched
-    solve refuses them by name (test_unsupported_fleet_settings_are_refused_at_start_with_the_reason)."""
+    mode on the CPU kernel: each vehicle's own MPPI flies them, its grid computed by its own worker."""
     pytest.importorskip("numba")
     names = _names(2)
     kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend="jit", mode="lockstep",
@@ -164,6 +163,27 @@ def test_the_per_vehicle_jit_fleet_flies_the_shipped_controller_with_a_grid_work
                 break
             d.fly(1)
         assert all(m.cost_to_go.grid is not None for m in ms), [m.cost_to_go.status() for m in ms]
+        assert all(np.abs(got[n]).max() > 0.1 for n in names)
+
+
+def test_the_batched_cpu_fleet_flies_the_shipped_controller_with_a_grid_per_vehicle():
+    """The node's defaults (robust: the cost-to-go term, rewarm_wind, plan_margin, the saturated prefixes) in fleet
+    mode on the batched CPU solve (backend array): every vehicle has its own grid, for its own wind estimate
+    (core/mppi_steps.py FlightSteps, the single controller's rules)."""
+    names = _names(2)
+    kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend="array", mode="lockstep",
+              on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0, vehicles=names,
+              fleet_max_wait=10.0, **{"cost.cost_to_go_cell": 1.0})
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
+        assert node.cost.name == "robust" and node.cost.cost_to_go == 3.0
+        assert (node.config.rewarm_wind, node.config.plan_margin, node.config.saturated_prefixes) == (0.5, 0.2, 3)
+        d = Driver(h, names)
+        got = d.fly(150)   # 1.5 s of stamps: the grids are handed out cost_to_go.delay (1 s) after the request
+        steps = node.fleet._steps
+        grids = [p.grid for p in steps.providers]
+        assert all(g is not None for g in grids), [p.status() for p in steps.providers if p is not None]
+        assert grids[0].wind != grids[1].wind and list(steps.steps) == [50, 50]
         assert all(np.abs(got[n]).max() > 0.1 for n in names)
 
 
@@ -227,13 +247,6 @@ def test_a_completed_vehicle_gets_zero_and_the_others_fly_on():
     ({"on_complete": "loiter"}, r"on_complete 'loiter'"),
     ({"publish_candidates": True}, r"publish_candidates"),
     ({"seed": 2**31 - 1}, r"seed: 2147483647 \+ 1"),
-    ({"cost.type": "robust", "cost.cost_to_go": 3.0}, r"cost.cost_to_go: fleet mode's batched solve \(array on cpu\) "
-                                                      r"does not fly the cost-to-go term"),
-    ({"rewarm_wind": 0.5}, r"rewarm_wind: fleet mode's batched solve \(array on cpu\) does not fly it \(the flights of "
-                           r"a batch share their iterations\), got 0.5; set it to 0, or fly the fleet on the CPU with "
-                           r"backend jit"),
-    ({"plan_margin": 0.05}, r"plan_margin: fleet mode's batched solve \(array on cpu\) does not fly it \(their plans "
-                            r"stay within a_max\), got 0.05; set it to 0"),
 ])
 def test_unsupported_fleet_settings_are_refused_at_start_with_the_reason(change, match):
     kw = {**BASE, "vehicles": ["uav1", "uav2"], **change}

@@ -103,7 +103,7 @@ def test_the_fleet_launch_serves_every_vehicle_with_one_controller(monkeypatch):
     assert len(ctrl) == 1 and len(nodes) == 1 + 3 * 3
     values = ctrl[0][3]
     assert values["vehicles"] == ["uav1", "uav2", "uav3"] and values["mode"] == "realtime"
-    assert values["cost.cost_to_go"] == 0.0   # (the batched kernel refuses it; device auto may be CUDA)
+    assert "cost.cost_to_go" not in values and "rewarm_wind" not in values   # the shipped file's, on every engine
     sims = [n for n in nodes if n[0] == "uav_simulator"]
     assert [s[1] for s in sims] == ["/uav1", "/uav2", "/uav3"]
     assert [s[3]["initial.y"] for s in sims] == [0.0, 5.0, 10.0]
@@ -111,4 +111,4 @@ def test_the_fleet_launch_serves_every_vehicle_with_one_controller(monkeypatch):
                for s in sims)
     targets = [n for n in nodes if n[0] == "virtual_target"]
     assert [t[3]["waypoints"][1] for t in targets] == [0.0, 5.0, 10.0]
-    assert _nodes("fleet.launch.py", monkeypatch, device="cpu")[-1][3].get("cost.cost_to_go") != 0.0
+    assert _nodes("fleet.launch.py", monkeypatch, device="cpu")[-1][3]["device"] == "cpu"

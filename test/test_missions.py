@@ -97,7 +97,7 @@ def test_a_missions_rows_equal_for_any_jobs_and_shards_and_the_replayed_scenario
     two = run_campaign(spec, jobs=2)
     assert one["rows"] == two["rows"] and len(one["rows"]) == 4
     assert one["meta"]["run_solvers"] == {"mppi_shipped": "runner", "npfg": "runner"}
-    assert "cost_to_go" in one["meta"]["solver_notes"]["mppi_shipped"]
+    assert "random missions" in one["meta"]["solver_notes"]["mppi_shipped"]
     parts = [run_campaign(spec, shard=(i, 2), jobs=1)["rows"] for i in (0, 1)]
     assert sorted(parts[0] + parts[1], key=lambda r: r["flight"]) == one["rows"]
     r = one["rows"][2]
@@ -113,25 +113,16 @@ def test_a_missions_rows_equal_for_any_jobs_and_shards_and_the_replayed_scenario
         r["cost_sum"], r["completed"], r["max_cross_track_error"])
 
 
-def test_all_controllers_with_the_cost_to_go_fly_and_the_batched_engine_refuses_by_name(tmp_path):
+def test_all_controllers_with_the_cost_to_go_fly_on_the_batched_engine():
     data = {"scenario": "trapezoid_strong_wind", "preset": "fast", "flights": 1, "duration": 2.0,
             "runs": ["mppi_robust", "npfg", "l1", "pursuit"], "vary": {"mppi": {"samples": 128}}}
     spec = parse_campaign(data)
     assert spec.runs[0].cost.cost_to_go and spec.runs[0].mppi.rewarm_wind and spec.runs[0].mppi.plan_margin
     res = run_campaign(spec, jobs=1)
-    assert res["meta"]["run_solvers"] == {"mppi_robust": "runner", "npfg": "runner", "l1": "runner",
-                                          "pursuit": "cpu"}
-    assert "controller 'l1'" in res["meta"]["solver_notes"]["l1"]
+    assert res["meta"]["run_solvers"] == {"mppi_robust": "cpu", "npfg": "cpu", "l1": "cpu", "pursuit": "cpu"}
+    assert not res["meta"]["solver_notes"]
     assert [r["controller"] for r in res["rows"]] == ["mppi", "npfg", "l1", "pursuit"]
     assert all(r["max_excursion"] is not None and r["loops"] == 0 for r in res["rows"])
-    with pytest.raises(ConfigError, match=r"solver: 'cpu' cannot fly run 'mppi_robust' uses the cost_to_go term"):
-        run_campaign(spec, solver="cpu")
-    raw = yaml.safe_load(open(os.path.join(scenario_dir(), "trapezoid_strong_wind.yaml"), encoding="utf-8"))
-    raw["runs"].append({"name": "rewarm", "controller": "mppi", "mppi": {"rewarm_wind": 0.5}})
-    (tmp_path / "s.yaml").write_text(yaml.safe_dump(raw))
-    spec = parse_campaign(dict(data, scenario=str(tmp_path / "s.yaml"), runs=["rewarm"]))
-    with pytest.raises(ConfigError, match=r"solver: 'cpu' cannot fly run 'rewarm' sets mppi.rewarm_wind 0.5"):
-        run_campaign(spec, solver="cpu")
 
 
 # -- detectors on synthetic trajectories --------------------------------------------------------------

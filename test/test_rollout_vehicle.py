@@ -46,13 +46,11 @@ def test_the_config_carries_the_model_and_validates_it_by_name():
         MPPIConfig.from_dict({"roll_max_deg": 95.0})
 
 
-def test_every_single_flight_engine_flies_the_model_and_the_batched_engines_refuse_it_by_name():
+def test_every_engine_flies_the_model_and_the_smoothing():
     from mppi_guidance_ros.core.fused_params import serial_features  # noqa: PLC0415
 
     cfg = MPPIConfig(roll_time_constant=0.5, noise_correlation=0.5, savgol_window=5)
-    assert not refused_values(cfg, "kernel") and not refused_values(cfg, "jit")
-    for engine in ("batched_cpu", "batched_cuda"):
-        assert set(refused_values(cfg, engine)) == {"roll_time_constant", "noise_correlation", "savgol_window"}
+    assert not any(refused_values(cfg, engine) for engine in ("kernel", "jit", "batched_cpu", "batched_cuda"))
     m = _mppi("array", cost={"cost": "wind_track", "command_rate": 0.01}, roll_time_constant=0.5)
     # the CUDA kernel flies these in its one-thread-per-sample layout only
     assert serial_features(m) == ["roll model (mppi.roll_*)", "cost.command_rate"]
@@ -100,17 +98,15 @@ def test_a_score_refuses_the_command_rate_term(tmp_path):
         load_scenario(str(f))
 
 
-def test_the_batched_engines_refuse_the_command_rate_term_by_name():
-    from mppi_guidance_ros.core.campaign.spec import UNBATCHED_COST, batched_refusal  # noqa: PLC0415
+def test_the_batched_engines_fly_the_command_rate_term():
+    from mppi_guidance_ros.core.campaign.spec import batched_refusal  # noqa: PLC0415
     from mppi_guidance_ros.core.scenario import RunSpec  # noqa: PLC0415
-
-    assert set(UNBATCHED_COST) == {"command_rate"}
     from mppi_guidance_ros.core.wind import NoWind  # noqa: PLC0415
 
     run = RunSpec(name="m", controller="mppi", wind_estimate="truth", wind=NoWind(), mppi=MPPIConfig(),
                   cost=cost_from_config({"cost": "wind_track", "command_rate": 0.01}, V, R_LA, 2.0),
                   pursuit_gain=2.0, ndo_gain=(20.0, 20.0))
-    assert "sets cost command_rate 0.01, which the batched engines do not implement" in batched_refusal(run)
+    assert batched_refusal(run, "batched_cpu") is None and batched_refusal(run, "batched_cuda") is None
 
 
 @pytest.mark.skipif(not NUMBA_OK, reason="numba: the closed loop flies the jit")

@@ -230,16 +230,17 @@ def test_ros_engine_forwards_every_cost_setting_and_the_node_flies_the_runs_cost
 
 
 # ---------------------------------------------------------------------------------------- the batched engines
-def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
+def test_every_engine_flies_every_row_and_a_refusal_would_be_named(tmp_path, monkeypatch):
     from mppi_guidance_ros.core.campaign import parse_campaign  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign import spec as spec_mod  # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
-    from mppi_guidance_ros.core.campaign.spec import MPPI_KEYS, UNBATCHED_MPPI, batched_refusal  # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.spec import MPPI_KEYS, batched_refusal  # noqa: PLC0415
 
-    assert UNBATCHED_MPPI == settings.refused_by("batched_cpu") == settings.refused_by("batched_cuda")
-    assert set(UNBATCHED_MPPI) == {"rewarm_wind", "plan_margin", "roll_time_constant", "roll_rate_max_deg",
-                                   "roll_max_deg", "noise_correlation", "savgol_window", "savgol_order"}
+    for engine in settings.ENGINES:
+        assert all(settings.refused_by(engine, g) == {} for g in ("mppi", "cost", "cost_to_go")), engine
     # what a campaign varies per flight are rows the batched engines fly
-    assert all(k in settings.keys("mppi") and "batched_cpu" in settings.row("mppi", k).engines for k in MPPI_KEYS)
+    assert all(k in settings.keys("mppi") and {"batched_cpu", "batched_cuda"} <= set(settings.row("mppi", k).engines)
+               for k in MPPI_KEYS)
     with open(os.path.join(REPO, "config", "scenarios", "line_pursuit.yaml"), encoding="utf-8") as fh:
         base = yaml.safe_load(fh)
     for s in settings.rows("mppi"):
@@ -248,13 +249,16 @@ def test_the_batched_engines_refuse_the_rows_that_say_so(tmp_path):
         f = tmp_path / f"{s.name}.yaml"
         f.write_text(yaml.safe_dump(data))
         spec = parse_campaign({"scenario": str(f), "flights": 1, "runs": ["m"]})
-        if s.attr in UNBATCHED_MPPI:
-            why = re.escape(UNBATCHED_MPPI[s.attr])
-            with pytest.raises(ConfigError, match=rf"run 'm' sets mppi.{s.attr} .*\({why}\)"):
-                run_solvers(spec, "cpu", "cpu")
-            assert run_solvers(spec, "auto", "cpu")[0] == {"m": "runner"}   # auto: the per-flight engine
-        else:
-            assert batched_refusal(spec.runs[0]) is None and run_solvers(spec, "cpu", "cpu")[0] == {"m": "cpu"}
+        for engine, solver in (("batched_cpu", "cpu"), ("batched_cuda", "cuda")):
+            assert batched_refusal(spec.runs[0], engine) is None
+            assert run_solvers(spec, solver, solver)[0] == {"m": solver}
+    # a row an engine refused would be refused by name, and auto would fly it on the per-flight engine
+    monkeypatch.setattr(spec_mod, "refused_values", lambda obj, engine: {"horizon": "a reason"}
+                        if engine == "batched_cuda" else {})
+    with pytest.raises(ConfigError, match=r"solver: 'cuda' cannot fly run 'm' sets mppi.horizon .*, which the CUDA "
+                                          r"batched engine does not fly \(a reason\)"):
+        run_solvers(spec, "cuda", "cuda")
+    assert run_solvers(spec, "auto", "cuda")[0] == {"m": "runner"} and run_solvers(spec, "auto", "cpu")[0] == {"m": "cpu"}
 
 
 # ---------------------------------------------------------------------------------------- the fused packers

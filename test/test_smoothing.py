@@ -90,13 +90,12 @@ def _smoothed(history, res):
     return s.smooth(res.control_sequence)
 
 
-def test_bad_filters_are_refused_by_name_and_the_batched_engines_refuse_the_filter():
+def test_bad_filters_are_refused_by_name_and_every_engine_flies_a_good_one():
     with pytest.raises(ConfigError, match=r"mppi\.savgol_window: must be 0 \(off\) or odd and >= 3, got 8"):
         MPPIConfig(savgol_window=8).validated()
     with pytest.raises(ConfigError, match=r"mppi\.savgol_order: must be below savgol_window \(5\), got 5"):
         MPPIConfig.from_dict({"savgol_window": 5, "savgol_order": 5})
     from mppi_guidance_ros.core.settings import refused_values  # noqa: PLC0415
 
-    for engine in ("batched_cpu", "batched_cuda"):
-        assert refused_values(MPPIConfig(savgol_window=5), engine) == {
-            "savgol_window": "the batched solves keep no history of each flight's commands"}
+    for engine in ("jit", "kernel", "batched_cpu", "batched_cuda"):
+        assert refused_values(MPPIConfig(savgol_window=5), engine) == {}

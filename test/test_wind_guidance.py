@@ -552,30 +552,6 @@ def test_rewarm_wind_is_validated_by_name():
             MPPIConfig.from_dict({"rewarm_wind": bad})
 
 
-@pytest.mark.parametrize("key, value, why", [("rewarm_wind", 0.5, "the flights of a batch share their iterations"),
-                                             ("plan_margin", 0.05, "their plans stay within a_max")])
-def test_mppi_settings_the_campaign_engines_do_not_fly_are_refused_by_name(tmp_path, key, value, why):
-    """mppi.rewarm_wind and mppi.plan_margin: the batched campaign engines refuse a run that sets them, naming the
-    run, the setting, its value and why, and ``auto`` flies it on the per-flight engine (fleet mode's batched solve
-    likewise refuses: test_fleet.py)."""
-    import yaml  # noqa: PLC0415
-
-    from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
-    from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
-    from mppi_guidance_ros.core.scenario import scenario_dir  # noqa: PLC0415
-
-    with open(f"{scenario_dir()}/trapezoid_strong_wind.yaml", encoding="utf-8") as fh:
-        d = yaml.safe_load(fh)
-    d["runs"] = [{"name": "rw", "controller": "mppi", "wind_estimate": "ndo", "mppi": {key: value}}]
-    path = tmp_path / "rw.yaml"
-    path.write_text(yaml.safe_dump(d), encoding="utf-8")
-    spec = parse_campaign({"scenario": str(path), "flights": 1, "master_seed": 1, "duration": 1.0, "runs": ["rw"]})
-    with pytest.raises(ConfigError, match=rf"solver: 'cpu' cannot fly run 'rw' sets mppi.{key} {value}, which the "
-                                          rf"batched engines do not implement \({why}\)"):
-        run_solvers(spec, "cpu", "cpu")
-    assert run_solvers(spec, "auto", "cpu")[0] == {"rw": "runner"}
-
-
 def test_rewarm_keeps_the_line_start_up_in_a_tail_cross_wind_at_npfgs():
     """The wind envelope's line at 0.8 V towards 135 deg (seed 0, the study's MPPI robust): the observer's
     estimate goes from 0 to 8 m/s in the first steps; with one update per step MPPI kept turning towards

@@ -10,7 +10,8 @@ the campaign's CPU engine and the controller's fleet mode on the CPU with A flig
 Shapes: sequences ``U`` (A, N); noise and perturbations (N, A, K); costs and weights (A, K). A per-flight value
 (a state component, the wind estimate, the target, nu, lambda, sigma) is a column ``(A, 1)`` of them, or one
 number for every flight (the array backend passes numbers). The flights of one call share the sizes, the
-control step, ``a_max``, ``plan_margin``, the control weight, the cost model, the path and the cost-to-go grid.
+control step, ``a_max``, ``plan_margin``, the control weight, the cost model and the path; each flight has its own
+cost-to-go grid.
 
 Flight f of a batch is computed exactly as it is alone (a batch's flight equals the array backend's, bit for
 bit): the rollouts and their costs lay the flights' samples side by side, ``(N, A K)`` (a per-flight value
@@ -112,11 +113,21 @@ def rollout_peak(pa, start, px, py, done, substeps: int, lo=None, hi=None):
 def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid, lo=None, hi=None):
     """``max(peak, J(x_N))`` per rollout: the path distance's peak up to the completing step
     (:func:`rollout_peak`, from ``start``), or the cost-to-go ``value_grid`` at the last state where the
-    rollout has not completed the mission."""
+    rollout has not completed the mission. ``value_grid``: one grid, or a list of one per flight (flights'
+    samples side by side, ``(N, A K)``), ``None`` for a flight whose term is off (its entries are 0)."""
     xp = get_array_module(px)
     peak = rollout_peak(pa, start, px, py, done, substeps, lo, hi)
-    jn = value_grid.lookup(px[-1], py[-1], psi[-1])
-    return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
+    if not isinstance(value_grid, list):
+        jn = value_grid.lookup(px[-1], py[-1], psi[-1])
+        return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
+    k = px.shape[1] // len(value_grid)
+    out = xp.zeros_like(peak)
+    for f, g in enumerate(value_grid):
+        if g is not None:
+            sl = slice(f * k, (f + 1) * k)
+            jn = g.lookup(px[-1, sl], py[-1, sl], psi[-1, sl])
+            out[sl] = xp.maximum(peak[sl], xp.where(done[:, sl].any(axis=0), 0.0, jn))
+    return out
 
 
 def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed: float, look_ahead: float,
@@ -129,7 +140,8 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
     The samples clip to the plan's bound ``a_plan``, which gives ``du`` (the update and the control cost), and
     the rollouts fly them clipped to ``a_max`` (``plan_margin``, :meth:`MPPI.rollout_costs`). The wind
     estimate is held over the horizon; the virtual target advances inside every rollout (segment switches
-    included); with ``cost.cost_to_go`` and a ``value_grid`` the term ``w N max(peak, J(x_N))``. With the
+    included); with ``cost.cost_to_go`` and a ``value_grid`` (or one per flight, :func:`peak_to_go`) the term
+    ``w N max(peak, J(x_N))``. With the
     rollouts' vehicle of ``config`` (``roll_*``) the commands are flown through its roll dynamics from the
     accelerations ``a0`` flown now (a number or a column); the cost terms price the commands (the command-rate
     term from ``u_prev``, the command given last: a number or a column).
@@ -175,7 +187,8 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
     S = q.sum(axis=0)
     if cm.terminal_weight:
         S = S + cm.terminal_weight * q[-1]
-    if cm.cost_to_go and value_grid is not None:
+    if cm.cost_to_go and value_grid is not None and not (isinstance(value_grid, list) and
+                                                         all(g is None for g in value_grid)):
         S = S + cm.cost_to_go * n * peak_to_go(pa, (x0, y0), px, py, psi, done,
                                                cm.cost_to_go_settings.peak_substeps, value_grid, lo, segs)
     S = S.reshape(a, k)

@@ -275,16 +275,19 @@ class ValueProvider:
     on it (:class:`~mppi_guidance_ros.core.value_worker.SupervisedWorker`, started with the provider, at
     ``nice`` 10: a dead worker is reaped and replaced, a hung one reported and replaced, within
     ``limits``, a :class:`~mppi_guidance_ros.core.value_worker.WorkerLimits`). One request is in flight
-    at a time. :meth:`status` says which grid is in use, for which wind, and why there is none."""
+    at a time. :meth:`status` says which grid is in use, for which wind, and why there is none.
+    ``solve`` (lockstep mode): what computes a grid, with :func:`_solve_job`'s arguments (the batched
+    solvers' :class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`, which shares grids between flights)."""
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
-                 mode: str = "lockstep", limits: WorkerLimits | None = None):
+                 mode: str = "lockstep", limits: WorkerLimits | None = None, solve=None):
         if mode not in ("lockstep", "worker"):
             raise ConfigError(f"cost_to_go mode: expected lockstep or worker, got {mode!r}")
         self.settings = settings
         self.airspeed, self.a_max, self.look_ahead = float(airspeed), float(a_max), float(look_ahead)
         self.mode = mode
         self.limits = limits
+        self._solve = solve or _solve_job
         self.grid = None          # the last grid computed
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
@@ -415,7 +418,7 @@ class ValueProvider:
         win = self._window(waypoints, arc)
         if self.mode == "lockstep":
             try:
-                g = _solve_job(win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+                g = self._solve(win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
             except ConfigError as exc:
                 g = exc
             self._pending = ((now + self.settings.delay, g), waypoints, wind, win)

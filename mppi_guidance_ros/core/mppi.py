@@ -42,6 +42,7 @@ from .validation import ConfigError, check_keys, positive
 from .cost_to_go import ValueProvider
 from .costs import CostModel
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
+from .mppi_steps import WarmUpRule
 from .path import Path, TargetState
 from .settings import (MAX_HORIZON, MAX_PREFIXES, MAX_SAMPLES, refused_values, rows, table_dataclass,  # noqa: F401
                        validate)
@@ -350,8 +351,7 @@ class MPPI:
         self.rng = self.xp.random.default_rng(self.seed)
         self.steps = 0  # control steps since the reset
         self.warm_step = True     # this step runs warmup_iterations (the first after a reset; see rewarm_wind)
-        self._warm_wind = None    # the wind estimate of the last warm-up
-        self.rewarms = 0          # warm-ups after the first (rewarm_wind)
+        self._warm = WarmUpRule()
         self.flown = 0.0          # [m/s^2] the acceleration the rollouts' vehicle flies now, by its model
         self.last_command = 0.0   # [m/s^2] the command given last (the command-rate term's a_-1)
         self._make_smoother()
@@ -556,27 +556,14 @@ class MPPI:
         return ae.flyable(seq, self.config.a_max)
 
     def _decide_warm_up(self, wind):
-        """Whether this step runs ``warmup_iterations`` (:attr:`warm_step`, which every backend reads): the
-        first step after a reset, and with ``rewarm_wind`` > 0 a step whose wind estimate is more than
-        ``rewarm_wind`` m/s from the estimate of the last warm-up. The plan was optimised for the wind it
-        was warmed up with; when the estimate moves fast (the observer converging from zero at the start,
-        a gust front) one update per step leaves it behind: on the wind envelope's line in winds towards
-        135 deg MPPI robust kept turning the wrong way for a step and flew 0.54 m off where NPFG flew 0.34 m
-        (docs/RESULTS.md)."""
-        w = (float(wind[0]), float(wind[1]))
-        c = self.config
-        if self._warm_wind is None and self.steps > 0:
-            self._warm_wind = w   # a sequence handed over from another instance: its wind is this one's
-        if self.steps == 0:
-            self.warm_step = True
-        elif c.rewarm_wind > 0 and \
-                math.hypot(w[0] - self._warm_wind[0], w[1] - self._warm_wind[1]) > c.rewarm_wind:
-            self.warm_step = True
-            self.rewarms += 1
-        else:
-            self.warm_step = False
-        if self.warm_step:
-            self._warm_wind = w
+        """Whether this step runs ``warmup_iterations`` (:attr:`warm_step`, which every backend reads):
+        :class:`~mppi_guidance_ros.core.mppi_steps.WarmUpRule`."""
+        self.warm_step = self._warm.decide(self.steps, wind, self.config.rewarm_wind)
+
+    @property
+    def rewarms(self) -> int:
+        """Warm-ups after the first (``rewarm_wind``) since the reset."""
+        return self._warm.rewarms
 
     def shift(self):
         """Warm start: drop the applied command, repeat the last one."""

@@ -180,19 +180,9 @@ def _robust(key: str):
 
 
 _ROBUST_NOTE = "the node flies the shipped controller (the robust preset) unless told; the core's default is off"
-_BATCH_CTG = tuple((e, "one cost-to-go grid per flight and wind estimate") for e in BATCHED)
 _RW = ("robust", "weights")
 _PAPER = ("the node flies the paper's sizes (K = 4096, N = 100 at 0.01 s: a 1-s horizon); the core's are the fast "
           "preset's")
-
-_ROLL_REFUSED = (("batched_cpu", "the batched rollouts fly the paper's vehicle (the command at once)"),
-                 ("batched_cuda", "the batched rollouts fly the paper's vehicle (the command at once)"))
-
-_SMOOTH_REFUSED = (("batched_cpu", "the batched solves keep no history of each flight's commands"),
-                   ("batched_cuda", "the batched solves keep no history of each flight's commands"))
-
-_SMOOTH_REFUSED_NOISE = (("batched_cpu", "the batched solves draw white noise"),
-                         ("batched_cuda", "the batched solves draw white noise"))
 
 SETTINGS: tuple[Setting, ...] = (
     # ------------------------------------------------------------------ mppi: MPPIConfig
@@ -223,29 +213,27 @@ SETTINGS: tuple[Setting, ...] = (
             "plan (0: none)", node_default=_robust("saturated_prefixes"), note=_ROBUST_NOTE),
     Setting("rewarm_wind", float, 0.0, 0.0, 100.0, "m/s", "a step whose wind estimate is more than this from the "
             "estimate of the last warm-up runs warmup_iterations again (in real time within 60 % of control_dt); "
-            "0: only after a reset", node_default=_robust("rewarm_wind"), note=_ROBUST_NOTE,
-            refused=tuple((e, "the flights of a batch share their iterations") for e in BATCHED)),
+            "0: only after a reset", node_default=_robust("rewarm_wind"), note=_ROBUST_NOTE),
     Setting("plan_margin", float, 0.0, 0.0, 1.0, "", "the plan may exceed a_max by this fraction of a_max (the "
             "samples and the command are clipped to a_max): a plan at the limit flies the limit, not the mean of "
             "clipped samples just inside it; 0: the plan stays within a_max", node_default=_robust("plan_margin"),
-            note=_ROBUST_NOTE,
-            refused=tuple((e, "their plans stay within a_max") for e in BATCHED)),
+            note=_ROBUST_NOTE),
     Setting("roll_time_constant", float, 0.0, *_lim("roll_time_constant"), "s", "the rollouts' model of the "
             "vehicle's roll loop (core/vehicle.py): the lateral acceleration flown follows the command through the "
             "bank angle with this time constant, from the one flown now (0 with the two below: the paper's vehicle, "
-            "the command flown at once)", refused=_ROLL_REFUSED),
+            "the command flown at once)"),
     Setting("roll_rate_max_deg", float, 0.0, *_lim("roll_rate_max"), "deg/s", "the rollouts' model of the "
-            "vehicle's roll-rate limit (0: none)", refused=_ROLL_REFUSED),
+            "vehicle's roll-rate limit (0: none)"),
     Setting("roll_max_deg", float, 0.0, *_lim("roll_max"), "deg", "the rollouts' model of the vehicle's bank "
-            "limit (0: a_max alone)", refused=_ROLL_REFUSED),
+            "limit (0: a_max alone)"),
     Setting("noise_correlation", float, 0.0, 0.0, 0.99, "", "smoothed sampling: each sample's noise is a first-order "
             "autoregression over the horizon, e_t = c e_(t-1) + sqrt(1 - c^2) n_t (the same variance, correlated over "
-            "about 1 / (1 - c) steps; 0: white noise, the paper's)", refused=_SMOOTH_REFUSED_NOISE),
+            "about 1 / (1 - c) steps; 0: white noise, the paper's)"),
     Setting("savgol_window", int, 0, 0, MAX_SAVGOL_WINDOW, "", "smoothing of the plan after each update (core/"
             "smoothing.py): the Savitzky-Golay filter over this many values (odd, >= 3) of the commands given and the "
-            "plan, which then flies and is the warm start (0: off, the paper's)", refused=_SMOOTH_REFUSED),
+            "plan, which then flies and is the warm start (0: off, the paper's)"),
     Setting("savgol_order", int, 2, 0, MAX_SAVGOL_WINDOW - 1, "", "the degree of the Savitzky-Golay filter's "
-            "polynomial (< savgol_window)", refused=_SMOOTH_REFUSED),
+            "polynomial (< savgol_window)"),
     # ------------------------------------------------------------------ cost: the cost mapping's knobs
     Setting("cost", str, "weights", None, None, "", "cost preset: pursuit (eq. 12), complex (eq. 13), robust "
             "(the shipped controller: the cost.* weights below default to its terms, and a weight given overrides "
@@ -280,9 +268,7 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("control_effort", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: a^2", group="cost",
             presets=_RW),
     Setting("command_rate", float, 0.0, *_lim("cost_weight"), "1/(m/s^2)^2", "robust, weights: (a_t - a_(t-1))^2 "
-            "per step, a_(-1) the command given last (smooth commands)", group="cost", presets=_RW,
-            refused=(("batched_cpu", "the batched solves do not carry each flight's last command"),
-                     ("batched_cuda", "the batched solves do not carry each flight's last command"))),
+            "per step, a_(-1) the command given last (smooth commands)", group="cost", presets=_RW),
     Setting("progress", float, 0.0, *_lim("cost_weight"), "", "robust, weights: progress shortfall max(0, 1 - v_along / V) "
             "per step", group="cost", key="progress.weight", presets=_RW,
             node_default=_robust("progress.weight"), note=_ROBUST_NOTE),
@@ -297,46 +283,42 @@ SETTINGS: tuple[Setting, ...] = (
             "w of the minimax cost-to-go term w N max(peak path distance, J(x_N)); its grid is computed in a worker "
             "process for the path and the wind estimate; until it is ready the term prices the rollouts' peak path "
             "distance alone (0: off)", group="cost", key="cost_to_go.weight", presets=_RW, gate=True,
-            refused=_BATCH_CTG, node_default=_robust("cost_to_go.weight"), note=_ROBUST_NOTE),
+            node_default=_robust("cost_to_go.weight"), note=_ROBUST_NOTE),
     # ------------------------------------------------------------------ cost_to_go: CostToGoSettings
     Setting("cell", float, 0.5, 0.05, 100.0, "m", "cost-to-go grid cell in x and y", group="cost_to_go",
-            presets=_RW, refused=_BATCH_CTG),
+            presets=_RW),
     Setting("heading_cell", float, 15.0, 1.0, 45.0, "deg", "cost-to-go grid cell in heading (must divide 360 into "
-            ">= 8 cells)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            ">= 8 cells)", group="cost_to_go", presets=_RW),
     Setting("margin", float, 6.0, 0.1, 1000.0, "m", "cost-to-go: the grid extends this far beyond the path's "
-            "bounding box (and a state off the grid is worth this much)", group="cost_to_go", presets=_RW,
-            refused=_BATCH_CTG),
+            "bounding box (and a state off the grid is worth this much)", group="cost_to_go", presets=_RW),
     Setting("distance_weight", float, 0.04, 0.0, 10.0, "", "cost-to-go: metres of value per metre flown over the "
-            "ground to the end (keeps a loop from looking free)", group="cost_to_go", presets=_RW,
-            refused=_BATCH_CTG),
+            "ground to the end (keeps a loop from looking free)", group="cost_to_go", presets=_RW),
     Setting("wind_tolerance", float, 0.5, 0.0, 100.0, "m/s", "cost-to-go: recompute the grid when the wind "
-            "estimate moves this far", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "estimate moves this far", group="cost_to_go", presets=_RW),
     Setting("max_cells", int, 1_000_000, 1000, 1 << 30, "", "cost-to-go: the largest grid (x * y * heading cells); "
-            "a larger path leaves the term off, with a WARN", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "a larger path leaves the term off, with a WARN", group="cost_to_go", presets=_RW),
     Setting("max_time", float, 120.0, 0.1, 3600.0, "s", "cost-to-go: the value iteration's limit, in seconds of "
-            "flight", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "flight", group="cost_to_go", presets=_RW),
     Setting("reach", float, 100.0, 1.0, 100000.0, "m", "cost-to-go: a grid covers at most this much of the path "
             "ahead of the virtual target, and ends before the path comes back to itself (a shorter path that does "
-            "not is covered whole)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "not is covered whole)", group="cost_to_go", presets=_RW),
     Setting("delay", float, 1.0, 0.0, 3600.0, "s", "cost-to-go, lockstep runner: a grid is used this long after "
-            "its request", group="cost_to_go", node=None, refused=_BATCH_CTG,
+            "its request", group="cost_to_go", node=None,
             note="the nodes compute the grid in a worker process and use it when it arrives"),
     Setting("settle", float, 0.25, 0.0, 60.0, "s", "cost-to-go: request a grid once the wind estimate has held "
-            "within wind_tolerance / 2 this long (or after 4 times this long)", group="cost_to_go", presets=_RW,
-            refused=_BATCH_CTG),
+            "within wind_tolerance / 2 this long (or after 4 times this long)", group="cost_to_go", presets=_RW),
     Setting("stall_window", float, 3.0, 0.01, 3600.0, "s", "cost-to-go: the term is suspended when the target "
-            "advanced less than stall_rate times this over the last this long", group="cost_to_go", presets=_RW,
-            refused=_BATCH_CTG),
+            "advanced less than stall_rate times this over the last this long", group="cost_to_go", presets=_RW),
     Setting("stall_rate", float, 0.3, 0.0, 100.0, "m/s", "cost-to-go: the progress rate below which the target "
-            "has stalled (0: never)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "has stalled (0: never)", group="cost_to_go", presets=_RW),
     Setting("stall_hold", float, 5.0, 0.0, 3600.0, "s", "cost-to-go: a stall suspends the term for this long (the "
-            "stage costs alone then fly)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "stage costs alone then fly)", group="cost_to_go", presets=_RW),
     Setting("stall_policy", float, 2.0, 0.0, 5.0, "s", "cost-to-go: from a stall the grid's own policy flies "
             "for this long (at most stall_hold; then MPPI without the term until stall_hold); 0: the suspension "
-            "alone", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "alone", group="cost_to_go", presets=_RW),
     Setting("peak_substeps", int, 4, 1, MAX_PEAK_SUBSTEPS, "", "cost-to-go: the peak path distance of a step is the "
             "largest at this many points along it (the corner's kink falls between samples; 1: at the samples "
-            "alone)", group="cost_to_go", presets=_RW, refused=_BATCH_CTG),
+            "alone)", group="cost_to_go", presets=_RW),
     # ------------------------------------------------------------------ cost: keep-out zones
     Setting("keep_out_penalty", float, 1e4, *_lim("keep_out_penalty"), "", "robust, weights: cost per step inside a "
             "keep-out zone", group="cost", key="keep_out.penalty", node="cost.keep_out.penalty", presets=_RW),

@@ -138,27 +138,19 @@ class FleetControl:
         if self.device == "cuda" and backend not in ("auto", "kernel"):
             raise ConfigError(f"backend: fleet mode on CUDA runs the batched fused kernel; {p['backend']!r} is not "
                               "supported (use auto or kernel)")
-        if not self.jit:   # the per-vehicle jit path is a full MPPI each; the batched solves refuse by name
-            if node.cost.cost_to_go:
-                raise ConfigError(f"cost.cost_to_go: fleet mode's batched solve ({backend} on {self.device}) does not "
-                                  f"fly the cost-to-go term (one grid per vehicle and wind estimate), got "
-                                  f"{node.cost.cost_to_go!r}; set it to 0, or fly the fleet on the CPU with backend "
-                                  "jit (each vehicle its own MPPI)")
-            from ..core.campaign.spec import UNBATCHED_COST, UNBATCHED_MPPI  # noqa: PLC0415
-            from ..core.settings import refused_values  # noqa: PLC0415
+        if not self.jit:   # the per-vehicle jit path and the CPU batched solve fly every setting; the kernel refuses
+            from ..core.settings import refused_by, refused_values  # noqa: PLC0415
 
-            for key, why in UNBATCHED_COST.items():
+            engine = "batched_cuda" if self.device == "cuda" else "batched_cpu"
+            for key, why in refused_by(engine, "cost").items():
                 value = getattr(node.cost, key)
                 if value:
                     raise ConfigError(f"cost.{key}: fleet mode's batched solve ({backend} on {self.device}) does not "
-                                      f"fly it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU with "
-                                      "backend jit")
-            for key, why in refused_values(node.config, "batched_cpu").items():
-                value = getattr(node.config, key)
-                if key in UNBATCHED_MPPI:
-                    raise ConfigError(f"{key}: fleet mode's batched solve ({backend} on {self.device}) does not fly "
-                                      f"it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU with "
-                                      "backend jit")
+                                      f"fly it ({why}), got {value!r}; set it to 0, or fly the fleet on the CPU")
+            for key, why in refused_values(node.config, engine).items():
+                raise ConfigError(f"{key}: fleet mode's batched solve ({backend} on {self.device}) does not fly "
+                                  f"it ({why}), got {getattr(node.config, key)!r}; set it to 0, or fly the fleet on "
+                                  "the CPU")
         if self.device == "cuda":
             from ..core.mppi import missing_features  # noqa: PLC0415
 
@@ -168,6 +160,7 @@ class FleetControl:
                                   f"terms {', '.join(missing)} of cost {p['cost.type']!r} (use device cpu)")
         self.solvers = {}            # path key -> batched solver over every vehicle
         self._shared = None          # CPU: (U, rngs) of every vehicle; CUDA: the device U
+        self._steps = None           # every vehicle's per-step state (core/mppi_steps.py FlightSteps), any path
         self._key = None             # (config, cost, airspeed, look_ahead) the solvers were built for
         self.n_vehicles = len(vehicles)
         if self.jit:  # compile (or load) the CPU kernel before any vehicle's topic exists (nodes/mppi_controller.py)
@@ -222,9 +215,11 @@ class FleetControl:
             self.jit_vehicles.update_config(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"])
         if self._shared is not None:
             if self.device == "cpu":
-                np.clip(self._shared[0], -n.config.a_max, n.config.a_max, out=self._shared[0])
+                np.clip(self._shared[0], -n.config.a_plan, n.config.a_plan, out=self._shared[0])
             else:
-                self._shared[:] = self._shared.clip(-n.config.a_max, n.config.a_max)
+                self._shared[:] = self._shared.clip(-n.config.a_plan, n.config.a_plan)
+        if self._steps is not None:
+            self._steps.update_config(n.config, n.cost)
         for v in self.vehicles:
             if v.tracker is not None:
                 v.tracker.look_ahead = n.params["look_ahead"]
@@ -246,15 +241,23 @@ class FleetControl:
             if self._shared is None:
                 self._shared = s.device_sequences
             s.use_sequences(self._shared)
+            self._share_steps(s)
         else:
             from ..core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
 
             s = CpuBatchedMPPI(*args)
             if self._shared is None:
                 self._shared = (s.U, s.rngs)
-            s.U, s.rngs = self._shared
+            s.U, s.rngs = self._shared   # (the vehicles' plans and noise, on any path)
+            self._share_steps(s)
         self.solvers[key] = s
         return s
+
+    def _share_steps(self, s) -> None:
+        """Solver ``s`` (of one path) uses the vehicles' one per-step state (their warm-up rule, filter, grids)."""
+        if self._steps is None:
+            self._steps = s.steps
+        s.steps = self._steps
 
     def prune_solvers(self) -> None:
         used = {v.path_key for v in self.vehicles}
@@ -273,6 +276,8 @@ class FleetControl:
         v.steps, v.iters, v.job_ns = 0, 0, None
         if self.jit:
             self.jit_vehicles.reset(v.index)
+        if self._steps is not None:
+            self._steps.reset(v.index)
         if self._shared is None:
             return
         if self.device == "cpu":
@@ -402,7 +407,7 @@ class FleetControl:
             self.device, self.node.device, self.node.backend = "cpu", "cpu", "batched array"
             self.jit = False
             self.solvers.clear()
-            self._shared = None
+            self._shared = self._steps = None
             for v in self.vehicles:
                 self.cold_start(v)
             try:
@@ -419,11 +424,11 @@ class FleetControl:
         groups = {}
         for j, (i, e) in enumerate(items):
             v = self.vehicles[i]
-            key = (v.path_key, v.steps == 0, v.iters if self.device == "cuda" else 0)
+            key = (v.path_key, v.steps == 0)
             groups.setdefault(key, []).append(j)
         out = [0.0] * len(items)
         want_opt = []
-        for (pkey, first, iters), js in groups.items():
+        for (pkey, first), js in groups.items():
             vs = [self.vehicles[items[j][0]] for j in js]
             s = self.solver_for(pkey, vs[0].path)
             idx = np.array([v.index for v in vs])
@@ -432,16 +437,18 @@ class FleetControl:
             seg = np.array([e[2].seg for e in es], dtype=np.int64)
             ss = np.array([e[2].s for e in es], dtype=float)
             wind = np.array([e[3] for e in es], dtype=float)
-            if self.device == "cuda":
-                s.iteration = iters
-            accel, ess = s.command(idx, state, seg, ss, wind, first=first)
+            if self.jit:
+                accel, ess = s.command(idx, state, seg, ss, wind, first=first)
+            else:   # the cost-to-go's clock: each pose's stamp
+                accel, ess = s.command(idx, state, seg, ss, wind, first=first,
+                                       now=np.array([e[0] for e in es], dtype=float) * 1e-9)
             n_it = cfg.warmup_iterations if first else cfg.iterations
             for k, (j, v) in enumerate(zip(js, vs)):
                 a = float(accel[k])
                 out[j] = a
                 v.accel, v.last_solve_ns, v.ess = a, es[k][0], float(ess[k])
                 v.steps += 1
-                v.iters += n_it
+                v.iters = int(self._steps.iters[v.index]) if self._steps is not None else v.iters + n_it
                 v.solves += 1
                 if v.opt_pub.get_subscription_count():
                     want_opt.append((v, s, es[k], a))

@@ -2,8 +2,9 @@
 
 * :mod:`.spec`: campaign files (base scenario, what varies, M, master seed), every flight
   reproducible alone from ``(master_seed, index)``;
-* :mod:`.engine`: the batched closed loop (simulator, virtual target, NDO, pursuit on arrays of M;
+* :mod:`.engine`: the batched closed loop (simulator, virtual target, NDO on arrays of M;
   the CPU batched MPPI solver);
+* :mod:`.baselines`: the guidance laws of the batched closed loop (pursuit, L1, NPFG) on arrays of flights;
 * :mod:`.batched_cuda`: the CUDA solver, M x K samples in one fused launch;
 * :mod:`.perflight`: the per-flight engine (every flight alone by the scenario runner, in a process
   pool: every controller and MPPI setting);

@@ -3,9 +3,12 @@
 Host side of ``core/kernels/mppi_batched.cu`` (compiled together with ``mppi_fused.cu``, whose
 device functions it reuses). Drop-in for :class:`~mppi_guidance_ros.core.campaign.engine.CpuBatchedMPPI`
 (the same ``command`` interface): per control step the host writes the active flights' inputs
-(48 bytes each, pinned), launches ``iterations`` kernels over a ``(blocks per flight, active
-flights)`` grid and reads back the flights' ``N + 3`` result floats. Flights that completed are
-not in the launch. Flight f's step equals a single-flight
+(56 bytes each, pinned) and, with the cost-to-go term, their grids' descriptors, launches each flight's
+iterations (``warmup_iterations`` on its warm-up and re-warm steps, one group of launches per count) over a
+``(blocks per flight, flights)`` grid and reads back the flights' ``N + 3`` result floats. Flights that
+completed are not in the launch. The per-step rules (warm-up, the roll model's flown acceleration, the
+command-rate term's last command, the plan's filter, the cost-to-go grids and their policy) are those of
+:class:`~mppi_guidance_ros.core.mppi_steps.FlightSteps`. Flight f's step equals a single-flight
 :class:`~mppi_guidance_ros.core.mppi_fused.FusedMPPIKernel` step (group 1, the same seed and
 inputs) bit for bit: the same per-sample code, Philox stream and update pass (``keep``: du kept in
 shared memory as the single-flight ``noise='kept'``, or the noise regenerated as ``'regen'``).
@@ -20,13 +23,19 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..backend import DeviceError
+from ..cost_to_go import PEAK_ONLY
 from ..validation import ConfigError
-from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, kernel_source,
-                           smem_bytes, terms_mask)
+from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options,
+                            kernel_source, smem_bytes, terms_mask)
+from ..mppi_steps import FlightSteps
+from ..vehicle import G0
 
 BATCHED_FILE = "mppi_batched.cu"
 FPRM_DTYPE = np.dtype([("K", "i4"), ("seed_lo", "u4"), ("seed_hi", "u4"), ("sigma", "f4"), ("inv_lambda", "f4"),
                        ("nu_c", "f4"), ("pad0", "i4"), ("pad1", "i4")])
+FGRID_DTYPE = np.dtype([("gx", "f8"), ("gy", "f8"), ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"),
+                        ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"), ("off", "u8")])   # struct FlightGrid
+assert FGRID_DTYPE.itemsize == 48
 MAX_GRID_Y = 65535
 _MODULE = {}
 
@@ -83,12 +92,9 @@ class CudaBatchedMPPI:
             raise DeviceError(f"campaign: the CUDA solver needs a usable device ({reason})")
         c0 = configs[0]
         for c in configs:
-            if (c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max, c.control_weight,
-                    c.saturated_samples, c.saturated_prefixes) != (
-                    c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max, c0.control_weight,
-                    c0.saturated_samples, c0.saturated_prefixes):
-                raise ConfigError("campaign batch: flights of one batch must share horizon, control_dt, iterations, "
-                                  "a_max, control_weight, saturated_samples and saturated_prefixes")
+            if replace(c, lambda_=c0.lambda_, noise_sigma=c0.noise_sigma, nu=c0.nu, samples=c0.samples) != c0:
+                raise ConfigError("campaign batch: flights of one batch differ only in lambda, noise_sigma, nu and "
+                                  "samples")
         from .. import mppi as _mppi  # noqa: PLC0415
 
         if hasattr(_mppi, "missing_features") and _mppi.missing_features(cost, "kernel"):
@@ -103,8 +109,9 @@ class CudaBatchedMPPI:
         if self.block % 32 or not 32 <= self.block <= MAX_BLOCK:
             raise ConfigError(f"block: must be a multiple of 32 in [32, {MAX_BLOCK}], got {self.block}")
         self.bx = -(-self.K // self.block)
-        like = SimpleNamespace(config=replace(c0, samples=self.K), cost=cost, path=path,
-                               seed=0, airspeed=float(airspeed), look_ahead=float(look_ahead))
+        like = SimpleNamespace(config=replace(c0, samples=self.K), cost=cost, path=path, seed=0,
+                               airspeed=float(airspeed), look_ahead=float(look_ahead),
+                               value_grid=PEAK_ONLY if cost.cost_to_go else None)   # (each flight's: fgrid)
         prm, geo = build_parameters(like)
         gsz = geo.size + (geo.size & 1)
         N = self.N
@@ -143,24 +150,35 @@ class CudaBatchedMPPI:
         self._res_host = np.frombuffer(self._res_mem, np.float32, F * (N + 4)).reshape(F, N + 4)
         self._act_mem = cp.cuda.alloc_pinned_memory(F * 4)
         self._act_host = np.frombuffer(self._act_mem, np.int32, F)
-        self._iter = 0
+        self.steps = FlightSteps(F, c0, cost, airspeed, look_ahead)
+        self._fg_mem = cp.cuda.alloc_pinned_memory(F * FGRID_DTYPE.itemsize)
+        self._fg_host = np.frombuffer(self._fg_mem, FGRID_DTYPE, F)
+        self._fg_host[:] = np.zeros(F, FGRID_DTYPE)
+        with self._stream:
+            self._fg = cp.zeros(F * FGRID_DTYPE.itemsize // 4, dtype=cp.uint32)
+        self._pool = GridPool(cp, self._stream)
         self.launches = 0
         self.time_kernels = False   # True: CUDA events around each step's kernels (benchmarks)
         self.kernel_ms = []
         self._ev = (cp.cuda.Event(), cp.cuda.Event())
         self._stream.synchronize()
 
-    def command(self, idx, state, seg, s, wind, first: bool):
-        """Commands ``(A,)`` and ESS ``(A,)`` of the flights ``idx``; the sequences shift on the device."""
+    def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
+        """Commands ``(A,)`` and ESS ``(A,)`` of the flights ``idx`` (``CpuBatchedMPPI.command``'s arguments); the
+        sequences shift on the device (with the plan's filter, the filtered plans are copied back)."""
         cp = self.cp
         rt = cp.cuda.runtime
         st = self._stream
-        c = self.cfg
-        iters = c.warmup_iterations if first else c.iterations
+        c, fs = self.cfg, self.steps
         idx = np.asarray(idx)
+        if first:
+            for f in idx:
+                if fs.steps[f]:
+                    fs.reset(int(f))
+        iters, grids, a0, u_prev = fs.begin(idx, state, seg, s, wind, self.path, a0, now)
         A = idx.size
         h = self._inp_host
-        it = self._iter
+        it = fs.iters[idx]
         h["x0"][idx] = state[:, 0]
         h["y0"][idx] = state[:, 1]
         h["psi0"][idx] = _wrap(state[:, 2])
@@ -170,23 +188,34 @@ class CudaBatchedMPPI:
         h["seg0"][idx] = seg
         h["it_lo"][idx] = it & 0xFFFFFFFF
         h["it_hi"][idx] = (it >> 32) & 0xFFFFFFFF
-        self._iter += iters
-        self._act_host[:A] = idx
+        h["phi0"][idx] = np.arctan(a0 / G0)
+        h["u_prev"][idx] = u_prev
+        fs.iters[idx] += iters
+        order = np.argsort(iters, kind="stable")   # one group of launches per iteration count
+        self._act_host[:A] = idx[order]
         N = self.N
         rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, self.F * INP_DTYPE.itemsize, rt.memcpyHostToDevice,
                        st.ptr)
         rt.memcpyAsync(self._act.data.ptr, self._act_mem.ptr, A * 4, rt.memcpyHostToDevice, st.ptr)
+        fg, vg = 0, 0
+        if grids is not None:
+            self._write_grids(idx, grids)
+            rt.memcpyAsync(self._fg.data.ptr, self._fg_mem.ptr, self.F * FGRID_DTYPE.itemsize,
+                           rt.memcpyHostToDevice, st.ptr)
+            fg, vg = self._fg, self._pool.buffer
         if self.time_kernels:
             self._ev[0].record(st)
+        counts, starts = np.unique(iters[order], return_index=True)
         with st:
-            for j in range(iters):
-                for a0 in range(0, A, MAX_GRID_Y):
-                    a1 = min(A, a0 + MAX_GRID_Y)
-                    self._fn((self.bx, a1 - a0), (self.block,),
-                             (self._prm, self._fprm, self._geo, self._inp, self._act[a0:a1], self._U, self._part,
-                              self._counter, self._res, np.int32(self._gsz), np.int32(j),
-                              np.int32(j == iters - 1)), shared_mem=self._smem)
-                    self.launches += 1
+            for n_it, g0, g1 in zip(counts, starts, list(starts[1:]) + [A]):
+                for j in range(int(n_it)):
+                    for a_0 in range(g0, g1, MAX_GRID_Y):
+                        a_1 = min(g1, a_0 + MAX_GRID_Y)
+                        self._fn((self.bx, a_1 - a_0), (self.block,),
+                                 (self._prm, self._fprm, self._geo, self._inp, self._act[a_0:a_1], self._U, self._part,
+                                  self._counter, self._res, np.int32(self._gsz), np.int32(j),
+                                  np.int32(j == n_it - 1), fg, vg), shared_mem=self._smem)
+                        self.launches += 1
         if self.time_kernels:
             self._ev[1].record(st)
         rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, self.F * (N + 4) * 4, rt.memcpyDeviceToHost, st.ptr)
@@ -194,7 +223,29 @@ class CudaBatchedMPPI:
         if self.time_kernels:
             self.kernel_ms.append(cp.cuda.get_elapsed_time(*self._ev))
         r = self._res_host[idx]
-        return r[:, 0].astype(np.float64), r[:, N + 2].astype(np.float64)
+        plans = r[:, :N].astype(np.float64)
+        if fs.smoothers is not None:   # the filtered plan flies and is the warm start (FusedMPPIKernel.set_next_plan)
+            fs.smooth(idx, plans)
+            nxt = np.concatenate([plans[:, 1:], plans[:, -1:]], axis=1).astype(np.float32)
+            with st:
+                self._U.reshape(self.F, N)[cp.asarray(idx)] = cp.asarray(nxt)
+            st.synchronize()
+        accel = fs.finish(idx, np.clip(plans[:, 0], -c.a_max, c.a_max), state, wind, a0, now)
+        return accel, r[:, N + 2].astype(np.float64)
+
+    def _write_grids(self, idx, grids) -> None:
+        """The descriptors (``struct FlightGrid``) of the flights ``idx``'s grids (``None``: the term off; PEAK_ONLY:
+        the peak alone), their values in the device pool."""
+        h, w = self._fg_host, float(self.cost.cost_to_go)
+        self._pool.collect([g for g in grids if g is not None and g is not PEAK_ONLY])
+        for f, g in zip(idx, grids):
+            if g is None:
+                h[f] = (0.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0)
+            elif g is PEAK_ONLY:
+                h[f] = (0.0, 0.0, w, 0.0, 0.0, 0, 0, 0, 0)
+            else:
+                P_, nx, ny = g.shape
+                h[f] = (g.x0, g.y0, w, 1.0 / g.cell, g.cap, P_, nx, ny, self._pool.offset(g))
 
     @property
     def U(self) -> np.ndarray:
@@ -216,12 +267,50 @@ class CudaBatchedMPPI:
                              f"got {buf.dtype} {buf.shape}")
         self._U = buf
 
-    @property
-    def iteration(self) -> int:
-        """The noise counter of the next :meth:`command` (the Philox stream's iteration); each command adds
-        its iterations."""
-        return self._iter
+    def close(self) -> None:
+        self.steps.close()
 
-    @iteration.setter
-    def iteration(self, it: int) -> None:
-        self._iter = int(it)
+
+class GridPool:
+    """The cost-to-go grids of a batch on the device, one float32 buffer: each distinct grid (its ``J``) once, at
+    an offset (:meth:`offset` uploads a new one, growing the buffer by doubling); :meth:`collect` compacts the
+    buffer when grids no longer in use fill more than half of it."""
+
+    def __init__(self, cp, stream):
+        self.cp, self.stream = cp, stream
+        self.buffer = cp.zeros(1, dtype=cp.float32)
+        self.used = 0
+        self._at = {}    # id(J) -> (offset, size, J)
+
+    def offset(self, g) -> int:
+        hit = self._at.get(id(g.J))
+        if hit is not None and hit[2] is g.J:
+            return hit[0]
+        vals = g.flat(np, np.float32)
+        n = vals.size
+        if self.used + n > self.buffer.size:
+            big = self.cp.zeros(max(2 * self.buffer.size, self.used + n), dtype=self.cp.float32)
+            with self.stream:
+                big[:self.used] = self.buffer[:self.used]
+            self.buffer = big
+        with self.stream:
+            self.buffer[self.used:self.used + n] = self.cp.asarray(vals)
+        self._at[id(g.J)] = (self.used, n, g.J)
+        self.used += n
+        return self._at[id(g.J)][0]
+
+    def collect(self, live) -> None:
+        """Forget the grids not in ``live``; compact when they held more than half of the buffer (offsets move:
+        the caller writes its descriptors after this, through :meth:`offset`)."""
+        keep = {id(g.J) for g in live}
+        dead = sum(n for k, (_, n, _) in self._at.items() if k not in keep)
+        if dead * 2 <= self.used:
+            return
+        old, at = self.buffer, self._at
+        self.buffer, self.used, self._at = self.cp.zeros(max(1, self.used - dead), dtype=self.cp.float32), 0, {}
+        with self.stream:
+            for k, (o, n, J) in at.items():
+                if k in keep:
+                    self.buffer[self.used:self.used + n] = old[o:o + n]
+                    self._at[k] = (self.used, n, J)
+                    self.used += n

@@ -8,7 +8,7 @@ exactly the order of :func:`~mppi_guidance_ros.core.runner.run_closed_loop`:
 2. on a control tick, one batched solve for every flight (:class:`CpuBatchedMPPI`: NumPy,
    float64, MPPI's array engine with a flight axis, :mod:`~mppi_guidance_ros.core.array_engine`; or the fused CUDA
    launch over M x K samples, :class:`~mppi_guidance_ros.core.campaign.batched_cuda.CudaBatchedMPPI`;
-   or the pursuit law on arrays);
+   or a guidance law on arrays: pursuit, L1 or NPFG, :mod:`.baselines`);
 3. the score cost of the step is accumulated (with the cross-track error and the command);
 4. the truth simulator (exact arc, wind at mid-step) and the NDO (eq. 14, first-order hold)
    advance on arrays.
@@ -28,16 +28,19 @@ from __future__ import annotations
 import inspect
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from .. import array_engine as ae
 from ..validation import ConfigError
-from ..dynamics import step, wrap_angle
+from ..dynamics import step
 from ..mppi import saturated_columns
+from ..mppi_steps import FlightSteps
 from ..path import advance_target, path_distance
 from ..smoothness import SMOOTHNESS_METRICS, SmoothnessAccumulator
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
+from .baselines import batched_baseline
 from .detectors import DETECTOR_METRICS, TRAJECTORY_KEYS, DetectorSettings, detect, stride
 
 TWO_PI = 2.0 * math.pi
@@ -129,22 +132,20 @@ class BatchedNDO:
 
 class CpuBatchedMPPI:
     """MPPI (Algorithm 1) for M flights at once: the array engine (:mod:`~mppi_guidance_ros.core.array_engine`,
-    float64) with a flight axis, so flight f commands exactly what ``MPPI`` on the array backend with seed_f does.
+    float64) with a flight axis, so flight f commands exactly what ``MPPI`` on the array backend with seed_f does,
+    every setting included (the warm-up and re-warm, the plan's margin, the roll model, smoothed sampling, the
+    plan's filter, the command-rate and cost-to-go terms: :class:`~mppi_guidance_ros.core.mppi_steps.FlightSteps`).
 
-    Every flight has its own control sequence ``U[f]`` (N,), noise generator
-    ``default_rng(seed_f)`` and temperature, noise sigma and nu; the sizes (K, N), the control
-    step, the iteration counts, the cost model and the path are the batch's.
+    Every flight has its own control sequence ``U[f]`` (N,), noise generator ``default_rng(seed_f)``, temperature,
+    noise sigma and nu, and its own :attr:`steps` (warm-up rule, flown acceleration, last command, filter, cost-to-go
+    grid); the sizes (K, N), the control step, the iteration counts, the cost model and the path are the batch's.
     """
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float):
         c0 = configs[0]
         for c in configs:
-            if (c.samples, c.horizon, c.control_dt, c.iterations, c.warmup_iterations, c.a_max,
-                    c.control_weight, c.saturated_samples, c.saturated_prefixes) != (
-                    c0.samples, c0.horizon, c0.control_dt, c0.iterations, c0.warmup_iterations, c0.a_max,
-                    c0.control_weight, c0.saturated_samples, c0.saturated_prefixes):
-                raise ConfigError("campaign batch: flights of one batch must share samples, horizon, control_dt, "
-                                  "iterations, a_max, control_weight, saturated_samples and saturated_prefixes")
+            if replace(c, lambda_=c0.lambda_, noise_sigma=c0.noise_sigma, nu=c0.nu) != c0:
+                raise ConfigError("campaign batch: flights of one batch differ only in lambda, noise_sigma and nu")
         self.cfg = c0
         self.K, self.N = c0.samples, c0.horizon
         self.lam = np.array([c.lambda_ for c in configs], dtype=float)
@@ -155,31 +156,56 @@ class CpuBatchedMPPI:
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.pa = path.arrays(np, np.float64)
+        self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead)
 
-    def command(self, idx, state, seg, s, wind, first: bool):
+    def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
         """Commands ``(A,)`` and ESS ``(A,)`` for the flights ``idx`` (A,) at ``state`` (A, 3), targets
-        ``(seg, s)`` (A,) and wind estimates (A, 2); then the warm-start shift."""
-        c = self.cfg
-        iters = c.warmup_iterations if first else c.iterations
+        ``(seg, s)`` (A,) and wind estimates (A, 2); then the warm-start shift. ``first``: these flights start
+        now (as after ``MPPI.reset``); ``a0`` (A,): the accelerations their vehicles fly now (default: the roll
+        model's prediction); ``now`` [s]: the cost-to-go's clock (default: each flight's steps x control_dt)."""
+        c, st = self.cfg, self.steps
+        idx = np.asarray(idx)
+        if first:
+            for f in idx:
+                if st.steps[f]:
+                    st.reset(int(f))
+        iters, grids, a0, u_prev = st.begin(idx, state, seg, s, wind, self.path, a0, now)
+        st.iters[idx] += iters
         U = self.U[idx]
-        sigma, lam = self.sigma[idx][:, None], self.lam[idx][:, None]
+        w = np.empty((idx.size, self.K))
         sat = saturated_columns(c) if c.n_saturated else None
-        for _ in range(iters):
-            noise = ae.draw_noise([self.rngs[f] for f in idx], sigma, (self.N, self.K), sat)
-            S, du = self.rollout_costs(state, seg, s, wind, U, noise, idx)
-            U, w = ae.update(U, du, S, lam)
-        accel = ae.flyable(U[:, 0], c.a_max)
+        for r in range(int(iters.max()) if idx.size else 0):
+            j = np.nonzero(iters > r)[0]
+            every = j.size == idx.size
+            sub = (lambda a: a) if every else (lambda a: a[j])
+            f = idx[j]
+            noise = ae.draw_noise([self.rngs[i] for i in f], self.sigma[f][:, None], (self.N, self.K), sat,
+                                  correlation=c.noise_correlation)
+            S, du = self.rollout_costs(sub(state), sub(seg), sub(s), sub(wind), sub(U), noise, f,
+                                       None if grids is None else [grids[i] for i in j], sub(a0), sub(u_prev))
+            Un, wn = ae.update(sub(U), du, S, self.lam[f][:, None])
+            if every:
+                U, w = Un, wn
+            else:
+                U[j], w[j] = Un, wn
+        st.smooth(idx, U)
+        accel = st.finish(idx, ae.flyable(U[:, 0], c.a_max), state, wind, a0, now)
         self.U[idx] = ae.shift(U)
         return accel, np.array([ae.effective_sample_size(wf) for wf in w])
 
-    def rollout_costs(self, state, seg, s, wind, U, noise, idx):
+    def rollout_costs(self, state, seg, s, wind, U, noise, idx, grids=None, a0=0.0, u_prev=0.0):
         """Modified costs ``S`` (A, K) and perturbations ``du`` (N, A, K) of the flights ``idx``: the array
-        engine's (:func:`~mppi_guidance_ros.core.array_engine.rollout_costs`) with a flight axis."""
+        engine's (:func:`~mppi_guidance_ros.core.array_engine.rollout_costs`) with a flight axis; ``grids``: each
+        flight's cost-to-go grid, ``a0``, ``u_prev`` (A,) its flown acceleration and last command."""
         col = [a[:, None] for a in (state[:, 0], state[:, 1], state[:, 2], wind[:, 0], wind[:, 1])]
         target = (np.asarray(seg, dtype=np.int64)[:, None], np.asarray(s, dtype=np.float64)[:, None])
+        per = [np.asarray(v, dtype=float)[:, None] if np.ndim(v) else v for v in (a0, u_prev)]
         S, du, _, _ = ae.rollout_costs(U, noise, col[:3], target, col[3:], self.nu[idx][:, None], self.cfg,
-                                       self.cost, self.pa, self.airspeed, self.look_ahead)
+                                       self.cost, self.pa, self.airspeed, self.look_ahead, grids, *per)
         return S, du
+
+    def close(self) -> None:
+        self.steps.close()
 
 
 FLIGHT_METRICS = ("cost_sum", "completed", "time_to_complete", "max_cross_track_error", "mean_cross_track_error",
@@ -220,8 +246,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         solver = factory([c.run.mppi for c in cases], [c.seed for c in cases], run.cost, path, scn.airspeed, R)
         period = max(1, int(round(run.mppi.control_dt / scn.sim_dt)))
     else:
-        gain = float(run.pursuit_gain)
-        t_go = R / scn.airspeed
+        law = batched_baseline(scn, run)   # pursuit, L1 or NPFG on arrays (.baselines)
         period = 1
     a_max = float(scn.a_max)
     n_steps = int(round(scn.duration / scn.sim_dt))
@@ -278,11 +303,10 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             n_rec[act] += 1
         if k % period == 0:
             if mppi:
-                cmd, ess = solver.command(act, X[act], sg, ss, west, first=k == 0)
+                cmd, ess = solver.command(act, X[act], sg, ss, west, first=k == 0, a0=flown[act])
                 min_ess[act] = np.minimum(min_ess[act], ess)
             else:
-                sig = np.arctan2(ty - ya, tx - xa)
-                cmd = np.clip(gain * scn.airspeed / t_go * wrap_angle(sig - pa_), -a_max, a_max)
+                cmd = law.command(xa, ya, pa_, sg, ss, tx, ty, west)
             accel[act] = cmd
         a = np.clip(accel[act], -a_max, a_max)
         accel[act] = a
@@ -301,6 +325,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             flown[act] = scn.vehicle.achieved(flown[act], a, scn.sim_dt)
             nx, ny, npsi = step(xa, ya, pa_, flown[act], wxm[act], wym[act], scn.airspeed, scn.sim_dt)
         else:
+            flown[act] = a
             nx, ny, npsi = step(xa, ya, pa_, a, wxm[act], wym[act], scn.airspeed, scn.sim_dt)
         n_wrap = np.rint(npsi / TWO_PI)
         npsi = np.where(n_wrap != 0.0, npsi - n_wrap * TWO_PI, npsi)  # math.remainder(psi, 2 pi)
@@ -311,6 +336,8 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             progress(k + 1, n_steps)
     if progress is not None:
         progress(n_steps, n_steps)
+    if mppi and hasattr(solver, "close"):
+        solver.close()
     rows = []
     for i in range(M):
         n = int(count[i])

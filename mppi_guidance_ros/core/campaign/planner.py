@@ -1,8 +1,8 @@
 """Run a campaign (or one shard of it): plan the flights, fly them in batches, label the rows.
 
 Flights are numbered ``flight = ((variation * n_paths + path) * n_runs + run) * n_points + point``
-(``n_points`` the sweep's grid size, ``n_paths`` the campaign's paths or 1; a pursuit run flies point
-0 only and its other numbers stay unused), so
+(``n_points`` the sweep's grid size, ``n_paths`` the campaign's paths or 1; a pursuit, L1 or NPFG run
+flies point 0 only and its other numbers stay unused), so
 the number of a flight does not depend on the shard that flies it. ``--shard i/n`` takes the
 variations ``i, i + n, i + 2n, ...`` (every run and sweep point of a variation stays in one
 shard, so comparisons pair up inside a part).
@@ -24,7 +24,7 @@ from .spec import MAX_FLIGHTS, CampaignSpec, batched_refusal, draw_variation, fl
 SOLVERS = ("auto", "cpu", "cuda", "runner")
 CPU_BATCH_SAMPLES = 1 << 22     # K x N x flights per CPU batch (memory: ~10 float64 arrays of it)
 CUDA_BATCH_FLIGHTS = 20000
-GUIDANCE_BATCH_FLIGHTS = 8192   # pursuit flights per batch (each keeps its sampled trajectory)
+GUIDANCE_BATCH_FLIGHTS = 8192   # pursuit, L1 or NPFG flights per batch (each keeps its sampled trajectory)
 LABELS = ("flight", "variation", "path", "run", "controller", "point", "seed", "lambda", "noise_sigma", "nu", "samples",
           "dx", "dy", "dheading_deg", "wind_model", "wind_speed", "wind_direction_deg", "wind_amplitude",
           "wind_frequency", "wind_intensity", "family", "path_length", "n_legs", "wind_ratio", "start_x", "start_y",
@@ -109,7 +109,7 @@ def run_solvers(spec: CampaignSpec, solver: str, device: str) -> tuple:
     batched = resolve_solver(solver, device)
     out, notes = {}, {}
     for r in spec.runs:
-        why = batched_refusal(r)
+        why = batched_refusal(r, "batched_cuda" if batched == "cuda" else "batched_cpu")
         if solver == "runner":
             out[r.name] = "runner"
         elif solver != "auto":

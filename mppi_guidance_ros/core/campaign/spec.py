@@ -38,7 +38,7 @@ unknown keys refused, every error names the field and the value)::
     # paths: {random: {families: [lap, survey], path_length: [40, 300], wind_ratio: [0, 0.9]}}
     detectors: {corridor: 10.0}      # optional: the failure detectors' thresholds (:mod:`.detectors`)
 
-Every run of the scenario is accepted: the batched engines fly ``mppi`` and ``pursuit`` runs
+Every run of the scenario is accepted: the batched engines fly ``mppi``, ``pursuit``, ``l1`` and ``npfg`` runs
 without the settings they refuse (:func:`batched_refusal`), the per-flight engine
 (:mod:`.perflight`) flies everything.
 
@@ -71,29 +71,26 @@ from .detectors import DetectorSettings, parse_detectors
 from .missions import draw_mission, parse_random
 
 MAX_FLIGHTS = 10_000_000
-BATCHED_CONTROLLERS = ("mppi", "pursuit")   # what the batched engine implements
-# MPPI settings the batched engines (the campaigns and the controller's fleet mode) do not fly, and why
-# (core/settings.py): they refuse a non-zero value by name; the per-flight engine flies them all
-UNBATCHED_MPPI = refused_by("batched_cpu")
-UNBATCHED_COST = {k: v for k, v in refused_by("batched_cpu", "cost").items() if k != "cost_to_go"}   # (its own check)
+BATCHED_CONTROLLERS = ("mppi", "pursuit", "l1", "npfg")   # what the batched engine implements (.baselines)
 
 
-def batched_refusal(run: RunSpec) -> str | None:
-    """Why the batched engines cannot fly ``run`` (``None``: they can): its controller, the
-    cost_to_go term or an MPPI setting of :data:`UNBATCHED_MPPI`, named with the reason."""
+def batched_refusal(run: RunSpec, engine: str = "batched_cuda") -> str | None:
+    """Why the batched ``engine`` (``batched_cpu`` or ``batched_cuda``, :data:`~..settings.ENGINES`) cannot fly
+    ``run`` (``None``: it can): its controller, or a cost term or MPPI setting the engine refuses
+    (core/settings.py), named with the reason."""
     if run.controller not in BATCHED_CONTROLLERS:
         return (f"run {run.name!r} uses controller {run.controller!r}; the batched engine flies "
                 f"{', '.join(BATCHED_CONTROLLERS)}")
-    if run.controller == "mppi" and run.cost.cost_to_go:
-        return (f"run {run.name!r} uses the cost_to_go term, which the batched engines do not implement "
-                "(a grid per flight and wind estimate)")
-    for key, why in UNBATCHED_COST.items() if run.controller == "mppi" else ():
+    if run.controller != "mppi":
+        return None
+    what = "the CUDA batched engine" if engine == "batched_cuda" else "the CPU batched engine"
+    for key, why in refused_by(engine, "cost").items():
         value = getattr(run.cost, key)
         if value:
-            return f"run {run.name!r} sets cost {key} {value!r}, which the batched engines do not implement ({why})"
-    for key, why in refused_values(run.mppi, "batched_cpu").items() if run.controller == "mppi" else ():
+            return f"run {run.name!r} sets cost {key} {value!r}, which {what} does not fly ({why})"
+    for key, why in refused_values(run.mppi, engine).items():
         value = getattr(run.mppi, key)
-        return f"run {run.name!r} sets mppi.{key} {value!r}, which the batched engines do not implement ({why})"
+        return f"run {run.name!r} sets mppi.{key} {value!r}, which {what} does not fly ({why})"
     return None
 _TOP = {"name", "scenario", "preset", "runs", "baseline", "flights", "master_seed", "duration", "vary", "sweep",
         "description", "paths", "detectors", "vehicle"}

@@ -14,6 +14,11 @@
 // the same inputs, bit for bit (KEEP = 1: mppi_iter<4>, du kept in shared memory; KEEP = 0:
 // mppi_iter<0>, noise regenerated for the update; pass 2 is the one function both kernels call).
 // Dynamic shared memory: as mppi_iter<4> (KEEP) or mppi_iter<0>.
+//
+// The cost-to-go term (fgrid non-null): each flight its own grid, vg_all + fgrid[f].off (g_P x g_nx x g_ny
+// float32, as the single-flight kernel's vg), with its own weight (0: the term off for that flight), origin
+// and sizes (g_nx = 0: no grid yet, the peak alone); they replace the Prm's grid fields and the geometry's
+// origin, so that flight f reads what the single-flight kernel reads with that flight's grid.
 
 struct FlightPrm {
   int K;
@@ -26,11 +31,23 @@ struct FlightPrm {
   int pad1;
 };
 
+struct FlightGrid {
+  double gx, gy;   // the grid's origin (absolute, as the geometry)
+  float w_ctg;
+  float g_inv;
+  float g_cap;
+  int g_P;
+  int g_nx;
+  int g_ny;
+  unsigned long long off;   // its first value in vg_all
+};
+
 template <int KEEP>
 __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched(
     const Prm* __restrict__ prm, const FlightPrm* __restrict__ fprm, const double* __restrict__ geo,
     const Inp* __restrict__ inp_all, const int* __restrict__ active, float* U_all, float* part_all,
-    unsigned* counter_all, float* __restrict__ res_all, int gsz, int it_off, int final_iter) {
+    unsigned* counter_all, float* __restrict__ res_all, int gsz, int it_off, int final_iter,
+    const FlightGrid* __restrict__ fgrid, const float* __restrict__ vg_all) {
   const int f = active[blockIdx.y];
   const Inp* __restrict__ inp_g = inp_all + f;
   extern __shared__ float smem[];
@@ -38,6 +55,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   __shared__ float red[96];
   __shared__ int flag;
   __shared__ Inp I;
+  __shared__ unsigned long long voff;
+  __shared__ float gorig[2];
   const Inp* inp = &I;
   const int tid = threadIdx.x, nthr = blockDim.x;
   if (tid == 0) {
@@ -50,6 +69,18 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
     P.sigma = F.sigma;
     P.inv_lambda = F.inv_lambda;
     P.nu_c = F.nu_c;
+    if (fgrid) {
+      const FlightGrid G = fgrid[f];
+      P.w_ctg = G.w_ctg;
+      P.g_inv = G.g_inv;
+      P.g_cap = G.g_cap;
+      P.g_P = G.g_P;
+      P.g_nx = G.g_nx;
+      P.g_ny = G.g_ny;
+      voff = G.off;
+      gorig[0] = (float)(G.gx - I.x0);   // relative to the start, as load_geometry's
+      gorig[1] = (float)(G.gy - I.y0);
+    }
   }
   __syncthreads();
   const int K = P.K, N = P.N, M = P.M, NZ = P.NZ;
@@ -62,6 +93,12 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   __syncthreads();
   Geo g;
   g.bind(smem, M, NZ);
+  const float* vg = 0;
+  if (fgrid) {
+    g.gx = gorig[0];
+    g.gy = gorig[1];
+    vg = vg_all + voff;
+  }
   float* U = U_all + (unsigned long long)f * N;
   float* part = part_all + (unsigned long long)f * gridDim.x * (N + 4);
   unsigned* counter = counter_all + f;
@@ -78,7 +115,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   float S = MPPI_INF;
   if (valid) {
     S = rollout_sample(P, g, U, inp->psi0, inp->wx, inp->wy, inp->seg0, inp->s0, nph, (float*)0, k,
-                       KEEP ? dus + tid : (float*)0, ld, (const float*)0, inp->phi0, inp->u_prev);
+                       KEEP ? dus + tid : (float*)0, ld, vg, inp->phi0, inp->u_prev);
   } else if (KEEP) {
     for (int t = 0; t < N; ++t) dus[t * ld + tid] = 0.0f;
   }
