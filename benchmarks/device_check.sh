@@ -9,7 +9,8 @@
 # Writes $OUT/tests.txt, $OUT/bench.txt (nvidia-smi, bench_gpu closed loop of both trees, the array path's paper
 # preset left out), $OUT/variants.txt and .json (bench_mppi's flyable-command variants on the kernel) and, with KV=1,
 # $OUT/kv.txt (bench_kernel_variants with the earlier kernel sources, where their struct Prm is this host's).
-# TEST_S bounds the tests [s]; TESTS replaces the test files; BENCH_ROUNDS=0 leaves the closed-loop comparison out.
+# TEST_S bounds the tests [s]; TESTS replaces the test files; BENCH_ROUNDS=0 leaves the closed-loop comparison out;
+# VARIANTS=0 leaves the variants out; HOST=1 adds $OUT/host/host_overhead.{md,json} (benchmarks/host_overhead.py).
 set -u
 cd "$(dirname "$(readlink -f "$0")")/.."
 python3 -m pip install -q --no-index --no-deps --no-compile .whl/*.whl > /tmp/pip.txt 2>&1 || tail -3 /tmp/pip.txt
@@ -22,7 +23,7 @@ export PYTHONPATH=$PWD
 TESTS=${TESTS:-"test/test_cost_terms.py test/test_gpu_backend.py test/test_kernel_package.py test/test_wind_gpu.py \
   test/test_reliability_gpu.py test/test_settings_table.py test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py \
   test/test_plan_margin.py test/test_peak_substeps.py test/test_rollout_vehicle.py test/test_jit_backend.py \
-  test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py"}
+  test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py test/test_batched_settings.py"}
 timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider $TESTS \
   > $OUT/tests.txt 2>&1
 echo "tests rc=$? $(( $(date +%s) - T0 )) s" >> $OUT/tests.txt
@@ -36,6 +37,11 @@ for round in $(seq 1 ${BENCH_ROUNDS:-1}); do
   done
 done
 cd out/head
+if [ "${HOST:-0}" = 1 ]; then
+  PYTHONPATH=. timeout 150 python3 benchmarks/host_overhead.py --backends kernel --steps 500 --out $OUT/host > $OUT/host.txt 2>&1
+  tail -n 8 $OUT/host.txt
+fi
+[ "${VARIANTS:-1}" = 0 ] && exit 0
 PYTHONPATH=. timeout 120 python3 benchmarks/bench_mppi.py --device cuda --backends kernel --samples 1024,4096 \
   --horizons 20,100 --variants plain,roll,corr,sg9,rate,vehicle --json $OUT/variants.json > $OUT/variants.txt 2>&1
 MPPI_CUDA_GROUP=1 PYTHONPATH=. timeout 60 python3 benchmarks/bench_mppi.py --device cuda --backends kernel \

@@ -1,0 +1,169 @@
+#!/usr/bin/env python3
+"""Where the time of one control step goes on the host (docs/PERFORMANCE.md, "Host overhead").
+
+For the fused backends (``kernel`` on CUDA, ``jit`` on the CPU) at the node's sizes (K 4096, N 100, 0.01 s) and the
+fast preset's (K 1024, N 20), the shipped controller's settings without the cost-to-go term (its grid is a separate
+process in the node) and with the paper's cost, this times, per control step (medians over ``--steps`` steps along the
+trapezoid, a warm-up of 50 steps left out):
+
+* ``device``: the step's work alone: CUDA events around the step's graph (kernel), or the jit's fused call (jit);
+* ``solve``: the backend's own call (inputs written, launch, wait, the result read back);
+* ``command``: ``MPPI.command`` (the solve, the warm-up rule, the prediction of the optimal trajectory, the result);
+* ``closed_loop``: one control step of ``run_closed_loop`` (the paper's 10-s trapezoid flight: command, simulator,
+  target, observer and recorder), its wall time over its control steps;
+
+and the difference of each from the one before it, plus the functions that take the most time inside
+``MPPI.command`` (cProfile, total time). Writes ``host_overhead.json`` and ``.md`` under ``--out``.
+
+    python3 benchmarks/host_overhead.py --out DIR              # kernel where CUDA works, and jit
+    python3 benchmarks/host_overhead.py --backends jit --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import dataclasses
+import io
+import json
+import os
+import pstats
+import statistics
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from mppi_guidance_ros.core.backend import cuda_status  # noqa: E402
+from mppi_guidance_ros.core.mppi import MPPI  # noqa: E402
+from mppi_guidance_ros.core.path import VirtualTarget  # noqa: E402
+from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: E402
+from mppi_guidance_ros.core.scenario import load_scenario  # noqa: E402
+
+SIZES = {"node": (4096, 100, 0.01), "fast": (1024, 20, 0.05)}
+RUNS = {"paper_cost": ("trapezoid_pursuit", "mppi_lambda_1000"), "shipped_no_grid": ("trapezoid_strong_wind",
+                                                                                      "mppi_robust")}
+
+
+def _setup(run_key, size):
+    scn_name, run_name = RUNS[run_key]
+    k, n, dt = SIZES[size]
+    scn = load_scenario(scn_name, preset="paper")
+    run = scn.run(run_name)
+    cfg = dataclasses.replace(run.mppi, samples=k, horizon=n, control_dt=dt)
+    cost = dataclasses.replace(run.cost, cost_to_go=0.0) if run.cost.cost_to_go else run.cost
+    return scn, dataclasses.replace(run, mppi=cfg, cost=cost)
+
+
+def _states(scn, steps):
+    """Poses along the path (flown at the airspeed on the path's polyline), with their virtual targets."""
+    vt = VirtualTarget(scn.path, scn.look_ahead)
+    pts = []
+    total = float(scn.path.arc_start[-1] + scn.path.length[-1])
+    for i in range(steps):
+        a = (i * 0.1) % max(total - 1.0, 1.0)
+        seg = int(max(0, min(scn.path.n_segments - 1, (scn.path.arc_start <= a).sum() - 1)))
+        s = a - float(scn.path.arc_start[seg])
+        x, y = scn.path.start[seg] + s * scn.path.direction[seg]
+        psi = float(scn.path.heading[seg])
+        pts.append(((float(x), float(y), psi), vt.update(float(x), float(y))))
+    return pts
+
+
+def measure(backend, run_key, size, steps, device):
+    scn, run = _setup(run_key, size)
+    m = MPPI(run.mppi, run.cost, scn.path, scn.airspeed, scn.look_ahead, device=device, seed=0, backend=backend)
+    wind = (2.0, -1.0)
+    pts = _states(scn, steps + 50)
+    out = {"backend": m.backend, "run": run_key, "size": size, "K": run.mppi.samples, "N": run.mppi.horizon}
+    cmd, solve, dev = [], [], []
+    ev = None
+    if m._kernel is not None:
+        import cupy as cp  # noqa: PLC0415
+
+        ev = (cp.cuda.Event(), cp.cuda.Event())
+    for i, (st, ts) in enumerate(pts):
+        t0 = time.perf_counter()
+        m.command(st, ts, wind)
+        t1 = time.perf_counter()
+        if i >= 50:
+            cmd.append(t1 - t0)
+    # the backend's own call alone, and the device work alone, at the same states
+    for i, (st, ts) in enumerate(pts):
+        if m._kernel is not None:
+            k = m._kernel
+            t0 = time.perf_counter()
+            ev[0].record(k._stream)
+            k.launch_step(st, ts, wind)
+            ev[1].record(k._stream)
+            k.finish_step()
+            t1 = time.perf_counter()
+            d = cp.cuda.get_elapsed_time(*ev) * 1e-3
+        else:
+            t0 = time.perf_counter()
+            m._jit.command(st, ts, wind, 0.0)
+            t1 = time.perf_counter()
+            d = t1 - t0
+        if i >= 50:
+            solve.append(t1 - t0)
+            dev.append(d)
+    prof = cProfile.Profile()
+    prof.enable()
+    for st, ts in pts[:500]:
+        m.command(st, ts, wind)
+    prof.disable()
+    s = io.StringIO()
+    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
+    out["profile"] = s.getvalue()
+    out.update({key: 1e3 * statistics.median(v) for key, v in (("device_ms", dev), ("solve_ms", solve),
+                                                                ("command_ms", cmd))})
+    scn2 = dataclasses.replace(scn, duration=10.0, sim_dt=run.mppi.control_dt)
+    res = run_closed_loop(scn2, run, device=device, seed=0, backend=backend, keep_predictions=0)
+    calls = max(1, len(res.series["t"]))
+    out["closed_loop_ms"] = 1e3 * res.wall_time_s / calls
+    out["closed_loop_s"] = res.wall_time_s
+    m.close()
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=os.environ.get("OUT", "results/host_overhead"))
+    ap.add_argument("--backends", default="kernel,jit")
+    ap.add_argument("--steps", type=int, default=1000)
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    rows = []
+    for b in a.backends.split(","):
+        if b == "kernel" and not cuda_status()[0]:
+            print(f"kernel: skipped ({cuda_status()[1]})")
+            continue
+        dev = "cuda" if b == "kernel" else "cpu"
+        for size in SIZES:
+            for run_key in RUNS:
+                r = measure(b, run_key, size, a.steps, dev)
+                rows.append(r)
+                print(f"{r['backend']:6s} {size:4s} {run_key:16s} device {r['device_ms']:.3f}  solve "
+                      f"{r['solve_ms']:.3f}  command {r['command_ms']:.3f}  closed loop {r['closed_loop_ms']:.3f} ms "
+                      f"per step ({r['closed_loop_s']:.2f} s for 10 s)", flush=True)
+    info = {"date": time.strftime("%Y-%m-%d"), "gpu": None}
+    if cuda_status()[0]:
+        import cupy as cp  # noqa: PLC0415
+
+        info["gpu"] = cp.cuda.runtime.getDeviceProperties(0)["name"].decode()
+    with open(os.path.join(a.out, "host_overhead.json"), "w", encoding="utf-8") as fh:
+        json.dump({"info": info, "rows": rows}, fh, indent=1)
+    with open(os.path.join(a.out, "host_overhead.md"), "w", encoding="utf-8") as fh:
+        fh.write(f"# Host overhead of one control step ({info['date']}, GPU: {info['gpu']})\n\n")
+        fh.write("| backend | sizes | run | device | solve (+host) | command (+host) | closed loop step (+host) |\n")
+        fh.write("|---|---|---|---|---|---|---|\n")
+        for r in rows:
+            d, s, c, cl = r["device_ms"], r["solve_ms"], r["command_ms"], r["closed_loop_ms"]
+            fh.write(f"| {r['backend']} | {r['size']} (K {r['K']}, N {r['N']}) | {r['run']} | {d:.3f} | {s:.3f} "
+                     f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) |\n")
+        for r in rows:
+            fh.write(f"\n## {r['backend']} {r['size']} {r['run']}: MPPI.command, 500 steps\n\n```\n{r['profile']}```\n")
+
+
+if __name__ == "__main__":
+    main()
