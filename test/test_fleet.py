@@ -414,3 +414,83 @@ def test_the_batched_cpu_step_equals_single_mppi_for_the_wind_stage_costs(cost):
             singles = [MPPI(cfg, cm, path, V, R_LA, device="cpu", seed=7 + i, backend="array") for i in range(2)]
         want = [singles[i].command(states[i], TargetState(0, 5.0 + 0.5 * i), tuple(winds[i])).accel for i in range(2)]
         assert accel.tolist() == pytest.approx(want, rel=1e-9, abs=1e-9), step_
+
+
+def _rt_fleet(h, names, **over):
+    from geometry_msgs.msg import PointStamped  # noqa: PLC0415
+    from nav_msgs.msg import Odometry  # noqa: PLC0415
+    from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+
+    kw = {**BASE, "vehicles": names, "mode": "realtime", "use_sim_time": False, "use_wind_estimate": False,
+          "control_dt": 0.02, "odom_timeout": 0.3, "diagnostics_period": 0.2, **over}
+    node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
+    pubs = {}
+    for i, n in enumerate(names):
+        pubs[n] = (h.probe.create_publisher(Odometry, f"{n}/odom", STREAM_QOS),
+                   h.probe.create_publisher(PointStamped, f"{n}/virtual_target", STREAM_QOS))
+        h.probe.create_publisher(PathMsg, f"{n}/path", LATCHED_QOS).publish(make_path([(0.0, 10.0 * i),
+                                                                                       (500.0, 10.0 * i)]))
+    h.spin_until(lambda: all(v.path is not None for v in node.fleet.vehicles)
+                 and all(p.get_subscription_count() for n in names for p in pubs[n]), what="paths, graph")
+    return node, pubs
+
+
+def _fly_poses(h, node, pubs, seconds, names):
+    import time  # noqa: PLC0415
+
+    end, nxt, k = time.monotonic() + seconds, time.monotonic(), 0
+    while time.monotonic() < end:
+        if time.monotonic() >= nxt:
+            ns = node.get_clock().now().nanoseconds
+            for i, n in enumerate(names):
+                pubs[n][0].publish(make_odom(ns, 0.1 * k, 10.0 * i, 0.0))
+                pubs[n][1].publish(make_point(ns, 0.1 * k + R_LA, 10.0 * i))
+            k += 1
+            nxt += 0.01
+        h.executor.spin_once(timeout_sec=0.002)
+
+
+def test_a_fleet_whose_commands_stop_while_odometry_flows_goes_error_per_vehicle():
+    """The batched solve hangs (a stuck worker) while every vehicle's odometry flows: /diagnostics goes ERROR,
+    naming each vehicle, within max_command_age (0.5 s) and a diagnostics period; with commands flowing it is OK."""
+    import threading  # noqa: PLC0415
+
+    from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
+    from ros_fixtures import diag_level, diag_message, diag_status  # noqa: PLC0415
+
+    names = ["uav1", "uav2"]
+    with RosHarness() as h:
+        node, pubs = _rt_fleet(h, names)
+        diags = h.listen(DiagnosticArray, "/diagnostics")
+        _fly_poses(h, node, pubs, 1.0, names)
+        st = diag_status(diags, node.get_name())
+        assert diag_level(st) < 2 and "odometry flows" not in diag_message(st), diag_message(st)
+        release = threading.Event()
+        fleet = node.fleet
+        inner = fleet._solve_groups
+
+        def stuck(items, publish=True):
+            release.wait(10.0)
+            return inner(items, publish)
+
+        fleet._solve_groups = stuck
+        try:
+            _fly_poses(h, node, pubs, 1.2, names)
+            st = diag_status(diags, node.get_name())
+            msg = diag_message(st)
+            assert diag_level(st) == 2 and all(f"{n}: odometry flows, no command for" in msg for n in names), msg
+        finally:
+            release.set()
+
+
+def test_a_fleet_with_paths_and_no_odometry_from_any_vehicle_goes_error():
+    from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
+    from ros_fixtures import diag_level, diag_message, diag_status  # noqa: PLC0415
+
+    names = ["uav1", "uav2"]
+    with RosHarness() as h:
+        node, _ = _rt_fleet(h, names)
+        diags = h.listen(DiagnosticArray, "/diagnostics")
+        h.spin_until(lambda: "no vehicle's odometry has come: 2 with a path" in diag_message(
+            diag_status(diags, node.get_name())), 5.0, "the ERROR")
+        assert diag_level(diag_status(diags, node.get_name())) == 2

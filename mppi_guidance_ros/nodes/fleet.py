@@ -161,6 +161,7 @@ class FleetControl:
         self.solvers = {}            # path key -> batched solver over every vehicle
         self._shared = None          # CPU: (U, rngs) of every vehicle; CUDA: the device U
         self._steps = None           # every vehicle's per-step state (core/mppi_steps.py FlightSteps), any path
+        self._flow_level = DIAG_OK   # flow_health's level at the last watchdog
         self._key = None             # (config, cost, airspeed, look_ahead) the solvers were built for
         self.n_vehicles = len(vehicles)
         if self.jit:  # compile (or load) the CPU kernel before any vehicle's topic exists (nodes/mppi_controller.py)
@@ -525,8 +526,10 @@ class FleetControl:
                 self.pending.pop(v.index)
                 v.inputs.busy = False
         self._maybe_solve(timeout=True)
-        if self.rt is not None and self.rt.level()[0] > self.rt.last_level:
-            self.node.publish_diagnostics(None)  # a real-time WARN/ERROR goes out now
+        flow = self.flow_health()[0]
+        if (self.rt is not None and self.rt.level()[0] > self.rt.last_level) or flow > self._flow_level:
+            self.node.publish_diagnostics(None)  # a real-time WARN/ERROR, or commands that stopped, go out now
+        self._flow_level = flow
 
     def command_zero(self) -> None:
         """One zero command to every vehicle (the node is being deactivated)."""
@@ -546,6 +549,27 @@ class FleetControl:
         v.seen_ns = None
         v.inputs.reset_time_base()
         self._maybe_solve()  # the others may have waited for v's pose
+
+    def flow_health(self) -> tuple[int, list]:
+        """ERROR where commands do not flow: a vehicle whose odometry flows (a path, fresh odometry, mission not
+        complete) without a command for ``max(max_command_age, 5 control_dt)`` (steady clock), and a fleet where
+        paths are set but no vehicle's odometry has come ``odom_timeout`` after its path. ``(level, reasons)``."""
+        p, now = self.node.params, time.monotonic()
+        limit = max(p["max_command_age"], 5.0 * self.node.config.control_dt)
+        out = []
+        flying = [v for v in self.vehicles if v.path is not None and not v.inputs.complete]
+        for v in flying:
+            i = v.inputs
+            if v.live and i.first_odom_steady is not None:
+                since = max(t for t in (i.last_cmd_steady, i.first_odom_steady, v.path_steady) if t is not None)
+                if now - since > limit:
+                    what = "no command yet" if i.last_cmd_steady is None else "no command"
+                    out.append(f"{v.name}: odometry flows, {what} for {1e3 * (now - since):.0f} ms")
+        waiting = [v for v in flying if v.inputs.last_rx_ns[0] is None and now - v.path_steady > p["odom_timeout"]]
+        if flying and len(waiting) == len(flying):
+            out.append(f"no vehicle's odometry has come: {len(flying)} with a path, for "
+                       f"{min(now - v.path_steady for v in flying):.1f} s or more")
+        return (DIAG_ERROR if out else DIAG_OK), out
 
     def health(self):
         node = self.node
@@ -569,6 +593,10 @@ class FleetControl:
             if lv > DIAG_OK:
                 parts.append(f"{v.name}: {msg}")
             level = max(level, lv)
+        flow_level, flow = self.flow_health()
+        if flow:
+            parts[:0] = flow
+            level = max(level, flow_level)
         if self.fallback_reason:
             values["fallback_reason"] = self.fallback_reason
             level = max(level, DIAG_WARN)

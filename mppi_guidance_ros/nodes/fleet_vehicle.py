@@ -4,6 +4,8 @@ outputs, path and solver book-keeping, row ``index`` of the batch)."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
 
@@ -115,6 +117,7 @@ class Vehicle:
         self.view.on_time_base_reset = lambda: fleet.reset_vehicle(self)
         self.path = None
         self.path_key = None
+        self.path_steady = None      # steady time the current path arrived
         self.tracker = None
         self.accel = 0.0             # the held command
         self.last_solve_ns = None
@@ -161,7 +164,7 @@ class Vehicle:
                                            "waiting for a usable path"))
                 return
             self.fleet.drop_pending(self)
-            self.path, self.path_key = path, key
+            self.path, self.path_key, self.path_steady = path, key, time.monotonic()
             self.tracker = TargetTracker(path, self.fleet.node.params["look_ahead"], self.fleet.locate_tol)
             self.fleet.cold_start(self)
             self.fleet.prune_solvers()

@@ -110,6 +110,8 @@ class GuidanceInputs:
         self.sync = StampSync(3 if use_wind else 2)
         self.complete = False
         self.last_ns = None          # stamp of the last published command
+        self.last_cmd_steady = None  # steady time of the same
+        self.first_odom_steady = None  # steady time of the first odometry (since the last time-base reset)
         self.last_input_ns = [None, None, None]  # newest accepted stamp per input
         self.last_rx_ns = [None, None, None]     # node-clock time of the newest accepted message per input
         self.last_rx_steady = [None, None, None]  # steady time of the same
@@ -175,6 +177,7 @@ class GuidanceInputs:
         self.sync.clear()
         self._latest = None
         self.last_ns = None
+        self.first_odom_steady = None
         self._late_clock = None
         self.last_input_ns = [None, None, None]
         self._last_wind = None
@@ -199,6 +202,8 @@ class GuidanceInputs:
         if ns is None:
             return
         self._accept(0, ns)
+        if self.first_odom_steady is None or self.odom_stale:
+            self.first_odom_steady = self.last_rx_steady[0]   # odometry flows (again) from now
         if self.odom_stale:
             self.odom_stale = False
             self.counters.bump("odom_recovered")
@@ -329,6 +334,7 @@ class GuidanceInputs:
         m.accel.linear.y = float(accel)
         self.pub.publish(m)
         self.last_ns = ns
+        self.last_cmd_steady = time.monotonic()
         self.answered += 1
         lat = self.node.get_clock().now().nanoseconds - ns
         if lat > int(self.params["max_stamp_jump"] * 1e9):
