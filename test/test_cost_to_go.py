@@ -380,16 +380,16 @@ def test_the_runner_reports_what_the_provider_did():
     assert all(0.0 < t < 60.0 for t in rep["seconds"]) and isinstance(rep["suspensions"], int)
 
 
-def test_the_batched_campaign_engines_refuse_the_term_by_name_and_auto_flies_it_per_flight():
+def test_the_batched_campaign_engines_fly_the_term():
     from mppi_guidance_ros.core.campaign.planner import run_solvers  # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.spec import parse_campaign  # noqa: PLC0415
 
     spec = parse_campaign({"scenario": "trapezoid_strong_wind", "flights": 1, "master_seed": 1, "duration": 1.0,
                            "runs": ["mppi_wind_track", "mppi_robust"], "baseline": "mppi_wind_track"})
-    with pytest.raises(ConfigError, match="solver: 'cpu' cannot fly run 'mppi_robust' uses the cost_to_go term"):
-        run_solvers(spec, "cpu", "cpu")
-    solvers, why = run_solvers(spec, "auto", "cpu")
-    assert solvers == {"mppi_wind_track": "cpu", "mppi_robust": "runner"} and "cost_to_go" in why["mppi_robust"]
+    assert spec.runs[1].cost.cost_to_go
+    for solver in ("cpu", "cuda"):
+        assert run_solvers(spec, solver, solver) == ({"mppi_wind_track": solver, "mppi_robust": solver}, {})
+        assert run_solvers(spec, "auto", solver)[0] == {"mppi_wind_track": solver, "mppi_robust": solver}
 
 
 def test_auto_on_cuda_flies_the_term_in_the_kernel():

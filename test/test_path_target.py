@@ -165,3 +165,29 @@ def test_the_nearest_leg_terms_measure_against_the_window_only():
     assert near[0] == 0 and d[0] == pytest.approx(2.2)
     d, near = nearest_segment(pa, x, y, lo=np.array([0]), hi=np.array([2]))   # the window reaches it
     assert near[0] == 2 and d[0] == pytest.approx(0.8)
+
+
+def test_the_one_position_target_update_is_the_array_update_bit_for_bit():
+    """advance_target_one (Python floats: the truth loop, the target node, the controllers' tracker) against
+    advance_target on arrays, over random positions and states on a path with short and long segments, corners
+    past 90 degrees and a return to its start (several switches in one update)."""
+    from mppi_guidance_ros.core.path import advance_target, advance_target_one  # noqa: PLC0415
+
+    path = Path([(0, 0), (30, 0), (30.5, 0.2), (31, 20), (10, 5), (2, 1), (0, 0)])
+    rng = np.random.default_rng(3)
+    n = 20000
+    seg = rng.integers(0, path.n_segments, n)
+    s = rng.uniform(0, 1, n) * path.length[seg]
+    ahead = np.minimum(seg + rng.integers(0, 3, n), path.n_segments - 1)   # positions near the path ahead
+    px, py = path.point(ahead, rng.uniform(0, 1, n) * path.length[ahead])
+    px, py = px + rng.normal(0, 3, n), py + rng.normal(0, 3, n)
+    moved = switched = multi = 0
+    for look in (0.3, 5.0, 40.0):
+        want_seg, want_s = advance_target(path.arrays(np), px, py, seg, s, look)
+        segs = path.segments()
+        got = [advance_target_one(segs, float(px[i]), float(py[i]), int(seg[i]), float(s[i]), look) for i in range(n)]
+        assert [g[0] for g in got] == want_seg.tolist()
+        assert np.array_equal(np.array([g[1] for g in got]), want_s)
+        moved, switched = moved + (want_s != s).sum(), switched + (want_seg != seg).sum()
+        multi += (want_seg - seg > 1).sum()
+    assert moved > 1000 and switched > 100 and multi > 0, (moved, switched, multi)

@@ -468,6 +468,13 @@ class MPPI:
         return predict_trajectory(state[:3], wind, u, self.airspeed, self.config.control_dt,
                                   self.config.rollout_vehicle, a0)
 
+    def _predictor(self, state, wind, u, a0: float):
+        """What predicts :meth:`predict`'s trajectory when it is read (``MPPIResult.optimal_trajectory``), with this
+        step's state, wind, plan and settings."""
+        return functools.partial(predict_trajectory, tuple(float(v) for v in state[:3]),
+                                 (float(wind[0]), float(wind[1])), u, self.airspeed, self.config.control_dt,
+                                 self.config.rollout_vehicle, a0)
+
     def candidate_trajectories(self, count: int):
         """Up to ``count`` sampled trajectories of the last iteration, evenly downsampled.
 
@@ -503,14 +510,14 @@ class MPPI:
                 seq = self.smoother.smooth(seq)
                 self._kernel.set_next_plan(seq)
             fly = self.flyable(seq)
-            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly, a0), fly, 0.0)
+            res = MPPIResult(float(fly[0]), mn, mean, ess, self._predictor(state, wind, fly, a0), fly, 0.0)
         elif self._jit is not None:
             seq, mn, mean, ess = self._jit.command(state, target, wind, a0)
             if self.smoother is not None:
                 seq = self.smoother.smooth(seq)
             self.u = seq
             fly = self.flyable(seq)
-            res = MPPIResult(float(fly[0]), mn, mean, ess, self.predict(state, wind, fly, a0), fly, 0.0)
+            res = MPPIResult(float(fly[0]), mn, mean, ess, self._predictor(state, wind, fly, a0), fly, 0.0)
             self.shift()
         else:
             iters = self.config.warmup_iterations if self.warm_step else self.config.iterations
@@ -523,7 +530,7 @@ class MPPI:
                 self.u = self.xp.asarray(self.smoother.smooth(to_numpy(self.u)), dtype=self.dtype)
             seq = self.flyable(to_numpy(self.u).astype(float))
             res = MPPIResult(float(seq[0]), float(S.min()), float(S.mean()), ess,
-                             self.predict(state, wind, seq, a0), seq, 0.0)
+                             self._predictor(state, wind, seq, a0), seq, 0.0)
             self.shift()
         if self.cost_to_go is not None:
             a = self.cost_to_go.policy(state, wind, now)

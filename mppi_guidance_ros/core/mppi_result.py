@@ -16,16 +16,25 @@ from .dynamics import rollout
 
 @dataclass
 class MPPIResult:
-    """Command and diagnostics of one control step."""
+    """Command and diagnostics of one control step. ``trajectory``: the predicted trajectory, or a function of no
+    arguments that predicts it; :attr:`optimal_trajectory` predicts it when first read (most steps never are: the
+    runner keeps every tenth, a node publishes it to its subscribers)."""
 
     accel: float                 # command to apply [m/s^2]
     min_cost: float              # min_k S_k
     mean_cost: float             # mean_k S_k
     ess: float                   # effective sample size 1 / sum w_k^2, in [1, K]
-    optimal_trajectory: np.ndarray  # (N+1, 3): x, y, psi predicted under the updated sequence
+    trajectory: object           # (N+1, 3) x, y, psi predicted under the updated sequence, or what predicts it
     control_sequence: np.ndarray  # (N,) the updated sequence before the shift
     solve_time_s: float
     override: str | None = None  # what commanded ``accel`` instead of MPPI's plan, if anything did
+
+    @property
+    def optimal_trajectory(self) -> np.ndarray:
+        """(N+1, 3): x, y, psi predicted under the updated sequence (from the state of the step)."""
+        if callable(self.trajectory):
+            self.trajectory = self.trajectory()
+        return self.trajectory
 
 
 def predict_trajectory(state, wind, u, airspeed: float, control_dt: float, vehicle=None,

@@ -94,11 +94,13 @@ class GridMemo:
 class FlightSteps:
     """The per-step state of M flights of one MPPI configuration (the batched solvers'): for flight f its steps
     since the reset, :class:`WarmUpRule`, flown acceleration, last command, plan smoother and cost-to-go provider
-    (lockstep mode, grids shared through one :class:`GridMemo`), each as :class:`~mppi_guidance_ros.core.mppi.MPPI`
-    keeps them. ``airspeed``, ``look_ahead``: the batch's."""
+    (``cost_to_go_mode`` ``lockstep``: grids computed in the step, shared through one :class:`GridMemo`; ``worker``:
+    each flight's own worker process, started with its provider, as a node's controller: real time), each as
+    :class:`~mppi_guidance_ros.core.mppi.MPPI` keeps them. ``airspeed``, ``look_ahead``: the batch's."""
 
-    def __init__(self, n: int, config, cost, airspeed: float, look_ahead: float):
+    def __init__(self, n: int, config, cost, airspeed: float, look_ahead: float, cost_to_go_mode: str = "lockstep"):
         self.n, self.config, self.cost = int(n), config, cost
+        self.mode = cost_to_go_mode
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.steps = np.zeros(self.n, dtype=np.int64)
         self.iters = np.zeros(self.n, dtype=np.int64)   # the fused kernels' noise counter (Philox iterations)
@@ -130,7 +132,7 @@ class FlightSteps:
         p = self.providers[f]
         if p is None:
             p = ValueProvider(self.cost.cost_to_go_settings, self.airspeed, self.config.a_max, self.look_ahead,
-                              solve=self.memo)
+                              self.mode, solve=self.memo)
             self.providers[f] = p
         return p
 

@@ -84,6 +84,15 @@ class Path:
                 self.start, self.end, self.direction, self.length, self.heading)))
         return self._device_cache[key]
 
+    def segments(self) -> tuple:
+        """``((ax, ay, dx, dy, L), ...)`` per segment as Python floats (cached): :func:`advance_target_one`."""
+        got = self._device_cache.get("floats")
+        if got is None:
+            got = self._device_cache["floats"] = tuple(
+                (float(a[0]), float(a[1]), float(d[0]), float(d[1]), float(n))
+                for a, d, n in zip(self.start, self.direction, self.length))
+        return got
+
     def point(self, seg, s):
         """Point at arc position ``s`` on segment ``seg`` (scalars or arrays)."""
         seg = np.asarray(seg)
@@ -262,6 +271,32 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
     return seg, s_new
 
 
+def advance_target_one(segments, px: float, py: float, seg: int, s: float, look_ahead: float):
+    """:func:`advance_target` for one position, on Python floats (``segments``: :meth:`Path.segments`): the same
+    operations in the same order, so the same ``(seg, s)`` bit for bit, without NumPy's per-call cost (the truth
+    loop's and the nodes' one vehicle per call)."""
+    m = len(segments)
+    r2 = look_ahead * look_ahead
+    active = None
+    for _ in range(m):
+        ax, ay, dx, dy, length = segments[seg]
+        rx, ry = px - ax, py - ay
+        b = rx * dx + ry * dy
+        c = rx * rx + ry * ry - r2
+        disc = b * b - c
+        root = math.sqrt(disc if disc > 0.0 else 0.0)
+        s_exit = b + root
+        if active is None:
+            active = disc > 0.0 and s_exit > s and b - root <= length
+        if active:
+            s = min(s_exit if s_exit > s else s, length)
+        if not (active and s_exit > length and seg < m - 1):
+            break
+        seg += 1
+        s = 0.0
+    return seg, s
+
+
 @dataclass
 class TargetState:
     """The virtual target: segment index and arc position [m] on it."""
@@ -285,9 +320,9 @@ class VirtualTarget:
         self.state = TargetState()
 
     def update(self, x: float, y: float) -> TargetState:
-        seg, s = advance_target(self._pa, np.array([float(x)]), np.array([float(y)]),
-                                np.array([self.state.seg]), np.array([self.state.s]), self.look_ahead)
-        self.state = TargetState(int(seg[0]), float(s[0]))
+        seg, s = advance_target_one(self.path.segments(), float(x), float(y), self.state.seg, self.state.s,
+                                    self.look_ahead)
+        self.state = TargetState(seg, s)
         return self.state
 
     @property
@@ -338,11 +373,10 @@ class TargetTracker:
 
     def follow(self, uav_x: float, uav_y: float, tx: float, ty: float) -> tuple[TargetState, str]:
         st = self.state
-        seg, s = advance_target(self._pa, np.array([float(uav_x)]), np.array([float(uav_y)]),
-                                np.array([st.seg]), np.array([st.s]), self.look_ahead)
-        seg, s = int(seg[0]), float(s[0])
-        px, py = self.path.point(seg, s)
-        if math.hypot(float(px) - tx, float(py) - ty) <= self.tol:
+        segs = self.path.segments()
+        seg, s = advance_target_one(segs, float(uav_x), float(uav_y), st.seg, float(st.s), self.look_ahead)
+        ax, ay, dx, dy, _ = segs[seg]
+        if math.hypot(ax + s * dx - tx, ay + s * dy - ty) <= self.tol:
             how = "rule"
         else:
             got = self.path.locate_from(st.seg, st.s, tx, ty, self.tol)

@@ -238,7 +238,7 @@ class FleetControl:
         elif self.device == "cuda":
             from ..core.campaign.batched_cuda import CudaBatchedMPPI  # noqa: PLC0415
 
-            s = CudaBatchedMPPI(*args, block=128)
+            s = CudaBatchedMPPI(*args, block=128, cost_to_go_mode=self.cost_to_go_mode)
             if self._shared is None:
                 self._shared = s.device_sequences
             s.use_sequences(self._shared)
@@ -246,13 +246,19 @@ class FleetControl:
         else:
             from ..core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
 
-            s = CpuBatchedMPPI(*args)
+            s = CpuBatchedMPPI(*args, cost_to_go_mode=self.cost_to_go_mode)
             if self._shared is None:
                 self._shared = (s.U, s.rngs)
             s.U, s.rngs = self._shared   # (the vehicles' plans and noise, on any path)
             self._share_steps(s)
         self.solvers[key] = s
         return s
+
+    @property
+    def cost_to_go_mode(self) -> str:
+        """The batched solves' grids: in the tick in lockstep (deterministic), a worker process per vehicle in real
+        time (a grid takes longer than a control period)."""
+        return "worker" if self.realtime else "lockstep"
 
     def _share_steps(self, s) -> None:
         """Solver ``s`` (of one path) uses the vehicles' one per-step state (their warm-up rule, filter, grids)."""
@@ -408,6 +414,8 @@ class FleetControl:
             self.device, self.node.device, self.node.backend = "cpu", "cpu", "batched array"
             self.jit = False
             self.solvers.clear()
+            if self._steps is not None:
+                self._steps.close()
             self._shared = self._steps = None
             for v in self.vehicles:
                 self.cold_start(v)
@@ -518,6 +526,8 @@ class FleetControl:
             self.rt.stop()
         if self.jit:
             self.jit_vehicles.close()   # the vehicles' cost-to-go workers
+        if self._steps is not None:
+            self._steps.close()
 
     def watchdog(self) -> None:
         for v in self.vehicles:

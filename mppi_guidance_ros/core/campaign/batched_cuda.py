@@ -82,7 +82,7 @@ class CudaBatchedMPPI:
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float, block: int | None = None,
                  keep: bool | None = None, defines: tuple = (), fast_math: bool = False,
-                 specialize: bool = True):
+                 specialize: bool = True, cost_to_go_mode: str = "lockstep"):
         import cupy as cp  # noqa: PLC0415
 
         from ..backend import cuda_status  # noqa: PLC0415
@@ -101,6 +101,7 @@ class CudaBatchedMPPI:
             raise ConfigError(f"campaign: the CUDA solver does not implement the cost terms "
                               f"{', '.join(_mppi.missing_features(cost, 'kernel'))} (use --solver cpu)")
         self.cp = cp
+        self.cost, self.path = cost, path
         F = len(configs)
         self.F, self.N = F, int(c0.horizon)
         self.K = max(int(c.samples) for c in configs)
@@ -150,7 +151,7 @@ class CudaBatchedMPPI:
         self._res_host = np.frombuffer(self._res_mem, np.float32, F * (N + 4)).reshape(F, N + 4)
         self._act_mem = cp.cuda.alloc_pinned_memory(F * 4)
         self._act_host = np.frombuffer(self._act_mem, np.int32, F)
-        self.steps = FlightSteps(F, c0, cost, airspeed, look_ahead)
+        self.steps = FlightSteps(F, c0, cost, airspeed, look_ahead, cost_to_go_mode)
         self._fg_mem = cp.cuda.alloc_pinned_memory(F * FGRID_DTYPE.itemsize)
         self._fg_host = np.frombuffer(self._fg_mem, FGRID_DTYPE, F)
         self._fg_host[:] = np.zeros(F, FGRID_DTYPE)

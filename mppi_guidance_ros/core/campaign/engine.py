@@ -141,7 +141,8 @@ class CpuBatchedMPPI:
     grid); the sizes (K, N), the control step, the iteration counts, the cost model and the path are the batch's.
     """
 
-    def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float):
+    def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float,
+                 cost_to_go_mode: str = "lockstep"):
         c0 = configs[0]
         for c in configs:
             if replace(c, lambda_=c0.lambda_, noise_sigma=c0.noise_sigma, nu=c0.nu) != c0:
@@ -156,7 +157,7 @@ class CpuBatchedMPPI:
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.pa = path.arrays(np, np.float64)
-        self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead)
+        self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead, cost_to_go_mode)
 
     def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
         """Commands ``(A,)`` and ESS ``(A,)`` for the flights ``idx`` (A,) at ``state`` (A, 3), targets

@@ -1,0 +1,170 @@
+#!/usr/bin/env python3
+"""The fleet node's host path (docs/PERFORMANCE.md, "Fleet in real time: the host path"): where the executor's time
+goes when N vehicles send odometry, target and wind at 100 Hz.
+
+A driver process publishes, for each vehicle ``uav1..uavN``, ``odom``, ``virtual_target`` and ``wind/estimate`` at
+``--rate`` Hz (node-clock stamps, straight paths 10 m apart) and latches each vehicle's path; this process runs one
+fleet ``mppi_controller`` (``mode: realtime``, the given backend and sizes) on a single-threaded executor under
+cProfile (the batched solve runs on the fleet's worker thread, which cProfile does not see: its time is the
+``tick_solve_time`` the node reports). Reported: messages in and commands out per second, the executor thread's CPU
+time per incoming message and per tick, the tick's solve time (p50, p95) and deadline misses from the node, and the
+functions that take the most executor time (total time, this package's and rclpy's).
+
+    python3 benchmarks/fleet_host.py --vehicles 8 --seconds 5 --backend array --samples 64 --horizon 10
+    python3 benchmarks/fleet_host.py --vehicles 16,32 --device cuda --out DIR      # the shipped sizes on a GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import json
+import multiprocessing as mp
+import os
+import pstats
+import sys
+import time
+
+import yaml
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, os.path.join(HERE, "..", "test"))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def _driver(names, rate, seconds, ready, domain):
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    import rclpy  # noqa: PLC0415
+    from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: PLC0415
+    from nav_msgs.msg import Odometry  # noqa: PLC0415
+    from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+    from ros_fixtures import make_odom, make_path, make_point, make_vector  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, STREAM_QOS  # noqa: PLC0415
+
+    rclpy.init()
+    node = rclpy.create_node("fleet_host_driver")
+    pubs = []
+    for i, n in enumerate(names):
+        pubs.append((node.create_publisher(Odometry, f"{n}/odom", STREAM_QOS),
+                     node.create_publisher(PointStamped, f"{n}/virtual_target", STREAM_QOS),
+                     node.create_publisher(Vector3Stamped, f"{n}/wind/estimate", STREAM_QOS)))
+        p = node.create_publisher(PathMsg, f"{n}/path", LATCHED_QOS)
+        p.publish(make_path([(0.0, 10.0 * i), (5000.0, 10.0 * i)]))
+        pubs[-1] += (p,)
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and not all(q.get_subscription_count() for p in pubs for q in p[:3]):
+        time.sleep(0.05)
+    ready.set()
+    t0 = time.monotonic()
+    nxt, k = t0, 0
+    while time.monotonic() - t0 < seconds:
+        now = time.monotonic()
+        if now < nxt:
+            time.sleep(nxt - now)
+        ns = node.get_clock().now().nanoseconds
+        x = 10.0 * k / rate
+        for i, p in enumerate(pubs):
+            p[0].publish(make_odom(ns, x, 10.0 * i, 0.0))
+            p[1].publish(make_point(ns, x + 5.0, 10.0 * i))
+            p[2].publish(make_vector(ns, 1.0, -0.5))
+        k += 1
+        nxt += 1.0 / rate
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def fly(n, a):
+    import rclpy  # noqa: PLC0415
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+    from ros_fixtures import params  # noqa: PLC0415
+
+    from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
+
+    names = [f"uav{i + 1}" for i in range(n)]
+    domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    drv = ctx.Process(target=_driver, args=(names, a.rate, a.seconds, ready, domain), daemon=True)
+    rclpy.init()
+    kw = dict(vehicles=names, mode="realtime", use_sim_time=False, device=a.device, on_complete="zero",
+              use_wind_estimate=True, odom_timeout=1.0)
+    if a.backend:
+        kw["backend"] = a.backend
+    for key in ("samples", "horizon", "control_dt"):
+        if getattr(a, key):
+            kw[key] = getattr(a, key)
+    for item in a.set:
+        key, value = item.split("=", 1)
+        kw[key] = yaml.safe_load(value)
+    node = MppiControllerNode(parameter_overrides=params(**kw))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    drv.start()
+    while not ready.wait(0.01):
+        ex.spin_once(timeout_sec=0.01)
+    fleet = node.fleet
+    got0 = sum(v.inputs.last_rx_ns[0] is not None for v in fleet.vehicles)
+    ans0 = sum(v.inputs.answered for v in fleet.vehicles)
+    prof = cProfile.Profile()
+    cpu0, wall0 = time.thread_time(), time.monotonic()
+    prof.enable()
+    while drv.is_alive() and time.monotonic() - wall0 < a.seconds + 5.0:
+        ex.spin_once(timeout_sec=0.01)
+    prof.disable()
+    cpu, wall = time.thread_time() - cpu0, time.monotonic() - wall0
+    answered = sum(v.inputs.answered for v in fleet.vehicles) - ans0
+    rx = a.rate * a.seconds * 3 * n
+    rt = fleet.rt
+    tick = rt.tick_times
+    out = {"vehicles": n, "backend": node.backend, "device": fleet.device, "samples": node.config.samples,
+           "horizon": node.config.horizon, "control_dt": node.config.control_dt, "seconds": wall,
+           "messages_in_per_s": rx / wall, "commands_out_per_s": answered / wall,
+           "executor_cpu_share": cpu / wall, "executor_us_per_message": 1e6 * cpu / max(rx, 1),
+           "ticks": fleet.ticks, "deadline_misses": rt.misses,
+           "tick_solve_p50_ms": 1e3 * (tick.percentile(50) or 0.0), "tick_solve_p95_ms": 1e3 * (tick.percentile(95) or 0.0),
+           "vehicles_seen": got0, "diagnostics": fleet.health()[:2]}
+    s = io.StringIO()
+    pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(a.top)
+    out["profile"] = s.getvalue()
+    node.destroy_node()
+    rclpy.shutdown()
+    drv.join(5.0)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--vehicles", default="4,8")
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--backend", default="")
+    ap.add_argument("--samples", type=int, default=0)
+    ap.add_argument("--horizon", type=int, default=0)
+    ap.add_argument("--control_dt", type=float, default=0.0)
+    ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="another controller parameter")
+    ap.add_argument("--out", default="")
+    a = ap.parse_args(argv)
+    rows = []
+    for n in (int(v) for v in a.vehicles.split(",")):
+        r = fly(n, a)
+        rows.append(r)
+        print(f"{n:3d} vehicles ({r['backend']} on {r['device']}, K {r['samples']}, N {r['horizon']}): "
+              f"{r['messages_in_per_s']:.0f} msgs/s in, {r['commands_out_per_s']:.0f} commands/s out, executor "
+              f"{100 * r['executor_cpu_share']:.0f} % of a core, {r['executor_us_per_message']:.1f} us per message; "
+              f"{r['ticks']} ticks, solve p50 {r['tick_solve_p50_ms']:.2f} / p95 {r['tick_solve_p95_ms']:.2f} ms, "
+              f"{r['deadline_misses']} misses; diagnostics {r['diagnostics']}", flush=True)
+        if a.top:
+            print(r["profile"])
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+        with open(os.path.join(a.out, "fleet_host.json"), "w", encoding="utf-8") as fh:
+            json.dump({"date": time.strftime("%Y-%m-%d"), "cores": os.cpu_count(), "rows": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
