@@ -198,12 +198,11 @@ class CudaBatchedMPPI:
         rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, self.F * INP_DTYPE.itemsize, rt.memcpyHostToDevice,
                        st.ptr)
         rt.memcpyAsync(self._act.data.ptr, self._act_mem.ptr, A * 4, rt.memcpyHostToDevice, st.ptr)
-        fg, vg = 0, 0
         if grids is not None:
             self._write_grids(idx, grids)
             rt.memcpyAsync(self._fg.data.ptr, self._fg_mem.ptr, self.F * FGRID_DTYPE.itemsize,
                            rt.memcpyHostToDevice, st.ptr)
-            fg, vg = self._fg, self._pool.buffer
+        fg, vg, use = self._fg, self._pool.buffer, np.int32(grids is not None)
         if self.time_kernels:
             self._ev[0].record(st)
         counts, starts = np.unique(iters[order], return_index=True)
@@ -215,7 +214,7 @@ class CudaBatchedMPPI:
                         self._fn((self.bx, a_1 - a_0), (self.block,),
                                  (self._prm, self._fprm, self._geo, self._inp, self._act[a_0:a_1], self._U, self._part,
                                   self._counter, self._res, np.int32(self._gsz), np.int32(j),
-                                  np.int32(j == n_it - 1), fg, vg), shared_mem=self._smem)
+                                  np.int32(j == n_it - 1), fg, vg, use), shared_mem=self._smem)
                         self.launches += 1
         if self.time_kernels:
             self._ev[1].record(st)

@@ -15,7 +15,7 @@
 // mppi_iter<0>, noise regenerated for the update; pass 2 is the one function both kernels call).
 // Dynamic shared memory: as mppi_iter<4> (KEEP) or mppi_iter<0>.
 //
-// The cost-to-go term (fgrid non-null): each flight its own grid, vg_all + fgrid[f].off (g_P x g_nx x g_ny
+// The cost-to-go term (grids = 1): each flight its own grid, vg_all + fgrid[f].off (g_P x g_nx x g_ny
 // float32, as the single-flight kernel's vg), with its own weight (0: the term off for that flight), origin
 // and sizes (g_nx = 0: no grid yet, the peak alone); they replace the Prm's grid fields and the geometry's
 // origin, so that flight f reads what the single-flight kernel reads with that flight's grid.
@@ -47,7 +47,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
     const Prm* __restrict__ prm, const FlightPrm* __restrict__ fprm, const double* __restrict__ geo,
     const Inp* __restrict__ inp_all, const int* __restrict__ active, float* U_all, float* part_all,
     unsigned* counter_all, float* __restrict__ res_all, int gsz, int it_off, int final_iter,
-    const FlightGrid* __restrict__ fgrid, const float* __restrict__ vg_all) {
+    const FlightGrid* __restrict__ fgrid, const float* __restrict__ vg_all, int grids) {
   const int f = active[blockIdx.y];
   const Inp* __restrict__ inp_g = inp_all + f;
   extern __shared__ float smem[];
@@ -69,7 +69,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
     P.sigma = F.sigma;
     P.inv_lambda = F.inv_lambda;
     P.nu_c = F.nu_c;
-    if (fgrid) {
+    if (grids) {
       const FlightGrid G = fgrid[f];
       P.w_ctg = G.w_ctg;
       P.g_inv = G.g_inv;
@@ -94,7 +94,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   Geo g;
   g.bind(smem, M, NZ);
   const float* vg = 0;
-  if (fgrid) {
+  if (grids) {
     g.gx = gorig[0];
     g.gy = gorig[1];
     vg = vg_all + voff;
