@@ -100,7 +100,12 @@ def fly(n, a):
         key, value = item.split("=", 1)
         kw[key] = yaml.safe_load(value)
     node = MppiControllerNode(parameter_overrides=params(**kw))
-    ex = SingleThreadedExecutor()
+    if a.executor == "events":
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+        ex = EventsExecutor()
+    else:
+        ex = SingleThreadedExecutor()
     ex.add_node(node)
     drv.start()
     while not ready.wait(0.01):
@@ -111,15 +116,17 @@ def fly(n, a):
     prof = cProfile.Profile()
     cpu0, wall0 = time.thread_time(), time.monotonic()
     prof.enable()
-    while drv.is_alive() and time.monotonic() - wall0 < a.seconds + 5.0:
+    k = 0
+    while time.monotonic() - wall0 < a.seconds + 5.0 and (k % 50 or drv.is_alive()):
         ex.spin_once(timeout_sec=0.01)
+        k += 1
     prof.disable()
     cpu, wall = time.thread_time() - cpu0, time.monotonic() - wall0
     answered = sum(v.inputs.answered for v in fleet.vehicles) - ans0
     rx = a.rate * a.seconds * 3 * n
     rt = fleet.rt
     tick = rt.tick_times
-    out = {"vehicles": n, "backend": node.backend, "device": fleet.device, "samples": node.config.samples,
+    out = {"vehicles": n, "executor": a.executor, "backend": node.backend, "device": fleet.device, "samples": node.config.samples,
            "horizon": node.config.horizon, "control_dt": node.config.control_dt, "seconds": wall,
            "messages_in_per_s": rx / wall, "commands_out_per_s": answered / wall,
            "executor_cpu_share": cpu / wall, "executor_us_per_message": 1e6 * cpu / max(rx, 1),
@@ -146,6 +153,8 @@ def main(argv=None):
     ap.add_argument("--horizon", type=int, default=0)
     ap.add_argument("--control_dt", type=float, default=0.0)
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--executor", choices=("single", "events"), default="single",
+                    help="the fleet's executor: rclpy's SingleThreadedExecutor or its EventsExecutor")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="another controller parameter")
     ap.add_argument("--out", default="")
     a = ap.parse_args(argv)
@@ -153,7 +162,8 @@ def main(argv=None):
     for n in (int(v) for v in a.vehicles.split(",")):
         r = fly(n, a)
         rows.append(r)
-        print(f"{n:3d} vehicles ({r['backend']} on {r['device']}, K {r['samples']}, N {r['horizon']}): "
+        print(f"{n:3d} vehicles ({a.executor} executor, {r['backend']} on {r['device']}, K {r['samples']}, "
+              f"N {r['horizon']}): "
               f"{r['messages_in_per_s']:.0f} msgs/s in, {r['commands_out_per_s']:.0f} commands/s out, executor "
               f"{100 * r['executor_cpu_share']:.0f} % of a core, {r['executor_us_per_message']:.1f} us per message; "
               f"{r['ticks']} ticks, solve p50 {r['tick_solve_p50_ms']:.2f} / p95 {r['tick_solve_p95_ms']:.2f} ms, "

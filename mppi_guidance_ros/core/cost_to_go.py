@@ -245,6 +245,11 @@ def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, set
                      sol.converged)
 
 
+def _same_path(a, b) -> bool:
+    """Whether two waypoint arrays are the same path (the same object, called every control step, or equal)."""
+    return a is b or (a.shape == b.shape and np.array_equal(a, b))
+
+
 def _solve_job(waypoints, wind, airspeed, a_max, look_ahead, settings):
     """One grid of :class:`ValueProvider` (NumPy): in its worker process (the grid comes back pickled), or
     in the caller's in lockstep mode."""
@@ -315,7 +320,7 @@ class ValueProvider:
         if ref is None:
             return True
         ref_wp, ref_wind = ref
-        if ref_wp.shape != waypoints.shape or not np.array_equal(ref_wp, waypoints):
+        if not _same_path(ref_wp, waypoints):
             return True
         return math.hypot(wind[0] - ref_wind[0], wind[1] - ref_wind[1]) > self.settings.wind_tolerance
 
@@ -351,21 +356,21 @@ class ValueProvider:
                 if self._due(waypoints, arc):   # the target is past the middle of the grid's window
                     self._request(waypoints, wind, now, arc)
             else:
-                new_path = current is None or not np.array_equal(current[0], waypoints)
+                new_path = current is None or not _same_path(current[0], waypoints)
                 if self._off_since is None:
                     self._off_since = now
                 held = now - self._anchor[1] >= st.settle
                 if held or now - self._off_since >= 4 * st.settle or (new_path and current is not None):
                     self._off_since = None
                     self._request(waypoints, wind, now, arc)
-        ours = self.grid is not None and np.array_equal(self.grid.path, waypoints)
+        ours = self.grid is not None and _same_path(self.grid.path, waypoints)
         # (a window's grid prices the rollouts up to three quarters of the way along it: PathWindow.covers)
         usable = ours and (arc is None or self.grid.window is None or self.grid.window.covers(float(arc)))
         if self.grid is not None and not ours:
             self.stall.forget_progress()  # a grid of another path prices nothing useful
         if usable:
             term = self.grid
-        elif ours or self.error is None or not np.array_equal(self.error[1][0], waypoints):
+        elif ours or self.error is None or not _same_path(self.error[1][0], waypoints):
             term = PEAK_ONLY     # this path's first grid, or its next window's, is on the way
         else:
             term = None          # this path's grid was refused: the term is off (status says why)
@@ -380,7 +385,7 @@ class ValueProvider:
         """Whether the target at ``arc`` is past the middle of this path's grid's window (one that ends before
         the path's end): the next window's grid is due."""
         g = self.grid
-        return (arc is not None and g is not None and g.window is not None and np.array_equal(g.path, waypoints)
+        return (arc is not None and g is not None and g.window is not None and _same_path(g.path, waypoints)
                 and g.window.due(float(arc)))
 
     def _window(self, waypoints, arc):
@@ -389,7 +394,7 @@ class ValueProvider:
         from .path import Path  # noqa: PLC0415
 
         g = self.grid
-        if (g is not None and g.window is not None and np.array_equal(g.path, waypoints)
+        if (g is not None and g.window is not None and _same_path(g.path, waypoints)
                 and not self._due(waypoints, arc)):
             return g.window
         st = self.settings
