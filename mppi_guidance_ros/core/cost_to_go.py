@@ -282,7 +282,9 @@ class ValueProvider:
     ``limits``, a :class:`~mppi_guidance_ros.core.value_worker.WorkerLimits`). One request is in flight
     at a time. :meth:`status` says which grid is in use, for which wind, and why there is none.
     ``solve`` (lockstep mode): what computes a grid, with :func:`_solve_job`'s arguments (the batched
-    solvers' :class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`, which shares grids between flights)."""
+    solvers' :class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`, which shares grids between flights); it may
+    return an object with ``result()`` (computed meanwhile, waited for when the grid is handed out: the same
+    grid at the same step)."""
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
                  mode: str = "lockstep", limits: WorkerLimits | None = None, solve=None):
@@ -438,6 +440,11 @@ class ValueProvider:
 
     def _install(self, g, wp, w, win):
         self._pending = None
+        if hasattr(g, "result"):   # lockstep with a ``solve`` that computes in the background: wait for it now
+            try:
+                g = g.result()
+            except ConfigError as exc:
+                g = exc
         if isinstance(g, ConfigError):
             self.error = (str(g), (wp, w))
             self.grid = None

@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -62,10 +64,15 @@ class GridMemo:
     """Cost-to-go grids by their exact inputs (window waypoints, wind, airspeed, a_max, look-ahead, settings),
     the last ``size`` of them: flights of one batch that ask for the same grid (the same path and the same wind
     estimate, e.g. without an estimate) compute it once. Each caller gets its own shallow copy (a provider
-    notes its path and window on it); the arrays are shared and never written."""
+    notes its path and window on it); the arrays are shared and never written.
 
-    def __init__(self, size: int = 32):
-        self.size = int(size)
+    With ``threads`` > 1 a grid is computed on a thread (:data:`GRID_THREADS` of them, shared by every memo;
+    the value iteration's sweeps run without the GIL) and the call returns what waits for it
+    (``result()``): the provider hands it out ``cost_to_go.delay`` later, so the many grids a batch asks for
+    in one step compute side by side, and each is the grid a serial computation gives."""
+
+    def __init__(self, size: int = 32, threads: int = 1):
+        self.size, self.threads = int(size), int(threads)
         self._grids = OrderedDict()
         self.hits = self.misses = 0
 
@@ -76,19 +83,45 @@ class GridMemo:
         hit = self._grids.get(key)
         if hit is None:
             self.misses += 1
-            try:
-                hit = _solve_job(wp, wind, airspeed, a_max, look_ahead, settings)
-            except Exception as exc:  # noqa: BLE001 (a refusal is as deterministic as a grid: remembered too)
-                hit = exc
+            if self.threads > 1:
+                hit = _pool(self.threads).submit(_solve_job, wp, wind, airspeed, a_max, look_ahead, settings)
+            else:
+                try:
+                    hit = _solve_job(wp, wind, airspeed, a_max, look_ahead, settings)
+                except Exception as exc:  # noqa: BLE001 (a refusal is as deterministic as a grid: remembered too)
+                    hit = exc
             self._grids[key] = hit
             while len(self._grids) > self.size:
                 self._grids.popitem(last=False)
         else:
             self.hits += 1
             self._grids.move_to_end(key)
+        if isinstance(hit, Future):
+            return _Copy(hit)
         if isinstance(hit, Exception):
             raise hit
         return copy.copy(hit)
+
+
+class _Copy:
+    """A grid being computed (a ``Future``): :meth:`result` waits and gives the caller its own shallow copy."""
+
+    def __init__(self, fut):
+        self.fut = fut
+
+    def result(self):
+        return copy.copy(self.fut.result())
+
+
+GRID_THREADS = max(1, min(16, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else
+                          (os.cpu_count() or 1)))
+_POOL = {}
+
+
+def _pool(n: int) -> ThreadPoolExecutor:
+    if n not in _POOL:
+        _POOL[n] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="cost_to_go_grid")
+    return _POOL[n]
 
 
 class FlightSteps:
@@ -110,7 +143,7 @@ class FlightSteps:
         c = config
         self.smoothers = [PlanSmoother(c.savgol_window, c.savgol_order) for _ in range(self.n)] \
             if c.savgol_window else None
-        self.memo = GridMemo(max(32, 2 * self.n)) if cost.cost_to_go else None
+        self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if cost.cost_to_go else None
         self.providers = [None] * self.n if cost.cost_to_go else None
 
     def update_config(self, config, cost) -> None:
@@ -125,7 +158,7 @@ class FlightSteps:
         self.cost = cost
         if want != have or config.a_max != c0.a_max:
             self.close()
-            self.memo = GridMemo(max(32, 2 * self.n)) if want is not None else None
+            self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if want is not None else None
             self.providers = [None] * self.n if want is not None else None
 
     def provider(self, f: int) -> ValueProvider:

@@ -3,9 +3,10 @@ fused CPU loop (numba): for every state, the best of the five controls' bilinear
 path distance, the distance charge, the exit set and the cap, in the NumPy code's own float64 operations (the same
 products, sums in the same order, no fast-math), so both give the same grid to the last bit
 (``test/test_cost_to_go.py``). The NumPy sweep allocates a temporary per control and heading; this one allocates
-nothing, and its rows are contiguous loops that LLVM vectorises. It runs on one thread: the grid worker (a niced
-process) must leave the other cores to the control loop, a campaign's processes already use every core, and
-numba's thread pool does not survive the fork of a process pool.
+nothing, and its rows are contiguous loops that LLVM vectorises. It runs on one thread (the grid worker, a niced
+process, must leave the other cores to the control loop, a campaign's processes already use every core, and
+numba's thread pool does not survive the fork of a process pool) without the GIL, so that the batched engines'
+grids (:class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`) compute on threads side by side.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 from .numba_env import njit
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def sweep(Jp, J, new, T, dg, exg, eps, i0, j0, w00, w10, w01, w11, shift, B, big, it):  # pragma: no cover (numba)
     """``new`` from ``Jp`` (``J`` padded by ``B`` cells of ``big``); ``T`` set to ``it`` where a value fell by more
     than 1e-4; returns the largest change. ``i0, j0`` (C, P) the controls' whole-cell moves, ``w..`` their bilinear
