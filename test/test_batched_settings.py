@@ -187,8 +187,9 @@ def test_the_shipped_controller_in_a_kernel_batch_is_the_single_flight_kernel_bi
 
     _fly_kernels(b, singles, winds, steps=30)
     assert [int(r) for r in b.steps.rewarms] == [m.rewarms for m in singles] and b.steps.rewarms[1] == 1
-    assert all(p.grid is not None for p in b.steps.providers)
-    assert b.steps.memo.misses >= 3
+    # flights 0 and 2 flew every step: their grids came (and were flown) at 1.25 s; flight 1 left at 0.75 s
+    assert b.steps.providers[0].grid is not None and b.steps.providers[2].grid is not None
+    assert b.steps.providers[1].grid is None and b.steps.memo.misses >= 3
 
 
 @needs_cuda
