@@ -57,7 +57,10 @@ class Recorder:
     """Collects per-step rows and turns them into a :class:`RunResult`.
 
     Rows go into a float64 array grown by doubling: 96 bytes a step (12 columns), the least
-    a run's result holds (a list of tuples of Python floats took ~0.5 KiB a step).
+    a run's result holds (a list of tuples of Python floats took ~0.5 KiB a step). The score's stage
+    cost of a row (column ``cost``) is computed when the rows are read, for every row not yet priced at
+    once (the score's own array arithmetic, each row's value the one a row alone gets): a step records
+    numbers only.
     """
 
     def __init__(self, score: CostModel, path: Path, sim_dt: float | None = None):
@@ -65,28 +68,37 @@ class Recorder:
         self.path = path
         self.sim_dt = sim_dt   # [s] the step of the rows (the command's smoothness); None: from the rows' times
         self._data = np.empty((256, len(COLUMNS)))
+        self._seg = np.empty(256, dtype=np.int64)   # each row's target segment (the stage cost's)
         self.n_rows = 0
+        self._priced = 0       # rows whose cost is computed
         self.mppi_times = []
         self.ess = []
         self.predictions = []  # (t, (N+1, 3)) every few control steps, for plots
 
     def record(self, t, state, accel, target: TargetState, wind, wind_est):
-        tx, ty = self.path.point(target.seg, target.s)
-        pa = self.path.arrays(np)
-        cost = float(self.score.stage(pa, np.float64(state[0]), np.float64(state[1]), np.float64(state[2]),
-                                      np.float64(tx), np.float64(ty), np.int64(target.seg), np.float64(accel),
-                                      wind=(float(wind[0]), float(wind[1]))))
+        ax, ay, dx, dy, _ = self.path.segments()[target.seg]
+        s = float(target.s)
         if self.n_rows == self._data.shape[0]:
             grown = np.empty((2 * self._data.shape[0], len(COLUMNS)))
             grown[:self.n_rows] = self._data
             self._data = grown
-        self._data[self.n_rows] = (t, state[0], state[1], state[2], accel, float(tx), float(ty), cost,
+            self._seg = np.concatenate([self._seg, np.empty_like(self._seg)])
+        self._data[self.n_rows] = (t, state[0], state[1], state[2], accel, ax + s * dx, ay + s * dy, 0.0,
                                    wind[0], wind[1], wind_est[0], wind_est[1])
+        self._seg[self.n_rows] = target.seg
         self.n_rows += 1
 
     @property
     def rows(self) -> np.ndarray:
         """The recorded rows, ``(n, len(COLUMNS))``."""
+        n, k = self.n_rows, self._priced
+        if k < n:
+            d = self._data[k:n]
+            c = {name: d[:, i] for i, name in enumerate(COLUMNS)}
+            cost = self.score.stage(self.path.arrays(np), c["x"], c["y"], c["heading"], c["target_x"], c["target_y"],
+                                    self._seg[k:n], c["accel_cmd"], wind=(c["wind_x"], c["wind_y"]))
+            d[:, COLUMNS.index("cost")] = np.broadcast_to(cost, (n - k,))
+            self._priced = n
         return self._data[:self.n_rows]
 
     def result(self, name, controller, completed, time_to_complete, wall_time_s) -> "RunResult":
