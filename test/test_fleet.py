@@ -494,3 +494,27 @@ def test_a_fleet_with_paths_and_no_odometry_from_any_vehicle_goes_error():
         h.spin_until(lambda: "no vehicle's odometry has come: 2 with a path" in diag_message(
             diag_status(diags, node.get_name())), 5.0, "the ERROR")
         assert diag_level(diag_status(diags, node.get_name())) == 2
+
+
+@pytest.mark.parametrize("backend", ["array", "jit"])
+def test_the_warm_starts_of_skipped_ticks_shift_in_one_operation_as_each_alone(backend):
+    """Real time: the vehicles whose last solve was more than one tick ago have their warm start moved on by the
+    ticks skipped (Fleet.shift_sequences), in one array operation, as latency.shift_sequence moves each alone."""
+    from mppi_guidance_ros.nodes.latency import shift_sequence  # noqa: PLC0415
+
+    if backend == "jit":
+        pytest.importorskip("numba")
+    names = _names(3)
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(**{**BASE, "backend": backend, "vehicles": names}))
+        f = node.fleet
+        for v in f.vehicles:
+            f.solver_for(b"key", Path(PATHS[0]))
+        rng = np.random.default_rng(1)
+        seqs = [rng.normal(size=node.config.horizon) for _ in names]
+        for v, q in zip(f.vehicles, seqs):
+            f.set_sequence_of(v, q)
+        f.shift_sequences([(f.vehicles[0], 2), (f.vehicles[2], 40), (f.vehicles[1], 0)])
+        want = [shift_sequence(seqs[0], 2), seqs[1], shift_sequence(seqs[2], 40)]
+        for v, w in zip(f.vehicles, want):
+            np.testing.assert_array_equal(f.sequence_of(v), w)

@@ -58,6 +58,7 @@ from ..core.mppi_result import predict_trajectory
 from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
 from .fleet_jit import JitVehicles
+from .latency import shift_sequence
 from .fleet_realtime import FleetRealtime
 from .fleet_vehicle import Vehicle
 from .inputs import PENDING
@@ -488,6 +489,30 @@ class FleetControl:
             import cupy as cp  # noqa: PLC0415
 
             self._shared[v.index * N:(v.index + 1) * N] = cp.asarray(seq, dtype=self._shared.dtype)
+
+    def shift_sequences(self, shifts) -> None:
+        """Every vehicle's warm start of ``shifts`` ``[(vehicle, n)]`` ``n`` control ticks on (the first ``n`` values
+        dropped, the last repeated: ``latency.shift_sequence``), in one array operation on the batched solves'
+        sequences (on CUDA one gather on the device, no copy to the host)."""
+        shifts = [(v, int(n)) for v, n in shifts if n > 0]
+        if not shifts:
+            return
+        if self.jit or self._shared is None:
+            for v, n in shifts:
+                self.set_sequence_of(v, shift_sequence(self.sequence_of(v), n))
+            return
+        N = self.node.config.horizon
+        rows = np.array([v.index for v, _ in shifts])
+        cols = np.minimum(np.arange(N)[None, :] + np.array([n for _, n in shifts])[:, None], N - 1)
+        if self.device == "cpu":
+            U = self._shared[0]
+            U[rows] = U[rows[:, None], cols]
+        else:
+            import cupy as cp  # noqa: PLC0415
+
+            U = self._shared.reshape(-1, N)
+            r, c = cp.asarray(rows), cp.asarray(cols)
+            U[r] = U[r[:, None], c]
 
     def publish_optimal_later(self) -> None:
         """Real time, executor thread: the optimal paths of the worker's last batch."""

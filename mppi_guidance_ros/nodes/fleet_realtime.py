@@ -19,7 +19,7 @@ from collections import deque
 from rclpy.clock import Clock, ClockType
 
 from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
-from .latency import median_latency, predict_pose, shift_sequence, ticks_after
+from .latency import median_latency, predict_pose, ticks_after
 from .solve_worker import SWITCH_INTERVAL, SolveWorker
 from .stats import RollingStats
 
@@ -65,7 +65,7 @@ class FleetRealtime:
         with node._solver_lock:
             t0 = time.perf_counter()
             ctrl_ns = int(round(node.config.control_dt * 1e9))
-            ready = []
+            ready, shifts = [], []
             for i, e in items:
                 v = fleet.vehicles[i]
                 if v.path is None:
@@ -76,13 +76,14 @@ class FleetRealtime:
                 if v.steps > 0 and v.job_ns is not None:
                     extra = ticks_after(ns, v.job_ns, ctrl_ns) - 1
                     if extra > 0:
-                        fleet.set_sequence_of(v, shift_sequence(fleet.sequence_of(v), extra))
+                        shifts.append((v, extra))
                         self.ticks_skipped += extra
                 v.job_ns = ns
                 delay = median_latency(v.solve_latency, node.params) if v.steps > 0 else 0.0
                 if delay > 0.0:
                     state = predict_pose(state, held[i], e[3], node.params["airspeed"], node.config.a_max, delay)
                 ready.append((i, (ns, state, e[2], e[3], e[4])))
+            fleet.shift_sequences(shifts)
             out = fleet.solve(ready, publish=False) if ready else []
             return ready, out, time.perf_counter() - t0
 
