@@ -65,7 +65,6 @@ term prices the peak alone until the next grid arrives.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
