@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from mppi_guidance_ros.core.campaign import draw_variation, flight_case, parse_campaign, run_campaign
-from mppi_guidance_ros.core.campaign.detectors import DetectorSettings, detect, parse_detectors
+from mppi_guidance_ros.core.campaign.detectors import DetectorSettings, detect, leg_headings, parse_detectors
 from mppi_guidance_ros.core.campaign.missions import FAMILIES, draw_mission, parse_random, turn_angles
 from mppi_guidance_ros.core.campaign.replay import case_of_flight, write_scenario
 from mppi_guidance_ros.core.path import Path
@@ -291,3 +291,32 @@ def test_sigterm_stops_the_campaign_and_its_per_flight_processes(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
         for pid in _group_members(proc.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_corner_turned_the_short_way_of_the_heading_in_a_strong_cross_wind_is_no_loop():
+    """The trapezoid's 117-deg left corner in a 0.9 V wind towards the north-west: the heading that holds leg 2
+    (course 63 deg) is ~2 deg, leg 3's (course 180 deg) ~214 deg, so the shorter heading turn is ~148 deg to the
+    right or ~212 deg to the left, in the course's direction: either is no loop; a further full circle is one."""
+    tri = Path([[0.0, 0.0], [20.0, 0.0], [30.0, 20.0], [0.0, 20.0]])
+    wind = (-6.96, 5.66)
+    h2, h3 = (float(v) for v in leg_headings(tri, [wind[0]], [wind[1]], 10.0)[0, 1:])
+    assert math.degrees(h2) == pytest.approx(2.3, abs=0.1) and math.degrees(h3) == pytest.approx(214.5, abs=0.1)
+    short = math.remainder(h3 - h2, 2 * math.pi)
+    assert math.degrees(short) == pytest.approx(-147.8, abs=0.1)
+    a2 = float(tri.arc_start[2])
+    over = math.radians(-70.0)   # the heading swings 70 deg past leg 3's while the vehicle crabs into the wind
+    for extra, want in ((0.0, 0), (2 * math.pi, 0), (-2 * math.pi, 1), (4 * math.pi, 1)):
+        n1, n2 = 20, 30
+        end = h2 + short + extra
+        heading = [h2 - math.radians(8.0)] * n1 + list(h2 + np.linspace(0.0, short + extra + over, n2)) + \
+            list(np.linspace(end + over, end, n1)) + [end] * n1
+        arc = list(np.linspace(a2 - 10.0, a2, n1)) + [a2 + 0.2 * k for k in range(n2)] + \
+            list(a2 + 6.0 + np.arange(2 * n1))
+        n = len(heading)
+        traj = {"t": np.arange(n) * DT, "x": np.full(n, 30.0), "y": np.full(n, 20.0), "heading": _wrap_h(heading),
+                "arc": np.array(arc), "wind_x": np.full(n, wind[0]), "wind_y": np.full(n, wind[1])}
+        assert detect(traj, tri, 10.0, 5.0, None)["loops"] == want, extra
+
+
+def _wrap_h(h):
+    return np.remainder(np.asarray(h, float) + math.pi, 2 * math.pi) - math.pi

@@ -12,11 +12,15 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
 ``loops``
     Extra full turns: the largest distance of the flown net heading change (unwrapped) from the
     turn the path requires by then, plus :data:`LOOP_TOLERANCE_DEG`, over 360 deg, rounded down
-    (a corner taken the long way round is one). The path's requirement at a sample is
-    the range of the summed corner turns over the stretch ``[arc - 3 look_ahead, arc]`` (the
-    aircraft lags the target through a corner), plus the initial alignment to the first leg
-    (either way round when it is 90 deg or more); the crab angle in wind stays below 90 deg
-    and a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
+    (a corner taken the long way round is one). What the path requires is in *heading*: each leg's
+    heading is its course less the crab angle that holds it in the sample's true wind (``asin`` of
+    the cross wind over the airspeed, at most 90 deg), and a corner's turn is either heading change
+    from one leg's heading to the next: the shorter one, and the one in the course's direction where
+    a strong cross wind makes them differ (a 117-deg left corner in a 0.9 V wind is a 148-deg right
+    or a 212-deg left turn of the heading). The requirement at a sample is the range of these summed turns over the
+    stretch ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus
+    the initial alignment to the first leg's heading (either way round when it is 90 deg or more);
+    a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
 ``stalled``, ``stall_time``
     After acquisition, the target advanced less than ``stall_rate x stall_window`` over the
     last ``stall_window`` seconds: whether, and for how many seconds [s].
@@ -52,6 +56,20 @@ DETECTOR_METRICS = ("loops", "stalled", "stall_time", "turned_around", "against_
 TRAJECTORY_KEYS = ("t", "x", "y", "heading", "arc", "wind_x", "wind_y")
 TWO_PI = 2.0 * math.pi
 LOOP_TOLERANCE_DEG = 90.0   # an excess of 270 deg or more is one extra turn, 630 two, ...
+
+
+def _wrap(a):
+    return np.remainder(a + math.pi, TWO_PI) - math.pi
+
+
+def leg_headings(path, wind_x, wind_y, airspeed: float) -> np.ndarray:
+    """``(n, M)`` [rad]: the heading that flies each leg's course in each of ``n`` winds at ``airspeed``, the course
+    less the crab angle ``asin(w_cross / V)`` (``w_cross`` the wind's component to the leg's left; clipped to 90 deg
+    where the wind across exceeds the airspeed)."""
+    h = np.asarray(path.heading, dtype=float)[None, :]
+    wx, wy = np.asarray(wind_x, float)[:, None], np.asarray(wind_y, float)[:, None]
+    cross = -wx * np.sin(h) + wy * np.cos(h)
+    return h - np.arcsin(np.clip(cross / float(airspeed), -1.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -149,10 +167,15 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     arc, x, y = tr["arc"], tr["x"], tr["y"]
     back = 3.0 * look_ahead
     # loops
-    turns = turn_angles(path.waypoints) if path.n_segments > 1 else np.zeros(0)
     corner_arc = path.arc_start[1:]
-    cum = np.concatenate([[0.0], np.cumsum(turns)])
-    a0 = math.remainder(float(path.heading[0]) - tr["heading"][0], TWO_PI)
+    head = leg_headings(path, tr["wind_x"], tr["wind_y"], airspeed)            # (n, M): each leg's heading
+    short = _wrap(np.diff(head, axis=1))                                         # (n, M - 1): the shorter way
+    course = turn_angles(path.waypoints)[None, :] if path.n_segments > 1 else np.zeros((1, 0))
+    other = np.where(np.sign(short) * np.sign(course) < 0, short + np.copysign(TWO_PI, course), short)
+    zero, drift = np.zeros((n, 1)), head[:, :1] - head[:1, :1]   # (leg 0's heading moves with the wind)
+    cum_lo = np.concatenate([zero, np.cumsum(np.minimum(short, other), axis=1)], axis=1) + drift
+    cum_hi = np.concatenate([zero, np.cumsum(np.maximum(short, other), axis=1)], axis=1) + drift
+    a0 = math.remainder(float(head[0, 0]) - tr["heading"][0], TWO_PI)
     init = (min(a0, a0 - math.copysign(TWO_PI, a0)), max(a0, a0 - math.copysign(TWO_PI, a0))) \
         if abs(a0) >= 0.5 * math.pi else (a0, a0)
     flown = np.unwrap(tr["heading"]) - tr["heading"][0]
@@ -160,8 +183,8 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     i_hi = np.searchsorted(corner_arc, arc, side="right")
     excess = 0.0
     for k in range(n):
-        window = cum[i_lo[k]:i_hi[k] + 1]
-        lo, hi = window.min() + init[0], window.max() + init[1]
+        lo = cum_lo[k, i_lo[k]:i_hi[k] + 1].min() + init[0]
+        hi = cum_hi[k, i_lo[k]:i_hi[k] + 1].max() + init[1]
         f = flown[k]
         excess = max(excess, lo - f, f - hi)
     out["loops"] = int(math.floor((math.degrees(excess) + LOOP_TOLERANCE_DEG) / 360.0))
