@@ -17,7 +17,8 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
     the cross wind over the airspeed, at most 90 deg), and a corner's turn is either heading change
     from one leg's heading to the next: the shorter one, and the one in the course's direction where
     a strong cross wind makes them differ (a 117-deg left corner in a 0.9 V wind is a 148-deg right
-    or a 212-deg left turn of the heading). The requirement at a sample is the range of these summed turns over the
+    or a 212-deg left turn of the heading); the wind is its mean over :data:`WIND_MEAN_S` around
+    the sample (a gust does not flip a hairpin's shorter way). The requirement at a sample is the range of these summed turns over the
     stretch ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus
     the initial alignment to the first leg's heading (either way round when it is 90 deg or more);
     a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
@@ -56,6 +57,15 @@ DETECTOR_METRICS = ("loops", "stalled", "stall_time", "turned_around", "against_
 TRAJECTORY_KEYS = ("t", "x", "y", "heading", "arc", "wind_x", "wind_y")
 TWO_PI = 2.0 * math.pi
 LOOP_TOLERANCE_DEG = 90.0   # an excess of 270 deg or more is one extra turn, 630 two, ...
+WIND_MEAN_S = 2.0   # [s] the legs' headings are those of the true wind's mean over this window (gusts move no leg)
+
+
+def _running_mean(v, w: int):
+    """The mean of ``v`` over ``w`` samples centred on each (fewer at the ends)."""
+    c = np.concatenate([[0.0], np.cumsum(v)])
+    i = np.arange(v.size)
+    lo, hi = np.maximum(i - w // 2, 0), np.minimum(i + w - w // 2, v.size)
+    return (c[hi] - c[lo]) / (hi - lo)
 
 
 def _wrap(a):
@@ -168,9 +178,11 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     back = 3.0 * look_ahead
     # loops
     corner_arc = path.arc_start[1:]
-    head = leg_headings(path, tr["wind_x"], tr["wind_y"], airspeed)            # (n, M): each leg's heading
+    w = max(1, int(round(WIND_MEAN_S / dt)))
+    head = leg_headings(path, _running_mean(tr["wind_x"], w), _running_mean(tr["wind_y"], w), airspeed)   # (n, M)
     short = _wrap(np.diff(head, axis=1))                                         # (n, M - 1): the shorter way
     course = turn_angles(path.waypoints)[None, :] if path.n_segments > 1 else np.zeros((1, 0))
+    # the other way round too, in the course's direction, where the cross wind reverses the shorter turn
     other = np.where(np.sign(short) * np.sign(course) < 0, short + np.copysign(TWO_PI, course), short)
     zero, drift = np.zeros((n, 1)), head[:, :1] - head[:1, :1]   # (leg 0's heading moves with the wind)
     cum_lo = np.concatenate([zero, np.cumsum(np.minimum(short, other), axis=1)], axis=1) + drift
