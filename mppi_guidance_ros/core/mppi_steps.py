@@ -187,12 +187,16 @@ class FlightSteps:
             return float(self.steps[f]) * self.config.control_dt
         return float(now[j]) if np.ndim(now) else float(now)
 
-    def begin(self, idx, state, seg, s, wind, path, a0=None, now=None):
+    def begin(self, idx, state, seg, s, wind, path, a0=None, now=None, first: bool = False):
         """Before the solve of flights ``idx`` (A,) at ``state`` (A, 3), targets ``(seg, s)`` (A,), wind estimates
         (A, 2): ``(iterations (A,), grids, a0 (A,), u_prev (A,))``: each flight's iteration count (its warm-up
         rule), its cost-to-go grid (a list; ``None`` without the term), the acceleration its vehicle flies now
         (``a0`` (A,) given, e.g. from the truth simulator, or the flown prediction; clipped to ``a_max``) and its
-        last command."""
+        last command. ``first``: these flights start now (:meth:`reset` where they have flown)."""
+        if first:
+            for f in idx:
+                if self.steps[f]:
+                    self.reset(int(f))
         c = self.config
         its = np.empty(len(idx), dtype=np.int64)
         for j, f in enumerate(idx):

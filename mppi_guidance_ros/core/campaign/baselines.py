@@ -44,6 +44,15 @@ def _sin_or_sign(eta):
     return np.where(np.abs(eta) <= HALF_PI, np.sin(eta), np.copysign(1.0, eta))
 
 
+def _scalar_law(scn, run, cls):
+    """The run's scalar controller (the runner's, ``make_controller``), which must be a ``cls``: the one definition of
+    its gains and configuration."""
+    law = make_controller(scn, run)
+    if not isinstance(law, cls):
+        raise ConfigError(f"run {run.name!r}: controller {run.controller!r} is not {cls.__name__}")
+    return law
+
+
 class BatchedPursuit:
     """Pursuit guidance (paper eq. 9, :class:`~mppi_guidance_ros.core.pursuit.PursuitGuidance`) on arrays:
     ``a = (k V / t_go) wrap(sigma - psi)``, saturated at ``a_max``."""
@@ -51,10 +60,7 @@ class BatchedPursuit:
     controller = "pursuit"
 
     def __init__(self, scn, run):
-        law = make_controller(scn, run)
-        if not isinstance(law, PursuitGuidance):
-            raise ConfigError(f"run {run.name!r}: controller {run.controller!r} is not pursuit")
-        self.law = law
+        self.law = law = _scalar_law(scn, run, PursuitGuidance)
         self.factor = law.gain * law.airspeed / law.t_go   # the scalar law's product, in its order
         self.a_max = law.a_max
 
@@ -71,10 +77,7 @@ class BatchedL1:
     controller = "l1"
 
     def __init__(self, scn, run):
-        law = make_controller(scn, run)
-        if not isinstance(law, L1Guidance):
-            raise ConfigError(f"run {run.name!r}: controller {run.controller!r} is not l1")
-        self.law = law
+        self.law = law = _scalar_law(scn, run, L1Guidance)
         self.V, self.gain, self.a_max = law.airspeed, law.config.gain, law.a_max
 
     def command(self, x, y, psi, seg, s, tx, ty, wind):
@@ -97,10 +100,7 @@ class BatchedNPFG:
     controller = "npfg"
 
     def __init__(self, scn, run):
-        law = make_controller(scn, run)
-        if not isinstance(law, NPFG):
-            raise ConfigError(f"run {run.name!r}: controller {run.controller!r} is not npfg")
-        self.law = law
+        self.law = law = _scalar_law(scn, run, NPFG)
         c = law.config
         self.V, self.a_max, self.look_ahead = law.airspeed, law.a_max, law.look_ahead
         self.p_gain = c.p_gain

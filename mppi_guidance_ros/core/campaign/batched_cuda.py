@@ -172,11 +172,7 @@ class CudaBatchedMPPI:
         st = self._stream
         c, fs = self.cfg, self.steps
         idx = np.asarray(idx)
-        if first:
-            for f in idx:
-                if fs.steps[f]:
-                    fs.reset(int(f))
-        iters, grids, a0, u_prev = fs.begin(idx, state, seg, s, wind, self.path, a0, now)
+        iters, grids, a0, u_prev = fs.begin(idx, state, seg, s, wind, self.path, a0, now, first)
         A = idx.size
         h = self._inp_host
         it = fs.iters[idx]

@@ -166,11 +166,7 @@ class CpuBatchedMPPI:
         model's prediction); ``now`` [s]: the cost-to-go's clock (default: each flight's steps x control_dt)."""
         c, st = self.cfg, self.steps
         idx = np.asarray(idx)
-        if first:
-            for f in idx:
-                if st.steps[f]:
-                    st.reset(int(f))
-        iters, grids, a0, u_prev = st.begin(idx, state, seg, s, wind, self.path, a0, now)
+        iters, grids, a0, u_prev = st.begin(idx, state, seg, s, wind, self.path, a0, now, first)
         st.iters[idx] += iters
         U = self.U[idx]
         w = np.empty((idx.size, self.K))
