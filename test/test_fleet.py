@@ -139,19 +139,27 @@ def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, 
 
 
 
+def _shipped_fleet(h, names, backend):
+    """A lockstep fleet on the CPU with the node's defaults (robust: the cost-to-go term, rewarm_wind, plan_margin,
+    the saturated prefixes) at small sizes."""
+    kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend=backend, mode="lockstep",
+              on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0, vehicles=names,
+              fleet_max_wait=10.0, **{"cost.cost_to_go_cell": 1.0})
+    node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
+    assert node.cost.name == "robust" and node.cost.cost_to_go == 3.0
+    assert (node.config.rewarm_wind, node.config.plan_margin, node.config.saturated_prefixes) == (0.5, 0.2, 3)
+    return node
+
+
 def test_the_per_vehicle_jit_fleet_flies_the_shipped_controller_with_a_grid_worker_per_vehicle():
     """The node's defaults (robust: the cost-to-go term, rewarm_wind, plan_margin, the saturated prefixes) in fleet
     mode on the CPU kernel: each vehicle's own MPPI flies them, its grid computed by its own worker."""
     pytest.importorskip("numba")
     names = _names(2)
-    kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend="jit", mode="lockstep",
-              on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0, vehicles=names,
-              fleet_max_wait=10.0, **{"cost.cost_to_go_cell": 1.0})
     with RosHarness() as h:
-        node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
+        node = _shipped_fleet(h, names, "jit")
         f = node.fleet
-        assert node.backend == "per-vehicle jit" and node.cost.name == "robust" and node.cost.cost_to_go == 3.0
-        assert (node.config.rewarm_wind, node.config.plan_margin, node.config.saturated_prefixes) == (0.5, 0.2, 3)
+        assert node.backend == "per-vehicle jit"
         d = Driver(h, names)
         got = d.fly(30)
         ms = [f.jit_vehicles.mppi(i) for i in range(len(names))]
@@ -171,13 +179,8 @@ def test_the_batched_cpu_fleet_flies_the_shipped_controller_with_a_grid_per_vehi
     mode on the batched CPU solve (backend array): every vehicle has its own grid, for its own wind estimate
     (core/mppi_steps.py FlightSteps, the single controller's rules)."""
     names = _names(2)
-    kw = dict(samples=96, horizon=15, control_dt=0.03, device="cpu", backend="array", mode="lockstep",
-              on_complete="zero", use_wind_estimate=True, seed=7, odom_timeout=60.0, vehicles=names,
-              fleet_max_wait=10.0, **{"cost.cost_to_go_cell": 1.0})
     with RosHarness() as h:
-        node = h.add(MppiControllerNode, parameter_overrides=params(**kw))
-        assert node.cost.name == "robust" and node.cost.cost_to_go == 3.0
-        assert (node.config.rewarm_wind, node.config.plan_margin, node.config.saturated_prefixes) == (0.5, 0.2, 3)
+        node = _shipped_fleet(h, names, "array")
         d = Driver(h, names)
         got = d.fly(150)   # 1.5 s of stamps: the grids are handed out cost_to_go.delay (1 s) after the request
         steps = node.fleet._steps
