@@ -1,8 +1,8 @@
 """The random-mission benchmark: N missions x {the shipped MPPI, NPFG, L1, pursuit}, with its report and figures.
 
 Flies the shipped campaign ``config/campaigns/missions.yaml`` (or ``--campaign``: another file or shipped name) with
-the campaign engine (every flight alone on the per-flight engine: the cost-to-go term and the L1 and NPFG
-baselines are not batched), then writes into ``--out``:
+the campaign engine (``--solver``: by default the batched engine of ``--device``, every mission on its own path in
+one batch per controller; ``runner``: every flight alone), then writes into ``--out``:
 
 * ``flights.csv``, ``part.json`` (the campaign's own outputs: one row per flight, with its failure detectors);
 * ``report.json`` and ``report.md``: per controller, overall, per mission family and per wind-ratio band:
@@ -16,7 +16,8 @@ baselines are not batched), then writes into ``--out``:
   error against the wind ratio) and ``worst.png`` (the worst missions of the shipped MPPI, flown again alone,
   with NPFG's flight of the same mission).
 
-    python benchmarks/missions.py --flights 200 --jobs 2 --out docs/results/missions
+    python benchmarks/missions.py --flights 200 --out docs/results/missions
+    python benchmarks/missions.py --flights 10000 --device cuda --preset paper --gallery 0 --out /tmp/missions_gpu
     python benchmarks/missions.py --flights 200 --jobs 2 --vehicle realistic --out docs/results/missions_realistic
     python benchmarks/missions.py --flights 20 --out /tmp/m --reuse     # the report of an earlier run again
 
@@ -36,7 +37,7 @@ import time
 import numpy as np
 
 from mppi_guidance_ros.core.campaign import report
-from mppi_guidance_ros.core.campaign.planner import run_campaign
+from mppi_guidance_ros.core.campaign.planner import SOLVERS, run_campaign
 from mppi_guidance_ros.core.campaign.replay import case_of_flight
 from mppi_guidance_ros.core.campaign.spec import load_campaign
 from mppi_guidance_ros.core.smoothness import SMOOTHNESS_METRICS
@@ -122,7 +123,8 @@ def build_report(rows, meta) -> dict:
     runs = meta["runs"]
     base = {r["variation"]: r for r in rows if r["run"] == BASELINE}
     out = {"campaign": meta["campaign"], "flights": meta["flights"], "runs": runs, "baseline": BASELINE,
-           "wall_time_s": meta.get("wall_time_s"), "jobs": meta.get("jobs"), "groups": {}}
+           "wall_time_s": meta.get("wall_time_s"), "jobs": meta.get("jobs"),
+           "solver": str(meta.get("solver", "?")) + (f", {meta['jobs']} processes" if meta.get("jobs") else ""), "groups": {}}
     for gname, g in groups(rows).items():
         gb = {r["variation"]: r for r in g if r["run"] == BASELINE} if g is not rows else base
         out["groups"][gname] = {}
@@ -158,7 +160,7 @@ def _r(rate):
 
 def report_md(rep, card: str) -> str:
     lines = [f"# Random missions: {rep['campaign']}, {rep['flights']} missions", "",
-             f"{card}; wall time {_f(rep['wall_time_s'], '{:.0f}')} s with {rep['jobs']} processes. Vehicle: "
+             f"{card}; wall time {_f(rep['wall_time_s'], '{:.0f}')} s ({rep['solver']}). Vehicle: "
              f"{rep.get('vehicle', IDEAL.describe())}.", ""]
     for gname, g in rep["groups"].items():
         lines += [f"## {gname}", "",
@@ -195,7 +197,7 @@ def report_md(rep, card: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figures(rows, meta, rep, spec, out: str, gallery: int) -> None:
+def figures(rows, meta, rep, spec, out: str, gallery: int, device: str = "cpu") -> None:
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
@@ -247,7 +249,7 @@ def figures(rows, meta, rep, spec, out: str, gallery: int) -> None:
         ax.plot(wp[:, 0], wp[:, 1], "k--", lw=1, label="path")
         other = w["flight"] + (base_ri - ship_ri) * len(spec.sweep_points())
         for c, style in ((case, "C0"), (case_of_flight(spec, other), "C1")):
-            res = run_closed_loop(c.scenario, c.run, seed=c.seed, keep_predictions=0)
+            res = run_closed_loop(c.scenario, c.run, device=device, seed=c.seed, keep_predictions=0)
             row = next(r for r in rows if r["flight"] == c.flight)
             ax.plot(res.series["x"], res.series["y"], style, lw=1.2, label=f"{c.run.name}: {_xte(row):.1f} m")
         ax.set_aspect("equal")
@@ -261,10 +263,16 @@ def figures(rows, meta, rep, spec, out: str, gallery: int) -> None:
     plt.close(fig)
 
 
-def card_name() -> str:
+def card_name(device: str = "cpu") -> str:
     import platform  # noqa: PLC0415
 
-    return f"{os.cpu_count()}-core CPU ({platform.processor() or platform.machine()})"
+    cpu = f"{os.cpu_count()}-core CPU ({platform.processor() or platform.machine()})"
+    if device != "cuda":
+        return cpu
+    import cupy as cp  # noqa: PLC0415
+
+    name = cp.cuda.runtime.getDeviceProperties(cp.cuda.Device().id)["name"]
+    return f"{name.decode() if isinstance(name, bytes) else name}, {cpu}"
 
 
 def main(argv=None) -> int:
@@ -272,13 +280,18 @@ def main(argv=None) -> int:
     p.add_argument("--campaign", default="missions", help="campaign file or shipped name (default: missions)")
     p.add_argument("--flights", type=int, help="missions (default: the campaign file's)")
     p.add_argument("--jobs", type=int, default=None, help="processes of the per-flight engine (default: the cores)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--solver", choices=SOLVERS, default="auto", help="the campaign engine (default: the batched one "
+                   "of --device; runner: every flight alone)")
+    p.add_argument("--preset", choices=("paper", "fast"), help="MPPI sizes (default: the campaign's; paper: the "
+                   "node's K 4096, N 100 at 100 Hz)")
     p.add_argument("--out", required=True)
     p.add_argument("--reuse", action="store_true", help="report on the flights.csv already in --out")
     p.add_argument("--gallery", type=int, default=6, help="worst missions of the shipped MPPI drawn again (0: none)")
     p.add_argument("--vehicle", choices=tuple(VEHICLES), help="the vehicle's roll dynamics (core/vehicle.py; "
                    "default: the campaign's, the paper's ideal vehicle)")
     a = p.parse_args(argv)
-    spec = load_campaign(a.campaign, flights=a.flights, vehicle=a.vehicle)
+    spec = load_campaign(a.campaign, preset=a.preset, flights=a.flights, vehicle=a.vehicle)
     os.makedirs(a.out, exist_ok=True)
     if a.reuse:
         part = report.read_part(a.out)
@@ -289,21 +302,21 @@ def main(argv=None) -> int:
         rows, meta = part["rows"], part["meta"]
     else:
         t0 = time.perf_counter()
-        res = run_campaign(spec, jobs=a.jobs)
+        res = run_campaign(spec, device=a.device, solver=a.solver, jobs=a.jobs)
         res["meta"]["replay_args"] = ["--campaign-file", a.campaign, "--flights", str(spec.flights)] + (
-            ["--vehicle", a.vehicle] if a.vehicle else [])
+            ["--vehicle", a.vehicle] if a.vehicle else []) + (["--preset", a.preset] if a.preset else [])
         report.write_part(res, a.out)
         rows, meta = res["rows"], res["meta"]
         print(f"missions: {len(rows)} flights in {time.perf_counter() - t0:.0f} s")
     rep = build_report(rows, meta)
-    rep["machine"] = card_name()
+    rep["machine"] = card_name(a.device)
     rep["vehicle"] = spec.scenario.vehicle.describe()
     with open(os.path.join(a.out, "report.json"), "w", encoding="utf-8") as fh:
         json.dump(rep, fh, indent=1)
     md = report_md(rep, rep["machine"])
     with open(os.path.join(a.out, "report.md"), "w", encoding="utf-8") as fh:
         fh.write(md)
-    figures(rows, meta, rep, spec, a.out, a.gallery)
+    figures(rows, meta, rep, spec, a.out, a.gallery, a.device)
     print(md)
     return 0
 

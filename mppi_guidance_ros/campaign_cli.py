@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", choices=DEVICES, default="auto")
     p.add_argument("--solver", choices=SOLVERS, default="auto",
                    help="auto (the batched engine of the device, CUDA on a CUDA device; the per-flight engine for "
-                        "runs it cannot fly and for random missions), cpu, cuda (batched) or runner (every flight "
+                        "runs it cannot fly), cpu, cuda (batched) or runner (every flight "
                         "alone, the scenario runner, all controllers and MPPI settings)")
     p.add_argument("--jobs", type=_jobs, help=f"processes of the per-flight engine (default: the cores, "
                                               f"{default_jobs()} here)")

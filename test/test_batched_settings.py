@@ -4,12 +4,14 @@ roll model, smoothed sampling, the plan's filter, the command-rate term).
 
 A batch's flight commands exactly what a single MPPI on the array backend with its seed commands, step after
 step (one array engine, core/array_engine.py, and one set of per-step rules, core/mppi_steps.py), and a
-campaign's flights equal ``run_closed_loop`` of the same case.
+campaign's flights equal ``run_closed_loop`` of the same case. On CUDA the same holds against the single-flight
+kernel, random missions (a path per flight in one launch) included.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -23,6 +25,7 @@ from mppi_guidance_ros.core.mppi import MPPI
 from mppi_guidance_ros.core.mppi_steps import GridMemo
 from mppi_guidance_ros.core.path import TargetState
 from mppi_guidance_ros.core.runner import run_closed_loop
+from mppi_guidance_ros.core.scenario import scenario_dir
 
 SMOOTH = dict(roll_time_constant=0.5, roll_rate_max_deg=60.0, noise_correlation=0.9, savgol_window=9,
               savgol_order=2)
@@ -150,7 +153,8 @@ def _kernel_pair(cfg, cost, scn, seeds):
     singles = []
     for sd in seeds:
         m = MPPI(cfg, cost, scn.path, scn.airspeed, scn.look_ahead, device="cuda", seed=sd, backend="kernel")
-        m._kernel = FusedMPPIKernel(m, group=1, block=128)   # the batched kernel's layout: one thread per sample
+        # the batched kernel's layout (one thread per sample), and its filter of the plan: on the host, float64
+        m._kernel = FusedMPPIKernel(m, group=1, block=128, smoothing="host")
         m._kernel.reset()
         singles.append(m)
     return b, singles
@@ -217,3 +221,26 @@ def test_a_gpu_campaign_of_the_shipped_controller_equals_sequential_gpu_runs(mon
         assert r["completed"] == ref.completed
         for m in ("cost_sum", "max_cross_track_error", "mean_cross_track_error", "max_abs_accel"):
             assert r[m] == pytest.approx(getattr(ref, m), rel=1e-3, abs=1e-6), (r["run"], m)
+
+
+@needs_cuda
+def test_a_gpu_campaign_of_random_missions_flies_each_flight_on_its_own_path_as_alone(monkeypatch):
+    """One launch over flights of different paths (2 to 13 legs: each flight reads its own geometry), winds and
+    durations: each flight as the single-flight kernel flies it alone."""
+    monkeypatch.setenv("MPPI_CUDA_GROUP", "1")
+    monkeypatch.setenv("MPPI_CUDA_BLOCK", "128")
+    spec = parse_campaign({"scenario": os.path.join(scenario_dir(), "missions_base.yaml"), "preset": "fast", "flights": 4,
+                           "master_seed": 11, "duration": 12.0, "runs": ["mppi_shipped"],
+                           "vary": {"mppi": {"samples": 256}},
+                           "paths": {"random": {"path_length": [40.0, 200.0], "wind_ratio": [0.2, 0.9],
+                                                "models": ["constant", "sinusoid", "gust"], "time_factor": 1.0,
+                                                "time_margin": 0.0}}})
+    assert run_solvers(spec, "auto", "cuda")[0] == {"mppi_shipped": "cuda"}
+    rows = run_campaign(spec, device="cuda")["rows"]
+    assert len({r["n_legs"] for r in rows}) >= 3
+    for r in rows:
+        c = flight_case(spec, r["variation"], r["run"], r["point"])
+        ref = run_closed_loop(c.scenario, c.run, device="cuda", seed=c.seed, backend="kernel", keep_predictions=0)
+        assert r["completed"] == ref.completed, r["flight"]
+        for m in ("cost_sum", "max_cross_track_error", "mean_cross_track_error", "max_abs_accel"):
+            assert r[m] == pytest.approx(getattr(ref, m), rel=1e-3, abs=1e-6), (r["flight"], m)

@@ -200,10 +200,9 @@ def test_a_campaign_with_npfg_and_l1_runs_is_flown_by_the_batched_engine(monkeyp
         ref = run_closed_loop(c.scenario, c.run, seed=c.seed, keep_predictions=0)
         assert r["cost_sum"] == pytest.approx(ref.cost_sum, rel=1e-12) and r["cost_sum"] > 0
         assert r["max_cross_track_error"] == pytest.approx(ref.max_cross_track_error, rel=1e-12, abs=1e-12)
-    # the random-missions rule still sends every run to the per-flight engine
+    # random missions (a path per flight) fly batched too
     missions = _campaign("constant", flights=1, paths={"random": {}})
-    out, notes = run_solvers(missions, "auto", "cpu")
-    assert out == {"npfg": "runner", "l1": "runner", "pursuit": "runner"} and set(notes) == set(out)
+    assert run_solvers(missions, "auto", "cpu") == ({"npfg": "cpu", "l1": "cpu", "pursuit": "cpu"}, {})
 
 
 def test_every_scenario_controller_is_batched_and_the_laws_refuse_mppi():

@@ -1,11 +1,12 @@
-"""Random missions, the per-flight campaign engine and the failure detectors (core/campaign).
+"""Random missions, the campaign engines and the failure detectors (core/campaign).
 
-The generator is reproducible from (master seed, variation) and covers its families and ranges; a
-mission's rows are the same flown with 1 or 2 jobs and in shards, and equal ``run_closed_loop`` of
-the scenario file written for the flight; a campaign of l1, npfg, pursuit and the shipped MPPI (cost
-to go on) flies on the per-flight engine while the batched engine still refuses, by name, what it
-cannot fly; the detectors count extra turns, stalls, turn-arounds and corridor exits on synthetic
-trajectories and fire on a flight that loops, alike in both engines.
+The generator is reproducible from (master seed, variation) and covers its families and ranges; on the
+per-flight engine a mission's rows are the same flown with 1 or 2 jobs and in shards, and equal
+``run_closed_loop`` of the scenario file written for the flight; the batched CPU engine flies missions of
+different paths, winds and durations in one batch, each flight as ``run_closed_loop`` flies it alone on the
+array backend (l1, npfg, pursuit and the shipped MPPI, cost to go on); the detectors count extra turns,
+stalls, turn-arounds and corridor exits on synthetic trajectories and fire on a flight that loops, alike in
+both engines.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import yaml
 from mppi_guidance_ros.core.campaign import draw_variation, flight_case, parse_campaign, run_campaign
 from mppi_guidance_ros.core.campaign.detectors import DetectorSettings, detect, leg_headings, parse_detectors
 from mppi_guidance_ros.core.campaign.missions import FAMILIES, draw_mission, parse_random, turn_angles
+from mppi_guidance_ros.core.campaign.perflight import result_row
+from mppi_guidance_ros.core.campaign.planner import run_solvers
 from mppi_guidance_ros.core.campaign.replay import case_of_flight, write_scenario
 from mppi_guidance_ros.core.path import Path
 from mppi_guidance_ros.core.runner import run_closed_loop
@@ -93,12 +96,11 @@ def test_random_missions_refuse_a_second_wind_and_other_paths():
 
 def test_a_missions_rows_equal_for_any_jobs_and_shards_and_the_replayed_scenario_file(tmp_path):
     spec = parse_campaign(SHORT)
-    one = run_campaign(spec, jobs=1)
-    two = run_campaign(spec, jobs=2)
+    one = run_campaign(spec, solver="runner", jobs=1)
+    two = run_campaign(spec, solver="runner", jobs=2)
     assert one["rows"] == two["rows"] and len(one["rows"]) == 4
     assert one["meta"]["run_solvers"] == {"mppi_shipped": "runner", "npfg": "runner"}
-    assert "random missions" in one["meta"]["solver_notes"]["mppi_shipped"]
-    parts = [run_campaign(spec, shard=(i, 2), jobs=1)["rows"] for i in (0, 1)]
+    parts = [run_campaign(spec, shard=(i, 2), solver="runner", jobs=1)["rows"] for i in (0, 1)]
     assert sorted(parts[0] + parts[1], key=lambda r: r["flight"]) == one["rows"]
     r = one["rows"][2]
     assert (r["run"], r["variation"]) == ("mppi_shipped", 1) and r["family"] in FAMILIES and r["n_legs"] >= 2
@@ -111,6 +113,41 @@ def test_a_missions_rows_equal_for_any_jobs_and_shards_and_the_replayed_scenario
     ref = run_closed_loop(scn, scn.run("mppi_shipped"), seed=case.seed, backend="jit", keep_predictions=0)
     assert (ref.cost_sum, ref.completed, ref.max_cross_track_error) == (
         r["cost_sum"], r["completed"], r["max_cross_track_error"])
+
+
+# missions of 2 to 8 legs in steady, sinusoid and gusty winds, each its own duration
+MIXED = dict(SHORT, flights=4, master_seed=11, duration=12.0, runs=["mppi_shipped", "npfg", "l1", "pursuit"],
+             paths={"random": {"path_length": [40.0, 200.0], "wind_ratio": [0.2, 0.9],
+                               "models": ["constant", "sinusoid", "gust"],
+                               "time_factor": 1.0, "time_margin": 0.0}})   # some end on time
+
+
+def _row_of_flight_alone(spec, flight, backend, device="cpu"):
+    case = case_of_flight(spec, flight)
+    res = run_closed_loop(case.scenario, case.run, device=device, seed=case.seed, backend=backend, keep_predictions=0)
+    return result_row(res, case, spec.detectors)
+
+
+def test_missions_fly_batched_each_on_its_own_path_as_each_flies_alone():
+    spec = parse_campaign(MIXED)
+    auto = run_solvers(spec, "auto", "cpu")   # on the CPU the per-flight jit engine flies MPPI's missions faster
+    assert auto[0] == {"mppi_shipped": "runner", "npfg": "cpu", "l1": "cpu", "pursuit": "cpu"}
+    assert "per-flight jit" in auto[1]["mppi_shipped"]
+    res = run_campaign(spec, solver="cpu", jobs=1)
+    assert set(res["meta"]["run_solvers"].values()) == {"cpu"} and not res["meta"]["solver_notes"]
+    rows = res["rows"]
+    legs = {r["n_legs"] for r in rows}
+    assert len(rows) == 16 and len(legs) >= 3 and len({r["duration"] for r in rows}) >= 2   # one batch, mixed paths
+    for r in rows:
+        # the batched CPU engine is MPPI's array backend with a flight axis: each flight as the runner flies it
+        ref = _row_of_flight_alone(spec, r["flight"], "array")
+        for k, v in ref.items():
+            if isinstance(v, float):
+                assert r[k] == pytest.approx(v, rel=1e-9, abs=1e-12), (r["flight"], r["run"], k)
+            else:
+                assert r[k] == v, (r["flight"], r["run"], k)
+    parts = [run_campaign(spec, shard=(i, 2), solver="cpu", jobs=1)["rows"] for i in (0, 1)]
+    assert sorted(parts[0] + parts[1], key=lambda r: r["flight"]) == rows
 
 
 def test_all_controllers_with_the_cost_to_go_fly_on_the_batched_engine():
@@ -270,7 +307,8 @@ def test_sigterm_stops_the_campaign_and_its_per_flight_processes(tmp_path):
     import time  # noqa: PLC0415
 
     proc = subprocess.Popen([sys.executable, "-m", "mppi_guidance_ros.campaign_cli", "--campaign-file", "missions",
-                             "--flights", "4", "--jobs", "2", "--quiet", "--no-figures", "--output", str(tmp_path)],
+                             "--flights", "4", "--jobs", "2", "--solver", "runner", "--quiet", "--no-figures",
+                             "--output", str(tmp_path)],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60.0

@@ -98,6 +98,7 @@ def rollout_peak(pa, start, px, py, done, substeps: int, lo=None, hi=None):
         if skip:   # (N, K): the chords to evaluate, gathered; the start's nearest segment counts as unknown
             t_i, k_i = np.nonzero(np.concatenate([np.ones((1, near.shape[1]), bool), near[1:] != near[:-1]]))
             px, py, qx, qy, before = px[t_i, k_i], py[t_i, k_i], qx[t_i, k_i], qy[t_i, k_i], before[t_i, k_i]
+            pa = pa.select(k_i)   # each chord measures against its sample's path
             if lo is not None:
                 lo, hi = lo[t_i, k_i], hi[t_i, k_i]
         for i in range(1, substeps):
@@ -171,17 +172,15 @@ def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed:
         seg, s = advance_target(pa, px[t], py[t], seg, s, look_ahead)
         segs[t] = seg
         ss[t] = s
-    tx = xp.take(pa.start[:, 0], segs) + ss * xp.take(pa.direction[:, 0], segs)
-    ty = xp.take(pa.start[:, 1], segs) + ss * xp.take(pa.direction[:, 1], segs)
+    tx = pa.take(pa.start[:, 0], segs) + ss * pa.take(pa.direction[:, 0], segs)
+    ty = pa.take(pa.start[:, 1], segs) + ss * pa.take(pa.direction[:, 1], segs)
     lo = window_start(pa, segs, ss, LEG_WINDOW * look_ahead)          # the nearest-leg window: lo..segs
     q = cm.stage(pa, px, py, psi, tx, ty, segs, v, wind=(wx, wy), lo=lo,
                  accel_prev=_per_sample(u_prev, k, xp))   # (N, A K)
     # Task completion inside the rollout: once the target sits on the final waypoint and the UAV is within
     # R_la of it, the task is over: costs stop there (as in the truth loop, which ends the run there) or hold
     # the completing step's (cost.completion).
-    m = pa.length.shape[0]
-    fx, fy = pa.end[m - 1, 0], pa.end[m - 1, 1]
-    done = (segs == m - 1) & (ss >= pa.length[m - 1]) & ((px - fx) ** 2 + (py - fy) ** 2 <= look_ahead ** 2)
+    done = (segs == pa.last) & (ss >= pa.l_last) & ((px - pa.fx) ** 2 + (py - pa.fy) ** 2 <= look_ahead ** 2)
     if xp is not np or done.any():  # (no device sync on CuPy)
         q = cm.complete_mask(q, done, xp)
     S = q.sum(axis=0)

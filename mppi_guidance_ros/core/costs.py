@@ -221,9 +221,9 @@ class CostModel:
             vgy = self.airspeed * xp.sin(psi) + wy
         if self.heading_error:
             if self.heading_reference in ("course", "track"):
-                err = wrap_angle(xp.arctan2(vgy, vgx) - xp.take(pa.heading, near if track else seg))
+                err = wrap_angle(xp.arctan2(vgy, vgx) - pa.take(pa.heading, near if track else seg))
             else:
-                ref = xp.take(pa.heading, seg) if self.heading_reference == "path" else los
+                ref = pa.take(pa.heading, seg) if self.heading_reference == "path" else los
                 err = wrap_angle(psi - ref)
             cost = cost + self.heading_error * (xp.abs(err) if self.heading_form == "abs" else err * err)
         if self.pursuit_effort:
@@ -242,7 +242,7 @@ class CostModel:
                 inv = 1.0 / xp.maximum(xp.sqrt(dx * dx + dy * dy), 1e-9)
                 along = (vgx * dx + vgy * dy) * inv
             else:
-                along = vgx * xp.take(pa.direction[:, 0], seg) + vgy * xp.take(pa.direction[:, 1], seg)
+                along = vgx * pa.take(pa.direction[:, 0], seg) + vgy * pa.take(pa.direction[:, 1], seg)
             cost = cost + self.progress * xp.maximum(1.0 - along / self.airspeed, 0.0)
         if self.keep_out_penalty:
             for zx, zy, zr in self.keep_out_zones:

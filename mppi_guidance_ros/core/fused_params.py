@@ -210,11 +210,16 @@ def build_parameters(m):
         origin = (g.x0, g.y0)
     for k, v in vals.items():
         p[k] = v
+    return prm, geometry(path, zones, origin)
+
+
+def geometry(path, zones=(), origin=(0.0, 0.0)) -> np.ndarray:
+    """The kernels' float64 geometry of a path (:func:`build_parameters`' layout), with the keep-out ``zones``
+    ``(x, y, r)`` and the cost-to-go grid's ``origin``."""
     z = np.asarray(zones, dtype=np.float64).reshape(-1, 3)
-    geo = np.concatenate([path.start[:, 0], path.start[:, 1], path.direction[:, 0], path.direction[:, 1],
-                          path.length, path.heading, z[:, 0], z[:, 1], z[:, 2] ** 2,
-                          path.waypoints[-1], origin]).astype(np.float64)
-    return prm, geo
+    return np.concatenate([path.start[:, 0], path.start[:, 1], path.direction[:, 0], path.direction[:, 1],
+                           path.length, path.heading, z[:, 0], z[:, 1], z[:, 2] ** 2,
+                           path.waypoints[-1], origin]).astype(np.float64)
 
 
 def value_grid_array(m):

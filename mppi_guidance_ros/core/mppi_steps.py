@@ -25,6 +25,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import numpy as np
 
 from .cost_to_go import ValueProvider, _solve_job
+from .path import PathBatch
 from .smoothing import PlanSmoother
 
 
@@ -189,7 +190,8 @@ class FlightSteps:
 
     def begin(self, idx, state, seg, s, wind, path, a0=None, now=None, first: bool = False):
         """Before the solve of flights ``idx`` (A,) at ``state`` (A, 3), targets ``(seg, s)`` (A,), wind estimates
-        (A, 2): ``(iterations (A,), grids, a0 (A,), u_prev (A,))``: each flight's iteration count (its warm-up
+        (A, 2), on ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`, or a
+        :class:`~mppi_guidance_ros.core.path.PathBatch` of one per flight): ``(iterations (A,), grids, a0 (A,), u_prev (A,))``: each flight's iteration count (its warm-up
         rule), its cost-to-go grid (a list; ``None`` without the term), the acceleration its vehicle flies now
         (``a0`` (A,) given, e.g. from the truth simulator, or the flown prediction; clipped to ``a_max``) and its
         last command. ``first``: these flights start now (:meth:`reset` where they have flown)."""
@@ -206,8 +208,9 @@ class FlightSteps:
         if self.providers is not None:
             grids = []
             for j, f in enumerate(idx):
-                arc = float(path.arc_start[int(seg[j])]) + float(s[j])
-                grids.append(self.provider(f).update(path.waypoints, wind[j], self.now(j, f, now), arc))
+                p = path[f] if isinstance(path, PathBatch) else path
+                arc = float(p.arc_start[int(seg[j])]) + float(s[j])
+                grids.append(self.provider(f).update(p.waypoints, wind[j], self.now(j, f, now), arc))
         a = self.flown[idx] if a0 is None else np.asarray(a0, dtype=float)
         return its, grids, np.clip(a, -c.a_max, c.a_max), self.last[idx].copy()
 

@@ -80,8 +80,10 @@ class Path:
         """Path arrays on the device of ``xp`` (cached): start, end, direction, length, heading."""
         key = (xp.__name__, np.dtype(dtype).str)
         if key not in self._device_cache:
-            self._device_cache[key] = PathArrays(*(xp.asarray(a, dtype=dtype) for a in (
-                self.start, self.end, self.direction, self.length, self.heading)))
+            a = [xp.asarray(v, dtype=dtype) for v in (self.start, self.end, self.direction, self.length, self.heading)]
+            m = self.n_segments
+            self._device_cache[key] = PathArrays(*a, last=m - 1, fx=a[1][m - 1, 0], fy=a[1][m - 1, 1],
+                                                 l_last=a[3][m - 1])
         return self._device_cache[key]
 
     def segments(self) -> tuple:
@@ -153,11 +155,94 @@ class Path:
 
 @dataclass(frozen=True)
 class PathArrays:
+    """The segments of a path as arrays (:meth:`Path.arrays`): ``start``, ``end``, ``direction`` (M, 2),
+    ``length``, ``heading`` (M,); ``last`` the last segment's index, ``(fx, fy)`` the final waypoint, ``l_last``
+    the last segment's length.
+
+    Paths of several flights (:meth:`PathBatch.arrays`) have a trailing axis of columns P, one per value of the
+    data they measure (a flight, or a flight's sample): ``start`` (S, 2, P), ``length`` (S, P), ..., ``last``,
+    ``fx``, ``fy``, ``l_last`` (P,), and ``cols`` = ``arange(P)``. ``S`` is the longest path's segments; a
+    shorter path's segments after its ``last`` repeat its last one and never count (:func:`nearest_segment`
+    leaves them out; the target stops at ``last``). The functions below take either form: on columns, the data's
+    last axis is P."""
+
     start: object
     end: object
     direction: object
     length: object
     heading: object
+    last: object = None
+    fx: object = None
+    fy: object = None
+    l_last: object = None
+    cols: object = None
+
+    def take(self, a, seg):
+        """The values of the per-segment array ``a`` (``pa.length``, ``pa.start[:, 0]``, ...) at the segments
+        ``seg``: ``a[seg]`` of one path, each column's own path's on columns."""
+        if self.cols is None:
+            return get_array_module(seg).take(a, seg)
+        return a[seg, self.cols]
+
+    def select(self, cols):
+        """These arrays for the data columns ``cols`` (an index array), in that order; one path: itself."""
+        if self.cols is None:
+            return self
+        xp = get_array_module(self.length)
+        sub = [v[..., cols] for v in (self.start, self.end, self.direction, self.length, self.heading,
+                                     self.last, self.fx, self.fy, self.l_last)]
+        return PathArrays(*sub, cols=xp.arange(sub[3].shape[-1]))
+
+
+class PathBatch:
+    """The paths of a batch of flights, one per flight (:class:`Path` s, shared where flights fly the same one):
+    :meth:`arrays` gives the columns' form of :class:`PathArrays` the batched engines measure with."""
+
+    def __init__(self, paths):
+        self.paths = list(paths)
+        if not self.paths:
+            raise ValueError("path batch: needs at least one path")
+        self.n_segments = max(p.n_segments for p in self.paths)
+        S, F = self.n_segments, len(self.paths)
+        self.last = np.array([p.n_segments - 1 for p in self.paths], dtype=np.int64)
+        pad = np.minimum(np.arange(S)[:, None], self.last[None, :])    # (S, F): segment j, or the path's last
+        stack = {}
+        for name in ("start", "end", "direction", "length", "heading", "arc_start"):
+            vals = [getattr(p, name) for p in self.paths]
+            stack[name] = np.stack([v[pad[:, i]] for i, v in enumerate(vals)], axis=-1)   # (S, [2,] F)
+        self._host = stack
+        self.arc_start = stack["arc_start"]            # (S, F)
+        self.final = np.array([p.waypoints[-1] for p in self.paths])   # (F, 2)
+        self._cache = {}
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, i) -> Path:
+        return self.paths[i]
+
+    def arrays(self, idx=None, repeat: int = 1, xp=np, dtype=np.float64) -> PathArrays:
+        """The columns' :class:`PathArrays` of the flights ``idx`` (default: all, in order), each flight's
+        repeated over ``repeat`` columns side by side (its samples: ``(A repeat,)``)."""
+        key = None
+        if idx is None:
+            key = (repeat, xp.__name__, np.dtype(dtype).str)
+            if key in self._cache:
+                return self._cache[key]
+            idx = np.arange(len(self.paths))
+        idx = np.asarray(idx, dtype=np.int64)
+        cols = np.repeat(idx, repeat) if repeat > 1 else idx
+        h = self._host
+        fields = [xp.asarray(h[n][..., cols], dtype=dtype) for n in ("start", "end", "direction", "length",
+                                                                    "heading")]
+        last = self.last[cols]
+        fin = self.final[cols]
+        pa = PathArrays(*fields, last=xp.asarray(last), fx=xp.asarray(fin[:, 0], dtype=dtype),
+                        fy=xp.asarray(fin[:, 1], dtype=dtype),
+                        l_last=xp.asarray(h["length"][last, cols], dtype=dtype), cols=xp.arange(cols.size))
+        if key is not None:
+            self._cache[key] = pa
+        return pa
 
 
 def path_distance(pa: PathArrays, px, py):
@@ -193,7 +278,7 @@ def window_start(pa: PathArrays, seg, s, back: float):
         if xp is np and not walk.any():
             break
         lo = xp.where(walk, lo - 1, lo)
-        rem = xp.where(walk, rem + xp.take(pa.length, lo), rem)
+        rem = xp.where(walk, rem + pa.take(pa.length, lo), rem)
     return lo
 
 
@@ -214,6 +299,8 @@ def nearest_segment(pa: PathArrays, px, py, index=True, lo=None, hi=None):
         d2 = (rx - s * pa.direction[j, 0]) ** 2 + (ry - s * pa.direction[j, 1]) ** 2
         if lo is not None and m > 1:
             d2 = xp.where((lo <= j) & (j <= hi), d2, xp.inf)
+        elif pa.cols is not None and j:
+            d2 = xp.where(j <= pa.last, d2, xp.inf)   # past a shorter path's last segment
         if best is None:
             best = d2
             seg = xp.zeros(xp.shape(d2), dtype=xp.int64) if index else None
@@ -248,9 +335,9 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
     s_new = s
     active = None
     for _ in range(m):
-        ax, ay = xp.take(pa.start[:, 0], seg), xp.take(pa.start[:, 1], seg)
-        dx, dy = xp.take(pa.direction[:, 0], seg), xp.take(pa.direction[:, 1], seg)
-        length = xp.take(pa.length, seg)
+        ax, ay = pa.take(pa.start[:, 0], seg), pa.take(pa.start[:, 1], seg)
+        dx, dy = pa.take(pa.direction[:, 0], seg), pa.take(pa.direction[:, 1], seg)
+        length = pa.take(pa.length, seg)
         rx, ry = px - ax, py - ay
         b = rx * dx + ry * dy
         c = rx * rx + ry * ry - r2
@@ -260,7 +347,7 @@ def advance_target(pa: PathArrays, px, py, seg, s, look_ahead: float):
         if active is None:  # first pass: the circle meets the segment ahead of the target (never backwards)
             active = (disc > 0.0) & (s_exit > s_new) & (b - root <= length)
         s_new = xp.where(active, xp.minimum(xp.maximum(s_exit, s_new), length), s_new)
-        switch = active & (s_exit > length) & (seg < m - 1)
+        switch = active & (s_exit > length) & (seg < pa.last)
         # NumPy: stop once no sample switches (usually after one pass). CuPy: run all M
         # passes rather than wait for the device on every step to test ``any``.
         if m == 1 or (xp is np and not switch.any()):

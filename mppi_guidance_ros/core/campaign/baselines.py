@@ -11,9 +11,10 @@ of the scalar code as an ``np.where`` of the same expressions in the same order,
 what the scalar controller commands for it (float64, to the last bits of NumPy's elementwise ``sin`` /
 ``cos`` / ``arctan2`` / ``hypot`` against ``math``'s).
 
-``command(x, y, psi, seg, s, tx, ty, wind)`` takes, for the A active flights, the positions and headings
-``(A,)``, the virtual target's segment and arc ``(A,)`` and point ``(A,)`` each, and the wind estimates
-``(A, 2)``; it returns the saturated commands ``(A,)`` [m/s^2]. None of the three laws keeps state from
+``command(x, y, psi, seg, s, tx, ty, wind, pa)`` takes, for the A active flights, the positions and headings
+``(A,)``, the virtual target's segment and arc ``(A,)`` and point ``(A,)`` each, the wind estimates
+``(A, 2)`` and their paths (:class:`~mppi_guidance_ros.core.path.PathArrays`, one per flight as columns, or
+one path; default: the scenario's); it returns the saturated commands ``(A,)`` [m/s^2]. None of the three laws keeps state from
 one step to the next that its command depends on (NPFG's diagnostics -- the feasibility ``kappa`` and the
 advisory airspeed reference -- do not enter the command and are not computed here).
 """
@@ -64,7 +65,7 @@ class BatchedPursuit:
         self.factor = law.gain * law.airspeed / law.t_go   # the scalar law's product, in its order
         self.a_max = law.a_max
 
-    def command(self, x, y, psi, seg, s, tx, ty, wind):
+    def command(self, x, y, psi, seg, s, tx, ty, wind, pa=None):
         sigma = np.arctan2(ty - y, tx - x)
         return _saturate(self.factor * wrap_angle(sigma - psi), self.a_max)
 
@@ -80,7 +81,7 @@ class BatchedL1:
         self.law = law = _scalar_law(scn, run, L1Guidance)
         self.V, self.gain, self.a_max = law.airspeed, law.config.gain, law.a_max
 
-    def command(self, x, y, psi, seg, s, tx, ty, wind):
+    def command(self, x, y, psi, seg, s, tx, ty, wind, pa=None):
         vgx = self.V * np.cos(psi) + wind[:, 0]
         vgy = self.V * np.sin(psi) + wind[:, 1]
         rx, ry = tx - x, ty - y
@@ -105,7 +106,6 @@ class BatchedNPFG:
         self.V, self.a_max, self.look_ahead = law.airspeed, law.a_max, law.look_ahead
         self.p_gain = c.p_gain
         self.v_floor, self.t_b = c.ground_speed_floor, c.time_constant
-        self.pa = law.path.arrays(np, np.float64)
 
     def track_error_bound(self, vg):
         """``e_b`` at the ground speeds (step 1,
@@ -114,13 +114,12 @@ class BatchedNPFG:
         vg = np.abs(vg)
         return np.where(vg > vf, tb * vg, 0.5 * tb * (vg * vg + vf * vf) / vf)
 
-    def track_geometry(self, seg, x, y, s_max, held):
-        """Signed track error, unit tangent and unit normal towards the path of the segments ``seg``
+    def track_geometry(self, pa, seg, x, y, s_max, held):
+        """Signed track error, unit tangent and unit normal towards the path ``pa`` of the segments ``seg``
         (:func:`~mppi_guidance_ros.core.npfg.track_geometry`); where ``held``, the closest point is held at arc
         ``s_max``."""
-        pa = self.pa
-        ax, ay = pa.start[seg, 0], pa.start[seg, 1]
-        dx, dy = pa.direction[seg, 0], pa.direction[seg, 1]
+        ax, ay = pa.take(pa.start[:, 0], seg), pa.take(pa.start[:, 1], seg)
+        dx, dy = pa.take(pa.direction[:, 0], seg), pa.take(pa.direction[:, 1], seg)
         rx, ry = x - ax, y - ay
         along = dx * rx + dy * ry
         cross = dx * ry - dy * rx          # > 0: vehicle left of the line
@@ -152,7 +151,7 @@ class BatchedNPFG:
             ry = np.where(feasible, by * root - bx * w_c, np.where(n < EPS, V * by, V * iy / n))
         return rx, ry
 
-    def command(self, x, y, psi, seg, s, tx, ty, wind):
+    def command(self, x, y, psi, seg, s, tx, ty, wind, pa=None):
         V = self.V
         wx, wy = wind[:, 0], wind[:, 1]
         vg = np.hypot(V * np.cos(psi) + wx, V * np.sin(psi) + wy)
@@ -160,7 +159,8 @@ class BatchedNPFG:
             held = np.zeros(np.shape(x), dtype=bool)
         else:
             held = np.hypot(tx - x, ty - y) > self.look_ahead   # the target waits
-        e, dx, dy, nx, ny = self.track_geometry(seg, x, y, s, held)
+        e, dx, dy, nx, ny = self.track_geometry(self.law.path.arrays(np, np.float64) if pa is None else pa, seg, x, y,
+                                                s, held)
         e_b = self.track_error_bound(vg)
         e_bar = np.minimum(np.abs(e) / e_b, 1.0)
         theta = 0.5 * math.pi * (e_bar - 1.0) ** 2

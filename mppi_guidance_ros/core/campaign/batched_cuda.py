@@ -25,14 +25,15 @@ import numpy as np
 from ..backend import DeviceError
 from ..cost_to_go import PEAK_ONLY
 from ..validation import ConfigError
-from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options,
+from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameters, compile_options, geometry,
                             kernel_source, smem_bytes, terms_mask)
 from ..mppi_steps import FlightSteps
+from ..path import PathBatch
 from ..vehicle import G0
 
 BATCHED_FILE = "mppi_batched.cu"
 FPRM_DTYPE = np.dtype([("K", "i4"), ("seed_lo", "u4"), ("seed_hi", "u4"), ("sigma", "f4"), ("inv_lambda", "f4"),
-                       ("nu_c", "f4"), ("pad0", "i4"), ("pad1", "i4")])
+                       ("nu_c", "f4"), ("M", "i4"), ("geo_off", "i4")])   # struct FlightPrm
 FGRID_DTYPE = np.dtype([("gx", "f8"), ("gy", "f8"), ("w_ctg", "f4"), ("g_inv", "f4"), ("g_cap", "f4"),
                         ("g_P", "i4"), ("g_nx", "i4"), ("g_ny", "i4"), ("off", "u8")])   # struct FlightGrid
 assert FGRID_DTYPE.itemsize == 48
@@ -110,11 +111,14 @@ class CudaBatchedMPPI:
         if self.block % 32 or not 32 <= self.block <= MAX_BLOCK:
             raise ConfigError(f"block: must be a multiple of 32 in [32, {MAX_BLOCK}], got {self.block}")
         self.bx = -(-self.K // self.block)
-        like = SimpleNamespace(config=replace(c0, samples=self.K), cost=cost, path=path, seed=0,
+        paths = path.paths if isinstance(path, PathBatch) else [path] * F
+        longest = max(paths, key=lambda p: p.n_segments)
+        like = SimpleNamespace(config=replace(c0, samples=self.K), cost=cost, path=longest, seed=0,
                                airspeed=float(airspeed), look_ahead=float(look_ahead),
                                value_grid=PEAK_ONLY if cost.cost_to_go else None)   # (each flight's: fgrid)
         prm, geo = build_parameters(like)
-        gsz = geo.size + (geo.size & 1)
+        gsz = geo.size + (geo.size & 1)   # the longest path's geometry in shared memory
+        geo, segs, offs = self._geometries(paths, cost)
         N = self.N
         if keep is None:
             keep = smem_bytes(gsz, N, self.block, 1, 4) <= KEPT_SMEM_MAX
@@ -127,7 +131,7 @@ class CudaBatchedMPPI:
         for i, (c, s) in enumerate(zip(configs, seeds)):
             seed = int(s) & 0xFFFFFFFFFFFFFFFF
             fp[i] = (int(c.samples), seed & 0xFFFFFFFF, seed >> 32, c.noise_sigma, 1.0 / c.lambda_,
-                     0.5 * (1.0 - 1.0 / c.nu), 0, 0)
+                     0.5 * (1.0 - 1.0 / c.nu), segs[i], offs[i])
         defines = tuple(defines) + ((f"MPPI_TERMS={terms_mask(prm)}",) if specialize else ())
         self.defines = defines
         self._fn = _module(defines, fast_math).get_function(f"mppi_batched<{int(self.keep)}>")
@@ -163,6 +167,25 @@ class CudaBatchedMPPI:
         self.kernel_ms = []
         self._ev = (cp.cuda.Event(), cp.cuda.Event())
         self._stream.synchronize()
+
+    @staticmethod
+    def _geometries(paths, cost):
+        """``(geo, segments (F,), offsets (F,))``: the geometry of every distinct path of ``paths`` (one per flight)
+        in one float64 array (:func:`~mppi_guidance_ros.core.fused_params.geometry`), each flight's segments and the
+        offset of its path's."""
+        zones = list(cost.keep_out_zones) if cost.keep_out_penalty else []
+        at, parts, n = {}, [], 0
+        segs, offs = np.empty(len(paths), np.int32), np.empty(len(paths), np.int32)
+        for i, p in enumerate(paths):
+            if id(p) not in at:
+                g = geometry(p, zones)
+                at[id(p)] = n
+                parts.append(g)
+                n += g.size
+            segs[i], offs[i] = p.n_segments, at[id(p)]
+        if n >= 2 ** 31:
+            raise ConfigError(f"campaign batch: the paths' geometry ({n} values) exceeds the kernel's int offsets")
+        return np.concatenate(parts), segs, offs
 
     def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
         """Commands ``(A,)`` and ESS ``(A,)`` of the flights ``idx`` (``CpuBatchedMPPI.command``'s arguments); the

@@ -37,7 +37,7 @@ from ..validation import ConfigError
 from ..dynamics import step
 from ..mppi import saturated_columns
 from ..mppi_steps import FlightSteps
-from ..path import advance_target, path_distance
+from ..path import PathBatch, advance_target, path_distance
 from ..smoothness import SMOOTHNESS_METRICS, SmoothnessAccumulator
 from ..wind import ConstantWind, GustWind, NoWind, SinusoidWind
 from .baselines import batched_baseline
@@ -138,7 +138,9 @@ class CpuBatchedMPPI:
 
     Every flight has its own control sequence ``U[f]`` (N,), noise generator ``default_rng(seed_f)``, temperature,
     noise sigma and nu, and its own :attr:`steps` (warm-up rule, flown acceleration, last command, filter, cost-to-go
-    grid); the sizes (K, N), the control step, the iteration counts, the cost model and the path are the batch's.
+    grid); the sizes (K, N), the control step, the iteration counts and the cost model are the batch's; ``path`` is
+    one :class:`~mppi_guidance_ros.core.path.Path` for all or a :class:`~mppi_guidance_ros.core.path.PathBatch` of
+    one per flight.
     """
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float,
@@ -156,7 +158,8 @@ class CpuBatchedMPPI:
         self.U = np.zeros((len(configs), self.N))
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
-        self.pa = path.arrays(np, np.float64)
+        self._batch = path if isinstance(path, PathBatch) else None   # a path per flight
+        self.pa = None if self._batch else path.arrays(np, np.float64)
         self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead, cost_to_go_mode)
 
     def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
@@ -197,8 +200,9 @@ class CpuBatchedMPPI:
         col = [a[:, None] for a in (state[:, 0], state[:, 1], state[:, 2], wind[:, 0], wind[:, 1])]
         target = (np.asarray(seg, dtype=np.int64)[:, None], np.asarray(s, dtype=np.float64)[:, None])
         per = [np.asarray(v, dtype=float)[:, None] if np.ndim(v) else v for v in (a0, u_prev)]
+        pa = self.pa if self._batch is None else self._batch.arrays(idx, repeat=self.K)   # the samples' paths
         S, du, _, _ = ae.rollout_costs(U, noise, col[:3], target, col[3:], self.nu[idx][:, None], self.cfg,
-                                       self.cost, self.pa, self.airspeed, self.look_ahead, grids, *per)
+                                       self.cost, pa, self.airspeed, self.look_ahead, grids, *per)
         return S, du
 
     def close(self) -> None:
@@ -220,16 +224,19 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
     if not cases:
         return []
     scn, run = cases[0].scenario, cases[0].run
+    same = _batch_key(scn)
     for c in cases:
-        if c.run.name != run.name or c.scenario.path is not scn.path:
-            raise ConfigError("campaign batch: all flights of a batch must fly the same run on the same path")
+        if c.run.name != run.name or _batch_key(c.scenario) != same:
+            raise ConfigError("campaign batch: all flights of a batch must fly the same run in one scenario's "
+                              "vehicle, look-ahead, time step and score (their paths, starts, winds and durations "
+                              "may differ)")
     mppi = run.controller == "mppi"
     M = len(cases)
-    path, R = scn.path, scn.look_ahead
-    pa = path.arrays(np, np.float64)
-    n_seg = path.n_segments
-    fx, fy = path.waypoints[-1]
-    L_end = path.length[n_seg - 1]
+    R = scn.look_ahead
+    one = all(c.scenario.path is scn.path for c in cases)
+    paths = scn.path if one else PathBatch([c.scenario.path for c in cases])   # one path, or one per flight
+    arrays = (lambda act: scn.path.arrays(np, np.float64)) if one else paths.arrays
+    arc_start = (lambda sg, act: scn.path.arc_start[sg]) if one else (lambda sg, act: paths.arc_start[sg, act])
     X = np.array([c.scenario.initial_state for c in cases], dtype=float)     # (M, 3)
     winds = BatchedWind([c.run.wind for c in cases])
     seg = np.zeros(M, dtype=np.int64)
@@ -240,13 +247,14 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
                          X[:, 2].copy(), 0.0)
     if mppi:
         factory = solver_factory or CpuBatchedMPPI
-        solver = factory([c.run.mppi for c in cases], [c.seed for c in cases], run.cost, path, scn.airspeed, R)
+        solver = factory([c.run.mppi for c in cases], [c.seed for c in cases], run.cost, paths, scn.airspeed, R)
         period = max(1, int(round(run.mppi.control_dt / scn.sim_dt)))
     else:
         law = batched_baseline(scn, run)   # pursuit, L1 or NPFG on arrays (.baselines)
         period = 1
     a_max = float(scn.a_max)
-    n_steps = int(round(scn.duration / scn.sim_dt))
+    ends = np.array([int(round(c.scenario.duration / scn.sim_dt)) for c in cases])   # each flight's steps
+    n_steps = int(ends.max())
     cost_sum = np.zeros(M)
     xte_sum = np.zeros(M)
     xte_max = np.zeros(M)
@@ -268,14 +276,19 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
     score_wind = "wind" in inspect.signature(score.stage).parameters
     if progress is not None:
         progress(0, n_steps)
+    pa, pa_of = None, None
     for k in range(n_steps):
+        if act.size and ends[act].min() <= k:
+            act = act[ends[act] > k]   # the flights whose time is up end here
         if act.size == 0:
             break
+        if pa_of is not act:   # the paths of the flights flying (one path: the same arrays)
+            pa, pa_of = arrays(act), act
         t = k * scn.sim_dt
         xa, ya, pa_ = X[act, 0], X[act, 1], X[act, 2]
         sg, ss = advance_target(pa, xa, ya, seg[act], s[act], R)
         seg[act], s[act] = sg, ss
-        done = (sg == n_seg - 1) & (ss >= L_end) & (np.hypot(xa - fx, ya - fy) <= R)
+        done = (sg == pa.last) & (ss >= pa.l_last) & (np.hypot(xa - pa.fx, ya - pa.fy) <= R)
         if done.any():
             completed[act[done]] = True
             t_done[act[done]] = t
@@ -283,6 +296,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             act, xa, ya, pa_, sg, ss = act[keep], xa[keep], ya[keep], pa_[keep], sg[keep], ss[keep]
             if act.size == 0:
                 break
+            pa, pa_of = pa.select(np.flatnonzero(keep)), act
         wx, wy = winds(t)
         wt = np.stack([wx[act], wy[act]], axis=1)
         if run.wind_estimate == "truth":
@@ -291,11 +305,11 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             west = ndo.estimate(act)
         else:
             west = np.zeros_like(wt)
-        tx = pa.start[sg, 0] + ss * pa.direction[sg, 0]
-        ty = pa.start[sg, 1] + ss * pa.direction[sg, 1]
+        tx = pa.take(pa.start[:, 0], sg) + ss * pa.take(pa.direction[:, 0], sg)
+        ty = pa.take(pa.start[:, 1], sg) + ss * pa.take(pa.direction[:, 1], sg)
         if k % n_stride == 0:   # the trajectory of the detectors: x, y, heading, arc, wind_x, wind_y
             r = k // n_stride
-            for c, v in enumerate((xa, ya, pa_, path.arc_start[sg] + ss, wt[:, 0], wt[:, 1])):
+            for c, v in enumerate((xa, ya, pa_, arc_start(sg, act) + ss, wt[:, 0], wt[:, 1])):
                 rec[c, r, act] = v
             n_rec[act] += 1
         if k % period == 0:
@@ -303,7 +317,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
                 cmd, ess = solver.command(act, X[act], sg, ss, west, first=k == 0, a0=flown[act])
                 min_ess[act] = np.minimum(min_ess[act], ess)
             else:
-                cmd = law.command(xa, ya, pa_, sg, ss, tx, ty, west)
+                cmd = law.command(xa, ya, pa_, sg, ss, tx, ty, west, pa)
             accel[act] = cmd
         a = np.clip(accel[act], -a_max, a_max)
         accel[act] = a
@@ -347,8 +361,13 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
                      "final_wind_error": float(werr[i]), **smooth.metrics(i)})
         nr = int(n_rec[i])
         traj = dict(zip(TRAJECTORY_KEYS[1:], rec[:, :nr, i]), t=np.arange(nr) * (n_stride * scn.sim_dt))
-        rows[-1].update(detect(traj, path, scn.airspeed, R, rows[-1]["time_to_complete"], settings))
+        rows[-1].update(detect(traj, cases[i].scenario.path, scn.airspeed, R, rows[-1]["time_to_complete"], settings))
     return rows
+
+
+def _batch_key(scn) -> tuple:
+    """What the flights of one batch share of their scenarios."""
+    return (scn.sim_dt, scn.airspeed, scn.look_ahead, scn.a_max, scn.vehicle, id(scn.score))
 
 
 def wall_clock():

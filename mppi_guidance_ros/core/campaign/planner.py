@@ -118,24 +118,27 @@ def run_solvers(spec: CampaignSpec, solver: str, device: str) -> tuple:
             out[r.name] = batched
         elif why:
             out[r.name], notes[r.name] = "runner", why
-        elif spec.missions is not None:
+        elif spec.missions is not None and batched == "cpu" and r.controller == "mppi":
             out[r.name] = "runner"
-            notes[r.name] = "random missions: one path per flight, so batches of one (the per-flight engine is faster)"
+            notes[r.name] = ("random missions on the CPU: every flight on its own path, where the per-flight jit "
+                             "engine is faster than the batched array engine")
         else:
             out[r.name] = batched
     return out, notes
 
 
 def batches(cases, solver: str):
-    """Cases grouped into batches: one run each (and one K on the CPU), bounded in size."""
+    """Cases grouped into batches: one run each (and one K on the CPU), bounded in size. Random missions (a path
+    per flight) batch together, on the CPU in the order of their paths' segments (a batch measures every flight
+    against its longest path's number of segments)."""
     groups = {}
     for c in cases:
         k = (c.path_index, c.run_index) + ((c.run.mppi.samples,) if (solver == "cpu" and c.run.mppi) else ())
-        if c.variation.mission is not None:   # a path per variation
-            k = (c.variation.index,) + k
         groups.setdefault(k, []).append(c)
     for key in sorted(groups):
         g = groups[key]
+        if solver == "cpu" and g[0].variation.mission is not None:
+            g = sorted(g, key=lambda c: (c.scenario.path.n_segments, c.flight))
         r = g[0].run
         if solver == "cuda":
             size = CUDA_BATCH_FLIGHTS

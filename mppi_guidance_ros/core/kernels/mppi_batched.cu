@@ -19,6 +19,9 @@
 // float32, as the single-flight kernel's vg), with its own weight (0: the term off for that flight), origin
 // and sizes (g_nx = 0: no grid yet, the peak alone); they replace the Prm's grid fields and the geometry's
 // origin, so that flight f reads what the single-flight kernel reads with that flight's grid.
+//
+// Each flight flies its own path: fprm[f].M segments at geo + fprm[f].geo_off (flights of one path share it). The
+// shared memory holds the batch's longest path (gsz floats).
 
 struct FlightPrm {
   int K;
@@ -27,8 +30,8 @@ struct FlightPrm {
   float sigma;
   float inv_lambda;
   float nu_c;
-  int pad0;
-  int pad1;
+  int M;        // its path's segments
+  int geo_off;  // its path's geometry: geo + geo_off (the single-flight layout with this M)
 };
 
 struct FlightGrid {
@@ -57,6 +60,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   __shared__ Inp I;
   __shared__ unsigned long long voff;
   __shared__ float gorig[2];
+  __shared__ int goff;
   const Inp* inp = &I;
   const int tid = threadIdx.x, nthr = blockDim.x;
   if (tid == 0) {
@@ -69,6 +73,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
     P.sigma = F.sigma;
     P.inv_lambda = F.inv_lambda;
     P.nu_c = F.nu_c;
+    P.M = F.M;
+    goff = F.geo_off;
     if (grids) {
       const FlightGrid G = fgrid[f];
       P.w_ctg = G.w_ctg;
@@ -84,7 +90,7 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_batched
   }
   __syncthreads();
   const int K = P.K, N = P.N, M = P.M, NZ = P.NZ;
-  load_geometry(P, geo, inp, smem);
+  load_geometry(P, geo + goff, inp, smem);
   const int ld = nthr + 1;
   float* wred = smem + gsz;
   float* dus = smem + gsz;
