@@ -58,8 +58,8 @@ def _mppi(backend, **kw):
 @pytest.mark.parametrize("backend", ["array", "jit", "kernel"])
 def test_the_smoothed_plan_flies_and_is_the_warm_start(backend):
     """The same noise with and without the filter: the smoothed plan is the filter of the plain one (the first
-    step), its first element is the command, the next step starts from it (the kernel's: copied in by the next
-    step from the host, float32), and the history is the commands; a second step flies from that warm start."""
+    step), its first element is the command, the next step starts from it, and the history is the commands; a
+    second step flies from that warm start. The kernel filters on the device, in float32 (test_kernel_smoothing.py)."""
     if backend == "jit" and not NUMBA_OK:
         pytest.skip("numba")
     if backend == "kernel" and not cuda_status()[0]:
@@ -68,16 +68,16 @@ def test_the_smoothed_plan_flies_and_is_the_warm_start(backend):
     state, ts = (5.0, 2.0, 0.2), TargetState(0, 8.0)
     r0, r1 = plain.command(state, ts, (1.0, -2.0)), smooth.command(state, ts, (1.0, -2.0))
     want = np.clip(PlanSmoother(7, 2).smooth(r0.control_sequence), -30.0, 30.0)
-    np.testing.assert_allclose(r1.control_sequence, want, rtol=0, atol=1e-12)
-    assert r1.accel == want[0] and smooth.last_command == want[0]
-    np.testing.assert_array_equal(smooth.smoother.history, [0.0, 0.0, want[0]])
     tol = 1e-5 * 30.0 if backend == "kernel" else 1e-12
+    np.testing.assert_allclose(r1.control_sequence, want, rtol=0, atol=tol)
+    assert r1.accel == pytest.approx(want[0], abs=tol) and smooth.last_command == r1.accel
+    np.testing.assert_array_equal(smooth.smoother.history, [0.0, 0.0, r1.accel])
     np.testing.assert_allclose(smooth.sequence(), np.r_[want[1:], want[-1]], atol=tol)   # the warm start
     # the next step starts from the smoothed warm start: the same as a plain instance handed that plan
     plain.set_sequence(smooth.sequence())
     plain.last_command = smooth.last_command
     r2, r3 = plain.command(state, ts, (1.0, -2.0)), smooth.command(state, ts, (1.0, -2.0))
-    history = np.array([0.0, 0.0, want[0]])
+    history = np.array([0.0, 0.0, r1.accel])
     want2 = np.clip(_smoothed(history, r2), -30.0, 30.0)
     np.testing.assert_allclose(r3.control_sequence, want2, rtol=0, atol=tol)
     smooth.reset()

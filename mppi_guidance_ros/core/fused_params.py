@@ -17,6 +17,8 @@ from .array_engine import model_fields
 from .backend import DeviceError
 from .cost_to_go import PEAK_ONLY
 from .path import LEG_WINDOW, NEAR_TIE_ABS, NEAR_TIE_REL
+from .settings import MAX_SAVGOL_WINDOW
+from .smoothing import savgol_weights
 from .terms import kernel_fields, term_bits
 
 TCH = 32          # time steps per shared-memory chunk of the in-block reduction
@@ -29,6 +31,8 @@ MODE_OF_NOISE = {"regen": 0, "stored": 1, "kept": 4}  # mppi_iter<MODE>
 KEPT_SMEM_MAX = int(os.environ.get("MPPI_CUDA_KEPT_SMEM", str(160 * 1024)) or 0)
 GROUPS = (1, 2, 4, 8, 16, 32)  # lanes per sample (1: one thread per sample)
 ZERO_COPY = ("results", "none", "all")  # what the kernels access in mapped pinned host memory
+SMOOTHING = ("device", "host")  # where the single-flight kernel's plan is filtered (mppi.savgol_*)
+SAVGOL_MAX = MAX_SAVGOL_WINDOW   # the widest filter the kernels take on the device (MPPI_SAVGOL_MAX): every valid one
 
 # Parameter block (one struct, all 4-byte fields: the C layout equals this dtype's).
 PRM_FIELDS = (
@@ -105,7 +109,7 @@ def compile_options(fast_math: bool, defines: tuple = ()) -> tuple:
     further ``NAME=VALUE`` macros of the source (benchmarks' A/B variants, e.g. ``MPPI_ROT=0``)."""
     return ("--std=c++17", "--maxrregcount=128", f"-DMPPI_TCH={TCH}", f"-DMPPI_MAX_BLOCK={MAX_BLOCK}",
             f"-DMPPI_NEAR_TIE_REL={NEAR_TIE_REL!r}f", f"-DMPPI_NEAR_TIE_ABS={NEAR_TIE_ABS!r}f",
-            f"-DMPPI_LEG_WINDOW={LEG_WINDOW!r}f") + (
+            f"-DMPPI_LEG_WINDOW={LEG_WINDOW!r}f", f"-DMPPI_SAVGOL_MAX={SAVGOL_MAX}") + (
         ("-DMPPI_FAST",) if fast_math else ()) + tuple(f"-D{d}" for d in defines)
 
 
@@ -135,6 +139,31 @@ def smem_bytes(gsz: int, horizon: int, block: int, group: int, mode: int) -> int
     if mode == 4:
         return 4 * (gsz + (block + 1) * N + 2 * block + tail)
     return 4 * (gsz + 32 * TCH + tail)
+
+
+def savgol_buffer_size(horizon: int) -> int:
+    """Floats of the single-flight kernel's filter buffer ``sg`` (mppi_fused.cu, ``combine_step``), for any window up
+    to :data:`SAVGOL_MAX`: the weights, the history, the ``fresh`` mark and the update before the filter (N + 4)."""
+    return SAVGOL_MAX + SAVGOL_MAX // 2 + 1 + int(horizon) + 4
+
+
+def savgol_offsets(window: int) -> tuple:
+    """``(history, fresh, raw)``: where the history of the last ``window // 2`` commands given (oldest first), the
+    ``fresh`` mark and the update before the filter (N plan values, then min, mean, ESS) start in ``sg`` (the
+    weights at 0); the source's ``savgol_raw_offset``."""
+    w = int(window)
+    return w, w + w // 2, w + w // 2 + 1
+
+
+def savgol_start(window: int, order: int) -> np.ndarray:
+    """The head of ``sg`` (float32) for a filter starting again (a new filter, a reset): its weights
+    (:func:`~mppi_guidance_ros.core.smoothing.savgol_weights`), an empty history (zeros, as
+    :meth:`PlanSmoother.reset <mppi_guidance_ros.core.smoothing.PlanSmoother.reset>`) and ``fresh`` set (the next
+    step filters with that history, not moved on by the command given before)."""
+    w = int(window)
+    if not 3 <= w <= SAVGOL_MAX or w % 2 == 0:
+        raise ValueError(f"savgol window: odd, 3 .. {SAVGOL_MAX} on the device, got {w}")
+    return np.concatenate([savgol_weights(w, int(order)), np.zeros(w // 2), [1.0]]).astype(np.float32)
 
 
 # Bits of the source's MPPI_TERMS mask (mppi_fused.cu: MPPI_T_*), by the parameter that turns each on

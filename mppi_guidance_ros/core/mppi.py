@@ -503,9 +503,9 @@ class MPPI:
             now = self.steps * self.config.control_dt if now is None else now
             arc = float(self.path.arc_start[int(target.seg)]) + float(target.s)
             self.value_grid = self.cost_to_go.update(self.path.waypoints, wind, now, arc)
-        if self._kernel is not None:   # (the kernel shifts its plan on the device)
+        if self._kernel is not None:   # (the kernel shifts its plan on the device, and filters it there: smooths)
             seq, mn, mean, ess = self._kernel.solve(state, target, wind, a0, self.last_command)
-            if self.smoother is not None:
+            if self.smoother is not None and not self._kernel.smooths:
                 seq = self.smoother.smooth(seq)
                 self._kernel.set_next_plan(seq)
             fly = self.flyable(seq)

@@ -35,9 +35,13 @@ whatever the sizes.
 Per control step the host writes the state/target/wind/iteration, the acceleration flown now and the
 command given last (56 bytes, pinned, one copy node) and the last kernel writes the ``N + 3`` result
 floats straight into mapped pinned host memory; the step (copy, ``iterations`` kernels) is replayed as one
-CUDA graph. With the plan's smoothing (``savgol_window``) the host smooths the result and writes the next
-warm start into pinned memory, which the next step's graph copies in ahead of its kernels (one more copy
-node, no wait). The predicted optimal trajectory is computed on the host from those N controls by
+CUDA graph. With the plan's smoothing (``savgol_window``) the last block of the step's final iteration filters the
+updated plan itself (``combine_step`` in the source: the weights and the history of the commands given in one small
+device buffer, the history moved on by the command given last, which the inputs carry anyway), writes the smoothed
+plan as the result and its shift as the warm start: the step stays the same graph, with no upload.
+(``smoothing='host'``: the host filters the result with ``MPPI.smoother`` and writes the next warm start into pinned
+memory, which the next step's graph copies in ahead of its kernels; the batched engine's way, kept for comparison.)
+The predicted optimal trajectory is computed on the host from those N controls by
 :meth:`MPPI.predict <mppi_guidance_ros.core.mppi.MPPI.predict>` (the CPU code, so it is the reference's own).
 
 The device code is the CUDA file ``core/kernels/mppi_fused.cu``; its host contract (the source, the
@@ -64,8 +68,9 @@ import numpy as np
 
 from .backend import DeviceError
 from .fused_params import (GROUPS, INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, MODE_OF_NOISE, NOISE_MODES, PRM_DTYPE,
-                           ZERO_COPY, build_parameters, compiled_module, default_block, default_group, serial_features,
-                           smem_bytes, value_grid_array, wrap_heading)
+                           SMOOTHING, ZERO_COPY, build_parameters, compiled_module, default_block, default_group,
+                           savgol_buffer_size, savgol_offsets, savgol_start, serial_features, smem_bytes,
+                           value_grid_array, wrap_heading)
 from .validation import ConfigError
 from .vehicle import G0
 
@@ -85,12 +90,14 @@ class FusedMPPIKernel:
     | ``kept`` | ``auto`` (group 1 only; ``auto``: ``kept`` -- du in shared memory for the update
     pass -- where it needs at most :data:`KEPT_SMEM_MAX` per block, else ``regen``; other groups
     keep du in shared memory anyway); ``fast_math`` (hardware ``sincos`` in the rollout);
-    ``defines`` (extra source macros, benchmarks' A/B variants).
+    ``defines`` (extra source macros, benchmarks' A/B variants); ``smoothing`` ``device`` | ``host`` (env
+    ``MPPI_CUDA_SMOOTHING``; default ``device``): where the plan's Savitzky-Golay filter (``mppi.savgol_*``) runs,
+    see :attr:`smooths`.
     """
 
     def __init__(self, mppi, block: int | None = None, graph: bool = True, noise: str = "auto",
                  fast_math: bool = False, group: int | None = None, zero_copy: str = "results",
-                 defines: tuple = ()):
+                 defines: tuple = (), smoothing: str | None = None):
         if mppi.device != "cuda":
             raise DeviceError(f"backend 'kernel' needs device 'cuda', got device {mppi.device!r}")
         import cupy as cp  # noqa: PLC0415
@@ -114,6 +121,10 @@ class FusedMPPIKernel:
         if zero_copy not in ZERO_COPY:
             raise ConfigError(f"zero_copy: unknown value {zero_copy!r} (expected one of {', '.join(ZERO_COPY)})")
         self.zero_copy = zero_copy
+        smoothing = smoothing or os.environ.get("MPPI_CUDA_SMOOTHING", "") or "device"
+        if smoothing not in SMOOTHING:
+            raise ConfigError(f"smoothing: unknown value {smoothing!r} (expected one of {', '.join(SMOOTHING)})")
+        self.smoothing = smoothing
         self.noise = noise
         self.mode = MODE_OF_NOISE.get(noise, 0)  # "auto": settled by _sync_config
         self.fast_math = bool(fast_math)
@@ -131,6 +142,9 @@ class FusedMPPIKernel:
             self._counter = cp.zeros(1, dtype=cp.uint32)
             self._res = cp.zeros(N + 4, dtype=cp.float32)
             self._noise_buf = cp.zeros(N * K, dtype=cp.float32) if self.mode == 1 else self._S
+            self._sg = cp.zeros(savgol_buffer_size(N), dtype=cp.float32)   # the device filter's weights and history
+        self._sgw = 0           # the window the device filters with (0: it does not)
+        self._sg_key = None     # (window, order) of the filter in _sg
         self._inp_mem = cp.cuda.alloc_pinned_memory(INP_DTYPE.itemsize)
         self._inp_host = np.frombuffer(self._inp_mem, INP_DTYPE, 1)
         self._res_mem = cp.cuda.alloc_pinned_memory((N + 4) * 4)
@@ -214,8 +228,12 @@ class FusedMPPIKernel:
             raise ConfigError(f"path/keep-out/horizon too large for the kernel backend "
                               f"({path.n_segments} segments, {geo_zones} zones, horizon {self.N})")
         vg = value_grid_array(m)
+        sg_key = (c.savgol_window, c.savgol_order) if c.savgol_window and self.smoothing == "device" else None
         with self._stream:
             self._prm.set(prm.view(np.uint32))
+            if sg_key != self._sg_key:   # a new filter starts with an empty history (MPPI._make_smoother)
+                self._sg_key, self._sgw = sg_key, sg_key[0] if sg_key else 0
+                self._restart_filter()
             self._geo = cp.asarray(geo)
             self._vg = self._vg_dummy if vg is None else cp.asarray(vg)
             if self._cfg is not None and c.a_plan != self._cfg.a_plan:
@@ -233,7 +251,8 @@ class FusedMPPIKernel:
         self._fn[mode]((self.grid,), (self.block,),
                        (self._prm, self._geo, self._vg, self._inp if inp is None else inp, U, noise, Sin, Sout,
                         self._part,
-                        self._counter, res, np.int32(self._gsz), np.int32(it_off), np.int32(final)),
+                        self._counter, res, np.int32(self._gsz), np.int32(it_off), np.int32(final), self._sg,
+                        np.int32(self._sgw)),
                        shared_mem=self._smem)
 
     def step_pointers(self):
@@ -281,15 +300,38 @@ class FusedMPPIKernel:
                              (it >> 32) & 0xFFFFFFFF, math.atan(float(a0) / G0), float(u_prev), 0)
 
     @property
+    def smooths(self) -> bool:
+        """Whether the kernel filters the plan itself (``mppi.savgol_*`` on, ``smoothing='device'``): the result is
+        the smoothed plan, the warm start its shift, and the device's history of the commands given is the
+        host's ``MPPI.smoother.history`` (moved on by ``u_prev``, the command given last, at each step)."""
+        return self.smoothing == "device" and getattr(self.mppi, "smoother", None) is not None
+
+    @property
     def _smoothing(self) -> bool:
-        """Whether the host smooths the plan (MPPI.smoother), so that the warm start comes from the host."""
-        return getattr(self.mppi, "smoother", None) is not None
+        """Whether the host smooths the plan (MPPI.smoother, ``smoothing='host'``): the warm start comes from it."""
+        return self.smoothing == "host" and getattr(self.mppi, "smoother", None) is not None
+
+    def _restart_filter(self):
+        """The device filter's weights, an empty history and ``fresh`` into ``_sg`` (on the stream; nothing off)."""
+        if self._sg_key is not None:
+            head = savgol_start(*self._sg_key)
+            self._sg[:head.size].set(head, stream=self._stream)
+
+    def filter_state(self):
+        """``(history (h,), update (N,))`` of the device filter, float64: the history of the commands given
+        (oldest first) that the last step filtered with, and that step's update before the filter (for tests;
+        only where :attr:`smooths`)."""
+        self._stream.synchronize()
+        hist, _, raw = savgol_offsets(self._sgw)
+        sg = self._sg.get(stream=self._stream).astype(np.float64)
+        return sg[hist:hist + self._sgw // 2], sg[raw:raw + self.N]
 
     # -- the MPPI interface --------------------------------------------------------------------
     def reset(self):
         """Zero the nominal sequence and restart the noise stream."""
         with self._stream:
             self._U.fill(0)
+        self._restart_filter()
         self._stream.synchronize()
         self._U_host[:] = 0.0
         self._iter = 0
@@ -307,6 +349,8 @@ class FusedMPPIKernel:
         if upload and not self._host_plan:   # the host takes the warm start over, from the device's
             self._stream.synchronize()
             self._U_host[:] = self._U.get(stream=self._stream)
+        elif self._host_plan and not upload:   # and gives it back
+            self._U.set(self._U_host, stream=self._stream)
         self._host_plan = upload
         self._write_inputs(state, target, wind, self._iter, a0, u_prev)
         self._iter += iters
@@ -330,8 +374,8 @@ class FusedMPPIKernel:
     def solve(self, state, target, wind=(0.0, 0.0), a0: float = 0.0, u_prev: float = 0.0):
         """One control step: ``iterations`` fused MPPI iterations (``warmup_iterations`` on a warm-up step,
         ``MPPI.warm_step``, as ``MPPI.command``) and the warm-start shift on the device; returns
-        :meth:`finish_step`'s tuple. With the plan's smoothing the caller gives the next warm start
-        (:meth:`set_next_plan`)."""
+        :meth:`finish_step`'s tuple: with the plan's smoothing on the device (:attr:`smooths`) the smoothed plan,
+        else the update, and where the host smooths the caller gives the next warm start (:meth:`set_next_plan`)."""
         self.launch_step(state, target, wind, a0, u_prev)
         return self.finish_step()
 

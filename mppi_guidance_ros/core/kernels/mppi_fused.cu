@@ -20,6 +20,9 @@
 //   MPPI_UNROLL4    1: the rollout loop unrolled by the four steps of one noise draw (A/B)
 //   MPPI_TERMS      bit mask of the cost terms compiled in (MPPI_T_* below; default: all); a term
 //                   outside the mask is never evaluated, whatever its weight
+//   MPPI_SAVGOL     1: the single-flight kernels can smooth the plan (mppi.savgol_window; default);
+//                   0: compiled out (A/B)
+//   MPPI_SAVGOL_MAX the widest filter they take (settings.MAX_SAVGOL_WINDOW)
 #ifndef MPPI_ROT
 #define MPPI_ROT 1
 #endif
@@ -623,6 +626,40 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
   return S;
 }
 
+// ---- the plan's Savitzky-Golay filter (core/smoothing.py, PlanSmoother) in the single-flight kernels ----
+// With mppi.savgol_window W = 2 h + 1 the last block of a control step's final iteration replaces the updated
+// plan u by its smoothing, out[i] = sum_j w[j] x[i + j] with x = the last h commands given (oldest first) | u |
+// u[N - 1] held, and the warm start by its shift; the host then uploads nothing. The weights and the history live
+// in one small device buffer `sg` the host writes when the filter (or the flight) starts again (mppi_fused.py):
+//   w[0 .. W) | hist[0 .. h) | fresh | the update before the filter, as res (N + 4 floats; tests read it)
+// The command given last is Inp.u_prev (MPPI.last_command, what PlanSmoother.given received after the previous
+// step): a step moves the history on by it before it filters, except where `fresh` (the history was just zeroed:
+// the host's filter starts with no command given). W <= MPPI_SAVGOL_MAX (settings.MAX_SAVGOL_WINDOW, the host
+// passes it); MPPI_SAVGOL 0 compiles the filter out (A/B: the kernels as they were without it).
+#ifndef MPPI_SAVGOL
+#define MPPI_SAVGOL 1
+#endif
+#ifndef MPPI_SAVGOL_MAX
+#define MPPI_SAVGOL_MAX 51
+#endif
+static_assert(MPPI_SAVGOL_MAX + MPPI_SAVGOL_MAX / 2 <= 128, "the filter's weights and history must fit combine's cred");
+// Where the update before the filter starts in sg.
+HD int savgol_raw_offset(int W) { return W + W / 2 + 1; }
+// Element j of the history the step filters with: the stored one (oldest first) moved on by u_prev unless fresh.
+HD float savgol_history(const float* old, int h, int j, float u_prev, bool fresh) {
+  return fresh ? old[j] : (j + 1 < h ? old[j + 1] : u_prev);
+}
+// The filter's value at plan element i (0 <= i < N): weights w (W), history hist (W / 2), plan u (N).
+HD float savgol_at(const float* w, int W, const float* hist, const float* u, int N, int i) {
+  const int h = W >> 1;
+  float a = 0.0f;
+  for (int j = 0; j < W; ++j) {
+    const int p = i + j - h;
+    a = fmaf(w[j], p < 0 ? hist[p + h] : u[p < N ? p : N - 1], a);
+  }
+  return a;
+}
+
 #if defined(__CUDACC__)
 // ---------------------------------------------------------------------------------------------
 __device__ __forceinline__ float warp_sum(float v) {
@@ -754,6 +791,38 @@ __device__ void combine(const Prm& P, float* part, unsigned* counter, float* U, 
   }
 }
 
+// The single-flight kernels' last block (mppi_iter, mppi_group): combine, and in the final iteration of a control
+// step with the plan's filter on (sgw = W > 0) the filter after it. combine then writes the update into sg's raw
+// row (device memory) instead of res; res gets the smoothed plan and the diagnostics, U the smoothed plan's shift
+// (the warm start), sg the history moved on. Off (sgw = 0, or not the final iteration): combine, nothing else.
+__device__ void combine_step(const Prm& P, float* part, unsigned* counter, float* U, float* __restrict__ res,
+                             float* acc, float* cred, float* red, int final_iter, float* sg, int sgw, float u_prev) {
+  const bool filter = MPPI_SAVGOL && sgw > 0 && final_iter;
+  float* raw = sg + savgol_raw_offset(sgw);
+  combine(P, part, counter, U, filter ? raw : res, acc, cred, red, final_iter);
+  if (!filter) return;
+  const int W = sgw, h = W >> 1, N = P.N, tid = threadIdx.x, nthr = blockDim.x;
+  float* ws = cred;       // (cred: nwarp * 128 >= W + h floats, free after combine)
+  float* hs = cred + W;
+  const bool fresh = sg[W + h] != 0.0f;
+  for (int j = tid; j < W; j += nthr) ws[j] = sg[j];
+  for (int j = tid; j < h; j += nthr) hs[j] = savgol_history(sg + W, h, j, u_prev, fresh);
+  __syncthreads();   // (also orders combine's writes of U before the ones below)
+  for (int j = tid; j < h; j += nthr) sg[W + j] = hs[j];
+  for (int t = tid; t < N; t += nthr) {
+    const float v = savgol_at(ws, W, hs, acc, N, t);
+    res[t] = v;
+    if (t > 0) U[t - 1] = v;  // warm start: drop the first, repeat the last
+    if (t == N - 1) U[t] = v;
+  }
+  if (tid == 0) {
+    sg[W + h] = 0.0f;
+    res[N] = raw[N];
+    res[N + 1] = raw[N + 1];
+    res[N + 2] = raw[N + 2];
+  }
+}
+
 // ---- pass 2 of the one-thread-per-sample kernels (mppi_iter, mppi_batched) -------------------
 // The block's row P_b[t] = sum_k e_k du_k[t] into prow[4 .. 4 + N), one copy for both kernels.
 // Regenerated: the noise is drawn again (ns: NoisePhilox or NoiseArray), du = clip(u + n) - u,
@@ -856,7 +925,8 @@ template <int MODE>
 __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
     const Prm* __restrict__ prm, const double* __restrict__ geo, const float* __restrict__ vg,
     const Inp* __restrict__ inp_g, float* U, float* noise, const float* __restrict__ Sin, float* __restrict__ Sout,
-    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter) {
+    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter, float* sg,
+    int sgw) {
   MPPI_BLOCK_PROLOGUE();
   const int ld = nthr + 1;
   float* wred = smem + gsz;                                    // regenerated: 32 * TCH floats
@@ -906,7 +976,8 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
   else if (MODE == 0) update_row_regen(P, U, nph, e, wred, prow);
   else update_row_regen(P, U, nar, e, wred, prow);
   if (tid == 0) { prow[0] = mb; prow[1] = Zb; prow[2] = Z2b; prow[3] = Sb; }
-  if (last_block(counter, &flag)) combine(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter);
+  if (last_block(counter, &flag))
+    combine_step(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter, sg, sgw, inp->u_prev);
 }
 
 // ---- G lanes per sample (small K) -----------------------------------------------------------
@@ -946,7 +1017,8 @@ template <int G, int MODE>
 __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     const Prm* __restrict__ prm, const double* __restrict__ geo, const float* __restrict__ vg,
     const Inp* __restrict__ inp_g, float* U, float* noise, const float* __restrict__ Sin, float* __restrict__ Sout,
-    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter) {
+    float* part, unsigned* counter, float* __restrict__ res, int gsz, int it_off, int final_iter, float* sg,
+    int sgw) {
   MPPI_BLOCK_PROLOGUE();
   const int SPB = nthr / G;
   float* dus = smem + gsz;
@@ -1122,7 +1194,8 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     prow[4 + t] = a;
   }
   if (tid == 0) { prow[0] = mb; prow[1] = Zb; prow[2] = Z2b; prow[3] = Sb; }
-  if (last_block(counter, &flag)) combine(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter);
+  if (last_block(counter, &flag))
+    combine_step(P, part, counter, U, res, acc, acc + N + (N & 1), red, final_iter, sg, sgw, inp->u_prev);
 }
 
 // The noise that mppi_iter<0/1> draws for iteration inp->it + it_off, as an (N, K) array (smoothed with P.nz_c).
