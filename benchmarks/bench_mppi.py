@@ -5,6 +5,7 @@
     python benchmarks/bench_mppi.py --profile               # + where the JIT backend's time goes
     python benchmarks/bench_mppi.py --threads 1,2           # the JIT backend on 1 and 2 threads
     python benchmarks/bench_mppi.py --variants plain,roll,rate,sg9   # the roll model, the rate term, the smoothing
+    python benchmarks/bench_mppi.py --device cuda --backends kernel --variants plain,sg9_host,sg9   # the filter's cost
     python benchmarks/bench_mppi.py --device cuda --backends kernel --json out.json
 
 Trapezoid path, pursuit-equivalent cost (eq. 12), one ``MPPI.command`` call per iteration (noise,
@@ -37,10 +38,15 @@ VARIANTS = {"plain": ({}, {}),
             "roll": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {}),   # the rollouts' roll model
             "rate": ({}, {"command_rate": 0.005}),                                   # the command-rate term
             "sg9": ({"savgol_window": 9}, {}),                                       # the plan's smoothing
+            "sg9_host": ({"savgol_window": 9}, {}),   # the same, on the kernel filtered on the host (HOST_FILTERED)
             "corr": ({"noise_correlation": 0.8}, {}),                                # smoothed sampling
             "vehicle": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "noise_correlation": 0.8,
                          "savgol_window": 9}, {}),                                   # all three
             "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005})}
+# Variants whose CUDA kernel filters the plan on the host (FusedMPPIKernel smoothing='host': the result read, filtered
+# by MPPI.smoother, the warm start uploaded by the next step's graph), where the others' kernel filters it on the
+# device; on the CPU backends (always the host's filter) they equal their device-filtered twin.
+HOST_FILTERED = {"sg9_host"}
 
 
 def _controller(K, N, device, backend, control_dt, seed=0, variant="plain"):
@@ -53,6 +59,11 @@ def _controller(K, N, device, backend, control_dt, seed=0, variant="plain"):
         {"cost": COST["name"]}, scn.airspeed, scn.look_ahead, run.cost.pursuit_gain)
     cost = replace(cost, **over_cost)
     m = MPPI(cfg, cost, scn.path, scn.airspeed, scn.look_ahead, device=device, backend=backend, seed=seed)
+    if variant in HOST_FILTERED and m._kernel is not None:
+        from mppi_guidance_ros.core.mppi_fused import FusedMPPIKernel  # noqa: PLC0415
+
+        m._kernel = FusedMPPIKernel(m, smoothing="host")
+        m._kernel.reset()
     # A state approaching the sharp corner, so targets switch segments inside the horizon.
     state, target = (26.0, 12.0, float(scn.path.heading[1])), TargetState(1, 16.0)
     return m, state, target

@@ -7,7 +7,8 @@
 #   out/old/   git archive <earlier commit> mppi_guidance_ros benchmarks config | tar -x -C out/old.
 # Then run `bash benchmarks/device_check.sh` on the device with carry [".whl", "out/old", "out/head"].
 # Writes $OUT/tests.txt, $OUT/bench.txt (nvidia-smi, bench_gpu closed loop of both trees, the array path's paper
-# preset left out), $OUT/variants.txt and .json (bench_mppi's flyable-command variants on the kernel) and, with KV=1,
+# preset left out), $OUT/variants.txt and .json (bench_mppi's flyable-command variants on the kernel; sg9_host / sg9:
+# the plan's filter on the host / on the device) and, with KV=1,
 # $OUT/kv.txt (bench_kernel_variants with the earlier kernel sources, where their struct Prm is this host's).
 # TEST_S bounds the tests [s]; TESTS replaces the test files; BENCH_ROUNDS=0 leaves the closed-loop comparison out;
 # VARIANTS=0 leaves the variants out; HOST=1 adds $OUT/host/host_overhead.{md,json} (benchmarks/host_overhead.py).
@@ -23,7 +24,8 @@ export PYTHONPATH=$PWD
 TESTS=${TESTS:-"test/test_cost_terms.py test/test_gpu_backend.py test/test_kernel_package.py test/test_wind_gpu.py \
   test/test_reliability_gpu.py test/test_settings_table.py test/test_fleet.py test/test_campaign.py test/test_cost_to_go.py \
   test/test_plan_margin.py test/test_peak_substeps.py test/test_rollout_vehicle.py test/test_jit_backend.py \
-  test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py test/test_batched_settings.py"}
+  test/test_gpu_flyable.py test/test_smoothing.py test/test_lifecycle.py test/test_batched_settings.py \
+  test/test_kernel_smoothing.py"}
 timeout ${TEST_S:-200} python3 -m pytest -q -p no:cacheprovider $TESTS \
   > $OUT/tests.txt 2>&1
 echo "tests rc=$? $(( $(date +%s) - T0 )) s" >> $OUT/tests.txt
@@ -42,10 +44,10 @@ if [ "${HOST:-0}" = 1 ]; then
   tail -n 8 $OUT/host.txt
 fi
 [ "${VARIANTS:-1}" = 0 ] && exit 0
-PYTHONPATH=. timeout 120 python3 benchmarks/bench_mppi.py --device cuda --backends kernel --samples 1024,4096 \
-  --horizons 20,100 --variants plain,roll,corr,sg9,rate,vehicle --json $OUT/variants.json > $OUT/variants.txt 2>&1
+PYTHONPATH=. timeout 150 python3 benchmarks/bench_mppi.py --device cuda --backends kernel --samples 1024,4096 \
+  --horizons 20,100 --variants plain,roll,corr,sg9_host,sg9,rate,vehicle --json $OUT/variants.json > $OUT/variants.txt 2>&1
 MPPI_CUDA_GROUP=1 PYTHONPATH=. timeout 60 python3 benchmarks/bench_mppi.py --device cuda --backends kernel \
-  --samples 1024,4096 --horizons 20,100 --variants plain,sg9 --json $OUT/variants_g1.json > $OUT/variants_g1.txt 2>&1
+  --samples 1024,4096 --horizons 20,100 --variants plain,sg9_host,sg9 --json $OUT/variants_g1.json > $OUT/variants_g1.txt 2>&1
 tail -n 30 $OUT/variants.txt $OUT/variants_g1.txt
 if [ "${KV:-0}" = 1 ]; then
   PYTHONPATH=. timeout 60 python3 benchmarks/bench_kernel_variants.py --out /tmp/kv --old ../old/mppi_guidance_ros/core/kernels --quick > $OUT/kv.txt 2>&1
