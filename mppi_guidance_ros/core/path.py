@@ -292,6 +292,8 @@ def nearest_segment(pa: PathArrays, px, py, index=True, lo=None, hi=None):
     xp = get_array_module(px)
     best = seg = None
     m = pa.length.shape[0]
+    if m > 1 and xp.ndim(px) == 1:   # one point per flight: all segments at once, O(M K) memory
+        return _nearest_rows(pa, px, py, index, lo, hi, xp)
     for j in range(m):  # M is small; loop keeps memory at O(K N)
         rx = px - pa.start[j, 0]
         ry = py - pa.start[j, 1]
@@ -310,6 +312,33 @@ def nearest_segment(pa: PathArrays, px, py, index=True, lo=None, hi=None):
             elif index:
                 seg = xp.where(d2 <= best * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS, j, seg)
             best = xp.minimum(best, d2)
+    return xp.sqrt(best), seg
+
+
+def _nearest_rows(pa: PathArrays, px, py, index, lo, hi, xp):
+    """:func:`nearest_segment` of points ``(K,)``: the segments' squared distances as rows ``(M, K)``, then the same
+    rule (and the same arithmetic) as its loop."""
+    one = pa.cols is None
+    col = (lambda a: a[:, None]) if one else (lambda a: a)   # (M,) -> (M, 1) of one path; (M, K) already
+    sx, sy = col(pa.start[:, 0]), col(pa.start[:, 1])
+    dx, dy = col(pa.direction[:, 0]), col(pa.direction[:, 1])
+    rx, ry = px[None, :] - sx, py[None, :] - sy
+    s = xp.clip(rx * dx + ry * dy, 0.0, col(pa.length))
+    d2 = (rx - s * dx) ** 2 + (ry - s * dy) ** 2
+    j = xp.arange(d2.shape[0])[:, None]
+    if lo is not None:
+        d2 = xp.where((lo <= j) & (j <= hi), d2, xp.inf)
+    elif not one:
+        d2 = xp.where(j <= pa.last, d2, xp.inf)
+    if not index:
+        return xp.sqrt(d2.min(axis=0)), None
+    best, seg = d2[0], xp.zeros(d2.shape[1], dtype=xp.int64)
+    for k in range(1, d2.shape[0]):
+        if index == "first":
+            seg = xp.where(d2[k] < best, k, seg)
+        else:
+            seg = xp.where(d2[k] <= best * (1.0 + NEAR_TIE_REL) + NEAR_TIE_ABS, k, seg)
+        best = xp.minimum(best, d2[k])
     return xp.sqrt(best), seg
 
 

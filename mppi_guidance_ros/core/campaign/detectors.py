@@ -140,27 +140,28 @@ def decimate(series: dict, path, n_stride: int) -> dict:
     return out
 
 
-def _stretch(path, a0: float, a1: float):
-    """Segments overlapping the arc range ``[a0, a1]`` with their clipped along-segment ranges."""
-    out = []
-    for j in range(path.n_segments):
-        lo, hi = max(a0 - path.arc_start[j], 0.0), min(a1 - path.arc_start[j], path.length[j])
-        if hi >= lo:
-            out.append((j, lo, hi))
-    return out
+def _nearest_on_stretch(path, arc, back: float, x, y):
+    """``(distance, segment)`` (n,) from the points ``(x, y)`` (n,) to the nearest part of the stretch of path
+    ``[arc - back, arc]`` of each (the segments overlapping it, each clipped to its part of it; on a tie the
+    first segment)."""
+    a0 = (arc - back)[:, None] - path.arc_start[None, :]          # (n, M) along each segment
+    lo = np.maximum(a0, 0.0)
+    hi = np.minimum(arc[:, None] - path.arc_start[None, :], path.length[None, :])
+    sx, sy = path.start[None, :, 0], path.start[None, :, 1]
+    dx, dy = path.direction[None, :, 0], path.direction[None, :, 1]
+    xs, ys = x[:, None], y[:, None]
+    s = np.minimum(np.maximum((xs - sx) * dx + (ys - sy) * dy, lo), hi)
+    d = np.where(hi >= lo, np.hypot(xs - sx - s * dx, ys - sy - s * dy), np.inf)
+    j = np.argmin(d, axis=1)
+    return d[np.arange(d.shape[0]), j], j
 
 
-def _nearest(path, stretch, x: float, y: float):
-    """``(distance, segment)`` from a point to the nearest part of a stretch."""
-    best = (math.inf, 0)
-    for j, lo, hi in stretch:
-        sx, sy = path.start[j]
-        dx, dy = path.direction[j]
-        s = min(max((x - sx) * dx + (y - sy) * dy, lo), hi)
-        d = math.hypot(x - sx - s * dx, y - sy - s * dy)
-        if d < best[0]:
-            best = (d, j)
-    return best
+def _longest_run(flags) -> int:
+    """The most consecutive ``True`` of a boolean array."""
+    if not flags.any():
+        return 0
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return int((np.flatnonzero(edges < 0) - np.flatnonzero(edges > 0)).max())
 
 
 def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complete,
@@ -193,12 +194,11 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     flown = np.unwrap(tr["heading"]) - tr["heading"][0]
     i_lo = np.searchsorted(corner_arc, arc - back, side="right")
     i_hi = np.searchsorted(corner_arc, arc, side="right")
-    excess = 0.0
-    for k in range(n):
-        lo = cum_lo[k, i_lo[k]:i_hi[k] + 1].min() + init[0]
-        hi = cum_hi[k, i_lo[k]:i_hi[k] + 1].max() + init[1]
-        f = flown[k]
-        excess = max(excess, lo - f, f - hi)
+    cols = np.arange(cum_lo.shape[1])[None, :]
+    span = (cols >= i_lo[:, None]) & (cols <= i_hi[:, None])   # the corners of each sample's stretch
+    lo = np.where(span, cum_lo, np.inf).min(axis=1) + init[0]
+    hi = np.where(span, cum_hi, -np.inf).max(axis=1) + init[1]
+    excess = max(0.0, float((lo - flown).max()), float((flown - hi).max()))
     out["loops"] = int(math.floor((math.degrees(excess) + LOOP_TOLERANCE_DEG) / 360.0))
     moved = np.flatnonzero(arc > arc[0] + 1e-9)
     if moved.size == 0:
@@ -217,17 +217,12 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
         vx, vy = np.gradient(x, dt), np.gradient(y, dt)
     else:
         vx = vy = np.zeros(n)
-    spell = longest = 0
-    exc = 0.0
-    track = None
-    for k in range(k0, n):
-        d, j = _nearest(path, _stretch(path, arc[k] - back, arc[k]), x[k], y[k])
-        exc = max(exc, d)
-        if track is not None or d <= settings.track_tol:
-            track = d if track is None else max(track, d)
-        along = vx[k] * path.direction[j, 0] + vy[k] * path.direction[j, 1]
-        spell = spell + 1 if along < -settings.against_speed * airspeed else 0
-        longest = max(longest, spell)
+    d, j = _nearest_on_stretch(path, arc[k0:], back, x[k0:], y[k0:])
+    exc = max(0.0, float(d.max()))
+    near = np.flatnonzero(d <= settings.track_tol)
+    track = float(d[near[0]:].max()) if near.size else None
+    along = vx[k0:] * path.direction[j, 0] + vy[k0:] * path.direction[j, 1]
+    longest = _longest_run(along < -settings.against_speed * airspeed)
     out["max_excursion"] = float(exc)
     out["max_tracking_error"] = None if track is None else float(track)
     out["left_corridor"] = bool(exc > settings.corridor)

@@ -56,6 +56,8 @@ class BatchedWind:
     def __init__(self, models):
         self.n = len(models)
         self.groups = []
+        self._group = np.full(self.n, -1, dtype=np.int64)   # each flight's group (-1: no wind)
+        self._pos = np.zeros(self.n, dtype=np.int64)        # its place in the group's arrays
         by = {}
         for i, m in enumerate(models):
             key = type(m).__name__ + (f"/{m.components}" if isinstance(m, GustWind) else "")
@@ -79,20 +81,29 @@ class BatchedWind:
                 self.groups.append(("gust", idx, arr))
             else:
                 self.groups.append(("call", idx, ms))
+            self._group[idx] = len(self.groups) - 1
+            self._pos[idx] = np.arange(idx.size)
 
-    def __call__(self, t: float):
-        """``(wx, wy)``, each ``(M,)`` [m/s], at time ``t`` [s]."""
-        w = np.zeros((self.n, 2))
-        for kind, idx, p in self.groups:
+    def __call__(self, t: float, flights=None):
+        """``(wx, wy)`` [m/s] at time ``t`` [s] of the ``flights`` (an index array; default all), each of their
+        size."""
+        flights = np.arange(self.n) if flights is None else np.asarray(flights)
+        w = np.zeros((flights.size, 2))
+        gid = self._group[flights]
+        for g, (kind, _, p) in enumerate(self.groups):
+            at = np.flatnonzero(gid == g)   # the places of the group's flights among ``flights``
+            if at.size == 0:
+                continue
+            k = self._pos[flights[at]]
             if kind == "constant":
-                w[idx] = p
+                w[at] = p[k]
             elif kind == "sinusoid":
-                w[idx] = p["mean"] + p["amplitude"] * np.sin(2.0 * np.pi * p["frequency"] * t + p["phase"])
+                w[at] = p["mean"][k] + p["amplitude"][k] * np.sin(2.0 * np.pi * p["frequency"][k] * t + p["phase"][k])
             elif kind == "gust":
-                g = np.sum(p["amp"] * np.sin(2.0 * np.pi * p["freq"] * t + p["phase"]), axis=2)
-                w[idx] = p["mean"] + g
+                gust = np.sum(p["amp"][k] * np.sin(2.0 * np.pi * p["freq"][k] * t + p["phase"][k]), axis=2)
+                w[at] = p["mean"][k] + gust
             else:
-                w[idx] = [m(t) for m in p]
+                w[at] = [p[i](t) for i in k]
         return w[:, 0], w[:, 1]
 
 
@@ -297,8 +308,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
             if act.size == 0:
                 break
             pa, pa_of = pa.select(np.flatnonzero(keep)), act
-        wx, wy = winds(t)
-        wt = np.stack([wx[act], wy[act]], axis=1)
+        wt = np.stack(winds(t, act), axis=1)
         if run.wind_estimate == "truth":
             west = wt
         elif ndo is not None:
@@ -331,13 +341,13 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         smooth.add(act, a)
         count[act] += 1
         werr[act] = np.hypot(west[:, 0] - wt[:, 0], west[:, 1] - wt[:, 1])
-        wxm, wym = winds(t + 0.5 * scn.sim_dt)
+        wxm, wym = winds(t + 0.5 * scn.sim_dt, act)
         if scn.vehicle.active:   # the roll loop between the command and the acceleration flown
             flown[act] = scn.vehicle.achieved(flown[act], a, scn.sim_dt)
-            nx, ny, npsi = step(xa, ya, pa_, flown[act], wxm[act], wym[act], scn.airspeed, scn.sim_dt)
+            nx, ny, npsi = step(xa, ya, pa_, flown[act], wxm, wym, scn.airspeed, scn.sim_dt)
         else:
             flown[act] = a
-            nx, ny, npsi = step(xa, ya, pa_, a, wxm[act], wym[act], scn.airspeed, scn.sim_dt)
+            nx, ny, npsi = step(xa, ya, pa_, a, wxm, wym, scn.airspeed, scn.sim_dt)
         n_wrap = np.rint(npsi / TWO_PI)
         npsi = np.where(n_wrap != 0.0, npsi - n_wrap * TWO_PI, npsi)  # math.remainder(psi, 2 pi)
         X[act, 0], X[act, 1], X[act, 2] = nx, ny, npsi
