@@ -288,6 +288,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--reuse", action="store_true", help="report on the flights.csv already in --out")
     p.add_argument("--gallery", type=int, default=6, help="worst missions of the shipped MPPI drawn again (0: none)")
+    p.add_argument("--no-figures", action="store_true", help="write the report only (draw it later with --reuse)")
     p.add_argument("--vehicle", choices=tuple(VEHICLES), help="the vehicle's roll dynamics (core/vehicle.py; "
                    "default: the campaign's, the paper's ideal vehicle)")
     a = p.parse_args(argv)
@@ -316,7 +317,8 @@ def main(argv=None) -> int:
     md = report_md(rep, rep["machine"])
     with open(os.path.join(a.out, "report.md"), "w", encoding="utf-8") as fh:
         fh.write(md)
-    figures(rows, meta, rep, spec, a.out, a.gallery, a.device)
+    if not a.no_figures:
+        figures(rows, meta, rep, spec, a.out, a.gallery, a.device)
     print(md)
     return 0
 

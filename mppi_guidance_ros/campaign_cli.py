@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto (the batched engine of the device, CUDA on a CUDA device; the per-flight engine for "
                         "runs it cannot fly), cpu, cuda (batched) or runner (every flight "
                         "alone, the scenario runner, all controllers and MPPI settings)")
-    p.add_argument("--jobs", type=_jobs, help=f"processes of the per-flight engine (default: the cores, "
+    p.add_argument("--jobs", type=_jobs, help=f"processes of the per-flight engine and of the batched engine's CPU batches (default: the cores, "
                                               f"{default_jobs()} here)")
     p.add_argument("--flight", type=_count0f, help="fly this flight number alone: its row, scenario.yaml and "
                                                    "the mppi_guidance_demo command")

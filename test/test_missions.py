@@ -148,6 +148,8 @@ def test_missions_fly_batched_each_on_its_own_path_as_each_flies_alone():
                 assert r[k] == v, (r["flight"], r["run"], k)
     parts = [run_campaign(spec, shard=(i, 2), solver="cpu", jobs=1)["rows"] for i in (0, 1)]
     assert sorted(parts[0] + parts[1], key=lambda r: r["flight"]) == rows
+    pooled = run_campaign(spec, solver="cpu", jobs=2)   # every run in two batches, in two processes
+    assert pooled["meta"]["jobs"] == 2 and pooled["rows"] == rows
 
 
 def test_all_controllers_with_the_cost_to_go_fly_on_the_batched_engine():

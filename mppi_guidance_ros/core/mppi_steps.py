@@ -125,6 +125,10 @@ def _pool(n: int) -> ThreadPoolExecutor:
     return _POOL[n]
 
 
+if hasattr(os, "register_at_fork"):   # a forked process (a campaign's pool worker) has none of the threads
+    os.register_at_fork(after_in_child=_POOL.clear)
+
+
 class FlightSteps:
     """The per-step state of M flights of one MPPI configuration (the batched solvers'): for flight f its steps
     since the reset, :class:`WarmUpRule`, flown acceleration, last command, plan smoother and cost-to-go provider

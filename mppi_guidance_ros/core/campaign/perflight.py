@@ -1,4 +1,5 @@
-"""The per-flight campaign engine: every flight flown alone by the scenario runner, in a process pool.
+"""The per-flight campaign engine: every flight flown alone by the scenario runner, in a process pool (and the
+pool that flies the batched CPU engine's batches side by side, :func:`batch_pool`).
 
 Each flight is :func:`~mppi_guidance_ros.core.runner.run_closed_loop` of its case's scenario, run
 and seed (:func:`~mppi_guidance_ros.core.campaign.spec.flight_case`) on the CPU, backend ``jit``
@@ -63,7 +64,8 @@ def fly_case(case, backend: str, settings: DetectorSettings) -> dict:
     return result_row(res, case, settings)
 
 
-def _init(spec, backend, settings):
+def init_worker(spec, backend, settings):
+    """A pool worker's set-up: the campaign, the runner's backend and the detectors' settings."""
     # a pool worker dies of SIGTERM (the pool's terminate), whatever handler its parent had
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C goes to the parent, which stops the pool
@@ -76,6 +78,30 @@ def _fly(key):
     v, pa, ri, pi = key
     case = flight_case(_WORKER["spec"], v, ri, pi, path=pa)
     return fly_case(case, _WORKER["backend"], _WORKER["settings"])
+
+
+def _fly_batch(keys):
+    from .engine import CpuBatchedMPPI, fly_batch  # noqa: PLC0415
+
+    spec = _WORKER["spec"]
+    cases = []
+    for v, pa, ri, pi, flight in keys:
+        c = flight_case(spec, v, ri, pi, path=pa)
+        c.flight = flight
+        cases.append(c)
+    return fly_batch(cases, solver_factory=CpuBatchedMPPI if cases[0].run.controller == "mppi" else None,
+                     detectors=_WORKER["settings"])
+
+
+def batch_pool(spec, batches, jobs: int):
+    """``(pool, results)``: the batches (lists of :class:`~.spec.FlightCase`) flown by the batched CPU engine
+    (:func:`~.engine.fly_batch`) in a pool of up to ``jobs`` processes, started now; ``results.get()`` waits for
+    their rows (a list per batch, in order); the caller closes the pool."""
+    keys = [[(c.variation.index, c.path_index, c.run_index, c.sweep_index, c.flight) for c in b] for b in batches]
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    pool = mp.get_context(method).Pool(min(jobs, len(keys)), initializer=init_worker,
+                                       initargs=(spec, runner_backend(), spec.detectors))
+    return pool, pool.map_async(_fly_batch, keys, chunksize=1)
 
 
 def fly_cases(spec, cases, jobs: int = 1, backend: str | None = None, progress=None) -> list:
@@ -91,7 +117,7 @@ def fly_cases(spec, cases, jobs: int = 1, backend: str | None = None, progress=N
         return out
     keys = [(c.variation.index, c.path_index, c.run_index, c.sweep_index) for c in cases]
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    with mp.get_context(method).Pool(min(jobs, len(cases)), initializer=_init,
+    with mp.get_context(method).Pool(min(jobs, len(cases)), initializer=init_worker,
                                      initargs=(spec, backend, settings)) as pool:
         for i, row in enumerate(pool.imap(_fly, keys, chunksize=1)):
             out.append(row)

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..validation import ConfigError
 from .engine import FLIGHT_METRICS, CpuBatchedMPPI, fly_batch
-from .perflight import default_jobs, fly_cases, runner_backend
+from .perflight import batch_pool, default_jobs, fly_cases, runner_backend
 from .replay import case_of_flight
 from .spec import MAX_FLIGHTS, CampaignSpec, batched_refusal, draw_variation, flight_case
 
@@ -127,25 +127,25 @@ def run_solvers(spec: CampaignSpec, solver: str, device: str) -> tuple:
     return out, notes
 
 
-def batches(cases, solver: str):
-    """Cases grouped into batches: one run each (and one K on the CPU), bounded in size. Random missions (a path
-    per flight) batch together, on the CPU in the order of their paths' segments (a batch measures every flight
-    against its longest path's number of segments)."""
+def batches(cases, solver: str, parts: int = 1):
+    """Cases grouped into batches: one run each (and one K on the CPU), bounded in size; a group the CPU flies
+    (every run on the CPU, the guidance laws on CUDA) in at least ``parts`` batches where it has as many flights
+    (a pool's processes). Random missions (a path per flight) batch together, in the order of their paths'
+    segments (a CPU batch measures every flight against its longest path's number of segments)."""
     groups = {}
     for c in cases:
         k = (c.path_index, c.run_index) + ((c.run.mppi.samples,) if (solver == "cpu" and c.run.mppi) else ())
         groups.setdefault(k, []).append(c)
     for key in sorted(groups):
         g = groups[key]
-        if solver == "cpu" and g[0].variation.mission is not None:
+        if g[0].variation.mission is not None:
             g = sorted(g, key=lambda c: (c.scenario.path.n_segments, c.flight))
         r = g[0].run
-        if solver == "cuda":
+        if solver == "cuda" and r.mppi is not None:
             size = CUDA_BATCH_FLIGHTS
-        elif r.mppi is not None:
-            size = max(1, CPU_BATCH_SAMPLES // (r.mppi.samples * r.mppi.horizon))
         else:
-            size = GUIDANCE_BATCH_FLIGHTS
+            size = max(1, CPU_BATCH_SAMPLES // (r.mppi.samples * r.mppi.horizon)) if r.mppi else GUIDANCE_BATCH_FLIGHTS
+            size = min(size, max(1, -(-len(g) // max(1, parts))))
         for i in range(0, len(g), size):
             yield g[i:i + size]
 
@@ -156,7 +156,9 @@ def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: 
 
     ``device`` is ``cpu`` or ``cuda`` (resolved); ``solver`` ``auto`` | ``cpu`` | ``cuda`` | ``runner``
     picks the engine (:func:`run_solvers`; ``runner``: the per-flight engine, :mod:`.perflight`, with
-    ``jobs`` processes, default the machine's cores). ``progress(done_flight_steps, total_flight_steps)``
+    ``jobs`` processes, default the machine's cores; the batched engine's CPU batches -- every run on the CPU, the
+    guidance laws on CUDA -- fly in as many processes, while this one drives the CUDA batches; the rows do not
+    depend on ``jobs``). ``progress(done_flight_steps, total_flight_steps)``
     reports progress. ``only``: fly just these flight numbers (a replay; the shard is then ignored).
     """
     per_run, notes = run_solvers(spec, solver, device)
@@ -192,29 +194,54 @@ def run_campaign(spec: CampaignSpec, device: str = "cpu", shard=(0, 1), solver: 
             row.update(r)
             rows.append(row)
         done[0] = len(alone) * n_steps
-    for batch in batches(cases, solver if solver != "runner" else "cpu"):
-        base = done[0]
+    todo = list(batches(cases, solver if solver != "runner" else "cpu", jobs))
+    on_gpu = [b for b in todo if solver == "cuda" and b[0].run.controller == "mppi"]
+    on_cpu = [b for b in todo if not (solver == "cuda" and b[0].run.controller == "mppi")]
+    pool = None
+    if jobs > 1 and len(on_cpu) > 1:   # the CPU's batches in processes, while this one drives the GPU's
+        pool, pooled = batch_pool(spec, on_cpu, jobs)
+        here = on_gpu
+    else:
+        here = on_gpu + on_cpu
+    try:
+        for batch in here:
+            base = done[0]
 
-        def cb(k, n, base=base, m=len(batch)):
+            def cb(k, n, base=base, m=len(batch)):
+                if progress is not None:
+                    progress(base + k * m, total)
+
+            res = fly_batch(batch, solver_factory=factory if batch[0].run.controller == "mppi" else None,
+                            progress=cb, detectors=spec.detectors)
+            done[0] = base + len(batch) * n_steps
+            rows.extend(_labelled(batch, res))
+        if pool is not None:
+            for batch, res in zip(on_cpu, pooled.get()):
+                rows.extend(_labelled(batch, res))
             if progress is not None:
-                progress(base + k * m, total)
-
-        res = fly_batch(batch, solver_factory=factory if batch[0].run.controller == "mppi" else None, progress=cb,
-                        detectors=spec.detectors)
-        done[0] = base + len(batch) * n_steps
-        for c, r in zip(batch, res):
-            row = labels(c)
-            row.update(r)
-            rows.append(row)
+                progress(total, total)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
     rows.sort(key=lambda r: r["flight"])
     meta = {"campaign": spec.name, "digest": spec.digest, "scenario": spec.scenario.name, "preset": spec.preset,
             "flights": spec.flights, "shard": list(shard), "variations": list(shard_variations(spec, shard)),
             "runs": [r.name for r in spec.runs], "paths": spec.path_names(), "baseline": spec.baseline, "sweep": {k: list(v) for k, v in
                                                                                    spec.sweep.items()},
             "device": device, "solver": ",".join(dict.fromkeys(per_run.values())), "run_solvers": per_run,
-            "solver_notes": notes, "jobs": jobs if alone else None, "runner_backend": backend,
+            "solver_notes": notes, "jobs": jobs if (alone or pool is not None) else None, "runner_backend": backend,
             "source": spec.source or None, "wall_time_s": time.perf_counter() - t0, "n_flights": len(rows)}
     return {"rows": rows, "meta": meta}
+
+
+def _labelled(batch, results) -> list:
+    out = []
+    for c, r in zip(batch, results):
+        row = labels(c)
+        row.update(r)
+        out.append(row)
+    return out
 
 
 def finite_or_none(v):
