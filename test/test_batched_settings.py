@@ -244,27 +244,3 @@ def test_a_gpu_campaign_of_random_missions_flies_each_flight_on_its_own_path_as_
         assert r["completed"] == ref.completed, r["flight"]
         for m in ("cost_sum", "max_cross_track_error", "mean_cross_track_error", "max_abs_accel"):
             assert r[m] == pytest.approx(getattr(ref, m), rel=1e-3, abs=1e-6), (r["flight"], m)
-
-
-def test_a_large_batch_computes_its_grids_in_processes_and_flies_the_same(monkeypatch):
-    """A batch of GRID_PROCESS_FLIGHTS flights or more computes its cost-to-go grids in processes: the same grids,
-    so the same flights as with threads."""
-    import mppi_guidance_ros.core.mppi_steps as steps  # noqa: PLC0415
-
-    spec = parse_campaign({"scenario": "trapezoid_strong_wind", "preset": "fast", "flights": 2, "master_seed": 5,
-                           "duration": 2.0, "runs": ["mppi_robust"], "vary": {"mppi": {"samples": 128},
-                                                                             "wind": {"model": "constant",
-                                                                                      "speed": [3.0, 8.0]}}})
-    threads = run_campaign(spec, jobs=1)["rows"]
-    monkeypatch.setattr(steps, "GRID_PROCESS_FLIGHTS", 2)
-    seen = []
-    real = steps.GridMemo.__init__
-
-    def spy(self, *a, **kw):
-        real(self, *a, **kw)
-        seen.append(self.processes)
-
-    monkeypatch.setattr(steps.GridMemo, "__init__", spy)
-    procs = run_campaign(spec, jobs=1)["rows"]
-    assert seen and all(seen)
-    assert procs == threads and all(r["completed"] is not None for r in procs)

@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import copy
 import math
-import multiprocessing as mp
 import os
 from collections import OrderedDict
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -69,14 +68,12 @@ class GridMemo:
     notes its path and window on it); the arrays are shared and never written.
 
     With ``threads`` > 1 a grid is computed on a thread (:data:`GRID_THREADS` of them, shared by every memo;
-    the value iteration's sweeps run without the GIL) or, with ``processes``, in as many processes (the grid's
-    window search, cell distances and masks hold the GIL: a batch of many flights asks for more grids than
-    threads compute side by side), and the call returns what waits for it (``result()``): the provider hands it
-    out ``cost_to_go.delay`` later, so the many grids a batch asks for compute side by side, and each is the grid
-    a serial computation gives."""
+    the value iteration's sweeps run without the GIL) and the call returns what waits for it
+    (``result()``): the provider hands it out ``cost_to_go.delay`` later, so the many grids a batch asks for
+    in one step compute side by side, and each is the grid a serial computation gives."""
 
-    def __init__(self, size: int = 32, threads: int = 1, processes: bool = False):
-        self.size, self.threads, self.processes = int(size), int(threads), bool(processes)
+    def __init__(self, size: int = 32, threads: int = 1):
+        self.size, self.threads = int(size), int(threads)
         self._grids = OrderedDict()
         self.hits = self.misses = 0
 
@@ -88,8 +85,7 @@ class GridMemo:
         if hit is None:
             self.misses += 1
             if self.threads > 1:
-                hit = _pool(self.threads, self.processes).submit(_solve_job, wp, wind, airspeed, a_max, look_ahead,
-                                                                  settings)
+                hit = _pool(self.threads).submit(_solve_job, wp, wind, airspeed, a_max, look_ahead, settings)
             else:
                 try:
                     hit = _solve_job(wp, wind, airspeed, a_max, look_ahead, settings)
@@ -120,19 +116,13 @@ class _Copy:
 
 GRID_THREADS = max(1, min(16, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else
                           (os.cpu_count() or 1)))
-GRID_PROCESS_FLIGHTS = 64   # a batch of this many flights or more computes its grids in processes (GridMemo)
 _POOL = {}
 
 
-def _pool(n: int, processes: bool = False):
-    key = (n, processes)
-    if key not in _POOL:
-        if processes:
-            method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-            _POOL[key] = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context(method))
-        else:
-            _POOL[key] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="cost_to_go_grid")
-    return _POOL[key]
+def _pool(n: int) -> ThreadPoolExecutor:
+    if n not in _POOL:
+        _POOL[n] = ThreadPoolExecutor(max_workers=n, thread_name_prefix="cost_to_go_grid")
+    return _POOL[n]
 
 
 if hasattr(os, "register_at_fork"):   # a forked process (a campaign's pool worker) has none of the threads
@@ -158,11 +148,8 @@ class FlightSteps:
         c = config
         self.smoothers = [PlanSmoother(c.savgol_window, c.savgol_order) for _ in range(self.n)] \
             if c.savgol_window else None
-        self.memo = self._memo() if cost.cost_to_go else None
+        self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if cost.cost_to_go else None
         self.providers = [None] * self.n if cost.cost_to_go else None
-
-    def _memo(self) -> GridMemo:
-        return GridMemo(max(32, 2 * self.n), GRID_THREADS, processes=self.n >= GRID_PROCESS_FLIGHTS)
 
     def update_config(self, config, cost) -> None:
         """New tunables (as ``MPPI.update_config``): a changed filter starts with an empty history, changed
@@ -176,7 +163,7 @@ class FlightSteps:
         self.cost = cost
         if want != have or config.a_max != c0.a_max:
             self.close()
-            self.memo = self._memo() if want is not None else None
+            self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if want is not None else None
             self.providers = [None] * self.n if want is not None else None
 
     def provider(self, f: int) -> ValueProvider:
