@@ -311,6 +311,10 @@ def main(argv=None) -> int:
         print(f"missions: {len(rows)} flights in {time.perf_counter() - t0:.0f} s")
     rep = build_report(rows, meta)
     rep["machine"] = card_name(a.device)
+    old = os.path.join(a.out, "report.json")
+    if a.reuse and os.path.isfile(old):   # the machine that flew them, not this one
+        with open(old, encoding="utf-8") as fh:
+            rep["machine"] = json.load(fh).get("machine", rep["machine"])
     rep["vehicle"] = spec.scenario.vehicle.describe()
     with open(os.path.join(a.out, "report.json"), "w", encoding="utf-8") as fh:
         json.dump(rep, fh, indent=1)
