@@ -10,8 +10,13 @@ cProfile (the batched solve runs on the fleet's worker thread, which cProfile do
 time per incoming message and per tick, the tick's solve time (p50, p95) and deadline misses from the node, and the
 functions that take the most executor time (total time, this package's and rclpy's).
 
+``--nodes P`` splits the vehicles over P fleet nodes, each its own process with its own driver (one fleet node per
+N / P vehicles sharing the machine and its GPU: the alternative where one process cannot carry the traffic); the
+rows then sum the nodes' messages, commands, ticks and misses and give the worst node's tick solve times.
+
     python3 benchmarks/fleet_host.py --vehicles 8 --seconds 5 --backend array --samples 64 --horizon 10
     python3 benchmarks/fleet_host.py --vehicles 16,32 --device cuda --out DIR      # the shipped sizes on a GPU
+    python3 benchmarks/fleet_host.py --vehicles 16,32 --nodes 1,4 --device cuda --top 0 --out DIR
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ sys.path.insert(0, os.path.join(HERE, "..", "test"))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
-def _driver(names, rate, seconds, ready, domain):
+def _driver(names, rate, seconds, ready, domain, first=0):
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     import rclpy  # noqa: PLC0415
     from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: PLC0415
@@ -47,7 +52,7 @@ def _driver(names, rate, seconds, ready, domain):
     rclpy.init()
     node = rclpy.create_node("fleet_host_driver")
     pubs = []
-    for i, n in enumerate(names):
+    for i, n in enumerate(names, start=first):
         pubs.append((node.create_publisher(Odometry, f"{n}/odom", STREAM_QOS),
                      node.create_publisher(PointStamped, f"{n}/virtual_target", STREAM_QOS),
                      node.create_publisher(Vector3Stamped, f"{n}/wind/estimate", STREAM_QOS)))
@@ -66,7 +71,7 @@ def _driver(names, rate, seconds, ready, domain):
             time.sleep(nxt - now)
         ns = node.get_clock().now().nanoseconds
         x = 10.0 * k / rate
-        for i, p in enumerate(pubs):
+        for i, p in enumerate(pubs, start=first):
             p[0].publish(make_odom(ns, x, 10.0 * i, 0.0))
             p[1].publish(make_point(ns, x + 5.0, 10.0 * i))
             p[2].publish(make_vector(ns, 1.0, -0.5))
@@ -76,18 +81,19 @@ def _driver(names, rate, seconds, ready, domain):
     rclpy.shutdown()
 
 
-def fly(n, a):
+def fly(n, a, first=0, node_name="mppi_controller"):
+    """One fleet node of the vehicles ``uav{first + 1} .. uav{first + n}`` and its driver: the row of the run."""
     import rclpy  # noqa: PLC0415
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
     from ros_fixtures import params  # noqa: PLC0415
 
     from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode  # noqa: PLC0415
 
-    names = [f"uav{i + 1}" for i in range(n)]
+    names = [f"uav{i + 1}" for i in range(first, first + n)]
     domain = int(os.environ.get("ROS_DOMAIN_ID", "0"))
     ctx = mp.get_context("spawn")
     ready = ctx.Event()
-    drv = ctx.Process(target=_driver, args=(names, a.rate, a.seconds, ready, domain), daemon=True)
+    drv = ctx.Process(target=_driver, args=(names, a.rate, a.seconds, ready, domain, first), daemon=True)
     rclpy.init()
     kw = dict(vehicles=names, mode="realtime", use_sim_time=False, device=a.device, on_complete="zero",
               use_wind_estimate=True, odom_timeout=1.0)
@@ -99,7 +105,7 @@ def fly(n, a):
     for item in a.set:
         key, value = item.split("=", 1)
         kw[key] = yaml.safe_load(value)
-    node = MppiControllerNode(parameter_overrides=params(**kw))
+    node = MppiControllerNode(node_name, parameter_overrides=params(**kw))
     if a.executor == "events":
         from rclpy.experimental import EventsExecutor  # noqa: PLC0415
 
@@ -142,9 +148,38 @@ def fly(n, a):
     return out
 
 
+def _fly_part(n, a, first, name, out):
+    out.put(fly(n, a, first, name))
+
+
+def fly_nodes(n, p, a):
+    """``n`` vehicles over ``p`` fleet nodes, each in its own process: the summed row (the worst node's tick times)."""
+    if p == 1:
+        return fly(n, a)
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    sizes = [n // p + (i < n % p) for i in range(p)]
+    starts = [sum(sizes[:i]) for i in range(p)]
+    procs = [ctx.Process(target=_fly_part, args=(k, a, s0, f"mppi_controller_{i}", q)) for i, (k, s0) in
+             enumerate(zip(sizes, starts))]
+    for pr in procs:
+        pr.start()
+    rows = [q.get(timeout=a.seconds + 120.0) for _ in procs]
+    for pr in procs:
+        pr.join(10.0)
+    out = dict(rows[0], vehicles=n, nodes=p, profile="")
+    for key in ("messages_in_per_s", "commands_out_per_s", "ticks", "deadline_misses", "vehicles_seen"):
+        out[key] = sum(r[key] for r in rows)
+    for key in ("executor_cpu_share", "executor_us_per_message", "tick_solve_p50_ms", "tick_solve_p95_ms"):
+        out[key] = max(r[key] for r in rows)
+    out["diagnostics"] = [r["diagnostics"] for r in rows]
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--vehicles", default="4,8")
+    ap.add_argument("--nodes", default="1", help="comma-separated: fleet nodes (processes) the vehicles are split over")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--device", default="cpu")
@@ -159,16 +194,17 @@ def main(argv=None):
     ap.add_argument("--out", default="")
     a = ap.parse_args(argv)
     rows = []
-    for n in (int(v) for v in a.vehicles.split(",")):
-        r = fly(n, a)
+    for n, p in ((int(v), int(k)) for v in a.vehicles.split(",") for k in a.nodes.split(",")):
+        r = fly_nodes(n, p, a)
+        r.setdefault("nodes", p)
         rows.append(r)
-        print(f"{n:3d} vehicles ({a.executor} executor, {r['backend']} on {r['device']}, K {r['samples']}, "
+        print(f"{n:3d} vehicles on {p} node(s) ({a.executor} executor, {r['backend']} on {r['device']}, K {r['samples']}, "
               f"N {r['horizon']}): "
               f"{r['messages_in_per_s']:.0f} msgs/s in, {r['commands_out_per_s']:.0f} commands/s out, executor "
               f"{100 * r['executor_cpu_share']:.0f} % of a core, {r['executor_us_per_message']:.1f} us per message; "
               f"{r['ticks']} ticks, solve p50 {r['tick_solve_p50_ms']:.2f} / p95 {r['tick_solve_p95_ms']:.2f} ms, "
               f"{r['deadline_misses']} misses; diagnostics {r['diagnostics']}", flush=True)
-        if a.top:
+        if a.top and r["profile"]:
             print(r["profile"])
     if a.out:
         os.makedirs(a.out, exist_ok=True)
