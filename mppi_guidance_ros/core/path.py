@@ -86,6 +86,15 @@ class Path:
                                                  l_last=a[3][m - 1])
         return self._device_cache[key]
 
+    def columns(self, idx=None, repeat: int = 1, xp=np, dtype=np.float64) -> "PathArrays":
+        """:meth:`PathBatch.columns` of this one path, flown by every flight: its own arrays (they broadcast
+        against any columns)."""
+        return self.arrays(xp, dtype)
+
+    def arc_of(self, seg, idx=None):
+        """The arc [m] at which segments ``seg`` start (:meth:`PathBatch.arc_of` of this one path)."""
+        return self.arc_start[seg]
+
     def segments(self) -> tuple:
         """``((ax, ay, dx, dy, L), ...)`` per segment as Python floats (cached): :func:`advance_target_one`."""
         got = self._device_cache.get("floats")
@@ -159,7 +168,7 @@ class PathArrays:
     ``length``, ``heading`` (M,); ``last`` the last segment's index, ``(fx, fy)`` the final waypoint, ``l_last``
     the last segment's length.
 
-    Paths of several flights (:meth:`PathBatch.arrays`) have a trailing axis of columns P, one per value of the
+    Paths of several flights (:meth:`PathBatch.columns`) have a trailing axis of columns P, one per value of the
     data they measure (a flight, or a flight's sample): ``start`` (S, 2, P), ``length`` (S, P), ..., ``last``,
     ``fx``, ``fy``, ``l_last`` (P,), and ``cols`` = ``arange(P)``. ``S`` is the longest path's segments; a
     shorter path's segments after its ``last`` repeat its last one and never count (:func:`nearest_segment`
@@ -196,7 +205,8 @@ class PathArrays:
 
 class PathBatch:
     """The paths of a batch of flights, one per flight (:class:`Path` s, shared where flights fly the same one):
-    :meth:`arrays` gives the columns' form of :class:`PathArrays` the batched engines measure with."""
+    :meth:`columns` gives the columns' form of :class:`PathArrays` the batched engines measure with (a
+    :class:`Path` has the same two methods, for a batch that flies one path)."""
 
     def __init__(self, paths):
         self.paths = list(paths)
@@ -221,7 +231,11 @@ class PathBatch:
     def __getitem__(self, i) -> Path:
         return self.paths[i]
 
-    def arrays(self, idx=None, repeat: int = 1, xp=np, dtype=np.float64) -> PathArrays:
+    def arc_of(self, seg, idx):
+        """The arc [m] at which the flights ``idx``'s segments ``seg`` start."""
+        return self.arc_start[seg, idx]
+
+    def columns(self, idx=None, repeat: int = 1, xp=np, dtype=np.float64) -> PathArrays:
         """The columns' :class:`PathArrays` of the flights ``idx`` (default: all, in order), each flight's
         repeated over ``repeat`` columns side by side (its samples: ``(A repeat,)``)."""
         key = None

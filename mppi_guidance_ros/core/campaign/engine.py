@@ -169,8 +169,6 @@ class CpuBatchedMPPI:
         self.U = np.zeros((len(configs), self.N))
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
-        self._batch = path if isinstance(path, PathBatch) else None   # a path per flight
-        self.pa = None if self._batch else path.arrays(np, np.float64)
         self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead, cost_to_go_mode)
 
     def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
@@ -211,7 +209,7 @@ class CpuBatchedMPPI:
         col = [a[:, None] for a in (state[:, 0], state[:, 1], state[:, 2], wind[:, 0], wind[:, 1])]
         target = (np.asarray(seg, dtype=np.int64)[:, None], np.asarray(s, dtype=np.float64)[:, None])
         per = [np.asarray(v, dtype=float)[:, None] if np.ndim(v) else v for v in (a0, u_prev)]
-        pa = self.pa if self._batch is None else self._batch.arrays(idx, repeat=self.K)   # the samples' paths
+        pa = self.path.columns(idx, repeat=self.K)   # the samples' paths
         S, du, _, _ = ae.rollout_costs(U, noise, col[:3], target, col[3:], self.nu[idx][:, None], self.cfg,
                                        self.cost, pa, self.airspeed, self.look_ahead, grids, *per)
         return S, du
@@ -246,8 +244,6 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
     R = scn.look_ahead
     one = all(c.scenario.path is scn.path for c in cases)
     paths = scn.path if one else PathBatch([c.scenario.path for c in cases])   # one path, or one per flight
-    arrays = (lambda act: scn.path.arrays(np, np.float64)) if one else paths.arrays
-    arc_start = (lambda sg, act: scn.path.arc_start[sg]) if one else (lambda sg, act: paths.arc_start[sg, act])
     X = np.array([c.scenario.initial_state for c in cases], dtype=float)     # (M, 3)
     winds = BatchedWind([c.run.wind for c in cases])
     seg = np.zeros(M, dtype=np.int64)
@@ -294,7 +290,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         if act.size == 0:
             break
         if pa_of is not act:   # the paths of the flights flying (one path: the same arrays)
-            pa, pa_of = arrays(act), act
+            pa, pa_of = paths.columns(act), act
         t = k * scn.sim_dt
         xa, ya, pa_ = X[act, 0], X[act, 1], X[act, 2]
         sg, ss = advance_target(pa, xa, ya, seg[act], s[act], R)
@@ -319,7 +315,7 @@ def fly_batch(cases, solver_factory=None, progress=None, detectors: DetectorSett
         ty = pa.take(pa.start[:, 1], sg) + ss * pa.take(pa.direction[:, 1], sg)
         if k % n_stride == 0:   # the trajectory of the detectors: x, y, heading, arc, wind_x, wind_y
             r = k // n_stride
-            for c, v in enumerate((xa, ya, pa_, arc_start(sg, act) + ss, wt[:, 0], wt[:, 1])):
+            for c, v in enumerate((xa, ya, pa_, paths.arc_of(sg, act) + ss, wt[:, 0], wt[:, 1])):
                 rec[c, r, act] = v
             n_rec[act] += 1
         if k % period == 0:
