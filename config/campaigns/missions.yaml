@@ -2,8 +2,9 @@
 # settings at the fast preset's sizes) against NPFG, L1 and pursuit, each mission its own path, start and wind:
 # closed laps (3-8 sides), orbits, lawnmower and zigzag surveys, out-and-back, random polylines (turns 0-170 deg);
 # legs 5-200 m, paths 40-300 m; the start 3-15 m off the first leg, 20-180 deg off its heading; a constant,
-# sinusoidal or gusty wind of up to 0.9 x the airspeed from any direction. Every flight is flown alone by the
-# scenario runner (the cost-to-go term and the NPFG and L1 baselines are not batched): --jobs N processes.
+# sinusoidal or gusty wind of up to 0.9 x the airspeed from any direction. The missions fly batched (a path per
+# flight; on a GPU the cost-to-go grids too); on the CPU the shipped MPPI's flights fly alone on the jit, in
+# --jobs N processes. benchmarks/missions.py flies this file and reports on it.
 #   mppi_guidance_campaign --campaign-file missions --jobs 2 --output results/missions
 #   mppi_guidance_campaign --campaign-file missions --flights 20 --flight 17 --output replay_17
 name: missions

@@ -224,24 +224,38 @@ def final_circle(path, radius: float):
     return mask
 
 
-def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, settings: CostToGoSettings,
-               xp=np) -> ValueGrid:
-    """The cost-to-go grid of ``path`` in ``wind`` for the MPPI term (exit: the final waypoint's
-    look-ahead circle). Raises :class:`ConfigError` where the grid would exceed ``max_cells``."""
+def check_grid_size(path, settings: CostToGoSettings) -> None:
+    """Raises :class:`ConfigError` where the grid of ``path`` would exceed ``max_cells``."""
     P, nx, ny = grid_shape(path, settings)
     if P * nx * ny > settings.max_cells:
         raise ConfigError(f"cost_to_go: the path's grid needs {P * nx * ny} cells ({nx} x {ny} x {P} at "
                           f"{settings.cell} m, {settings.heading_cell} deg), more than max_cells "
                           f"{settings.max_cells}; raise cost_to_go.cell or max_cells")
+
+
+GRID_TOL = 1e-4   # [m] the value iteration stops when no value of the grid moves by more than this
+
+
+def value_grid(path, wind, airspeed: float, a_max: float, look_ahead: float, settings: CostToGoSettings,
+               xp=np) -> ValueGrid:
+    """The cost-to-go grid of ``path`` in ``wind`` for the MPPI term (exit: the final waypoint's
+    look-ahead circle). Raises :class:`ConfigError` where the grid would exceed ``max_cells``.
+    (:func:`~mppi_guidance_ros.core.value_batch.value_grids_cuda` computes many at once on a GPU: the same grids.)"""
+    check_grid_size(path, settings)
     sol = minimax_value(path, wind, airspeed, a_max, final_circle(path, look_ahead), settings.cell,
                         settings.heading_cell, settings.margin, settings.distance_weight, settings.max_time,
-                        tol=1e-4, xp=xp)
-    J = sol.J
-    cap = float(settings.margin)
-    J = xp.where(J >= BIG, cap, J).astype(xp.float32)   # (the iteration keeps J <= BIG)
-    return ValueGrid(J, float(sol.xs[0]), float(sol.ys[0]), settings.cell, J.shape[0], cap,
-                     (float(wind[0]), float(wind[1])), path.waypoints.copy(), sol.iterations, sol.seconds,
-                     sol.converged)
+                        tol=GRID_TOL, xp=xp)
+    J = xp.where(sol.J >= BIG, float(settings.margin), sol.J).astype(xp.float32)   # (the iteration keeps J <= BIG)
+    return grid_of(J, float(sol.xs[0]), float(sol.ys[0]), path, wind, settings, sol.iterations, sol.seconds,
+                   sol.converged)
+
+
+def grid_of(J, x0: float, y0: float, path, wind, settings: CostToGoSettings, iterations: int, seconds: float,
+            converged: bool) -> ValueGrid:
+    """The :class:`ValueGrid` of a solved iteration: ``J`` (P, nx, ny) float32 with the unreachable values at the
+    cap (``margin``), its origin ``(x0, y0)``."""
+    return ValueGrid(J, x0, y0, settings.cell, J.shape[0], float(settings.margin), (float(wind[0]), float(wind[1])),
+                     path.waypoints.copy(), iterations, seconds, converged)
 
 
 def _same_path(a, b) -> bool:

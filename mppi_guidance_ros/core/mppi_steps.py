@@ -70,12 +70,20 @@ class GridMemo:
     With ``threads`` > 1 a grid is computed on a thread (:data:`GRID_THREADS` of them, shared by every memo;
     the value iteration's sweeps run without the GIL) and the call returns what waits for it
     (``result()``): the provider hands it out ``cost_to_go.delay`` later, so the many grids a batch asks for
-    in one step compute side by side, and each is the grid a serial computation gives."""
+    in one step compute side by side, and each is the grid a serial computation gives.
 
-    def __init__(self, size: int = 32, threads: int = 1):
-        self.size, self.threads = int(size), int(threads)
+    With ``device="cuda"`` a grid is computed on the GPU (:func:`~mppi_guidance_ros.core.value_batch.value_grids_cuda`,
+    the same grid): the call returns what computes it when asked (``result()``), and that computes every grid
+    requested since the last such call in one batch."""
+
+    def __init__(self, size: int = 32, threads: int = 1, device: str = "cpu"):
+        if device not in ("cpu", "cuda"):
+            raise ValueError(f"GridMemo device: expected cpu or cuda, got {device!r}")
+        self.size, self.threads, self.device = int(size), int(threads), device
         self._grids = OrderedDict()
+        self._queue = []          # (device cuda) the requests not computed yet: _Deferred
         self.hits = self.misses = 0
+        self.batches = []         # (device cuda) the grids of each batch computed
 
     def __call__(self, waypoints, wind, airspeed, a_max, look_ahead, settings):
         wp = np.ascontiguousarray(waypoints, dtype=float)
@@ -84,7 +92,10 @@ class GridMemo:
         hit = self._grids.get(key)
         if hit is None:
             self.misses += 1
-            if self.threads > 1:
+            if self.device == "cuda":
+                hit = _Deferred((wp, wind, airspeed, a_max, look_ahead, settings), self)
+                self._queue.append(hit)
+            elif self.threads > 1:
                 hit = _pool(self.threads).submit(_solve_job, wp, wind, airspeed, a_max, look_ahead, settings)
             else:
                 try:
@@ -97,11 +108,37 @@ class GridMemo:
         else:
             self.hits += 1
             self._grids.move_to_end(key)
-        if isinstance(hit, Future):
+        if isinstance(hit, (Future, _Deferred)):
             return _Copy(hit)
         if isinstance(hit, Exception):
             raise hit
         return copy.copy(hit)
+
+    def flush(self) -> None:
+        """Compute every request not computed yet, in one batch on the GPU (device ``cuda``)."""
+        queue, self._queue = self._queue, []
+        if not queue:
+            return
+        from .value_batch import value_grids_cuda  # noqa: PLC0415
+
+        for d, g in zip(queue, value_grids_cuda([d.job for d in queue])):
+            d.value = g
+        self.batches.append(len(queue))
+
+
+class _Deferred:
+    """A grid that the memo computes in its next batch (device ``cuda``): :meth:`result` runs the batch if it has
+    not run; a refusal (a :class:`ConfigError`) is raised, as the CPU computation raises it."""
+
+    def __init__(self, job, memo):
+        self.job, self.memo, self.value = job, memo, None
+
+    def result(self):
+        if self.value is None:
+            self.memo.flush()
+        if isinstance(self.value, Exception):
+            raise self.value
+        return self.value
 
 
 class _Copy:
@@ -134,11 +171,15 @@ class FlightSteps:
     since the reset, :class:`WarmUpRule`, flown acceleration, last command, plan smoother and cost-to-go provider
     (``cost_to_go_mode`` ``lockstep``: grids computed in the step, shared through one :class:`GridMemo`; ``worker``:
     each flight's own worker process, started with its provider, as a node's controller: real time), each as
-    :class:`~mppi_guidance_ros.core.mppi.MPPI` keeps them. ``airspeed``, ``look_ahead``: the batch's."""
+    :class:`~mppi_guidance_ros.core.mppi.MPPI` keeps them. ``airspeed``, ``look_ahead``: the batch's. ``grids``:
+    where lockstep grids compute (:class:`GridMemo`'s ``device``: ``cpu`` on threads, ``cuda`` batched on the
+    GPU; the same grids)."""
 
-    def __init__(self, n: int, config, cost, airspeed: float, look_ahead: float, cost_to_go_mode: str = "lockstep"):
+    def __init__(self, n: int, config, cost, airspeed: float, look_ahead: float, cost_to_go_mode: str = "lockstep",
+                 grids: str = "cpu"):
         self.n, self.config, self.cost = int(n), config, cost
         self.mode = cost_to_go_mode
+        self.grids = grids
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.steps = np.zeros(self.n, dtype=np.int64)
         self.iters = np.zeros(self.n, dtype=np.int64)   # the fused kernels' noise counter (Philox iterations)
@@ -148,7 +189,7 @@ class FlightSteps:
         c = config
         self.smoothers = [PlanSmoother(c.savgol_window, c.savgol_order) for _ in range(self.n)] \
             if c.savgol_window else None
-        self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if cost.cost_to_go else None
+        self.memo = self._memo() if cost.cost_to_go else None
         self.providers = [None] * self.n if cost.cost_to_go else None
 
     def update_config(self, config, cost) -> None:
@@ -163,8 +204,11 @@ class FlightSteps:
         self.cost = cost
         if want != have or config.a_max != c0.a_max:
             self.close()
-            self.memo = GridMemo(max(32, 2 * self.n), GRID_THREADS) if want is not None else None
+            self.memo = self._memo() if want is not None else None
             self.providers = [None] * self.n if want is not None else None
+
+    def _memo(self) -> GridMemo:
+        return GridMemo(max(32, 2 * self.n), GRID_THREADS, self.grids)
 
     def provider(self, f: int) -> ValueProvider:
         p = self.providers[f]

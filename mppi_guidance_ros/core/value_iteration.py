@@ -79,17 +79,34 @@ def _fused_tables(moves, P: int, eps_dt):
     return eps, i0, j0, w[0], w[1], w[2], w[3], shift
 
 
-def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
-                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
-                  xp=np, watch=None, settle_time=None) -> ValueSolution:
-    """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
+@dataclass
+class SweepProblem:
+    """What every sweep of one grid's value iteration reads (:func:`sweep_problem`): the grid's points ``xs``,
+    ``ys``, the path distance ``d`` (nx, ny) and the exit set ``ex`` (nx, ny) on them, ``P`` heading cells of
+    ``dpsi``, the step ``dt``, the controls' ``moves`` (as :class:`ValueSolution`'s), the padding ``B`` [cells]
+    that holds every move, the distance charge of one step per heading cell ``eps_dt`` (P,) (``None``: no charge)
+    and the iteration limit ``max_it``."""
 
-    ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
-    holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
-    when no value moves by more than ``tol``, after ``max_time`` seconds of flight, or (``watch`` a
-    state ``(x, y, psi)`` on the heading grid and ``settle_time`` [s]) when that state's value has
-    not moved for ``settle_time`` seconds of flight."""
-    t0 = time.perf_counter()
+    xs: np.ndarray
+    ys: np.ndarray
+    d: np.ndarray
+    ex: np.ndarray
+    P: int
+    dpsi: float
+    dt: float
+    moves: list
+    B: int
+    eps_dt: np.ndarray | None
+    max_it: int
+
+    def tables(self):
+        """The fused sweep's per-control, per-heading tables (:func:`_fused_tables`)."""
+        return _fused_tables(self.moves, self.P, self.eps_dt)
+
+
+def sweep_problem(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
+                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0) -> SweepProblem:
+    """The grid, distances, exit set and moves of :func:`minimax_value`'s iteration (its arguments)."""
     wx, wy = float(wind[0]), float(wind[1])
     xs, ys = grid_axes(path, cell, margin)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
@@ -104,16 +121,34 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
         dx, dy, _ = step(np.zeros(P), np.zeros(P), psis, m * a_max / 2, wx, wy, airspeed, dt)
         moves.append((m, dx / cell, dy / cell))
     B = int(math.ceil((airspeed + math.hypot(wx, wy)) * dt / cell)) + 2
-    nx, ny = X.shape
-    dg = xp.asarray(d)
-    exg = xp.asarray(ex)
+    # the charge of one step: epsilon times the ground distance flown (heading cell k, constant wind)
+    vg = np.hypot(airspeed * np.cos(psis) + wx, airspeed * np.sin(psis) + wy)
+    eps_dt = (distance_weight * dt) * vg if distance_weight else None
+    return SweepProblem(xs, ys, d, ex, P, dpsi, dt, moves, B, eps_dt, int(max_time / dt))
+
+
+def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
+                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0, tol: float = 1e-5,
+                  xp=np, watch=None, settle_time=None) -> ValueSolution:
+    """Value iteration of ``J`` (module docstring) for ``path`` in the constant ``wind`` ``(w_x, w_y)``.
+
+    ``exit_mask(X, Y)`` gives the exit set on the grid's points (boolean, NumPy). Iteration ``n``
+    holds the best over flights that reach the exit within ``n`` steps, so values only fall; it stops
+    when no value moves by more than ``tol``, after ``max_time`` seconds of flight, or (``watch`` a
+    state ``(x, y, psi)`` on the heading grid and ``settle_time`` [s]) when that state's value has
+    not moved for ``settle_time`` seconds of flight."""
+    t0 = time.perf_counter()
+    pb = sweep_problem(path, wind, airspeed, a_max, exit_mask, cell, heading_cell_deg, margin, distance_weight,
+                       max_time)
+    xs, ys, P, dpsi, dt, moves, B = pb.xs, pb.ys, pb.P, pb.dpsi, pb.dt, pb.moves, pb.B
+    nx, ny = pb.d.shape
+    dg = xp.asarray(pb.d)
+    exg = xp.asarray(pb.ex)
     J = xp.full((P, nx, ny), BIG)
     J[:, exg] = dg[exg]
     Jp = xp.full((P, nx + 2 * B, ny + 2 * B), BIG)
     T = xp.where(exg[None], 0, 1 << 30).astype(xp.int32) * xp.ones((P, 1, 1), dtype=xp.int32)
-    # the charge of one step: epsilon times the ground distance flown (heading cell k, constant wind)
-    vg = np.hypot(airspeed * np.cos(psis) + wx, airspeed * np.sin(psis) + wy)
-    eps_dt = xp.asarray((distance_weight * dt) * vg)[:, None, None] if distance_weight else None
+    eps_dt = None if pb.eps_dt is None else xp.asarray(pb.eps_dt)[:, None, None]
     k0 = None
     if watch is not None:
         k0 = int(round(watch[2] / dpsi)) % P
@@ -123,7 +158,7 @@ def minimax_value(path, wind, airspeed: float, a_max: float, exit_mask, cell: fl
     if fused:   # the same sweep as one fused loop (core/jit/value_sweep.py): the same grid to the last bit
         sw = _fused_tables(moves, P, eps_dt)
         new = np.empty_like(J)
-    for it in range(1, int(max_time / dt) + 1):
+    for it in range(1, pb.max_it + 1):
         Jp[:, B:B + nx, B:B + ny] = J
         if fused:
             change = float(sweep(Jp, J, new, T, dg, exg, *sw, B, BIG, it))

@@ -78,12 +78,14 @@ class CudaBatchedMPPI:
     ``KEPT_SMEM_MAX`` bytes per block, as the single-flight kernel's ``noise='auto'``).
     ``specialize`` (default): compile the kernel with only the cost's terms (``MPPI_TERMS``; one
     compile per set of terms; -12 % step time for eq. 12's cost on an H100). ``defines``,
-    ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``).
+    ``fast_math``: benchmarks' A/B variants of the source (``mppi_fused.cu``). ``grids``: where the cost-to-go
+    grids compute in lockstep (``cuda``: batched on this device, :mod:`~mppi_guidance_ros.core.value_batch`;
+    ``cpu``: on threads; the same grids).
     """
 
     def __init__(self, configs, seeds, cost, path, airspeed: float, look_ahead: float, block: int | None = None,
                  keep: bool | None = None, defines: tuple = (), fast_math: bool = False,
-                 specialize: bool = True, cost_to_go_mode: str = "lockstep"):
+                 specialize: bool = True, cost_to_go_mode: str = "lockstep", grids: str = "cuda"):
         import cupy as cp  # noqa: PLC0415
 
         from ..backend import cuda_status  # noqa: PLC0415
@@ -155,7 +157,7 @@ class CudaBatchedMPPI:
         self._res_host = np.frombuffer(self._res_mem, np.float32, F * (N + 4)).reshape(F, N + 4)
         self._act_mem = cp.cuda.alloc_pinned_memory(F * 4)
         self._act_host = np.frombuffer(self._act_mem, np.int32, F)
-        self.steps = FlightSteps(F, c0, cost, airspeed, look_ahead, cost_to_go_mode)
+        self.steps = FlightSteps(F, c0, cost, airspeed, look_ahead, cost_to_go_mode, grids)
         self._fg_mem = cp.cuda.alloc_pinned_memory(F * FGRID_DTYPE.itemsize)
         self._fg_host = np.frombuffer(self._fg_mem, FGRID_DTYPE, F)
         self._fg_host[:] = np.zeros(F, FGRID_DTYPE)
