@@ -172,3 +172,18 @@ def test_a_gpu_grid_memo_hands_out_the_cpu_memos_grids_and_computes_a_steps_requ
     assert gpu.batches == [4]
     with pytest.raises(ConfigError, match="max_cells"):
         gpu(*_jobs()[5]).result()
+
+
+def test_the_hosts_grid_descriptor_is_the_kernels_struct():
+    """``GRID_DTYPE`` (what the host writes) has the fields of ``struct VIGrid`` in its order and C types."""
+    import re  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.value_batch import GRID_DTYPE  # noqa: PLC0415
+
+    body = re.search(r"struct VIGrid \{(.*?)\};", open(SRC, encoding="utf-8").read(), re.S).group(1)
+    fields = []
+    for decl in re.findall(r"^\s*(long long|int)\s+([^;]+);", body, re.M):
+        fields += [(n.strip(), decl[0]) for n in decl[1].split(",")]
+    ctype = {"long long": np.dtype(np.int64), "int": np.dtype(np.int32)}
+    assert [(n, ctype[t]) for n, t in fields] == [(n, GRID_DTYPE[n]) for n in GRID_DTYPE.names]
+    assert GRID_DTYPE.itemsize == sum(ctype[t].itemsize for _, t in fields)
