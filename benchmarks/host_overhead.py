@@ -10,7 +10,9 @@ trapezoid, a warm-up of 50 steps left out):
 * ``solve``: the backend's own call (inputs written, launch, wait, the result read back);
 * ``command``: ``MPPI.command`` (the solve, the warm-up rule, the prediction of the optimal trajectory, the result);
 * ``closed_loop``: one control step of ``run_closed_loop`` (the paper's 10-s trapezoid flight: command, simulator,
-  target, observer and recorder), its wall time over its control steps;
+  target, observer and recorder), the wall time of its steps over its control steps; beside it the flight's whole
+  wall time and what of it is not its steps (the controller's construction, its first compilation and set-up, the
+  scoring);
 
 and the difference of each from the one before it, plus the functions that take the most time inside
 ``MPPI.command`` (cProfile, total time). Writes ``host_overhead.json`` and ``.md`` under ``--out``.
@@ -120,8 +122,9 @@ def measure(backend, run_key, size, steps, device):
     scn2 = dataclasses.replace(scn, duration=10.0, sim_dt=run.mppi.control_dt)
     res = run_closed_loop(scn2, run, device=device, seed=0, backend=backend, keep_predictions=0)
     calls = max(1, len(res.series["t"]))
-    out["closed_loop_ms"] = 1e3 * res.wall_time_s / calls
-    out["closed_loop_s"] = res.wall_time_s
+    out["closed_loop_ms"] = 1e3 * res.loop_time_s / calls      # the steps alone
+    out["closed_loop_s"] = res.wall_time_s                     # the flight: construction, steps and scoring
+    out["closed_loop_setup_s"] = res.wall_time_s - res.loop_time_s
     m.close()
     return out
 
@@ -145,7 +148,8 @@ def main(argv=None):
                 rows.append(r)
                 print(f"{r['backend']:6s} {size:4s} {run_key:16s} device {r['device_ms']:.3f}  solve "
                       f"{r['solve_ms']:.3f}  command {r['command_ms']:.3f}  closed loop {r['closed_loop_ms']:.3f} ms "
-                      f"per step ({r['closed_loop_s']:.2f} s for 10 s)", flush=True)
+                      f"per step ({r['closed_loop_s']:.2f} s for 10 s, {r['closed_loop_setup_s']:.2f} s of it not in the steps)",
+                      flush=True)
     info = {"date": time.strftime("%Y-%m-%d"), "gpu": None}
     if cuda_status()[0]:
         import cupy as cp  # noqa: PLC0415
@@ -155,12 +159,14 @@ def main(argv=None):
         json.dump({"info": info, "rows": rows}, fh, indent=1)
     with open(os.path.join(a.out, "host_overhead.md"), "w", encoding="utf-8") as fh:
         fh.write(f"# Host overhead of one control step ({info['date']}, GPU: {info['gpu']})\n\n")
-        fh.write("| backend | sizes | run | device | solve (+host) | command (+host) | closed loop step (+host) |\n")
-        fh.write("|---|---|---|---|---|---|---|\n")
+        fh.write("| backend | sizes | run | device | solve (+host) | command (+host) | closed loop step (+host) | "
+                 "10-s flight [s] (not in its steps) |\n")
+        fh.write("|---|---|---|---|---|---|---|---|\n")
         for r in rows:
             d, s, c, cl = r["device_ms"], r["solve_ms"], r["command_ms"], r["closed_loop_ms"]
             fh.write(f"| {r['backend']} | {r['size']} (K {r['K']}, N {r['N']}) | {r['run']} | {d:.3f} | {s:.3f} "
-                     f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) |\n")
+                     f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) | {r['closed_loop_s']:.3f} "
+                     f"({r['closed_loop_setup_s']:.3f}) |\n")
         for r in rows:
             fh.write(f"\n## {r['backend']} {r['size']} {r['run']}: MPPI.command, 500 steps\n\n```\n{r['profile']}```\n")
 

@@ -477,3 +477,23 @@ def test_a_segment_below_the_minimum_length_is_refused_and_a_short_one_warned():
     assert MIN_SEGMENT == 1e-3
     scn = parse_scenario(_tiny(waypoints=[[0.0, 0.0], [20.0, 0.0], [20.0, 0.05], [20.0, 20.0]]))
     assert len(scn.warnings) == 1 and "shorter than one step of flight" in scn.warnings[0]
+
+
+def test_a_flights_wall_time_separates_its_steps_from_the_set_up_and_the_scoring(monkeypatch):
+    """``loop_time_s`` is the steps alone: a slow controller construction and a slow scoring count in
+    ``wall_time_s`` and not in it."""
+    import dataclasses  # noqa: PLC0415
+
+    from mppi_guidance_ros.core import runner  # noqa: PLC0415
+
+    scn = dataclasses.replace(load_scenario("trapezoid_pursuit"), duration=1.0)
+    run = scn.run("pursuit")
+    make = runner.make_controller
+
+    def slow_make(*a, **kw):
+        time.sleep(0.3)
+        return make(*a, **kw)
+
+    monkeypatch.setattr(runner, "make_controller", slow_make)
+    res = runner.run_closed_loop(scn, run)
+    assert 0.0 < res.loop_time_s < 0.3 <= res.wall_time_s - res.loop_time_s

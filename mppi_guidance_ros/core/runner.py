@@ -135,6 +135,8 @@ class RunResult:
     predictions: list = field(repr=False, default_factory=list)
     cost_to_go: dict | None = field(repr=False, default=None)  # the grids of the cost_to_go term, if any
     smoothness: dict = field(repr=False, default_factory=dict)  # core.smoothness.SMOOTHNESS_METRICS of the command
+    loop_time_s: float | None = field(repr=False, default=None)  # of wall_time_s: the steps alone (run_closed_loop;
+    # the rest is the controller's construction, its first solve's compilation and set-up, and the scoring)
 
     SUMMARY_KEYS = ("name", "controller", "cost_sum", "completed", "time_to_complete", "max_cross_track_error",
                     "mean_cross_track_error", "max_abs_accel", "wall_time_s", "mppi_ms_per_iteration")
@@ -197,6 +199,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
         progress(0.0)
     accel, completed, t_done = 0.0, False, None
     ctrl_calls = 0
+    loop0 = time.perf_counter()
     for k in range(n_steps):
         t = sim.t
         state = sim.state.copy()
@@ -228,9 +231,11 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
             ndo.update(new[0], new[1], new[2], sim.t)
         if progress is not None and k % 50 == 0:
             progress((k + 1) / n_steps)
+    loop_s = time.perf_counter() - loop0
     if progress is not None:
         progress(1.0)
     res = rec.result(run.name, run.controller, completed, t_done, time.perf_counter() - wall0)
+    res.loop_time_s = loop_s
     if isinstance(controller, MPPI) and controller.cost_to_go is not None:
         res.cost_to_go = controller.cost_to_go.report()
     return res
