@@ -12,7 +12,7 @@ shows their mean (the shards are of one size to within a flight).
 
 Without ``--address`` a local Ray instance with ``--workers`` CPUs (and the GPUs Ray finds) starts for the run and
 stops after it; with ``--address`` (``auto``, or ``host:port`` of a running cluster's head) the cluster's workers fly
-the shards, each with this package installed (docs/RESULTS.md, "Campaigns on Ray").
+the shards, each with this package installed (docs/RAY.md).
 
 ``MPPI_CAMPAIGN_RAY_KILL_ONCE=DIR`` (fault injection, for tests): the first shard to start, on finding no marker
 file in DIR, writes one and kills its own worker process (SIGKILL), as an outside kill would.
