@@ -1,9 +1,10 @@
 """The cost-to-go grids computed many at once on the GPU (core/value_batch.py, core/kernels/value_sweep.cu) are the
 CPU's grids to the last bit.
 
-* Everywhere g++ is: the kernel's per-cell and per-grid arithmetic (``vi_cell``, ``vi_decide``) compiled on the host
-  with ``-ffp-contract=off`` (as the device build's ``--fmad=false``), iterated as the kernel iterates (two buffers,
-  the decision after each sweep), equals :func:`minimax_value`'s values and iteration count bit for bit.
+* Everywhere g++ is: the kernel's per-point, per-cell and per-grid arithmetic (``vi_point``, ``vi_cell``,
+  ``vi_decide``) compiled on the host with ``-ffp-contract=off`` (as the device build's ``--fmad=false``), iterated as
+  the kernel iterates (two buffers, the decision after each sweep), equals the CPU's path distances and exit set and
+  :func:`minimax_value`'s values and iteration count bit for bit.
 * On a CUDA device: :func:`value_grids_cuda` equals :func:`value_grid` grid by grid (values, iterations, convergence,
   refusals), however the requests are split into calls and however often the loop looks at its grids; a
   :class:`GridMemo` on the GPU hands out the CPU memo's grids.
@@ -40,19 +41,23 @@ _HARNESS = r"""
 #include <vector>
 #include KERNEL
 int main() {
-  int P, nx, ny, C, max_it; double tol, big;
-  if (scanf("%d %d %d %d %d %lf %lf", &P, &nx, &ny, &C, &max_it, &tol, &big) != 7) return 1;
+  int P, nx, ny, C, max_it, M; double tol, big, fx, fy, r2;
+  if (scanf("%d %d %d %d %d %d %lf %lf %lf %lf %lf", &P, &nx, &ny, &C, &max_it, &M, &tol, &big, &fx, &fy, &r2) != 11)
+    return 1;
   const int n2 = nx * ny, n = P * n2, CP = C * P;
+  std::vector<double> xs(nx), ys(ny), sx(M), sy(M), dx(M), dy(M), len(M);
+  for (auto* a : {&xs, &ys, &sx, &sy, &dx, &dy, &len}) for (auto& v : *a) scanf("%lf", &v);
   std::vector<double> dg(n2), eps(P), w00(CP), w10(CP), w01(CP), w11(CP);
   std::vector<unsigned char> ex(n2); std::vector<int> i0(CP), j0(CP), shift(C);
-  for (auto& v : dg) scanf("%lf", &v);
-  for (auto& v : ex) { int b; scanf("%d", &b); v = (unsigned char)b; }
+  for (int i = 0; i < nx; ++i) for (int j = 0; j < ny; ++j)
+    vi_point(sx.data(), sy.data(), dx.data(), dy.data(), len.data(), M, xs[i], ys[j], fx, fy, r2, &dg[i * ny + j],
+             &ex[i * ny + j]);
   for (auto& v : eps) scanf("%lf", &v);
   for (auto& v : i0) scanf("%d", &v);
   for (auto& v : j0) scanf("%d", &v);
   for (auto* w : {&w00, &w10, &w01, &w11}) for (auto& v : *w) scanf("%lf", &v);
   for (auto& v : shift) scanf("%d", &v);
-  VIGrid G = {0, 0, P, nx, ny, 0, 0, max_it, max_it > 0 ? 0 : 2, 0};
+  VIGrid G = {0, 0, P, nx, ny, 0, 0, max_it, max_it > 0 ? 0 : 2, 0, 0, M, 0, 0};
   VITables t = {i0.data(), j0.data(), w00.data(), w10.data(), w01.data(), w11.data(), shift.data(), C};
   std::vector<double> A(n), B(n);
   for (int q = 0; q < n; ++q) A[q] = ex[q % n2] ? dg[q % n2] : big;
@@ -69,6 +74,7 @@ int main() {
   }
   const std::vector<double>& J = (G.iters & 1) ? B : A;
   printf("%d %d\n", G.iters, G.state);
+  for (int q = 0; q < n2; ++q) printf("%a %d\n", dg[q], (int)ex[q]);
   for (int q = 0; q < n; ++q) printf("%a\n", J[q]);
   return 0;
 }
@@ -102,13 +108,19 @@ def test_the_kernels_arithmetic_compiled_on_the_host_is_the_cpu_value_iteration_
     def line(a, fmt=repr):
         return " ".join(fmt(v) for v in np.asarray(a).ravel().tolist())
 
-    text = "\n".join([f"{pb.P} {nx} {ny} {len(shift)} {pb.max_it} {GRID_TOL!r} {BIG!r}", line(pb.d),
-                      line(pb.ex.astype(int), str), line(eps), line(i0, str), line(j0, str),
+    fx, fy = (float(v) for v in path.waypoints[-1])
+    text = "\n".join([f"{pb.P} {nx} {ny} {len(shift)} {pb.max_it} {path.n_segments} {GRID_TOL!r} {BIG!r} {fx!r} "
+                      f"{fy!r} {LOOK * LOOK!r}", line(pb.xs), line(pb.ys), line(path.start[:, 0]),
+                      line(path.start[:, 1]), line(path.direction[:, 0]), line(path.direction[:, 1]),
+                      line(path.length), line(eps), line(i0, str), line(j0, str),
                       line(w00), line(w10), line(w01), line(w11), line(shift, str)])
     res = subprocess.run([str(tmp_path / "h")], input=text, capture_output=True, text=True, check=True, timeout=300)
     head, *vals = res.stdout.split("\n")
     iters, state = (int(v) for v in head.split())
-    J = np.array([float.fromhex(v) for v in vals if v], dtype=np.float64).reshape(pb.P, nx, ny)
+    pts = [v.split() for v in vals[:nx * ny]]
+    assert np.array_equal(np.array([float.fromhex(a) for a, _ in pts]).reshape(nx, ny), pb.d)   # Path.distance
+    assert np.array_equal(np.array([int(b) for _, b in pts], dtype=bool).reshape(nx, ny), pb.ex)   # final_circle
+    J = np.array([float.fromhex(v) for v in vals[nx * ny:] if v], dtype=np.float64).reshape(pb.P, nx, ny)
     assert iters == ref.iterations and (state == 1) == ref.converged
     assert np.array_equal(J, np.asarray(ref.J))
     if case == 3:

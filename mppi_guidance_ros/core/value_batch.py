@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .cost_to_go import GRID_TOL, check_grid_size, final_circle, grid_of
+from .cost_to_go import GRID_TOL, check_grid_size, grid_of
 from .validation import ConfigError
 from .value_iteration import BIG, sweep_problem
 
@@ -29,7 +29,8 @@ MAX_BATCH_CELLS = 1 << 27  # cells of one call's grids on the device at once (tw
 THREADS = 256
 GRID_DTYPE = np.dtype([("off", np.int64), ("off2", np.int64), ("P", np.int32), ("nx", np.int32),
                        ("ny", np.int32), ("tab", np.int32), ("eps", np.int32), ("max_it", np.int32),
-                       ("state", np.int32), ("iters", np.int32)])   # struct VIGrid
+                       ("state", np.int32), ("iters", np.int32), ("seg", np.int32), ("nseg", np.int32),
+                       ("xo", np.int32), ("yo", np.int32)])   # struct VIGrid
 _MODULE = {}
 
 
@@ -63,12 +64,13 @@ class _Problem:
 
         self.path, self.wind, self.settings = Path(np.asarray(waypoints, dtype=float)), wind, settings
         check_grid_size(self.path, settings)
-        self.pb = sweep_problem(self.path, wind, airspeed, a_max, final_circle(self.path, look_ahead),
-                                settings.cell, settings.heading_cell, settings.margin, settings.distance_weight,
-                                settings.max_time)
+        self.pb = sweep_problem(self.path, wind, airspeed, a_max, None, settings.cell, settings.heading_cell,
+                                settings.margin, settings.distance_weight, settings.max_time, distances=False)
         self.tables = self.pb.tables()   # eps (P,), i0, j0 (C, P), w00, w10, w01, w11 (C, P), shift (C,)
-        nx, ny = self.pb.d.shape
-        self.n2, self.n = nx * ny, self.pb.P * nx * ny
+        self.nx, self.ny = len(self.pb.xs), len(self.pb.ys)
+        self.n2, self.n = self.nx * self.ny, self.pb.P * self.nx * self.ny
+        # the exit set (final_circle): within the look-ahead of the final waypoint
+        self.fin = (*(float(v) for v in self.path.waypoints[-1]), float(look_ahead) * float(look_ahead))
 
 
 def value_grids_cuda(jobs, check_every: int = CHECK_EVERY, max_cells: int = MAX_BATCH_CELLS) -> list:
@@ -103,23 +105,29 @@ def _solve(chunk, out, check_every: int) -> None:
     G = len(chunk)
     C = len(chunk[0][1].tables[-1])
     meta = np.zeros(G, GRID_DTYPE)
-    off = off2 = tab = epo = 0
+    off = off2 = tab = epo = seg = xo = yo = 0
     for g, (_, p) in enumerate(chunk):
         if len(p.tables[-1]) != C or not np.array_equal(p.tables[-1], chunk[0][1].tables[-1]):
             raise ValueError("value_grids_cuda: every grid of a call must take the same controls")
-        nx, ny = p.pb.d.shape
-        meta[g] = (off, off2, p.pb.P, nx, ny, tab, epo, p.pb.max_it, 0 if p.pb.max_it > 0 else 2, 0)
+        ns = p.path.n_segments
+        meta[g] = (off, off2, p.pb.P, p.nx, p.ny, tab, epo, p.pb.max_it, 0 if p.pb.max_it > 0 else 2, 0, seg, ns,
+                   xo, yo)
         off, off2, tab, epo = off + p.n, off2 + p.n2, tab + C * p.pb.P, epo + p.pb.P
-    dg = np.concatenate([p.pb.d.ravel() for _, p in chunk])
-    ex = np.concatenate([p.pb.ex.ravel() for _, p in chunk]).astype(np.uint8)
+        seg, xo, yo = seg + ns, xo + p.nx, yo + p.ny
+    axes = [cp.asarray(np.concatenate([getattr(p.pb, a) for _, p in chunk])) for a in ("xs", "ys")]
+    segs = [cp.asarray(np.concatenate([a(p.path) for _, p in chunk])) for a in (
+        lambda q: q.start[:, 0], lambda q: q.start[:, 1], lambda q: q.direction[:, 0], lambda q: q.direction[:, 1],
+        lambda q: q.length)]
+    fin = cp.asarray(np.array([p.fin for _, p in chunk], dtype=np.float64).ravel())
     eps = np.concatenate([p.tables[0] for _, p in chunk])
     # the (control, heading) tables of grid g start at its tab: control c, heading k at tab + c P + k
     tabs = [np.concatenate([p.tables[t].ravel() for _, p in chunk]) for t in range(1, 7)]
     m = _module()
-    sweep, finish, init, outk = (m.get_function(n) for n in ("vi_sweep", "vi_finish", "vi_init", "vi_out"))
+    prep, sweep, finish, init, outk = (m.get_function(n) for n in ("vi_prep", "vi_sweep", "vi_finish", "vi_init",
+                                                                   "vi_out"))
     top = int(meta["max_it"].max())
     d_meta = cp.asarray(meta.view(np.uint8))
-    d_dg, d_ex, d_eps = cp.asarray(dg), cp.asarray(ex), cp.asarray(eps)
+    d_dg, d_ex, d_eps = cp.empty(int(off2), dtype=cp.float64), cp.empty(int(off2), dtype=cp.uint8), cp.asarray(eps)
     d_i0, d_j0 = (cp.asarray(a.astype(np.int32)) for a in tabs[:2])
     d_w = [cp.asarray(a.astype(np.float64)) for a in tabs[2:]]
     d_shift = cp.asarray(np.asarray(chunk[0][1].tables[-1], dtype=np.int32))
@@ -129,6 +137,8 @@ def _solve(chunk, out, check_every: int) -> None:
     alive = cp.zeros(top + 2, dtype=cp.int32)
     bx = max(1, min(1024, -(-int((meta["P"].astype(np.int64) * meta["nx"] * meta["ny"]).max()) // (THREADS * 4))))
     big = np.float64(BIG)
+    bx2 = max(1, min(1024, -(-int((meta["nx"].astype(np.int64) * meta["ny"]).max()) // THREADS)))
+    prep((bx2, G), (THREADS,), (d_dg, d_ex, *axes, *segs, fin, d_meta))
     init((bx, G), (THREADS,), (A, d_dg, d_ex, d_meta, big))
     tol = np.float64(GRID_TOL)
     for it in range(1, top + 1):
@@ -144,7 +154,7 @@ def _solve(chunk, out, check_every: int) -> None:
     meta = d_meta.get().view(GRID_DTYPE)
     share = (time.perf_counter() - t0) / G
     for g, (q, p) in enumerate(chunk):
-        P, nx, ny = p.pb.P, *p.pb.d.shape
+        P, nx, ny = p.pb.P, p.nx, p.ny
         J = host[int(meta["off"][g]):int(meta["off"][g]) + p.n].reshape(P, nx, ny).copy()
         out[q] = grid_of(J, float(p.pb.xs[0]), float(p.pb.ys[0]), p.path, p.wind, p.settings,
                          int(meta["iters"][g]), share, bool(meta["state"][g] == 1))

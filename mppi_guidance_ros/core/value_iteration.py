@@ -63,20 +63,16 @@ def grid_axes(path, cell: float, margin: float):
 
 def _fused_tables(moves, P: int, eps_dt):
     """The fused sweep's per-control, per-heading tables: whole-cell moves, bilinear weights (the NumPy sweep's
-    products), heading shifts and the distance charge per heading."""
-    C = len(moves)
-    i0, j0 = np.zeros((C, P), dtype=np.int64), np.zeros((C, P), dtype=np.int64)
-    w = [np.zeros((C, P)) for _ in range(4)]
-    shift = np.zeros(C, dtype=np.int64)
-    for c, (m, ax, ay) in enumerate(moves):
-        shift[c] = m
-        for k in range(P):
-            i0[c, k], j0[c, k] = int(math.floor(ax[k])), int(math.floor(ay[k]))
-            fx, fy = ax[k] - i0[c, k], ay[k] - j0[c, k]
-            w[0][c, k], w[1][c, k] = (1 - fx) * (1 - fy), fx * (1 - fy)
-            w[2][c, k], w[3][c, k] = (1 - fx) * fy, fx * fy
+    products, elementwise: the same float64 operations), heading shifts and the distance charge per heading."""
+    ax = np.array([m[1] for m in moves], dtype=np.float64).reshape(len(moves), P)
+    ay = np.array([m[2] for m in moves], dtype=np.float64).reshape(len(moves), P)
+    fi, fj = np.floor(ax), np.floor(ay)
+    fx, fy = ax - fi, ay - fj
+    w00, w10 = (1 - fx) * (1 - fy), fx * (1 - fy)
+    w01, w11 = (1 - fx) * fy, fx * fy
+    shift = np.array([m[0] for m in moves], dtype=np.int64)
     eps = np.zeros(P) if eps_dt is None else np.ascontiguousarray(np.asarray(eps_dt).reshape(P))
-    return eps, i0, j0, w[0], w[1], w[2], w[3], shift
+    return eps, fi.astype(np.int64), fj.astype(np.int64), w00, w10, w01, w11, shift
 
 
 @dataclass
@@ -105,13 +101,17 @@ class SweepProblem:
 
 
 def sweep_problem(path, wind, airspeed: float, a_max: float, exit_mask, cell: float, heading_cell_deg: float,
-                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0) -> SweepProblem:
-    """The grid, distances, exit set and moves of :func:`minimax_value`'s iteration (its arguments)."""
+                  margin: float, distance_weight: float = 0.0, max_time: float = 120.0,
+                  distances: bool = True) -> SweepProblem:
+    """The grid, distances, exit set and moves of :func:`minimax_value`'s iteration (its arguments); with
+    ``distances`` false ``d`` and ``ex`` are left ``None`` (the GPU computes them: core/value_batch.py)."""
     wx, wy = float(wind[0]), float(wind[1])
     xs, ys = grid_axes(path, cell, margin)
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
-    d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
-    ex = np.asarray(exit_mask(X, Y), dtype=bool)
+    d = ex = None
+    if distances:
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        d = path.distance(X.ravel(), Y.ravel()).reshape(X.shape)
+        ex = np.asarray(exit_mask(X, Y), dtype=bool)
     P = int(round(360.0 / heading_cell_deg))
     dpsi = 2 * math.pi / P
     dt = 2 * dpsi * airspeed / a_max          # a_max turns two heading cells per step

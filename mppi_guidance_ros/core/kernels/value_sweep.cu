@@ -36,6 +36,8 @@ struct VIGrid {
     int max_it;      // the iteration limit
     int state;       // 0 iterating, 1 converged, 2 stopped at max_it
     int iters;       // the iteration it stopped at
+    int seg, nseg;   // its path's first segment in the segment buffers, and how many
+    int xo, yo;      // its first x and y point in the axis buffers
 };
 
 struct VITables {   // the move tables of every grid, (control, heading) entries
@@ -84,6 +86,27 @@ VI_DEV double vi_cell(const VIGrid& G, const VITables& t, const double* src, con
     return x;
 }
 
+// The path distance and the exit set at the grid point (x, y): the CPU's Path.distance (each segment's
+// squared distance from the projection clipped to the segment, the least, its square root) and
+// final_circle's test (within r of the final waypoint (fx, fy); r2 = r r), in their operations.
+VI_DEV void vi_point(const double* sx, const double* sy, const double* dx, const double* dy, const double* len,
+                     int nseg, double x, double y, double fx, double fy, double r2, double* d,
+                     unsigned char* e) {
+    double best = 0.0;
+    for (int s = 0; s < nseg; ++s) {
+        const double rx = VI_SUB(x, sx[s]), ry = VI_SUB(y, sy[s]);
+        double t = VI_ADD(VI_MUL(rx, dx[s]), VI_MUL(ry, dy[s]));
+        t = t < 0.0 ? 0.0 : t;
+        t = t > len[s] ? len[s] : t;
+        const double ux = VI_SUB(rx, VI_MUL(t, dx[s])), uy = VI_SUB(ry, VI_MUL(t, dy[s]));
+        const double d2 = VI_ADD(VI_MUL(ux, ux), VI_MUL(uy, uy));
+        if (s == 0 || d2 < best) best = d2;
+    }
+    *d = sqrt(best);
+    const double ax = VI_SUB(x, fx), ay = VI_SUB(y, fy);
+    *e = VI_ADD(VI_MUL(ax, ax), VI_MUL(ay, ay)) <= r2 ? 1 : 0;
+}
+
 // What the CPU loop decides after the sweep of iteration it with the largest change cmax.
 VI_DEV void vi_decide(VIGrid& G, double cmax, double tol, int it) {
     if (cmax < tol) {
@@ -96,6 +119,22 @@ VI_DEV void vi_decide(VIGrid& G, double cmax, double tol, int it) {
 }
 
 #ifdef __CUDACC__
+
+// Every grid's path distances and exit set (vi_point at its points xs[xo + i], ys[yo + j]); fin: each grid's
+// final waypoint and squared exit radius (x, y, r2).
+extern "C" __global__ void vi_prep(double* dg, unsigned char* ex, const double* xs, const double* ys,
+                                   const double* sx, const double* sy, const double* dx, const double* dy,
+                                   const double* len, const double* fin, const VIGrid* grids) {
+    const VIGrid G = grids[blockIdx.y];
+    const double* f = fin + 3 * blockIdx.y;
+    const long long n2 = (long long)G.nx * G.ny;
+    for (long long q = (long long)blockIdx.x * blockDim.x + threadIdx.x; q < n2;
+         q += (long long)gridDim.x * blockDim.x) {
+        const int i = (int)(q / G.ny), j = (int)(q - (long long)i * G.ny);
+        vi_point(sx + G.seg, sy + G.seg, dx + G.seg, dy + G.seg, len + G.seg, G.nseg, xs[G.xo + i], ys[G.yo + j],
+                 f[0], f[1], f[2], dg + G.off2 + q, ex + G.off2 + q);
+    }
+}
 
 // The first values: the path distance on the exit set, BIG elsewhere (into buffer A).
 extern "C" __global__ void vi_init(double* A, const double* dg, const unsigned char* ex, const VIGrid* grids,
