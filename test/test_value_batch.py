@@ -34,7 +34,7 @@ LAP = [[0.0, 0.0], [30.0, 0.0], [30.0, 30.0], [0.0, 30.0], [0.0, 2.0]]
 CASES = [(TRAPEZOID, (7.0, 0.0), {}),
          (ZIGZAG, (0.0, 10.0), {}),
          (LAP, (-5.0, 4.0), {"distance_weight": 0.0}),
-         (TRAPEZOID, (3.0, -3.0), {"max_time": 1.0, "heading_cell": 30.0, "cell": 1.0})]
+         (TRAPEZOID, (3.0, -3.0), {"max_time": 5.0, "heading_cell": 30.0, "cell": 1.0})]
 
 _HARNESS = r"""
 #include <cstdio>
