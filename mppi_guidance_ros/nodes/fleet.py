@@ -58,6 +58,7 @@ from ..core.mppi_result import predict_trajectory
 from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_OK
 from .fleet_health import FleetHealth
+from .fleet_inputs import InputDrain, drain_enabled
 from .fleet_jit import JitVehicles
 from .latency import shift_sequence
 from .fleet_realtime import FleetRealtime
@@ -170,6 +171,17 @@ class FleetControl(FleetHealth):
             node.compile_backend("jit")
         self.rt = None               # real time (nodes/fleet_realtime.py)
         self._optimal_later = []     # real time: the optimal paths to publish once the worker's batch is done
+        use_sim_time = bool(node.get_parameter("use_sim_time").value)
+        self.realtime = p["mode"] == "realtime" or (p["mode"] == "auto" and not use_sim_time)
+        self.drain = InputDrain(node) if self.realtime and drain_enabled() else None   # inputs read at the tick
+        try:
+            self._build(node, p, vehicles)
+        except BaseException:
+            if self.drain is not None:
+                self.drain.close()
+            raise
+
+    def _build(self, node, p, vehicles) -> None:
         self.vehicles = [Vehicle(self, i, n) for i, n in enumerate(vehicles)]
         self.pending = {}            # index -> (ns, state, TargetState, wind, steady time)
         self.ticks = 0               # batched calls
@@ -181,8 +193,6 @@ class FleetControl(FleetHealth):
         self._failing = False
         node.device, node.backend = self.device, ("per-vehicle jit" if self.jit else
                                                   "batched " + ("kernel" if self.device == "cuda" else "array"))
-        use_sim_time = bool(node.get_parameter("use_sim_time").value)
-        self.realtime = p["mode"] == "realtime" or (p["mode"] == "auto" and not use_sim_time)
         if self.realtime:
             self.rt = FleetRealtime(self)
         if p["device"] == "auto" and self.device == "cpu":
@@ -550,6 +560,8 @@ class FleetControl(FleetHealth):
     def stop(self) -> None:
         if self.rt is not None:
             self.rt.stop()
+        if self.drain is not None:
+            self.drain.close()
         if self.jit:
             self.jit_vehicles.close()   # the vehicles' cost-to-go workers
         if self._steps is not None:

@@ -1,9 +1,10 @@
 """Fleet mode in real time (:mod:`.fleet`; ``mode: realtime``, or ``auto`` without ``use_sim_time``).
 
-A vehicle's due pose waits as its newest (a newer one replaces it, ``poses_dropped``), and a steady timer
-at ``control_dt`` hands the newest due pose of every vehicle to one worker thread for one batched solve
-(the executor keeps taking messages and running the watchdog); the commands are published from the
-executor thread when it is done. Each vehicle's solve starts from its pose predicted forward by the median
+Each tick (a steady timer at ``control_dt``) first reads every vehicle's inputs that came since the last one
+(:mod:`.fleet_inputs`: taken from the subscriptions, not executor callbacks); a vehicle's due pose waits as its
+newest (a newer one replaces it, ``poses_dropped``), and the tick hands the newest due pose of every vehicle to
+one worker thread for one batched solve (the executor keeps ticking and running the watchdog); the commands are
+published from the executor thread when it is done. Each vehicle's solve starts from its pose predicted forward by the median
 latency of its recent commands (``latency_compensation``), its warm start shifted by the control ticks
 since its last solve. Diagnostics: the tick's solve time, deadline misses (a command out later than
 ``control_dt`` after its pose), per-vehicle latency; WARN / ERROR as the single controller (docs/NODES.md,
@@ -42,17 +43,27 @@ class FleetRealtime:
         self.ticks_skipped = 0
         self.last_level = 0                   # the real-time level last published (a rise goes out at once)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._tick_timer = node.create_timer(node.config.control_dt, self._on_tick, clock=self._steady)
+        # (in every lifecycle state: while inactive the tick only takes the inputs and drops them, as gated
+        # callbacks do; nodes/fleet_inputs.py)
+        self._tick_timer = node.create_timer(node.config.control_dt, self._on_tick, clock=self._steady, always=True)
         self._tick_period = node.config.control_dt
 
     def _on_tick(self) -> None:
-        """Steady timer, executor thread: the newest due pose of every vehicle to the worker, one batch."""
+        """Steady timer, executor thread: every vehicle's inputs that came since the last tick (the fleet's
+        :class:`~.fleet_inputs.InputDrain`), then the newest due pose of every vehicle to the worker, one batch."""
         fleet = self.fleet
         if abs(self.node.config.control_dt - self._tick_period) > 1e-12:  # control_dt changed at run time
             self._tick_timer.cancel()
             self._tick_period = self.node.config.control_dt
-            self._tick_timer = self.node.create_timer(self._tick_period, self._on_tick, clock=self._steady)
+            self._tick_timer = self.node.create_timer(self._tick_period, self._on_tick, clock=self._steady,
+                                                      always=True)
+        if not self.node.active:   # lifecycle: nothing runs (the inputs that came are dropped)
+            if fleet.drain is not None:
+                fleet.drain.drain()
+            return
         self.worker.poll()
+        if fleet.drain is not None:
+            fleet.drain.drain()
         if not fleet.pending or self.worker.busy:
             return
         items = fleet.take_pending()

@@ -68,7 +68,9 @@ class StampSync:
 
 class GuidanceInputs:
     """Validated, stamp-synchronised inputs of a guidance node (odom, virtual_target and,
-    optionally, wind/estimate), and the command output.
+    optionally, wind/estimate), and the command output. With ``drain`` (a real-time fleet's
+    :class:`~.fleet_inputs.InputDrain`) the three streams are not executor callbacks: the fleet's
+    control tick reads them and calls the same handlers.
 
     A command for the pose stamped t is published (stamped t) only once the target and,
     if used, the wind estimate stamped t have arrived as well: the controller always uses
@@ -94,7 +96,7 @@ class GuidanceInputs:
 
     def __init__(self, node, on_inputs, use_wind: bool, map_frame: str, base_frame: str,
                  max_wind: Callable[[], float], on_recover: Callable[[], None] | None = None,
-                 input_depth: int | None = None):
+                 input_depth: int | None = None, drain=None):
         from geometry_msgs.msg import AccelStamped, PointStamped, Vector3Stamped  # noqa: PLC0415
         from nav_msgs.msg import Odometry  # noqa: PLC0415
         from std_msgs.msg import Bool  # noqa: PLC0415
@@ -151,10 +153,19 @@ class GuidanceInputs:
 
             qos = QoSProfile(history=STREAM_QOS.history, depth=int(input_depth), reliability=STREAM_QOS.reliability,
                              durability=STREAM_QOS.durability)
-        node.create_subscription(Odometry, "odom", self._on_odom, qos)
-        node.create_subscription(PointStamped, "virtual_target", self._on_target, qos)
-        if use_wind:
-            node.create_subscription(Vector3Stamped, "wind/estimate", self._on_wind, qos)
+        if drain is None:
+            node.create_subscription(Odometry, "odom", self._on_odom, qos)
+            node.create_subscription(PointStamped, "virtual_target", self._on_target, qos)
+            if use_wind:
+                node.create_subscription(Vector3Stamped, "wind/estimate", self._on_wind, qos)
+        else:  # real-time fleet: read at the control tick, raw, into the same handlers (nodes/fleet_inputs.py)
+            from . import cdr  # noqa: PLC0415
+
+            streams = [(Odometry, "odom", self._on_odom, cdr.odometry, "odom_rejected"),
+                       (PointStamped, "virtual_target", self._on_target, cdr.point_stamped, "target_rejected")]
+            if use_wind:
+                streams.append((Vector3Stamped, "wind/estimate", self._on_wind, cdr.vector3_stamped, "wind_rejected"))
+            drain.add(node, streams, qos)
         node.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
 
     NAMES = ("odom", "virtual_target", "wind_estimate")

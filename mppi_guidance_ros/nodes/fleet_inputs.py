@@ -1,0 +1,163 @@
+"""Fleet mode in real time (:mod:`.fleet_realtime`): each vehicle's ``odom``, ``virtual_target`` and ``wind/estimate``
+read at the control tick, not one executor callback per message.
+
+An :class:`InputDrain` creates those subscriptions on the node's handle (the node's namespace and remappings apply;
+they are the node's on the ROS graph) without registering them with the node, so that no executor waits on them or
+takes their messages: rclpy's executors walk every entity of a node on every wake-up, and a message taken by one
+costs tens of microseconds more to deserialize into Python objects. At the start of every tick, :meth:`InputDrain.drain`
+takes every message waiting in each of them raw (the serialized CDR bytes), reads the fields the inputs use
+(:mod:`.cdr`), and hands each, in the order of arrival (the middleware's receive times; each stream in its own order),
+to the vehicle's :class:`~.inputs.GuidanceInputs` handler that a callback would have called: the same checks, stamp
+rules, pairing and counters. A message that does not parse is counted as a rejected input of its stream, named in
+the log, and skipped. While the node is not active (``lifecycle``) the messages are taken and dropped, as the
+node's gated callbacks drop them. The subscriptions keep the real-time input depth (``RealtimeControl.INPUT_DEPTH``
+messages per stream: several ticks of inputs at the control rate); their QoS is checked against the graph's
+publishers as the node's own subscriptions are (``qos_incompatible``).
+
+``MPPI_FLEET_INPUTS=callbacks`` in the environment restores one executor callback per message (a comparison).
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.type_support import check_is_valid_msg_type
+
+from .cdr import CdrError
+from .conventions import qos_mismatch
+
+INPUTS_ENV = "MPPI_FLEET_INPUTS"   # "callbacks": the executor's per-message callbacks instead of the tick's drain
+
+
+def drain_enabled() -> bool:
+    """Whether real-time fleet inputs are read at the tick (the environment does not ask for callbacks)."""
+    return os.environ.get(INPUTS_ENV, "").strip().lower() != "callbacks"
+
+
+class _Stream:
+    """One drained subscription: its handle, the parser of its bytes and the handler of a parsed message."""
+
+    __slots__ = ("handle", "msg_type", "parse", "handler", "counters", "key", "name", "qos", "topic")
+
+    def __init__(self, handle, msg_type, parse, handler, counters, key, name, qos, topic):
+        self.handle, self.msg_type, self.parse, self.handler = handle, msg_type, parse, handler
+        self.counters, self.key, self.name, self.qos, self.topic = counters, key, name, qos, topic
+
+
+class InputDrain:
+    """The tick-read input subscriptions of a fleet node (module docstring)."""
+
+    def __init__(self, node):
+        self.node = node
+        self.groups: list[list[_Stream]] = []   # per vehicle: its streams (a tick merges them by arrival)
+        self.taken = 0                           # messages taken
+        self.malformed = 0                       # of which did not parse
+        self._closed = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._qos_timer = node.create_timer(node.qos_check_period, self.check_qos, clock=self._steady, always=True)
+
+    def add(self, view, streams, qos) -> None:
+        """One vehicle's streams ``[(msg_type, topic, handler, parse, counter key)]`` on ``view`` (its
+        :class:`~.fleet_vehicle.VehicleView`: relative topics get its name in front, its counters count)."""
+        group = []
+        try:
+            for msg_type, topic, handler, parse, key in streams:
+                name = view.topic(topic)
+                check_is_valid_msg_type(msg_type)   # (imports its type support)
+                node_handle = view.handle
+                with node_handle:
+                    h = _rclpy.Subscription(node_handle, msg_type, name, qos.get_c_qos_profile())
+                group.append(_Stream(h, msg_type, parse, handler, view.counters, key, topic, qos,
+                                     h.get_topic_name()))
+        except BaseException:
+            for st in group:
+                st.handle.destroy_when_not_in_use()
+            raise
+        self.groups.append(group)
+
+    def drain(self) -> int:
+        """Take every waiting message of every stream and hand it on (module docstring); the number taken."""
+        if self._closed:
+            return 0
+        limit = 4 * max(1, max((st.qos.depth for g in self.groups for st in g), default=1))
+        active = self.node.active
+        total = 0
+        for group in self.groups:
+            lists = []
+            for k, st in enumerate(group):
+                got = self._take(st, k, limit)
+                if got:
+                    lists.append(got)
+            if not lists:
+                continue
+            n = sum(len(g) for g in lists)
+            total += n
+            if not active:
+                continue   # inactive (lifecycle): dropped, as the gated callbacks drop them
+            for _, k, raw in (lists[0] if len(lists) == 1 else heapq.merge(*lists, key=_arrival)):
+                st = group[k]
+                try:
+                    msg = st.parse(raw)
+                except CdrError as exc:
+                    self.malformed += 1
+                    st.counters.bump(st.key, f"{st.name}: unreadable message ({exc}); ignored")
+                    continue
+                st.handler(msg)
+        self.taken += total
+        return total
+
+    @staticmethod
+    def _take(st: _Stream, k: int, limit: int) -> list:
+        """Up to ``limit`` waiting messages of ``st``: ``[(receive time, k, bytes)]`` in the order taken."""
+        out = []
+        h = st.handle
+        try:
+            with h:
+                for _ in range(limit):
+                    r = h.take_message(st.msg_type, True)
+                    if r is None:
+                        break
+                    out.append((r[1].get("received_timestamp") or 0, k, r[0]))
+        except InvalidHandle:
+            pass   # destroyed (the node is shutting down)
+        return out
+
+    def check_qos(self) -> None:
+        """Each stream against the graph's publishers of its topic: warn once per publisher that cannot serve it
+        (``GuidanceNode._check_qos``'s check, for subscriptions the node does not list)."""
+        node = self.node
+        if self._closed or not node.context.ok():
+            return
+        for group in self.groups:
+            for st in group:
+                try:
+                    infos = node.get_publishers_info_by_topic(st.topic)
+                except Exception:  # noqa: BLE001 - graph query during shutdown
+                    return
+                for info in infos:
+                    why = qos_mismatch(st.qos, info.qos_profile)
+                    key = (st.topic, info.node_namespace, info.node_name, why)
+                    if why and key not in node._qos_warned:
+                        node._qos_warned.add(key)
+                        node.counters.bump("qos_incompatible")
+                        node.get_logger().warning(
+                            f"{st.topic}: publisher {info.node_namespace.rstrip('/')}/{info.node_name} offers {why}; "
+                            "this subscription gets nothing from it (QoS incompatible)")
+
+    def close(self) -> None:
+        """Destroy the subscriptions (before the node: the middleware's entities go deterministically)."""
+        if self._closed:
+            return
+        self._closed = True
+        for group in self.groups:
+            for st in group:
+                st.handle.destroy_when_not_in_use()
+        self.groups = []
+
+
+def _arrival(item) -> int:
+    return item[0]
