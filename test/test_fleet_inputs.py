@@ -15,7 +15,7 @@ from rclpy.serialization import serialize_message
 from ros_fixtures import RosHarness, make_odom, make_path, make_point, make_vector, params
 
 from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, STREAM_QOS
-from mppi_guidance_ros.nodes.fleet_inputs import INPUTS_ENV
+from mppi_guidance_ros.nodes.fleet_inputs import INPUTS_ENV, InputDrain
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode
 
 NAMES = ["uav1", "uav2", "uav3"]
@@ -65,7 +65,10 @@ def test_a_tick_drains_every_message_of_a_burst_and_solves_the_newest_inputs():
     with RosHarness() as h:
         f = Fleet(h)
         fleet, node = f.fleet, f.node
-        assert fleet.drain is not None and fleet.drain.groups and len(fleet.drain.groups) == 3
+        assert fleet.drain is not None and len(fleet.drain.groups) == 3
+        # each queue holds two ticks of 100-Hz inputs (control_dt 0.05 s), at least the real-time depth
+        assert fleet.drain.depth == 10 and {st.qos.depth for g in fleet.drain.groups for st in g} == {10}
+        assert [InputDrain.depth_for(dt) for dt in (0.01, 0.02, 0.05, 0.1)] == [5, 5, 10, 20]
         # the executor never sees the drained subscriptions: the node lists only path, complete and the like
         topics = {s.topic_name for s in node.subscriptions}
         assert not {t for t in topics if t.endswith(("/odom", "/virtual_target", "/wind/estimate"))}, topics
@@ -88,25 +91,25 @@ def test_a_tick_drains_every_message_of_a_burst_and_solves_the_newest_inputs():
             for st in group:
                 st.handler = seen(st.handler, v.name, st.name)
         now = node.get_clock().now().nanoseconds
-        for rnd in range(3):   # bursts of 4 stamps 0.1 s apart (each one due), faster than the ticks
-            base = now - S + rnd * 400_000_000
-            stamps = [base + k * 100_000_000 for k in range(4)]
+        for rnd in range(3):   # bursts of a queue's depth, stamps 50 ms apart (each one due), faster than the ticks
+            base = now - 2 * S + rnd * 500_000_000
+            stamps = [base + k * 50_000_000 for k in range(10)]
             taken0, dropped0 = fleet.drain.taken, [v.inputs.poses_dropped for v in fleet.vehicles]
             n_solved = len(solved)
-            f.burst(stamps, x0=10.0 * rnd)
+            f.burst(stamps, x0=100.0 * rnd)
             h.spin_until(lambda: len(solved) > n_solved and all(stamps[-1] in f.cmds[n] for n in NAMES),
                          what="the burst's commands")
-            assert fleet.drain.taken - taken0 == 4 * 3 * 3            # every message taken
+            assert fleet.drain.taken - taken0 == 10 * 3 * 3           # every message taken
             for v in fleet.vehicles:
-                seen = got[v.name][-12:]
+                seen = got[v.name][-30:]
                 for j in ("odom", "virtual_target", "wind/estimate"):
                     assert [ns for name, ns in seen if name == j] == stamps, (v.name, j)   # each stream in order
                 assert v.inputs.last_input_ns == [stamps[-1]] * 3
-                assert v.inputs.poses_dropped - dropped0[v.index] == 3   # the older complete poses: replaced
+                assert v.inputs.poses_dropped - dropped0[v.index] == 9   # the older complete poses: replaced
             batch = solved[n_solved]
             assert sorted((i, ns) for i, ns, _ in batch) == [(i, stamps[-1]) for i in range(3)]   # the newest
             for i, _, st in batch:
-                assert st[0] == pytest.approx(10.0 * rnd + 3) and st[1] == pytest.approx(10.0 * i)
+                assert st[0] == pytest.approx(100.0 * rnd + 9) and st[1] == pytest.approx(10.0 * i)
             for n in NAMES:
                 assert not set(stamps[:-1]) & set(f.cmds[n])              # no command for the replaced poses
         assert fleet.drain.malformed == 0
@@ -168,3 +171,16 @@ def test_lockstep_and_the_callbacks_setting_subscribe_through_the_executor(monke
         topics = {s.topic_name for s in node.subscriptions}
         for n in NAMES:
             assert {f"{h.ns}/{n}/odom", f"{h.ns}/{n}/virtual_target", f"{h.ns}/{n}/wind/estimate"} <= topics
+
+
+def test_a_publisher_that_cannot_serve_a_tick_read_input_is_warned_once():
+    from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: PLC0415
+
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(**BASE))
+        pr = h.probe
+        pr.create_publisher(Odometry, "uav2/odom", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+        h.spin_until(lambda: node.counters.counts.get("qos_incompatible") == 1, timeout=10.0, what="QoS warning")
+        h.spin_for(node.qos_check_period + 0.5)
+        assert node.counters.counts["qos_incompatible"] == 1   # once per publisher
+        assert node.fleet.vehicles[1].inputs.last_rx_ns[0] is None

@@ -10,9 +10,11 @@ takes every message waiting in each of them raw (the serialized CDR bytes), read
 to the vehicle's :class:`~.inputs.GuidanceInputs` handler that a callback would have called: the same checks, stamp
 rules, pairing and counters. A message that does not parse is counted as a rejected input of its stream, named in
 the log, and skipped. While the node is not active (``lifecycle``) the messages are taken and dropped, as the
-node's gated callbacks drop them. The subscriptions keep the real-time input depth (``RealtimeControl.INPUT_DEPTH``
-messages per stream: several ticks of inputs at the control rate); their QoS is checked against the graph's
-publishers as the node's own subscriptions are (``qos_incompatible``).
+node's gated callbacks drop them. Each subscription keeps :meth:`InputDrain.depth` messages: the real-time input depth
+(``RealtimeControl.INPUT_DEPTH``, 5), or two control ticks of 100-Hz inputs where that is more (``control_dt`` 0.05 s:
+10), so that a tick finds every message since the last one, also when it comes late (a full queue drops its
+oldest). Their QoS is checked against the graph's publishers as the node's own subscriptions are
+(``qos_incompatible``).
 
 ``MPPI_FLEET_INPUTS=callbacks`` in the environment restores one executor callback per message (a comparison).
 """
@@ -20,6 +22,7 @@ publishers as the node's own subscriptions are (``qos_incompatible``).
 from __future__ import annotations
 
 import heapq
+import math
 import os
 
 from rclpy.clock import Clock, ClockType
@@ -29,8 +32,11 @@ from rclpy.type_support import check_is_valid_msg_type
 
 from .cdr import CdrError
 from .conventions import qos_mismatch
+from .realtime import RealtimeControl
 
 INPUTS_ENV = "MPPI_FLEET_INPUTS"   # "callbacks": the executor's per-message callbacks instead of the tick's drain
+INPUT_PERIOD = 0.01   # [s] the input period the queues are sized for (the simulator's default sim_dt: 100 Hz)
+TICKS_QUEUED = 2      # control ticks of inputs each queue holds (at least)
 
 
 def drain_enabled() -> bool:
@@ -53,12 +59,18 @@ class InputDrain:
 
     def __init__(self, node):
         self.node = node
+        self.depth = self.depth_for(node.config.control_dt)
         self.groups: list[list[_Stream]] = []   # per vehicle: its streams (a tick merges them by arrival)
         self.taken = 0                           # messages taken
         self.malformed = 0                       # of which did not parse
         self._closed = False
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._qos_timer = node.create_timer(node.qos_check_period, self.check_qos, clock=self._steady, always=True)
+
+    @staticmethod
+    def depth_for(control_dt: float) -> int:
+        """The history of each drained subscription (module docstring)."""
+        return max(RealtimeControl.INPUT_DEPTH, math.ceil(TICKS_QUEUED * control_dt / INPUT_PERIOD - 1e-9))
 
     def add(self, view, streams, qos) -> None:
         """One vehicle's streams ``[(msg_type, topic, handler, parse, counter key)]`` on ``view`` (its
@@ -83,7 +95,7 @@ class InputDrain:
         """Take every waiting message of every stream and hand it on (module docstring); the number taken."""
         if self._closed:
             return 0
-        limit = 4 * max(1, max((st.qos.depth for g in self.groups for st in g), default=1))
+        limit = 4 * self.depth   # (messages that come while the tick takes them wait for the next one)
         active = self.node.active
         total = 0
         for group in self.groups:

@@ -133,7 +133,8 @@ class Vehicle:
         self.setpoints = SetpointOutputs(self.view, lambda: node.params["airspeed"], p["map_frame"], p["base_frame"])
         self.inputs = GuidanceInputs(self.view, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
                                      p["base_frame"], node._max_wind, on_recover=self.cold_start,
-                                     input_depth=RealtimeControl.input_depth(node), drain=fleet.drain)
+                                     input_depth=RealtimeControl.input_depth(node) if fleet.drain is None else
+                                     fleet.drain.depth, drain=fleet.drain)
         self.mission_end = MissionEnd(self.view, self.inputs, lambda *a: 0.0, self._last_waypoint,
                                       setpoints=self.setpoints)
         self.path_input = PathInput(self.view, "path", self._on_path, lambda: self.path, raw=True)
