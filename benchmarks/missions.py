@@ -310,11 +310,12 @@ def main(argv=None) -> int:
         rows, meta = res["rows"], res["meta"]
         print(f"missions: {len(rows)} flights in {time.perf_counter() - t0:.0f} s")
     rep = build_report(rows, meta)
-    rep["machine"] = card_name(a.device)
     old = os.path.join(a.out, "report.json")
+    machine = None
     if a.reuse and os.path.isfile(old):   # the machine that flew them, not this one
         with open(old, encoding="utf-8") as fh:
-            rep["machine"] = json.load(fh).get("machine", rep["machine"])
+            machine = json.load(fh).get("machine")
+    rep["machine"] = machine or card_name(a.device)
     rep["vehicle"] = spec.scenario.vehicle.describe()
     with open(os.path.join(a.out, "report.json"), "w", encoding="utf-8") as fh:
         json.dump(rep, fh, indent=1)
