@@ -58,7 +58,7 @@ class Fleet:
                 for j, (p, m) in enumerate(zip(self.pubs[n], msgs)):
                     if (n, j) not in skip:
                         p.publish(m)
-        time.sleep(0.2)   # delivered into the subscriptions' queues
+        time.sleep(0.5)   # delivered into the subscriptions' queues (they hold them: 10 a stream)
 
 
 def test_a_tick_drains_every_message_of_a_burst_and_solves_the_newest_inputs():

@@ -4,8 +4,8 @@ Each tick (a steady timer at ``control_dt``) first reads every vehicle's inputs 
 (:mod:`.fleet_inputs`: taken from the subscriptions, not executor callbacks); a vehicle's due pose waits as its
 newest (a newer one replaces it, ``poses_dropped``), and the tick hands the newest due pose of every vehicle to
 one worker thread for one batched solve (the executor keeps ticking and running the watchdog); the commands are
-published from the executor thread when it is done. Each vehicle's solve starts from its pose predicted forward by the median
-latency of its recent commands (``latency_compensation``), its warm start shifted by the control ticks
+published from the executor thread when it is done. Each vehicle's solve starts from its pose predicted forward by
+the median latency of its recent commands (``latency_compensation``), its warm start shifted by the control ticks
 since its last solve. Diagnostics: the tick's solve time, deadline misses (a command out later than
 ``control_dt`` after its pose), per-vehicle latency; WARN / ERROR as the single controller (docs/NODES.md,
 "Real time").
