@@ -68,14 +68,18 @@ def kernel_source() -> str:
     ``pip install`` and a colcon install alike. Raises :class:`DeviceError` when it is
     missing (a broken install) or its parameter struct no longer matches :data:`PRM_FIELDS`.
     """
+    return check_kernel_source(package_source(KERNEL_FILE))
+
+
+def package_source(name: str) -> str:
+    """The CUDA source ``name`` of :data:`KERNEL_PACKAGE` (package data), or :class:`DeviceError` when it is missing."""
     from importlib import resources  # noqa: PLC0415
 
     try:
-        src = resources.files(KERNEL_PACKAGE).joinpath(KERNEL_FILE).read_text(encoding="utf-8")
+        return resources.files(KERNEL_PACKAGE).joinpath(name).read_text(encoding="utf-8")
     except (FileNotFoundError, ModuleNotFoundError, OSError) as exc:
-        raise DeviceError(f"kernel source: {KERNEL_PACKAGE}/{KERNEL_FILE} not found in the installed package "
+        raise DeviceError(f"kernel source: {KERNEL_PACKAGE}/{name} not found in the installed package "
                           f"({type(exc).__name__}: {exc}); reinstall mppi_guidance_ros") from None
-    return check_kernel_source(src)
 
 
 def check_kernel_source(src: str, name: str = KERNEL_FILE) -> str:

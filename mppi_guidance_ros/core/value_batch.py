@@ -36,16 +36,9 @@ _MODULE = {}
 
 def value_source() -> str:
     """The CUDA source of the batched sweep (package data ``core/kernels/value_sweep.cu``)."""
-    from importlib import resources  # noqa: PLC0415
+    from .fused_params import package_source  # noqa: PLC0415
 
-    from .backend import DeviceError  # noqa: PLC0415
-    from .fused_params import KERNEL_PACKAGE  # noqa: PLC0415
-
-    try:
-        return resources.files(KERNEL_PACKAGE).joinpath(VALUE_FILE).read_text(encoding="utf-8")
-    except (FileNotFoundError, ModuleNotFoundError, OSError) as exc:
-        raise DeviceError(f"kernel source: {KERNEL_PACKAGE}/{VALUE_FILE} not found in the installed package "
-                          f"({type(exc).__name__}: {exc}); reinstall mppi_guidance_ros") from None
+    return package_source(VALUE_FILE)
 
 
 def _module():

@@ -42,15 +42,9 @@ _MODULE = {}
 
 
 def batched_source() -> str:
-    from importlib import resources  # noqa: PLC0415
+    from ..fused_params import package_source  # noqa: PLC0415
 
-    from ..fused_params import KERNEL_PACKAGE  # noqa: PLC0415
-
-    try:
-        return resources.files(KERNEL_PACKAGE).joinpath(BATCHED_FILE).read_text(encoding="utf-8")
-    except (FileNotFoundError, ModuleNotFoundError, OSError) as exc:
-        raise DeviceError(f"kernel source: {KERNEL_PACKAGE}/{BATCHED_FILE} not found in the installed package "
-                          f"({type(exc).__name__}: {exc}); reinstall mppi_guidance_ros") from None
+    return package_source(BATCHED_FILE)
 
 
 def _module(defines: tuple = (), fast_math: bool = False):
