@@ -214,6 +214,17 @@ def test_the_tracking_error_leaves_out_the_approach_and_a_flight_that_never_acqu
     assert not still["acquired"] and still["max_tracking_error"] is None
 
 
+def test_the_tracking_error_starts_where_a_steep_approach_reaches_the_path_and_counts_its_overshoot():
+    x, _, h = _straight(0, 19.6)
+    # 7 m/s across onto the line from 8.4 m off: a sample 0.7 m off, the next on the path; it then holds 0.2 m off
+    y = [max(0.2, 8.4 - 7.0 * k * DT) for k in range(len(x))]
+    out = detect(_traj(x, y, h, [xi + 5 for xi in x]), LINE, 10.0, 5.0, 19.6)
+    assert y[11] == pytest.approx(0.7) and out["max_tracking_error"] == pytest.approx(0.2)
+    y[150] = 0.5   # a later overshoot counts
+    assert detect(_traj(x, y, h, [xi + 5 for xi in x]), LINE, 10.0, 5.0, 19.6)["max_tracking_error"] == \
+        pytest.approx(0.5)
+
+
 @pytest.mark.parametrize("n", [1, 2])
 def test_extra_full_turns_are_counted(n):
     out = detect(_loops(n), LINE, 10.0, 5.0, None)

@@ -37,9 +37,10 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
     the target, and whether it exceeded ``corridor``.
 ``acquired``, ``max_tracking_error``
     Whether the target ever advanced (``False``: the flight never reached the path's start, the
-    virtual target stayed on the first waypoint); the largest distance to that stretch from the first
-    sample after acquisition within ``track_tol`` of it [m] (the path-following error, without the
-    approach from an off-path start; ``None`` if it never came that close).
+    virtual target stayed on the first waypoint); the largest distance to that stretch once the
+    aircraft has reached the path [m]: from the first sample after acquisition within ``track_tol``
+    of it at which the distance stops falling (the path-following error, without the approach from an
+    off-path start, however steep; ``None`` if it never came that close).
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class DetectorSettings:
     against_speed: float = 0.25   # fraction of the airspeed
     against_time: float = 2.0     # [s]
     corridor: float = 10.0        # [m]
-    track_tol: float = 1.0        # [m] tracking: from the first sample this close to the path after acquisition
+    track_tol: float = 1.0        # [m] tracking: from the end of the approach, within this of the path
 
 
 _BOUNDS = {"sample_dt": (1e-3, 10.0), "stall_rate": (0.0, 100.0), "stall_window": (0.01, 3600.0),
@@ -154,6 +155,18 @@ def _nearest_on_stretch(path, arc, back: float, x, y):
     d = np.where(hi >= lo, np.hypot(xs - sx - s * dx, ys - sy - s * dy), np.inf)
     j = np.argmin(d, axis=1)
     return d[np.arange(d.shape[0]), j], j
+
+
+def _tracking_error(d, tol: float):
+    """The largest of the distances ``d`` (n,) [m] once the approach is over, ``None`` if ``d`` never comes within
+    ``tol``: from the first sample within ``tol`` at which the distance stops falling (the approach ends where the
+    aircraft reaches the path; an overshoot beyond it counts, the last metre of a steep approach does not)."""
+    near = np.flatnonzero(d <= tol)
+    if near.size == 0:
+        return None
+    rest = d[near[0]:]
+    up = np.flatnonzero(np.diff(rest) >= 0.0)
+    return float(rest[up[0] if up.size else rest.size - 1:].max())
 
 
 def _longest_run(flags) -> int:
@@ -219,8 +232,7 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
         vx = vy = np.zeros(n)
     d, j = _nearest_on_stretch(path, arc[k0:], back, x[k0:], y[k0:])
     exc = max(0.0, float(d.max()))
-    near = np.flatnonzero(d <= settings.track_tol)
-    track = float(d[near[0]:].max()) if near.size else None
+    track = _tracking_error(d, settings.track_tol)
     along = vx[k0:] * path.direction[j, 0] + vy[k0:] * path.direction[j, 1]
     longest = _longest_run(along < -settings.against_speed * airspeed)
     out["max_excursion"] = float(exc)
