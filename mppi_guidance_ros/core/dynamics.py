@@ -19,6 +19,8 @@ at the control step with the wind estimate held over the horizon.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .backend import get_array_module
@@ -37,9 +39,34 @@ def _sinc_half(h, xp, h_bound=None):
     return xp.sinc(h / (2.0 * np.pi))
 
 
+class _Floats:
+    """The array-module functions :func:`step` uses, on Python floats (:func:`step_one`): ``math.cos`` and
+    ``math.sin`` are the C library's, the functions NumPy's float64 ``cos`` and ``sin`` call (NumPy has no SIMD
+    version of these two in float64); ``sinc`` is ``numpy.sinc``'s ``sin(pi x) / (pi x)``, 1 at 0 (where NumPy
+    divides ``sin(eps) = eps`` by ``eps``)."""
+
+    cos = staticmethod(math.cos)
+    sin = staticmethod(math.sin)
+
+    @staticmethod
+    def sinc(x):
+        y = math.pi * x
+        return math.sin(y) / y if y else 1.0
+
+
 def step(x, y, psi, accel, wind_x, wind_y, airspeed: float, dt: float):
     """Advance the kinematics one step of ``dt`` seconds (exact arc). Broadcasts."""
-    xp = get_array_module(x, accel)
+    return _step(get_array_module(x, accel), x, y, psi, accel, wind_x, wind_y, airspeed, dt)
+
+
+def step_one(x: float, y: float, psi: float, accel: float, wind_x: float, wind_y: float, airspeed: float,
+             dt: float) -> tuple[float, float, float]:
+    """:func:`step` of one vehicle on Python floats (the truth simulator's): the same operations in the same order,
+    so the same numbers bit for bit, without NumPy's cost per call."""
+    return _step(_Floats, x, y, psi, accel, wind_x, wind_y, airspeed, dt)
+
+
+def _step(xp, x, y, psi, accel, wind_x, wind_y, airspeed: float, dt: float):
     h = accel * (dt / airspeed)
     mid = psi + 0.5 * h
     s = airspeed * dt * _sinc_half(h, xp)
