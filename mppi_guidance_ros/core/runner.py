@@ -17,7 +17,9 @@ the same :class:`Recorder`.
 from __future__ import annotations
 
 import math
+import struct
 import time
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,18 +59,22 @@ class Recorder:
     """Collects per-step rows and turns them into a :class:`RunResult`.
 
     Rows go into a float64 array grown by doubling: 96 bytes a step (12 columns), the least
-    a run's result holds (a list of tuples of Python floats took ~0.5 KiB a step). The score's stage
-    cost of a row (column ``cost``) is computed when the rows are read, for every row not yet priced at
-    once (the score's own array arithmetic, each row's value the one a row alone gets): a step records
-    numbers only.
+    a run's result holds (a list of tuples of Python floats took ~0.5 KiB a step); a row is packed into it as
+    C doubles (``struct``: each value's ``float``, what assigning the row to the array stores, without NumPy's
+    cost per call). The score's stage cost of a row (column ``cost``) is computed when the rows are read, for
+    every row not yet priced at once (the score's own array arithmetic, each row's value the one a row alone
+    gets): a step records numbers only.
     """
+
+    _ROW = struct.Struct(f"={len(COLUMNS)}d")
 
     def __init__(self, score: CostModel, path: Path, sim_dt: float | None = None):
         self.score = score
         self.path = path
         self.sim_dt = sim_dt   # [s] the step of the rows (the command's smoothness); None: from the rows' times
+        self._segments = path.segments()
         self._data = np.empty((256, len(COLUMNS)))
-        self._seg = np.empty(256, dtype=np.int64)   # each row's target segment (the stage cost's)
+        self._seg = array("q")  # each row's target segment (the stage cost's)
         self.n_rows = 0
         self._priced = 0       # rows whose cost is computed
         self.mppi_times = []
@@ -76,17 +82,18 @@ class Recorder:
         self.predictions = []  # (t, (N+1, 3)) every few control steps, for plots
 
     def record(self, t, state, accel, target: TargetState, wind, wind_est):
-        ax, ay, dx, dy, _ = self.path.segments()[target.seg]
+        seg = target.seg
+        ax, ay, dx, dy, _ = self._segments[seg]
         s = float(target.s)
-        if self.n_rows == self._data.shape[0]:
-            grown = np.empty((2 * self._data.shape[0], len(COLUMNS)))
-            grown[:self.n_rows] = self._data
+        n = self.n_rows
+        if n == self._data.shape[0]:
+            grown = np.empty((2 * n, len(COLUMNS)))
+            grown[:n] = self._data
             self._data = grown
-            self._seg = np.concatenate([self._seg, np.empty_like(self._seg)])
-        self._data[self.n_rows] = (t, state[0], state[1], state[2], accel, ax + s * dx, ay + s * dy, 0.0,
-                                   wind[0], wind[1], wind_est[0], wind_est[1])
-        self._seg[self.n_rows] = target.seg
-        self.n_rows += 1
+        self._ROW.pack_into(self._data, n * self._ROW.size, t, state[0], state[1], state[2], accel, ax + s * dx,
+                            ay + s * dy, 0.0, wind[0], wind[1], wind_est[0], wind_est[1])
+        self._seg.append(seg)
+        self.n_rows = n + 1
 
     @property
     def rows(self) -> np.ndarray:
@@ -96,7 +103,8 @@ class Recorder:
             d = self._data[k:n]
             c = {name: d[:, i] for i, name in enumerate(COLUMNS)}
             cost = self.score.stage(self.path.arrays(np), c["x"], c["y"], c["heading"], c["target_x"], c["target_y"],
-                                    self._seg[k:n], c["accel_cmd"], wind=(c["wind_x"], c["wind_y"]))
+                                    np.frombuffer(self._seg[k:n], dtype=np.int64), c["accel_cmd"],
+                                    wind=(c["wind_x"], c["wind_y"]))
             d[:, COLUMNS.index("cost")] = np.broadcast_to(cost, (n - k,))
             self._priced = n
         return self._data[:self.n_rows]
@@ -190,7 +198,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     target = VirtualTarget(scn.path, scn.look_ahead)
     ndo = DisturbanceObserver(scn.airspeed, *run.ndo_gain) if run.wind_estimate == "ndo" else None
     if ndo:
-        ndo.reset(*sim.state, t=0.0)
+        ndo.reset(*sim.pose, t=0.0)
     controller = make_controller(scn, run, device, seed, backend)
     period = control_period_steps(scn, run)
     rec = Recorder(scn.score, scn.path, scn.sim_dt)
@@ -199,25 +207,30 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
         progress(0.0)
     accel, completed, t_done = 0.0, False, None
     ctrl_calls = 0
+    wind, truth = run.wind, run.wind_estimate == "truth"
+    # MPPI takes the pose as NumPy float64 scalars, the simulator's array's (its float32 arithmetic keeps their
+    # precision, not a Python float's: NEP 50); the guidance laws' arithmetic is on floats alone
+    pose_array = isinstance(controller, MPPI)
     loop0 = time.perf_counter()
     for k in range(n_steps):
         t = sim.t
-        state = sim.state.copy()
-        ts = target.update(state[0], state[1])
-        if target.complete(state[0], state[1]):
+        x, y, _ = state = sim.pose
+        ts = target.update(x, y)
+        if target.complete(x, y):
             completed, t_done = True, t
             break
         if watchdog is not None and watchdog.update(t, arc_position(scn.path, ts)).level >= ERROR:
             break
-        wind_true = run.wind(t)
-        if run.wind_estimate == "truth":
+        wind_true = wind(t)
+        if truth:
             west = wind_true
         elif ndo is not None:
             west = ndo.estimate()
         else:
             west = (0.0, 0.0)
         if k % period == 0:
-            accel, res = compute_command(controller, state, ts, target.point, west, sim.accel)
+            accel, res = compute_command(controller, np.array(state) if pose_array else state, ts, target.point, west,
+                                         sim.accel)
             if res is not None:
                 rec.mppi_times.append(res.solve_time_s)
                 rec.ess.append(res.ess)
@@ -226,7 +239,7 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
             ctrl_calls += 1
         accel = sim.saturate(accel)
         rec.record(t, state, accel, ts, wind_true, west)
-        new = sim.step(accel)
+        new = sim.advance(accel)
         if ndo is not None:
             ndo.update(new[0], new[1], new[2], sim.t)
         if progress is not None and k % 50 == 0:
