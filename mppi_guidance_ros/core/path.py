@@ -436,7 +436,8 @@ class TargetState:
 
 
 class VirtualTarget:
-    """Stateful virtual target for one vehicle (truth loop, ROS node)."""
+    """Stateful virtual target for one vehicle (truth loop, ROS node). Its point and the completion test are
+    computed on the path's floats (:meth:`Path.segments`): :meth:`Path.point`'s arithmetic, without NumPy."""
 
     def __init__(self, path: Path, look_ahead: float):
         if not (look_ahead > 0 and math.isfinite(look_ahead)):
@@ -445,29 +446,34 @@ class VirtualTarget:
         self.look_ahead = float(look_ahead)
         self.state = TargetState()
         self._pa = path.arrays(np)
+        self._segments = path.segments()
+        self._last = path.n_segments - 1
+        self._final = tuple(float(v) for v in path.waypoints[-1])
 
     def reset(self):
         self.state = TargetState()
 
     def update(self, x: float, y: float) -> TargetState:
-        seg, s = advance_target_one(self.path.segments(), float(x), float(y), self.state.seg, self.state.s,
+        seg, s = advance_target_one(self._segments, float(x), float(y), self.state.seg, self.state.s,
                                     self.look_ahead)
         self.state = TargetState(seg, s)
         return self.state
 
     @property
     def point(self) -> tuple[float, float]:
-        px, py = self.path.point(self.state.seg, self.state.s)
-        return float(px), float(py)
+        st = self.state
+        ax, ay, dx, dy, _ = self._segments[st.seg]
+        s = float(st.s)
+        return ax + s * dx, ay + s * dy
 
     @property
     def at_final_waypoint(self) -> bool:
-        last = self.path.n_segments - 1
-        return self.state.seg == last and self.state.s >= self.path.length[last]
+        st = self.state
+        return st.seg == self._last and st.s >= self._segments[self._last][4]
 
     def complete(self, x: float, y: float) -> bool:
         """Target on the final waypoint and the UAV within the look-ahead distance of it."""
-        fx, fy = self.path.waypoints[-1]
+        fx, fy = self._final
         return self.at_final_waypoint and math.hypot(x - fx, y - fy) <= self.look_ahead
 
 
