@@ -40,6 +40,7 @@ class DisturbanceObserver:
         lx, ly = self.gain
         self._z = [estimate[0] - lx * x, estimate[1] - ly * y]
         self._last = (x, y, psi, t)
+        self._heading = (math.cos(psi), math.sin(psi))   # (cos psi, sin psi) of the last measurement
 
     @property
     def last_measurement(self):
@@ -64,22 +65,26 @@ class DisturbanceObserver:
         x, y, _, _ = self._last
         return self._z[0] + self.gain[0] * x, self._z[1] + self.gain[1] * y
 
+    @staticmethod
+    def _hold(z: float, l: float, p0: float, p1: float, v0: float, v1: float, dt: float) -> float:
+        """One axis's ``z`` after a step of ``dt`` from the position ``p0`` and airspeed component ``v0`` (``V cos psi``
+        or ``V sin psi``) to ``p1``, ``v1``: the exact first-order-hold step of the module docstring."""
+        a = math.exp(-l * dt)
+        b0 = -l * (l * p0 + v0)
+        b1 = -l * (l * p1 + v1)
+        return a * z + b0 * (1.0 - a) / l + (b1 - b0) / dt * (l * dt - 1.0 + a) / (l * l)
+
     def update(self, x: float, y: float, psi: float, t: float) -> tuple[float, float]:
         """Feed a new pose measurement at time ``t`` [s]; returns the wind estimate."""
         if self._last is None:
             self.reset(x, y, psi, t)
             return self.estimate()
-        x0, y0, psi0, t0 = self._last
+        x0, y0, _, t0 = self._last
         dt = t - t0
         if not dt > 0:
             raise ValueError(f"ndo: time must increase, got t={t!r} after t={t0!r}")
-        v = self.airspeed
-        for i, (p0, p1, c0, c1) in enumerate(((x0, x, math.cos(psi0), math.cos(psi)),
-                                              (y0, y, math.sin(psi0), math.sin(psi)))):
-            l = self.gain[i]
-            a = math.exp(-l * dt)
-            b0 = -l * (l * p0 + v * c0)
-            b1 = -l * (l * p1 + v * c1)
-            self._z[i] = a * self._z[i] + b0 * (1.0 - a) / l + (b1 - b0) / dt * (l * dt - 1.0 + a) / (l * l)
+        (zx, zy), (lx, ly), (c0, s0), v = self._z, self.gain, self._heading, self.airspeed
+        c1, s1 = self._heading = (math.cos(psi), math.sin(psi))
+        self._z = [self._hold(zx, lx, x0, x, v * c0, v * c1, dt), self._hold(zy, ly, y0, y, v * s0, v * s1, dt)]
         self._last = (x, y, psi, t)
         return self.estimate()

@@ -61,9 +61,9 @@ class SinusoidWind(WindModel):
     name = "sinusoid"
 
     def __call__(self, t):
-        return tuple(float(self.mean[i] + self.amplitude[i]
-                           * math.sin(2.0 * math.pi * self.frequency[i] * t + self.phase[i]))
-                     for i in range(2))
+        (mx, my), (ax, ay), (fx, fy), (px, py) = self.mean, self.amplitude, self.frequency, self.phase
+        return (float(mx + ax * math.sin(2.0 * math.pi * fx * t + px)),
+                float(my + ay * math.sin(2.0 * math.pi * fy * t + py)))
 
     def describe(self):
         return {"model": self.name, "mean": list(self.mean), "amplitude": list(self.amplitude),
@@ -90,6 +90,7 @@ class GustWind(WindModel):
     _freq: np.ndarray = field(init=False, repr=False)
     _amp: np.ndarray = field(init=False, repr=False)
     _phase: np.ndarray = field(init=False, repr=False)
+    _omega: np.ndarray = field(init=False, repr=False)   # 2 pi _freq [rad/s]
 
     def __post_init__(self):
         rng = np.random.default_rng(self.seed)
@@ -100,9 +101,10 @@ class GustWind(WindModel):
         amp *= self.intensity / np.sqrt(0.5 * np.sum(amp ** 2, axis=1, keepdims=True))
         self._amp = amp
         self._phase = rng.uniform(0.0, 2.0 * np.pi, size=(2, n))
+        self._omega = 2.0 * np.pi * self._freq
 
     def __call__(self, t):
-        g = np.sum(self._amp * np.sin(2.0 * np.pi * self._freq * t + self._phase), axis=1)
+        g = np.sum(self._amp * np.sin(self._omega * t + self._phase), axis=1)
         return float(self.mean[0] + g[0]), float(self.mean[1] + g[1])
 
     def describe(self):
