@@ -17,8 +17,16 @@ trapezoid, a warm-up of 50 steps left out):
 and the difference of each from the one before it, plus the functions that take the most time inside
 ``MPPI.command`` (cProfile, total time). Writes ``host_overhead.json`` and ``.md`` under ``--out``.
 
+``--loop`` times the closed loop without the controller's own time (section "loop"): flights with the guidance
+laws (``LOOP_RUNS``, 10 s each), per sim step the median over ``--flights`` flights of the loop's wall time
+(``loop_time_s``), of the controller's call alone (``runner.compute_command``, timed in a second flight of each
+pair) and their difference, the loop's own cost (simulator, wind, virtual target, observer, recorder). With
+``--tree DIR`` (repeatable) each of those package trees (a ``git worktree`` of another commit, say) is timed the
+same way, each tree (this one too) in a process of its own, the trees taking turns over ``--rounds`` rounds, side by side with this one.
+
     python3 benchmarks/host_overhead.py --out DIR              # kernel where CUDA works, and jit
     python3 benchmarks/host_overhead.py --backends jit --out DIR
+    python3 benchmarks/host_overhead.py --loop --backends none --tree /tmp/base --out DIR
 """
 
 from __future__ import annotations
@@ -31,11 +39,17 @@ import json
 import os
 import pstats
 import statistics
+import subprocess
 import sys
 import time
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+# the package tree timed: this checkout's, or --package-root's (the --tree runs of --loop)
+_ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+if "--package-root" in sys.argv:
+    _ROOT = sys.argv[sys.argv.index("--package-root") + 1]
+sys.path.insert(0, os.path.abspath(_ROOT))
 
+from mppi_guidance_ros.core import runner as core_runner  # noqa: E402
 from mppi_guidance_ros.core.backend import cuda_status  # noqa: E402
 from mppi_guidance_ros.core.mppi import MPPI  # noqa: E402
 from mppi_guidance_ros.core.path import VirtualTarget  # noqa: E402
@@ -129,15 +143,94 @@ def measure(backend, run_key, size, steps, device):
     return out
 
 
+LOOP_RUNS = (("trapezoid_pursuit", "pursuit"), ("trapezoid_strong_wind", "pursuit"),
+             ("trapezoid_strong_wind", "npfg"))   # no wind estimate; a constant wind with the NDO
+
+
+def loop_flight(scn, run, timed: bool):
+    """``(loop s, controller s, steps)`` of one flight; ``timed``: each controller call timed (its time, else 0)."""
+    spent = [0.0]
+    plain = core_runner.compute_command
+    if timed:
+        def command(*args, **kwargs):
+            t0 = time.perf_counter()
+            out = plain(*args, **kwargs)
+            spent[0] += time.perf_counter() - t0
+            return out
+        core_runner.compute_command = command
+    try:
+        res = core_runner.run_closed_loop(scn, run, keep_predictions=0)
+    finally:
+        core_runner.compute_command = plain
+    return res.loop_time_s, spent[0], len(res.series["t"])
+
+
+def measure_loop(flights: int) -> list:
+    """Per run of ``LOOP_RUNS`` and flight: the closed loop's wall time per sim step, the controller's and their
+    difference [us] (a plain flight and a timed one of the same run, in turn)."""
+    out = []
+    for scn_name, run_name in LOOP_RUNS:
+        scn = dataclasses.replace(load_scenario(scn_name, preset="paper"), duration=10.0)
+        run = scn.run(run_name)
+        loop_flight(scn, run, False)   # warm-up
+        for _ in range(flights):
+            loop_s, _, n = loop_flight(scn, run, False)
+            _, ctrl_s, n2 = loop_flight(scn, run, True)
+            step, ctrl = 1e6 * loop_s / n, 1e6 * ctrl_s / n2
+            out.append({"scenario": scn_name, "run": run_name, "steps": n, "step_us": step, "controller_us": ctrl,
+                        "loop_us": step - ctrl})
+    return out
+
+
+def loop_table(samples: dict) -> list:
+    """Medians per tree and run of :func:`measure_loop`'s samples ``{tree: [sample, ...]}``."""
+    rows = []
+    for tree, got in samples.items():
+        for scn_name, run_name in LOOP_RUNS:
+            mine = [g for g in got if (g["scenario"], g["run"]) == (scn_name, run_name)]
+            rows.append({"tree": tree, "scenario": scn_name, "run": run_name, "flights": len(mine),
+                         "steps": mine[0]["steps"],
+                         **{k: statistics.median(g[k] for g in mine) for k in ("step_us", "controller_us", "loop_us")}})
+    return rows
+
+
+def run_loop(trees, rounds: int, flights: int) -> list:
+    """:func:`measure_loop` of this tree and of each of ``trees``, each in a process of its own, ``rounds`` times in
+    turn; :func:`loop_table` of all."""
+    roots = {"this": os.path.abspath(_ROOT), **{t: t for t in trees}}
+    samples = {name: [] for name in roots}
+    for _ in range(rounds):
+        for name, root in roots.items():
+            got = subprocess.run([sys.executable, os.path.abspath(__file__), "--package-root", root, "--loop-only",
+                                  "--flights", str(flights)], check=True, capture_output=True, text=True).stdout
+            samples[name] += json.loads(got.splitlines()[-1])
+    return loop_table(samples)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=os.environ.get("OUT", "results/host_overhead"))
     ap.add_argument("--backends", default="kernel,jit")
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--loop", action="store_true", help="time the closed loop without the controller (LOOP_RUNS)")
+    ap.add_argument("--tree", action="append", default=[], help="with --loop: another package tree to time beside")
+    ap.add_argument("--rounds", type=int, default=3, help="with --loop: rounds of the trees' turns")
+    ap.add_argument("--flights", type=int, default=5, help="with --loop: flight pairs per run and round")
+    ap.add_argument("--package-root", help=argparse.SUPPRESS)   # read before the imports (the --tree runs)
+    ap.add_argument("--loop-only", action="store_true", help=argparse.SUPPRESS)   # a --tree run: JSON samples
     a = ap.parse_args(argv)
+    if a.loop_only:
+        print(json.dumps(measure_loop(a.flights)))
+        return
     os.makedirs(a.out, exist_ok=True)
     rows = []
-    for b in a.backends.split(","):
+    loop = []
+    if a.loop:
+        loop = run_loop(a.tree, a.rounds, a.flights)
+        for r in loop:
+            print(f"loop {r['tree']:24s} {r['scenario']:22s} {r['run']:8s} step {r['step_us']:6.2f} us  controller "
+                  f"{r['controller_us']:6.2f} us  loop {r['loop_us']:6.2f} us ({r['flights']} flights)", flush=True)
+    for b in (x for x in a.backends.split(",") if x and x != "none"):
         if b == "kernel" and not cuda_status()[0]:
             print(f"kernel: skipped ({cuda_status()[1]})")
             continue
@@ -156,7 +249,7 @@ def main(argv=None):
 
         info["gpu"] = cp.cuda.runtime.getDeviceProperties(0)["name"].decode()
     with open(os.path.join(a.out, "host_overhead.json"), "w", encoding="utf-8") as fh:
-        json.dump({"info": info, "rows": rows}, fh, indent=1)
+        json.dump({"info": info, "rows": rows, "loop": loop}, fh, indent=1)
     with open(os.path.join(a.out, "host_overhead.md"), "w", encoding="utf-8") as fh:
         fh.write(f"# Host overhead of one control step ({info['date']}, GPU: {info['gpu']})\n\n")
         fh.write("| backend | sizes | run | device | solve (+host) | command (+host) | closed loop step (+host) | "
@@ -167,6 +260,13 @@ def main(argv=None):
             fh.write(f"| {r['backend']} | {r['size']} (K {r['K']}, N {r['N']}) | {r['run']} | {d:.3f} | {s:.3f} "
                      f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) | {r['closed_loop_s']:.3f} "
                      f"({r['closed_loop_setup_s']:.3f}) |\n")
+        if loop:
+            fh.write("\n## The loop without the controller: per sim step [us], medians (10-s flights)\n\n"
+                     "| tree | scenario | run | flights | closed-loop step | controller | loop (the difference) |\n"
+                     "|---|---|---|---|---|---|---|\n")
+            for r in loop:
+                fh.write(f"| {r['tree']} | {r['scenario']} | {r['run']} | {r['flights']} | {r['step_us']:.2f} | "
+                         f"{r['controller_us']:.2f} | {r['loop_us']:.2f} |\n")
         for r in rows:
             fh.write(f"\n## {r['backend']} {r['size']} {r['run']}: MPPI.command, 500 steps\n\n```\n{r['profile']}```\n")
 
