@@ -17,9 +17,10 @@ its own control sequence and noise stream, so its commands are those of a single
 with that seed (CPU: ``backend: array``, bit for bit: one array engine, core/array_engine.py; CUDA: the
 fused kernel with ``MPPI_CUDA_GROUP=1``, as the campaign tests).
 
-Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``; :mod:`.fleet_realtime`): a steady
-timer at ``control_dt`` hands the newest due pose of every vehicle to one worker thread for one batched
-solve, each from its pose predicted forward by its recent latency.
+Real time (``mode: realtime``, or ``auto`` without ``use_sim_time``; :mod:`.fleet_realtime`): as soon as a
+due pose is in and the worker is idle, the newest due pose of every vehicle goes to one worker thread for one
+batched solve (the poses that come meanwhile, in the batch right after), each from its pose predicted forward
+by its recent latency.
 
 Pairing (lockstep): a vehicle's pose that is due for a new solution (``control_dt`` since its
 last one; between ticks it gets its held command at once) waits; the waiting poses are solved in

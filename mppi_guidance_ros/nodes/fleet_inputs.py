@@ -1,10 +1,11 @@
 """Fleet mode in real time (:mod:`.fleet_realtime`): each vehicle's ``odom``, ``virtual_target`` and ``wind/estimate``
-read at the control tick, not one executor callback per message.
+read by the real-time side when it looks for due poses (its poll, the end of a batch, its backstop), not one executor
+callback per message.
 
 An :class:`InputDrain` creates those subscriptions on the node's handle (the node's namespace and remappings apply;
 they are the node's on the ROS graph) without registering them with the node, so that no executor waits on them or
 takes their messages: rclpy's executors walk every entity of a node on every wake-up, and a message taken by one
-costs tens of microseconds more to deserialize into Python objects. At the start of every tick, :meth:`InputDrain.drain`
+costs tens of microseconds more to deserialize into Python objects. Each time, :meth:`InputDrain.drain`
 takes every message waiting in each of them raw (the serialized CDR bytes), reads the fields the inputs use
 (:mod:`.cdr`), and hands each, in the order of arrival (the middleware's receive times; each stream in its own order),
 to the vehicle's :class:`~.inputs.GuidanceInputs` handler that a callback would have called: the same checks, stamp
@@ -12,7 +13,7 @@ rules, pairing and counters. A message that does not parse is counted as a rejec
 the log, and skipped. While the node is not active (``lifecycle``) the messages are taken and dropped, as the
 node's gated callbacks drop them. Each subscription keeps :meth:`InputDrain.depth` messages: the real-time input depth
 (``RealtimeControl.INPUT_DEPTH``, 5), or two control ticks of 100-Hz inputs where that is more (``control_dt`` 0.05 s:
-10), so that a tick finds every message since the last one, also when it comes late (a full queue drops its
+10), so that a drain finds every message since the last one, also when it comes late (a full queue drops its
 oldest). Their QoS is checked against the graph's publishers as the node's own subscriptions are
 (``qos_incompatible``).
 
@@ -34,13 +35,13 @@ from .cdr import CdrError
 from .conventions import qos_mismatch
 from .realtime import RealtimeControl
 
-INPUTS_ENV = "MPPI_FLEET_INPUTS"   # "callbacks": the executor's per-message callbacks instead of the tick's drain
+INPUTS_ENV = "MPPI_FLEET_INPUTS"   # "callbacks": the executor's per-message callbacks instead of the drain
 INPUT_PERIOD = 0.01   # [s] the input period the queues are sized for (the simulator's default sim_dt: 100 Hz)
-TICKS_QUEUED = 2      # control ticks of inputs each queue holds (at least)
+TICKS_QUEUED = 2      # control ticks of inputs each queue holds (at least: a batch up to that long loses none)
 
 
 def drain_enabled() -> bool:
-    """Whether real-time fleet inputs are read at the tick (the environment does not ask for callbacks)."""
+    """Whether real-time fleet inputs are drained (the environment does not ask for callbacks)."""
     return os.environ.get(INPUTS_ENV, "").strip().lower() != "callbacks"
 
 
@@ -55,12 +56,12 @@ class _Stream:
 
 
 class InputDrain:
-    """The tick-read input subscriptions of a fleet node (module docstring)."""
+    """The drained input subscriptions of a fleet node (module docstring)."""
 
     def __init__(self, node):
         self.node = node
         self.depth = self.depth_for(node.config.control_dt)
-        self.groups: list[list[_Stream]] = []   # per vehicle: its streams (a tick merges them by arrival)
+        self.groups: list[list[_Stream]] = []   # per vehicle: its streams (a drain merges them by arrival)
         self.taken = 0                           # messages taken
         self.malformed = 0                       # of which did not parse
         self._closed = False
@@ -95,7 +96,7 @@ class InputDrain:
         """Take every waiting message of every stream and hand it on (module docstring); the number taken."""
         if self._closed:
             return 0
-        limit = 4 * self.depth   # (messages that come while the tick takes them wait for the next one)
+        limit = 4 * self.depth   # (messages that come while the drain takes them wait for the next one)
         active = self.node.active
         total = 0
         for group in self.groups:
