@@ -112,7 +112,7 @@ def test_simulator_step_is_the_numpy_formulas(roll, wind):
         a = float(rng.uniform(-45.0, 45.0))
         before, split = (float(rng.uniform(-45.0, 45.0)), float(rng.uniform(0.0, 1.0))) if k % 3 == 0 else (None, 0.0)
         pose, flown = _reference_step(args, pose, flown, k, a, before, split)
-        got = sim.step(a, before, split) if k % 2 else np.array(sim.advance(a, before, split))
+        got = sim.step(a, before, split)
         assert isinstance(got, np.ndarray) and got.tolist() == list(pose) == list(sim.pose)
         assert sim.accel == flown and sim.steps == k + 1
     assert sim.state.tolist() == list(sim.pose)

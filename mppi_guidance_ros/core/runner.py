@@ -239,7 +239,8 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
             ctrl_calls += 1
         accel = sim.saturate(accel)
         rec.record(t, state, accel, ts, wind_true, west)
-        new = sim.advance(accel)
+        sim.step(accel)
+        new = sim.pose
         if ndo is not None:
             ndo.update(new[0], new[1], new[2], sim.t)
         if progress is not None and k % 50 == 0:

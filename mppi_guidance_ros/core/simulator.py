@@ -49,9 +49,9 @@ class Simulator:
     def saturate(self, accel: float) -> float:
         return max(-self.a_max, min(self.a_max, float(accel)))
 
-    def advance(self, accel: float, before: float | None = None, split: float = 0.0) -> tuple[float, float, float]:
-        """Advance one ``sim_dt`` under the (saturated) command; wind sampled at mid-step. Returns the new
-        :attr:`pose` ``(x, y, psi)``, the heading wrapped to ``[-pi, pi]``.
+    def step(self, accel: float, before: float | None = None, split: float = 0.0) -> np.ndarray:
+        """Advance one ``sim_dt`` under the (saturated) command; wind sampled at mid-step. The new pose is
+        :attr:`pose` ``(x, y, psi)`` (the heading wrapped to ``[-pi, pi]``), returned as an array (:attr:`state`).
 
         With ``before`` and ``0 < split < 1``: ``before`` holds for the first ``split * sim_dt`` and
         ``accel`` for the rest (a command that arrived within the step), each part an exact arc
@@ -69,11 +69,6 @@ class Simulator:
             t0 += h
         self.pose = (float(x), float(y), math.remainder(psi, 2.0 * math.pi))
         self.steps += 1
-        return self.pose
-
-    def step(self, accel: float, before: float | None = None, split: float = 0.0) -> np.ndarray:
-        """:meth:`advance`, the new pose returned as an array (:attr:`state`)."""
-        self.advance(accel, before, split)
         return self.state
 
     def ground_velocity(self) -> tuple[float, float]:
