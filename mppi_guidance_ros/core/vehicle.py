@@ -45,16 +45,18 @@ class RollDynamics:
                                   ("roll_max", "roll_max_deg", "roll_max_deg")):
             where = f"vehicle.{field_}"
             object.__setattr__(self, key, float(lim.check(name, finite(getattr(self, key), where), where)))
+        object.__setattr__(self, "_active", self.time_constant > 0.0 or self.rate_max_deg > 0.0
+                           or self.roll_max_deg > 0.0)
 
     @property
     def active(self) -> bool:
         """Whether the vehicle differs from the paper's (some limit is on)."""
-        return self.time_constant > 0.0 or self.rate_max_deg > 0.0 or self.roll_max_deg > 0.0
+        return self._active
 
     def achieved(self, a_prev, a_cmd, dt: float):
         """The lateral acceleration flown over a step of ``dt`` s (module docstring); numbers or arrays
         (NumPy or CuPy: the array module of ``a_cmd``)."""
-        if not self.active:
+        if not self._active:
             return a_cmd
         if not hasattr(a_cmd, "shape") and not hasattr(a_prev, "shape"):   # numbers: without the array module
             return float(self._flown_list(float(a_prev), [float(a_cmd)], dt)[0])
