@@ -12,7 +12,8 @@ trapezoid, a warm-up of 50 steps left out):
 * ``closed_loop``: one control step of ``run_closed_loop`` (the paper's 10-s trapezoid flight: command, simulator,
   target, observer and recorder), the wall time of its steps over its control steps; beside it the flight's whole
   wall time and what of it is not its steps (the controller's construction, its first compilation and set-up, the
-  scoring);
+  scoring), and, from a second flight that times each of its controller calls (``runner.compute_command``), their
+  time per step and the rest of the step (the loop: simulator, target, observer, recorder);
 
 and the difference of each from the one before it, plus the functions that take the most time inside
 ``MPPI.command`` (cProfile, total time). Writes ``host_overhead.json`` and ``.md`` under ``--out``.
@@ -22,7 +23,8 @@ laws (``LOOP_RUNS``, 10 s each), per sim step the median over ``--flights`` flig
 (``loop_time_s``), of the controller's call alone (``runner.compute_command``, timed in a second flight of each
 pair) and their difference, the loop's own cost (simulator, wind, virtual target, observer, recorder). With
 ``--tree DIR`` (repeatable) each of those package trees (a ``git worktree`` of another commit, say) is timed the
-same way, each tree (this one too) in a process of its own, the trees taking turns over ``--rounds`` rounds, side by side with this one.
+same way beside this one, each tree (this one too) in a process of its own, the trees taking turns over ``--rounds``
+rounds.
 
     python3 benchmarks/host_overhead.py --out DIR              # kernel where CUDA works, and jit
     python3 benchmarks/host_overhead.py --backends jit --out DIR
@@ -139,6 +141,8 @@ def measure(backend, run_key, size, steps, device):
     out["closed_loop_ms"] = 1e3 * res.loop_time_s / calls      # the steps alone
     out["closed_loop_s"] = res.wall_time_s                     # the flight: construction, steps and scoring
     out["closed_loop_setup_s"] = res.wall_time_s - res.loop_time_s
+    _, ctrl_s, n2 = loop_flight(scn2, run, True, device=device, seed=0, backend=backend)
+    out["closed_loop_controller_ms"] = 1e3 * ctrl_s / n2    # its controller calls alone (a second flight, timed)
     m.close()
     return out
 
@@ -147,8 +151,9 @@ LOOP_RUNS = (("trapezoid_pursuit", "pursuit"), ("trapezoid_strong_wind", "pursui
              ("trapezoid_strong_wind", "npfg"))   # no wind estimate; a constant wind with the NDO
 
 
-def loop_flight(scn, run, timed: bool):
-    """``(loop s, controller s, steps)`` of one flight; ``timed``: each controller call timed (its time, else 0)."""
+def loop_flight(scn, run, timed: bool, **kwargs):
+    """``(loop s, controller s, steps)`` of one flight (``run_closed_loop``'s ``kwargs``); ``timed``: each controller
+    call timed (their time, else 0)."""
     spent = [0.0]
     plain = core_runner.compute_command
     if timed:
@@ -159,7 +164,7 @@ def loop_flight(scn, run, timed: bool):
             return out
         core_runner.compute_command = command
     try:
-        res = core_runner.run_closed_loop(scn, run, keep_predictions=0)
+        res = core_runner.run_closed_loop(scn, run, keep_predictions=0, **kwargs)
     finally:
         core_runner.compute_command = plain
     return res.loop_time_s, spent[0], len(res.series["t"])
@@ -241,7 +246,9 @@ def main(argv=None):
                 rows.append(r)
                 print(f"{r['backend']:6s} {size:4s} {run_key:16s} device {r['device_ms']:.3f}  solve "
                       f"{r['solve_ms']:.3f}  command {r['command_ms']:.3f}  closed loop {r['closed_loop_ms']:.3f} ms "
-                      f"per step ({r['closed_loop_s']:.2f} s for 10 s, {r['closed_loop_setup_s']:.2f} s of it not in the steps)",
+                      f"per step ({r['closed_loop_s']:.2f} s for 10 s, {r['closed_loop_setup_s']:.2f} s of it not "
+                      f"in the steps; its controller calls {r['closed_loop_controller_ms']:.3f} ms, the rest of its "
+                      f"step {r['closed_loop_ms'] - r['closed_loop_controller_ms']:.3f} ms)",
                       flush=True)
     info = {"date": time.strftime("%Y-%m-%d"), "gpu": None}
     if cuda_status()[0]:
@@ -253,12 +260,14 @@ def main(argv=None):
     with open(os.path.join(a.out, "host_overhead.md"), "w", encoding="utf-8") as fh:
         fh.write(f"# Host overhead of one control step ({info['date']}, GPU: {info['gpu']})\n\n")
         fh.write("| backend | sizes | run | device | solve (+host) | command (+host) | closed loop step (+host) | "
-                 "10-s flight [s] (not in its steps) |\n")
-        fh.write("|---|---|---|---|---|---|---|---|\n")
+                 "its controller calls (the rest) | 10-s flight [s] (not in its steps) |\n")
+        fh.write("|---|---|---|---|---|---|---|---|---|\n")
         for r in rows:
             d, s, c, cl = r["device_ms"], r["solve_ms"], r["command_ms"], r["closed_loop_ms"]
+            cc = r["closed_loop_controller_ms"]
             fh.write(f"| {r['backend']} | {r['size']} (K {r['K']}, N {r['N']}) | {r['run']} | {d:.3f} | {s:.3f} "
-                     f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) | {r['closed_loop_s']:.3f} "
+                     f"(+{s - d:.3f}) | {c:.3f} (+{c - s:.3f}) | {cl:.3f} (+{cl - c:.3f}) | {cc:.3f} ({cl - cc:.3f}) | "
+                     f"{r['closed_loop_s']:.3f} "
                      f"({r['closed_loop_setup_s']:.3f}) |\n")
         if loop:
             fh.write("\n## The loop without the controller: per sim step [us], medians (10-s flights)\n\n"

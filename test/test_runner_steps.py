@@ -49,7 +49,8 @@ def _random_steps(rng, n):
     accel[::7] = 0.0
     accel[3::11] = rng.uniform(-1e-12, 1e-12, accel[3::11].size)
     return (rng.uniform(-500, 500, n), rng.uniform(-500, 500, n), rng.uniform(-4.0, 4.0, n), accel,
-            rng.uniform(-12, 12, n), rng.uniform(-12, 12, n), rng.uniform(8.0, 30.0, n), rng.choice([0.01, 0.0025, 0.05, 0.1], n))
+            rng.uniform(-12, 12, n), rng.uniform(-12, 12, n), rng.uniform(8.0, 30.0, n),
+            rng.choice([0.01, 0.0025, 0.05, 0.1], n))
 
 
 def test_step_one_is_step_bit_for_bit():
@@ -101,7 +102,8 @@ def _reference_step(sim_args, pose, flown_prev, steps, accel, before=None, split
 
 
 @pytest.mark.parametrize("roll", [IDEAL, REALISTIC, RollDynamics(0.3, 45.0, 40.0)], ids=["ideal", "realistic", "bank"])
-@pytest.mark.parametrize("wind", [ConstantWind(-4.0, 1.5), SinusoidWind((-4.0, 0.5), (1.0, 0.3), (0.1, 0.7), (0.0, 1.0)),
+@pytest.mark.parametrize("wind", [ConstantWind(-4.0, 1.5),
+                                  SinusoidWind((-4.0, 0.5), (1.0, 0.3), (0.1, 0.7), (0.0, 1.0)),
                                   GustWind((1.0, -2.0), 1.5, seed=3)], ids=["constant", "sinusoid", "gust"])
 def test_simulator_step_is_the_numpy_formulas(roll, wind):
     rng = np.random.default_rng(RNG_SEED + 4)
