@@ -208,8 +208,8 @@ def run_closed_loop(scn: Scenario, run: RunSpec, device: str = "cpu", seed: int 
     accel, completed, t_done = 0.0, False, None
     ctrl_calls = 0
     wind, truth = run.wind, run.wind_estimate == "truth"
-    # MPPI takes the pose as NumPy float64 scalars, the simulator's array's (its float32 arithmetic keeps their
-    # precision, not a Python float's: NEP 50); the guidance laws' arithmetic is on floats alone
+    # MPPI takes the pose as an array (sim.state), its elements NumPy float64 scalars: with float32 arrays these
+    # promote to float64 where Python floats do not (NEP 50); the guidance laws compute on floats alone
     pose_array = isinstance(controller, MPPI)
     loop0 = time.perf_counter()
     for k in range(n_steps):
