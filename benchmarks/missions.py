@@ -6,7 +6,7 @@ one batch per controller; ``runner``: every flight alone), then writes into ``--
 
 * ``flights.csv``, ``part.json`` (the campaign's own outputs: one row per flight, with its failure detectors);
 * ``report.json`` and ``report.md``: per controller, overall, per mission family and per wind-ratio band:
-  completion, loops, stalls, turn-arounds, flights out of the corridor, the max cross-track error after the path
+  completion, loops, stalls, turn-arounds, flights over the excursion limit, the max cross-track error after the path
   is acquired (the start lies off it) and the mean cross-track error, time
   over ideal, and against NPFG (the same mission): the fraction with max cross-track error <= NPFG's and the
   fraction completing within 1.1 x NPFG's time, each with its 95 % Wilson interval; the goals of the shipped
@@ -82,7 +82,7 @@ def run_stats(rows) -> dict:
             "loops": sum(1 for r in rows if (r.get("loops") or 0) > 0),
             "stalled": sum(1 for r in rows if r.get("stalled")),
             "turned_around": sum(1 for r in rows if r.get("turned_around")),
-            "left_corridor": sum(1 for r in rows if r.get("left_corridor")),
+            "excursion_exceeded": sum(1 for r in rows if r.get("excursion_exceeded")),
             "max_xte_p50": _pct(xte, 50), "max_xte_p95": _pct(xte, 95), "max_xte_max": max(xte) if xte else None,
             "never_tracked": sum(1 for x in xte if not math.isfinite(x)),
             "mean_xte_p50": _pct([r["mean_cross_track_error"] for r in rows], 50),
@@ -164,13 +164,13 @@ def report_md(rep, card: str) -> str:
              f"{rep.get('vehicle', IDEAL.describe())}.", ""]
     for gname, g in rep["groups"].items():
         lines += [f"## {gname}", "",
-                  "| controller | flights | completed | never acquired | loops | stalls | turned around | out of corridor | "
+                  "| controller | flights | completed | never acquired | loops | stalls | turned around | excursion over limit | "
                   "max tracking error p50 / p95 / max [m] | mean XTE p50 [m] | time / ideal p50 / p95 | tracking error <= "
                   "NPFG's | time <= 1.1 x NPFG's |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for run, s in g.items():
             lines.append(f"| {run} | {s['flights']} | {_r(s['completed'])} | {s['never_acquired']} | {s['loops']} | "
                          f"{s['stalled']} | "
-                         f"{s['turned_around']} | {s['left_corridor']} | {_f(s['max_xte_p50'])} / "
+                         f"{s['turned_around']} | {s['excursion_exceeded']} | {_f(s['max_xte_p50'])} / "
                          f"{_f(s['max_xte_p95'])} / {_f(s['max_xte_max'])} | {_f(s['mean_xte_p50'])} | "
                          f"{_f(s['time_over_ideal_p50'])} / {_f(s['time_over_ideal_p95'])} | "
                          f"{_r(s.get('xte_le_baseline'))} | {_r(s.get('time_le_1.1_baseline'))} |")

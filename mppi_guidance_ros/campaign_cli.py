@@ -299,8 +299,8 @@ def _print_summary(summary, out=None):
             toi = d["time_over_ideal"]["p50"]
             print(f"  {(e['path'] + ' ') if e['path'] else ''}{e['run']:<22s} pt {e['point']}: of {d['n']}: "
                   f"not completed {d['not_completed']}, looped {d['loops']} ({d['extra_turns']} extra turns), "
-                  f"stalled {d['stalled']}, turned around {d['turned_around']}, left the corridor "
-                  f"{d['left_corridor']}; time over ideal median {'-' if toi is None else f'{toi:.3g}'}", file=out)
+                  f"stalled {d['stalled']}, turned around {d['turned_around']}, excursion over its limit "
+                  f"{d['excursion_exceeded']}; time over ideal median {'-' if toi is None else f'{toi:.3g}'}", file=out)
     worst = [w for w in summary.get("worst_flights", []) if w["fired"]]
     if worst:
         print("  worst flights (fly one again alone with its command):", file=out)

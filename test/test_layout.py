@@ -1,11 +1,14 @@
 """The package's layout: no import circles anywhere in mppi_guidance_ros (imports inside functions count),
 no module of nodes/ assigns to a private attribute of a core object (a solver's ``_U``, ``_iter``,
-``_kernel``, ...): the nodes use the solvers' public methods; and no module is over ``MAX_LINES``."""
+``_kernel``, ...): the nodes use the solvers' public methods; no module is over ``MAX_LINES``; and a setting or cost
+term is named in at most four package files."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
+
+import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "mppi_guidance_ros"
 
@@ -184,3 +187,16 @@ def test_no_module_of_the_package_is_over_the_line_limit():
     over = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
             if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
     assert not over, f"split these along their seams: {over}"
+
+
+def files_naming(word: str) -> list[str]:
+    """The package's Python files whose text names ``word``."""
+    return sorted(str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py") if word in p.read_text())
+
+
+# A setting or cost term has one home: its row in core/settings.py (and core/terms.py for a term), plus the bodies
+# that compute it (the array path's costs.py, the jit's rollout) and the array engine's use of a sampling setting.
+@pytest.mark.parametrize("word", ["plan_margin", "corridor"])
+def test_a_setting_and_a_cost_term_are_named_in_at_most_four_package_files(word):
+    named = files_naming(word)
+    assert len(named) <= 4, named

@@ -5,7 +5,7 @@ per-flight engine a mission's rows are the same flown with 1 or 2 jobs and in sh
 ``run_closed_loop`` of the scenario file written for the flight; the batched CPU engine flies missions of
 different paths, winds and durations in one batch, each flight as ``run_closed_loop`` flies it alone on the
 array backend (l1, npfg, pursuit and the shipped MPPI, cost to go on); the detectors count extra turns,
-stalls, turn-arounds and corridor exits on synthetic trajectories and fire on a flight that loops, alike in
+stalls, turn-arounds and excursions over a limit on synthetic trajectories and fire on a flight that loops, alike in
 both engines.
 """
 
@@ -202,7 +202,7 @@ def test_a_clean_flight_fires_nothing_and_its_time_over_ideal_is_exact():
     out = detect(_traj(x, y, h, [xi + 5 for xi in x]), LINE, 10.0, 5.0, 19.6)
     assert out == {"loops": 0, "stalled": False, "stall_time": 0.0, "turned_around": False, "against_time": 0.0,
                    "time_over_ideal": pytest.approx(19.6 / 20.0), "max_excursion": pytest.approx(1.0),
-                   "left_corridor": False, "acquired": True, "max_tracking_error": pytest.approx(1.0)}
+                   "excursion_exceeded": False, "acquired": True, "max_tracking_error": pytest.approx(1.0)}
 
 
 def test_the_tracking_error_leaves_out_the_approach_and_a_flight_that_never_acquires_says_so():
@@ -259,7 +259,7 @@ def test_a_stall_is_timed_after_the_window():
     assert out["stalled"] and out["stall_time"] == pytest.approx(2.1, abs=0.25) and out["loops"] == 0
 
 
-def test_a_turn_around_and_a_corridor_exit_fire():
+def test_a_turn_around_and_an_excursion_over_the_limit_fire():
     x, y, h = _straight(0, 5)
     arc = [xi + 5 for xi in x]
     back = 50.0 - 10.0 * np.arange(1, 41) * DT            # 4 s back along the leg
@@ -272,9 +272,9 @@ def test_a_turn_around_and_a_corridor_exit_fire():
     assert not out["stalled"]
     x, y, h = _straight(0, 5, y=12.0)
     out = detect(_traj(x, y, h, [xi + 5 for xi in x]), LINE, 10.0, 5.0, None)
-    assert out["left_corridor"] and out["max_excursion"] == pytest.approx(12.0)
+    assert out["excursion_exceeded"] and out["max_excursion"] == pytest.approx(12.0)
     assert not detect(_traj(x, y, h, [xi + 5 for xi in x]), LINE, 10.0, 5.0, None,
-                      DetectorSettings(corridor=15.0))["left_corridor"]
+                      DetectorSettings(excursion_limit=15.0))["excursion_exceeded"]
 
 
 def test_the_detectors_fire_on_a_flight_that_loops_alike_in_both_engines():
@@ -283,12 +283,12 @@ def test_the_detectors_fire_on_a_flight_that_loops_alike_in_both_engines():
     spec = parse_campaign(base)
     assert flight_case(spec, 19, "l1").variation.mission.family == "lap"
     looped = run_campaign(spec, only=[19 * 2])["rows"][0]       # l1 on mission 19 (config/campaigns/missions.yaml)
-    assert looped["loops"] >= 1 and looped["left_corridor"]
+    assert looped["loops"] >= 1 and looped["excursion_exceeded"]
     spec = parse_campaign(dict(base, runs=["pursuit"]))                 # the same missions
     cpu = run_campaign(spec, solver="cpu", only=[19])["rows"][0]
     alone = run_campaign(spec, solver="runner", only=[19])["rows"][0]
     assert cpu["family"] == "lap" and cpu["path_length"] == looped["path_length"]
-    for k in ("loops", "stalled", "stall_time", "turned_around", "against_time", "left_corridor", "completed"):
+    for k in ("loops", "stalled", "stall_time", "turned_around", "against_time", "excursion_exceeded", "completed"):
         assert cpu[k] == alone[k], k
     for k in ("cost_sum", "max_excursion", "max_cross_track_error"):
         assert cpu[k] == pytest.approx(alone[k], rel=1e-9), k

@@ -24,4 +24,4 @@ paths:
     models: [constant, sinusoid, gust]
     time_factor: 2.5
     time_margin: 20.0
-detectors: {corridor: 10.0, stall_rate: 0.3, stall_window: 3.0}
+detectors: {excursion_limit: 10.0, stall_rate: 0.3, stall_window: 3.0}

@@ -271,7 +271,7 @@ def path_distance(pa: PathArrays, px, py):
 NEAR_TIE_REL, NEAR_TIE_ABS = 1e-4, 1e-6  # [-], [m^2]
 
 
-# The stretch of path that the nearest-leg cost terms measure against (path distance, corridor, the
+# The stretch of path that the nearest-leg cost terms measure against (the path distance, its wall, the
 # track heading, the cost-to-go term's peak): the virtual target's segment and the segments within
 # LEG_WINDOW look-ahead distances of path behind the target (:func:`window_start`). The vehicle flies
 # about R_la behind the target, a corner's lag adds about as much; beyond that a leg of the path is

@@ -10,7 +10,7 @@
   pool: every controller and MPPI setting);
 * :mod:`.missions`: random missions (a path, start and wind per variation);
 * :mod:`.detectors`: failure detectors over a flight's trajectory (extra turns, stalls, turn-arounds,
-  time over ideal, corridor exits), in every engine's rows;
+  time over ideal, excursions over a limit), in every engine's rows;
 * :mod:`.replay`: one flight again alone, and its scenario file;
 * :mod:`.planner`: planning, shards, batches, the engine of each run, row labels;
 * :mod:`.report`: CSV/JSON, merging shards, statistics (win rates with confidence intervals,

@@ -32,9 +32,9 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
 ``time_over_ideal``
     Completion time over the ideal time of the path in the flight's mean true wind
     (:func:`~mppi_guidance_ros.core.campaign.missions.ideal_time`); ``None`` if not completed.
-``max_excursion``, ``left_corridor``
+``max_excursion``, ``excursion_exceeded``
     After acquisition, the largest distance [m] from the aircraft to the stretch of path behind
-    the target, and whether it exceeded ``corridor``.
+    the target, and whether it exceeded ``excursion_limit``.
 ``acquired``, ``max_tracking_error``
     Whether the target ever advanced (``False``: the flight never reached the path's start, the
     virtual target stayed on the first waypoint); the largest distance to that stretch once the
@@ -54,7 +54,7 @@ from ..validation import ConfigError, check_keys, finite
 from .missions import ideal_time, turn_angles
 
 DETECTOR_METRICS = ("loops", "stalled", "stall_time", "turned_around", "against_time", "time_over_ideal",
-                    "max_excursion", "left_corridor", "acquired", "max_tracking_error")
+                    "max_excursion", "excursion_exceeded", "acquired", "max_tracking_error")
 TRAJECTORY_KEYS = ("t", "x", "y", "heading", "arc", "wind_x", "wind_y")
 TWO_PI = 2.0 * math.pi
 LOOP_TOLERANCE_DEG = 90.0   # an excess of 270 deg or more is one extra turn, 630 two, ...
@@ -92,12 +92,12 @@ class DetectorSettings:
     stall_window: float = 3.0     # [s]
     against_speed: float = 0.25   # fraction of the airspeed
     against_time: float = 2.0     # [s]
-    corridor: float = 10.0        # [m]
+    excursion_limit: float = 10.0  # [m]
     track_tol: float = 1.0        # [m] tracking: from the end of the approach, within this of the path
 
 
 _BOUNDS = {"sample_dt": (1e-3, 10.0), "stall_rate": (0.0, 100.0), "stall_window": (0.01, 3600.0),
-           "against_speed": (0.0, 10.0), "against_time": (0.0, 3600.0), "corridor": (0.0, 1e6),
+           "against_speed": (0.0, 10.0), "against_time": (0.0, 3600.0), "excursion_limit": (0.0, 1e6),
            "track_tol": (1e-3, 1e3)}
 
 
@@ -183,7 +183,7 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     tr = {k: np.asarray(traj[k], dtype=np.float32).astype(np.float64) for k in TRAJECTORY_KEYS}
     n = tr["t"].size
     out = {"loops": 0, "stalled": False, "stall_time": 0.0, "turned_around": False, "against_time": 0.0,
-           "time_over_ideal": None, "max_excursion": 0.0, "left_corridor": False, "acquired": False,
+           "time_over_ideal": None, "max_excursion": 0.0, "excursion_exceeded": False, "acquired": False,
            "max_tracking_error": None}
     if n == 0:
         return out
@@ -237,7 +237,7 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     longest = _longest_run(along < -settings.against_speed * airspeed)
     out["max_excursion"] = float(exc)
     out["max_tracking_error"] = None if track is None else float(track)
-    out["left_corridor"] = bool(exc > settings.corridor)
+    out["excursion_exceeded"] = bool(exc > settings.excursion_limit)
     out["against_time"] = float(longest * dt)
     out["turned_around"] = bool(longest > 0 and longest * dt >= settings.against_time)
     if time_to_complete is not None:

@@ -10,7 +10,7 @@ Statistics (all deterministic, no resampling):
 * a sweep: the median cost per value with its interquartile band and the value with the lowest
   median (the recommendation), per run;
 * failure detectors (:mod:`.detectors`): per run and point, how many flights looped, stalled,
-  turned around or left the corridor, percentiles of the time over ideal and of the excursion;
+  turned around or excursion over its limit, percentiles of the time over ideal and of the excursion;
   and the worst flights of each run (:func:`worst_flights`) with the command that flies one
   again alone.
 """
@@ -32,7 +32,7 @@ from .spec import MAX_FLIGHTS
 
 Z95 = 1.959963984540054
 _INT = {"flight", "variation", "point", "seed", "samples", "n_legs", "loops"}
-_BOOL = {"completed", "stalled", "turned_around", "left_corridor", "acquired"}
+_BOOL = {"completed", "stalled", "turned_around", "excursion_exceeded", "acquired"}
 _STR = {"run", "controller", "wind_model", "family"}
 N_WORST = 3   # worst flights named per run
 
@@ -379,7 +379,7 @@ def fired_detectors(r) -> list:
         out.append("never_acquired")
     if (r.get("loops") or 0) > 0:
         out.append(f"loops={r['loops']}")
-    out += [k for k in ("stalled", "turned_around", "left_corridor") if r.get(k)]
+    out += [k for k in ("stalled", "turned_around", "excursion_exceeded") if r.get(k)]
     return out
 
 
@@ -388,7 +388,8 @@ def detector_counts(g) -> dict:
     n = lambda f: int(sum(1 for r in g if f(r)))  # noqa: E731
     return {"n": len(g), "not_completed": n(lambda r: not r["completed"]), "loops": n(lambda r: (r.get("loops") or 0) > 0),
             "extra_turns": int(sum(r.get("loops") or 0 for r in g)), "stalled": n(lambda r: r.get("stalled")),
-            "turned_around": n(lambda r: r.get("turned_around")), "left_corridor": n(lambda r: r.get("left_corridor")),
+            "turned_around": n(lambda r: r.get("turned_around")),
+            "excursion_exceeded": n(lambda r: r.get("excursion_exceeded")),
             "never_acquired": n(lambda r: r.get("acquired") is False), "any": n(lambda r: bool(fired_detectors(r))),
             "time_over_ideal": _pct([np.nan if r.get("time_over_ideal") is None else r["time_over_ideal"] for r in g]),
             "max_excursion": _pct([np.nan if r.get("max_excursion") is None else r["max_excursion"] for r in g]),
@@ -399,13 +400,13 @@ def detector_counts(g) -> dict:
 def _badness(r):
     toi = r.get("time_over_ideal")
     return (not r["completed"], r.get("loops") or 0, bool(r.get("turned_around")), bool(r.get("stalled")),
-            bool(r.get("left_corridor")), math.inf if toi is None else toi, r.get("max_excursion") or 0.0,
+            bool(r.get("excursion_exceeded")), math.inf if toi is None else toi, r.get("max_excursion") or 0.0,
             -r["flight"])
 
 
 def worst_flights(rows, meta: dict, n: int = N_WORST) -> list:
     """The ``n`` worst flights of each run (not completed, then more extra turns, turned around,
-    stalled, out of the corridor, then the time over ideal and the excursion), each with what fired and the
+    stalled, over the excursion limit, then the time over ideal and the excursion), each with what fired and the
     command that flies it again alone."""
     out = []
     for run in meta["runs"]:

@@ -36,7 +36,7 @@ unknown keys refused, every error names the field and the value)::
       turn_120: [[0, 0], [30, 0], [15, 26]]
     # or random missions: a path, start and wind per variation (:mod:`.missions` lists the keys)
     # paths: {random: {families: [lap, survey], path_length: [40, 300], wind_ratio: [0, 0.9]}}
-    detectors: {corridor: 10.0}      # optional: the failure detectors' thresholds (:mod:`.detectors`)
+    detectors: {excursion_limit: 10.0}      # optional: the failure detectors' thresholds (:mod:`.detectors`)
 
 Every run of the scenario is accepted: the batched engines fly ``mppi``, ``pursuit``, ``l1`` and ``npfg`` runs
 without the settings they refuse (:func:`batched_refusal`), the per-flight engine
