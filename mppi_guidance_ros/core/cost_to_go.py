@@ -74,7 +74,7 @@ from .validation import ConfigError, check_keys
 from .dynamics import step
 from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
 from .path_window import path_window
-from .stall_policy import StallPolicy
+from .stall_policy import ProgressLog, StallPolicy
 from .value_iteration import BIG, CONTROLS, ValueSolution, bilinear, grid_axes, minimax_value  # noqa: F401 - named here too
 from .value_worker import GridWorker, SupervisedWorker, WorkerLimits  # noqa: F401 - GridWorker: named here too
 
@@ -297,10 +297,11 @@ class ValueProvider:
     ``solve`` (lockstep mode): what computes a grid, with :func:`_solve_job`'s arguments (the batched
     solvers' :class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`, which shares grids between flights); it may
     return an object with ``result()`` (computed meanwhile, waited for when the grid is handed out: the same
-    grid at the same step)."""
+    grid at the same step). ``progress``: where the stall detector keeps its progress history
+    (:class:`~mppi_guidance_ros.core.stall_policy.StallPolicy`; the batched solvers' rows of one log)."""
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
-                 mode: str = "lockstep", limits: WorkerLimits | None = None, solve=None):
+                 mode: str = "lockstep", limits: WorkerLimits | None = None, solve=None, progress=None):
         if mode not in ("lockstep", "worker"):
             raise ConfigError(f"cost_to_go mode: expected lockstep or worker, got {mode!r}")
         self.settings = settings
@@ -318,7 +319,7 @@ class ValueProvider:
         self.requests = 0
         self._anchor = None       # (wind, since): the estimate's recent value and since when it held
         self._off_since = None    # when the estimate first differed from the grid's by > tolerance
-        self.stall = StallPolicy(settings)   # the stall detector and the grid's policy flights
+        self.stall = StallPolicy(settings, progress)   # the stall detector and the grid's policy flights
         self.seconds, self.iterations = [], []   # of the grids computed
         if mode == "worker":
             self._start_worker()
@@ -511,3 +512,131 @@ class ValueProvider:
             self._worker.close()
             self._worker = None
             self._pending = None
+
+
+class ProviderBatch:
+    """The lockstep :class:`ValueProvider` s of ``n`` flights (a batched solver's, all of one ``settings``): which of
+    them a control step changes nothing in, found for all at once (:meth:`quiet`), so that only the others' providers
+    run :meth:`ValueProvider.update`. ``log``: their stall detectors' progress histories
+    (:class:`~mppi_guidance_ros.core.stall_policy.ProgressLog`; a provider's :meth:`row` is its ``progress``).
+
+    After a flight's :meth:`ValueProvider.update`, :meth:`held` notes from its provider what its next update depends
+    on (the branches of :meth:`ValueProvider.update`); the next step is *quiet* where, with the same waypoints array,
+    a later time and the new wind estimate and target, every one of those branches goes as it went: no pending grid
+    due, the wind estimate's anchor held (within half the tolerance), no request (the grid's wind within the
+    tolerance and the window not due; or still waiting for the estimate to settle), the grid's window as usable as it
+    was, the stall detector still suspended or, recording the step's progress (:meth:`ProgressLog.record`), finding
+    no stall. Such an update returns the term it returned last and changes nothing but the progress history. A
+    distance to compare with a tolerance that lies within :data:`MARGIN` of it is not trusted to NumPy's ``hypot``
+    (``update`` uses ``math.hypot``): that flight's provider runs its update.
+
+    :attr:`term` is each flight's last term, :attr:`gen` counts where it changed (another object), :attr:`span`
+    says where the grid's policy flies (:meth:`ValueProvider.policy` has something to do)."""
+
+    MARGIN = 1e-9
+
+    def __init__(self, n: int, settings: CostToGoSettings):
+        self.n = n = int(n)
+        st = self.settings = settings
+        self.log = ProgressLog(n)
+        self.half, self.tol = 0.5 * st.wind_tolerance, float(st.wind_tolerance)
+        self.m_half, self.m_tol = self.MARGIN * (1.0 + self.half), self.MARGIN * (1.0 + self.tol)
+        self.settle, self.settle4 = float(st.settle), 4 * st.settle
+        self.window, self.rate = float(st.stall_window), float(st.stall_rate)
+        self.valid = np.zeros(n, dtype=bool)     # a hold is noted
+        self.wp = [None] * n                     # the waypoints array of the last update
+        self.wp_id = np.zeros(n, dtype=np.int64)
+        self.now = np.full(n, -np.inf)           # the last update's time
+        self.when = np.full(n, np.inf)           # a pending grid's hand-out
+        self.anchor = np.zeros((n, 2))
+        self.anchor_t = np.zeros(n)
+        self.kind = np.zeros(n, dtype=np.int8)   # 0 pending; 1 the grid's wind within the tolerance; 2 off, waiting;
+        self.ref = np.zeros((n, 2))              # 3 no grid yet, waiting
+        self.off_since = np.zeros(n)
+        self.due = np.full(n, np.inf)            # the arc from which the next window is due
+        self.cover = np.full(n, np.inf)          # the arc up to which the window is usable
+        self.ours = np.zeros(n, dtype=bool)
+        self.usable = np.zeros(n, dtype=bool)
+        self.stall = np.zeros(n, dtype=np.int8)  # 0 not fed; 1 fed, recording; 2 suspended until ``until``
+        self.until = np.zeros(n)
+        self.term = np.full(n, None, dtype=object)
+        self.gen = np.zeros(n, dtype=np.int64)
+        self.span = np.zeros(n, dtype=bool)
+
+    def row(self, f: int):
+        """Flight ``f``'s progress history (its provider's ``progress``)."""
+        return self.log.row(f)
+
+    def forget(self, f) -> None:
+        """Flight(s) ``f``: their next update runs (a reset, a new provider)."""
+        self.valid[f] = False
+        self.span[f] = False
+
+    def held(self, f: int, p: ValueProvider, waypoints, now: float, term) -> None:
+        """Note flight ``f``'s provider ``p`` after its update at ``now`` with the path ``waypoints`` (the array given
+        to it), which returned ``term``."""
+        if term is not self.term[f]:
+            self.gen[f] += 1
+        self.term[f] = term
+        self.span[f] = p.stall.policy_span is not None
+        g, st = p.grid, p.stall
+        ours = g is not None and _same_path(g.path, waypoints)
+        ok = (p._worker is None and p.mode == "lockstep" and p._anchor is not None
+              and isinstance(waypoints, np.ndarray) and waypoints.dtype == np.float64 and (g is None or ours))
+        kind, when, ref, off = 0, math.inf, (0.0, 0.0), 0.0
+        if p._pending is not None:
+            when = float(p._pending[0][0])
+        else:
+            current = None if g is None else (g.path, g.wind)
+            if p.error is not None:
+                current = p.error[1]
+            if current is not None and not _same_path(current[0], waypoints):
+                ok = False    # a new path: requested at once
+            elif p._off_since is None:
+                kind, ok = 1, ok and current is not None
+                ref = current[1] if current is not None else ref
+            else:
+                kind, off = (2, float(p._off_since)) if current is not None else (3, float(p._off_since))
+                ref = current[1] if current is not None else ref
+        win = g.window if ours else None
+        due = cover = math.inf
+        if win is not None and not win.final:
+            due, cover = win.start + 0.5 * win.length, win.start + 0.75 * win.length
+        stall = 0
+        if p.off_reason != "refused" and self.rate > 0:
+            stall = 1 if st.suspended_until is None else 2
+        self.valid[f] = ok
+        self.wp[f] = waypoints
+        self.wp_id[f] = id(waypoints)
+        self.now[f], self.when[f] = now, when
+        self.anchor[f] = p._anchor[0] if p._anchor is not None else (math.nan, math.nan)
+        self.anchor_t[f] = p._anchor[1] if p._anchor is not None else math.nan
+        self.kind[f], self.ref[f], self.off_since[f] = kind, ref, off
+        self.due[f], self.cover[f] = due, cover
+        self.ours[f], self.usable[f] = ours, p._usable
+        self.stall[f], self.until[f] = stall, (st.suspended_until if stall == 2 else 0.0)
+
+    def quiet(self, rows, wp_id, wind, now, arc):
+        """Where (A,) bool the update of flights ``rows`` (A,) with the waypoints arrays of ids ``wp_id`` (A,), wind
+        estimates ``wind`` (A, 2), times ``now`` (A,) and targets' arcs ``arc`` (A,) is quiet (the class docstring);
+        their steps' progress is recorded and their terms are :attr:`term`'s."""
+        v = self.valid[rows] & (wp_id == self.wp_id[rows]) & (now > self.now[rows]) & (now < self.when[rows])
+        wx, wy = wind[:, 0], wind[:, 1]
+        a = self.anchor[rows]
+        v &= np.hypot(wx - a[:, 0], wy - a[:, 1]) <= self.half - self.m_half
+        kind = self.kind[rows]
+        r = self.ref[rows]
+        d = np.hypot(wx - r[:, 0], wy - r[:, 1])
+        fresh = (kind == 1) & (d <= self.tol - self.m_tol) & (arc < self.due[rows])
+        waiting = (((kind == 2) & (d > self.tol + self.m_tol)) | (kind == 3)) & \
+            (now - self.anchor_t[rows] < self.settle) & (now - self.off_since[rows] < self.settle4)
+        v &= (kind == 0) | fresh | waiting
+        v &= (self.ours[rows] & (arc <= self.cover[rows])) == self.usable[rows]
+        sk = self.stall[rows]
+        v &= (sk != 2) | (now < self.until[rows])
+        rec = np.flatnonzero(v & (sk == 1))
+        if rec.size:
+            ok = self.log.record(rows[rec], now[rec], arc[rec], self.window, self.rate)
+            v[rec[~ok]] = False
+        self.now[rows[v]] = now[v]
+        return v

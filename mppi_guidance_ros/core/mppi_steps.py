@@ -24,7 +24,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from .cost_to_go import ValueProvider, _solve_job
+from .cost_to_go import ProviderBatch, ValueProvider, _solve_job
 from .path import PathBatch
 from .smoothing import PlanSmoother
 
@@ -35,7 +35,8 @@ class WarmUpRule:
     plan was optimised for the wind it was warmed up with; when the estimate moves fast (the observer
     converging from zero at the start, a gust front) one update per step leaves it behind: on the wind
     envelope's line in winds towards 135 deg MPPI robust kept turning the wrong way for a step and flew
-    0.54 m off where NPFG flew 0.34 m (docs/RESULTS.md)."""
+    0.54 m off where NPFG flew 0.34 m (docs/RESULTS.md). One flight's (the single controller's);
+    :class:`WarmUpRules` is this rule for many flights at once, on arrays."""
 
     def __init__(self):
         self.reset()
@@ -44,6 +45,11 @@ class WarmUpRule:
         self.wind = None     # the wind estimate of the last warm-up
         self.rewarms = 0     # warm-ups after the first
 
+    @staticmethod
+    def moved(dx: float, dy: float, rewarm_wind: float) -> bool:
+        """Whether the estimate moved more than ``rewarm_wind`` from the last warm-up's (by ``(dx, dy)``)."""
+        return math.hypot(dx, dy) > rewarm_wind
+
     def decide(self, steps: int, wind, rewarm_wind: float) -> bool:
         """The rule for the step after ``steps`` steps since the reset, at the wind estimate ``wind``."""
         w = (float(wind[0]), float(wind[1]))
@@ -51,13 +57,57 @@ class WarmUpRule:
             self.wind = w   # a sequence handed over from another instance: its wind is this one's
         if steps == 0:
             warm = True
-        elif rewarm_wind > 0 and math.hypot(w[0] - self.wind[0], w[1] - self.wind[1]) > rewarm_wind:
+        elif rewarm_wind > 0 and self.moved(w[0] - self.wind[0], w[1] - self.wind[1], rewarm_wind):
             warm = True
             self.rewarms += 1
         else:
             warm = False
         if warm:
             self.wind = w
+        return warm
+
+
+class WarmUpRules:
+    """:class:`WarmUpRule` for ``n`` flights on arrays (the batched solvers'): :meth:`decide` is
+    :meth:`WarmUpRule.decide` for the flights of a step at once, the same decisions (a distance within
+    :data:`MARGIN` of ``rewarm_wind`` is measured again by :meth:`WarmUpRule.moved`, NumPy's ``hypot`` may differ
+    from it in the last bit)."""
+
+    MARGIN = 1e-9
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self.wind = np.zeros((self.n, 2))                 # each flight's wind estimate of its last warm-up
+        self.known = np.zeros(self.n, dtype=bool)         # whether it has one (WarmUpRule.wind is not None)
+        self.rewarms = np.zeros(self.n, dtype=np.int64)   # warm-ups after the first
+
+    def reset(self, f=None) -> None:
+        """Flights ``f`` (default: all) start again (:meth:`WarmUpRule.reset`)."""
+        f = slice(None) if f is None else f
+        self.known[f] = False
+        self.wind[f] = 0.0
+        self.rewarms[f] = 0
+
+    def decide(self, idx, steps, wind, rewarm_wind: float) -> np.ndarray:
+        """The rule (A,) bool for the steps of flights ``idx`` (A,) after ``steps`` (A,) steps since their resets, at
+        the wind estimates ``wind`` (A, 2)."""
+        w = np.asarray(wind, dtype=float).reshape(-1, 2)
+        steps = np.asarray(steps)
+        ref = self.wind[idx]
+        handed = ~self.known[idx] & (steps > 0)   # a sequence handed over from another instance: its wind is this one's
+        ref[handed] = w[handed]
+        warm = steps == 0
+        if rewarm_wind > 0:
+            dx, dy = w[:, 0] - ref[:, 0], w[:, 1] - ref[:, 1]
+            d = np.hypot(dx, dy)
+            moved = d > rewarm_wind
+            for j in np.flatnonzero(np.abs(d - rewarm_wind) <= self.MARGIN * (1.0 + rewarm_wind)):
+                moved[j] = WarmUpRule.moved(float(dx[j]), float(dy[j]), rewarm_wind)
+            moved &= ~warm
+            self.rewarms[idx[moved]] += 1
+            warm = warm | moved
+        self.wind[idx] = np.where(warm[:, None], w, ref)
+        self.known[idx] = True
         return warm
 
 
@@ -185,12 +235,14 @@ class FlightSteps:
         self.iters = np.zeros(self.n, dtype=np.int64)   # the fused kernels' noise counter (Philox iterations)
         self.flown = np.zeros(self.n)
         self.last = np.zeros(self.n)
-        self.warm = [WarmUpRule() for _ in range(self.n)]
+        self.warm = WarmUpRules(self.n)
         c = config
         self.smoothers = [PlanSmoother(c.savgol_window, c.savgol_order) for _ in range(self.n)] \
             if c.savgol_window else None
         self.memo = self._memo() if cost.cost_to_go else None
         self.providers = [None] * self.n if cost.cost_to_go else None
+        self.held = self._held() if cost.cost_to_go else None
+        self._paths = (None, None)   # (the path argument of the last begin, its flights' waypoints arrays' ids)
 
     def update_config(self, config, cost) -> None:
         """New tunables (as ``MPPI.update_config``): a changed filter starts with an empty history, changed
@@ -206,16 +258,22 @@ class FlightSteps:
             self.close()
             self.memo = self._memo() if want is not None else None
             self.providers = [None] * self.n if want is not None else None
+            self.held = self._held() if want is not None else None
 
     def _memo(self) -> GridMemo:
         return GridMemo(max(32, 2 * self.n), GRID_THREADS, self.grids)
+
+    def _held(self):
+        """The providers' :class:`~mppi_guidance_ros.core.cost_to_go.ProviderBatch` (lockstep: the quiet steps)."""
+        return ProviderBatch(self.n, self.cost.cost_to_go_settings)
 
     def provider(self, f: int) -> ValueProvider:
         p = self.providers[f]
         if p is None:
             p = ValueProvider(self.cost.cost_to_go_settings, self.airspeed, self.config.a_max, self.look_ahead,
-                              self.mode, solve=self.memo)
+                              self.mode, solve=self.memo, progress=self.held.row(f))
             self.providers[f] = p
+            self.held.forget(f)
         return p
 
     def reset(self, f: int) -> None:
@@ -223,11 +281,12 @@ class FlightSteps:
         filter's history empty, the provider's stall detector restarted (its grids stay)."""
         self.steps[f] = self.iters[f] = 0
         self.flown[f] = self.last[f] = 0.0
-        self.warm[f].reset()
+        self.warm.reset(f)
         if self.smoothers is not None:
             self.smoothers[f].reset()
         if self.providers is not None and self.providers[f] is not None:
             self.providers[f].restart()
+            self.held.forget(f)
 
     def now(self, j: int, f: int, now=None) -> float:
         """The cost-to-go's clock of flight ``f`` (``MPPI.command``'s ``now``: by default its steps x control_dt;
@@ -236,6 +295,12 @@ class FlightSteps:
             return float(self.steps[f]) * self.config.control_dt
         return float(now[j]) if np.ndim(now) else float(now)
 
+    def nows(self, idx, now=None) -> np.ndarray:
+        """:meth:`now` of the flights ``idx`` (A,), as an array."""
+        if now is None:
+            return self.steps[idx].astype(np.float64) * self.config.control_dt
+        return np.broadcast_to(np.asarray(now, dtype=np.float64), (len(idx),))
+
     def begin(self, idx, state, seg, s, wind, path, a0=None, now=None, first: bool = False):
         """Before the solve of flights ``idx`` (A,) at ``state`` (A, 3), targets ``(seg, s)`` (A,), wind estimates
         (A, 2), on ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`, or a
@@ -243,25 +308,46 @@ class FlightSteps:
         rule), its cost-to-go grid (a list; ``None`` without the term), the acceleration its vehicle flies now
         (``a0`` (A,) given, e.g. from the truth simulator, or the flown prediction; clipped to ``a_max``) and its
         last command. ``first``: these flights start now (:meth:`reset` where they have flown)."""
+        idx = np.asarray(idx, dtype=np.int64)
         if first:
-            for f in idx:
-                if self.steps[f]:
-                    self.reset(int(f))
+            for f in idx[self.steps[idx] != 0]:
+                self.reset(int(f))
         c = self.config
-        its = np.empty(len(idx), dtype=np.int64)
-        for j, f in enumerate(idx):
-            warm = self.warm[f].decide(int(self.steps[f]), wind[j], c.rewarm_wind)
-            its[j] = c.warmup_iterations if warm else c.iterations
+        wind = np.asarray(wind, dtype=float).reshape(-1, 2)
+        warm = self.warm.decide(idx, self.steps[idx], wind, c.rewarm_wind)
+        its = np.where(warm, c.warmup_iterations, c.iterations).astype(np.int64)
         grids = None
         if self.providers is not None:
-            grids = []
-            for j, f in enumerate(idx):
-                p = path[f] if isinstance(path, PathBatch) else path
-                arc = float(p.arc_start[int(seg[j])]) + float(s[j])
-                grids.append(self.provider(f).update(p.waypoints, wind[j], self.now(j, f, now), arc))
+            grids = self._terms(idx, seg, s, wind, path, now)
         a = self.flown[idx] if a0 is None else np.asarray(a0, dtype=float)
         return its, grids, np.clip(a, -c.a_max, c.a_max), self.last[idx].copy()
 
+    def _terms(self, idx, seg, s, wind, path, now) -> list:
+        """Each flight's cost-to-go term of this step (:meth:`ValueProvider.update`, run where the step is not quiet:
+        :meth:`ProviderBatch.quiet`)."""
+        batch = isinstance(path, PathBatch)
+        seg = np.asarray(seg, dtype=np.int64)
+        arcs = (path.arc_of(seg, idx) if batch else path.arc_start[seg]) + np.asarray(s, dtype=np.float64)
+        nows = self.nows(idx, now)
+        held = self.held
+        if self.mode == "lockstep":
+            if not batch:
+                ids = np.full(idx.size, id(path.waypoints), dtype=np.int64)
+            else:   # the flights' waypoints arrays (ids), once per batch of paths
+                if self._paths[0] is not path:
+                    self._paths = (path, np.array([id(p.waypoints) for p in path.paths], dtype=np.int64))
+                ids = self._paths[1][idx]
+            quiet = held.quiet(idx, ids, wind, nows, arcs)
+            todo = np.flatnonzero(~quiet)
+        else:
+            todo = range(idx.size)
+        for j in todo:
+            f = int(idx[j])
+            wp = (path[f] if batch else path).waypoints
+            t = float(nows[j])
+            p = self.provider(f)
+            held.held(f, p, wp, t, p.update(wp, wind[j], t, float(arcs[j])))
+        return held.term[idx].tolist()
     def smooth(self, idx, U) -> None:
         """The plans ``U`` (A, N) of flights ``idx`` replaced by their smoothing (``savgol_*``), in place."""
         if self.smoothers is not None:
@@ -274,8 +360,13 @@ class FlightSteps:
         commands."""
         accel = np.array(accel, dtype=float)
         if self.providers is not None:
-            for j, f in enumerate(idx):
-                a = self.providers[f].policy(state[j], wind[j], self.now(j, f, now))
+            idx = np.asarray(idx, dtype=np.int64)
+            span = self.held.span
+            for j in np.flatnonzero(span[idx]):   # (elsewhere no policy flies: ValueProvider.policy gives None)
+                f = int(idx[j])
+                p = self.providers[f]
+                a = p.policy(state[j], wind[j], self.now(j, f, now))
+                span[f] = p.stall.policy_span is not None
                 if a is not None:
                     accel[j] = a
         veh, dt = self.config.rollout_vehicle, self.config.control_dt
@@ -290,7 +381,7 @@ class FlightSteps:
     @property
     def rewarms(self) -> np.ndarray:
         """Each flight's warm-ups after its first."""
-        return np.array([w.rewarms for w in self.warm], dtype=np.int64)
+        return self.warm.rewarms.copy()
 
     def close(self) -> None:
         if self.providers is not None:

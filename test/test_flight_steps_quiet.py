@@ -1,0 +1,199 @@
+"""The batched solvers' per-step rules as arrays (core/mppi_steps.py FlightSteps, core/cost_to_go.py ProviderBatch,
+core/stall_policy.py ProgressLog): the warm-up rule over flights equals the rule flight by flight, at the tolerance
+too; a stall detector whose progress lives in a shared log equals one with its own list; the log's array step equals
+the detector's own; and a batch whose quiet steps skip ValueProvider.update flies exactly as one that runs every
+update (random missions with the cost-to-go term, its grids, windows, stalls and policy flights)."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mppi_guidance_ros.core import cost_to_go
+from mppi_guidance_ros.core.campaign import engine
+from mppi_guidance_ros.core.campaign.planner import plan
+from mppi_guidance_ros.core.campaign.spec import load_campaign
+from mppi_guidance_ros.core.cost_to_go import CostToGoSettings
+from mppi_guidance_ros.core.mppi_steps import WarmUpRule, WarmUpRules
+from mppi_guidance_ros.core.stall_policy import ProgressLog, StallPolicy
+
+
+def _scalar_rule(state, steps, w, rewarm):
+    """The warm-up rule of one flight as it was written for one flight (math.hypot)."""
+    w = (float(w[0]), float(w[1]))
+    if state["wind"] is None and steps > 0:
+        state["wind"] = w
+    if steps == 0:
+        warm = True
+    elif rewarm > 0 and math.hypot(w[0] - state["wind"][0], w[1] - state["wind"][1]) > rewarm:
+        warm = True
+        state["rewarms"] += 1
+    else:
+        warm = False
+    if warm:
+        state["wind"] = w
+    return warm
+
+
+@pytest.mark.parametrize("rewarm", [0.0, 0.5])
+def test_the_warm_up_rule_over_flights_is_the_rule_of_each_flight_at_its_tolerance_too(rewarm):
+    rng = np.random.default_rng(3)
+    n = 7
+    rules, one = WarmUpRules(n), [WarmUpRule() for _ in range(n)]
+    ref = [{"wind": None, "rewarms": 0} for _ in range(n)]
+    steps = np.zeros(n, dtype=np.int64)
+    steps[2] = 5   # handed over: no warm-up wind yet
+    for k in range(300):
+        idx = np.sort(rng.choice(n, size=rng.integers(1, n + 1), replace=False))
+        w = rng.normal(0.0, 0.4, (idx.size, 2))
+        if k % 5 == 0:   # exactly rewarm_wind (0.3, 0.4 -> 0.5) from the last warm-up, and a hair beyond
+            for j, f in enumerate(idx):
+                base = ref[f]["wind"] or (0.0, 0.0)
+                w[j] = (base[0] + 0.3, base[1] + 0.4 + (1e-17 if j % 2 else 0.0))
+        if k == 150:
+            rules.reset(idx[:1])
+            one[idx[0]].reset()
+            ref[idx[0]] = {"wind": None, "rewarms": 0}
+            steps[idx[0]] = 0
+        got = rules.decide(idx, steps[idx], w, rewarm)
+        for j, f in enumerate(idx):
+            want = _scalar_rule(ref[f], int(steps[f]), w[j], rewarm)
+            assert bool(got[j]) == want == one[f].decide(int(steps[f]), w[j], rewarm), (k, f)
+            assert one[f].wind == ref[f]["wind"] and one[f].rewarms == ref[f]["rewarms"]
+        steps[idx] += 1
+    assert [r["rewarms"] for r in ref] == list(rules.rewarms)
+    assert rewarm == 0 or sum(r["rewarms"] for r in ref) > 10
+
+
+def _sequence(rng, n=400, dt=0.05):
+    """(now, arc) of a target that advances, stalls, goes back and whose clock jumps."""
+    t, a, out = 0.0, 0.0, []
+    for k in range(n):
+        r = rng.random()
+        t += dt if r > 0.02 else (-0.3 if r > 0.01 else 5.0)
+        a += (rng.choice([0.0, 0.0, 0.01]) if (k // 80) % 2 else 0.5) if rng.random() > 0.01 else -1.0
+        out.append((t, a))
+    return out
+
+
+def test_a_stall_detector_keeps_the_same_history_in_a_shared_log_as_in_its_own_list():
+    st = CostToGoSettings()
+    rng = np.random.default_rng(1)
+    log = ProgressLog(3, capacity=4)   # small: the log grows on the way
+    total = 0
+    for f in range(3):
+        own, shared = StallPolicy(st), StallPolicy(st, log.row(f))
+        for k, (t, a) in enumerate(_sequence(rng)):
+            g = k % 7 != 0
+            assert own.suspended(t, a, g) == shared.suspended(t, a, g), (f, k)
+            assert list(own._progress) == list(shared._progress)
+            assert (own.suspended_until, own.policy_span, own.suspensions) == \
+                (shared.suspended_until, shared.policy_span, shared.suspensions)
+            if k == 200:
+                own.restart()
+                shared.restart()
+            if k == 300:
+                own.forget_progress()
+                shared.forget_progress()
+        total += own.suspensions
+    assert total >= 3
+
+
+def test_the_logs_array_step_is_the_detectors_own_where_it_changes_nothing_else():
+    st = CostToGoSettings()
+    rng = np.random.default_rng(2)
+    n = 5
+    seqs = [_sequence(rng) for _ in range(n)]
+    log = ProgressLog(n, capacity=2)
+    own = [StallPolicy(st) for _ in range(n)]
+    shared = [StallPolicy(st, log.row(f)) for f in range(n)]
+    used = 0
+    for k in range(len(seqs[0])):
+        rows = np.flatnonzero(np.array([s.suspended_until is None for s in shared]))
+        now = np.array([seqs[f][k][0] for f in rows])
+        arc = np.array([seqs[f][k][1] for f in rows])
+        ok = log.record(rows, now, arc, st.stall_window, st.stall_rate)
+        done = set(rows[ok].tolist())
+        used += len(done)
+        for f in range(n):
+            t, a = seqs[f][k]
+            want = own[f].suspended(t, a, True)
+            if f in done:   # recorded by the log: no stall, the same history
+                assert not want and own[f].suspended_until is None
+            else:
+                assert shared[f].suspended(t, a, True) == want
+            assert list(own[f]._progress) == list(shared[f]._progress), (k, f)
+            assert own[f].suspended_until == shared[f].suspended_until
+    assert used > n * len(seqs[0]) // 2
+
+
+def _cases(flights=6, duration=12.0, stall_rate=None):
+    spec = load_campaign("missions", preset="fast", flights=flights)
+    out, cost = [], None
+    for c in plan(spec):
+        if c.run.name != "mppi_shipped":
+            continue
+        if cost is None:
+            st = replace(c.run.cost.cost_to_go_settings, cell=2.0, heading_cell=30.0, delay=0.3,
+                         **({} if stall_rate is None else {"stall_rate": stall_rate}))
+            cost = replace(c.run.cost, cost_to_go_settings=st)
+        mp = replace(c.run.mppi, samples=16, horizon=5, control_dt=0.02).validated("mppi")
+        out.append(replace(c, run=replace(c.run, mppi=mp, cost=cost),
+                           scenario=replace(c.scenario, duration=min(c.scenario.duration, duration))))
+    return out
+
+
+def _fly(cases, quiet: bool, monkeypatch, seen=None):
+    orig = cost_to_go.ProviderBatch.quiet
+
+    def q(self, rows, *a):
+        v = orig(self, rows, *a) if quiet else np.zeros(len(rows), dtype=bool)
+        if seen is not None:
+            seen.append((int(v.sum()), len(rows)))
+        return v
+
+    monkeypatch.setattr(cost_to_go.ProviderBatch, "quiet", q)
+    try:
+        return engine.fly_batch(cases)
+    finally:
+        monkeypatch.setattr(cost_to_go.ProviderBatch, "quiet", orig)
+
+
+@pytest.mark.parametrize("stall_rate", [None, 2.0])
+def test_a_batch_that_skips_its_quiet_updates_flies_as_one_that_runs_them_all(monkeypatch, stall_rate):
+    cases = _cases(stall_rate=stall_rate)
+    seen = []
+    fast = _fly(cases, True, monkeypatch, seen)
+    full = _fly(cases, False, monkeypatch)
+    assert fast == full
+    quiet, steps = map(sum, zip(*seen))
+    assert quiet > 0.8 * steps, (quiet, steps)
+
+
+def test_the_batch_notes_each_flights_term_and_where_the_grids_policy_flies(monkeypatch):
+    cases = _cases(flights=4, stall_rate=2.0)
+    seen = {}
+    orig = engine.CpuBatchedMPPI.close
+
+    def close(self):
+        h = self.steps.held
+        seen["terms"] = [p.term for p in self.steps.providers] == list(h.term)
+        seen["span"] = [p.stall.policy_span is not None for p in self.steps.providers] == list(h.span)
+        seen["flights"] = sum(p.stall.policy_flights for p in self.steps.providers)
+        seen["gen"] = int(h.gen.min())
+        orig(self)
+
+    monkeypatch.setattr(engine.CpuBatchedMPPI, "close", close)
+    engine.fly_batch(cases)
+    assert seen["terms"] and seen["span"] and seen["gen"] >= 2
+    assert seen["flights"] > 0
+
+
+if os.environ.get("MPPI_QUIET_SOAK"):   # a longer comparison, more flights (not in the default run)
+    def test_soak_quiet_equals_full(monkeypatch):
+        cases = _cases(flights=40, duration=40.0)
+        assert _fly(cases, True, monkeypatch) == _fly(cases, False, monkeypatch)
