@@ -197,3 +197,73 @@ if os.environ.get("MPPI_QUIET_SOAK"):   # a longer comparison, more flights (not
     def test_soak_quiet_equals_full(monkeypatch):
         cases = _cases(flights=40, duration=40.0)
         assert _fly(cases, True, monkeypatch) == _fly(cases, False, monkeypatch)
+
+
+class _NumpyAsCupy:
+    """What GridPool asks of CuPy, on NumPy (the pool's host logic on a machine without a GPU)."""
+
+    float32 = np.float32
+
+    @staticmethod
+    def zeros(n, dtype=None):
+        return np.zeros(n, dtype=dtype)
+
+    @staticmethod
+    def asarray(a):
+        return np.asarray(a)
+
+
+class _Stream:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+
+def test_the_cuda_solvers_grid_descriptors_are_written_where_a_term_changed_and_equal_writing_them_all():
+    from types import SimpleNamespace
+
+    from mppi_guidance_ros.core.campaign import batched_cuda as bc
+    from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, ProviderBatch, ValueGrid
+
+    rng = np.random.default_rng(5)
+    F = 12
+
+    def grid(i):
+        P, nx, ny = 8, 3 + i % 4, 4 + i % 3
+        return ValueGrid(np.full((P, nx, ny), float(i), dtype=np.float32), float(i), -float(i), 0.5 + i, P,
+                         6.0, (0.0, 0.0), np.zeros((2, 2)), 1, 0.0, True)
+
+    def solver():
+        s = bc.CudaBatchedMPPI.__new__(bc.CudaBatchedMPPI)
+        s.cost = SimpleNamespace(cost_to_go=3.0)
+        s._fg_host = np.zeros(F, bc.FGRID_DTYPE)
+        s._fg_gen, s._fg_idx, s._fg_held = np.full(F, -1, dtype=np.int64), None, None
+        s._pool = bc.GridPool(_NumpyAsCupy, _Stream())
+        return s
+
+    held = ProviderBatch(F, CostToGoSettings())
+    fast, ref = solver(), solver()
+    fast.steps = ref.steps = SimpleNamespace(held=held)
+    pool = [None, PEAK_ONLY] + [grid(i) for i in range(40)]
+    terms = [None] * F
+    idx = np.arange(F)
+    for k in range(300):
+        for f in rng.choice(F, size=rng.integers(0, 4), replace=False):
+            t = pool[rng.integers(len(pool))] if rng.random() < 0.7 else pool[2 + (k % 40)]
+            if t is not terms[f]:
+                held.gen[f] += 1
+            terms[f] = t
+        if k % 50 == 49 and idx.size > 2:
+            idx = np.sort(rng.choice(idx, size=idx.size - 1, replace=False))   # a flight completed
+        grids = [terms[f] for f in idx]
+        fast._write_grids(idx, grids)
+        ref._fg_gen[:] = -2   # the reference writes every descriptor every step
+        ref._write_grids(idx, grids)
+        for f, g in zip(idx, grids):
+            a, b = fast._fg_host[f], ref._fg_host[f]
+            assert a.tolist()[:8] == b.tolist()[:8]
+            if g is not None and g is not PEAK_ONLY:   # the offsets of the same values in each pool
+                assert fast._pool.buffer[a["off"]] == g.J.flat[0] == ref._pool.buffer[b["off"]]
+    assert fast._pool.compactions > 0

@@ -155,6 +155,9 @@ class CudaBatchedMPPI:
         self._fg_mem = cp.cuda.alloc_pinned_memory(F * FGRID_DTYPE.itemsize)
         self._fg_host = np.frombuffer(self._fg_mem, FGRID_DTYPE, F)
         self._fg_host[:] = np.zeros(F, FGRID_DTYPE)
+        self._fg_gen = np.full(F, -1, dtype=np.int64)   # the term (FlightSteps.held.gen) each descriptor is of
+        self._fg_idx = None                              # the flights of the last descriptors written
+        self._fg_held = None                             # the FlightSteps.held they are of
         with self._stream:
             self._fg = cp.zeros(F * FGRID_DTYPE.itemsize // 4, dtype=cp.uint32)
         self._pool = GridPool(cp, self._stream)
@@ -250,10 +253,27 @@ class CudaBatchedMPPI:
 
     def _write_grids(self, idx, grids) -> None:
         """The descriptors (``struct FlightGrid``) of the flights ``idx``'s grids (``None``: the term off; PEAK_ONLY:
-        the peak alone), their values in the device pool."""
+        the peak alone), their values in the device pool: written where a flight's term changed
+        (:attr:`FlightSteps.held` ``.gen``), and all again where the pool moved its grids; with the same flights and
+        no term changed, nothing is written (the pool's live grids are the same too)."""
         h, w = self._fg_host, float(self.cost.cost_to_go)
+        held = self.steps.held
+        if held is not self._fg_held:   # new providers (FlightSteps.update_config): their terms count afresh
+            self._fg_held, self._fg_idx = held, None
+            self._fg_gen[:] = -1
+        gen = held.gen[idx]
+        todo = gen != self._fg_gen[idx]
+        same = self._fg_idx is not None and np.array_equal(self._fg_idx, idx)
+        if same and not todo.any():
+            return
+        moved = self._pool.compactions
         self._pool.collect([g for g in grids if g is not None and g is not PEAK_ONLY])
-        for f, g in zip(idx, grids):
+        if self._pool.compactions != moved:
+            todo[:] = True
+        self._fg_gen[idx] = gen
+        self._fg_idx = idx.copy()
+        for j in np.flatnonzero(todo):
+            f, g = idx[j], grids[j]
             if g is None:
                 h[f] = (0.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0)
             elif g is PEAK_ONLY:
@@ -296,6 +316,7 @@ class GridPool:
         self.buffer = cp.zeros(1, dtype=cp.float32)
         self.used = 0
         self._at = {}    # id(J) -> (offset, size, J)
+        self.compactions = 0   # how often collect moved the grids
 
     def offset(self, g) -> int:
         hit = self._at.get(id(g.J))
@@ -322,6 +343,7 @@ class GridPool:
         if dead * 2 <= self.used:
             return
         old, at = self.buffer, self._at
+        self.compactions += 1
         self.buffer, self.used, self._at = self.cp.zeros(max(1, self.used - dead), dtype=self.cp.float32), 0, {}
         with self.stream:
             for k, (o, n, J) in at.items():
