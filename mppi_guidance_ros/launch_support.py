@@ -79,6 +79,10 @@ def vehicle_nodes(context, namespace=None, overrides=None, with_controller=True)
 
 
 SPACING = 5.0   # [m] north between neighbouring vehicles' paths and starts
+# A fleet vehicle's simulator waits (at most its start_timeout) for its odom's three subscribers: its target, its NDO
+# and the fleet controller. On the wall clock it cannot hold its clock at 0 for the first command (realtime_start), so
+# without the wait a simulator started before the controller flies unguided until the controller comes.
+FLEET_START_SUBSCRIBERS = 3
 SHIPPED_PATH = (0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0)   # config/virtual_target.yaml's waypoints
 
 
@@ -96,7 +100,8 @@ def fleet_nodes(context):
         nodes += vehicle_nodes(context, namespace=v, with_controller=False, overrides={
             "virtual_target": {**realtime, "waypoints": path},
             "ndo_estimator": {**realtime, "stamp_period": 0.0},   # (wall-clock stamps: no snapping)
-            "uav_simulator": {**realtime, "mode": "realtime", "publish_clock": False, "initial.y": dy}})
+            "uav_simulator": {**realtime, "mode": "realtime", "publish_clock": False, "initial.y": dy,
+                              "start_subscribers": FLEET_START_SUBSCRIBERS}})
     folder = share()
     ctrl = {"vehicles": names, "mode": "realtime", "use_sim_time": False, "on_complete": "zero",
             "lifecycle": flag(context, "lifecycle")}

@@ -109,6 +109,8 @@ def test_the_fleet_launch_serves_every_vehicle_with_one_controller(monkeypatch):
     assert [s[3]["initial.y"] for s in sims] == [0.0, 5.0, 10.0]
     assert all(s[3]["mode"] == "realtime" and s[3]["publish_clock"] is False and s[3]["use_sim_time"] is False
                for s in sims)
+    # each simulator waits for its target's, its NDO's and the fleet controller's odom subscriptions
+    assert all(s[3]["start_subscribers"] == 3 for s in sims)
     targets = [n for n in nodes if n[0] == "virtual_target"]
     assert [t[3]["waypoints"][1] for t in targets] == [0.0, 5.0, 10.0]
     assert _nodes("fleet.launch.py", monkeypatch, device="cpu")[-1][3]["device"] == "cpu"
