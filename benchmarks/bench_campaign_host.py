@@ -15,7 +15,8 @@ times, over ``--repeats`` repeats (medians):
   the cost-to-go providers, the grids' policy, the smoothers), less the time they waited on a grid computing on a
   thread (``grid_wait_s``: the value iteration, not the rules);
 * ``rules_us``: ``host_us`` less the grid's own policy (``ValueGrid.policy``, ``grid_policy_us``: its lookups where
-  it flies), the rules alone;
+  it flies) and the grid requests (``ValueProvider._request``, ``request_us``: the window, the grid's submission),
+  the rules alone;
 * ``command_us``: ``CpuBatchedMPPI.command`` per flight-step [us] (the rules and the solve).
 
 ``--profile`` prints cProfile's top functions (``--top``) of one more flight of the batch. ``--package-root DIR``
@@ -111,6 +112,7 @@ def fly(cases, timed=True):
             tm.wrap(mppi_steps.FlightSteps, n, "host")
         tm.wrap(mppi_steps._Copy, "result", "grid_wait")
         tm.wrap(cost_to_go.ValueGrid, "policy", "grid_policy")
+        tm.wrap(cost_to_go.ValueProvider, "_request", "request")
     t0 = time.perf_counter()
     try:
         rows = engine.fly_batch(cases)
@@ -146,9 +148,10 @@ def main(argv=None) -> int:
         rows, wall, tm = fly(cases)
         fs = max(1, tm.flight_steps)
         host = tm.t.get("host", 0.0) - tm.t.get("grid_wait", 0.0)
-        rules = host - tm.t.get("grid_policy", 0.0)
+        rules = host - tm.t.get("grid_policy", 0.0) - tm.t.get("request", 0.0)
         runs.append({"wall_s": wall, "flight_steps": tm.flight_steps, "host_us": 1e6 * host / fs,
                      "rules_us": 1e6 * rules / fs, "grid_policy_us": 1e6 * tm.t.get("grid_policy", 0.0) / fs,
+                     "request_us": 1e6 * tm.t.get("request", 0.0) / fs,
                      "command_us": 1e6 * tm.t.get("command", 0.0) / fs, "grid_wait_s": tm.t.get("grid_wait", 0.0)})
         print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in runs[-1].items()}), flush=True)
     med = {k: statistics.median(r[k] for r in runs) for k in runs[0]} if runs else {}
