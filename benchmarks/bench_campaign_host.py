@@ -47,7 +47,7 @@ if "--package-root" in sys.argv:
     _ROOT = sys.argv[sys.argv.index("--package-root") + 1]
 sys.path.insert(0, os.path.abspath(_ROOT))
 
-from mppi_guidance_ros.core import cost_to_go, mppi_steps  # noqa: E402
+from mppi_guidance_ros.core import cost_to_go, mppi_steps, value_provider  # noqa: E402
 from mppi_guidance_ros.core.campaign import engine  # noqa: E402
 from mppi_guidance_ros.core.campaign.planner import plan  # noqa: E402
 from mppi_guidance_ros.core.campaign.spec import load_campaign  # noqa: E402
@@ -112,7 +112,7 @@ def fly(cases, timed=True):
             tm.wrap(mppi_steps.FlightSteps, n, "host")
         tm.wrap(mppi_steps._Copy, "result", "grid_wait")
         tm.wrap(cost_to_go.ValueGrid, "policy", "grid_policy")
-        tm.wrap(cost_to_go.ValueProvider, "_request", "request")
+        tm.wrap(value_provider.ValueProvider, "_request", "request")
     t0 = time.perf_counter()
     try:
         rows = engine.fly_batch(cases)

@@ -17,7 +17,8 @@ import time
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, ValueProvider, value_grid
+from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
+from mppi_guidance_ros.core.value_provider import ValueProvider
 from mppi_guidance_ros.core.path import Path
 from mppi_guidance_ros.core.path_window import come_back, path_window
 

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from mppi_guidance_ros.core.validation import ConfigError
-from mppi_guidance_ros.core.cost_to_go import (PEAK_ONLY, CostToGoSettings, ValueGrid, ValueProvider, final_circle,
-                                               minimax_value, value_grid)
+from mppi_guidance_ros.core.cost_to_go import (PEAK_ONLY, CostToGoSettings, ValueGrid, final_circle, minimax_value,
+                                               value_grid)
+from mppi_guidance_ros.core.value_provider import ValueProvider
 from mppi_guidance_ros.core.costs import cost_from_config
 from mppi_guidance_ros.core.mppi import MPPI, MPPIConfig
 from mppi_guidance_ros.core.path import Path, TargetState
@@ -441,7 +442,7 @@ def test_the_grid_worker_reports_a_failing_job_and_a_dead_worker_as_errors_and_s
     import os  # noqa: PLC0415
     import time  # noqa: PLC0415
 
-    from mppi_guidance_ros.core.cost_to_go import GridWorker  # noqa: PLC0415
+    from mppi_guidance_ros.core.value_worker import GridWorker  # noqa: PLC0415
 
     def wait(w):
         t0 = time.monotonic()
@@ -488,7 +489,8 @@ def test_a_process_that_exits_with_a_worker_running_prints_no_traceback():
 
     code = (
         "import sys, time\n"
-        "from mppi_guidance_ros.core.cost_to_go import CostToGoSettings, ValueProvider\n"
+        "from mppi_guidance_ros.core.cost_to_go import CostToGoSettings\n"
+        "from mppi_guidance_ros.core.value_provider import ValueProvider\n"
         "from mppi_guidance_ros.core.path import Path\n"
         "p = ValueProvider(CostToGoSettings(), 15.0, 9.81, 3.0, mode='worker')\n"
         "p._worker.wait_ready(30.0)\n"

@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 import mppi_guidance_ros.core.cost_to_go as ctg_module
-from mppi_guidance_ros.core.cost_to_go import STATUS_LEVEL, CostToGoSettings, ValueGrid, ValueProvider
+from mppi_guidance_ros.core.cost_to_go import CostToGoSettings, ValueGrid
+from mppi_guidance_ros.core.value_provider import STATUS_LEVEL, ValueProvider
 from mppi_guidance_ros.core.value_worker import WorkerLimits
 
 V, A, R_LA = 10.0, 30.0, 5.0

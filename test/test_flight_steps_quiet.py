@@ -1,4 +1,4 @@
-"""The batched solvers' per-step rules as arrays (core/mppi_steps.py FlightSteps, core/cost_to_go.py ProviderBatch,
+"""The batched solvers' per-step rules as arrays (core/mppi_steps.py FlightSteps, core/value_provider.py ProviderBatch,
 core/stall_policy.py ProgressLog): the warm-up rule over flights equals the rule flight by flight, at the tolerance
 too; a stall detector whose progress lives in a shared log equals one with its own list; the log's array step equals
 the detector's own; and a batch whose quiet steps skip ValueProvider.update flies exactly as one that runs every
@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mppi_guidance_ros.core import cost_to_go
+from mppi_guidance_ros.core import value_provider
 from mppi_guidance_ros.core.campaign import engine
 from mppi_guidance_ros.core.campaign.planner import plan
 from mppi_guidance_ros.core.campaign.spec import load_campaign
@@ -148,7 +148,7 @@ def _cases(flights=6, duration=12.0, stall_rate=None):
 
 
 def _fly(cases, quiet: bool, monkeypatch, seen=None):
-    orig = cost_to_go.ProviderBatch.quiet
+    orig = value_provider.ProviderBatch.quiet
 
     def q(self, rows, *a):
         v = orig(self, rows, *a) if quiet else np.zeros(len(rows), dtype=bool)
@@ -156,11 +156,11 @@ def _fly(cases, quiet: bool, monkeypatch, seen=None):
             seen.append((int(v.sum()), len(rows)))
         return v
 
-    monkeypatch.setattr(cost_to_go.ProviderBatch, "quiet", q)
+    monkeypatch.setattr(value_provider.ProviderBatch, "quiet", q)
     try:
         return engine.fly_batch(cases)
     finally:
-        monkeypatch.setattr(cost_to_go.ProviderBatch, "quiet", orig)
+        monkeypatch.setattr(value_provider.ProviderBatch, "quiet", orig)
 
 
 @pytest.mark.parametrize("stall_rate", [None, 2.0])
@@ -225,7 +225,8 @@ def test_the_cuda_solvers_grid_descriptors_are_written_where_a_term_changed_and_
     from types import SimpleNamespace
 
     from mppi_guidance_ros.core.campaign import batched_cuda as bc
-    from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, ProviderBatch, ValueGrid
+    from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, ValueGrid
+    from mppi_guidance_ros.core.value_provider import ProviderBatch
 
     rng = np.random.default_rng(5)
     F = 12

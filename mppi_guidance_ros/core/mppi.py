@@ -38,7 +38,7 @@ from . import array_engine as ae
 from .array_engine import rollout_peak  # noqa: F401  (re-exported)
 from .backend import array_module, get_array_module, to_numpy
 from .validation import ConfigError, check_keys, positive
-from .cost_to_go import ValueProvider
+from .value_provider import ValueProvider
 from .costs import CostModel
 from .mppi_result import MPPIResult, predict_trajectory  # noqa: F401  (MPPIResult: re-exported)
 from .mppi_steps import WarmUpRule
@@ -249,7 +249,7 @@ class MPPI:
     compiled, or loaded from the cache, here).
 
     With the ``cost_to_go`` term, :attr:`cost_to_go` (a
-    :class:`~mppi_guidance_ros.core.cost_to_go.ValueProvider`) keeps its grid for the path and
+    :class:`~mppi_guidance_ros.core.value_provider.ValueProvider`) keeps its grid for the path and
     the wind estimate of each :meth:`command`; ``cost_to_go_mode`` is ``lockstep`` (the grid is
     used ``delay`` seconds of ``now`` after its request; the scenario runner) or ``worker`` (a
     worker process computes it; the nodes).

@@ -6,7 +6,7 @@
   last (the command-rate term's ``a_-1``);
 * the plan's Savitzky-Golay filter with its history of commands (``savgol_*``,
   :class:`~mppi_guidance_ros.core.smoothing.PlanSmoother`);
-* the cost-to-go grid's provider (:class:`~mppi_guidance_ros.core.cost_to_go.ValueProvider`), and the grid's
+* the cost-to-go grid's provider (:class:`~mppi_guidance_ros.core.value_provider.ValueProvider`), and the grid's
   own policy where it flies.
 
 :class:`~mppi_guidance_ros.core.mppi.MPPI` keeps these for one flight; :class:`FlightSteps` keeps them for every
@@ -24,7 +24,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from .cost_to_go import ProviderBatch, ValueProvider, _solve_job
+from .cost_to_go import _solve_job
+from .value_provider import ProviderBatch, ValueProvider
 from .path import PathBatch
 from .smoothing import PlanSmoother
 
@@ -264,7 +265,7 @@ class FlightSteps:
         return GridMemo(max(32, 2 * self.n), GRID_THREADS, self.grids)
 
     def _held(self):
-        """The providers' :class:`~mppi_guidance_ros.core.cost_to_go.ProviderBatch` (lockstep: the quiet steps)."""
+        """The providers' :class:`~mppi_guidance_ros.core.value_provider.ProviderBatch` (lockstep: the quiet steps)."""
         return ProviderBatch(self.n, self.cost.cost_to_go_settings)
 
     def provider(self, f: int) -> ValueProvider:

@@ -1,5 +1,5 @@
 """The cost-to-go term's stall detector and the grid's policy flights: :class:`StallPolicy`, one per
-:class:`~mppi_guidance_ros.core.cost_to_go.ValueProvider` (its ``stall``).
+:class:`~mppi_guidance_ros.core.value_provider.ValueProvider` (its ``stall``).
 
 The term is suspended for ``stall_hold`` seconds when the virtual target has advanced less than
 ``stall_rate * stall_window`` metres along the path over the last ``stall_window`` seconds: where the grid
@@ -7,7 +7,7 @@ promises a manoeuvre that no sampled rollout finds (its interpolation is optimis
 vehicle would wait for it; without the term the stage costs' progress term moves it on (the wind
 envelope's trapezoid at 0.9 V towards 180 deg hovered at the last corner otherwise). Where the path's grid
 is ready, the grid's own policy flies that manoeuvre for the first ``stall_policy`` seconds of the
-suspension (:meth:`ValueProvider.policy <mppi_guidance_ros.core.cost_to_go.ValueProvider.policy>`, which
+suspension (:meth:`ValueProvider.policy <mppi_guidance_ros.core.value_provider.ValueProvider.policy>`, which
 :meth:`MPPI.command <mppi_guidance_ros.core.mppi.MPPI.command>` applies instead of its own command): the
 suspension alone still stalled there in 2 of 8 seeds, holding into the wind at the corner for the 20 s
 the study allows. The settings are :class:`~mppi_guidance_ros.core.cost_to_go.CostToGoSettings`'
@@ -79,7 +79,7 @@ class StallPolicy:
 
     def status(self) -> tuple[str, str]:
         """``(level, message)`` of a suspended term: ``policy`` while the grid's policy flies, else
-        ``suspended`` (:meth:`ValueProvider.status <mppi_guidance_ros.core.cost_to_go.ValueProvider.status>`)."""
+        ``suspended`` (:meth:`ValueProvider.status <mppi_guidance_ros.core.value_provider.ValueProvider.status>`)."""
         st = self.settings
         why = (f"the target advanced less than {st.stall_rate:g} m/s over {st.stall_window:g} s; "
                f"{self.suspensions} times so far, {self.policy_flights} with the grid's policy")
@@ -118,7 +118,7 @@ class ProgressLog:
     in two arrays, a ring of samples per flight: :meth:`row` is flight f's history as the list its
     :class:`StallPolicy` keeps, and :meth:`record` is :meth:`StallPolicy._stalled`'s step (the sample appended, the
     history cut to the window, the stall check) for many flights at once, for the flights whose step changes
-    nothing else (the batched solvers' steps: :meth:`~mppi_guidance_ros.core.cost_to_go.ProviderBatch.quiet`)."""
+    nothing else (the batched solvers' steps: :meth:`~mppi_guidance_ros.core.value_provider.ProviderBatch.quiet`)."""
 
     def __init__(self, n: int, capacity: int = 64):
         self.n, self.cap = int(n), int(capacity)

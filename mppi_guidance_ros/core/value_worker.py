@@ -1,4 +1,4 @@
-"""The cost-to-go grid's worker process and its supervision (the nodes' :class:`~.cost_to_go.ValueProvider`).
+"""The cost-to-go grid's worker process and its supervision (the nodes' :class:`~.value_provider.ValueProvider`).
 
 :class:`GridWorker` is one ``python -c`` child that runs one job at a time; jobs and results are pickled
 over a socket pair. :class:`SupervisedWorker` keeps one alive for the provider: it reaps a worker that

@@ -33,7 +33,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ..core.backend import resolve_device
 from ..core.validation import ConfigError
 from ..core import settings
-from ..core.cost_to_go import STATUS_LEVEL
+from ..core.value_provider import STATUS_LEVEL
 from ..core.costs import cost_from_config
 from ..core.limits import check_mppi_memory, lo_hi
 from ..core.mppi import MPPI, MPPIConfig, missing_features, prepare_backend, resolve_backend
