@@ -39,3 +39,6 @@ runs:
   - {name: mppi_distance_weight_001, controller: mppi, wind_estimate: ndo,
      mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, distance_weight: 0.01}}}}
   - {name: mppi_smooth_06, controller: mppi, wind_estimate: ndo, mppi: {noise_correlation: 0.6, savgol_window: 9}}
+  # the grids handed out 0.3 s after their request in lockstep (shipped 1 s; a node uses a grid when its worker has it)
+  - {name: mppi_grid_delay_03, controller: mppi, wind_estimate: ndo,
+     mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, delay: 0.3}}}}
