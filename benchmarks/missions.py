@@ -46,8 +46,9 @@ from mppi_guidance_ros.core.vehicle import IDEAL, VEHICLES
 SHIPPED, BASELINE = "mppi_shipped", "npfg"
 # The cross-track error compared: the path-following error once the flight has reached the path (the start lies
 # 3-15 m off it and every controller's approach has that error): the detectors' ``max_tracking_error``, the largest
-# distance to the stretch of path just behind the target (a lap's other legs do not count) from the first sample
-# within 1 m of it, sampled every 0.1 s. A flight that never tracks the path counts as infinitely far off.
+# distance to the stretch of path just behind the target (a lap's other legs do not count) from the end of the
+# approach (the first sample within 1 m of it at which the distance stops falling), sampled every 0.1 s. A flight that
+# never tracks the path counts as infinitely far off.
 XTE = "max_tracking_error"
 
 
