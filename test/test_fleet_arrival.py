@@ -210,6 +210,8 @@ def test_the_tick_setting_keeps_the_timer_at_control_dt(monkeypatch):
         assert 12 <= len(starts) <= 24, len(starts)   # one a tick at most
         gaps = sorted(starts[k + 1] - starts[k] for k in range(len(starts) - 1))
         assert gaps[len(gaps) // 2] == pytest.approx(0.05, abs=0.01), gaps
+        timers = len(list(r.node.timers))
         r.node.set_parameters([__import__("rclpy").parameter.Parameter("control_dt", value=0.02)])
         h.spin_for(0.2)
         assert rt._timer.timer_period_ns == 20_000_000   # control_dt changed: the tick follows
+        assert len(list(r.node.timers)) == timers        # the old timer destroyed, not left cancelled

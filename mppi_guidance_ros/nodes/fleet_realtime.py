@@ -105,7 +105,7 @@ class FleetRealtime:
         control period the inputs, and a batch if the worker is idle."""
         fleet, node = self.fleet, self.node
         if not self.on_arrival and abs(node.config.control_dt - self._period) > 1e-12:   # control_dt changed
-            self._timer.cancel()
+            node.destroy_timer(self._timer)   # (rclpy destroys it once this callback has returned)
             self._period = node.config.control_dt
             self._timer = node.create_timer(self._period, self._on_timer, clock=self._steady, always=True)
         if not node.active:   # lifecycle: nothing runs (the inputs that came are dropped)
