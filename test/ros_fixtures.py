@@ -214,14 +214,23 @@ def wait_for_the_guidance_graph(h, ns: str, check_alive) -> None:
     """Before starting the simulator of a multi-process flight: wait until the controller and the
     NDO publish (so a recorder outside the lockstep handshake sees them) and odom has its 4
     subscribers; ``check_alive()`` raises when a started process died."""
+    seen = {}
+
     def ready():
         check_alive()
         g = h.probe
-        return (g.count_publishers(f"{ns}/cmd/lateral_accel") >= 1
-                and g.count_publishers(f"{ns}/wind/estimate") >= 1
-                and g.count_subscribers(f"{ns}/odom") >= 4)
+        seen.update({"cmd/lateral_accel publishers": g.count_publishers(f"{ns}/cmd/lateral_accel"),
+                     "wind/estimate publishers": g.count_publishers(f"{ns}/wind/estimate"),
+                     "odom subscribers": g.count_subscribers(f"{ns}/odom")})
+        return (seen["cmd/lateral_accel publishers"] >= 1 and seen["wind/estimate publishers"] >= 1
+                and seen["odom subscribers"] >= 4)
 
-    h.spin_until(ready, timeout=30.0, what="the graph of the three processes")
+    # Three Python processes importing NumPy, Numba and rclpy on a loaded 2-core runner can
+    # take well over 30 s to appear in the graph; the wait ends as soon as they do.
+    try:
+        h.spin_until(ready, timeout=120.0, what="the graph of the three processes")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}: last seen {seen} (needed 1, 1 and 4)") from None
 
 
 def make_odom(ns: int, x: float, y: float, yaw: float, frame: str = "map"):
