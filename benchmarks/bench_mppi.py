@@ -42,7 +42,11 @@ VARIANTS = {"plain": ({}, {}),
             "corr": ({"noise_correlation": 0.8}, {}),                                # smoothed sampling
             "vehicle": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "noise_correlation": 0.8,
                          "savgol_window": 9}, {}),                                   # all three
-            "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005})}
+            "roll_rate": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0}, {"command_rate": 0.005}),
+            # config/vehicle.yaml's smoothing (correlation 0.9, a 15-value filter) without and with its roll model
+            "smooth": ({"noise_correlation": 0.9, "savgol_window": 15}, {}),
+            "roll_smooth": ({"roll_time_constant": 0.5, "roll_rate_max_deg": 60.0, "noise_correlation": 0.9,
+                             "savgol_window": 15}, {})}
 # Variants whose CUDA kernel filters the plan on the host (FusedMPPIKernel smoothing='host': the result read, filtered
 # by MPPI.smoother, the warm start uploaded by the next step's graph), where the others' kernel filters it on the
 # device; on the CPU backends (always the host's filter) they equal their device-filtered twin.

@@ -201,14 +201,17 @@ def _blocks(fp, ip, geo, vg, u, ext, S, part, noise_out, roll_x, roll_y, b_first
                     rb, xb = nzb[o + 2 * LANES + j], nzb[o + 3 * LANES + j]
                     sa, ca = sincospi(xa)
                     sb, cb = sincospi(xb)
-                    nzb[o + j] = ra * ca
-                    nzb[o + LANES + j] = ra * sa
-                    nzb[o + 2 * LANES + j] = rb * cb
-                    nzb[o + 3 * LANES + j] = rb * sb
-            if nz_c != 0.0:   # smoothed sampling (array_engine.correlate)
-                for t in range(1, N):
-                    for j in range(LANES):
-                        nzb[t * LANES + j] = nz_c * nzb[(t - 1) * LANES + j] + nz_b * nzb[t * LANES + j]
+                    n0, n1, n2, n3 = ra * ca, ra * sa, rb * cb, rb * sb
+                    if nz_c != 0.0:   # smoothed sampling (array_engine.correlate): e_t = nz_c e_(t-1) + nz_b n_t
+                        if t4 > 0:
+                            n0 = nz_c * nzb[o - LANES + j] + nz_b * n0
+                        n1 = nz_c * n0 + nz_b * n1
+                        n2 = nz_c * n1 + nz_b * n2
+                        n3 = nz_c * n2 + nz_b * n3
+                    nzb[o + j] = n0
+                    nzb[o + LANES + j] = n1
+                    nzb[o + 2 * LANES + j] = n2
+                    nzb[o + 3 * LANES + j] = n3
             for t in range(N):
                 for j in range(nb, LANES):
                     nzb[t * LANES + j] = 0.0
