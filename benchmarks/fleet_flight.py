@@ -10,10 +10,12 @@ leg and turned ``--heading`` x j / (S - 1) deg, to the left for even j and to th
 vehicle, ``start_subscribers: 4``: its target, its NDO, the fleet controller and this process's recorder),
 ``virtual_target`` and ``ndo_estimator`` (``stamp_period: 0``, wall-clock stamps, as launch/fleet.launch.py sets
 them) run under ``/uavK`` with the shipped params files, then a file of these values. ``--stack process`` (the
-default) runs the three nodes of a vehicle in ONE process on a SingleThreadedExecutor (this script's
-``--vehicle-stack`` mode: the package has no launch-free start of a vehicle without its controller;
-``guidance_stack`` also starts the controller, on sim time); ``--stack nodes`` runs each node its own process, as
-``ros2 run`` and the launch files do. The N vehicles are split over ``--nodes`` P fleet ``mppi_controller``
+default) runs the three nodes of a vehicle in ONE process on one executor (``--stack-executor``: rclpy's
+EventsExecutor by default, or its SingleThreadedExecutor; this script's ``--vehicle-stack`` mode: the package has
+no launch-free start of a vehicle without its controller, ``guidance_stack`` also starts the controller, on sim
+time); ``--stack nodes`` runs each node its own process, as ``ros2 run`` and the launch files do (measured on 2 CPU
+cores, one vehicle at 100 Hz: 0.25 cores for the stack on the events executor, 0.41 on the single-threaded one,
+0.52 as three processes). The N vehicles are split over ``--nodes`` P fleet ``mppi_controller``
 processes (``mppi_controller`` for P = 1, else ``mppi_controller_0`` .. ``_{P-1}``, the shipped params file keyed
 to that name), each with ``vehicles: [its subset]`` (contiguous, sizes as even as can be), ``mode: realtime``,
 ``device``, ``on_complete: zero``, ``use_sim_time: false``, the sizes and every ``--set``. The vehicles' processes
@@ -47,7 +49,7 @@ tree's modules (``python -m mppi_guidance_ros.nodes.<node>``) and config/.
     python3 benchmarks/fleet_flight.py --vehicles 2 --nodes 1 --device cpu --samples 64 --horizon 10 \\
         --control_dt 0.05 --singles --starts 2
     python3 benchmarks/fleet_flight.py --vehicles 4 --nodes 2 --device cpu --samples 64 --horizon 10 --control_dt 0.05
-    python3 benchmarks/fleet_flight.py --vehicles 32 --nodes 4,8 --device cuda --singles --out DIR   # shipped sizes
+    python3 benchmarks/fleet_flight.py --vehicles 32 --nodes 4,8 --device cuda --singles --single-repeats 3 --out DIR
     python3 benchmarks/fleet_flight.py --vehicles 8,16,32 --nodes 4 --device cuda --set cost.cost_to_go=0.0
 """
 
