@@ -14,9 +14,9 @@ times, over ``--repeats`` repeats (medians):
 * ``host_us``: the time of ``FlightSteps.begin``, ``smooth`` and ``finish`` per flight-step [us] (the warm-up rule,
   the cost-to-go providers, the grids' policy, the smoothers), less the time they waited on a grid computing on a
   thread (``grid_wait_s``: the value iteration, not the rules);
-* ``rules_us``: ``host_us`` less the grid's own policy (``ValueGrid.policy``, ``grid_policy_us``: its lookups where
-  it flies) and the grid requests (``ValueProvider._request``, ``request_us``: the window, the grid's submission),
-  the rules alone;
+* ``rules_us``: ``host_us`` less the grid's own policy (``ValueGrid.policy``, or ``cost_to_go.grid_policies`` of
+  the flights where it flies: ``grid_policy_us``) and the grid requests (``ValueProvider._request``,
+  ``request_us``: the window, the grid's submission), the rules alone;
 * ``command_us``: ``CpuBatchedMPPI.command`` per flight-step [us] (the rules and the solve).
 
 ``--profile`` prints cProfile's top functions (``--top``) of one more flight of the batch. ``--package-root DIR``
@@ -112,6 +112,8 @@ def fly(cases, timed=True):
             tm.wrap(mppi_steps.FlightSteps, n, "host")
         tm.wrap(mppi_steps._Copy, "result", "grid_wait")
         tm.wrap(cost_to_go.ValueGrid, "policy", "grid_policy")
+        if hasattr(mppi_steps, "grid_policies"):   # the batched solvers' policies, all flights' at once
+            tm.wrap(mppi_steps, "grid_policies", "grid_policy")
         tm.wrap(value_provider.ValueProvider, "_request", "request")
     t0 = time.perf_counter()
     try:

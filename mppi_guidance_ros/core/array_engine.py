@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from .backend import get_array_module
+from .cost_to_go import PEAK_ONLY, ValueGrid, lookup_grids
 from .dynamics import rollout
 from .path import LEG_WINDOW, advance_target, nearest_segment, window_start
 
@@ -122,13 +123,28 @@ def peak_to_go(pa, start, px, py, psi, done, substeps: int, value_grid, lo=None,
         jn = value_grid.lookup(px[-1], py[-1], psi[-1])
         return xp.maximum(peak, xp.where(done.any(axis=0), 0.0, jn))
     k = px.shape[1] // len(value_grid)
-    out = xp.zeros_like(peak)
+    if xp is not np:
+        out = xp.zeros_like(peak)
+        for f, g in enumerate(value_grid):
+            if g is not None:
+                sl = slice(f * k, (f + 1) * k)
+                jn = g.lookup(px[-1, sl], py[-1, sl], psi[-1, sl])
+                out[sl] = xp.maximum(peak[sl], xp.where(done[:, sl].any(axis=0), 0.0, jn))
+        return out
+    # NumPy: the flights' grids looked up together (lookup_grids: each row as its grid's lookup)
+    a = len(value_grid)
+    jn = np.zeros((a, k), dtype=px.dtype)
+    rows = [f for f, g in enumerate(value_grid) if isinstance(g, ValueGrid)]
+    if rows:
+        last = (px[-1].reshape(a, k)[rows], py[-1].reshape(a, k)[rows], psi[-1].reshape(a, k)[rows])
+        jn[rows] = lookup_grids([value_grid[f] for f in rows], *last)
     for f, g in enumerate(value_grid):
-        if g is not None:
+        if g is not None and g is not PEAK_ONLY and not isinstance(g, ValueGrid):   # (PEAK_ONLY: J = 0)
             sl = slice(f * k, (f + 1) * k)
-            jn = g.lookup(px[-1, sl], py[-1, sl], psi[-1, sl])
-            out[sl] = xp.maximum(peak[sl], xp.where(done[:, sl].any(axis=0), 0.0, jn))
-    return out
+            jn[f] = g.lookup(px[-1, sl], py[-1, sl], psi[-1, sl])
+    on = np.array([g is not None for g in value_grid])
+    out = np.maximum(peak, np.where(done.any(axis=0), 0.0, jn.reshape(-1)))
+    return np.where(np.repeat(on, k), out, 0.0)
 
 
 def rollout_costs(U, noise, state, target, wind, nu, config, cost, pa, airspeed: float, look_ahead: float,

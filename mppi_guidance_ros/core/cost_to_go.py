@@ -180,16 +180,98 @@ class ValueGrid:
         reaches the lowest ``J``; ties go to the smallest turn. Greedy on ``J``, it flies the minimax
         manoeuvre that the grid prices (to about a cell: ``J`` is interpolated). ``None`` where every
         step reaches :attr:`cap` (off the grid, or no flight from there reaches the exit inside it: the
-        grid knows nothing there)."""
+        grid knows nothing there). (:func:`grid_policies`: the same for many grids at once.)"""
         P = self.shape[0]
         dt = 2 * (2 * math.pi / P) * airspeed / a_max
-        a = np.array(sorted(CONTROLS, key=abs), dtype=float) * (a_max / 2)   # 0 first, then +-1, +-2
+        a = _POLICY_CONTROLS * (a_max / 2)   # 0 first, then +-1, +-2
         n = a.shape[0]
         nx_, ny_, npsi = step(np.full(n, float(x)), np.full(n, float(y)), np.full(n, float(psi)), a,
                               float(wind[0]), float(wind[1]), airspeed, dt)
         J = to_numpy(self.lookup(nx_, ny_, npsi))
         best = int(np.argmin(J))
         return None if J[best] >= self.cap else float(a[best])
+
+
+_POLICY_CONTROLS = np.array(sorted(CONTROLS, key=abs), dtype=float)   # ValueGrid.policy's order: 0, then +-1, +-2
+_POLICY_CONTROLS.setflags(write=False)
+
+
+_CORNERS = (np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]))   # a cell's corners: base + ny * first + second
+
+
+def _constants(grids) -> np.ndarray:
+    """(A, 7) float64: each grid's ``P, nx, ny, x0, y0, cell, cap`` (kept on the grid: they never change)."""
+    rows = []
+    for g in grids:
+        c = g.__dict__.get("_constants")
+        if c is None:
+            c = g.__dict__["_constants"] = (*g.shape, float(g.x0), float(g.y0), float(g.cell), float(g.cap))
+        rows.append(c)
+    return np.array(rows, dtype=np.float64)
+
+
+def lookup_grids(grids, px, py, psi, constants=None):
+    """``J`` of ``grids[f]`` (A :class:`ValueGrid` s) at the states of row f of ``px, py, psi`` (A, k) float
+    NumPy arrays: row f is ``grids[f].lookup(px[f], py[f], psi[f])`` bit for bit (the same operations in the same
+    order, each grid's numbers a column), with one gather per distinct grid array instead of a lookup each.
+    ``constants``: :func:`_constants` of the grids, where the caller has them."""
+    if not len(grids):
+        return np.zeros(np.shape(px))
+    C = _constants(grids) if constants is None else constants
+    Pf, nxf, nyf = C[:, 0:1], C[:, 1:2], C[:, 2:3]
+    P, nx, ny = (C[:, 0:3].astype(np.int64)[:, i:i + 1] for i in range(3))
+    fi = (px - C[:, 3:4]) / C[:, 5:6]
+    fj = (py - C[:, 4:5]) / C[:, 5:6]
+    inside = (fi >= 0) & (fi <= nxf - 1) & (fj >= 0) & (fj <= nyf - 1)
+    fi = np.clip(fi, 0.0, nxf - 1.000001)
+    fj = np.clip(fj, 0.0, nyf - 1.000001)
+    i = fi.astype(np.int64)
+    j = fj.astype(np.int64)
+    a = fi - i
+    b = fj - j
+    fk = np.mod(psi, 2 * math.pi) * (Pf / (2 * math.pi))
+    k = np.floor(fk)
+    c = fk - k
+    k = k.astype(np.int64) % P
+    k1 = (k + 1) % P
+    ij = i * ny + j
+    plane = nx * ny
+    base = np.stack([k * plane + ij, k1 * plane + ij], axis=1)       # (A, 2, k): the two heading planes
+    idx = base[:, :, None, :] + (ny * _CORNERS[0] + _CORNERS[1])[:, None, :, None]   # (A, 2, 4, k)
+    vals = np.empty(idx.shape, dtype=px.dtype if np.issubdtype(px.dtype, np.floating) else np.float64)
+    rows = {}
+    for f, g in enumerate(grids):   # the flights that share a grid's array gather from it at once
+        rows.setdefault(id(g.J), (g, []))[1].append(f)
+    for g, fs in rows.values():
+        J = g.flat(np, vals.dtype)
+        if len(fs) == 1:
+            np.take(J, idx[fs[0]], out=vals[fs[0]])
+        else:
+            vals[fs] = np.take(J, idx[fs])
+    p0 = (1 - a) * (1 - b) * vals[:, 0, 0] + a * (1 - b) * vals[:, 0, 1] + (1 - a) * b * vals[:, 0, 2] \
+        + a * b * vals[:, 0, 3]
+    p1 = (1 - a) * (1 - b) * vals[:, 1, 0] + a * (1 - b) * vals[:, 1, 1] + (1 - a) * b * vals[:, 1, 2] \
+        + a * b * vals[:, 1, 3]
+    v = (1 - c) * p0 + c * p1
+    return np.where(inside, v, C[:, 6:7])
+
+
+def grid_policies(grids, state, wind, airspeed: float, a_max: float) -> list:
+    """:meth:`ValueGrid.policy` of ``grids[f]`` (A :class:`ValueGrid` s) at ``state[f]`` (A, 3) in ``wind[f]``
+    (A, 2), for all at once: the same commands (or ``None``), bit for bit."""
+    if not len(grids):
+        return []
+    state = np.asarray(state, dtype=np.float64).reshape(-1, 3)
+    wind = np.asarray(wind, dtype=np.float64).reshape(-1, 2)
+    C = _constants(grids)
+    dt = 2 * (2 * math.pi / C[:, 0:1]) * airspeed / a_max
+    a = _POLICY_CONTROLS * (a_max / 2)
+    x, y, psi = (np.broadcast_to(state[:, i:i + 1], (len(grids), a.shape[0])) for i in range(3))
+    nx_, ny_, npsi = step(x, y, psi, a, wind[:, 0:1], wind[:, 1:2], airspeed, dt)
+    J = lookup_grids(grids, nx_, ny_, npsi, C)
+    best = np.argmin(J, axis=1)
+    low = J[np.arange(len(grids)), best]
+    return [None if low[f] >= C[f, 6] else float(a[best[f]]) for f in range(len(grids))]
 
 
 class PeakOnly:

@@ -24,7 +24,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
-from .cost_to_go import _solve_job
+from .cost_to_go import _solve_job, grid_policies
 from .value_provider import ProviderBatch, ValueProvider
 from .path import PathBatch
 from .smoothing import PlanSmoother
@@ -363,13 +363,21 @@ class FlightSteps:
         if self.providers is not None:
             idx = np.asarray(idx, dtype=np.int64)
             span = self.held.span
+            at, grids = [], []
             for j in np.flatnonzero(span[idx]):   # (elsewhere no policy flies: ValueProvider.policy gives None)
                 f = int(idx[j])
                 p = self.providers[f]
-                a = p.policy(state[j], wind[j], self.now(j, f, now))
+                g = p.policy_grid(self.now(j, f, now))
                 span[f] = p.stall.policy_span is not None
-                if a is not None:
-                    accel[j] = a
+                if g is not None:
+                    at.append(j)
+                    grids.append(g)
+            if at:   # the flying policies at once (ValueProvider.policy's commands)
+                acts = grid_policies(grids, np.asarray(state, dtype=float)[at], np.asarray(wind, dtype=float)[at],
+                                     self.airspeed, self.config.a_max)
+                for j, a in zip(at, acts):
+                    if a is not None:
+                        accel[j] = a
         veh, dt = self.config.rollout_vehicle, self.config.control_dt
         self.flown[idx] = veh.achieved(a0, accel, dt) if veh.active else accel
         self.last[idx] = accel

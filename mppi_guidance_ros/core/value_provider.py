@@ -184,9 +184,14 @@ class ValueProvider:
         corner, beyond the horizon); ``None`` otherwise, or where the grid knows nothing (MPPI's command
         stands; also while the target is past the part of the path that the grid covers). Call after
         :meth:`update` of the same step."""
-        if not self.stall.flying(now, self._usable):
-            return None
-        return self.grid.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
+        g = self.policy_grid(now)
+        return None if g is None else g.policy(state[0], state[1], state[2], wind, self.airspeed, self.a_max)
+
+    def policy_grid(self, now: float):
+        """The grid whose policy flies at ``now`` (:meth:`policy`'s; a policy flight that is over ends here), or
+        ``None``; the batched solvers look many flights' policies up at once
+        (:func:`~mppi_guidance_ros.core.cost_to_go.grid_policies`)."""
+        return self.grid if self.stall.flying(now, self._usable) else None
 
     def restart(self):
         """Forget the stall detector's progress history, a suspension and a policy flight (the grids stay):
