@@ -91,3 +91,25 @@ def test_peak_to_go_with_a_grid_per_flight_equals_each_flight_alone(grids):
         want = ae.peak_to_go(pa, (1.0, -2.0), px[:, sl], py[:, sl], psi[:, sl], done[:, sl], 2, g)
         assert np.array_equal(got[sl], want)
     assert not np.array_equal(got[:k], ae.rollout_peak(pa, (1.0, -2.0), px[:, :k], py[:, :k], done[:, :k], 2))
+
+
+@pytest.mark.parametrize("k", [7, 64, 1000, 4096])
+def test_the_update_and_the_ess_of_all_flights_equal_each_flights_alone(k):
+    rng = np.random.default_rng(k)
+    a, n = 9, 6
+    U = rng.standard_normal((a, n))
+    du = rng.standard_normal((n, a, k))
+    S = rng.standard_normal((a, k)) * rng.uniform(1.0, 1e3, (a, 1))
+    S[0, :] = S[0, 0]                          # equal costs: uniform weights
+    lam = rng.uniform(0.05, 20.0, (a, 1))
+    for lm in (lam, 0.7):
+        got_u, got_w = ae.update(U, du, S, lm)
+        got_ess = ae.effective_sample_sizes(got_w)
+        for f in range(a):
+            w = ae.weights(S[f], ae._of_flight(lm, f))
+            assert np.array_equal(got_w[f], w)
+            assert np.array_equal(got_u[f], U[f] + du[:, f, :] @ w)
+            assert got_ess[f] == ae.effective_sample_size(w)
+        assert got_ess[0] == pytest.approx(k)
+    got_u, got_w = ae.update(U, du, np.asfortranarray(S), lam)   # another layout of the costs: the same numbers
+    assert np.array_equal(got_w, ae.update(U, du, S, lam)[1])

@@ -241,9 +241,16 @@ def update(U, du, S, lam):
     """Eq. 6 with the min-cost baseline, per flight: ``(U + du w, w)`` for ``U`` (A, N), ``du`` (N, A, K),
     ``S`` (A, K) and the temperatures ``lam`` (a number or a column); ``w`` (A, K)."""
     xp = get_array_module(U)
-    w, step = xp.empty_like(S), xp.empty_like(U)
+    step = xp.empty_like(U)
+    if xp is np:   # the weights of all flights at once: each row as weights() of its flight
+        w = np.ascontiguousarray(S)
+        w = np.exp(-(w - w.min(axis=1, keepdims=True)) / lam)
+        w = w / w.sum(axis=1, keepdims=True)
+    else:
+        w = xp.empty_like(S)
+        for f in range(U.shape[0]):
+            w[f] = weights(S[f], _of_flight(lam, f))
     for f in range(U.shape[0]):
-        w[f] = weights(S[f], _of_flight(lam, f))
         step[f] = du[:, f, :] @ w[f]
     return U + step, w
 
@@ -251,6 +258,12 @@ def update(U, du, S, lam):
 def effective_sample_size(w):
     """``1 / sum w^2`` of one flight's weights (K,): between 1 (one sample carries the update) and K."""
     return 1.0 / get_array_module(w).sum(w * w)
+
+
+def effective_sample_sizes(w):
+    """:func:`effective_sample_size` of every flight's weights ``w`` (A, K) NumPy, (A,): each the same number."""
+    w = np.ascontiguousarray(w)
+    return 1.0 / (w * w).sum(axis=1)
 
 
 def flyable(U, a_max: float):

@@ -200,7 +200,7 @@ class CpuBatchedMPPI:
         st.smooth(idx, U)
         accel = st.finish(idx, ae.flyable(U[:, 0], c.a_max), state, wind, a0, now)
         self.U[idx] = ae.shift(U)
-        return accel, np.array([ae.effective_sample_size(wf) for wf in w])
+        return accel, ae.effective_sample_sizes(w)
 
     def rollout_costs(self, state, seg, s, wind, U, noise, idx, grids=None, a0=0.0, u_prev=0.0):
         """Modified costs ``S`` (A, K) and perturbations ``du`` (N, A, K) of the flights ``idx``: the array
