@@ -362,22 +362,23 @@ class FlightSteps:
         accel = np.array(accel, dtype=float)
         if self.providers is not None:
             idx = np.asarray(idx, dtype=np.int64)
-            span = self.held.span
-            at, grids = [], []
-            for j in np.flatnonzero(span[idx]):   # (elsewhere no policy flies: ValueProvider.policy gives None)
-                f = int(idx[j])
-                p = self.providers[f]
-                g = p.policy_grid(self.now(j, f, now))
-                span[f] = p.stall.policy_span is not None
-                if g is not None:
-                    at.append(j)
-                    grids.append(g)
-            if at:   # the flying policies at once (ValueProvider.policy's commands)
-                acts = grid_policies(grids, np.asarray(state, dtype=float)[at], np.asarray(wind, dtype=float)[at],
-                                     self.airspeed, self.config.a_max)
-                for j, a in zip(at, acts):
-                    if a is not None:
-                        accel[j] = a
+            h = self.held
+            js = np.flatnonzero(h.span[idx])   # (elsewhere no policy flies: ValueProvider.policy gives None)
+            if js.size:
+                fs, ts = idx[js], self.nows(idx, now)[js]
+                # ValueProvider.policy_grid on the noted spans: flying within its span with the grid usable
+                on = (h.span_t[fs, 0] <= ts) & (ts < h.span_t[fs, 1]) & h.usable[fs]
+                for f, t in zip(fs[~on].tolist(), ts[~on].tolist()):   # the flights that end here
+                    p = self.providers[f]
+                    p.policy_grid(t)
+                    h.span[f] = p.stall.policy_span is not None
+                at = js[on]
+                if at.size:   # the flying policies at once (ValueProvider.policy's commands)
+                    acts = grid_policies(list(h.grid[fs[on]]), np.asarray(state, dtype=float)[at],
+                                         np.asarray(wind, dtype=float)[at], self.airspeed, self.config.a_max)
+                    for j, a in zip(at.tolist(), acts):
+                        if a is not None:
+                            accel[j] = a
         veh, dt = self.config.rollout_vehicle, self.config.control_dt
         self.flown[idx] = veh.achieved(a0, accel, dt) if veh.active else accel
         self.last[idx] = accel

@@ -295,7 +295,10 @@ class ProviderBatch:
     (``update`` uses ``math.hypot``): that flight's provider runs its update.
 
     :attr:`term` is each flight's last term, :attr:`gen` counts where it changed (another object), :attr:`span`
-    says where the grid's policy flies (:meth:`ValueProvider.policy` has something to do)."""
+    says where the grid's policy flies (:meth:`ValueProvider.policy` has something to do), :attr:`span_t` the
+    policy flight's ``(from, until)`` there and :attr:`grid` the provider's grid (what
+    :meth:`ValueProvider.policy_grid` reads, noted by :meth:`held`: they change only in an update and where a
+    policy flight ends)."""
 
     MARGIN = 1e-9
 
@@ -326,6 +329,8 @@ class ProviderBatch:
         self.term = np.full(n, None, dtype=object)
         self.gen = np.zeros(n, dtype=np.int64)
         self.span = np.zeros(n, dtype=bool)
+        self.span_t = np.zeros((n, 2))                 # where span: the policy flight's (from, until) [s]
+        self.grid = np.full(n, None, dtype=object)     # the provider's grid after its last update
 
     def row(self, f: int):
         """Flight ``f``'s progress history (its provider's ``progress``)."""
@@ -342,8 +347,11 @@ class ProviderBatch:
         if term is not self.term[f]:
             self.gen[f] += 1
         self.term[f] = term
-        self.span[f] = p.stall.policy_span is not None
         g, st = p.grid, p.stall
+        self.span[f] = st.policy_span is not None
+        if st.policy_span is not None:
+            self.span_t[f] = st.policy_span
+        self.grid[f] = g
         ours = g is not None and _same_path(g.path, waypoints)
         ok = (p._worker is None and p.mode == "lockstep" and p._anchor is not None
               and isinstance(waypoints, np.ndarray) and waypoints.dtype == np.float64 and (g is None or ours))
