@@ -71,7 +71,7 @@ import numpy as np
 
 from .backend import get_array_module, to_numpy
 from .validation import ConfigError, check_keys
-from .dynamics import step
+from .dynamics import _sinc_half, step
 from .settings import MAX_PEAK_SUBSTEPS, keys, parse, table_dataclass  # noqa: F401 - MAX_PEAK_SUBSTEPS: named here too
 from .value_iteration import BIG, CONTROLS, ValueSolution, bilinear, grid_axes, minimax_value  # noqa: F401 - named here too
 
@@ -248,12 +248,32 @@ def lookup_grids(grids, px, py, psi, constants=None):
             np.take(J, idx[fs[0]], out=vals[fs[0]])
         else:
             vals[fs] = np.take(J, idx[fs])
-    p0 = (1 - a) * (1 - b) * vals[:, 0, 0] + a * (1 - b) * vals[:, 0, 1] + (1 - a) * b * vals[:, 0, 2] \
-        + a * b * vals[:, 0, 3]
-    p1 = (1 - a) * (1 - b) * vals[:, 1, 0] + a * (1 - b) * vals[:, 1, 1] + (1 - a) * b * vals[:, 1, 2] \
-        + a * b * vals[:, 1, 3]
-    v = (1 - c) * p0 + c * p1
+    a1, b1 = (1 - a)[:, None], (1 - b)[:, None]
+    a, b = a[:, None], b[:, None]
+    p = a1 * b1 * vals[:, :, 0] + a * b1 * vals[:, :, 1] + a1 * b * vals[:, :, 2] + a * b * vals[:, :, 3]   # (A, 2, k)
+    v = (1 - c) * p[:, 0] + c * p[:, 1]
     return np.where(inside, v, C[:, 6:7])
+
+
+_STEPS = {}
+
+
+def _policy_steps(P, airspeed: float, a_max: float):
+    """``(a, dt, h, h / 2, arc)`` of :meth:`ValueGrid.policy`'s steps for grids of ``P`` (A,) heading cells:
+    the controls (5,), and as (A, 1) / (A, 5) the grid's ``dt`` and :func:`~mppi_guidance_ros.core.dynamics.step`'s
+    heading change ``h``, its half and the arc ``V dt sinc`` (what does not depend on the state; the same
+    operations)."""
+    out = []
+    for p in P.tolist():
+        key = (p, airspeed, a_max)
+        if key not in _STEPS:
+            dt = 2 * (2 * math.pi / p) * airspeed / a_max
+            a = _POLICY_CONTROLS * (a_max / 2)
+            h = a * (dt / airspeed)
+            _STEPS[key] = (dt, h, 0.5 * h, airspeed * dt * _sinc_half(h, np))
+        out.append(_STEPS[key])
+    return (_POLICY_CONTROLS * (a_max / 2), np.array([o[0] for o in out])[:, None],
+            *(np.stack([o[i] for o in out]) for i in (1, 2, 3)))
 
 
 def grid_policies(grids, state, wind, airspeed: float, a_max: float) -> list:
@@ -264,11 +284,12 @@ def grid_policies(grids, state, wind, airspeed: float, a_max: float) -> list:
     state = np.asarray(state, dtype=np.float64).reshape(-1, 3)
     wind = np.asarray(wind, dtype=np.float64).reshape(-1, 2)
     C = _constants(grids)
-    dt = 2 * (2 * math.pi / C[:, 0:1]) * airspeed / a_max
-    a = _POLICY_CONTROLS * (a_max / 2)
-    x, y, psi = (np.broadcast_to(state[:, i:i + 1], (len(grids), a.shape[0])) for i in range(3))
-    nx_, ny_, npsi = step(x, y, psi, a, wind[:, 0:1], wind[:, 1:2], airspeed, dt)
-    J = lookup_grids(grids, nx_, ny_, npsi, C)
+    a, dt, h, half, arc = _policy_steps(C[:, 0], float(airspeed), float(a_max))
+    x, y, psi = state[:, 0:1], state[:, 1:2], state[:, 2:3]
+    mid = psi + half   # dynamics.step's operations, its state-free ones kept per grid (_policy_steps)
+    nx_ = x + arc * np.cos(mid) + wind[:, 0:1] * dt
+    ny_ = y + arc * np.sin(mid) + wind[:, 1:2] * dt
+    J = lookup_grids(grids, nx_, ny_, psi + h, C)
     best = np.argmin(J, axis=1)
     low = J[np.arange(len(grids)), best]
     return [None if low[f] >= C[f, 6] else float(a[best[f]]) for f in range(len(grids))]
