@@ -301,7 +301,6 @@ class ProviderBatch:
     policy flight ends)."""
 
     MARGIN = 1e-9
-    VALID, NOW, WHEN, AX, AY, AT, KIND, RX, RY, OFF, DUE, COVER, OURS, USABLE, STALL, UNTIL = range(16)
 
     def __init__(self, n: int, settings: CostToGoSettings):
         self.n = n = int(n)
@@ -311,16 +310,22 @@ class ProviderBatch:
         self.m_half, self.m_tol = self.MARGIN * (1.0 + self.half), self.MARGIN * (1.0 + self.tol)
         self.settle, self.settle4 = float(st.settle), 4 * st.settle
         self.window, self.rate = float(st.stall_window), float(st.stall_rate)
-        # what each flight's hold depends on, a row per flight (one gather per step; flags and kinds as 0/1/2/3):
-        # VALID a hold is noted; NOW the last update's time; WHEN a pending grid's hand-out; AX, AY, AT the wind
-        # estimate's anchor and since when; KIND 0 pending, 1 the grid's wind within the tolerance, 2 off, waiting,
-        # 3 no grid yet, waiting; RX, RY the grid's (or the refused request's) wind; OFF off since; DUE the arc from
-        # which the next window is due, COVER the arc up to which the window is usable; OURS, USABLE; STALL 0 not
-        # fed, 1 fed, recording, 2 suspended until UNTIL
-        self.tab = np.zeros((n, 16))
-        self.tab[:, [self.NOW, self.WHEN, self.DUE, self.COVER]] = (-np.inf, np.inf, np.inf, np.inf)
+        self.valid = np.zeros(n, dtype=bool)     # a hold is noted
         self.wp = [None] * n                     # the waypoints array of the last update
         self.wp_id = np.zeros(n, dtype=np.int64)
+        self.now = np.full(n, -np.inf)           # the last update's time
+        self.when = np.full(n, np.inf)           # a pending grid's hand-out
+        self.anchor = np.zeros((n, 2))
+        self.anchor_t = np.zeros(n)
+        self.kind = np.zeros(n, dtype=np.int8)   # 0 pending; 1 the grid's wind within the tolerance; 2 off, waiting;
+        self.ref = np.zeros((n, 2))              # 3 no grid yet, waiting
+        self.off_since = np.zeros(n)
+        self.due = np.full(n, np.inf)            # the arc from which the next window is due
+        self.cover = np.full(n, np.inf)          # the arc up to which the window is usable
+        self.ours = np.zeros(n, dtype=bool)
+        self.usable = np.zeros(n, dtype=bool)
+        self.stall = np.zeros(n, dtype=np.int8)  # 0 not fed; 1 fed, recording; 2 suspended until ``until``
+        self.until = np.zeros(n)
         self.term = np.full(n, None, dtype=object)
         self.gen = np.zeros(n, dtype=np.int64)
         self.span = np.zeros(n, dtype=bool)
@@ -333,13 +338,8 @@ class ProviderBatch:
 
     def forget(self, f) -> None:
         """Flight(s) ``f``: their next update runs (a reset, a new provider)."""
-        self.tab[f, self.VALID] = 0.0
+        self.valid[f] = False
         self.span[f] = False
-
-    @property
-    def usable(self) -> np.ndarray:
-        """Each flight's grid usable at its last update (its provider's ``_usable``)."""
-        return self.tab[:, self.USABLE] != 0
 
     def held(self, f: int, p: ValueProvider, waypoints, now: float, term) -> None:
         """Note flight ``f``'s provider ``p`` after its update at ``now`` with the path ``waypoints`` (the array given
@@ -377,32 +377,38 @@ class ProviderBatch:
         stall = 0
         if p.off_reason != "refused" and self.rate > 0:
             stall = 1 if st.suspended_until is None else 2
+        self.valid[f] = ok
         self.wp[f] = waypoints
         self.wp_id[f] = id(waypoints)
-        an = p._anchor if p._anchor is not None else ((math.nan, math.nan), math.nan)
-        self.tab[f] = (ok, now, when, an[0][0], an[0][1], an[1], kind, ref[0], ref[1], off, due, cover, ours,
-                       p._usable, stall, st.suspended_until if stall == 2 else 0.0)
+        self.now[f], self.when[f] = now, when
+        self.anchor[f] = p._anchor[0] if p._anchor is not None else (math.nan, math.nan)
+        self.anchor_t[f] = p._anchor[1] if p._anchor is not None else math.nan
+        self.kind[f], self.ref[f], self.off_since[f] = kind, ref, off
+        self.due[f], self.cover[f] = due, cover
+        self.ours[f], self.usable[f] = ours, p._usable
+        self.stall[f], self.until[f] = stall, (st.suspended_until if stall == 2 else 0.0)
 
     def quiet(self, rows, wp_id, wind, now, arc):
         """Where (A,) bool the update of flights ``rows`` (A,) with the waypoints arrays of ids ``wp_id`` (A,), wind
         estimates ``wind`` (A, 2), times ``now`` (A,) and targets' arcs ``arc`` (A,) is quiet (the class docstring);
         their steps' progress is recorded and their terms are :attr:`term`'s."""
-        T = self.tab[rows]
-        v = (T[:, self.VALID] != 0) & (wp_id == self.wp_id[rows]) & (now > T[:, self.NOW]) & (now < T[:, self.WHEN])
+        v = self.valid[rows] & (wp_id == self.wp_id[rows]) & (now > self.now[rows]) & (now < self.when[rows])
         wx, wy = wind[:, 0], wind[:, 1]
-        v &= np.hypot(wx - T[:, self.AX], wy - T[:, self.AY]) <= self.half - self.m_half
-        kind = T[:, self.KIND]
-        d = np.hypot(wx - T[:, self.RX], wy - T[:, self.RY])
-        fresh = (kind == 1) & (d <= self.tol - self.m_tol) & (arc < T[:, self.DUE])
+        a = self.anchor[rows]
+        v &= np.hypot(wx - a[:, 0], wy - a[:, 1]) <= self.half - self.m_half
+        kind = self.kind[rows]
+        r = self.ref[rows]
+        d = np.hypot(wx - r[:, 0], wy - r[:, 1])
+        fresh = (kind == 1) & (d <= self.tol - self.m_tol) & (arc < self.due[rows])
         waiting = (((kind == 2) & (d > self.tol + self.m_tol)) | (kind == 3)) & \
-            (now - T[:, self.AT] < self.settle) & (now - T[:, self.OFF] < self.settle4)
+            (now - self.anchor_t[rows] < self.settle) & (now - self.off_since[rows] < self.settle4)
         v &= (kind == 0) | fresh | waiting
-        v &= ((T[:, self.OURS] != 0) & (arc <= T[:, self.COVER])) == (T[:, self.USABLE] != 0)
-        sk = T[:, self.STALL]
-        v &= (sk != 2) | (now < T[:, self.UNTIL])
+        v &= (self.ours[rows] & (arc <= self.cover[rows])) == self.usable[rows]
+        sk = self.stall[rows]
+        v &= (sk != 2) | (now < self.until[rows])
         rec = np.flatnonzero(v & (sk == 1))
         if rec.size:
             ok = self.log.record(rows[rec], now[rec], arc[rec], self.window, self.rate)
             v[rec[~ok]] = False
-        self.tab[rows[v], self.NOW] = now[v]
+        self.now[rows[v]] = now[v]
         return v
