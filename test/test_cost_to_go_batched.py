@@ -113,3 +113,68 @@ def test_the_update_and_the_ess_of_all_flights_equal_each_flights_alone(k):
         assert got_ess[0] == pytest.approx(k)
     got_u, got_w = ae.update(U, du, np.asfortranarray(S), lam)   # another layout of the costs: the same numbers
     assert np.array_equal(got_w, ae.update(U, du, S, lam)[1])
+
+
+def _stall_cases(flights=4, duration=12.0):
+    """Random missions of the shipped MPPI, small sizes, coarse grids, a stall detector that fires often."""
+    from dataclasses import replace
+
+    from mppi_guidance_ros.core.campaign.planner import plan
+    from mppi_guidance_ros.core.campaign.spec import load_campaign
+
+    spec = load_campaign("missions", preset="fast", flights=flights)
+    out, cost = [], None
+    for c in plan(spec):
+        if c.run.name != "mppi_shipped":
+            continue
+        if cost is None:
+            st = replace(c.run.cost.cost_to_go_settings, cell=2.0, heading_cell=30.0, delay=0.3, stall_rate=2.0)
+            cost = replace(c.run.cost, cost_to_go_settings=st)
+        mp = replace(c.run.mppi, samples=16, horizon=5, control_dt=0.02).validated("mppi")
+        out.append(replace(c, run=replace(c.run, mppi=mp, cost=cost),
+                           scenario=replace(c.scenario, duration=min(c.scenario.duration, duration))))
+    return out
+
+
+def _finish_flight_by_flight(self, idx, accel, state, wind, a0, now=None):
+    """FlightSteps.finish with each flight's ValueProvider.policy, one flight at a time."""
+    accel = np.array(accel, dtype=float)
+    if self.providers is not None:
+        idx = np.asarray(idx, dtype=np.int64)
+        span = self.held.span
+        for j in np.flatnonzero(span[idx]):
+            f = int(idx[j])
+            p = self.providers[f]
+            a = p.policy(state[j], wind[j], self.now(j, f, now))
+            span[f] = p.stall.policy_span is not None
+            if a is not None:
+                accel[j] = a
+    veh, dt = self.config.rollout_vehicle, self.config.control_dt
+    self.flown[idx] = veh.achieved(a0, accel, dt) if veh.active else accel
+    self.last[idx] = accel
+    if self.smoothers is not None:
+        for j, f in enumerate(idx):
+            self.smoothers[f].given(accel[j])
+    self.steps[idx] += 1
+    return accel
+
+
+def test_a_batch_flies_the_grids_policies_as_each_flights_provider_does(monkeypatch):
+    from mppi_guidance_ros.core import mppi_steps
+    from mppi_guidance_ros.core.campaign import engine
+
+    cases = _stall_cases()
+    flown = []
+    orig = mppi_steps.grid_policies
+
+    def counted(*a, **kw):
+        out = orig(*a, **kw)
+        flown.extend(x for x in out if x is not None)
+        return out
+
+    monkeypatch.setattr(mppi_steps, "grid_policies", counted)
+    batched = engine.fly_batch(cases)
+    monkeypatch.setattr(mppi_steps.FlightSteps, "finish", _finish_flight_by_flight)
+    alone = engine.fly_batch(cases)
+    assert batched == alone
+    assert len(flown) > 20 and len(set(flown)) >= 2   # the policies flew, several of their controls
