@@ -80,6 +80,39 @@ def test_an_out_and_back_window_ends_at_the_turn_until_the_target_is_past_it():
     assert back.final and back.start == pytest.approx(65.0) and back.waypoints[0][0] == pytest.approx(55.0, abs=0.01)
 
 
+HAIRPIN = Path([[0, 0], [40, 0], [0, 12]])   # a 163 deg turn at arc 40: the second leg comes back along the first
+
+
+def test_the_window_after_a_hairpin_starts_at_its_vertex_once_the_target_is_within_2_r_la_of_it():
+    """Before the vertex a window ends there (beyond it the path comes back); from 2 R_la before it the window is
+    the second leg's from the vertex on, not the one that would start only 2 R_la past it."""
+    for arc in (5.0, 20.0, 29.9):
+        w = window(HAIRPIN, arc)
+        assert not w.final and w.end == pytest.approx(40.0, abs=0.5) and w.start == max(0.0, arc - 2 * R_LA)
+    for arc in (30.5, 40.0, 48.0):
+        w = window(HAIRPIN, arc)
+        assert w.final and w.start == pytest.approx(40.0, abs=0.5) and np.hypot(*(w.waypoints[0] - [40, 0])) < 0.5
+        assert come_back(HAIRPIN, w.start, w.end, R_LA, EPS)[0] is None
+        assert w.covers(arc)
+    assert window(HAIRPIN, 55.0).start == pytest.approx(45.0)   # 2 R_la past the vertex: as everywhere
+
+
+def test_a_target_stalled_just_past_a_hairpin_gets_the_grid_of_the_leg_after_it():
+    """The target approaches at 10 m/s and stops 8 m past the vertex, short of the 2 R_la at which a window would
+    start past it: the grid of the second leg is requested before the vertex and handed out the delay later, and
+    the gap between the first leg's last grid and it is shorter than the delay."""
+    p = ValueProvider(SMALL, V, A, R_LA)
+    t, terms = 0.0, []
+    for arc in [*np.arange(0.0, 48.0, 1.0), *([48.0] * 30)]:
+        terms.append(p.update(HAIRPIN.waypoints, (0.0, 0.0), t, float(arc)))
+        t += 0.1
+    g = terms[-1]
+    assert g is p.grid and g.window.start == pytest.approx(40.0, abs=0.5) and g.window.final
+    first = next(i for i, x in enumerate(terms) if x is not PEAK_ONLY and x.window.start > 39.0)
+    assert first <= 31 + 10   # requested with the target 9 m before the vertex, handed out 1 s later
+    assert sum(x is PEAK_ONLY for x in terms[20:]) <= 10   # the gap between the two grids: less than the delay
+
+
 @pytest.mark.parametrize("spacing, end", [(10.0, 84.0), (15.0, 98.0), (30.0, REACH)])
 def test_a_lawnmower_window_ends_before_the_next_leg_has_run_alongside_the_first_for_long(spacing, end):
     """Legs 60 m long: 10 m apart the window ends 14 m into the second leg (38 m of path from the first leg's

@@ -9,7 +9,11 @@ the grid's policy turn it round. A grid therefore covers a *window* of the path 
 one that never comes back to itself:
 
 * it starts ``2 R_la`` behind the target (the vehicle is within ``R_la`` of a target that moves, and the grid
-  is used while the target advances further), at the path's start at the latest;
+  is used while the target advances further), at the path's start at the latest -- or, once the target is within
+  ``2 R_la`` of the point where a window from there would end because the path comes back to itself (a hairpin's
+  vertex, an out-and-back's turn), at that point: a window that ends at a hairpin is of no use past it, and the one
+  after it must not wait for the target to be ``2 R_la`` past the vertex (the gap between the two grids is where the
+  hairpin is flown, and a target stalled in it would never get a grid);
 * it ends at the first of: the path's end; ``reach`` metres of path after its start; the last point before the
   path comes back to itself. A point at arc ``u`` *comes back* to an earlier point of the window at arc ``v``
   when their distance ``c`` is less than both ``(u - v) / 4`` (the path between them turned by more than
@@ -92,12 +96,18 @@ def path_window(path, arc: float, reach: float, look_ahead: float, distance_weig
     total = path.total_length
     if total <= reach and come_back(path, 0.0, total, look_ahead, distance_weight, step)[0] is None:
         return PathWindow(path.waypoints, 0.0, total, True, True)
-    a = min(max(0.0, float(arc) - 2.0 * look_ahead), total)
-    b = min(a + reach, total)
-    u, s = come_back(path, a, b, look_ahead, distance_weight, step)
-    if u is not None:
+    arc = float(arc)
+    a = min(max(0.0, arc - 2.0 * look_ahead), total)
+    while True:
+        b = min(a + reach, total)
+        u, s = come_back(path, a, b, look_ahead, distance_weight, step)
+        if u is None:
+            break
         before = s[s < u]
         b = float(before[-1]) if before.size > 1 else float(s[min(1, s.size - 1)])   # at least one step
+        if b >= total - _EDGE or arc < b - 2.0 * look_ahead:
+            break
+        a = b   # the target is within 2 R_la of where the path comes back: the window after that point
     return PathWindow(_waypoints(path, a, b), a, b, b >= total - _EDGE, False)
 
 
