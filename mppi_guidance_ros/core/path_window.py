@@ -94,7 +94,7 @@ def path_window(path, arc: float, reach: float, look_ahead: float, distance_weig
     """The window of ``path`` (a :class:`~mppi_guidance_ros.core.path.Path`) for a target at arc ``arc``
     [m] (module docstring)."""
     total = path.total_length
-    if total <= reach and come_back(path, 0.0, total, look_ahead, distance_weight, step)[0] is None:
+    if total <= reach and _never_comes_back(path, look_ahead, distance_weight, step):
         return PathWindow(path.waypoints, 0.0, total, True, True)
     arc = float(arc)
     a = min(max(0.0, arc - 2.0 * look_ahead), total)
@@ -109,6 +109,24 @@ def path_window(path, arc: float, reach: float, look_ahead: float, distance_weig
             break
         a = b   # the target is within 2 R_la of where the path comes back: the window after that point
     return PathWindow(_waypoints(path, a, b), a, b, b >= total - _EDGE, False)
+
+
+_WHOLE = {}        # (waypoints, look_ahead, distance_weight, step) -> whether the whole path never comes back
+_WHOLE_MAX = 4096  # entries kept (a campaign's paths; cleared when full)
+
+
+def _never_comes_back(path, look_ahead: float, distance_weight: float, step: float) -> bool:
+    """Whether ``path`` never comes back to itself (:func:`come_back` over its whole length), remembered per path:
+    every grid request of a path asks it again, and the search compares every pair of its points."""
+    wp = np.ascontiguousarray(path.waypoints, dtype=float)
+    key = (wp.shape, wp.tobytes(), float(look_ahead), float(distance_weight), float(step))
+    hit = _WHOLE.get(key)
+    if hit is None:
+        hit = come_back(path, 0.0, path.total_length, look_ahead, distance_weight, step)[0] is None
+        if len(_WHOLE) >= _WHOLE_MAX:
+            _WHOLE.clear()
+        _WHOLE[key] = hit
+    return hit
 
 
 def _waypoints(path, a: float, b: float) -> np.ndarray:
