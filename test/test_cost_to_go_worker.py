@@ -98,7 +98,9 @@ def test_a_stopped_worker_is_reported_warn_then_error_then_replaced_and_the_path
         assert levels[:3] == [0, 1, 2], seen               # computing (OK), then WARN, then ERROR
         (t_warn, _, warn), (t_err, _, err) = seen[1], seen[2]
         assert limits.job_warn <= t_warn < limits.job_timeout and "0.5 s" in warn, seen
-        assert limits.job_timeout <= t_err < limits.job_timeout + 2.0 and "replaced" in err, seen
+        # (read between the timeout and the poll that acts on it, the worker is "replacing"; after it, "replaced")
+        assert limits.job_timeout <= t_err < limits.job_timeout + 2.0, seen
+        assert "replacing" in err or "replaced" in err, seen
         assert p.worker.pid not in (None, pid) and p.status()[0] == "ok", p.status()
         deadline = time.monotonic() + 5.0
         while zombie_or_alive(pid) and time.monotonic() < deadline:
