@@ -11,6 +11,7 @@ from mppi_guidance_ros.core import array_engine as ae
 from mppi_guidance_ros.core.cost_to_go import (PEAK_ONLY, CostToGoSettings, grid_policies, lookup_grids,
                                                value_grid)
 from mppi_guidance_ros.core.path import Path
+from test_flight_steps_quiet import _cases   # (random missions of the shipped MPPI at small sizes)
 
 V, A, R_LA = 10.0, 30.0, 5.0
 COARSE = CostToGoSettings(cell=1.0, heading_cell=30.0, margin=4.0, distance_weight=0.02)
@@ -115,27 +116,6 @@ def test_the_update_and_the_ess_of_all_flights_equal_each_flights_alone(k):
     assert np.array_equal(got_w, ae.update(U, du, S, lam)[1])
 
 
-def _stall_cases(flights=4, duration=12.0):
-    """Random missions of the shipped MPPI, small sizes, coarse grids, a stall detector that fires often."""
-    from dataclasses import replace
-
-    from mppi_guidance_ros.core.campaign.planner import plan
-    from mppi_guidance_ros.core.campaign.spec import load_campaign
-
-    spec = load_campaign("missions", preset="fast", flights=flights)
-    out, cost = [], None
-    for c in plan(spec):
-        if c.run.name != "mppi_shipped":
-            continue
-        if cost is None:
-            st = replace(c.run.cost.cost_to_go_settings, cell=2.0, heading_cell=30.0, delay=0.3, stall_rate=2.0)
-            cost = replace(c.run.cost, cost_to_go_settings=st)
-        mp = replace(c.run.mppi, samples=16, horizon=5, control_dt=0.02).validated("mppi")
-        out.append(replace(c, run=replace(c.run, mppi=mp, cost=cost),
-                           scenario=replace(c.scenario, duration=min(c.scenario.duration, duration))))
-    return out
-
-
 def _finish_flight_by_flight(self, idx, accel, state, wind, a0, now=None):
     """FlightSteps.finish with each flight's ValueProvider.policy, one flight at a time."""
     accel = np.array(accel, dtype=float)
@@ -163,7 +143,7 @@ def test_a_batch_flies_the_grids_policies_as_each_flights_provider_does(monkeypa
     from mppi_guidance_ros.core import mppi_steps
     from mppi_guidance_ros.core.campaign import engine
 
-    cases = _stall_cases()
+    cases = _cases(flights=4, stall_rate=2.0)   # coarse grids, a stall detector that fires often
     flown = []
     orig = mppi_steps.grid_policies
 
