@@ -1,7 +1,8 @@
 """The fused CUDA kernel's flyable-command settings against the float64 array path: the rollouts' roll model
 (``mppi.roll_*``), the command-rate term, smoothed sampling (``mppi.noise_correlation``) and the plan's
 Savitzky-Golay smoothing (``mppi.savgol_*``; its own tests are in test_smoothing.py), and the layout the kernel
-flies them in (one thread per sample, whatever the sizes would pick).
+flies them in (the roll model: one thread per sample, whatever the sizes would pick; the rate term and smoothed
+sampling: either layout).
 
 The CUDA tests skip with the reason from ``cuda_status()`` where CuPy or a CUDA device is absent (CI); the
 arithmetic of the rollout is also checked on the host, compiled as plain C++ (test_kernel_package.py).
@@ -17,6 +18,7 @@ import pytest
 from mppi_guidance_ros.core import philox
 from mppi_guidance_ros.core.array_engine import correlate
 from mppi_guidance_ros.core.backend import cuda_status
+from mppi_guidance_ros.core.fused_params import default_group
 from mppi_guidance_ros.core.mppi import saturated_columns
 from test_gpu_backend import TRAP, _assert_costs_close, _config, _f32, _pair, _target   # (the kernel tests' helpers)
 
@@ -54,11 +56,16 @@ def test_kernel_rollouts_with_the_roll_model_equal_numpy(scene, model, group):
     assert np.median(np.abs(ideal.rollout_costs(state, target, WIND, u, noise)[0] - S_ref) / np.abs(S_ref)) > 1e-3
 
 
+@pytest.mark.parametrize("layout", ["one thread, roll model", "8 lanes"])
 @pytest.mark.parametrize("scene", sorted(SCENES))
-def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene):
+def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene, layout):
+    """The rate term from the command given last, in both layouts: one thread per sample (with the roll model)
+    and 8 lanes per sample (each lane's previous command from the lane before or the previous chunk)."""
     path, state = SCENES[scene]
-    cfg = _config(roll_time_constant=0.3)
-    ref, ker = _pair({"cost": "wind_track", "command_rate": 0.05}, path, cfg)
+    lanes = 8 if layout == "8 lanes" else 1
+    cfg = _config(roll_time_constant=0.3 if lanes == 1 else 0.0)
+    ref, ker = _pair({"cost": "wind_track", "command_rate": 0.05}, path, cfg, group=lanes)
+    assert ker._kernel.group == lanes
     rng = np.random.default_rng(zlib.crc32(f"rate/{scene}".encode()))
     target = _target(path, state)
     u = _f32(rng.normal(0.0, 5.0, cfg.horizon))
@@ -76,8 +83,9 @@ def test_kernel_command_rate_term_from_the_last_command_equals_numpy(scene):
 @pytest.mark.parametrize("corr", [0.6, 0.95])
 def test_kernel_smoothed_sampling_equals_numpy_on_its_own_noise(corr, variant):
     """The kernel's Philox noise smoothed along time as the array path's (array_engine.correlate), the
-    saturated columns not; the update pass regenerates, keeps or stores it; two warm-up iterations and a
-    second control step."""
+    saturated columns not; the update pass regenerates, keeps or stores it (one thread per sample), or the 8
+    lanes of a sample smooth it as a scan over their chunk of time steps; two warm-up iterations and a second
+    control step."""
     path, state = SCENES["corner"]
     cfg = _config(noise_correlation=corr, saturated_samples=True, saturated_prefixes=1, warmup_iterations=2,
                   samples=3000)
@@ -100,7 +108,8 @@ def test_kernel_smoothed_sampling_equals_numpy_on_its_own_noise(corr, variant):
         np.testing.assert_allclose(res.control_sequence, np.clip(u_ref, -30.0, 30.0), rtol=0,
                                    atol=2e-3 * cfg.noise_sigma)
         u_ref = np.r_[res.control_sequence[1:], res.control_sequence[-1]]   # follow the kernel
-    assert k.group == 1
+    lanes = default_group(cfg.samples, cfg.horizon)   # (16 here: the lanes' scan is flown)
+    assert k.group == (1 if variant.get("noise") in ("kept", "stored") else variant.get("group", lanes)) and lanes > 1
 
 
 def test_the_layout_follows_the_settings_at_run_time():

@@ -55,7 +55,7 @@ def test_the_filter_buffer_holds_the_weights_an_empty_history_and_fresh():
         np.testing.assert_array_equal(head[:hist], savgol_weights(w, o).astype(np.float32))
         np.testing.assert_array_equal(head[hist:fresh], np.zeros(w // 2))
         assert head[fresh] == 1.0
-        assert raw + 20 + 4 <= fused_params.savgol_buffer_size(20)   # the update (N) and its diagnostics fit
+        assert raw + 20 <= fused_params.savgol_buffer_size(20)   # the update (N) fits
     for bad in (1, 4, MAX_SAVGOL_WINDOW + 2):
         with pytest.raises(ValueError, match="savgol window"):
             fused_params.savgol_start(bad, 0)

@@ -52,8 +52,11 @@ def test_every_engine_flies_the_model_and_the_smoothing():
     cfg = MPPIConfig(roll_time_constant=0.5, noise_correlation=0.5, savgol_window=5)
     assert not any(refused_values(cfg, engine) for engine in ("kernel", "jit", "batched_cpu", "batched_cuda"))
     m = _mppi("array", cost={"cost": "wind_track", "command_rate": 0.01}, roll_time_constant=0.5)
-    # the CUDA kernel flies these in its one-thread-per-sample layout only
-    assert serial_features(m) == ["roll model (mppi.roll_*)", "cost.command_rate"]
+    # the CUDA kernel flies the roll model in its one-thread-per-sample layout only; the rate term and smoothed
+    # sampling in either
+    assert serial_features(m) == ["roll model (mppi.roll_*)"]
+    assert serial_features(_mppi("array", cost={"cost": "wind_track", "command_rate": 0.01},
+                                 noise_correlation=0.8)) == []
     assert serial_features(_mppi("array")) == []
 
 

@@ -147,13 +147,13 @@ def smem_bytes(gsz: int, horizon: int, block: int, group: int, mode: int) -> int
 
 def savgol_buffer_size(horizon: int) -> int:
     """Floats of the single-flight kernel's filter buffer ``sg`` (mppi_fused.cu, ``combine_step``), for any window up
-    to :data:`SAVGOL_MAX`: the weights, the history, the ``fresh`` mark and the update before the filter (N + 4)."""
-    return SAVGOL_MAX + SAVGOL_MAX // 2 + 1 + int(horizon) + 4
+    to :data:`SAVGOL_MAX`: the weights, the history, the ``fresh`` mark and the update before the filter (N)."""
+    return SAVGOL_MAX + SAVGOL_MAX // 2 + 1 + int(horizon)
 
 
 def savgol_offsets(window: int) -> tuple:
     """``(history, fresh, raw)``: where the history of the last ``window // 2`` commands given (oldest first), the
-    ``fresh`` mark and the update before the filter (N plan values, then min, mean, ESS) start in ``sg`` (the
+    ``fresh`` mark and the update before the filter (N plan values) start in ``sg`` (the
     weights at 0); the source's ``savgol_raw_offset``."""
     w = int(window)
     return w, w + w // 2, w + w // 2 + 1
@@ -184,12 +184,9 @@ def terms_mask(prm) -> int:
 
 def serial_features(m) -> list:
     """What of an ``MPPI`` only the one-thread-per-sample layout flies (``mppi_iter``; the G-lane layout runs
-    the time steps in parallel and has none of these recurrences): setting names, empty where none is on."""
-    c = m.config
-    out = [n for n, on in (("roll model (mppi.roll_*)", c.rollout_vehicle.active),
-                           ("mppi.noise_correlation", c.noise_correlation != 0.0),
-                           ("cost.command_rate", m.cost.command_rate != 0.0)) if on]
-    return out
+    the time steps in parallel, with smoothed sampling as a scan and the command rate from the lane before, but
+    not the roll model's nonlinear recurrence): setting names, empty where none is on."""
+    return ["roll model (mppi.roll_*)"] if m.config.rollout_vehicle.active else []
 
 
 def default_group(samples: int, horizon: int) -> int:

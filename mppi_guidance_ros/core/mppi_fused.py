@@ -28,9 +28,9 @@ Two layouts of the same function (``group`` G, chosen from K and N by :func:`def
   of the target rule and the costs run in parallel over time, and only the target's
   ``(segment, s)`` is carried step by step; ``du`` stays in shared memory.
 
-The roll model of the rollouts' vehicle, the command-rate term and smoothed sampling are step-by-step
-recurrences along the horizon: where any is on (:func:`serial_features`) the host runs ``mppi_iter``,
-whatever the sizes.
+The roll model of the rollouts' vehicle is a nonlinear step-by-step recurrence along the horizon: where it is on
+(:func:`serial_features`) the host runs ``mppi_iter``, whatever the sizes. Smoothed sampling (a linear recurrence:
+a weighted scan over a chunk's lanes) and the command-rate term (the lane before's command) fly in both layouts.
 
 Per control step the host writes the state/target/wind/iteration, the acceleration flown now and the
 command given last (56 bytes, pinned, one copy node) and the last kernel writes the ``N + 3`` result

@@ -631,7 +631,7 @@ HD float rollout_sample(const Prm& P, const Geo& g, const float* U, float psi0, 
 // plan u by its smoothing, out[i] = sum_j w[j] x[i + j] with x = the last h commands given (oldest first) | u |
 // u[N - 1] held, and the warm start by its shift; the host then uploads nothing. The weights and the history live
 // in one small device buffer `sg` the host writes when the filter (or the flight) starts again (mppi_fused.py):
-//   w[0 .. W) | hist[0 .. h) | fresh | the update before the filter, as res (N + 4 floats; tests read it)
+//   w[0 .. W) | hist[0 .. h) | fresh | the update before the filter (N floats; tests read it)
 // The command given last is Inp.u_prev (MPPI.last_command, what PlanSmoother.given received after the previous
 // step): a step moves the history on by it before it filters, except where `fresh` (the history was just zeroed:
 // the host's filter starts with no command given). W <= MPPI_SAVGOL_MAX (settings.MAX_SAVGOL_WINDOW, the host
@@ -730,11 +730,11 @@ __device__ bool last_block(unsigned* counter, int* flag) {
 }
 
 // The last block: rescale every block's partials to the global min, write u_new (res[0..N)),
-// the diagnostics (res[N..N+3)) and the nominal sequence U (shifted if final_iter).
+// the diagnostics (diag[0..3), by default res[N..N+3)) and the nominal sequence U (shifted if final_iter).
 // part rows: [min_b, Z_b, Z2_b, sumS_b, P_b[0..N)].  acc: N floats, cred: nwarp * 128 floats of
 // shared memory.
 __device__ void combine(const Prm& P, float* part, unsigned* counter, float* U, float* __restrict__ res,
-                        float* acc, float* cred, float* red, int final_iter) {
+                        float* acc, float* cred, float* red, int final_iter, float* diag = 0) {
   const int tid = threadIdx.x, nthr = blockDim.x, N = P.N, B = gridDim.x, W = N + 4;
   float m = MPPI_INF;
   for (int b = tid; b < B; b += nthr) m = fminf(m, __ldcg(part + (unsigned long long)b * W));
@@ -784,29 +784,40 @@ __device__ void combine(const Prm& P, float* part, unsigned* counter, float* U, 
     U[t] = final_iter ? acc[min(t + 1, N - 1)] : acc[t];  // warm start: drop u_0, repeat u_{N-1}
   }
   if (tid == 0) {
-    res[N] = m;
-    res[N + 1] = Ss / (float)P.K;
-    res[N + 2] = Z * Z / Z2;
+    float* d = diag ? diag : res + N;
+    d[0] = m;
+    d[1] = Ss / (float)P.K;
+    d[2] = Z * Z / Z2;
     *counter = 0u;
   }
 }
 
 // The single-flight kernels' last block (mppi_iter, mppi_group): combine, and in the final iteration of a control
 // step with the plan's filter on (sgw = W > 0) the filter after it. combine then writes the update into sg's raw
-// row (device memory) instead of res; res gets the smoothed plan and the diagnostics, U the smoothed plan's shift
-// (the warm start), sg the history moved on. Off (sgw = 0, or not the final iteration): combine, nothing else.
+// row (device memory) instead of res and the diagnostics into res; res gets the smoothed plan, U the smoothed
+// plan's shift (the warm start), sg the history moved on. Off (sgw = 0, or not the final iteration): combine,
+// nothing else. Each thread's first weight and history values are read before combine (their loads overlap it;
+// only this block writes sg, after combine).
 __device__ void combine_step(const Prm& P, float* part, unsigned* counter, float* U, float* __restrict__ res,
                              float* acc, float* cred, float* red, int final_iter, float* sg, int sgw, float u_prev) {
   const bool filter = MPPI_SAVGOL && sgw > 0 && final_iter;
-  float* raw = sg + savgol_raw_offset(sgw);
-  combine(P, part, counter, U, filter ? raw : res, acc, cred, red, final_iter);
-  if (!filter) return;
   const int W = sgw, h = W >> 1, N = P.N, tid = threadIdx.x, nthr = blockDim.x;
+  float w0 = 0.0f, h0 = 0.0f, h1 = 0.0f, fr = 0.0f;
+  if (filter) {
+    fr = sg[W + h];
+    if (tid < W) w0 = sg[tid];
+    if (tid < h) h0 = sg[W + tid];
+    if (tid + 1 < h) h1 = sg[W + tid + 1];
+  }
+  float* raw = sg + savgol_raw_offset(sgw);
+  combine(P, part, counter, U, filter ? raw : res, acc, cred, red, final_iter, res + N);
+  if (!filter) return;
   float* ws = cred;       // (cred: nwarp * 128 >= W + h floats, free after combine)
   float* hs = cred + W;
-  const bool fresh = sg[W + h] != 0.0f;
-  for (int j = tid; j < W; j += nthr) ws[j] = sg[j];
-  for (int j = tid; j < h; j += nthr) hs[j] = savgol_history(sg + W, h, j, u_prev, fresh);
+  const bool fresh = fr != 0.0f;
+  for (int j = tid; j < W; j += nthr) ws[j] = j == tid ? w0 : sg[j];
+  for (int j = tid; j < h; j += nthr)
+    hs[j] = j == tid ? (fresh ? h0 : (j + 1 < h ? h1 : u_prev)) : savgol_history(sg + W, h, j, u_prev, fresh);
   __syncthreads();   // (also orders combine's writes of U before the ones below)
   for (int j = tid; j < h; j += nthr) sg[W + j] = hs[j];
   for (int t = tid; t < N; t += nthr) {
@@ -815,12 +826,7 @@ __device__ void combine_step(const Prm& P, float* part, unsigned* counter, float
     if (t > 0) U[t - 1] = v;  // warm start: drop the first, repeat the last
     if (t == N - 1) U[t] = v;
   }
-  if (tid == 0) {
-    sg[W + h] = 0.0f;
-    res[N] = raw[N];
-    res[N + 1] = raw[N + 1];
-    res[N + 2] = raw[N + 2];
-  }
+  if (tid == 0) sg[W + h] = 0.0f;
 }
 
 // ---- pass 2 of the one-thread-per-sample kernels (mppi_iter, mppi_batched) -------------------
@@ -985,8 +991,10 @@ __global__ void __launch_bounds__(MPPI_LB_THREADS, MPPI_MIN_BLOCKS) mppi_iter(
 // the speculative first pass of the target rule and the costs run in parallel over time; only
 // the target's state (seg, s) is carried step by step, redundantly on the G lanes, with the
 // full rule where a segment switch happens. du stays in shared memory for the update.
-// Not here: the roll model, the command-rate term and smoothed sampling (step-by-step recurrences; the host
-// runs mppi_iter where any is on, mppi_fused.serial_features).
+// Smoothed sampling (P.nz_c, MODE 0) is a linear recurrence along time: a lane's draw is smoothed with a weighted
+// scan over the chunk (gscan_ar) and the previous chunk's last value; the command-rate term (P.w_rate) reads the
+// lane before's command (the previous chunk's last, u_prev at t = 0). Not here: the roll model (a nonlinear
+// step-by-step recurrence; the host runs mppi_iter where it is on, mppi_fused.serial_features).
 // MODE 0: Philox noise; 2: noise from `noise`; 3: costs from `Sin`, noise from `noise`.
 // Dynamic shared memory: geometry (gsz) | du (SPB * N) | e (SPB, padded) | N (+ pad) | nwarp * 128.
 template <int G>
@@ -995,6 +1003,18 @@ __device__ __forceinline__ float gscan(float x, int lig) {
   for (int d = 1; d < G; d <<= 1) {
     const float y = __shfl_up_sync(0xffffffffu, x, d, G);
     if (lig >= d) x += y;
+  }
+  return x;
+}
+// The weighted inclusive scan of a chunk: lane l gets sum_(j <= l) c^(l - j) x_j (c: the autoregression's
+// coefficient; every lane of the warp calls it).
+template <int G>
+__device__ __forceinline__ float gscan_ar(float x, int lig, float c) {
+#pragma unroll
+  for (int d = 1; d < G; d <<= 1) {
+    const float y = __shfl_up_sync(0xffffffffu, x, d, G);
+    if (lig >= d) x = fmaf(c, y, x);
+    c *= c;
   }
   return x;
 }
@@ -1059,6 +1079,15 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
     float pk = 0.0f, pxN = 0.0f, pyN = 0.0f, psiN = 0.0f;  // cost_to_go: this lane's peak; the last state
     float pxl = 0.0f, pyl = 0.0f;  // the previous chunk's last state (relative to the start; the peak's chords)
     int segl = -1;                 // and its nearest segment (-1: the start's, not computed)
+    // smoothed sampling: the draws of a sample that is not saturated (NoisePhilox.filtered), c^(lig + 1) and the
+    // previous chunk's last smoothed value
+    const bool smooth = MODE == 0 && P.nz_c != 0.0f;
+    const bool filt = smooth && !(k < P.n_sat + 2 * P.n_pre);
+    float cpow = 1.0f, ecar = 0.0f;
+    if (smooth)
+      for (int j = 0; j <= lig; ++j) cpow *= P.nz_c;
+    const bool rate = MPPI_HAS(MPPI_T_RATE) && P.w_rate != 0.0f;
+    float vcar = inp->u_prev;  // the command-rate term: the previous chunk's last command (u_prev before t = 0)
     for (int c0 = 0; c0 < N; c0 += G) {
       const int t = c0 + lig;
       const bool vt = t < N;
@@ -1070,6 +1099,11 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         float z0, z1;
         box_muller((t & 2) ? o2 : o0, (t & 2) ? o3 : o1, z0, z1);
         n = P.sigma * ((t & 1) ? z1 : z0);
+        if (smooth) {   // e_0 = n_0, e_t = nz_c e_(t-1) + nz_b n_t (correlated), as a scan over the chunk
+          const float e = gscan_ar<G>(t == 0 ? n : P.nz_b * n, lig, P.nz_c) + cpow * ecar;
+          ecar = gget<G>(e, G - 1);
+          if (filt) n = e;
+        }
         if (k < P.n_sat + 2 * P.n_pre) n = t < saturated_steps(P, k) ? saturated_noise(P, k) : 0.0f;
       } else {
         n = (valid && vt) ? noise[(unsigned long long)t * K + k] : 0.0f;
@@ -1078,6 +1112,9 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
       const float vp = fminf(fmaxf(ut + n, -aplan), aplan);
       const float du = vt ? vp - ut : 0.0f;
       const float v = fminf(fmaxf(vp, -amax), amax);
+      const float vsh = __shfl_up_sync(0xffffffffu, v, 1, G);
+      const float vprev = lig == 0 ? vcar : vsh;   // the previous step's command (the command-rate term)
+      vcar = gget<G>(v, G - 1);
       if (vt) mydu[t] = valid ? du : 0.0f;
       sdu2 += du * du;
       sudu += ut * du;
@@ -1143,6 +1180,10 @@ __global__ void __launch_bounds__(MPPI_MAX_BLOCK, 1) mppi_group(
         const float tx = g.Ax[my_seg] + my_s * g.Dx[my_seg], ty = g.Ay[my_seg] + my_s * g.Dy[my_seg];
         q = stage_cost<false>(P, g, px, py, psi, 0.0f, 0.0f, tx, ty, my_seg, my_lo, v, inp->wx, inp->wy,
                               ctg ? &dp : 0, ctg ? &ps : 0);
+        if (rate) {  // the command rate (CostModel.stage: command_rate)
+          const float dv = v - vprev;
+          q += P.w_rate * dv * dv;
+        }
         const float ex = px - g.fx, ey = py - g.fy;
         done = my_seg == M - 1 && my_s >= Lend && ex * ex + ey * ey <= P.R2;
       }
