@@ -80,8 +80,9 @@ def vehicle_nodes(context, namespace=None, overrides=None, with_controller=True)
 
 SPACING = 5.0   # [m] north between neighbouring vehicles' paths and starts
 # A fleet vehicle's simulator waits (at most its start_timeout) for its odom's three subscribers: its target, its NDO
-# and the fleet controller. On the wall clock it cannot hold its clock at 0 for the first command (realtime_start), so
-# without the wait a simulator started before the controller flies unguided until the controller comes.
+# and the fleet controller (which subscribes to a vehicle's odometry when that vehicle's path has come). On the wall clock
+# it cannot hold its clock at 0 for the first command (realtime_start), so without the wait a simulator started before
+# the controller flies unguided until the controller and the path come.
 FLEET_START_SUBSCRIBERS = 3
 SHIPPED_PATH = (0.0, 0.0, 20.0, 0.0, 30.0, 20.0, 0.0, 20.0)   # config/virtual_target.yaml's waypoints
 

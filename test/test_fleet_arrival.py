@@ -215,3 +215,33 @@ def test_the_tick_setting_keeps_the_timer_at_control_dt(monkeypatch):
         h.spin_for(0.2)
         assert rt._timer.timer_period_ns == 20_000_000   # control_dt changed: the tick follows
         assert len(list(r.node.timers)) == timers        # the old timer destroyed, not left cancelled
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_a_vehicle_subscribes_to_its_odometry_only_once_its_path_has_come(mode):
+    """A simulator that waits for its odometry's subscribers (``start_subscribers``) must not count the fleet's before
+    the fleet can guide that vehicle: the fleet subscribes to a vehicle's odometry, target and estimate when its
+    first usable path arrives (a rejected path leaves them unsubscribed)."""
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(**{**BASE, "mode": mode, "vehicles": NAMES[:2]}))
+        pr = h.probe
+        odom = {n: pr.create_publisher(Odometry, f"{n}/odom", STREAM_QOS) for n in NAMES[:2]}
+        target = {n: pr.create_publisher(PointStamped, f"{n}/virtual_target", STREAM_QOS) for n in NAMES[:2]}
+        paths = {n: pr.create_publisher(PathMsg, f"{n}/path", LATCHED_QOS) for n in NAMES[:2]}
+        v1, v2 = node.fleet.vehicles
+        h.spin_until(lambda: all(p.get_subscription_count() for p in paths.values()), what="the path subscriptions")
+        paths["uav2"].publish(make_path([(0.0, 0.0)]))   # one waypoint: rejected
+        paths["uav1"].publish(make_path([(0.0, 0.0), (500.0, 0.0)]))
+        h.spin_until(lambda: v1.path is not None and odom["uav1"].get_subscription_count() == 1
+                     and target["uav1"].get_subscription_count() == 1, what="uav1's path and its input subscriptions")
+        h.spin_for(0.5)
+        assert v2.path is None and v2.view.counters.counts.get("path_rejected", 0) >= 1
+        assert odom["uav2"].get_subscription_count() == 0 and target["uav2"].get_subscription_count() == 0
+        assert v1.inputs.subscribed and not v2.inputs.subscribed
+        paths["uav2"].publish(make_path([(0.0, 10.0), (500.0, 10.0)]))
+        h.spin_until(lambda: v2.path is not None and odom["uav2"].get_subscription_count() == 1,
+                     what="uav2's path and its odometry subscription")
+        paths["uav2"].publish(make_path([(0.0, 20.0), (500.0, 20.0)]))   # a new path: no second subscription
+        h.spin_until(lambda: v2.path is not None and float(v2.path.waypoints[0][1]) == 20.0, what="uav2's new path")
+        h.spin_for(0.3)
+        assert odom["uav2"].get_subscription_count() == 1

@@ -138,21 +138,33 @@ def test_a_malformed_raw_message_is_counted_and_the_next_messages_are_used():
         assert v2.inputs.last_input_ns == [now - S // 2] * 3
 
 
+def _publish_paths(h):
+    """Every vehicle's path (latched; the fleet subscribes to a vehicle's inputs once its path has come)."""
+    for i, n in enumerate(NAMES):
+        h.probe.create_publisher(PathMsg, f"{n}/path", LATCHED_QOS).publish(make_path([(0.0, 10.0 * i),
+                                                                                     (500.0, 10.0 * i)]))
+
+
 def test_inputs_that_come_while_inactive_are_dropped_not_used_at_activation():
     with RosHarness() as h:
         f_node = h.add(MppiControllerNode, parameter_overrides=params(**{**BASE, "lifecycle": True}))
         fleet = f_node.fleet
         pr = h.probe
         pubs = [pr.create_publisher(Odometry, f"{n}/odom", STREAM_QOS) for n in NAMES]
+        _publish_paths(h)
+        h.spin_for(0.5)   # unconfigured: the paths are held for the activation, no input is subscribed to yet
+        assert not any(p.get_subscription_count() for p in pubs)
+        f_node.trigger_configure()
+        f_node.trigger_activate()
         h.spin_until(lambda: all(p.get_subscription_count() for p in pubs), what="graph")
+        f_node.trigger_deactivate()
         now = f_node.get_clock().now().nanoseconds
         for p in pubs:
             p.publish(make_odom(now, 0.0, 0.0, 0.0))
         time.sleep(0.2)
-        h.spin_for(0.3)   # ticks while unconfigured: taken and dropped
+        h.spin_for(0.3)   # ticks while inactive: taken and dropped
         assert fleet.drain.taken == 3
         assert all(v.inputs.last_rx_ns[0] is None for v in fleet.vehicles)
-        f_node.trigger_configure()
         f_node.trigger_activate()
         h.spin_for(0.3)
         assert all(v.inputs.last_rx_ns[0] is None for v in fleet.vehicles)   # nothing old handed over
@@ -168,6 +180,8 @@ def test_lockstep_and_the_callbacks_setting_subscribe_through_the_executor(monke
     with RosHarness() as h:
         node = h.add(MppiControllerNode, parameter_overrides=params(**{**BASE, **over}))
         assert node.fleet.drain is None
+        _publish_paths(h)
+        h.spin_until(lambda: all(v.inputs.subscribed for v in node.fleet.vehicles), what="the paths")
         topics = {s.topic_name for s in node.subscriptions}
         for n in NAMES:
             assert {f"{h.ns}/{n}/odom", f"{h.ns}/{n}/virtual_target", f"{h.ns}/{n}/wind/estimate"} <= topics
@@ -179,6 +193,8 @@ def test_a_publisher_that_cannot_serve_a_tick_read_input_is_warned_once():
     with RosHarness() as h:
         node = h.add(MppiControllerNode, parameter_overrides=params(**BASE))
         pr = h.probe
+        _publish_paths(h)
+        h.spin_until(lambda: all(v.inputs.subscribed for v in node.fleet.vehicles), what="the paths")
         pr.create_publisher(Odometry, "uav2/odom", QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
         h.spin_until(lambda: node.counters.counts.get("qos_incompatible") == 1, timeout=10.0, what="QoS warning")
         h.spin_for(node.qos_check_period + 0.5)

@@ -134,7 +134,7 @@ class Vehicle:
         self.inputs = GuidanceInputs(self.view, self._on_inputs, p["use_wind_estimate"], p["map_frame"],
                                      p["base_frame"], node._max_wind, on_recover=self.cold_start,
                                      input_depth=RealtimeControl.input_depth(node) if fleet.drain is None else
-                                     fleet.drain.depth, drain=fleet.drain)
+                                     fleet.drain.depth, drain=fleet.drain, subscribe=False)
         self.mission_end = MissionEnd(self.view, self.inputs, lambda *a: 0.0, self._last_waypoint,
                                       setpoints=self.setpoints)
         self.path_input = PathInput(self.view, "path", self._on_path, lambda: self.path, raw=True)
@@ -166,6 +166,7 @@ class Vehicle:
                 return
             self.fleet.drop_pending(self)
             self.path, self.path_key, self.path_steady = path, key, time.monotonic()
+            self.inputs.subscribe()   # the vehicle's odometry is taken from its first path on (NODES.md, fleet)
             self.tracker = TargetTracker(path, self.fleet.node.params["look_ahead"], self.fleet.locate_tol)
             self.fleet.cold_start(self)
             self.fleet.prune_solvers()

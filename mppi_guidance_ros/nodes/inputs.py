@@ -96,9 +96,8 @@ class GuidanceInputs:
 
     def __init__(self, node, on_inputs, use_wind: bool, map_frame: str, base_frame: str,
                  max_wind: Callable[[], float], on_recover: Callable[[], None] | None = None,
-                 input_depth: int | None = None, drain=None):
-        from geometry_msgs.msg import AccelStamped, PointStamped, Vector3Stamped  # noqa: PLC0415
-        from nav_msgs.msg import Odometry  # noqa: PLC0415
+                 input_depth: int | None = None, drain=None, subscribe: bool = True):
+        from geometry_msgs.msg import AccelStamped  # noqa: PLC0415
         from std_msgs.msg import Bool  # noqa: PLC0415
 
         self.node = node
@@ -153,20 +152,35 @@ class GuidanceInputs:
 
             qos = QoSProfile(history=STREAM_QOS.history, depth=int(input_depth), reliability=STREAM_QOS.reliability,
                              durability=STREAM_QOS.durability)
+        self._qos, self._drain, self.subscribed = qos, drain, False
+        if subscribe:
+            self.subscribe()
+        node.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
+
+    def subscribe(self) -> None:
+        """Create the odometry, target and estimate subscriptions (once; ``subscribe=False`` leaves them to the
+        caller: a fleet vehicle subscribes when its path arrives, so that a simulator waiting for its odometry's
+        subscribers (``start_subscribers``) does not start the vehicle before its controller can guide it)."""
+        if self.subscribed:
+            return
+        from geometry_msgs.msg import PointStamped, Vector3Stamped  # noqa: PLC0415
+        from nav_msgs.msg import Odometry  # noqa: PLC0415
+
+        node, qos, drain = self.node, self._qos, self._drain
         if drain is None:
             node.create_subscription(Odometry, "odom", self._on_odom, qos)
             node.create_subscription(PointStamped, "virtual_target", self._on_target, qos)
-            if use_wind:
+            if self.use_wind:
                 node.create_subscription(Vector3Stamped, "wind/estimate", self._on_wind, qos)
         else:  # real-time fleet: read at the control tick, raw, into the same handlers (nodes/fleet_inputs.py)
             from . import cdr  # noqa: PLC0415
 
             streams = [(Odometry, "odom", self._on_odom, cdr.odometry, "odom_rejected"),
                        (PointStamped, "virtual_target", self._on_target, cdr.point_stamped, "target_rejected")]
-            if use_wind:
+            if self.use_wind:
                 streams.append((Vector3Stamped, "wind/estimate", self._on_wind, cdr.vector3_stamped, "wind_rejected"))
             drain.add(node, streams, qos)
-        node.create_subscription(Bool, "guidance/complete", self._on_complete, LATCHED_QOS)
+        self.subscribed = True
 
     NAMES = ("odom", "virtual_target", "wind_estimate")
 
