@@ -245,3 +245,22 @@ def test_a_vehicle_subscribes_to_its_odometry_only_once_its_path_has_come(mode):
         h.spin_until(lambda: v2.path is not None and float(v2.path.waypoints[0][1]) == 20.0, what="uav2's new path")
         h.spin_for(0.3)
         assert odom["uav2"].get_subscription_count() == 1
+
+
+def test_a_realtime_fleet_with_the_cost_to_go_term_commands_every_vehicle_while_its_grids_are_computed():
+    """Real time: each vehicle's grid comes from its own worker process; while a request is pending the batch's
+    per-step rules (core/value_provider.py ProviderBatch) must take the provider as it is, and every vehicle is
+    commanded, with no solver error, before and after its first grid."""
+    with RosHarness() as h:
+        r = Rig(h, control_dt=0.05, **{"cost.type": "robust", "cost.cost_to_go": 3.0})
+        fleet = r.fleet
+        r.fly(1.0, period=0.05)
+        assert fleet.solver_errors == 0 and not fleet._failing and not r.node.counters.counts.get("solver_error")
+        assert all(len(r.cmds[n]) >= 5 for n in NAMES), {n: len(c) for n, c in r.cmds.items()}
+        provs = [fleet._steps.provider(v.index) for v in fleet.vehicles]
+        h.spin_until(lambda: (r.fly(0.2, period=0.05), all(p.grid is not None for p in provs))[1], timeout=60.0,
+                     what="every vehicle's first grid")
+        n0 = {n: len(c) for n, c in r.cmds.items()}
+        r.fly(0.5, period=0.05)
+        assert fleet.solver_errors == 0 and not fleet._failing
+        assert all(len(r.cmds[n]) > n0[n] for n in NAMES)

@@ -356,8 +356,8 @@ class ProviderBatch:
         ok = (p._worker is None and p.mode == "lockstep" and p._anchor is not None
               and isinstance(waypoints, np.ndarray) and waypoints.dtype == np.float64 and (g is None or ours))
         kind, when, ref, off = 0, math.inf, (0.0, 0.0), 0.0
-        if p._pending is not None:
-            when = float(p._pending[0][0])
+        if p._pending is not None:   # (lockstep: ((hand-out time, grid), ...); worker: (the worker, ...), not quiet)
+            when = float(p._pending[0][0]) if p.mode == "lockstep" else math.inf
         else:
             current = None if g is None else (g.path, g.wind)
             if p.error is not None:
