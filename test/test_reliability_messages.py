@@ -443,7 +443,7 @@ def test_wind_estimate_that_stops_gives_last_estimate_then_no_wind_and_says_so(h
     assert "estimates arrive again" in capfd.readouterr().err and ctrl.counters.counts["wind_recovered"] == 1
 
 
-def test_lockstep_simulator_without_a_command_reuses_it_then_holds_zero_and_warns(h, capfd):
+def test_lockstep_simulator_without_a_command_reuses_it_then_holds_zero_and_reports_the_vehicle_unguided(h, capfd):
     sim = h.add(UavSimulatorNode, parameter_overrides=params(command_timeout=0.02, command_hold_time=0.035,
                                                              diagnostics_period=0.01))
     diags = h.listen(DiagnosticArray, "/diagnostics")
@@ -458,10 +458,10 @@ def test_lockstep_simulator_without_a_command_reuses_it_then_holds_zero_and_warn
     assert applied == pytest.approx([3.0] * 4 + [0.0] * 4)  # 3 steps reused (0.035 s), then zero
     err = capfd.readouterr().err
     assert "reusing the last command 3.000 m/s^2" in err and "holding zero" in err
-    h.spin_until(lambda: "no fresh command" in diag_message(diag_status(diags, "uav_simulator")),
-                 what="diagnostics WARN")
+    h.spin_until(lambda: "holding zero" in diag_message(diag_status(diags, "uav_simulator")),
+                 what="diagnostics ERROR")
     st = diag_status(diags, "uav_simulator")
-    assert diag_level(st) == 1
+    assert diag_level(st) == 2 and "flying unguided" in diag_message(st)
     assert int(diag_values(st)["count.cmd_timeout_zero"]) >= 1
     # a fresh command for the current step ends the fallback
     pub.publish(make_accel(sim.step_ns, 1.0))
@@ -486,3 +486,23 @@ def test_realtime_simulator_reuses_a_stale_command_then_holds_zero(h):
     assert all(a == 0.0 for a in applied[on[-1] + 1:])
     c = sim.counters.counts
     assert c["cmd_timeout_reused"] == 3 and c["cmd_timeout_zero"] >= 3
+
+
+@pytest.mark.parametrize("publish_clock, level", [(False, 2), (True, 0)])
+def test_a_realtime_simulator_flying_without_any_command_reports_the_vehicle_unguided(h, publish_clock, level):
+    """On the node clock (``realtime_start`` auto: at once) the vehicle flies from the start with zero command: past
+    ``command_timeout`` with no command yet the simulator's status is ERROR (flying unguided), not OK. Owning
+    ``/clock`` it holds the initial state until the first command: nothing flies, nothing to report."""
+    sim = h.add(UavSimulatorNode, parameter_overrides=params(mode="realtime", command_timeout=0.05,
+                                                             publish_clock=publish_clock, use_sim_time=False,
+                                                             diagnostics_period=0.02))
+    diags = h.listen(DiagnosticArray, "/diagnostics")
+    h.spin_until(lambda: sim.started and sim.diag_pub.get_subscription_count(), what="the start")
+    h.spin_for(0.3)
+    h.spin_until(lambda: diag_status(diags, "uav_simulator") is not None, what="a status")
+    st = diag_status(diags, "uav_simulator")
+    assert diag_level(st) == level, diag_message(st)
+    if level:
+        assert "flying unguided" in diag_message(st) and sim.sim.t > 0.05
+    else:
+        assert sim.sim.t == 0.0

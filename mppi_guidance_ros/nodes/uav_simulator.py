@@ -58,7 +58,7 @@ from ..core.wind import WIND_MODELS, wind_from_config
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, CLOCK_QOS, LATCHED_QOS, MAP_FRAME, STREAM_QOS
 from .conversions import set_stamp, stamp_ns, yaw_to_quaternion
-from .diagnostics import DIAG_OK, DIAG_WARN
+from .diagnostics import DIAG_ERROR, DIAG_OK, DIAG_WARN
 from .markers import WindArrow
 from .params import ParameterSet, ParamSpec, frame_spec
 from .stats import RollingStats
@@ -428,7 +428,7 @@ class UavSimulatorNode(GuidanceNode):
             self._fallback = f"reusing the last command {self._accel:.3f} m/s^2 ({held:.3f} s)"
             self.counters.bump("cmd_timeout_reused", f"{why}: reusing the last command {self._accel:.3f} m/s^2")
             return self._accel
-        self._fallback = f"holding zero (stale for {held:.3f} s)"
+        self._fallback = f"holding zero (stale for {held:.3f} s): flying unguided"
         self.counters.bump("cmd_timeout_zero", f"{why}: stale for {held:.3f} s, holding zero")
         return 0.0
 
@@ -488,7 +488,12 @@ class UavSimulatorNode(GuidanceNode):
             return DIAG_WARN, (f"waiting for {self.params['start_subscribers']} odom subscriber(s) "
                                f"(has {self.odom_pub.get_subscription_count()})"), values
         if self._fallback is not None and not self.finished:
-            return DIAG_WARN, f"no fresh command: {self._fallback}", values
+            level = DIAG_ERROR if self._fallback.endswith("flying unguided") else DIAG_WARN
+            return level, f"no fresh command: {self._fallback}", values
+        if (self.mode == "realtime" and self.started and not self.finished and not self._have_cmd
+                and not self.hold_start and self.sim.t > self.params["command_timeout"]):
+            return DIAG_ERROR, (f"no command yet: flying unguided for {self.sim.t:.2f} s since the start "
+                                f"(command_timeout {self.params['command_timeout']} s)"), values
         return DIAG_OK, "ok", values
 
     def latency_stats(self) -> dict:
