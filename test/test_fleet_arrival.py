@@ -238,6 +238,7 @@ def test_a_vehicle_subscribes_to_its_odometry_only_once_its_path_has_come(mode):
         assert v2.path is None and v2.view.counters.counts.get("path_rejected", 0) >= 1
         assert odom["uav2"].get_subscription_count() == 0 and target["uav2"].get_subscription_count() == 0
         assert v1.inputs.subscribed and not v2.inputs.subscribed
+        assert "uav2: no path yet" in node.fleet.health()[1]
         paths["uav2"].publish(make_path([(0.0, 10.0), (500.0, 10.0)]))
         h.spin_until(lambda: v2.path is not None and odom["uav2"].get_subscription_count() == 1,
                      what="uav2's path and its odometry subscription")

@@ -45,7 +45,7 @@ class FleetHealth:
             values["tick_solve_time_mean_ms"] = 1e3 * sum(self.solve_times) / len(self.solve_times)
         for v in self.vehicles:
             lv, msg, vals = v.inputs.health()
-            if v.path is None and lv < DIAG_WARN:
+            if v.path is None and lv <= DIAG_WARN:   # (its inputs are subscribed to once its path has come)
                 lv, msg = DIAG_WARN, "no path yet"
             values.update({f"{v.name}.{k}": x for k, x in vals.items()})
             values[f"{v.name}.solves"] = v.solves
