@@ -425,3 +425,25 @@ def test_the_shipped_kernels_compile_with_nvrtc_without_a_gpu(module, fast_math)
     lib.nvrtcDestroyProgram(ctypes.byref(prog))
     assert rc == 0, log[:4000]
     assert "warning" not in log, log[:4000]
+
+
+def test_preparing_the_kernel_backend_compiles_the_module_not_only_makes_it(monkeypatch):
+    """CuPy compiles a RawModule at its first use, not when it is made: a node prepares its backend before it
+    subscribes (nodes/mppi_controller.py), so ``prepare_backend`` must use the module; else the first start on a
+    machine compiles it at the first path, with the vehicle already flying."""
+    from mppi_guidance_ros.core import fused_params, mppi
+
+    used = []
+
+    class Module:
+        def get_function(self, name):
+            used.append(name)
+            return object()
+
+    def made(fast_math, defines=()):
+        used.append(("made", fast_math, tuple(defines)))
+        return Module()
+
+    monkeypatch.setattr(fused_params, "compiled_module", made)
+    mppi.prepare_backend("kernel")
+    assert used == [("made", False, ()), "gen_noise"]

@@ -111,7 +111,8 @@ def prepare_backend(backend: str) -> float:
     elif backend == "kernel":
         from .fused_params import compiled_module  # noqa: PLC0415
 
-        compiled_module(False)  # MPPI's kernel runs without fast math
+        # MPPI's kernel runs without fast math; CuPy compiles a RawModule at its first use, not when it is made
+        compiled_module(False).get_function("gen_noise")
     return time.perf_counter() - t0
 
 
