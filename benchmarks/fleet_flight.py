@@ -28,8 +28,10 @@ waits on, read after the flight), its ``guidance/complete`` and the controllers'
 the stretch of path behind the target once the approach to the path is over, on the trajectory sampled every
 0.1 s, the target replayed by the core's VirtualTarget), ``xte_max`` (the largest distance to the path over the
 whole flight to completion, the approach included), completion (the topic) and its time (the replayed target:
-from the first pose to the completing pose, stamp time), the time from the first pose to the first command
-(unguided), the command latency (pose stamp to receipt here: one hop more than the node's), the node's
+from the first pose to the completing pose, stamp time), the time from the first pose to the first pose that flies a
+command (unguided: from the simulator's twist; the first command received here, ``first_command_rx_s``, comes later
+where this process's subscription matched the controller's publisher late), the command latency (pose stamp to receipt
+here: one hop more than the node's), the node's
 ``v.latency_*`` and the worst level of the statuses that name the vehicle. Per fleet node: ticks, tick solve time
 p50 / p95 / p99 / max, deadline misses, late commands, its worst level and messages (all from its last status
 before its last vehicle completed). CPU: each process group's user + system time over the flight
@@ -311,7 +313,8 @@ class Recorder:
         return self.node.count_subscribers(f"{ns}/odom")
 
     def poses(self, ns: str) -> np.ndarray:
-        """``(n, 5)``: stamp ns, x, y, yaw, received ns (in stamp order, repeated stamps dropped)."""
+        """``(n, 6)``: stamp ns, x, y, yaw, received ns, yaw rate [rad/s] (the simulator's twist: the lateral
+        acceleration it applied over the airspeed; in stamp order, repeated stamps dropped)."""
         from mppi_guidance_ros.nodes import cdr  # noqa: PLC0415
         from mppi_guidance_ros.nodes.conversions import quaternion_to_yaw, stamp_ns  # noqa: PLC0415
 
@@ -320,8 +323,8 @@ class Recorder:
             m = cdr.odometry(raw)
             q = m.pose.pose.orientation
             rows.append((stamp_ns(m.header.stamp), m.pose.pose.position.x, m.pose.pose.position.y,
-                         quaternion_to_yaw(q.x, q.y, q.z, q.w), rx))
-        out = np.array(rows, dtype=float).reshape(-1, 5)
+                         quaternion_to_yaw(q.x, q.y, q.z, q.w), rx, m.twist.twist.angular.z))
+        out = np.array(rows, dtype=float).reshape(-1, 6)
         if len(out):
             out = out[np.argsort(out[:, 0], kind="stable")]
             out = out[np.concatenate([[True], np.diff(out[:, 0]) > 0])]
@@ -583,7 +586,11 @@ def digest(setup, rec, vehicles, controllers, names, groups, samples, codes, abo
             end_ns = t0 + 1e9 * r["t_complete_wall"] if r["t_complete_wall"] is not None else poses[-1, 0]
             flight = cmds[(cmds[:, 0] >= t0) & (cmds[:, 0] <= end_ns)] if len(cmds) else cmds
             r["commands"] = int(len(flight))
-            r["unguided_s"] = float((cmds[0, 2] - poses[0, 4]) / 1e9) if len(cmds) else None
+            # unguided: the simulator's record, from the first pose to the first that flies a command (a recorder
+            # whose subscription matches the controller's publisher late misses its first commands)
+            turning = np.flatnonzero(np.abs(poses[:, 5]) > 1e-9)
+            r["unguided_s"] = float((poses[turning[0], 0] - t0) / 1e9) if turning.size else None
+            r["first_command_rx_s"] = float((cmds[0, 2] - poses[0, 4]) / 1e9) if len(cmds) else None
             lat = list((flight[:, 2] - flight[:, 0]) / 1e6) if len(flight) else []
             r["latency_ms"] = {"p50": rank(lat, 50), "p99": rank(lat, 99), "max": max(lat) if lat else None}
             r["complete_wall_ns"] = rec.complete.get(ns)
