@@ -150,6 +150,7 @@ class UavSimulatorNode(GuidanceNode):
         self._fresh_cmd_step = 0      # step of the last fresh command
         self._waiting_ticks = 0
         self._fallback = None         # what the simulator does without a fresh command (diagnostics)
+        self._unguided = False        # the fallback holds zero: the vehicle flies unguided (ERROR)
         self._rt_cmd = None           # realtime: (accel, receive step, stamp ns, arrival [s, steady])
         self._tick_wall = None        # realtime: steady time of the last step
         self._pub_wall = {}           # stamp ns -> wall time of its publish (the newest 256)
@@ -426,9 +427,11 @@ class UavSimulatorNode(GuidanceNode):
         held = (self.sim.steps - self._fresh_cmd_step) * self.sim.sim_dt
         if held <= self.params["command_hold_time"]:
             self._fallback = f"reusing the last command {self._accel:.3f} m/s^2 ({held:.3f} s)"
+            self._unguided = False
             self.counters.bump("cmd_timeout_reused", f"{why}: reusing the last command {self._accel:.3f} m/s^2")
             return self._accel
         self._fallback = f"holding zero (stale for {held:.3f} s): flying unguided"
+        self._unguided = True
         self.counters.bump("cmd_timeout_zero", f"{why}: stale for {held:.3f} s, holding zero")
         return 0.0
 
@@ -488,8 +491,7 @@ class UavSimulatorNode(GuidanceNode):
             return DIAG_WARN, (f"waiting for {self.params['start_subscribers']} odom subscriber(s) "
                                f"(has {self.odom_pub.get_subscription_count()})"), values
         if self._fallback is not None and not self.finished:
-            level = DIAG_ERROR if self._fallback.endswith("flying unguided") else DIAG_WARN
-            return level, f"no fresh command: {self._fallback}", values
+            return (DIAG_ERROR if self._unguided else DIAG_WARN), f"no fresh command: {self._fallback}", values
         if (self.mode == "realtime" and self.started and not self.finished and not self._have_cmd
                 and not self.hold_start and self.sim.t > self.params["command_timeout"]):
             return DIAG_ERROR, (f"no command yet: flying unguided for {self.sim.t:.2f} s since the start "
