@@ -1,8 +1,8 @@
 """Real-time start-up as a user flies it: every node its own process from a colcon install with the shipped params
 files (the simulation set: use_sim_time, the simulator's /clock), ``uav_simulator mode:=realtime``, the nodes
 started in a given order with a pause between them; a watcher records the vehicle's poses and scores the flight
-(completion, max cross-track error, the time from the simulator's start to the first command, how far the vehicle
-flew before it).
+(completion, max cross-track error, the time from the simulator's start to the first command received, the stamp time
+from the first pose to the first pose that flies a command, and how far the vehicle flew before that pose).
 
     .venv/bin/python benchmarks/start_orders.py [--install DIR] [--orders sim_first,sim_last] [--repeats 3]
         [--gap 2.0] [--controller-args "-p device:=cpu ..."] [--sim-args "-p realtime_start:=at_once"]
@@ -70,8 +70,9 @@ def fly(install: str, order, gap: float, ctrl_args: list, sim_args: list, timeou
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     poses, cmds, done = [], [], []
-    node.create_subscription(Odometry, f"{NS}/odom", lambda m: poses.append((time.monotonic(), m.pose.pose.position.x,
-                                                                             m.pose.pose.position.y)), RECORD_QOS)
+    node.create_subscription(Odometry, f"{NS}/odom", lambda m: poses.append(
+        (time.monotonic(), m.pose.pose.position.x, m.pose.pose.position.y,
+         m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.twist.angular.z)), RECORD_QOS)
     node.create_subscription(AccelStamped, f"{NS}/cmd/lateral_accel", lambda m: cmds.append(time.monotonic()),
                              RECORD_QOS)
     node.create_subscription(Bool, f"{NS}/guidance/complete", lambda m: m.data and done.append(time.monotonic()),
@@ -105,12 +106,16 @@ def fly(install: str, order, gap: float, ctrl_args: list, sim_args: list, timeou
         node.destroy_node()
         rclpy.try_shutdown()
     first_cmd = cmds[0] if cmds else None
-    before = [(x, y) for t, x, y in poses if first_cmd is None or t < first_cmd]
-    moved = max((math.hypot(x - before[0][0], y - before[0][1]) for x, y in before), default=0.0) if before else 0.0
+    # the simulator's own record: the first pose that flies a command (its twist: the applied acceleration over the
+    # airspeed) and its stamp against the first pose's; a command received here can come later than it is flown
+    flying = next((k for k, p in enumerate(poses) if abs(p[4]) > 1e-9), None)
+    before = poses[:flying] if flying is not None else poses
+    moved = max((math.hypot(p[1] - poses[0][1], p[2] - poses[0][2]) for p in before), default=0.0) if poses else 0.0
     xs, ys = [p[1] for p in poses], [p[2] for p in poses]
     return {"order": label, "completed": bool(done), "flight_s": (done[0] - (first_cmd or done[0])) if done else None,
             "max_xte_m": _xte(Path(np.array(TRAPEZOID)), xs, ys) if poses else None,
             "first_command_after_sim_start_s": (first_cmd - t_sim) if first_cmd and t_sim else None,
+            "first_flown_command_after_first_pose_s": (poses[flying][3] - poses[0][3]) if flying is not None else None,
             "moved_before_first_command_m": moved, "poses": len(poses)}
 
 
