@@ -399,3 +399,20 @@ def test_the_controller_refuses_k_x_n_that_cannot_fit_the_device(h):
     with pytest.raises(Exception, match=r"samples x horizon: 16777216 x 10000 needs"):
         h.add(MppiControllerNode, node_name="too_big", parameter_overrides=params(
             samples=1 << 24, horizon=10000, device="cpu", candidates_count=32))
+
+
+def test_cost_parameters_the_cost_type_does_not_read_are_reported_not_silently_dropped(h, capfd):
+    """``cost.cost_to_go`` is a term of the robust and weights costs: given under ``cost.type: complex`` it is
+    ignored (the controller flies without it), and the node says so, naming it; under ``robust`` nothing is said."""
+    from mppi_guidance_ros.nodes.mppi_controller import unread_cost_parameters  # noqa: PLC0415
+
+    node = h.add(MppiControllerNode, parameter_overrides=params(
+        samples=64, horizon=10, **{"cost.type": "complex", "cost.cost_to_go": 3.0, "cost.progress": 1.0}))
+    assert node.counters.counts["parameter_unread"] == 1
+    err = capfd.readouterr().err
+    assert "cost.type complex does not read cost.cost_to_go, cost.progress: ignored" in err, err
+    assert node.cost.cost_to_go == 0.0
+    assert unread_cost_parameters({"cost.type": "robust"}, {"cost.cost_to_go", "cost.progress"}) == []
+    node2 = h.add(MppiControllerNode, parameter_overrides=params(samples=64, horizon=10, **{"cost.type": "robust",
+                                                                                          "cost.cost_to_go": 3.0}))
+    assert not node2.counters.counts.get("parameter_unread")

@@ -106,6 +106,14 @@ def cost_config(v: dict) -> dict:
             if k not in off or k in settings.ROBUST_COST}
 
 
+def unread_cost_parameters(v: dict, given) -> list:
+    """The ``cost.*`` parameters among ``given`` (the names a params file or ``-p`` set) that ``cost.type`` does not
+    read (the rows of :mod:`~mppi_guidance_ros.core.settings` whose ``presets`` leave the type out), sorted."""
+    kind = v["cost.type"]
+    return sorted(s.node for s in settings.node_rows()
+                  if s.group != "mppi" and s.presets and kind not in s.presets and s.node in given)
+
+
 def _triples(flat: list, name: str) -> list:
     """``[[x, y, r], ...]`` from a flat ``[x, y, r, ...]``."""
     if len(flat) % 3:
@@ -151,6 +159,7 @@ class MppiControllerNode(GuidanceNode):
 
         vehicles = declare_fleet(self)
         self.warn_unknown_parameters()
+        self._warn_unread_cost_parameters()
         self.fleet = FleetControl(self, vehicles) if vehicles else None
         if self.fleet is not None:
             return  # nodes/fleet.py serves every vehicle: one batched solve per control tick
@@ -197,6 +206,19 @@ class MppiControllerNode(GuidanceNode):
             self.fleet.command_zero()
         else:
             self.inputs.command_zero()
+
+    def _warn_unread_cost_parameters(self) -> None:
+        """Cost parameters given (params file, ``-p``) that the chosen ``cost.type`` does not read are ignored: say
+        so once, with how many and which (a cost-to-go weight under ``cost.type: complex`` flies without the term)."""
+        unread = unread_cost_parameters(self.params, getattr(self, "_parameter_overrides", {}))
+        if not unread:
+            return
+        self.counters.bump("parameter_unread")
+        kind = self.params["cost.type"]
+        readers = sorted({t for s in settings.node_rows() if s.node in unread for t in s.presets})
+        shown = ", ".join(unread[:6]) + (f", ... ({len(unread)} in all)" if len(unread) > 6 else "")
+        self.get_logger().warning(f"cost.type {kind} does not read {shown}: ignored (cost.type "
+                                  f"{' or '.join(readers)} reads them)")
 
     def compile_backend(self, backend: str) -> None:
         """Compile the solver's ``backend`` before any endpoint exists: a simulator that waits for its
