@@ -129,14 +129,7 @@ def _finish_flight_by_flight(self, idx, accel, state, wind, a0, now=None):
             span[f] = p.stall.policy_span is not None
             if a is not None:
                 accel[j] = a
-    veh, dt = self.config.rollout_vehicle, self.config.control_dt
-    self.flown[idx] = veh.achieved(a0, accel, dt) if veh.active else accel
-    self.last[idx] = accel
-    if self.smoothers is not None:
-        for j, f in enumerate(idx):
-            self.smoothers[f].given(accel[j])
-    self.steps[idx] += 1
-    return accel
+    return self.move_on(idx, accel, a0)
 
 
 def test_a_batch_flies_the_grids_policies_as_each_flights_provider_does(monkeypatch):

@@ -379,6 +379,11 @@ class FlightSteps:
                     for j, a in zip(at.tolist(), acts):
                         if a is not None:
                             accel[j] = a
+        return self.move_on(idx, accel, a0)
+
+    def move_on(self, idx, accel, a0):
+        """Flights ``idx`` given the commands ``accel`` (A,): their flown acceleration (from ``a0``), last command,
+        filter history and step count moved on; returns ``accel``."""
         veh, dt = self.config.rollout_vehicle, self.config.control_dt
         self.flown[idx] = veh.achieved(a0, accel, dt) if veh.active else accel
         self.last[idx] = accel
