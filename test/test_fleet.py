@@ -14,7 +14,7 @@ from ros_fixtures import PAPER_MPPI, RosHarness, make_odom, make_path, make_poin
 from mppi_guidance_ros.core.dynamics import step
 from mppi_guidance_ros.core.path import Path, VirtualTarget
 from mppi_guidance_ros.nodes.conventions import LATCHED_QOS, STREAM_QOS
-from mppi_guidance_ros.nodes.fleet import VEHICLE_NAME, vehicles_error
+from mppi_guidance_ros.nodes.fleet_params import VEHICLE_NAME, vehicles_error
 from mppi_guidance_ros.nodes.mppi_controller import MppiControllerNode
 
 V, R_LA, DT = 10.0, 5.0, 0.01
@@ -97,9 +97,10 @@ def _names(n):
 
 
 @pytest.mark.parametrize("n, backend", [(2, "array"), (8, "array"), (3, "jit")])
-def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, backend):
-    """array: the batched NumPy solver against single array-backend controllers; jit (the CPU default
-    when numba imports): each vehicle's own CPU-kernel MPPI against single jit controllers."""
+def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, backend, monkeypatch):
+    """array: the batched NumPy solver against single array-backend controllers, the vehicles on two paths in one
+    call; jit (the CPU default when numba imports): each vehicle's own CPU-kernel MPPI against single jit
+    controllers."""
     if backend == "jit":
         pytest.importorskip("numba")
     base = {**BASE, "backend": backend}
@@ -108,6 +109,13 @@ def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, 
     # The last vehicle starts later: with 2 on the others' grid (in their tick, cold: a call of its own),
     # with 8 between their ticks.
     late[-1] = 3 if n == 2 else 4
+    calls = []
+    if backend == "array":   # the batched solver's calls: one a tick over both paths (the cold start's apart)
+        from mppi_guidance_ros.core.campaign.engine import CpuBatchedMPPI  # noqa: PLC0415
+
+        plain = CpuBatchedMPPI.command
+        monkeypatch.setattr(CpuBatchedMPPI, "command", lambda s, idx, *a, **k: calls.append(len(idx)) or
+                            plain(s, idx, *a, **k))
     with RosHarness() as h:
         fleet = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, fleet_max_wait=10.0, **base))
         assert fleet.backend == ("per-vehicle jit" if backend == "jit" else "batched array")
@@ -116,6 +124,11 @@ def test_fleet_commands_equal_single_vehicle_controllers_with_the_same_seeds(n, 
         f = fleet.fleet
         solves = [v.solves for v in f.vehicles]
         ticks, partial = f.ticks, f.partial_ticks
+        if backend == "array":
+            assert len(f.solvers) == 1 and len(next(iter(f.solvers.values())).path) == n   # a PathBatch, a row each
+    monkeypatch.undo()
+    if backend == "array":   # one call a tick (the late vehicle, cold, joins once its odometry came: its own tick)
+        assert len(calls) == ticks and sum(calls) == sum(solves)
     with RosHarness() as h:
         singles = [h.add(MppiControllerNode, namespace=f"{h.ns}/{nm}",
                          parameter_overrides=params(**{**base, "seed": BASE["seed"] + i}))
@@ -512,7 +525,7 @@ def test_the_warm_starts_of_skipped_ticks_shift_in_one_operation_as_each_alone(b
         node = h.add(MppiControllerNode, parameter_overrides=params(**{**BASE, "backend": backend, "vehicles": names}))
         f = node.fleet
         for v in f.vehicles:
-            f.solver_for(b"key", Path(PATHS[0]))
+            f.accept_path(v, b"key", Path(PATHS[0]))
         rng = np.random.default_rng(1)
         seqs = [rng.normal(size=node.config.horizon) for _ in names]
         for v, q in zip(f.vehicles, seqs):

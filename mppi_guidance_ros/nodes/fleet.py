@@ -27,8 +27,9 @@ last one; between ticks it gets its held command at once) waits; the waiting pos
 one batched call as soon as every *live* vehicle (a path, odometry seen and not stale, mission
 not complete) has delivered its inputs of the oldest waiting stamp (or a later one), or once the
 oldest has waited ``fleet_max_wait`` (steady clock): then the vehicles that are in are solved
-without the others. Vehicles on different paths (equal waypoints share) and vehicles in their
-first step after a cold start (``warmup_iterations``) are solved in separate calls of the same tick.
+without the others. Vehicles on different paths are one call (each flight reads its own path, a
+:class:`~mppi_guidance_ros.core.path.PathBatch`; equal waypoints share one); vehicles in their first step after a
+cold start (``warmup_iterations``) are solved in a call of their own in the same tick.
 
 On the CPU with ``backend: auto`` (numba importable) or ``jit``, each vehicle runs its own MPPI on the
 fused CPU kernel, one after the other within the tick (one vehicle's kernel already uses every
@@ -44,18 +45,16 @@ vehicle names that are not single ROS name tokens or repeat.
 
 from __future__ import annotations
 
-import re
 import time
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.parameter import Parameter
 
 from ..core.backend import resolve_device
 from ..core.validation import ConfigError
 from ..core.limits import lo_hi
 from ..core.mppi import resolve_backend
 from ..core.mppi_result import predict_trajectory
+from ..core.path import PathBatch
 from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_OK
 from .fleet_health import FleetHealth
@@ -65,56 +64,6 @@ from .latency import shift_sequence
 from .fleet_realtime import FleetRealtime
 from .fleet_vehicle import Vehicle
 from .inputs import PENDING
-from .params import ParameterError
-
-VEHICLE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z0-9]+)*")  # one ROS name token: no '/', '__', trailing '_'
-MAX_VEHICLES = 1024
-DEFAULT_MAX_WAIT = 0.05  # [s, steady] the longest a due pose waits for the other vehicles
-
-
-def vehicles_error(value) -> str | None:
-    """Why ``value`` is not a usable ``vehicles`` list (or ``None``)."""
-    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-        return f"vehicles: expected a list of strings (e.g. [uav1, uav2]), got {value!r}"
-    if len(value) > MAX_VEHICLES:
-        return f"vehicles: at most {MAX_VEHICLES} vehicles, got {len(value)}"
-    seen = set()
-    for i, v in enumerate(value):
-        if not VEHICLE_NAME.fullmatch(v):
-            return (f"vehicles[{i}]: {v!r} is not a vehicle name (a letter, then letters, digits and single "
-                    "underscores: one ROS name token, used as the vehicle's namespace)")
-        if v in seen:
-            return f"vehicles[{i}]: {v!r} appears twice"
-        seen.add(v)
-    return None
-
-
-def declare_fleet(node) -> list:
-    """Declare ``vehicles`` (read-only string array, default empty) and ``fleet_max_wait`` on
-    ``node``; the validated vehicle names (``[]``: the single-vehicle controller)."""
-    d = ParameterDescriptor(name="vehicles", type=Parameter.Type.STRING_ARRAY.value, read_only=True,
-                            dynamic_typing=True, description="fleet mode: the vehicles (namespaces) this node "
-                            "serves with one batched solve per tick; empty: one vehicle on this node's own topics",
-                            additional_constraints="names: a letter, then letters, digits, single underscores; unique")
-    p = node.declare_parameter("vehicles", [], d)
-    value = p.value
-    if p.type_ in (Parameter.Type.NOT_SET, Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY,
-                   Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY) and not list(value or []):
-        value = []
-    elif p.type_ != Parameter.Type.STRING_ARRAY:
-        raise ParameterError(f"vehicles: expected a list of strings (e.g. [uav1, uav2]), got {p.type_.name} "
-                             f"{value!r}")
-    value = list(value)
-    err = vehicles_error(value)
-    if err:
-        raise ParameterError(err)
-    w = ParameterDescriptor(name="fleet_max_wait", type=Parameter.Type.DOUBLE.value, read_only=True,
-                            description="fleet mode: the longest a due pose waits for the other vehicles' "
-                            "inputs of its tick before it is solved without them [s, steady clock]",
-                            floating_point_range=[FloatingPointRange(from_value=1e-3, to_value=10.0, step=0.0)])
-    node.declare_parameter("fleet_max_wait", DEFAULT_MAX_WAIT, w)
-    return value
-
 
 class FleetControl(FleetHealth):
     """Fleet mode of an ``MppiControllerNode`` (see the module docstring). The node hands it its
@@ -239,16 +188,42 @@ class FleetControl(FleetHealth):
                 v.tracker.look_ahead = n.params["look_ahead"]
 
     def solver_for(self, key, path):
+        """The per-vehicle jit's group of ``path`` (keyed by its waypoints ``key``)."""
         self._sync_config()
+        s = self.solvers.get(key)
+        if s is None:
+            s = self.solvers[key] = self.jit_vehicles.group(path)
+        return s
+
+    def accept_path(self, v: Vehicle, key, path) -> None:
+        """Whether vehicle ``v`` can fly ``path`` (raises the reason: e.g. the kernel's shared memory); the batched
+        solver over every vehicle's path with this one is built now (executor thread), not in a tick."""
+        if self.jit:
+            self.solver_for(key, path)
+        else:
+            self.batch_solver({v.index: (key, path)})
+
+    def batch_solver(self, override=None):
+        """The batched solver over every vehicle's path (one call per tick whatever the paths: each flight reads
+        its own, a :class:`~mppi_guidance_ros.core.path.PathBatch`); ``override`` ``{index: (key, path)}``: in
+        place of those vehicles' own. A vehicle without a path has a row on another vehicle's (never solved)."""
+        self._sync_config()
+        rows = [(override or {}).get(v.index, (v.path_key, v.path)) for v in self.vehicles]
+        given = [r for r in rows if r[1] is not None]
+        if not given:
+            raise ConfigError("fleet: no vehicle has a path yet")
+        rows = [r if r[1] is not None else given[0] for r in rows]
+        key = tuple(k for k, _ in rows)
         s = self.solvers.get(key)
         if s is not None:
             return s
+        one = {}
+        paths = [one.setdefault(k, p) for k, p in rows]   # one Path a key: its geometry once in the batch
+        path = paths[0] if len(one) == 1 else PathBatch(paths)
         n, F = self.node, self.n_vehicles
         args = ([n.config] * F, [int(n.params["seed"]) + i for i in range(F)], n.cost, path, n.params["airspeed"],
                 n.params["look_ahead"])
-        if self.jit:
-            s = self.jit_vehicles.group(path)
-        elif self.device == "cuda":
+        if self.device == "cuda":
             from ..core.campaign.batched_cuda import CudaBatchedMPPI  # noqa: PLC0415
 
             s = CudaBatchedMPPI(*args, block=128, cost_to_go_mode=self.cost_to_go_mode)
@@ -280,7 +255,15 @@ class FleetControl(FleetHealth):
         s.steps = self._steps
 
     def prune_solvers(self) -> None:
-        used = {v.path_key for v in self.vehicles}
+        """Drop the solvers of paths no vehicle flies (jit: its path groups; batched: all but the current one's)."""
+        if not self.jit:
+            key = tuple(v.path_key for v in self.vehicles)
+            if any(k is None for k in key):   # (rows without a path sit on another vehicle's: batch_solver)
+                given = [k for k in key if k is not None]
+                key = tuple(k if k is not None else (given[0] if given else None) for k in key)
+            used = {key}
+        else:
+            used = {v.path_key for v in self.vehicles}
         for k in [k for k in self.solvers if k not in used]:
             del self.solvers[k]
 
@@ -372,7 +355,7 @@ class FleetControl(FleetHealth):
             v.inputs.resume()
 
     def _solve_pending(self, caller: Vehicle | None = None):
-        """One batched solve of every waiting pose (one call per path and warm/cold group); publishes
+        """One batched solve of every waiting pose (one call, two where vehicles start cold); publishes
         the commands (the caller's is returned instead)."""
         items = self.take_pending()
         t0 = time.perf_counter()
@@ -443,16 +426,16 @@ class FleetControl(FleetHealth):
     def _solve_groups(self, items, publish: bool = True) -> list:
         self._sync_config()
         cfg = self.node.config
-        groups = {}
+        groups = {}   # the vehicles in their first step after a cold start (warm-up iterations) apart; jit: by path
         for j, (i, e) in enumerate(items):
             v = self.vehicles[i]
-            key = (v.path_key, v.steps == 0)
+            key = (v.path_key if self.jit else None, v.steps == 0)
             groups.setdefault(key, []).append(j)
         out = [0.0] * len(items)
         want_opt = []
         for (pkey, first), js in groups.items():
             vs = [self.vehicles[items[j][0]] for j in js]
-            s = self.solver_for(pkey, vs[0].path)
+            s = self.solver_for(pkey, vs[0].path) if self.jit else self.batch_solver()
             idx = np.array([v.index for v in vs])
             es = [items[j][1] for j in js]
             state = np.stack([e[1] for e in es])

@@ -158,7 +158,7 @@ class Vehicle:
             try:
                 path = path_from_wire(msg, self.fleet.node.params["map_frame"], "path")
                 key = np.asarray(path.waypoints, dtype=float).tobytes()
-                self.fleet.solver_for(key, path)  # may refuse it (the kernel's shared memory)
+                self.fleet.accept_path(self, key, path)  # may refuse it (the kernel's shared memory)
             except Exception as exc:  # noqa: BLE001 - never kill the node
                 self.view.counters.bump("path_rejected", f"{type(exc).__name__}: {exc}; "
                                         + ("keeping the current path" if self.path is not None else

@@ -155,7 +155,8 @@ class MppiControllerNode(GuidanceNode):
         self.fleet = None             # fleet mode (nodes/fleet.py): one node serves several vehicles
         self.stall = StallMonitor()   # along-path progress watchdog (nodes/stall.py)
         self.params = ParameterSet(self, mppi_specs(), self._apply)
-        from .fleet import FleetControl, declare_fleet  # noqa: PLC0415  (fleet mode: docs/NODES.md, "Fleet")
+        from .fleet import FleetControl  # noqa: PLC0415
+        from .fleet_params import declare_fleet  # noqa: PLC0415  (fleet mode: docs/NODES.md, "Fleet")
 
         vehicles = declare_fleet(self)
         self.warn_unknown_parameters()
