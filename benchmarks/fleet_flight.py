@@ -78,6 +78,8 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from mppi_guidance_ros.nodes.fleet_realtime import SPLIT  # noqa: E402
+
 STACK_NODES = ("uav_simulator", "virtual_target", "ndo_estimator")
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 GOAL = 1.10   # a fleet vehicle's max tracking error within 10 % of the single controller's on its start
@@ -630,6 +632,7 @@ def digest(setup, rec, vehicles, controllers, names, groups, samples, codes, abo
                       "late_commands": fv(v, "late_commands"), "device": v.get("device"),
                       "backend": v.get("backend"), "first_miss_at": v.get("first_miss_at")})
             n["tick_solve_ms"] = {q: fv(v, f"tick_solve_time_{q}_ms") for q in ("p50", "p95", "p99", "max")}
+            n["tick_split_ms"] = {k: {q: fv(v, f"tick_{k}_time_{q}_ms") for q in ("p50", "p99")} for k in SPLIT}
             if vn is None:
                 n["solve_ms"] = {q: fv(v, f"solve_time_{q}_ms") for q in ("p50", "p95", "p99")}
                 n["deadline_misses"] = fv(v, "deadline_misses")
@@ -723,6 +726,13 @@ def print_fleet(r: dict, singles: bool) -> None:
              f"{fmt(rate, '{:.0f}')} | "
              f"{fmt(r['cpu_per_stack_median'])} / {fmt(r['cpu_per_controller_median'])} |")
     print(line, flush=True)
+    parts = []   # where a batch's time goes: each part's p50 / p99, the median over the fleet nodes
+    for k in SPLIT:
+        q = [median([((n.get("tick_split_ms") or {}).get(k) or {}).get(x) for n in r["nodes"]]) for x in ("p50", "p99")]
+        if q[0] is not None:
+            parts.append(f"{k} {fmt(q[0])} / {fmt(q[1])}")
+    if parts:
+        print("  a batch, p50 / p99 [ms] (median of the nodes): " + ", ".join(parts), flush=True)
 
 
 def fleet_header(singles: bool) -> str:

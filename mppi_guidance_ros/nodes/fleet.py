@@ -111,6 +111,7 @@ class FleetControl(FleetHealth):
             if missing:
                 raise ConfigError(f"cost.type: fleet mode on CUDA runs the batched fused kernel, which lacks the cost "
                                   f"terms {', '.join(missing)} of cost {p['cost.type']!r} (use device cpu)")
+        self.last_split = None       # the last tick's batched calls: (steps before, device, steps after) [s]
         self.solvers = {}            # path key -> batched solver over every vehicle
         self._shared = None          # CPU: (U, rngs) of every vehicle; CUDA: the device U
         self._steps = None           # every vehicle's per-step state (core/mppi_steps.py FlightSteps), any path
@@ -433,6 +434,7 @@ class FleetControl(FleetHealth):
             groups.setdefault(key, []).append(j)
         out = [0.0] * len(items)
         want_opt = []
+        self.last_split = None   # [s] the batched calls' steps before, device (or solve), steps after, summed
         for (pkey, first), js in groups.items():
             vs = [self.vehicles[items[j][0]] for j in js]
             s = self.solver_for(pkey, vs[0].path) if self.jit else self.batch_solver()
@@ -447,6 +449,9 @@ class FleetControl(FleetHealth):
             else:   # the cost-to-go's clock: each pose's stamp
                 accel, ess = s.command(idx, state, seg, ss, wind, first=first,
                                        now=np.array([e[0] for e in es], dtype=float) * 1e-9)
+                if s.split is not None:
+                    self.last_split = s.split if self.last_split is None else tuple(
+                        a + b for a, b in zip(self.last_split, s.split))
             n_it = cfg.warmup_iterations if first else cfg.iterations
             for k, (j, v) in enumerate(zip(js, vs)):
                 a = float(accel[k])

@@ -39,8 +39,9 @@ starts; a batch running at deactivation still hands back its result (its publish
 Statistics keep their meaning with a batch for a tick: ``tick_times`` are the worker's batched solves, ``ticks`` the
 batches (more of them than control periods where the vehicles' phases differ: each holds the vehicles whose poses came
 during the last one), a deadline miss is a batch with a command out later than ``control_dt`` after its pose
-(``late_commands`` counts those commands); diagnostics: the batch's solve time, deadline misses, per-vehicle latency;
-WARN / ERROR as the single controller (docs/NODES.md, "Real time").
+(``late_commands`` counts those commands); diagnostics: the batch's solve time and where a batch's time goes
+(``tick_<part>_time_<q>_ms`` for the parts of :data:`SPLIT`), deadline misses, per-vehicle latency; WARN / ERROR as
+the single controller (docs/NODES.md, "Real time").
 
 ``MPPI_FLEET_BATCH=tick`` in the environment restores a steady timer at ``control_dt`` that takes the inputs and starts
 a batch at each tick if the worker is idle (a comparison: ``benchmarks/fleet_host.py --batch tick,arrival``).
@@ -61,6 +62,7 @@ from .solve_worker import SWITCH_INTERVAL, SolveWorker
 from .stats import RollingStats
 
 BATCH_ENV = "MPPI_FLEET_BATCH"   # "tick": a steady timer at control_dt submits instead of the arrivals
+SPLIT = ("wait", "prepare", "steps", "device", "finish", "publish")   # a batch's parts (FleetRealtime.split)
 POLL_PERIOD = 0.001              # [s, steady] the poll that takes the inputs and starts a batch, while the worker idles
 BACKSTOP_PERIOD = 0.01           # [s, steady] the timer that drops the inputs while inactive and re-arms the poll
 
@@ -83,6 +85,10 @@ class FleetRealtime:
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self.worker = SolveWorker(node, self._done, name="fleet_solve")
         self.tick_times = RollingStats(200)   # [s] the worker's batched solves
+        # [s] where a batch's time goes (SPLIT): the oldest pose's wait from its stamp to the batch's start (node
+        # clock), the warm starts and pose predictions, the solver's steps before its launch, the device (copies,
+        # launches and the wait for them; on the CPU the solve), the steps after, the publishing of the commands
+        self.split = {k: RollingStats(200) for k in SPLIT}
         self.misses = 0                       # batches with a command published later than control_dt after its pose
         self.late_commands = 0                # those commands
         self.first_miss_ns = None
@@ -154,6 +160,8 @@ class FleetRealtime:
         fleet, node = self.fleet, self.node
         with node._solver_lock:
             t0 = time.perf_counter()
+            if items:
+                self.split["wait"].add((node.get_clock().now().nanoseconds - min(e[0] for _, e in items)) / 1e9)
             ctrl_ns = int(round(node.config.control_dt * 1e9))
             ready, shifts = [], []
             for i, e in items:
@@ -174,7 +182,11 @@ class FleetRealtime:
                     state = predict_pose(state, held[i], e[3], node.params["airspeed"], node.config.a_max, delay)
                 ready.append((i, (ns, state, e[2], e[3], e[4])))
             fleet.shift_sequences(shifts)
+            self.split["prepare"].add(time.perf_counter() - t0)
             out = fleet.solve(ready, publish=False) if ready else []
+            if ready and fleet.last_split is not None:
+                for k, x in zip(SPLIT[2:5], fleet.last_split):
+                    self.split[k].add(x)
             return ready, out, time.perf_counter() - t0
 
     def _done(self, result) -> None:
@@ -185,6 +197,7 @@ class FleetRealtime:
             fleet.worker_failed(result)
             return
         items, out, took = result
+        t0 = time.perf_counter()
         self.tick_times.add(took)
         fleet.count_tick(len(items), took)
         now = node.get_clock().now().nanoseconds
@@ -208,6 +221,8 @@ class FleetRealtime:
             if self.last_level < 1:
                 node.publish_diagnostics(None)  # say so now, not at the next period
         fleet.publish_optimal_later()
+        if items:
+            self.split["publish"].add(time.perf_counter() - t0)
         if self.on_arrival and node.active and not self._submit():   # the poses that came meanwhile: the next
             self._poll.reset()                                           # batch at once (work-conserving), or poll
 
@@ -235,6 +250,8 @@ class FleetRealtime:
         """The real-time level, its reason and the values of /diagnostics; the level is remembered as the one
         last published."""
         values = self.tick_times.values("tick_solve_time")
+        for k, st in self.split.items():
+            values.update(st.values(f"tick_{k}_time"))
         values.update({"deadline_misses": self.misses, "late_commands": self.late_commands,
                        "warm_start_ticks_skipped": self.ticks_skipped})
         if self.first_miss_ns is not None:

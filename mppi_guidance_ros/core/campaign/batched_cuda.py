@@ -17,6 +17,7 @@ shared memory as the single-flight ``noise='kept'``, or the noise regenerated as
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -162,6 +163,8 @@ class CudaBatchedMPPI:
             self._fg = cp.zeros(F * FGRID_DTYPE.itemsize // 4, dtype=cp.uint32)
         self._pool = GridPool(cp, self._stream)
         self.launches = 0
+        self.split = None   # [s] the last command's host steps before the launch, the device (copies, launches, the
+        #                     wait for them), the host steps after (wall, perf_counter)
         self.time_kernels = False   # True: CUDA events around each step's kernels (benchmarks)
         self.kernel_ms = []
         self._ev = (cp.cuda.Event(), cp.cuda.Event())
@@ -193,6 +196,7 @@ class CudaBatchedMPPI:
         rt = cp.cuda.runtime
         st = self._stream
         c, fs = self.cfg, self.steps
+        t0 = time.perf_counter()
         idx = np.asarray(idx)
         iters, grids, a0, u_prev = fs.begin(idx, state, seg, s, wind, self.path, a0, now, first)
         A = idx.size
@@ -213,6 +217,7 @@ class CudaBatchedMPPI:
         order = np.argsort(iters, kind="stable")   # one group of launches per iteration count
         self._act_host[:A] = idx[order]
         N = self.N
+        t1 = time.perf_counter()
         rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, self.F * INP_DTYPE.itemsize, rt.memcpyHostToDevice,
                        st.ptr)
         rt.memcpyAsync(self._act.data.ptr, self._act_mem.ptr, A * 4, rt.memcpyHostToDevice, st.ptr)
@@ -238,6 +243,7 @@ class CudaBatchedMPPI:
             self._ev[1].record(st)
         rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, self.F * (N + 4) * 4, rt.memcpyDeviceToHost, st.ptr)
         st.synchronize()
+        t2 = time.perf_counter()
         if self.time_kernels:
             self.kernel_ms.append(cp.cuda.get_elapsed_time(*self._ev))
         r = self._res_host[idx]
@@ -249,6 +255,7 @@ class CudaBatchedMPPI:
                 self._U.reshape(self.F, N)[cp.asarray(idx)] = cp.asarray(nxt)
             st.synchronize()
         accel = fs.finish(idx, np.clip(plans[:, 0], -c.a_max, c.a_max), state, wind, a0, now)
+        self.split = (t1 - t0, t2 - t1, time.perf_counter() - t2)
         return accel, r[:, N + 2].astype(np.float64)
 
     def _write_grids(self, idx, grids) -> None:

@@ -170,6 +170,7 @@ class CpuBatchedMPPI:
         self.cost, self.path = cost, path
         self.airspeed, self.look_ahead = float(airspeed), float(look_ahead)
         self.steps = FlightSteps(len(configs), c0, cost, airspeed, look_ahead, cost_to_go_mode)
+        self.split = None   # [s] the last command's steps before the solve, the solve, the steps after (wall)
 
     def command(self, idx, state, seg, s, wind, first: bool = False, a0=None, now=None):
         """Commands ``(A,)`` and ESS ``(A,)`` for the flights ``idx`` (A,) at ``state`` (A, 3), targets
@@ -177,8 +178,10 @@ class CpuBatchedMPPI:
         now (as after ``MPPI.reset``); ``a0`` (A,): the accelerations their vehicles fly now (default: the roll
         model's prediction); ``now`` [s]: the cost-to-go's clock (default: each flight's steps x control_dt)."""
         c, st = self.cfg, self.steps
+        t0 = time.perf_counter()
         idx = np.asarray(idx)
         iters, grids, a0, u_prev = st.begin(idx, state, seg, s, wind, self.path, a0, now, first)
+        t1 = time.perf_counter()
         st.iters[idx] += iters
         U = self.U[idx]
         w = np.empty((idx.size, self.K))
@@ -197,9 +200,11 @@ class CpuBatchedMPPI:
                 U, w = Un, wn
             else:
                 U[j], w[j] = Un, wn
+        t2 = time.perf_counter()
         st.smooth(idx, U)
         accel = st.finish(idx, ae.flyable(U[:, 0], c.a_max), state, wind, a0, now)
         self.U[idx] = ae.shift(U)
+        self.split = (t1 - t0, t2 - t1, time.perf_counter() - t2)
         return accel, ae.effective_sample_sizes(w)
 
     def rollout_costs(self, state, seg, s, wind, U, noise, idx, grids=None, a0=0.0, u_prev=0.0):
