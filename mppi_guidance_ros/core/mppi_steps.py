@@ -221,7 +221,8 @@ class FlightSteps:
     """The per-step state of M flights of one MPPI configuration (the batched solvers'): for flight f its steps
     since the reset, :class:`WarmUpRule`, flown acceleration, last command, plan smoother and cost-to-go provider
     (``cost_to_go_mode`` ``lockstep``: grids computed in the step, shared through one :class:`GridMemo`; ``worker``:
-    each flight's own worker process, started with its provider, as a node's controller: real time), each as
+    each flight's own worker process, started with its provider, as a node's controller: real time; ``device``: the
+    process's GPU grid thread, every flight's requests batched, :mod:`~mppi_guidance_ros.core.value_service`), each as
     :class:`~mppi_guidance_ros.core.mppi.MPPI` keeps them. ``airspeed``, ``look_ahead``: the batch's. ``grids``:
     where lockstep grids compute (:class:`GridMemo`'s ``device``: ``cpu`` on threads, ``cuda`` batched on the
     GPU; the same grids)."""

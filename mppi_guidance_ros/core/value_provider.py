@@ -51,7 +51,9 @@ class ValueProvider:
     computes it in a separate process and hands it out when done, so that the control loop never waits
     on it (:class:`~mppi_guidance_ros.core.value_worker.SupervisedWorker`, started with the provider, at
     ``nice`` 10: a dead worker is reaped and replaced, a hung one reported and replaced, within
-    ``limits``, a :class:`~mppi_guidance_ros.core.value_worker.WorkerLimits`). One request is in flight
+    ``limits``, a :class:`~mppi_guidance_ros.core.value_worker.WorkerLimits`); ``device`` as ``worker``, the grid
+    computed by the process's GPU grid thread with every other provider's requests
+    (:class:`~mppi_guidance_ros.core.value_service.DeviceGridHandle`: a fleet's many vehicles). One request is in flight
     at a time. :meth:`status` says which grid is in use, for which wind, and why there is none.
     ``solve`` (lockstep mode): what computes a grid, with :func:`_solve_job`'s arguments (the batched
     solvers' :class:`~mppi_guidance_ros.core.mppi_steps.GridMemo`, which shares grids between flights); it may
@@ -61,8 +63,8 @@ class ValueProvider:
 
     def __init__(self, settings: CostToGoSettings, airspeed: float, a_max: float, look_ahead: float,
                  mode: str = "lockstep", limits: WorkerLimits | None = None, solve=None, progress=None):
-        if mode not in ("lockstep", "worker"):
-            raise ConfigError(f"cost_to_go mode: expected lockstep or worker, got {mode!r}")
+        if mode not in ("lockstep", "worker", "device"):
+            raise ConfigError(f"cost_to_go mode: expected lockstep, worker or device, got {mode!r}")
         self.settings = settings
         self.airspeed, self.a_max, self.look_ahead = float(airspeed), float(a_max), float(look_ahead)
         self.mode = mode
@@ -80,10 +82,15 @@ class ValueProvider:
         self._off_since = None    # when the estimate first differed from the grid's by > tolerance
         self.stall = StallPolicy(settings, progress)   # the stall detector and the grid's policy flights
         self.seconds, self.iterations = [], []   # of the grids computed
-        if mode == "worker":
+        if mode != "lockstep":
             self._start_worker()
 
     def _start_worker(self):
+        if self.mode == "device":
+            from .value_service import DeviceGridHandle  # noqa: PLC0415
+
+            self._worker = DeviceGridHandle(self.limits)   # the process's GPU grid thread
+            return
         self._worker = SupervisedWorker(self.limits)   # spawned now: its imports are done before the first request
 
     @property

@@ -245,9 +245,12 @@ class FleetControl(FleetHealth):
 
     @property
     def cost_to_go_mode(self) -> str:
-        """The batched solves' grids: in the tick in lockstep (deterministic), a worker process per vehicle in real
-        time (a grid takes longer than a control period)."""
-        return "worker" if self.realtime else "lockstep"
+        """The batched solves' grids: in the tick in lockstep (deterministic); in real time (a grid takes longer than
+        a control period) on CUDA the process's GPU grid thread, every vehicle's requests batched
+        (core/value_service.py), on the CPU a worker process per vehicle."""
+        if not self.realtime:
+            return "lockstep"
+        return "device" if self.device == "cuda" else "worker"
 
     def _share_steps(self, s) -> None:
         """Solver ``s`` (of one path) uses the vehicles' one per-step state (their warm-up rule, filter, grids)."""

@@ -134,7 +134,8 @@ class CudaBatchedMPPI:
         self._fn = _module(defines, fast_math).get_function(f"mppi_batched<{int(self.keep)}>")
         if self._smem > 48 * 1024:
             self._fn.max_dynamic_shared_size_bytes = self._smem
-        self._stream = cp.cuda.Stream(non_blocking=True)
+        # the greatest priority: a real-time fleet's steps go before the GPU grid thread's sweeps (core/value_service.py)
+        self._stream = cp.cuda.Stream(non_blocking=True, priority=cp.cuda.runtime.deviceGetStreamPriorityRange()[1])
         with self._stream:
             self._prm = cp.asarray(prm.view(np.uint32))
             self._geo = cp.asarray(geo)
