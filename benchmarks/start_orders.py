@@ -27,6 +27,10 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(REPO, "test"))  # the suite's colcon / process helpers
+try:
+    import mppi_guidance_ros  # noqa: F401 - the installed package (the watcher's path and QoS)
+except ImportError:
+    sys.path.insert(1, REPO)   # (the nodes run from the install; the watcher may read the source tree)
 
 from ros_fixtures import colcon_build, ros2_run_path, sourced_env, start, stop  # noqa: E402
 

@@ -61,13 +61,14 @@ def test_a_device_provider_flies_the_lockstep_grid(monkeypatch):
     monkeypatch.setitem(value_service._SERVICE, "s", DeviceGridService(compute=_cpu))
     p = ValueProvider(SMALL, V, A, R_LA, mode="device")
     assert isinstance(p.worker, DeviceGridHandle)
-    t0 = time.monotonic()
+    t0, k = time.monotonic(), 0
     g = p.update(TRAP, (0.0, 4.0), 0.0, 5.0)
     assert g is PEAK_ONLY and p.status()[0] == "computing"   # the peak alone until the grid is handed out
-    while g is PEAK_ONLY:
+    while g is PEAK_ONLY:   # (the provider's clock 1 ms a look: the target's progress is not judged meanwhile)
         assert time.monotonic() - t0 < 60.0
         time.sleep(0.01)
-        g = p.update(TRAP, (0.0, 4.0), time.monotonic() - t0, 5.0)
+        k += 1
+        g = p.update(TRAP, (0.0, 4.0), 1e-3 * k, 5.0 + 1e-3 * k)
     ref = value_grid(Path(TRAP), (0.0, 4.0), V, A, R_LA, SMALL)
     assert np.array_equal(np.asarray(g.J), np.asarray(ref.J)) and (g.x0, g.y0, g.wind) == (ref.x0, ref.y0, ref.wind)
     assert p.status()[0] == "ok" and p.requests == 1
@@ -160,3 +161,24 @@ def test_the_gpu_thread_computes_the_cpu_grids_bit_for_bit():
     for h, w in zip(hs, winds):
         g, ref = h.result(), value_grid(Path(TRAP), w, V, A, R_LA, SMALL)
         assert np.array_equal(np.asarray(g.J), np.asarray(ref.J)) and g.iterations == ref.iterations
+
+
+def test_a_priority_stream_asks_for_the_greatest_or_least_priority_and_falls_back_without_one():
+    from types import SimpleNamespace  # noqa: PLC0415
+
+    from mppi_guidance_ros.core.backend import STREAM_HIGH, STREAM_LOW, priority_stream  # noqa: PLC0415
+
+    class Stream:
+        def __init__(self, non_blocking=False, **kw):
+            self.non_blocking, self.kw = non_blocking, kw
+
+    class OldStream:
+        def __init__(self, null=False, non_blocking=False):
+            self.non_blocking, self.kw = non_blocking, {}
+
+    new, old = (SimpleNamespace(cuda=SimpleNamespace(Stream=s)) for s in (Stream, OldStream))
+    hi, lo = priority_stream(new, True), priority_stream(new, False)
+    assert hi.non_blocking and hi.kw == {"priority": STREAM_HIGH} and lo.kw == {"priority": STREAM_LOW}
+    assert STREAM_HIGH < -5 and STREAM_LOW == 0       # beyond any device's greatest (clamped), the least
+    plain = priority_stream(old, True)
+    assert plain.non_blocking and plain.kw == {}

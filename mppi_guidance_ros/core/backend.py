@@ -82,3 +82,16 @@ def to_numpy(a):
     if hasattr(a, "get"):
         return a.get()
     return np.asarray(a)
+
+
+STREAM_HIGH, STREAM_LOW = -(1 << 20), 0   # CUDA clamps a stream's priority into the device's range: its greatest, least
+
+
+def priority_stream(cp, high: bool):
+    """A non-blocking CuPy stream of the device's greatest priority (``high``) or its least (CUDA clamps the number
+    into the device's range; lower numbers go first at block boundaries); a plain non-blocking stream where this CuPy
+    takes no priority."""
+    try:
+        return cp.cuda.Stream(non_blocking=True, priority=STREAM_HIGH if high else STREAM_LOW)
+    except TypeError:
+        return cp.cuda.Stream(non_blocking=True)

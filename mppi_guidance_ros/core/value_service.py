@@ -65,11 +65,11 @@ class DeviceGridService:
                 else:
                     import cupy as cp  # noqa: PLC0415
 
+                    from .backend import priority_stream  # noqa: PLC0415
                     from .value_batch import value_grids_cuda  # noqa: PLC0415
 
-                    if stream is None:   # the lowest priority: a control step's kernels go first
-                        lo = cp.cuda.runtime.deviceGetStreamPriorityRange()[0]
-                        stream = cp.cuda.Stream(non_blocking=True, priority=lo)
+                    if stream is None:   # the least priority: a control step's kernels go first
+                        stream = priority_stream(cp, high=False)
                     with stream:
                         out = value_grids_cuda([t.job for t in batch])
             except Exception as exc:  # noqa: BLE001 - a device error fails this call's grids, not the thread

@@ -83,7 +83,7 @@ class CudaBatchedMPPI:
                  specialize: bool = True, cost_to_go_mode: str = "lockstep", grids: str = "cuda"):
         import cupy as cp  # noqa: PLC0415
 
-        from ..backend import cuda_status  # noqa: PLC0415
+        from ..backend import cuda_status, priority_stream  # noqa: PLC0415
 
         ok, reason = cuda_status()
         if not ok:
@@ -135,7 +135,7 @@ class CudaBatchedMPPI:
         if self._smem > 48 * 1024:
             self._fn.max_dynamic_shared_size_bytes = self._smem
         # the greatest priority: a real-time fleet's steps go before the GPU grid thread's sweeps (core/value_service.py)
-        self._stream = cp.cuda.Stream(non_blocking=True, priority=cp.cuda.runtime.deviceGetStreamPriorityRange()[1])
+        self._stream = priority_stream(cp, high=True)
         with self._stream:
             self._prm = cp.asarray(prm.view(np.uint32))
             self._geo = cp.asarray(geo)
