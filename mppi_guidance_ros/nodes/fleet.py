@@ -45,6 +45,7 @@ vehicle names that are not single ROS name tokens or repeat.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -64,6 +65,9 @@ from .latency import shift_sequence
 from .fleet_realtime import FleetRealtime
 from .fleet_vehicle import Vehicle
 from .inputs import PENDING
+
+GRIDS_ENV = "MPPI_FLEET_GRIDS"   # "worker": a real-time CUDA fleet's grids in a worker process per vehicle
+
 
 class FleetControl(FleetHealth):
     """Fleet mode of an ``MppiControllerNode`` (see the module docstring). The node hands it its
@@ -250,6 +254,8 @@ class FleetControl(FleetHealth):
         (core/value_service.py), on the CPU a worker process per vehicle."""
         if not self.realtime:
             return "lockstep"
+        if os.environ.get(GRIDS_ENV, "").strip().lower() == "worker":   # (a comparison: benchmarks/fleet_flight.py)
+            return "worker"
         return "device" if self.device == "cuda" else "worker"
 
     def _share_steps(self, s) -> None:
