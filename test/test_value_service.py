@@ -182,26 +182,3 @@ def test_a_priority_stream_asks_for_the_greatest_or_least_priority_and_falls_bac
     assert STREAM_HIGH < -5 and STREAM_LOW == 0       # beyond any device's greatest (clamped), the least
     plain = priority_stream(old, True)
     assert plain.non_blocking and plain.kw == {}
-
-
-def test_the_grid_thread_waits_for_the_steps_in_flight_at_most_its_yield_wait():
-    from mppi_guidance_ros.core.value_service import YIELD_WAIT, StepsInFlight  # noqa: PLC0415
-
-    steps = StepsInFlight()
-    assert steps.wait_idle(0.0)                       # none in flight: at once
-    done = []
-    with steps:
-        t = threading.Thread(target=lambda: done.append(steps.wait_idle(5.0)))
-        t.start()
-        time.sleep(0.05)
-        assert t.is_alive() and not done              # waits while a step is in flight
-        with steps:                                   # (nested: two in flight)
-            pass
-        time.sleep(0.02)
-        assert t.is_alive()
-    t.join(5.0)
-    assert done == [True]                             # released when the last one ends
-    with steps:
-        t0 = time.monotonic()
-        assert not steps.wait_idle()                  # a step that does not end: the grid goes on after YIELD_WAIT
-        assert YIELD_WAIT * 0.9 <= time.monotonic() - t0 < 1.0

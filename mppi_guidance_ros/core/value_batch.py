@@ -66,13 +66,12 @@ class _Problem:
         self.fin = (*(float(v) for v in self.path.waypoints[-1]), float(look_ahead) * float(look_ahead))
 
 
-def value_grids_cuda(jobs, check_every: int = CHECK_EVERY, max_cells: int = MAX_BATCH_CELLS, pace=None) -> list:
+def value_grids_cuda(jobs, check_every: int = CHECK_EVERY, max_cells: int = MAX_BATCH_CELLS) -> list:
     """The grids of ``jobs`` (a list of :func:`~mppi_guidance_ros.core.cost_to_go._solve_job`'s argument tuples
     ``(waypoints, wind, airspeed, a_max, look_ahead, settings)``) computed on the GPU: for each, the
     :class:`~mppi_guidance_ros.core.cost_to_go.ValueGrid` that :func:`~mppi_guidance_ros.core.cost_to_go.value_grid`
     computes, or the :class:`ConfigError` it raises (a grid over ``max_cells``). A grid's ``seconds`` is its share
-    of its call's wall time. Jobs go to the device in calls of at most ``max_cells`` cells. ``pace()``, when given, is
-    called before every sweep's launch (the real-time grid thread waits there for the control steps; the same grids)."""
+    of its call's wall time. Jobs go to the device in calls of at most ``max_cells`` cells."""
     out = [None] * len(jobs)
     probs = []
     for q, job in enumerate(jobs):
@@ -83,16 +82,16 @@ def value_grids_cuda(jobs, check_every: int = CHECK_EVERY, max_cells: int = MAX_
     chunk, cells = [], 0
     for q, p in probs:
         if chunk and (cells + p.n > max_cells or len(chunk) >= 65535):
-            _solve(chunk, out, check_every, pace)
+            _solve(chunk, out, check_every)
             chunk, cells = [], 0
         chunk.append((q, p))
         cells += p.n
     if chunk:
-        _solve(chunk, out, check_every, pace)
+        _solve(chunk, out, check_every)
     return out
 
 
-def _solve(chunk, out, check_every: int, pace=None) -> None:
+def _solve(chunk, out, check_every: int) -> None:
     import cupy as cp  # noqa: PLC0415
 
     t0 = time.perf_counter()
@@ -136,8 +135,6 @@ def _solve(chunk, out, check_every: int, pace=None) -> None:
     init((bx, G), (THREADS,), (A, d_dg, d_ex, d_meta, big))
     tol = np.float64(GRID_TOL)
     for it in range(1, top + 1):
-        if pace is not None:
-            pace()
         sweep((bx, G), (THREADS,), (A, B, d_dg, d_ex, d_eps, d_i0, d_j0, *d_w, d_shift, np.int32(C), d_meta,
                                     change, big, np.int32(it)))
         finish((-(-G // THREADS),), (THREADS,), (d_meta, change, np.int32(G), tol, np.int32(it), alive))

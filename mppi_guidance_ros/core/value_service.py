@@ -5,11 +5,10 @@ A real-time :class:`~.value_provider.ValueProvider` in ``device`` mode hands its
 ``result``, ``health``, ``close``). Every handle of the process shares one :class:`DeviceGridService`: a daemon thread
 that takes all the requests waiting, computes them in one call of
 :func:`~.value_batch.value_grids_cuda` (the grids of the CPU to the last bit) on a stream of its own at the lowest
-priority (a control step's kernels on a stream of higher priority go first at every block boundary), one sweep at a
-time and each after the process's control steps in flight (:data:`STEPS`), and hands each its grid. Where a process
-flies many vehicles (the fleet node), their grids compute on the GPU in tens of milliseconds, where a worker process
-per vehicle would load the CPU's cores with seconds of sweeps per grid and starve the simulators and the node's own
-threads.
+priority (a control step's kernels on a stream of higher priority go first at every block boundary), and hands each
+its grid. Where a process flies many vehicles (the fleet node), their grids compute on the GPU in tens of
+milliseconds, where a worker process per vehicle would load the CPU's cores with seconds of sweeps per grid and
+starve the simulators and the node's own threads.
 
 The thread holds the GIL only to launch the sweeps and to prepare each grid's tables; the control loop's calls
 (:meth:`DeviceGridHandle.poll`) never wait for it. A request that raises (a grid over ``max_cells``) is refused as
@@ -27,37 +26,6 @@ from .value_worker import WorkerLimits
 
 _SERVICE = {}
 _SERVICE_LOCK = threading.Lock()
-YIELD_WAIT = 0.005   # [s] the longest the grid thread waits, before a sweep, for the control steps in flight to finish
-
-
-class StepsInFlight:
-    """The control steps on the GPU of this process (``with STEPS:`` around a step's copies, launches and wait): the
-    grid thread launches its next sweep once none is in flight (or after ``YIELD_WAIT``), its stream synchronised
-    first, so that a step waits for at most the one sweep that runs (stream priorities order blocks that wait, not
-    blocks that run)."""
-
-    def __init__(self):
-        self._n = 0
-        self._cv = threading.Condition()
-
-    def __enter__(self):
-        with self._cv:
-            self._n += 1
-        return self
-
-    def __exit__(self, *exc):
-        with self._cv:
-            self._n -= 1
-            if self._n == 0:
-                self._cv.notify_all()
-
-    def wait_idle(self, timeout: float = YIELD_WAIT) -> bool:
-        """Wait (at most ``timeout`` s) until no step is in flight; whether none is."""
-        with self._cv:
-            return self._cv.wait_for(lambda: self._n == 0, timeout)
-
-
-STEPS = StepsInFlight()
 
 
 class DeviceGridService:
@@ -102,12 +70,8 @@ class DeviceGridService:
 
                     if stream is None:   # the least priority: a control step's kernels go first
                         stream = priority_stream(cp, high=False)
-                    def pace(st=stream):   # a sweep only once the control steps in flight are done
-                        st.synchronize()
-                        STEPS.wait_idle()
-
                     with stream:
-                        out = value_grids_cuda([t.job for t in batch], pace=pace)
+                        out = value_grids_cuda([t.job for t in batch])
             except Exception as exc:  # noqa: BLE001 - a device error fails this call's grids, not the thread
                 out = [ConfigError(f"cost_to_go: the GPU grid computation failed ({type(exc).__name__}: {exc})")
                        for _ in batch]

@@ -30,7 +30,6 @@ from ..fused_params import (INP_DTYPE, KEPT_SMEM_MAX, MAX_BLOCK, build_parameter
                             kernel_source, smem_bytes, terms_mask)
 from ..mppi_steps import FlightSteps
 from ..path import PathBatch
-from ..value_service import STEPS
 from ..vehicle import G0
 
 BATCHED_FILE = "mppi_batched.cu"
@@ -135,7 +134,7 @@ class CudaBatchedMPPI:
         self._fn = _module(defines, fast_math).get_function(f"mppi_batched<{int(self.keep)}>")
         if self._smem > 48 * 1024:
             self._fn.max_dynamic_shared_size_bytes = self._smem
-        # the greatest priority: a real-time fleet's steps go before the GPU grid thread's sweeps (value_service.py)
+        # the greatest priority: a real-time fleet's steps go before the GPU grid thread's sweeps (core/value_service.py)
         self._stream = priority_stream(cp, high=True)
         with self._stream:
             self._prm = cp.asarray(prm.view(np.uint32))
@@ -220,32 +219,31 @@ class CudaBatchedMPPI:
         self._act_host[:A] = idx[order]
         N = self.N
         t1 = time.perf_counter()
-        with STEPS:   # the process's real-time grid thread launches no sweep meanwhile (core/value_service.py)
-            rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, self.F * INP_DTYPE.itemsize, rt.memcpyHostToDevice,
-                           st.ptr)
-            rt.memcpyAsync(self._act.data.ptr, self._act_mem.ptr, A * 4, rt.memcpyHostToDevice, st.ptr)
-            if grids is not None:
-                self._write_grids(idx, grids)
-                rt.memcpyAsync(self._fg.data.ptr, self._fg_mem.ptr, self.F * FGRID_DTYPE.itemsize,
-                               rt.memcpyHostToDevice, st.ptr)
-            fg, vg, use = self._fg, self._pool.buffer, np.int32(grids is not None)
-            if self.time_kernels:
-                self._ev[0].record(st)
-            counts, starts = np.unique(iters[order], return_index=True)
-            with st:
-                for n_it, g0, g1 in zip(counts, starts, list(starts[1:]) + [A]):
-                    for j in range(int(n_it)):
-                        for a_0 in range(g0, g1, MAX_GRID_Y):
-                            a_1 = min(g1, a_0 + MAX_GRID_Y)
-                            self._fn((self.bx, a_1 - a_0), (self.block,),
-                                     (self._prm, self._fprm, self._geo, self._inp, self._act[a_0:a_1], self._U,
-                                      self._part, self._counter, self._res, np.int32(self._gsz), np.int32(j),
-                                      np.int32(j == n_it - 1), fg, vg, use), shared_mem=self._smem)
-                            self.launches += 1
-            if self.time_kernels:
-                self._ev[1].record(st)
-            rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, self.F * (N + 4) * 4, rt.memcpyDeviceToHost, st.ptr)
-            st.synchronize()
+        rt.memcpyAsync(self._inp.data.ptr, self._inp_mem.ptr, self.F * INP_DTYPE.itemsize, rt.memcpyHostToDevice,
+                       st.ptr)
+        rt.memcpyAsync(self._act.data.ptr, self._act_mem.ptr, A * 4, rt.memcpyHostToDevice, st.ptr)
+        if grids is not None:
+            self._write_grids(idx, grids)
+            rt.memcpyAsync(self._fg.data.ptr, self._fg_mem.ptr, self.F * FGRID_DTYPE.itemsize,
+                           rt.memcpyHostToDevice, st.ptr)
+        fg, vg, use = self._fg, self._pool.buffer, np.int32(grids is not None)
+        if self.time_kernels:
+            self._ev[0].record(st)
+        counts, starts = np.unique(iters[order], return_index=True)
+        with st:
+            for n_it, g0, g1 in zip(counts, starts, list(starts[1:]) + [A]):
+                for j in range(int(n_it)):
+                    for a_0 in range(g0, g1, MAX_GRID_Y):
+                        a_1 = min(g1, a_0 + MAX_GRID_Y)
+                        self._fn((self.bx, a_1 - a_0), (self.block,),
+                                 (self._prm, self._fprm, self._geo, self._inp, self._act[a_0:a_1], self._U, self._part,
+                                  self._counter, self._res, np.int32(self._gsz), np.int32(j),
+                                  np.int32(j == n_it - 1), fg, vg, use), shared_mem=self._smem)
+                        self.launches += 1
+        if self.time_kernels:
+            self._ev[1].record(st)
+        rt.memcpyAsync(self._res_mem.ptr, self._res.data.ptr, self.F * (N + 4) * 4, rt.memcpyDeviceToHost, st.ptr)
+        st.synchronize()
         t2 = time.perf_counter()
         if self.time_kernels:
             self.kernel_ms.append(cp.cuda.get_elapsed_time(*self._ev))
