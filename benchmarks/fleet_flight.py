@@ -509,6 +509,13 @@ def fly(setup: Setup, vehicles, controllers, label: str) -> dict:
     aborted = None
     samples = []     # (wall ns, {pgid: cpu s})
     try:
+        # The controllers first: with LOCALHOST discovery Fast DDS's participants after the first 32 on a host do not
+        # discover one another (benchmarks/discovery_limit.py), and a controller must see each of its vehicles.
+        for tag, name, ns, vnames in controllers:
+            argv = setup.controller_command(f"{label}_{tag}", name, ns, vnames)
+            p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{label}_{tag}.log"))
+            procs.append((f"{label}_{tag}", p, log))
+            groups[("controller", tag)] = [p.pid]
         for ns, j, dy in vehicles:
             pfile = setup.vehicle_params(ns, j, dy)
             for what, argv in setup.stack_commands(ns, pfile):
@@ -523,17 +530,11 @@ def fly(setup: Setup, vehicles, controllers, label: str) -> dict:
             waiting = [ns for ns in waiting if rec.odom_subscribers(ns) < 3]
             dead = [(t, p.returncode) for t, p, _ in procs if p.poll() is not None]
             if dead:
-                aborted = f"exited before the controllers started: {dead}"
+                aborted = f"exited before the stacks were up: {dead}"
                 break
         if waiting and not aborted:
             aborted = f"vehicles not up after {a.startup_timeout:.0f} s: {waiting}"
         t_stacks = time.monotonic() - t_start
-        if not aborted:
-            for tag, name, ns, vnames in controllers:
-                argv = setup.controller_command(f"{label}_{tag}", name, ns, vnames)
-                p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{label}_{tag}.log"))
-                procs.append((f"{label}_{tag}", p, log))
-                groups[("controller", tag)] = [p.pid]
         pg = [pid for g in groups.values() for pid in g]
         first_pose, done_at = {}, {}
         deadline = time.monotonic() + a.startup_timeout + a.seconds + 10.0

@@ -109,8 +109,10 @@ def fleet_nodes(context):
     device = arg(context, "device")
     if device:
         ctrl["device"] = device
-    nodes.append(Node(package=PACKAGE, executable="mppi_controller", name="mppi_controller",
-                      parameters=[os.path.join(folder, "config", "mppi_controller.yaml"), ctrl],
-                      arguments=["--ros-args", "--log-level", arg(context, "log_level")],
-                      output="screen"))
+    # The controller first: with LOCALHOST discovery Fast DDS's participants after the first 32 on a host do not
+    # discover one another (benchmarks/discovery_limit.py); a vehicle's 3 processes beyond them still see it.
+    nodes.insert(0, Node(package=PACKAGE, executable="mppi_controller", name="mppi_controller",
+                         parameters=[os.path.join(folder, "config", "mppi_controller.yaml"), ctrl],
+                         arguments=["--ros-args", "--log-level", arg(context, "log_level")],
+                         output="screen"))
     return nodes

@@ -101,6 +101,7 @@ def test_the_fleet_launch_serves_every_vehicle_with_one_controller(monkeypatch):
     nodes = _nodes("fleet.launch.py", monkeypatch, vehicles="uav1,uav2,uav3")
     ctrl = [n for n in nodes if n[0] == "mppi_controller"]
     assert len(ctrl) == 1 and len(nodes) == 1 + 3 * 3
+    assert nodes[0][0] == "mppi_controller"   # started first (the discovery limit: benchmarks/discovery_limit.py)
     values = ctrl[0][3]
     assert values["vehicles"] == ["uav1", "uav2", "uav3"] and values["mode"] == "realtime"
     assert "cost.cost_to_go" not in values and "rewarm_wind" not in values   # the shipped file's, on every engine
@@ -113,4 +114,4 @@ def test_the_fleet_launch_serves_every_vehicle_with_one_controller(monkeypatch):
     assert all(s[3]["start_subscribers"] == 3 for s in sims)
     targets = [n for n in nodes if n[0] == "virtual_target"]
     assert [t[3]["waypoints"][1] for t in targets] == [0.0, 5.0, 10.0]
-    assert _nodes("fleet.launch.py", monkeypatch, device="cpu")[-1][3]["device"] == "cpu"
+    assert _nodes("fleet.launch.py", monkeypatch, device="cpu")[0][3]["device"] == "cpu"
