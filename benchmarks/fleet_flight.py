@@ -630,6 +630,7 @@ def digest(setup, rec, vehicles, controllers, names, groups, samples, codes, abo
         if st:
             v = st[-1][4]
             n.update({"ticks": fv(v, "ticks"), "deadline_misses": fv(v, "deadline_misses"),
+                      "deadline_misses_after_1s": fv(v, "deadline_misses_after_1s"),
                       "late_commands": fv(v, "late_commands"), "device": v.get("device"),
                       "backend": v.get("backend"), "first_miss_at": v.get("first_miss_at")})
             n["tick_solve_ms"] = {q: fv(v, f"tick_solve_time_{q}_ms") for q in ("p50", "p95", "p99", "max")}
@@ -840,7 +841,8 @@ def main(argv=None) -> int:
             ts = nd.get("tick_solve_ms") or {}
             print(f"  {nd['node']}: {nd['vehicles']} vehicles, {fmt(nd.get('ticks'), '{:.0f}')} ticks, tick solve "
                   f"p50/p95/p99/max {fmt(ts.get('p50'))}/{fmt(ts.get('p95'))}/{fmt(ts.get('p99'))}/"
-                  f"{fmt(ts.get('max'))} ms, {fmt(nd.get('deadline_misses'), '{:.0f}')} misses, "
+                  f"{fmt(ts.get('max'))} ms, {fmt(nd.get('deadline_misses'), '{:.0f}')} misses "
+                  f"({fmt(nd.get('deadline_misses_after_1s'), '{:.0f}')} after the first second), "
                   f"{fmt(nd.get('late_commands'), '{:.0f}')} late, level {nd.get('level')}"
                   + (f" ({'; '.join(nd['messages'][:3])})" if nd.get("messages") else ""), flush=True)
     load1 = os.getloadavg()

@@ -399,6 +399,8 @@ def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates
         assert fleet.rt.misses >= 1 and diag_level(st) >= 1, (fleet.rt.misses, st and st.message)
         vals = diag_values(st)
         assert {"tick_solve_time_p95_ms", "deadline_misses", "uav1.latency_p50_ms"} <= set(vals)
+        # every batch is late (30-ms solves against control_dt 0.02 s): those after the first second count apart
+        assert 0 < int(vals["deadline_misses_after_1s"]) < int(vals["deadline_misses"]), vals
         parts = ("wait", "prepare", "publish") + (("steps", "device", "finish") if backend == "array" else ())
         assert {f"tick_{k}_time_p50_ms" for k in parts} <= set(vals), sorted(vals)   # where a batch's time goes
         if backend == "array":   # the solver's parts lie within the batch's solve (which sleeps 30 ms before them)

@@ -92,6 +92,8 @@ class FleetRealtime:
         self.misses = 0                       # batches with a command published later than control_dt after its pose
         self.late_commands = 0                # those commands
         self.first_miss_ns = None
+        self.first_batch_ns = None            # [ns, node clock] the first batch's commands went out
+        self.misses_settled = 0               # misses more than a second after it (the start-up's compile, grids)
         self._miss_walls = deque(maxlen=256)
         self.ticks_skipped = 0
         self.last_level = 0                   # the real-time level last published (a rise goes out at once)
@@ -201,6 +203,8 @@ class FleetRealtime:
         self.tick_times.add(took)
         fleet.count_tick(len(items), took)
         now = node.get_clock().now().nanoseconds
+        if self.first_batch_ns is None and items:
+            self.first_batch_ns = now
         dt = node.config.control_dt
         late = 0
         for (i, e), accel in zip(items, out):
@@ -215,6 +219,8 @@ class FleetRealtime:
         if late:
             self.misses += 1
             self.late_commands += late
+            if now - self.first_batch_ns > 1_000_000_000:
+                self.misses_settled += 1
             self._miss_walls.append(time.monotonic())
             if self.first_miss_ns is None:
                 self.first_miss_ns = now
@@ -252,7 +258,8 @@ class FleetRealtime:
         values = self.tick_times.values("tick_solve_time")
         for k, st in self.split.items():
             values.update(st.values(f"tick_{k}_time"))
-        values.update({"deadline_misses": self.misses, "late_commands": self.late_commands,
+        values.update({"deadline_misses": self.misses, "deadline_misses_after_1s": self.misses_settled,
+                       "late_commands": self.late_commands,
                        "warm_start_ticks_skipped": self.ticks_skipped})
         if self.first_miss_ns is not None:
             values["first_miss_at"] = f"{self.first_miss_ns / 1e9:.6f}"
