@@ -50,6 +50,16 @@ def _job(wind=(0.0, 4.0), settings=SMALL, wp=TRAP):
     return (np.array(wp, dtype=float), wind, V, A, R_LA, settings)
 
 
+def _busy(limits=None):
+    """A service whose first call (one request's) holds until ``gate.release``: ``(gate, service, that handle)``."""
+    gate = _Gate()
+    svc = DeviceGridService(compute=gate)
+    first = DeviceGridHandle(limits, svc=svc)
+    first.submit(_solve_job, *_job())
+    gate.entered.wait(30.0)
+    return gate, svc, first
+
+
 def _wait(pred, timeout=60.0):
     t0 = time.monotonic()
     while not pred():
@@ -76,11 +86,7 @@ def test_a_device_provider_flies_the_lockstep_grid(monkeypatch):
 
 
 def test_the_requests_that_wait_are_computed_in_one_call():
-    gate = _Gate()
-    svc = DeviceGridService(compute=gate)
-    first = DeviceGridHandle(svc=svc)
-    first.submit(_solve_job, *_job())
-    gate.entered.wait(30.0)
+    gate, svc, first = _busy()
     rest = [DeviceGridHandle(svc=svc) for _ in range(5)]
     for k, h in enumerate(rest):                       # queued while the first call computes
         h.submit(_solve_job, *_job(wind=(0.5 * k, 4.0)))
@@ -100,11 +106,7 @@ def test_the_requests_that_wait_are_computed_in_one_call():
 
 
 def test_a_refused_or_failed_request_says_why_and_a_dropped_one_is_not_computed():
-    gate = _Gate()
-    svc = DeviceGridService(compute=gate)
-    h = DeviceGridHandle(svc=svc)
-    h.submit(_solve_job, *_job())
-    gate.entered.wait(30.0)
+    gate, svc, h = _busy()
     big = DeviceGridHandle(svc=svc)
     big.submit(_solve_job, *_job(settings=CostToGoSettings(cell=1.0, heading_cell=30.0, max_cells=1000)))
     dropped = DeviceGridHandle(svc=svc)
@@ -132,10 +134,7 @@ def test_a_refused_or_failed_request_says_why_and_a_dropped_one_is_not_computed(
 def test_a_request_waited_for_longer_than_job_warn_is_slow():
     from mppi_guidance_ros.core.value_worker import WorkerLimits  # noqa: PLC0415
 
-    gate = _Gate()
-    h = DeviceGridHandle(WorkerLimits(job_warn=0.05, job_timeout=10.0), svc=DeviceGridService(compute=gate))
-    h.submit(_solve_job, *_job())
-    gate.entered.wait(30.0)
+    gate, _, h = _busy(WorkerLimits(job_warn=0.05, job_timeout=10.0))
     time.sleep(0.1)
     level, msg = h.health()
     assert level == "slow" and "job_warn 0.05 s" in msg
