@@ -213,11 +213,9 @@ class FleetControl(FleetHealth):
         its own, a :class:`~mppi_guidance_ros.core.path.PathBatch`); ``override`` ``{index: (key, path)}``: in
         place of those vehicles' own. A vehicle without a path has a row on another vehicle's (never solved)."""
         self._sync_config()
-        rows = [(override or {}).get(v.index, (v.path_key, v.path)) for v in self.vehicles]
-        given = [r for r in rows if r[1] is not None]
-        if not given:
+        rows = self._batch_rows(override)
+        if rows is None:
             raise ConfigError("fleet: no vehicle has a path yet")
-        rows = [r if r[1] is not None else given[0] for r in rows]
         key = tuple(k for k, _ in rows)
         s = self.solvers.get(key)
         if s is not None:
@@ -264,16 +262,20 @@ class FleetControl(FleetHealth):
             self._steps = s.steps
         s.steps = self._steps
 
+    def _batch_rows(self, override=None):
+        """Each vehicle's ``(path key, path)`` in the batch (``override``'s in place of those vehicles' own; one
+        without a path on the first vehicle's that has one), or ``None`` while none has a path."""
+        rows = [(override or {}).get(v.index, (v.path_key, v.path)) for v in self.vehicles]
+        given = [r for r in rows if r[1] is not None]
+        return [r if r[1] is not None else given[0] for r in rows] if given else None
+
     def prune_solvers(self) -> None:
         """Drop the solvers of paths no vehicle flies (jit: its path groups; batched: all but the current one's)."""
-        if not self.jit:
-            key = tuple(v.path_key for v in self.vehicles)
-            if any(k is None for k in key):   # (rows without a path sit on another vehicle's: batch_solver)
-                given = [k for k in key if k is not None]
-                key = tuple(k if k is not None else (given[0] if given else None) for k in key)
-            used = {key}
-        else:
+        if self.jit:
             used = {v.path_key for v in self.vehicles}
+        else:
+            rows = self._batch_rows()
+            used = {tuple(k for k, _ in rows)} if rows is not None else set()
         for k in [k for k in self.solvers if k not in used]:
             del self.solvers[k]
 
