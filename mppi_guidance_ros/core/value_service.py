@@ -36,7 +36,6 @@ class DeviceGridService:
         self._queue = []
         self._cv = threading.Condition()
         self.calls, self.grids = 0, 0    # value_grids_cuda calls made, grids computed
-        self.seconds = []                # [s] wall of each call
         self._thread = threading.Thread(target=self._run, name="cost_to_go_gpu", daemon=True)
         self._thread.start()
 
@@ -56,9 +55,6 @@ class DeviceGridService:
                 batch, self._queue = [t for t in self._queue if not t.cancelled], []
             if not batch:
                 continue
-            t0 = time.monotonic()
-            for t in batch:
-                t.started = t0
             try:
                 if self._compute is not None:
                     out = self._compute([t.job for t in batch])
@@ -77,8 +73,6 @@ class DeviceGridService:
                        for _ in batch]
             self.calls += 1
             self.grids += len(batch)
-            self.seconds.append(time.monotonic() - t0)
-            del self.seconds[:-100]
             for t, g in zip(batch, out):
                 t.value = g
                 t.done.set()
@@ -94,7 +88,7 @@ def service() -> DeviceGridService:
 
 class _Ticket:
     def __init__(self, job):
-        self.job, self.value, self.started, self.cancelled = job, None, None, False
+        self.job, self.value, self.cancelled = job, None, False
         self.done = threading.Event()
         self.since = time.monotonic()
 
