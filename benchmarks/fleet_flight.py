@@ -145,6 +145,7 @@ class Setup:
         self.sim_scenario = {k: v for k, v in sim.items() if k.startswith(("wind.", "vehicle."))
                              or k in ("airspeed", "sim_dt", "a_max")}
         self.tmp = tempfile.mkdtemp(prefix="fleet_flight_")
+        self.traces = {}   # --trace: "<row>/<vehicle>/poses" and "/commands" -> the recorded arrays
         if a.install:
             from ros_fixtures import ros2_run_path, sourced_env  # noqa: PLC0415
 
@@ -579,6 +580,9 @@ def digest(setup, rec, vehicles, controllers, names, groups, samples, codes, abo
     single = [nm for (_, _, _, vn), nm in zip(controllers, names) if vn is None]
     for ns, j, dy in vehicles:
         poses, cmds = rec.poses(ns), rec.commands(ns)
+        if a.trace and a.out:
+            setup.traces[f"{label}/{ns.strip('/')}/poses"] = poses
+            setup.traces[f"{label}/{ns.strip('/')}/commands"] = cmds
         r = {"vehicle": ns.strip("/"), "start": j, **{k: v for k, v in setup.start(j).items()
                                                      if k in ("offset_m", "heading_offset_deg")}, "dy": dy}
         r.update(score(setup, poses, dy))
@@ -775,6 +779,9 @@ def main(argv=None) -> int:
                     "source tree)")
     ap.add_argument("--startup-timeout", type=float, default=180.0, help="[s] for the processes to come up")
     ap.add_argument("--out", default="", help="a folder for fleet_flight.json")
+    ap.add_argument("--trace", action="store_true", help="also write every vehicle's poses and commands, as "
+                    "recorded, to traces.npz in --out (keys <row>/<vehicle>/poses: stamp ns, x, y, yaw, received ns, "
+                    "yaw rate; <row>/<vehicle>/commands: stamp ns, lateral acceleration, received ns)")
     ap.add_argument("--vehicle-stack", default="", help=argparse.SUPPRESS)
     ap.add_argument("--stack-config", default="", help=argparse.SUPPRESS)
     ap.add_argument("--stack-params", default="", help=argparse.SUPPRESS)
@@ -861,6 +868,8 @@ def main(argv=None) -> int:
                        "starts": [setup.start(j) for j in range(a.starts)],
                        "references": refs, "load": [load0[0], load1[0]], "logs": setup.tmp,
                        "singles": singles, "rows": rows}, fh, indent=1, default=str)
+        if a.trace:
+            np.savez_compressed(os.path.join(a.out, "traces.npz"), **setup.traces)
     failed = any(r["aborted"] or r["nonzero_exits"] for r in rows + singles)
     return 1 if failed else 0
 
