@@ -69,9 +69,8 @@ def test_a_tick_drains_every_message_of_a_burst_and_solves_the_newest_inputs():
         # each queue holds two ticks of 100-Hz inputs (control_dt 0.05 s), at least the real-time depth
         assert fleet.drain.depth == 10 and {st.qos.depth for g in fleet.drain.groups for st in g} == {10}
         assert [InputDrain.depth_for(dt) for dt in (0.01, 0.02, 0.05, 0.1)] == [5, 5, 10, 20]
-        # the executor never sees the drained subscriptions: the node lists only path, complete and the like
-        topics = {s.topic_name for s in node.subscriptions}
-        assert not {t for t in topics if t.endswith(("/odom", "/virtual_target", "/wind/estimate"))}, topics
+        # the executor never sees the drained subscriptions, the vehicles' paths and guidance/complete included
+        assert not list(node.subscriptions), [s.topic_name for s in node.subscriptions]
         solved, inner = [], fleet._solve_groups
 
         def record(items, publish=True):
@@ -136,6 +135,35 @@ def test_a_malformed_raw_message_is_counted_and_the_next_messages_are_used():
         for v in (fleet.vehicles[0], fleet.vehicles[2]):
             assert not any(k.endswith("_rejected") for k in v.view.counters.counts)
         assert v2.inputs.last_input_ns == [now - S // 2] * 3
+
+
+def test_paths_and_completion_are_drained_subscriptions_on_the_graph_read_at_the_backstop():
+    from rclpy.qos import DurabilityPolicy  # noqa: PLC0415
+    from std_msgs.msg import Bool  # noqa: PLC0415
+
+    with RosHarness() as h:
+        f = Fleet(h)
+        fleet, node, pr = f.fleet, f.node, h.probe
+        assert not list(node.subscriptions)
+        for n in NAMES:   # on the graph as the node's: the path's latched and volatile twins, complete twice
+            subs = [i for i in node.get_subscriptions_info_by_topic(f"{h.ns}/{n}/path") if i.node_name == node.get_name()]
+            assert sorted(i.qos_profile.durability for i in subs) == sorted(
+                [DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE]), subs
+            done = [i for i in node.get_subscriptions_info_by_topic(f"{h.ns}/{n}/guidance/complete")
+                    if i.node_name == node.get_name()]
+            assert len(done) == 2
+        v = fleet.vehicles[1]
+        assert v.path_input.accepted_count == 1   # the latched path taken once (its twin dropped)
+        first = v.path
+        pr.create_publisher(PathMsg, f"{NAMES[1]}/path", STREAM_QOS).publish(make_path([(0.0, 50.0), (300.0, 50.0)]))
+        h.spin_until(lambda: v.path is not first, what="the new path")
+        assert v.path.waypoints[-1][1] == 50.0 and fleet.vehicles[0].path.waypoints[-1][1] == 0.0
+        done = pr.create_publisher(Bool, f"{NAMES[2]}/guidance/complete", LATCHED_QOS)
+        h.spin_until(lambda: done.get_subscription_count() >= 2, what="graph")
+        done.publish(Bool(data=True))
+        w = fleet.vehicles[2]
+        h.spin_until(lambda: w.inputs.complete, what="guidance/complete")
+        assert not fleet.vehicles[0].inputs.complete and sum(s.taken for s in fleet.drain.events) >= 2 * len(NAMES)
 
 
 def _publish_paths(h):

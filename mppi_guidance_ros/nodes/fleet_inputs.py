@@ -17,7 +17,18 @@ node's gated callbacks drop them. Each subscription keeps :meth:`InputDrain.dept
 oldest). Their QoS is checked against the graph's publishers as the node's own subscriptions are
 (``qos_incompatible``).
 
-``MPPI_FLEET_INPUTS=callbacks`` in the environment restores one executor callback per message (a comparison).
+The vehicles' other subscriptions (``path``, its latched and volatile twins, and ``guidance/complete``, which
+:class:`~.inputs.GuidanceInputs` and :class:`~.mission_end.MissionEnd` each take) are drained too
+(:meth:`InputDrain.subscribe`, what :class:`~.fleet_vehicle.VehicleView` creates instead of an executor
+subscription): each wake-up of rclpy's SingleThreadedExecutor walks every subscription of the node, and four a
+vehicle made the fleet's 1-ms poll cost more than a core from some 30 vehicles on (2-core CPU: ~35 us a
+subscription a wake-up, ~0.3 ms with none; ``benchmarks/fleet_host.py``). :meth:`InputDrain.drain_events` takes
+their messages (the real-time side's backstop, every 10 ms, in every lifecycle state) and calls the callbacks as
+the executor would have, through the node's lifecycle gate (a latched message that comes while inactive is held
+for the activation).
+
+``MPPI_FLEET_INPUTS=callbacks`` in the environment restores one executor callback per message, for every
+subscription (a comparison).
 """
 
 from __future__ import annotations
@@ -55,6 +66,17 @@ class _Stream:
         self.counters, self.key, self.name, self.qos, self.topic = counters, key, name, qos, topic
 
 
+class DrainedSubscription:
+    """A subscription of the drain whose messages :meth:`InputDrain.drain_events` hands to ``callback`` (what
+    :meth:`InputDrain.subscribe` returns in place of an rclpy ``Subscription``: its topic, type and QoS)."""
+
+    __slots__ = ("handle", "msg_type", "callback", "raw", "topic_name", "qos_profile", "taken")
+
+    def __init__(self, handle, msg_type, callback, raw, qos_profile):
+        self.handle, self.msg_type, self.callback, self.raw = handle, msg_type, callback, bool(raw)
+        self.topic_name, self.qos_profile, self.taken = handle.get_topic_name(), qos_profile, 0
+
+
 class InputDrain:
     """The drained input subscriptions of a fleet node (module docstring)."""
 
@@ -62,6 +84,7 @@ class InputDrain:
         self.node = node
         self.depth = self.depth_for(node.config.control_dt)
         self.groups: list[list[_Stream]] = []   # per vehicle: its streams (a drain merges them by arrival)
+        self.events: list[DrainedSubscription] = []   # path, guidance/complete: drain_events
         self.taken = 0                           # messages taken
         self.malformed = 0                       # of which did not parse
         self._closed = False
@@ -91,6 +114,42 @@ class InputDrain:
                 st.handle.destroy_when_not_in_use()
             raise
         self.groups.append(group)
+
+    def subscribe(self, node, msg_type, topic: str, callback, qos_profile, raw: bool = False) -> DrainedSubscription:
+        """A subscription of ``topic`` (resolved on ``node``'s handle: its namespace and remappings) whose messages
+        :meth:`drain_events` gives ``callback`` (``raw``: the serialized bytes, else the message); the callback goes
+        through the node's lifecycle gate as an executor subscription's does."""
+        check_is_valid_msg_type(msg_type)
+        gated = node.gate_subscription(callback, qos_profile, topic)
+        with node.handle:
+            h = _rclpy.Subscription(node.handle, msg_type, topic, qos_profile.get_c_qos_profile())
+        sub = DrainedSubscription(h, msg_type, gated, raw, qos_profile)
+        self.events.append(sub)
+        return sub
+
+    def drain_events(self) -> int:
+        """Every waiting message of the :meth:`subscribe` subscriptions to its callback, each subscription's in the
+        order taken; the number taken."""
+        if self._closed:
+            return 0
+        n = 0
+        for sub in list(self.events):
+            h = sub.handle
+            try:
+                with h:
+                    got = []
+                    for _ in range(4 * self.depth):
+                        r = h.take_message(sub.msg_type, sub.raw)
+                        if r is None:
+                            break
+                        got.append(r[0])
+            except InvalidHandle:
+                continue   # destroyed (the node is shutting down)
+            sub.taken += len(got)
+            n += len(got)
+            for msg in got:
+                sub.callback(msg)
+        return n
 
     def drain(self) -> int:
         """Take every waiting message of every stream and hand it on (module docstring); the number taken."""
@@ -145,21 +204,23 @@ class InputDrain:
         node = self.node
         if self._closed or not node.context.ok():
             return
-        for group in self.groups:
-            for st in group:
-                try:
-                    infos = node.get_publishers_info_by_topic(st.topic)
-                except Exception:  # noqa: BLE001 - graph query during shutdown
-                    return
-                for info in infos:
-                    why = qos_mismatch(st.qos, info.qos_profile)
-                    key = (st.topic, info.node_namespace, info.node_name, why)
-                    if why and key not in node._qos_warned:
-                        node._qos_warned.add(key)
-                        node.counters.bump("qos_incompatible")
-                        node.get_logger().warning(
-                            f"{st.topic}: publisher {info.node_namespace.rstrip('/')}/{info.node_name} offers {why}; "
-                            "this subscription gets nothing from it (QoS incompatible)")
+        paired = getattr(node, "_qos_paired", ())   # transient-local twins of a volatile subscription (path_input)
+        checks = [(st.topic, st.qos) for group in self.groups for st in group]
+        checks += [(sub.topic_name, sub.qos_profile) for sub in self.events if id(sub) not in paired]
+        for topic, qos in checks:
+            try:
+                infos = node.get_publishers_info_by_topic(topic)
+            except Exception:  # noqa: BLE001 - graph query during shutdown
+                return
+            for info in infos:
+                why = qos_mismatch(qos, info.qos_profile)
+                key = (topic, info.node_namespace, info.node_name, why)
+                if why and key not in node._qos_warned:
+                    node._qos_warned.add(key)
+                    node.counters.bump("qos_incompatible")
+                    node.get_logger().warning(
+                        f"{topic}: publisher {info.node_namespace.rstrip('/')}/{info.node_name} offers {why}; "
+                        "this subscription gets nothing from it (QoS incompatible)")
 
     def close(self) -> None:
         """Destroy the subscriptions (before the node: the middleware's entities go deterministically)."""
@@ -169,7 +230,9 @@ class InputDrain:
         for group in self.groups:
             for st in group:
                 st.handle.destroy_when_not_in_use()
-        self.groups = []
+        for sub in self.events:
+            sub.handle.destroy_when_not_in_use()
+        self.groups, self.events = [], []
 
 
 def _arrival(item) -> int:

@@ -112,6 +112,8 @@ class FleetRealtime:
         condition did not wake the executor handed back, the poll re-armed while the worker idles. ``tick``: every
         control period the inputs, and a batch if the worker is idle."""
         fleet, node = self.fleet, self.node
+        if fleet.drain is not None:
+            fleet.drain.drain_events()   # paths and guidance/complete (lifecycle-gated as executor callbacks)
         if not self.on_arrival and abs(node.config.control_dt - self._period) > 1e-12:   # control_dt changed
             node.destroy_timer(self._timer)   # (rclpy destroys it once this callback has returned)
             self._period = node.config.control_dt

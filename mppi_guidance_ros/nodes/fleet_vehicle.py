@@ -62,11 +62,13 @@ class _VehicleLogger:
 class VehicleView:
     """The node as one vehicle's helpers see it: relative topic names get the vehicle's name in front
     (``odom`` -> ``uav1/odom``), stamp checks and counters are the vehicle's, log lines name it;
-    everything else is the node's."""
+    everything else is the node's. With a ``drain`` (a real-time fleet, :mod:`.fleet_inputs`) the subscriptions
+    it creates are the drain's, read at the real-time side's backstop, not the executor's."""
 
-    def __init__(self, node, vehicle: str):
+    def __init__(self, node, vehicle: str, drain=None):
         self._node = node
         self.vehicle = vehicle
+        self._drain = drain
         self._logger = _VehicleLogger(node.get_logger(), vehicle)
         self.counters = _VehicleCounters(self, node.counters)
         self.stamp_gate = StampGate()
@@ -83,6 +85,9 @@ class VehicleView:
         return self._node.create_publisher(msg_type, self.topic(topic), qos_profile, **kw)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kw):
+        if self._drain is not None:
+            return self._drain.subscribe(self._node, msg_type, self.topic(topic), callback, qos_profile,
+                                         raw=kw.get("raw", False))
         return self._node.create_subscription(msg_type, self.topic(topic), callback, qos_profile, **kw)
 
     def check_stamp(self, name, ns, last_ns, allow_old=False):
@@ -113,7 +118,7 @@ class Vehicle:
         p = node.params
         self.fleet, self.index, self.name = fleet, index, name
         self.seed = int(p["seed"]) + index
-        self.view = VehicleView(node, name)
+        self.view = VehicleView(node, name, drain=fleet.drain)
         self.view.on_time_base_reset = lambda: fleet.reset_vehicle(self)
         self.path = None
         self.path_key = None
