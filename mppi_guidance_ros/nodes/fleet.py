@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import os
 import time
+import traceback
 
 import numpy as np
 
@@ -418,7 +419,8 @@ class FleetControl(FleetHealth):
                 self.node.get_logger().error(f"fleet MPPI failed ({why}); commanding zero")
                 return [0.0] * len(items)
             self.fallback_reason = why
-            self.node.get_logger().error(f"fleet MPPI failed on cuda: {why}; switching to the CPU, cold start")
+            where = "".join(traceback.format_exception(exc)[-6:]).rstrip()   # the device call that raised
+            self.node.get_logger().error(f"fleet MPPI failed on cuda: {why}; switching to the CPU, cold start\n{where}")
             self.device, self.node.device, self.node.backend = "cpu", "cpu", "batched array"
             self.jit = False
             self.solvers.clear()
