@@ -241,6 +241,7 @@ def test_the_cuda_solvers_grid_descriptors_are_written_where_a_term_changed_and_
         s.cost = SimpleNamespace(cost_to_go=3.0)
         s._fg_host = np.zeros(F, bc.FGRID_DTYPE)
         s._fg_gen, s._fg_idx, s._fg_held = np.full(F, -1, dtype=np.int64), None, None
+        s._fg_grid = np.full(F, None, dtype=object)
         s._pool = bc.GridPool(_NumpyAsCupy, _Stream())
         return s
 
@@ -268,3 +269,48 @@ def test_the_cuda_solvers_grid_descriptors_are_written_where_a_term_changed_and_
             if g is not None and g is not PEAK_ONLY:   # the offsets of the same values in each pool
                 assert fast._pool.buffer[a["off"]] == g.J.flat[0] == ref._pool.buffer[b["off"]]
     assert fast._pool.compactions > 0
+
+
+def test_grid_descriptors_of_flights_outside_a_batch_stay_valid_when_the_pool_compacts():
+    """A real-time fleet's batch holds the vehicles whose poses came: a vehicle left out of a batch in which the pool
+    compacted still reads its own grid when it comes back (its values, whole, inside the pool), never a moved
+    offset (another vehicle's grid, or past the buffer's end: an illegal address on the device)."""
+    from types import SimpleNamespace
+
+    from mppi_guidance_ros.core.campaign import batched_cuda as bc
+    from mppi_guidance_ros.core.cost_to_go import ValueGrid
+    from mppi_guidance_ros.core.value_provider import ProviderBatch
+
+    rng = np.random.default_rng(11)
+    F = 8
+
+    def grid(i):
+        P, nx, ny = 4, 3 + i % 5, 5 + i % 4
+        return ValueGrid(np.arange(P * nx * ny, dtype=np.float32).reshape(P, nx, ny) + 1000.0 * i, float(i),
+                         -float(i), 0.5 + i, P, 6.0, (0.0, 0.0), np.zeros((2, 2)), 1, 0.0, True)
+
+    s = bc.CudaBatchedMPPI.__new__(bc.CudaBatchedMPPI)
+    s.cost = SimpleNamespace(cost_to_go=3.0)
+    s._fg_host = np.zeros(F, bc.FGRID_DTYPE)
+    s._fg_gen, s._fg_idx, s._fg_held = np.full(F, -1, dtype=np.int64), None, None
+    s._fg_grid = np.full(F, None, dtype=object)
+    s._pool = bc.GridPool(_NumpyAsCupy, _Stream())
+    held = ProviderBatch(F, CostToGoSettings())
+    s.steps = SimpleNamespace(held=held)
+    terms = [grid(f) for f in range(F)]
+    n_grids = F
+    for k in range(400):
+        for f in rng.choice(F, size=rng.integers(0, 3), replace=False):   # new windows of some vehicles
+            terms[f] = grid(n_grids)
+            n_grids += 1
+            held.gen[f] += 1
+        idx = np.sort(rng.choice(F, size=rng.integers(1, F + 1), replace=False))   # the vehicles whose poses came
+        grids = [terms[f] for f in idx]
+        s._write_grids(idx, grids)
+        for f, g in zip(idx, grids):
+            d = s._fg_host[f]
+            n = g.J.size
+            assert (d["g_P"], d["g_nx"], d["g_ny"]) == g.shape
+            assert d["off"] + n <= s._pool.used <= s._pool.buffer.size, (k, f)
+            np.testing.assert_array_equal(s._pool.buffer[d["off"]:d["off"] + n], g.flat(np, np.float32))
+    assert s._pool.compactions > 3
