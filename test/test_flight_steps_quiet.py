@@ -241,7 +241,6 @@ def test_the_cuda_solvers_grid_descriptors_are_written_where_a_term_changed_and_
         s.cost = SimpleNamespace(cost_to_go=3.0)
         s._fg_host = np.zeros(F, bc.FGRID_DTYPE)
         s._fg_gen, s._fg_idx, s._fg_held = np.full(F, -1, dtype=np.int64), None, None
-        s._fg_grid = np.full(F, None, dtype=object)
         s._pool = bc.GridPool(_NumpyAsCupy, _Stream())
         return s
 
@@ -293,7 +292,6 @@ def test_grid_descriptors_of_flights_outside_a_batch_stay_valid_when_the_pool_co
     s.cost = SimpleNamespace(cost_to_go=3.0)
     s._fg_host = np.zeros(F, bc.FGRID_DTYPE)
     s._fg_gen, s._fg_idx, s._fg_held = np.full(F, -1, dtype=np.int64), None, None
-    s._fg_grid = np.full(F, None, dtype=object)
     s._pool = bc.GridPool(_NumpyAsCupy, _Stream())
     held = ProviderBatch(F, CostToGoSettings())
     s.steps = SimpleNamespace(held=held)

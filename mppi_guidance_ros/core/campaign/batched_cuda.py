@@ -160,7 +160,6 @@ class CudaBatchedMPPI:
         self._fg_gen = np.full(F, -1, dtype=np.int64)   # the term (FlightSteps.held.gen) each descriptor is of
         self._fg_idx = None                              # the flights of the last descriptors written
         self._fg_held = None                             # the FlightSteps.held they are of
-        self._fg_grid = np.full(F, None, dtype=object)   # the grid each flight's descriptor points at
         with self._stream:
             self._fg = cp.zeros(F * FGRID_DTYPE.itemsize // 4, dtype=cp.uint32)
         self._pool = GridPool(cp, self._stream)
@@ -264,33 +263,28 @@ class CudaBatchedMPPI:
         """The descriptors (``struct FlightGrid``) of the flights ``idx``'s grids (``None``: the term off; PEAK_ONLY:
         the peak alone), their values in the device pool: written where a flight's term changed
         (:attr:`FlightSteps.held` ``.gen``), and all again where the pool moved its grids; with the same flights and
-        no term changed, nothing is written (the pool's live grids are the same too). The grids of the flights not in
-        ``idx`` (a real-time fleet's batch holds the vehicles whose poses came) stay in the pool, and where it moved
-        them their descriptors are written again when they next come."""
+        no term changed, nothing is written (the pool's live grids are the same too). A flight not in ``idx`` (a
+        real-time fleet's batch holds the vehicles whose poses came) when the pool compacts gets its descriptor
+        written again when it next comes."""
         h, w = self._fg_host, float(self.cost.cost_to_go)
         held = self.steps.held
         if held is not self._fg_held:   # new providers (FlightSteps.update_config): their terms count afresh
             self._fg_held, self._fg_idx = held, None
             self._fg_gen[:] = -1
-            self._fg_grid[:] = None
         gen = held.gen[idx]
         todo = gen != self._fg_gen[idx]
         same = self._fg_idx is not None and np.array_equal(self._fg_idx, idx)
         if same and not todo.any():
             return
         moved = self._pool.compactions
-        cur = list(self._fg_grid)   # the grids in use: this batch's, and every other flight's that comes back later
-        for f, g in zip(idx, grids):
-            cur[f] = g
-        self._pool.collect([g for g in cur if g is not None and g is not PEAK_ONLY])
-        if self._pool.compactions != moved:   # the pool moved its grids: every flight's descriptor is rewritten at
-            self._fg_gen[:] = -1              # its next batch (one not in this batch has its old offset meanwhile)
+        self._pool.collect([g for g in grids if g is not None and g is not PEAK_ONLY])
+        if self._pool.compactions != moved:   # the pool moved or dropped the grids: every flight's descriptor is
+            self._fg_gen[:] = -1              # written again at its next batch (its grid uploaded again if dropped)
             todo[:] = True
         self._fg_gen[idx] = gen
         self._fg_idx = idx.copy()
         for j in np.flatnonzero(todo):
             f, g = idx[j], grids[j]
-            self._fg_grid[f] = g
             if g is None:
                 h[f] = (0.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0, 0)
             elif g is PEAK_ONLY:
