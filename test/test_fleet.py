@@ -313,6 +313,29 @@ def test_gpu_fleet_commands_equal_single_vehicle_kernel_controllers(monkeypatch)
         np.testing.assert_allclose(got[nm], ref[nm], rtol=1e-5, atol=1e-5, err_msg=nm)
 
 
+@pytest.mark.skipif(not _cuda_ok(), reason="needs a usable CUDA device (cupy.cuda.is_available())")
+def test_a_cuda_fleet_builds_its_kernel_and_grid_sweep_before_any_path_comes(monkeypatch):
+    """CuPy compiles a RawModule at its first use: a real-time fleet builds its batched kernel (the cost's terms)
+    and, with the cost-to-go grids on its GPU thread, their sweep as it starts, not at the first path or grid with
+    the vehicles flying."""
+    from mppi_guidance_ros.core.campaign import batched_cuda  # noqa: PLC0415
+    from mppi_guidance_ros.core import value_batch  # noqa: PLC0415
+
+    monkeypatch.setattr(batched_cuda, "_MODULE", {})
+    monkeypatch.setattr(value_batch, "_MODULE", {})
+    names = _names(3)
+    gpu = {**BASE, "device": "cuda", "backend": "auto", "mode": "realtime", "use_sim_time": False,
+           "cost.type": "robust", "cost.cost_to_go": 0.04}
+    with RosHarness() as h:
+        fleet = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, **gpu))
+        assert fleet.fleet.device == "cuda" and fleet.fleet.cost_to_go_mode == "device"
+        assert all(v.path is None for v in fleet.fleet.vehicles)
+        assert len(batched_cuda._MODULE) == 1 and "m" in value_batch._MODULE
+        module = next(iter(batched_cuda._MODULE.values()))
+        module.get_function("mppi_batched<0>")   # (built: no compile now)
+        value_batch._MODULE["m"].get_function("vi_sweep")
+
+
 # --------------------------------------------------------------------------- real time
 @pytest.mark.parametrize("backend", ["array", "jit"])
 def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates_latency(backend):

@@ -246,6 +246,22 @@ class FleetControl(FleetHealth):
         self.solvers[key] = s
         return s
 
+    def prepare_device(self) -> None:
+        """CUDA: compile (or load) the batched kernel of the node's cost and, where the GPU grid thread computes the
+        cost-to-go grids, their sweep, before any vehicle's inputs are subscribed to (a first start on a machine
+        compiles them; a fleet flying meanwhile would wait for its first commands)."""
+        if self.device != "cuda" or self.jit:
+            return
+        from ..core.campaign.batched_cuda import prepare  # noqa: PLC0415
+
+        n = self.node
+        log = n.get_logger()
+        log.info("preparing the batched kernel (a first start on this machine compiles it; later starts load it "
+                 "from the cache)")
+        grids = bool(n.cost.cost_to_go) and self.cost_to_go_mode == "device"
+        took = prepare(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"], value_grids=grids)
+        log.info(f"batched kernel{' and the grid sweep' if grids else ''} ready in {took:.2f} s")
+
     @property
     def cost_to_go_mode(self) -> str:
         """The batched solves' grids: in the tick in lockstep (deterministic); in real time (a grid takes longer than

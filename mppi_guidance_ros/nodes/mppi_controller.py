@@ -192,7 +192,11 @@ class MppiControllerNode(GuidanceNode):
                                + (" (auto, use_sim_time)" if p["mode"] == "auto" and self.rt.mode == "lockstep" else ""))
 
     def _prepare_backends(self) -> None:
-        """Compile the solver's backend, and on CUDA the CPU jit too where the kernel would not fly the settings."""
+        """Compile the solver's backend, and on CUDA the CPU jit too where the kernel would not fly the settings (a
+        CUDA fleet: its batched kernel)."""
+        if self.fleet is not None:   # (its per-vehicle CPU jit is compiled as the fleet is made)
+            self.fleet.prepare_device()
+            return
         self.compile_backend(self.backend)
         if self.backend == "kernel" and self.params["backend"] == "auto" and (
                 settings.refused_values(self.config, "kernel") or missing_features(self.cost, "kernel")):

@@ -59,6 +59,22 @@ def _module(defines: tuple = (), fast_math: bool = False):
     return _MODULE[key]
 
 
+def prepare(config, cost, airspeed: float, look_ahead: float, block: int = 128, value_grids: bool = False) -> float:
+    """Compile (or load from CuPy's on-disk cache) the batched kernel for ``cost``'s terms and, with ``value_grids``,
+    the cost-to-go sweep (:mod:`~mppi_guidance_ros.core.value_batch`), before any pose: CuPy compiles a RawModule at
+    its first use, which on a machine's first start held a real-time fleet's first batch for about half a second with
+    the vehicles flying. The seconds it took."""
+    from ..path import Path  # noqa: PLC0415
+
+    t0 = time.perf_counter()
+    CudaBatchedMPPI([config], [0], cost, Path([(0.0, 0.0), (100.0, 0.0)]), airspeed, look_ahead, block=block).close()
+    if value_grids:
+        from ..value_batch import _module as value_module  # noqa: PLC0415
+
+        value_module().get_function("vi_sweep")
+    return time.perf_counter() - t0
+
+
 def _wrap(a):
     return a - 2.0 * math.pi * np.floor((a + math.pi) / (2.0 * math.pi))
 
