@@ -597,7 +597,10 @@ def digest(setup, rec, vehicles, controllers, names, groups, samples, codes, abo
             # whose subscription matches the controller's publisher late misses its first commands)
             turning = np.flatnonzero(np.abs(poses[:, 5]) > 1e-9)
             r["unguided_s"] = float((poses[turning[0], 0] - t0) / 1e9) if turning.size else None
-            r["first_command_rx_s"] = float((cmds[0, 2] - poses[0, 4]) / 1e9) if len(cmds) else None
+            # (None where the first command came before this process's first pose: its odometry subscription
+            # matched the simulator's publisher after the flight had begun)
+            rx = float((cmds[0, 2] - poses[0, 4]) / 1e9) if len(cmds) else None
+            r["first_command_rx_s"] = rx if rx is not None and rx >= 0.0 else None
             lat = list((flight[:, 2] - flight[:, 0]) / 1e6) if len(flight) else []
             r["latency_ms"] = {"p50": rank(lat, 50), "p99": rank(lat, 99), "max": max(lat) if lat else None}
             r["complete_wall_ns"] = rec.complete.get(ns)

@@ -420,6 +420,8 @@ def test_fleet_in_real_time_batches_the_newest_poses_on_a_worker_and_compensates
         assert min(moved) > 0.1 and max(moved) < V * max(delays) * 1.5 + 0.05, (moved, delays)
         st = diag_status(diags, node.get_name())
         assert fleet.rt.misses >= 1 and diag_level(st) >= 1, (fleet.rt.misses, st and st.message)
+        # the late vehicles are named (every batch is late here: each vehicle's commands)
+        assert "late commands to" in st.message and all(n in st.message for n in names), st.message
         vals = diag_values(st)
         assert {"tick_solve_time_p95_ms", "deadline_misses", "uav1.latency_p50_ms"} <= set(vals)
         # every batch is late (30-ms solves against control_dt 0.02 s): those after the first second count apart

@@ -78,6 +78,9 @@ def test_two_vehicles_on_two_fleet_nodes_fly_to_completion_in_real_time(tmp_path
         assert v["xte_max"] < 8.0, v
         assert v["commands"] > 100 and v["node_latency_ms"]["p50"] is not None, v
         # the simulator flies a command once it has one: its record is never later than this process's receipt
-        assert v["unguided_s"] is not None and 0.0 <= v["unguided_s"] <= v["first_command_rx_s"] + 0.05, v
+        # (where this process has the flight's first pose: its odometry subscription may match after it)
+        assert v["unguided_s"] is not None and v["unguided_s"] >= 0.0, v
+        if v["first_command_rx_s"] is not None:
+            assert v["unguided_s"] <= v["first_command_rx_s"] + 0.05, v
     assert row["vehicles"][1]["offset_m"] == 3.0
     assert row["cpu_per_stack_median"] is not None

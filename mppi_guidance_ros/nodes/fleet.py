@@ -247,17 +247,14 @@ class FleetControl(FleetHealth):
         return s
 
     def prepare_device(self) -> None:
-        """CUDA: compile (or load) the batched kernel of the node's cost and, where the GPU grid thread computes the
-        cost-to-go grids, their sweep, before any vehicle's inputs are subscribed to (a first start on a machine
-        compiles them; a fleet flying meanwhile would wait for its first commands)."""
+        """CUDA: build the batched kernel of the node's cost (and the GPU grid thread's sweep) before any vehicle's
+        inputs are subscribed to (a first start compiles them: a flying fleet would wait for its first commands)."""
         if self.device != "cuda" or self.jit:
             return
         from ..core.campaign.batched_cuda import prepare  # noqa: PLC0415
 
-        n = self.node
-        log = n.get_logger()
-        log.info("preparing the batched kernel (a first start on this machine compiles it; later starts load it "
-                 "from the cache)")
+        n, log = self.node, self.node.get_logger()
+        log.info("preparing the batched kernel (a first start on this machine compiles it, later ones load it)")
         grids = bool(n.cost.cost_to_go) and self.cost_to_go_mode == "device"
         took = prepare(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"], value_grids=grids)
         log.info(f"batched kernel{' and the grid sweep' if grids else ''} ready in {took:.2f} s")
@@ -550,11 +547,6 @@ class FleetControl(FleetHealth):
             self._publish_optimal(v, s, e, a, seq)
 
     def _publish_optimal(self, v: Vehicle, solver, e, accel, shifted=None) -> None:
-        from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
-        from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
-
-        from .conversions import set_stamp, yaw_to_quaternion  # noqa: PLC0415
-
         if self.jit and v.index in self.jit_vehicles.results:
             traj = self.jit_vehicles.results[v.index].optimal_trajectory
         else:
@@ -563,16 +555,7 @@ class FleetControl(FleetHealth):
                                      dtype=float)
             seq = np.concatenate([[accel], shifted[:-1]])  # the updated sequence before the warm-start shift
             traj = predict_trajectory(e[1], e[3], seq, self.node.params["airspeed"], self.node.config.control_dt)
-        msg = PathMsg()
-        set_stamp(msg.header.stamp, e[0])
-        msg.header.frame_id = self.node.params["map_frame"]
-        for x, y, psi in traj:
-            ps = PoseStamped()
-            ps.header = msg.header
-            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
-            ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
-            msg.poses.append(ps)
-        v.opt_pub.publish(msg)
+        v.publish_optimal(e[0], traj)
 
     # ---------------------------------------------------------------- node hooks
     def stop(self) -> None:

@@ -95,6 +95,7 @@ class FleetRealtime:
         self.first_batch_ns = None            # [ns, node clock] the first batch's commands went out
         self.misses_settled = 0               # misses more than a second after it (the start-up's compile, grids)
         self._miss_walls = deque(maxlen=256)
+        self._late_walls = deque(maxlen=4096)   # (steady time, vehicle index) of each late command
         self.ticks_skipped = 0
         self.last_level = 0                   # the real-time level last published (a rise goes out at once)
         self.on_arrival = batch_on_arrival()
@@ -218,6 +219,7 @@ class FleetRealtime:
                 v.solve_latency.add(lat)
                 if lat > dt:
                     late += 1
+                    self._late_walls.append((time.monotonic(), i))
         if late:
             self.misses += 1
             self.late_commands += late
@@ -246,9 +248,14 @@ class FleetRealtime:
                     return DIAG_ERROR, (f"{v.name}: command answers a pose {1e3 * age:.0f} ms old (max_command_age "
                                         f"{node.params['max_command_age']} s)")
         t = time.monotonic()
-        recent = sum(1 for w in self._miss_walls if t - w <= max(1.0, node.params["diagnostics_period"]))
+        window = max(1.0, node.params["diagnostics_period"])
+        recent = sum(1 for w in self._miss_walls if t - w <= window)
         if recent:
-            return DIAG_WARN, f"deadline missed {recent}x in the last second (control_dt {node.config.control_dt} s)"
+            late = sorted({i for w, i in self._late_walls if t - w <= window})
+            names = [self.fleet.vehicles[i].name for i in late]
+            shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+            return DIAG_WARN, (f"deadline missed {recent}x in the last second (control_dt {node.config.control_dt} s)"
+                               + (f"; late commands to {shown}" if names else ""))
         p95 = self.tick_times.percentile(95)
         if p95 is not None and len(self.tick_times) >= 5 and p95 > node.config.control_dt:
             return DIAG_WARN, f"batched solve p95 {1e3 * p95:.1f} ms exceeds control_dt {node.config.control_dt} s"

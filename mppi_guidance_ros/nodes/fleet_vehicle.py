@@ -146,6 +146,23 @@ class Vehicle:
         self.lock = node._solver_lock
         self.opt_pub = node.create_publisher(PathMsg, f"{name}/{node.get_name()}/optimal_path", 10)
 
+    def publish_optimal(self, ns: int, traj) -> None:
+        """The plan of the pose of stamp ``ns``, ``traj`` ``(n, 3)`` (x, y, yaw), on ``<vehicle>/<node>/optimal_path``."""
+        from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
+
+        from .conversions import set_stamp, yaw_to_quaternion  # noqa: PLC0415
+
+        msg = PathMsg()
+        set_stamp(msg.header.stamp, ns)
+        msg.header.frame_id = self.fleet.node.params["map_frame"]
+        for x, y, psi in traj:
+            ps = PoseStamped()
+            ps.header = msg.header
+            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+            ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
+            msg.poses.append(ps)
+        self.opt_pub.publish(msg)
+
     def _last_waypoint(self):
         return None if self.path is None else self.path.waypoints[-1]
 
