@@ -226,6 +226,26 @@ def test_tunables_changed_in_flight_apply_to_every_vehicle_as_to_single_controll
         assert max(abs(a) for a in got[nm][12:]) <= 1.5   # the new a_max, from the next tick (step 12) on
     assert max(abs(a) for nm in names for a in got[nm][:11]) > 1.5
 
+def test_each_vehicle_publishes_its_plan_from_its_own_pose_on_its_optimal_path_topic():
+    from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+
+    names = _names(2)
+    with RosHarness() as h:
+        fleet = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, fleet_max_wait=10.0, **BASE))
+        got = {n: [] for n in names}
+        for n in names:
+            h.probe.create_subscription(PathMsg, f"{n}/mppi_controller/optimal_path", got[n].append, 10)
+        h.spin_until(lambda: all(v.opt_pub.get_subscription_count() for v in fleet.fleet.vehicles), what="graph")
+        Driver(h, names).fly(12)   # (a solve every 3 steps: control_dt 0.03 s, a pose every 10 ms)
+        h.spin_until(lambda: all(len(got[n]) >= 2 for n in names), what="the optimal paths")
+    for i, n in enumerate(names):
+        m = got[n][-1]
+        assert len(m.poses) == BASE["horizon"] + 1 and m.header.frame_id == "map"
+        first = m.poses[0].pose.position
+        x0, y0 = _start(i)[0][:2]
+        assert math.hypot(first.x - x0, first.y - y0) < 2.0, (n, first, (x0, y0))   # from its own pose
+
+
 def test_a_silent_vehicle_is_not_waited_for_longer_than_fleet_max_wait():
     names = _names(3)
     with RosHarness() as h:
