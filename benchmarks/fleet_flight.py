@@ -18,9 +18,10 @@ cores, one vehicle at 100 Hz: 0.25 cores for the stack on the events executor, 0
 0.52 as three processes). The N vehicles are split over ``--nodes`` P fleet ``mppi_controller``
 processes (``mppi_controller`` for P = 1, else ``mppi_controller_0`` .. ``_{P-1}``, the shipped params file keyed
 to that name), each with ``vehicles: [its subset]`` (contiguous, sizes as even as can be), ``mode: realtime``,
-``device``, ``on_complete: zero``, ``use_sim_time: false``, the sizes and every ``--set``. The vehicles' processes
-start first; once each vehicle's odometry has its target's, its NDO's and the recorder's subscriptions, the fleet
-nodes start (the simulators wait for them: ``start_subscribers``).
+``device``, ``on_complete: zero``, ``use_sim_time: false``, the sizes and every ``--set``. The fleet nodes start
+first, then the vehicles' processes (``--controllers-after S``: the vehicles first, the controllers S s later); the
+simulators wait for their odometry's subscribers (``start_subscribers``) and the flight is timed once each vehicle's
+odometry has its target's, its NDO's and the recorder's.
 
 This process records each vehicle's odometry and commands (raw messages taken from subscriptions that no executor
 waits on, read after the flight), its ``guidance/complete`` and the controllers' ``/diagnostics``. Per vehicle:
@@ -510,20 +511,31 @@ def fly(setup: Setup, vehicles, controllers, label: str) -> dict:
     aborted = None
     samples = []     # (wall ns, {pgid: cpu s})
     try:
-        # The controllers first: with LOCALHOST discovery Fast DDS's participants after the first 32 on a host do not
-        # discover one another (benchmarks/discovery_limit.py), and a controller must see each of its vehicles.
-        for tag, name, ns, vnames in controllers:
-            argv = setup.controller_command(f"{label}_{tag}", name, ns, vnames)
-            p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{label}_{tag}.log"))
-            procs.append((f"{label}_{tag}", p, log))
-            groups[("controller", tag)] = [p.pid]
-        for ns, j, dy in vehicles:
-            pfile = setup.vehicle_params(ns, j, dy)
-            for what, argv in setup.stack_commands(ns, pfile):
-                tag = f"{label}_{ns.strip('/')}_{what}"
-                p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{tag}.log"))
-                procs.append((tag, p, log))
-                groups.setdefault(("stack", ns), []).append(p.pid)
+        def start_controllers():
+            for tag, name, ns, vnames in controllers:
+                argv = setup.controller_command(f"{label}_{tag}", name, ns, vnames)
+                p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{label}_{tag}.log"))
+                procs.append((f"{label}_{tag}", p, log))
+                groups[("controller", tag)] = [p.pid]
+
+        def start_vehicles():
+            for ns, j, dy in vehicles:
+                pfile = setup.vehicle_params(ns, j, dy)
+                for what, argv in setup.stack_commands(ns, pfile):
+                    tag = f"{label}_{ns.strip('/')}_{what}"
+                    p, log = start_process(argv, setup.env, os.path.join(setup.tmp, f"{tag}.log"))
+                    procs.append((tag, p, log))
+                    groups.setdefault(("stack", ns), []).append(p.pid)
+
+        # The controllers first (by default): with LOCALHOST discovery Fast DDS's participants after the first 32 on a
+        # host do not discover one another (benchmarks/discovery_limit.py), and a controller must see its vehicles.
+        if a.controllers_after > 0.0:
+            start_vehicles()
+            rec.spin(a.controllers_after)   # the vehicles' paths are latched by then; their simulators wait
+            start_controllers()
+        else:
+            start_controllers()
+            start_vehicles()
         deadline = time.monotonic() + a.startup_timeout
         waiting = [v[0] for v in vehicles]
         while waiting and time.monotonic() < deadline:   # each odom: its target's, its NDO's, the recorder's
@@ -782,6 +794,9 @@ def main(argv=None) -> int:
                     "source tree)")
     ap.add_argument("--startup-timeout", type=float, default=180.0, help="[s] for the processes to come up")
     ap.add_argument("--out", default="", help="a folder for fleet_flight.json")
+    ap.add_argument("--controllers-after", type=float, default=0.0, metavar="S",
+                    help="[s] start the vehicles first and the fleet controllers S s later (default 0: the controllers "
+                    "first; with more than 32 processes on a host they must come first, NODES.md)")
     ap.add_argument("--trace", action="store_true", help="also write every vehicle's poses and commands, as "
                     "recorded, to traces.npz in --out (keys <row>/<vehicle>/poses: stamp ns, x, y, yaw, received ns, "
                     "yaw rate; <row>/<vehicle>/commands: stamp ns, lateral acceleration, received ns)")

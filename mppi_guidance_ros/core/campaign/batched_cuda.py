@@ -351,12 +351,11 @@ class GridPool:
             return hit[0]
         vals = g.flat(np, np.float32)
         n = vals.size
-        if self.used + n > self.buffer.size:
-            big = self.cp.zeros(max(2 * self.buffer.size, self.used + n), dtype=self.cp.float32)
-            with self.stream:
+        with self.stream:   # (every allocation, fill and copy on the solver's stream: a non-blocking stream does not
+            if self.used + n > self.buffer.size:   # wait for the null stream, whose memset could land after the copy)
+                big = self.cp.zeros(max(2 * self.buffer.size, self.used + n), dtype=self.cp.float32)
                 big[:self.used] = self.buffer[:self.used]
-            self.buffer = big
-        with self.stream:
+                self.buffer = big
             self.buffer[self.used:self.used + n] = self.cp.asarray(vals)
         self._at[id(g.J)] = (self.used, n, g.J)
         self.used += n
@@ -371,8 +370,8 @@ class GridPool:
             return
         old, at = self.buffer, self._at
         self.compactions += 1
-        self.buffer, self.used, self._at = self.cp.zeros(max(1, self.used - dead), dtype=self.cp.float32), 0, {}
         with self.stream:
+            self.buffer, self.used, self._at = self.cp.zeros(max(1, self.used - dead), dtype=self.cp.float32), 0, {}
             for k, (o, n, J) in at.items():
                 if k in keep:
                     self.buffer[self.used:self.used + n] = old[o:o + n]
