@@ -251,7 +251,12 @@ class FleetRealtime:
         window = max(1.0, node.params["diagnostics_period"])
         recent = sum(1 for w in self._miss_walls if t - w <= window)
         if recent:
-            late = sorted({i for w, i in self._late_walls if t - w <= window})
+            late = set()
+            for w, i in reversed(self._late_walls):   # (newest first: stop at the window's start)
+                if t - w > window:
+                    break
+                late.add(i)
+            late = sorted(late)
             names = [self.fleet.vehicles[i].name for i in late]
             shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
             return DIAG_WARN, (f"deadline missed {recent}x in the last second (control_dt {node.config.control_dt} s)"
