@@ -7,8 +7,9 @@
 # benchmarks/device_wheels.sh) are installed into python3 first where rclpy does not import. Builds this tree with
 # colcon into a temporary workspace, then flies 4 vehicles on 1 fleet node and 32 vehicles on 1, 2 and 4 nodes with
 # single controllers for reference (benchmarks/fleet_flight.py --trace), and writes one .tgz per step (the JSON, the
-# traces, the output and the fleet nodes' logs) to OUTDIR. VEHICLES32_NODES (default 1,2,4) and STEP_S (default 300)
-# change the second step.
+# traces, the output and the fleet nodes' logs) to OUTDIR. VEHICLES32 (default 32), VEHICLES32_NODES (default 1,2,4)
+# and STEP_S (default 300) change the second step; DEVICE (default cuda) and FLEET_ARGS (more fleet_flight.py
+# options, e.g. the sizes) apply to both.
 set -uo pipefail
 cd "$(dirname "$(readlink -f "${BASH_SOURCE[0]}")")/.."
 OUTDIR="${1:-${OUT:-results/fleet_flight}}"
@@ -29,8 +30,8 @@ echo "built in $(( $(date +%s) - T0 )) s"
 step() {
   local name=$1 limit=$2; shift 2
   mkdir -p "$WORK/$name"
-  timeout "$limit" python3 benchmarks/fleet_flight.py --device cuda --install "$WORK/ws/install" --startup-timeout 60 \
-    --trace "$@" --out "$WORK/$name" > "$WORK/$name/out.txt" 2>&1
+  timeout "$limit" python3 benchmarks/fleet_flight.py --device "${DEVICE:-cuda}" --install "$WORK/ws/install" \
+    --startup-timeout 60 --trace "$@" ${FLEET_ARGS:-} --out "$WORK/$name" > "$WORK/$name/out.txt" 2>&1
   echo "$name: rc $? at $(( $(date +%s) - T0 )) s"
   grep -E '^\| [0-9]+ \| [0-9]+ \||a batch' "$WORK/$name/out.txt" | cut -c1-300
   local logs
@@ -39,4 +40,4 @@ step() {
   (cd "$WORK" && tar -czf "$OUTDIR/$name.tgz" "$name" machine.txt)
 }
 step fleet_4x1 100 --vehicles 4 --nodes 1
-step fleet_32 "${STEP_S:-300}" --vehicles 32 --nodes "${VEHICLES32_NODES:-1,2,4}" --singles
+step fleet_32 "${STEP_S:-300}" --vehicles "${VEHICLES32:-32}" --nodes "${VEHICLES32_NODES:-1,2,4}" --singles
