@@ -333,6 +333,28 @@ def test_gpu_fleet_commands_equal_single_vehicle_kernel_controllers(monkeypatch)
         np.testing.assert_allclose(got[nm], ref[nm], rtol=1e-5, atol=1e-5, err_msg=nm)
 
 
+def test_a_kernel_that_fails_to_build_at_start_moves_the_fleet_to_the_cpu_with_the_reason(monkeypatch):
+    """A CUDA fleet builds its kernel as it starts; where that raises (a device or compiler error) the fleet flies on
+    the CPU, as after a failed solve, and says why (the build stood in for by one that raises: no GPU here)."""
+    from mppi_guidance_ros.core.campaign import batched_cuda  # noqa: PLC0415
+
+    def broken(*a, **k):
+        raise RuntimeError("nvrtc: no compiler")
+
+    monkeypatch.setattr(batched_cuda, "prepare", broken)
+    names = _names(2)
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, fleet_max_wait=10.0, **BASE))
+        f = node.fleet
+        f.device = "cuda"   # (as resolved on a GPU machine)
+        f.prepare_device()
+        assert f.device == "cpu" and node.backend == "batched array" and "nvrtc: no compiler" in f.fallback_reason
+        level, msg, _ = f.health()
+        assert level >= 1 and "running on the CPU after a CUDA error" in msg
+        got = Driver(h, names).fly(6)   # and it flies
+        assert all(len(got[n]) >= 2 for n in names)
+
+
 @pytest.mark.skipif(not _cuda_ok(), reason="needs a usable CUDA device (cupy.cuda.is_available())")
 def test_a_cuda_fleet_builds_its_kernel_and_grid_sweep_before_any_path_comes(monkeypatch):
     """CuPy compiles a RawModule at its first use: a real-time fleet builds its batched kernel (the cost's terms)

@@ -60,9 +60,9 @@ from ..core.path import PathBatch
 from .conventions import LOCATE_TOL
 from .diagnostics import DIAG_OK
 from .fleet_health import FleetHealth
+from .fleet_sequences import FleetSequences
 from .fleet_inputs import InputDrain, drain_enabled
 from .fleet_jit import JitVehicles
-from .latency import shift_sequence
 from .fleet_realtime import FleetRealtime
 from .fleet_vehicle import Vehicle
 from .inputs import PENDING
@@ -70,7 +70,7 @@ from .inputs import PENDING
 GRIDS_ENV = "MPPI_FLEET_GRIDS"   # "worker": a real-time CUDA fleet's grids in a worker process per vehicle
 
 
-class FleetControl(FleetHealth):
+class FleetControl(FleetHealth, FleetSequences):
     """Fleet mode of an ``MppiControllerNode`` (see the module docstring). The node hands it its
     ``watchdog``, ``health`` and ``on_time_base_reset``."""
 
@@ -256,7 +256,11 @@ class FleetControl(FleetHealth):
         n, log = self.node, self.node.get_logger()
         log.info("preparing the batched kernel (a first start on this machine compiles it, later ones load it)")
         grids = bool(n.cost.cost_to_go) and self.cost_to_go_mode == "device"
-        took = prepare(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"], value_grids=grids)
+        try:
+            took = prepare(n.config, n.cost, n.params["airspeed"], n.params["look_ahead"], value_grids=grids)
+        except Exception as exc:  # noqa: BLE001 - as a failed solve: the fleet flies on the CPU
+            self._to_cpu(exc, " building its kernel")
+            return
         log.info(f"batched kernel{' and the grid sweep' if grids else ''} ready in {took:.2f} s")
 
     @property
@@ -431,17 +435,7 @@ class FleetControl(FleetHealth):
                 self._failing = True
                 self.node.get_logger().error(f"fleet MPPI failed ({why}); commanding zero")
                 return [0.0] * len(items)
-            self.fallback_reason = why
-            where = "".join(traceback.format_exception(exc)[-6:]).rstrip()   # the device call that raised
-            self.node.get_logger().error(f"fleet MPPI failed on cuda: {why}; switching to the CPU, cold start\n{where}")
-            self.device, self.node.device, self.node.backend = "cpu", "cpu", "batched array"
-            self.jit = False
-            self.solvers.clear()
-            if self._steps is not None:
-                self._steps.close()
-            self._shared = self._steps = None
-            for v in self.vehicles:
-                self.cold_start(v)
+            self._to_cpu(exc)
             try:
                 return self._solve_groups(items, publish)
             except Exception as exc2:  # noqa: BLE001
@@ -449,6 +443,20 @@ class FleetControl(FleetHealth):
                 self.node.get_logger().error(f"fleet MPPI failed on the CPU too ({type(exc2).__name__}: {exc2}); "
                                              "commanding zero")
                 return [0.0] * len(items)
+
+    def _to_cpu(self, exc, when: str = "") -> None:
+        """A device error: the fleet flies on on the CPU (the batched array engine), every vehicle from a cold start."""
+        why = self.fallback_reason = f"{type(exc).__name__}: {exc}"
+        where = "".join(traceback.format_exception(exc)[-6:]).rstrip()   # the device call that raised
+        self.node.get_logger().error(f"fleet MPPI failed on cuda{when}: {why}; switching to the CPU, cold start\n{where}")
+        self.device, self.node.device, self.node.backend = "cpu", "cpu", "batched array"
+        self.jit = False
+        self.solvers.clear()
+        if self._steps is not None:
+            self._steps.close()
+        self._shared = self._steps = None
+        for v in self.vehicles:
+            self.cold_start(v)
 
     def _solve_groups(self, items, publish: bool = True) -> list:
         self._sync_config()
@@ -495,50 +503,6 @@ class FleetControl(FleetHealth):
         for v, s, e, a in want_opt:
             self._publish_optimal(v, s, e, a)
         return out
-
-    def sequence_of(self, v: Vehicle):
-        """Vehicle ``v``'s warm-start sequence (NumPy, a copy)."""
-        if self.jit:
-            return self.jit_vehicles.mppi(v.index).sequence()
-        if self.device == "cpu":
-            return np.array(self._shared[0][v.index], dtype=float)
-        N = self.node.config.horizon
-        return np.asarray(self._shared[v.index * N:(v.index + 1) * N].get(), dtype=float)
-
-    def set_sequence_of(self, v: Vehicle, seq) -> None:
-        if self.jit:
-            self.jit_vehicles.mppi(v.index).set_sequence(seq)
-        elif self.device == "cpu":
-            self._shared[0][v.index] = seq
-        else:
-            N = self.node.config.horizon
-            import cupy as cp  # noqa: PLC0415
-
-            self._shared[v.index * N:(v.index + 1) * N] = cp.asarray(seq, dtype=self._shared.dtype)
-
-    def shift_sequences(self, shifts) -> None:
-        """Every vehicle's warm start of ``shifts`` ``[(vehicle, n)]`` ``n`` control ticks on (the first ``n`` values
-        dropped, the last repeated: ``latency.shift_sequence``), in one array operation on the batched solves'
-        sequences (on CUDA one gather on the device, no copy to the host)."""
-        shifts = [(v, int(n)) for v, n in shifts if n > 0]
-        if not shifts:
-            return
-        if self.jit or self._shared is None:
-            for v, n in shifts:
-                self.set_sequence_of(v, shift_sequence(self.sequence_of(v), n))
-            return
-        N = self.node.config.horizon
-        rows = np.array([v.index for v, _ in shifts])
-        cols = np.minimum(np.arange(N)[None, :] + np.array([n for _, n in shifts])[:, None], N - 1)
-        if self.device == "cpu":
-            U = self._shared[0]
-            U[rows] = U[rows[:, None], cols]
-        else:
-            import cupy as cp  # noqa: PLC0415
-
-            U = self._shared.reshape(-1, N)
-            r, c = cp.asarray(rows), cp.asarray(cols)
-            U[r] = U[r[:, None], c]
 
     def publish_optimal_later(self) -> None:
         """Real time, executor thread: the optimal paths of the worker's last batch."""
