@@ -21,8 +21,8 @@ The vehicles' other subscriptions (``path``, its latched and volatile twins, and
 :class:`~.inputs.GuidanceInputs` and :class:`~.mission_end.MissionEnd` each take) are drained too
 (:meth:`InputDrain.subscribe`, what :class:`~.fleet_vehicle.VehicleView` creates instead of an executor
 subscription): each wake-up of rclpy's SingleThreadedExecutor walks every subscription of the node, and four a
-vehicle made the fleet's 1-ms poll cost more than a core from some 30 vehicles on (2-core CPU: ~35 us a
-subscription a wake-up, ~0.3 ms with none; ``benchmarks/fleet_host.py``). :meth:`InputDrain.drain_events` takes
+vehicle made the fleet's 1-ms poll cost about a core from some 30 vehicles on (2-core CPU: ~23 us a subscription a
+wake-up, ~0.24 ms with none; ``benchmarks/executor_wake.py``). :meth:`InputDrain.drain_events` takes
 their messages (the real-time side's backstop, every 10 ms, in every lifecycle state) and calls the callbacks as
 the executor would have, through the node's lifecycle gate (a latched message that comes while inactive is held
 for the activation).
@@ -103,10 +103,7 @@ class InputDrain:
         try:
             for msg_type, topic, handler, parse, key in streams:
                 name = view.topic(topic)
-                check_is_valid_msg_type(msg_type)   # (imports its type support)
-                node_handle = view.handle
-                with node_handle:
-                    h = _rclpy.Subscription(node_handle, msg_type, name, qos.get_c_qos_profile())
+                h = _subscription(view, msg_type, name, qos)
                 group.append(_Stream(h, msg_type, parse, handler, view.counters, key, topic, qos,
                                      h.get_topic_name()))
         except BaseException:
@@ -119,11 +116,8 @@ class InputDrain:
         """A subscription of ``topic`` (resolved on ``node``'s handle: its namespace and remappings) whose messages
         :meth:`drain_events` gives ``callback`` (``raw``: the serialized bytes, else the message); the callback goes
         through the node's lifecycle gate as an executor subscription's does."""
-        check_is_valid_msg_type(msg_type)
         gated = node.gate_subscription(callback, qos_profile, topic)
-        with node.handle:
-            h = _rclpy.Subscription(node.handle, msg_type, topic, qos_profile.get_c_qos_profile())
-        sub = DrainedSubscription(h, msg_type, gated, raw, qos_profile)
+        sub = DrainedSubscription(_subscription(node, msg_type, topic, qos_profile), msg_type, gated, raw, qos_profile)
         self.events.append(sub)
         return sub
 
@@ -233,6 +227,13 @@ class InputDrain:
         for sub in self.events:
             sub.handle.destroy_when_not_in_use()
         self.groups, self.events = [], []
+
+
+def _subscription(node, msg_type, topic: str, qos):
+    """A subscription on ``node``'s handle (its namespace and remappings apply) that no executor waits on."""
+    check_is_valid_msg_type(msg_type)   # (imports its type support)
+    with node.handle:
+        return _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
 
 
 def _arrival(item) -> int:

@@ -256,8 +256,7 @@ class FleetRealtime:
                 if t - w > window:
                     break
                 late.add(i)
-            late = sorted(late)
-            names = [self.fleet.vehicles[i].name for i in late]
+            names = [self.fleet.vehicles[i].name for i in sorted(late)]
             shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
             return DIAG_WARN, (f"deadline missed {recent}x in the last second (control_dt {node.config.control_dt} s)"
                                + (f"; late commands to {shown}" if names else ""))
