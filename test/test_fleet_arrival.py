@@ -5,6 +5,7 @@ keeps the timer at ``control_dt``."""
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -120,14 +121,27 @@ def test_poses_that_come_while_the_worker_solves_are_solved_right_after_and_neve
     the newest pose its vehicle had when the batch started, and none is older than its vehicle's previous one."""
     with RosHarness() as h:
         r = Rig(h, solve_s=0.025)
+        rt = r.fleet.rt
+        inner_submit, starts = rt._submit, []   # who started each batch: the end of the one before (_done), or not
+
+        def submit(drain=True):
+            started = inner_submit(drain)
+            if started:
+                starts.append(sys._getframe(1).f_code.co_name)
+            return started
+
+        rt._submit = submit
         r.fly(2.0)
         h.spin_for(0.1)
         b = r.batches
         assert len(b) >= 40, len(b)            # ~25-ms batches in 2 s: a timer at 10 ms would start one as often
         solved = [iv for x in b for iv in x[2]]
         assert len(solved) == len(set(solved)), "a pose solved twice"
+        # the next starts at once: from the end of the one before, not from a later poll or timer ...
+        assert starts[5:].count("_done") >= 0.95 * len(starts[5:]), starts
+        # ... a few ms later (the executor's wake-up, the commands out; a 10-ms timer would make it 5 ms on average)
         gaps = sorted(b[k + 1][0] - b[k][1] for k in range(5, len(b) - 1))
-        assert gaps[len(gaps) // 2] < 0.004 and gaps[int(0.9 * len(gaps))] < 0.012, gaps   # the next starts at once
+        assert gaps[len(gaps) // 2] < 0.006 and gaps[int(0.9 * len(gaps))] < 0.012, gaps
         assert max(len(x[2]) for x in b) == 3   # every vehicle's pose came during the last solve
         for i, n in enumerate(NAMES):
             stamps = [s for s, _ in r.cmds[n]]
