@@ -14,7 +14,7 @@ from .diagnostics import Counters
 from .input_checks import StampGate
 from .inputs import PENDING, GuidanceInputs
 from .mission_end import MissionEnd
-from .outputs import SetpointOutputs
+from .outputs import SetpointOutputs, plan_message
 from .path_input import PathInput
 from .realtime import RealtimeControl
 from .stats import RollingStats
@@ -148,20 +148,7 @@ class Vehicle:
 
     def publish_optimal(self, ns: int, traj) -> None:
         """The plan of the pose of stamp ``ns``, ``traj`` ``(n, 3)`` (x, y, yaw), on ``<vehicle>/<node>/optimal_path``."""
-        from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
-
-        from .conversions import set_stamp, yaw_to_quaternion  # noqa: PLC0415
-
-        msg = PathMsg()
-        set_stamp(msg.header.stamp, ns)
-        msg.header.frame_id = self.fleet.node.params["map_frame"]
-        for x, y, psi in traj:
-            ps = PoseStamped()
-            ps.header = msg.header
-            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
-            ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
-            msg.poses.append(ps)
-        self.opt_pub.publish(msg)
+        self.opt_pub.publish(plan_message(ns, self.fleet.node.params["map_frame"], traj))
 
     def _last_waypoint(self):
         return None if self.path is None else self.path.waypoints[-1]

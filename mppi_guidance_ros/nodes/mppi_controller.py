@@ -26,7 +26,7 @@ import math
 import threading
 
 import numpy as np
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point
 from nav_msgs.msg import Path as PathMsg
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -40,11 +40,11 @@ from ..core.mppi import MPPI, MPPIConfig, missing_features, prepare_backend, res
 from ..core.path import TargetTracker
 from .base import GuidanceNode, main_for
 from .conventions import BASE_FRAME, LOCATE_TOL, MAP_FRAME
-from .conversions import set_stamp, yaw_to_quaternion
+from .conversions import set_stamp
 from .diagnostics import DIAG_ERROR, DIAG_WARN
 from .inputs import GuidanceInputs
 from .mission_end import MissionEnd, mission_end_specs
-from .outputs import SetpointOutputs, setpoint_specs
+from .outputs import SetpointOutputs, plan_message, setpoint_specs
 from .path_input import PathInput
 from .params import ParameterSet, ParamSpec, frame_spec, timeout_specs
 from .stall import StallMonitor, stall_specs
@@ -397,17 +397,7 @@ class MppiControllerNode(GuidanceNode):
 
     # ---------------------------------------------------------------- outputs
     def _publish_optimal(self, ns: int, res) -> None:
-        msg = PathMsg()
-        set_stamp(msg.header.stamp, ns)
-        msg.header.frame_id = self.params["map_frame"]
-        for x, y, psi in res.optimal_trajectory:
-            ps = PoseStamped()
-            ps.header = msg.header
-            ps.pose.position.x = float(x)
-            ps.pose.position.y = float(y)
-            ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
-            msg.poses.append(ps)
-        self.opt_pub.publish(msg)
+        self.opt_pub.publish(plan_message(ns, self.params["map_frame"], res.optimal_trajectory))
 
     def _publish_candidates(self, ns: int) -> None:
         """``candidates_count`` of the K rollouts MPPI weighted in its last iteration (evenly

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 
-from .conversions import set_stamp
+from .conversions import set_stamp, yaw_to_quaternion
 
 GRAVITY = 9.80665  # [m/s^2] standard gravity
 
@@ -106,3 +106,21 @@ class SetpointOutputs:
             return accel
 
         return on_inputs_with_setpoints
+
+
+def plan_message(ns: int, frame: str, traj):
+    """nav_msgs/Path of a plan ``traj`` ``(n, 3)`` (x, y, yaw) predicted from the pose of stamp ``ns``: the
+    ``optimal_path`` a controller publishes."""
+    from geometry_msgs.msg import PoseStamped  # noqa: PLC0415
+    from nav_msgs.msg import Path as PathMsg  # noqa: PLC0415
+
+    msg = PathMsg()
+    set_stamp(msg.header.stamp, ns)
+    msg.header.frame_id = frame
+    for x, y, psi in traj:
+        ps = PoseStamped()
+        ps.header = msg.header
+        ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+        ps.pose.orientation.z, ps.pose.orientation.w = yaw_to_quaternion(float(psi))
+        msg.poses.append(ps)
+    return msg
