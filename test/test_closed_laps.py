@@ -99,18 +99,37 @@ def test_the_window_after_a_hairpin_starts_at_its_vertex_once_the_target_is_with
 
 def test_a_target_stalled_just_past_a_hairpin_gets_the_grid_of_the_leg_after_it():
     """The target approaches at 10 m/s and stops 8 m past the vertex, short of the 2 R_la at which a window would
-    start past it: the grid of the second leg is requested before the vertex and handed out the delay later, and
-    the gap between the first leg's last grid and it is shorter than the delay."""
+    start past it: it flies on the grid of the second leg."""
     p = ValueProvider(SMALL, V, A, R_LA)
     t, terms = 0.0, []
     for arc in [*np.arange(0.0, 48.0, 1.0), *([48.0] * 30)]:
         terms.append(p.update(HAIRPIN.waypoints, (0.0, 0.0), t, float(arc)))
         t += 0.1
     g = terms[-1]
-    assert g is p.grid and g.window.start == pytest.approx(40.0, abs=0.5) and g.window.final
-    first = next(i for i, x in enumerate(terms) if x is not PEAK_ONLY and x.window.start > 39.0)
-    assert first <= 31 + 10   # requested with the target 9 m before the vertex, handed out 1 s later
-    assert sum(x is PEAK_ONLY for x in terms[20:]) <= 10   # the gap between the two grids: less than the delay
+    assert g is p.grid and g.window.start == pytest.approx(40.0, abs=0.5) and g.window.final and p.next is None
+
+
+def test_the_grid_of_the_leg_after_a_hairpin_is_computed_at_once_and_takes_over_2_r_la_before_the_vertex():
+    """The first leg's window ends at the vertex (a turn): the window after it starts there whatever the target
+    does, so its grid is requested as soon as the first one is in (one delay after the start) and held until the
+    target is 2 R_la before the vertex. Only the path's first grid is awaited on the peak alone; before, the second
+    leg's grid was asked for only once the target was 2 R_la before the vertex, and the hairpin was flown on the
+    peak alone for the delay (1 s here, the lockstep runner's; a GPU fleet's grid takes about as long)."""
+    p = ValueProvider(SMALL, V, A, R_LA)
+    terms, held = [], []
+    for i, arc in enumerate(np.arange(0.0, 60.0, 0.5)):   # 5 m/s: the first grid at 5 m, the next at 10, the vertex at 40
+        terms.append(p.update(HAIRPIN.waypoints, (0.0, 0.0), 0.1 * i, float(arc)))
+        held.append(p.next)
+    first = terms[10]
+    assert all(x is PEAK_ONLY for x in terms[:10]) and first is not PEAK_ONLY
+    assert first.window.turn and first.window.handover == pytest.approx(first.window.end - 2 * R_LA)
+    assert first.window.end == pytest.approx(40.0, abs=0.5)
+    nxt = held[20]
+    assert nxt is not None and nxt.window.start == pytest.approx(40.0, abs=0.5) and nxt.window.final
+    assert p.requests == 2 and all(x is not PEAK_ONLY for x in terms[10:])   # no step on the peak alone
+    switch = next(i for i, x in enumerate(terms) if x is nxt)
+    assert 0.5 * switch == pytest.approx(first.window.handover, abs=0.5)   # the arc at which it took over
+    assert all(x is first for x in terms[10:switch]) and all(x is nxt for x in terms[switch:])
 
 
 @pytest.mark.parametrize("spacing, end", [(10.0, 84.0), (15.0, 98.0), (30.0, REACH)])

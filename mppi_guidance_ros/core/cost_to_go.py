@@ -59,7 +59,10 @@ its policy turn the vehicle back along the first leg, again and again). A path a
 The provider asks for the next window's grid once the target is past the middle of the current one,
 and the current one prices the rollouts until the target is three quarters of the way along it
 (further on, the rollouts end beyond its exit, where its value points back to the exit); then the
-term prices the peak alone until the next grid arrives.
+term prices the peak alone until the next grid arrives. A window that ends where the path comes back
+(a hairpin's vertex, an out-and-back's turn) is followed by one from that point on whatever the
+target does: the provider asks for its grid as soon as the window's own is in and hands it over
+``2 R_la`` before the turn, so that the turn is flown on a grid, not on the peak alone.
 """
 
 from __future__ import annotations

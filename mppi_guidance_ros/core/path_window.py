@@ -23,6 +23,10 @@ one that never comes back to itself:
   is a cheaper way than the path (the charge of a ``reach`` of 100 m is 4 m at the shipped 0.04);
 * its exit set is the look-ahead circle of its end point, as the final waypoint's is for the whole path.
 
+A window that ends where the path comes back (before the path's end) is a *turn* window: the one after it
+(:func:`next_window`) does not depend on where the target is, and takes over at the turn window's ``handover``,
+``2 R_la`` before its end (:class:`PathWindow`; the provider computes its grid as soon as the turn window's is in).
+
 A path at most ``reach`` long that does not come back to itself is its own window, whatever the target's
 position: its grid is the whole path's. The windows of a lap, an out-and-back or a lawnmower survey whose
 legs are closer than about ``2 R_la`` end before the path passes the vehicle's part again, and a long path
@@ -43,28 +47,45 @@ _EDGE = 1e-3        # [m] a waypoint this close to a window's end is that end (n
 class PathWindow:
     """A window of a path: its ``waypoints`` (K, 2), the arcs ``start`` and ``end`` [m] along the path it
     covers, whether it ends at the path's end (``final``: its exit is the mission's) and whether it is the
-    whole path (``whole``: ``waypoints`` is the path's own array)."""
+    whole path (``whole``: ``waypoints`` is the path's own array). ``handover`` [m]: for a window that ends
+    where the path comes back to itself (before the path's end), the target's arc from which the window after
+    it prices the rollouts (``2 R_la`` before this one's end, where :func:`path_window` starts the next window
+    at that end); ``inf`` for the others, whose next window is the one at the target once it is due."""
 
     waypoints: np.ndarray
     start: float
     end: float
     final: bool
     whole: bool
+    handover: float = float("inf")
 
     @property
     def length(self) -> float:
         return self.end - self.start
 
+    @property
+    def turn(self) -> bool:
+        """Whether the window ends where the path comes back to itself (a hairpin's vertex, an out-and-back's
+        turn, a survey's next leg), before the path's end: the window after it does not depend on where the
+        target is, so it is computed at once (:func:`next_window`)."""
+        return self.handover != float("inf")
+
     def due(self, arc: float) -> bool:
         """Whether the next window should be computed with the target at ``arc``: past the middle of a
-        window that ends before the path's end."""
-        return not self.final and arc >= self.start + 0.5 * self.length
+        window that ends before the path's end; at once where the window ends at a turn."""
+        return not self.final and (self.turn or arc >= self.start + 0.5 * self.length)
 
     def covers(self, arc: float) -> bool:
         """Whether the window's grid still prices the rollouts with the target at ``arc``: a window that ends
         before the path's end does up to three quarters of its length (beyond, the rollouts' ends reach past
-        its exit, where its value points back to it)."""
-        return self.final or arc <= self.start + 0.75 * self.length
+        its exit, where its value points back to it), one that ends at a turn also up to its ``handover``."""
+        return self.final or arc <= self.cover
+
+    @property
+    def cover(self) -> float:
+        """The arc [m] up to which a window that ends before the path's end prices the rollouts (:meth:`covers`)."""
+        three_quarters = self.start + 0.75 * self.length
+        return max(three_quarters, min(self.handover, self.end)) if self.turn else three_quarters
 
 
 def _points(path, a: float, b: float, step: float):
@@ -102,13 +123,26 @@ def path_window(path, arc: float, reach: float, look_ahead: float, distance_weig
         b = min(a + reach, total)
         u, s = come_back(path, a, b, look_ahead, distance_weight, step)
         if u is None:
+            turn = False
             break
         before = s[s < u]
         b = float(before[-1]) if before.size > 1 else float(s[min(1, s.size - 1)])   # at least one step
-        if b >= total - _EDGE or arc < b - 2.0 * look_ahead:
+        turn = b < total - _EDGE
+        if not turn or arc < b - 2.0 * look_ahead:
             break
         a = b   # the target is within 2 R_la of where the path comes back: the window after that point
-    return PathWindow(_waypoints(path, a, b), a, b, b >= total - _EDGE, False)
+    final = b >= total - _EDGE
+    return PathWindow(_waypoints(path, a, b), a, b, final, False,
+                      b - 2.0 * look_ahead if turn and not final else float("inf"))
+
+
+def next_window(path, window: PathWindow, reach: float, look_ahead: float, distance_weight: float,
+                step: float = STEP) -> PathWindow:
+    """The window after ``window``, one that ends at a turn (:attr:`PathWindow.turn`): :func:`path_window` with the
+    target at its end (a window from that end on where it is a hairpin's vertex or an out-and-back's turn; from
+    ``2 R_la`` before it where a survey's legs run alongside). It prices the rollouts from ``window.handover`` on,
+    and is computed as soon as ``window`` is: a window at a turn is often shorter than a grid's compute delay."""
+    return path_window(path, window.end, reach, look_ahead, distance_weight, step)
 
 
 _WHOLE = {}        # (waypoints, look_ahead, distance_weight, step) -> whether the whole path never comes back

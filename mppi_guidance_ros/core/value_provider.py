@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .cost_to_go import PEAK_ONLY, CostToGoSettings, _solve_job
-from .path_window import path_window
+from .path_window import next_window, path_window
 from .stall_policy import ProgressLog, StallPolicy
 from .validation import ConfigError
 from .value_worker import SupervisedWorker, WorkerLimits
@@ -36,7 +36,11 @@ class ValueProvider:
     A grid covers a window of the path ahead of the virtual target (module docstring, "What a grid
     covers"): the next window's grid is requested when the target is past the middle of the current one
     (one that ends before the path's end), and a new wind estimate's grid is of the current window while
-    the target is before its middle. A grid is also requested when the path differs from the grid's, or
+    the target is before its middle. Where the window ends at a turn (:attr:`PathWindow.turn`: a hairpin's
+    vertex, an out-and-back's turn), the window after it does not depend on the target: its grid is requested
+    as soon as the window's own is in, held in :attr:`next`, and takes over once the target reaches the window's
+    ``handover`` (a hairpin is flown on the grid of the leg after it, not on the peak alone while that grid is
+    computed). A grid is also requested when the path differs from the grid's, or
     the wind estimate is more than ``wind_tolerance`` from the grid's wind *and* has held within
     ``wind_tolerance / 2`` for ``settle`` seconds (an observer converging from zero is not asked for a
     grid of every value it passes) or has been off for ``4 settle`` seconds (a gusty estimate that never
@@ -71,6 +75,9 @@ class ValueProvider:
         self.limits = limits
         self._solve = solve or _solve_job
         self.grid = None          # the last grid computed
+        self.next = None          # the grid of the window after the grid's turn, until the target reaches it
+        self._next_failed = None  # the window whose next window's grid was refused (not asked for again)
+        self._pending_next = False   # whether the pending request is of the window after the grid's turn
         self.term = None          # what the last update handed out: the grid, PEAK_ONLY or None
         self.off_reason = None    # why that was None: "refused" (this path's grid) or "suspended"
         self.error = None         # why the last request failed (a ConfigError's text), if it did
@@ -125,6 +132,7 @@ class ValueProvider:
                 except ConfigError as exc:   # the job's, or how the worker failed: keep flying without the term
                     g = exc
                 self._install(g, wp, w, win)
+        self._hand_over(waypoints, arc)
         st = self.settings
         if self._anchor is None or math.hypot(wind[0] - self._anchor[0][0],
                                               wind[1] - self._anchor[0][1]) > 0.5 * st.wind_tolerance:
@@ -164,22 +172,39 @@ class ValueProvider:
         return term
 
     def _due(self, waypoints, arc) -> bool:
-        """Whether the target at ``arc`` is past the middle of this path's grid's window (one that ends before
-        the path's end): the next window's grid is due."""
+        """Whether the next window's grid is due: the target at ``arc`` past the middle of this path's grid's
+        window (one that ends before the path's end), or the window ends at a turn and the grid of the one after
+        it is neither held nor refused."""
         g = self.grid
-        return (arc is not None and g is not None and g.window is not None and _same_path(g.path, waypoints)
-                and g.window.due(float(arc)))
+        if not (arc is not None and g is not None and g.window is not None and _same_path(g.path, waypoints)
+                and g.window.due(float(arc))):
+            return False
+        return not g.window.turn or (self.next is None and self._next_failed is not g.window)
+
+    def _hand_over(self, waypoints, arc) -> None:
+        """The held :attr:`next` grid becomes the grid once the target reaches the turn's handover (dropped where the
+        path changed)."""
+        nx, g = self.next, self.grid
+        if nx is None:
+            return
+        if g is None or not _same_path(nx.path, waypoints) or not _same_path(g.path, waypoints):
+            self.next = None
+        elif arc is not None and float(arc) >= g.window.handover:
+            self.grid, self.next = nx, None
 
     def _window(self, waypoints, arc):
         """The window of a request: the current grid's while the target is before its middle (a new wind estimate),
-        else the window at the target (:func:`~mppi_guidance_ros.core.path_window.path_window`)."""
+        the one after its turn where it ends at one (:func:`~mppi_guidance_ros.core.path_window.next_window`), else
+        the window at the target (:func:`~mppi_guidance_ros.core.path_window.path_window`)."""
         from .path import Path  # noqa: PLC0415
 
         g = self.grid
-        if (g is not None and g.window is not None and _same_path(g.path, waypoints)
-                and not self._due(waypoints, arc)):
-            return g.window
         st = self.settings
+        if g is not None and g.window is not None and _same_path(g.path, waypoints):
+            if not self._due(waypoints, arc):
+                return g.window
+            if g.window.turn:
+                return next_window(Path(waypoints), g.window, st.reach, self.look_ahead, st.distance_weight)
         return path_window(Path(waypoints), 0.0 if arc is None else float(arc), st.reach, self.look_ahead,
                            st.distance_weight)
 
@@ -208,6 +233,9 @@ class ValueProvider:
     def _request(self, waypoints, wind, now, arc=None):
         self.requests += 1
         win = self._window(waypoints, arc)
+        g = self.grid
+        self._pending_next = (g is not None and g.window is not None and g.window.turn and win is not g.window
+                              and _same_path(g.path, waypoints))
         if self.mode == "lockstep":
             try:
                 g = self._solve(win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
@@ -230,6 +258,19 @@ class ValueProvider:
                 g = g.result()
             except ConfigError as exc:
                 g = exc
+        if self._pending_next:   # the window after the grid's turn: held until the target reaches the handover
+            self._pending_next = False
+            cur = self.grid
+            if cur is None or not _same_path(cur.path, wp):
+                pass     # the path changed meanwhile: the window is of no use
+            elif isinstance(g, ConfigError):
+                self._next_failed = cur.window
+            else:
+                g.path, g.window = wp, win
+                self.next = g
+                self.seconds.append(g.seconds)
+                self.iterations.append(g.iterations)
+            return
         if isinstance(g, ConfigError):
             self.error = (str(g), (wp, w))
             self.grid = None
@@ -283,6 +324,7 @@ class ValueProvider:
             self._worker.close()
             self._worker = None
             self._pending = None
+            self._pending_next = False
 
 
 class ProviderBatch:
@@ -329,6 +371,7 @@ class ProviderBatch:
         self.off_since = np.zeros(n)
         self.due = np.full(n, np.inf)            # the arc from which the next window is due
         self.cover = np.full(n, np.inf)          # the arc up to which the window is usable
+        self.promote = np.full(n, np.inf)        # the arc from which the held next window's grid takes over
         self.ours = np.zeros(n, dtype=bool)
         self.usable = np.zeros(n, dtype=bool)
         self.stall = np.zeros(n, dtype=np.int8)  # 0 not fed; 1 fed, recording; 2 suspended until ``until``
@@ -378,9 +421,13 @@ class ProviderBatch:
                 kind, off = (2, float(p._off_since)) if current is not None else (3, float(p._off_since))
                 ref = current[1] if current is not None else ref
         win = g.window if ours else None
-        due = cover = math.inf
+        due = cover = promote = math.inf
         if win is not None and not win.final:
-            due, cover = win.start + 0.5 * win.length, win.start + 0.75 * win.length
+            due = win.start + 0.5 * win.length
+            if win.turn:   # (ValueProvider._due: the next window at once, until its grid is held or refused)
+                due = math.inf if p.next is not None or p._next_failed is win else -math.inf
+                promote = win.handover if p.next is not None else math.inf
+            cover = win.cover
         stall = 0
         if p.off_reason != "refused" and self.rate > 0:
             stall = 1 if st.suspended_until is None else 2
@@ -391,7 +438,7 @@ class ProviderBatch:
         self.anchor[f] = p._anchor[0] if p._anchor is not None else (math.nan, math.nan)
         self.anchor_t[f] = p._anchor[1] if p._anchor is not None else math.nan
         self.kind[f], self.ref[f], self.off_since[f] = kind, ref, off
-        self.due[f], self.cover[f] = due, cover
+        self.due[f], self.cover[f], self.promote[f] = due, cover, promote
         self.ours[f], self.usable[f] = ours, p._usable
         self.stall[f], self.until[f] = stall, (st.suspended_until if stall == 2 else 0.0)
 
@@ -411,6 +458,7 @@ class ProviderBatch:
             (now - self.anchor_t[rows] < self.settle) & (now - self.off_since[rows] < self.settle4)
         v &= (kind == 0) | fresh | waiting
         v &= (self.ours[rows] & (arc <= self.cover[rows])) == self.usable[rows]
+        v &= arc < self.promote[rows]
         sk = self.stall[rows]
         v &= (sk != 2) | (now < self.until[rows])
         rec = np.flatnonzero(v & (sk == 1))
