@@ -231,3 +231,46 @@ def test_the_benchmark_flies_the_shipped_cost():
     assert cl.SHIPPED_COST == {"cost": "robust"}
     assert cl.CONTROLLERS["mppi_ctg0"]["mppi"] == {"cost": {"cost": "robust", "cost_to_go": 0.0}}
     assert cl.CONTROLLERS["mppi"]["mppi"] == {"cost": {"cost": "robust"}}   # and with it the sampling settings
+
+
+def test_a_window_before_the_paths_end_exits_at_a_small_circle_about_its_end():
+    """The look-ahead circle is the mission's exit (the completion rule); a window that ends before the path's end
+    exits at a circle of 0.3 R_la about its end, at least a cell (a circle smaller than a cell may hold no point of
+    the grid)."""
+    from mppi_guidance_ros.core.path_window import exit_radius   # noqa: PLC0415
+
+    w = window(Path([[0, 0], [20, 0], [20, 6.7], [0, 6.7]]), 1.0)
+    assert w.turn and not w.final
+    assert exit_radius(w, R_LA, 0.5) == pytest.approx(0.3 * R_LA)
+    assert exit_radius(w, R_LA, 2.0) == 2.0 and exit_radius(w, R_LA, 8.0) == R_LA
+    last = window(Path([[0, 0], [40, 0]]), 1.0)
+    assert last.final and exit_radius(last, R_LA, 0.5) == R_LA
+
+
+def _fly_mission(flight: int):
+    """A flight of the shipped missions campaign (the fast preset, 200 missions) alone, with its detectors."""
+    from mppi_guidance_ros.core.campaign.perflight import fly_case   # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.replay import case_of_flight   # noqa: PLC0415
+    from mppi_guidance_ros.core.campaign.spec import load_campaign   # noqa: PLC0415
+
+    spec = load_campaign("missions", preset="fast", flights=200)
+    case = case_of_flight(spec, flight)
+    return case, fly_case(case, "auto", spec.detectors)
+
+
+def test_an_out_and_back_with_a_close_return_leg_is_flown_round_its_turn_not_back_along_its_first_leg(monkeypatch):
+    """Mission 40: 19.5 m out, 6.7 m across, 19.5 m back, a 3.5 m/s wind across the first leg. The first window ends
+    10 m into the return leg; with the look-ahead circle about that end as its exit, the circle reached to 1.7 m
+    from the first leg, and the value flew back along the first leg and stepped into it: the shipped MPPI turned
+    round before the turn (fast preset: a loop and 4.1 m; the node's sizes: it turned round and stalled, 12 s). With
+    the small exit it flies round the turn (2.1 m, no detector fired)."""
+    from mppi_guidance_ros.core import path_window as pw   # noqa: PLC0415
+
+    case, row = _fly_mission(40)
+    assert case.run.name == "mppi_shipped" and case.scenario.path.total_length == pytest.approx(45.8, abs=0.1)
+    assert row["completed"] and row["loops"] == 0 and not row["turned_around"] and not row["stalled"]
+    assert row["time_to_complete"] < 6.0 and row["max_tracking_error"] < 3.0
+    monkeypatch.setattr(pw, "INNER_EXIT", 1.0)   # the look-ahead circle about every window's end
+    _, wide = _fly_mission(40)
+    assert wide["loops"] >= 1 or wide["turned_around"] or wide["stalled"]
+    assert wide["max_tracking_error"] > row["max_tracking_error"] + 1.0

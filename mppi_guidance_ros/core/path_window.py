@@ -21,7 +21,8 @@ one that never comes back to itself:
   across the gap flies about ``c / 2`` from the path and needs to reach only the exit's look-ahead circle,
   while the value charges ``epsilon`` (``distance_weight``) per metre of the way round, so a gap this narrow
   is a cheaper way than the path (the charge of a ``reach`` of 100 m is 4 m at the shipped 0.04);
-* its exit set is the look-ahead circle of its end point, as the final waypoint's is for the whole path.
+* its exit set is a circle about its end point: the look-ahead circle where that is the path's end (the mission's
+  completion rule), a smaller one (:func:`exit_radius`) before it.
 
 A window that ends where the path comes back (before the path's end) is a *turn* window: the one after it
 (:func:`next_window`) does not depend on where the target is, and takes over at the turn window's ``handover``,
@@ -134,6 +135,20 @@ def path_window(path, arc: float, reach: float, look_ahead: float, distance_weig
     final = b >= total - _EDGE
     return PathWindow(_waypoints(path, a, b), a, b, final, False,
                       b - 2.0 * look_ahead if turn and not final else float("inf"))
+
+
+INNER_EXIT = 0.3    # the exit radius of a window that ends before the path's end, in look-ahead distances
+
+
+def exit_radius(window: PathWindow, look_ahead: float, cell: float) -> float:
+    """The radius [m] of ``window``'s exit set about its end point: the look-ahead (the mission's completion rule)
+    where it ends at the path's end; :data:`INNER_EXIT` look-aheads where it ends before it, at least the grid's
+    ``cell`` (a smaller circle may hold none of the grid's points, and no flight would reach it). A window's end is an
+    arbitrary point of the path, and a look-ahead circle about it reaches across to any part of the window that
+    runs within ``R_la`` of it (an out-and-back's first leg beside its return leg): the value would fly back along
+    that part and step into the circle, a short cut that the target, waiting at the turn, never takes."""
+    return float(look_ahead) if window.final else min(float(look_ahead), max(INNER_EXIT * float(look_ahead),
+                                                                              float(cell)))
 
 
 def next_window(path, window: PathWindow, reach: float, look_ahead: float, distance_weight: float,

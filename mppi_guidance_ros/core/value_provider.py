@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .cost_to_go import PEAK_ONLY, CostToGoSettings, _solve_job
-from .path_window import next_window, path_window
+from .path_window import exit_radius, next_window, path_window
 from .stall_policy import ProgressLog, StallPolicy
 from .validation import ConfigError
 from .value_worker import SupervisedWorker, WorkerLimits
@@ -238,7 +238,8 @@ class ValueProvider:
                               and _same_path(g.path, waypoints))
         if self.mode == "lockstep":
             try:
-                g = self._solve(win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead, self.settings)
+                g = self._solve(win.waypoints, wind, self.airspeed, self.a_max,
+                                exit_radius(win, self.look_ahead, self.settings.cell), self.settings)
             except ConfigError as exc:
                 g = exc
             self._pending = ((now + self.settings.delay, g), waypoints, wind, win)
@@ -247,7 +248,8 @@ class ValueProvider:
             return
         if self._worker is None:
             self._start_worker()
-        self._worker.submit(_solve_job, win.waypoints, wind, self.airspeed, self.a_max, self.look_ahead,
+        self._worker.submit(_solve_job, win.waypoints, wind, self.airspeed, self.a_max,
+                            exit_radius(win, self.look_ahead, self.settings.cell),
                             self.settings)
         self._pending = (self._worker, waypoints, wind, win)
 
