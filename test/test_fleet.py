@@ -333,6 +333,28 @@ def test_gpu_fleet_commands_equal_single_vehicle_kernel_controllers(monkeypatch)
         np.testing.assert_allclose(got[nm], ref[nm], rtol=1e-5, atol=1e-5, err_msg=nm)
 
 
+@pytest.mark.parametrize("managed", [False, True])
+def test_a_fleet_node_prepares_its_device_as_it_is_made_or_configured(monkeypatch, managed):
+    """The fleet's device is prepared once: as an unmanaged node is made, at a managed node's configure (the CUDA
+    build itself: the GPU test below). Before, a fleet node returned before the step was registered, and a CUDA
+    fleet compiled its kernel at its first batch, with the vehicles flying."""
+    from mppi_guidance_ros.nodes import fleet as fleet_mod  # noqa: PLC0415
+
+    calls = []
+    monkeypatch.setattr(fleet_mod.FleetControl, "prepare_device", lambda self: calls.append(self))
+    names = _names(2)
+    with RosHarness() as h:
+        node = h.add(MppiControllerNode, parameter_overrides=params(vehicles=names, lifecycle=managed, **BASE))
+        assert node.managed == managed
+        if managed:
+            assert calls == [] and node.lifecycle_state == "unconfigured"
+            from lifecycle_msgs.msg import Transition  # noqa: PLC0415
+            from test_lifecycle import Manager  # noqa: PLC0415
+
+            assert Manager(h, node).transition(Transition.TRANSITION_CONFIGURE)
+        assert calls == [node.fleet]
+
+
 def test_a_kernel_that_fails_to_build_at_start_moves_the_fleet_to_the_cpu_with_the_reason(monkeypatch):
     """A CUDA fleet builds its kernel as it starts; where that raises (a device or compiler error) the fleet flies on
     the CPU, as after a failed solve, and says why (the build stood in for by one that raises: no GPU here)."""

@@ -247,8 +247,9 @@ class FleetControl(FleetHealth, FleetSequences):
         return s
 
     def prepare_device(self) -> None:
-        """CUDA: build the batched kernel of the node's cost (and the GPU grid thread's sweep) before any vehicle's
-        inputs are subscribed to (a first start compiles them: a flying fleet would wait for its first commands)."""
+        """CUDA: build the batched kernel of the node's cost (and the GPU grid thread's sweep) at configure (unmanaged:
+        as the node is made), before any vehicle's input is read (a first start compiles them: a flying fleet would
+        wait for its first commands)."""
         if self.device != "cuda" or self.jit:
             return
         from ..core.campaign.batched_cuda import prepare  # noqa: PLC0415

@@ -162,8 +162,9 @@ class MppiControllerNode(GuidanceNode):
         self.warn_unknown_parameters()
         self._warn_unread_cost_parameters()
         self.fleet = FleetControl(self, vehicles) if vehicles else None
-        if self.fleet is not None:
-            return  # nodes/fleet.py serves every vehicle: one batched solve per control tick
+        if self.fleet is not None:   # nodes/fleet.py serves every vehicle: one batched solve per control tick
+            self.when_configured(self.fleet.prepare_device)   # (CUDA: its batched kernel; the CPU jit: built with it)
+            return
         p = self.params
 
         def note(msg):
@@ -193,10 +194,7 @@ class MppiControllerNode(GuidanceNode):
 
     def _prepare_backends(self) -> None:
         """Compile the solver's backend, and on CUDA the CPU jit too where the kernel would not fly the settings (a
-        CUDA fleet: its batched kernel)."""
-        if self.fleet is not None:   # (its per-vehicle CPU jit is compiled as the fleet is made)
-            self.fleet.prepare_device()
-            return
+        fleet: :meth:`~.fleet.FleetControl.prepare_device`)."""
         self.compile_backend(self.backend)
         if self.backend == "kernel" and self.params["backend"] == "auto" and (
                 settings.refused_values(self.config, "kernel") or missing_features(self.cost, "kernel")):
