@@ -220,3 +220,27 @@ def test_closing_a_stopped_worker_does_not_wait_for_it():
     t0 = time.monotonic()
     g.close()
     assert time.monotonic() - t0 < 2.0 and g.process.returncode is not None
+
+
+def test_in_worker_mode_the_window_after_a_hairpin_is_computed_while_the_first_is_flown():
+    """The node's worker: once the first leg's grid (its window ends at the vertex) is in, the second leg's is
+    computed while the target is still far from the vertex, held, and handed over 2 R_la before it."""
+    hairpin = np.array([[0.0, 0.0], [40.0, 0.0], [0.0, 12.0]])
+    p = ValueProvider(SMALL, V, A, R_LA, mode="worker")
+    try:
+        t, arc, first = 0.0, 0.0, None
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 20.0 and p.next is None:
+            g = p.update(hairpin, WIND, t, arc)
+            if first is None and isinstance(g, ValueGrid):
+                first = g
+            t += 0.02
+            time.sleep(0.02)
+        assert first is not None and first.window.turn and p.grid is first, p.status()
+        assert p.next is not None and p.next.window.start == pytest.approx(40.0, abs=0.5)
+        handover = first.window.handover
+        assert p.update(hairpin, WIND, t, handover - 0.5) is first
+        assert p.update(hairpin, WIND, t + 0.02, handover + 0.1) is not first
+        assert p.grid.window.start == pytest.approx(40.0, abs=0.5) and p.next is None
+    finally:
+        p.close()
