@@ -86,7 +86,7 @@ class PathWindow:
     def cover(self) -> float:
         """The arc [m] up to which a window that ends before the path's end prices the rollouts (:meth:`covers`)."""
         three_quarters = self.start + 0.75 * self.length
-        return max(three_quarters, min(self.handover, self.end)) if self.turn else three_quarters
+        return max(three_quarters, self.handover) if self.turn else three_quarters
 
 
 def _points(path, a: float, b: float, step: float):
@@ -147,8 +147,9 @@ def exit_radius(window: PathWindow, look_ahead: float, cell: float) -> float:
     arbitrary point of the path, and a look-ahead circle about it reaches across to any part of the window that
     runs within ``R_la`` of it (an out-and-back's first leg beside its return leg): the value would fly back along
     that part and step into the circle, a short cut that the target, waiting at the turn, never takes."""
-    return float(look_ahead) if window.final else min(float(look_ahead), max(INNER_EXIT * float(look_ahead),
-                                                                              float(cell)))
+    if window.final:
+        return float(look_ahead)
+    return min(float(look_ahead), max(INNER_EXIT * float(look_ahead), float(cell)))
 
 
 def next_window(path, window: PathWindow, reach: float, look_ahead: float, distance_weight: float,
