@@ -274,3 +274,13 @@ def test_an_out_and_back_with_a_close_return_leg_is_flown_round_its_turn_not_bac
     _, wide = _fly_mission(40)
     assert wide["loops"] >= 1 or wide["turned_around"] or wide["stalled"]
     assert wide["max_tracking_error"] > row["max_tracking_error"] + 1.0
+
+
+def test_a_long_window_that_ends_at_a_hairpin_prices_the_rollouts_up_to_its_handover():
+    """Three quarters of an 80 m window is 60 m; one that ends at a hairpin's vertex is used up to 2 R_la before the
+    vertex, where the grid of the leg after it takes over (a window that ends at the reach: three quarters)."""
+    w = window(Path([[0, 0], [80, 0], [0, 20]]), 1.0)
+    assert w.turn and w.end == pytest.approx(80.0, abs=0.5) and w.handover == pytest.approx(w.end - 2 * R_LA)
+    assert w.cover == pytest.approx(w.handover) and w.covers(w.handover - 0.1) and not w.covers(w.handover + 0.1)
+    reach = window(Path([[0, 0], [150, 0]]), 1.0)
+    assert not reach.turn and not reach.final and reach.cover == pytest.approx(0.75 * REACH)
