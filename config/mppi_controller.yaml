@@ -54,7 +54,7 @@
                                 #   the path in the wind estimate (a worker process computes its grid; 0: off)
       cost_to_go_cell: 0.5      # [m] its grid cell in x and y
       cost_to_go_heading_cell: 15.0   # [deg] its grid cell in heading
-      cost_to_go_distance_weight: 0.04   # metres of value per metre flown to the end
+      cost_to_go_distance_weight: 0.015  # metres of value per metre flown to the end
       cost_to_go_wind_tolerance: 0.5     # [m/s] recompute the grid when the wind estimate moves this far
       cost_to_go_max_cells: 1000000      # a larger path's grid is not computed (WARN, flying without the term)
       cost_to_go_margin: 6.0             # [m] the grid extends this far beyond the path's bounding box

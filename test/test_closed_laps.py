@@ -247,14 +247,21 @@ def test_a_window_before_the_paths_end_exits_at_a_small_circle_about_its_end():
     assert last.final and exit_radius(last, R_LA, 0.5) == R_LA
 
 
-def _fly_mission(flight: int):
-    """A flight of the shipped missions campaign (the fast preset, 200 missions) alone, with its detectors."""
+def _fly_mission(flight: int, distance_weight: float | None = None):
+    """A flight of the shipped missions campaign (the fast preset, 200 missions) alone, with its detectors;
+    ``distance_weight``: the cost-to-go's, where not the shipped one."""
+    from dataclasses import replace   # noqa: PLC0415
+
     from mppi_guidance_ros.core.campaign.perflight import fly_case   # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.replay import case_of_flight   # noqa: PLC0415
     from mppi_guidance_ros.core.campaign.spec import load_campaign   # noqa: PLC0415
 
     spec = load_campaign("missions", preset="fast", flights=200)
     case = case_of_flight(spec, flight)
+    if distance_weight is not None:
+        cost = case.run.cost
+        case = replace(case, run=replace(case.run, cost=replace(cost, cost_to_go_settings=replace(
+            cost.cost_to_go_settings, distance_weight=distance_weight))))
     return case, fly_case(case, "auto", spec.detectors)
 
 
@@ -263,15 +270,17 @@ def test_an_out_and_back_with_a_close_return_leg_is_flown_round_its_turn_not_bac
     10 m into the return leg; with the look-ahead circle about that end as its exit, the circle reached to 1.7 m
     from the first leg, and the value flew back along the first leg and stepped into it: the shipped MPPI turned
     round before the turn (fast preset: a loop and 4.1 m; the node's sizes: it turned round and stalled, 12 s). With
-    the small exit it flies round the turn (2.1 m, no detector fired)."""
+    the small exit it flies round the turn (2.1 m, no detector fired). Measured with the distance weight 0.04 (the
+    shipped 0.015 flies it either way: "a calm lap's sharp corner" below)."""
     from mppi_guidance_ros.core import path_window as pw   # noqa: PLC0415
 
-    case, row = _fly_mission(40)
-    assert case.run.name == "mppi_shipped" and case.scenario.path.total_length == pytest.approx(45.8, abs=0.1)
-    assert row["completed"] and row["loops"] == 0 and not row["turned_around"] and not row["stalled"]
-    assert row["time_to_complete"] < 6.0 and row["max_tracking_error"] < 3.0
+    for eps in (None, 0.04):
+        case, row = _fly_mission(40, eps)
+        assert case.run.name == "mppi_shipped" and case.scenario.path.total_length == pytest.approx(45.8, abs=0.1)
+        assert row["completed"] and row["loops"] == 0 and not row["turned_around"] and not row["stalled"]
+        assert row["time_to_complete"] < 6.0 and row["max_tracking_error"] < 3.0
     monkeypatch.setattr(pw, "INNER_EXIT", 1.0)   # the look-ahead circle about every window's end
-    _, wide = _fly_mission(40)
+    _, wide = _fly_mission(40, 0.04)
     assert wide["loops"] >= 1 or wide["turned_around"] or wide["stalled"]
     assert wide["max_tracking_error"] > row["max_tracking_error"] + 1.0
 
@@ -284,3 +293,20 @@ def test_a_long_window_that_ends_at_a_hairpin_prices_the_rollouts_up_to_its_hand
     assert w.cover == pytest.approx(w.handover) and w.covers(w.handover - 0.1) and not w.covers(w.handover + 0.1)
     reach = window(Path([[0, 0], [150, 0]]), 1.0)
     assert not reach.turn and not reach.final and reach.cover == pytest.approx(0.75 * REACH)
+
+
+@pytest.mark.parametrize("flight", [144, 20])
+def test_a_calm_laps_sharp_corner_is_flown_within_npfgs_error_where_a_larger_distance_charge_cut_it(flight):
+    """Missions 36 and 5: closed laps in under 1 m/s of wind with turns of up to 115 and 126 deg. The value charges
+    epsilon per metre flown to the window's end: unrolled, ``J = max_k (d_k + epsilon s_k)``, so over a 100 m window
+    0.04 puts up to 4 m on the way to the exit and a 1.5 m corner 40 m or more before it is hidden below that
+    charge: the term priced the distance to go, and the shipped MPPI cut the corner 0.2-0.4 m deeper than NPFG's
+    turn. At the shipped 0.015 (1.5 m over the window) it swings out before the corner and flies closer than NPFG."""
+    case, row = _fly_mission(flight)
+    assert case.scenario.path.waypoints[0].tolist() == case.scenario.path.waypoints[-1].tolist()   # a lap
+    assert case.run.cost.cost_to_go_settings.distance_weight == 0.015
+    _, npfg = _fly_mission(flight + 1)
+    assert row["completed"] and row["loops"] == 0 and not row["stalled"], row
+    assert row["max_tracking_error"] <= npfg["max_tracking_error"] - 0.1, (row, npfg)
+    _, cut = _fly_mission(flight, 0.04)
+    assert cut["max_tracking_error"] > npfg["max_tracking_error"] + 0.1, (cut, npfg)

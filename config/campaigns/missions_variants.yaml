@@ -1,12 +1,12 @@
 # Random missions: variants of the shipped MPPI on the missions of config/campaigns/missions.yaml against NPFG:
-# the cost-to-go distance weight 0.01 and 0.02 (shipped: 0.04), correlation 0.6 with a 9-value filter and the lockstep grids
+# the cost-to-go distance weight 0.04 and 0.02 (shipped: 0.015), correlation 0.6 with a 9-value filter and the lockstep grids
 # handed out 0.3 s after their request (shipped: 1 s) (docs/RESULTS.md).
 #   python benchmarks/missions.py --campaign missions_variants --flights 1000 --device cuda --preset paper --out DIR
 name: missions_variants
 description: Random missions - variants of the shipped MPPI (cost-to-go distance weight, smoothing) vs NPFG
 scenario: ../scenarios/missions_base.yaml
 preset: fast
-runs: [mppi_shipped, mppi_distance_weight_001, mppi_distance_weight_002, mppi_smooth_06, mppi_grid_delay_03, npfg]
+runs: [mppi_shipped, mppi_distance_weight_004, mppi_distance_weight_002, mppi_smooth_06, mppi_grid_delay_03, npfg]
 baseline: npfg
 flights: 200
 master_seed: 0

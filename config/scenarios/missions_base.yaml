@@ -35,9 +35,9 @@ runs:
   # the same smoothing on the paper's vehicle (config/campaigns/missions_smooth.yaml)
   - {name: mppi_smooth, controller: mppi, wind_estimate: ndo, mppi: {noise_correlation: 0.8, savgol_window: 9}}
   # variants of the shipped MPPI compared on the same missions (config/campaigns/missions_variants.yaml): the
-  # cost-to-go's distance weight 0.01 and 0.02 (shipped 0.04), and a lighter smoothing
-  - {name: mppi_distance_weight_001, controller: mppi, wind_estimate: ndo,
-     mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, distance_weight: 0.01}}}}
+  # cost-to-go's distance weight 0.04 and 0.02 (shipped 0.015), and a lighter smoothing
+  - {name: mppi_distance_weight_004, controller: mppi, wind_estimate: ndo,
+     mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, distance_weight: 0.04}}}}
   - {name: mppi_distance_weight_002, controller: mppi, wind_estimate: ndo,
      mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, distance_weight: 0.02}}}}
   - {name: mppi_smooth_06, controller: mppi, wind_estimate: ndo, mppi: {noise_correlation: 0.6, savgol_window: 9}}

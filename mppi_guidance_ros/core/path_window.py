@@ -20,7 +20,7 @@ one that never comes back to itself:
   about 150 deg: the corners of a triangle, 120 deg, do not count) and ``2 (R_la + epsilon (u - v))``: a flight
   across the gap flies about ``c / 2`` from the path and needs to reach only the exit's look-ahead circle,
   while the value charges ``epsilon`` (``distance_weight``) per metre of the way round, so a gap this narrow
-  is a cheaper way than the path (the charge of a ``reach`` of 100 m is 4 m at the shipped 0.04);
+  is a cheaper way than the path (the charge of a ``reach`` of 100 m is 1.5 m at the shipped 0.015);
 * its exit set is a circle about its end point: the look-ahead circle where that is the path's end (the mission's
   completion rule), a smaller one (:func:`exit_radius`) before it.
 

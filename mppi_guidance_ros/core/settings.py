@@ -291,8 +291,9 @@ SETTINGS: tuple[Setting, ...] = (
             ">= 8 cells)", group="cost_to_go", presets=_RW),
     Setting("margin", float, 6.0, 0.1, 1000.0, "m", "cost-to-go: the grid extends this far beyond the path's "
             "bounding box (and a state off the grid is worth this much)", group="cost_to_go", presets=_RW),
-    Setting("distance_weight", float, 0.04, 0.0, 10.0, "", "cost-to-go: metres of value per metre flown over the "
-            "ground to the end (keeps a loop from looking free)", group="cost_to_go", presets=_RW),
+    Setting("distance_weight", float, 0.015, 0.0, 10.0, "", "cost-to-go: metres of value per metre flown over the "
+            "ground to the end (keeps a loop from looking free; a window of reach metres adds up to this times the "
+            "reach, which must stay below the path distances the term ranks)", group="cost_to_go", presets=_RW),
     Setting("wind_tolerance", float, 0.5, 0.0, 100.0, "m/s", "cost-to-go: recompute the grid when the wind "
             "estimate moves this far", group="cost_to_go", presets=_RW),
     Setting("max_cells", int, 1_000_000, 1000, 1 << 30, "", "cost-to-go: the largest grid (x * y * heading cells); "
