@@ -336,10 +336,11 @@ def test_mppi_commands_the_grids_policy_while_it_flies():
 
 
 def test_the_stalled_corner_completes_with_the_grids_policy():
-    """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 4 (the study's MPPI robust, jit):
+    """The wind envelope's trapezoid at 0.9 V towards 180 deg, seed 3 (the study's MPPI robust, jit):
     without the policy it holds into the wind at the last corner until the study's watchdog ends it;
-    with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes. (Seeds 4, 6,
-    7, 8 and 15 of 0-15 stall without the policy there; with it all 16 complete after one policy flight.)"""
+    with it (the shipped stall_policy, 2 s) one policy flight turns it round and it completes (1.80 m off at
+    worst, 35.9 s; NPFG 3.32 m, 31.3 s). Without the policy seeds 3 and 14 of 0-15 stall there, and seeds 4, 7, 8
+    and 15 complete 5 m off."""
     import os  # noqa: PLC0415
     import sys  # noqa: PLC0415
 
@@ -349,7 +350,7 @@ def test_the_stalled_corner_completes_with_the_grids_policy():
     scn = we.case_scenario(we.find_case("trapezoid", 0.9, 180), ["mppi_robust"])
     run = scn.runs[0]
     assert run.cost.cost_to_go_settings.stall_policy == 2.0
-    out = {policy: we.fly(scn, we.with_cost_to_go(run, stall_policy=policy), seed=4)[0] for policy in (2.0, 0.0)}
+    out = {policy: we.fly(scn, we.with_cost_to_go(run, stall_policy=policy), seed=3)[0] for policy in (2.0, 0.0)}
     assert out[2.0].completed and out[2.0].cost_to_go["policy_flights"] == 1 and out[2.0].max_cross_track_error < 2.0
     assert not out[0.0].completed and out[0.0].cost_to_go["policy_flights"] == 0
 

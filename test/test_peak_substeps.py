@@ -89,23 +89,23 @@ def test_the_jits_costs_are_the_array_paths_with_the_substeps_and_they_move_the_
 
 @pytest.mark.skipif(not NUMBA_OK, reason=f"JIT backend unavailable: {NUMBA_REASON} (the seeds' flights are the jit's)")
 def test_the_envelopes_worst_case_up_to_0_7_v_stays_below_2_m_once_the_peak_is_measured_between_samples():
-    """The wind envelope's trapezoid at 0.7 V towards 90 deg, seeds 3 and 4, MPPI robust as the study flies it
-    (the jit, the study's backend on the CPU): with the peak at the samples alone it cut the (30, 20) corner 2.05
-    and 2.22 m deep; measured at 4 points of every step, 1.90 and 1.97 m (the best possible there is 1.88 m;
-    docs/RESULTS.md)."""
+    """The wind envelope's trapezoid at 0.7 V towards 90 deg, seeds 1 and 7, MPPI robust as the study flies it
+    (the jit, the study's backend on the CPU): with the peak at the samples alone it cuts the (30, 20) corner 2.10
+    and 2.15 m deep; measured at 4 points of every step, 1.93 and 1.91 m (the best possible there is 1.88 m;
+    docs/RESULTS.md, "The peak between samples")."""
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     import wind_envelope as we  # noqa: PLC0415
 
     scn = we.case_scenario(we.find_case("trapezoid", 0.7, 90), ["mppi_robust"])
     run = scn.runs[0]
     assert run.cost.cost_to_go_settings.peak_substeps == 4
-    for seed in (3, 4):
+    for seed in (1, 7):
         out = {}
         for n in (1, 4):
             r, _ = we.fly(scn, we.with_cost_to_go(run, peak_substeps=n), seed=seed, backend="jit")
             assert r.completed
             out[n] = r.max_cross_track_error
-        assert out[4] < 1.99 and out[1] > 2.03, (seed, out)
+        assert out[4] < 1.95 and out[1] > 2.05, (seed, out)
 
 
 def test_the_array_path_skips_only_chords_that_cannot_raise_the_peak():

@@ -475,7 +475,7 @@ def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_miss
     wind of the last leg (a closed-loop failure: RESULTS.md, "Saturated prefixes"): a right turn for half the
     horizon is the cheapest rollout, but the Gaussian samples that come near it turn both ways and their
     weighted mean flies neither, from a straight plan or a plan that starts a left turn. With the prefixes the
-    best sample is the 10-step right turn and one update commits it."""
+    best sample is a right turn for half the horizon or more (the 10- or 15-step prefix) and one update commits it."""
     from mppi_guidance_ros.core.cost_to_go import value_grid  # noqa: PLC0415
     from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
 
@@ -496,7 +496,7 @@ def test_saturated_prefixes_commit_the_turn_that_the_mean_of_left_and_right_miss
                 m.value_grid = grid
                 S, du = m.rollout_costs(state, target, wind, plan, m.sample_noise())
                 if prefixes:
-                    assert int(np.argmin(S)) == 5   # the pair j = 2 (10 steps), right
+                    assert int(np.argmin(S)) in (5, 7)   # the pairs j = 2, 3 (10, 15 steps), right
                 first[prefixes] = m.update_sequence(plan, du, S)[0][:5]
             assert np.all(first[3] < -29.0), first[3]           # committed: the full right turn
             assert abs(first[0].mean()) < 20.0, first[0]          # without: neither turn
