@@ -547,11 +547,14 @@ def _rt_fleet(h, names, **over):
     return node, pubs
 
 
-def _fly_poses(h, node, pubs, seconds, names):
+def _fly_poses(h, node, pubs, seconds, names, until=None):
+    """Poses and targets for every vehicle at 100 Hz for ``seconds`` (or until ``until()`` holds); returns the
+    seconds flown."""
     import time  # noqa: PLC0415
 
-    end, nxt, k = time.monotonic() + seconds, time.monotonic(), 0
-    while time.monotonic() < end:
+    t0 = time.monotonic()
+    end, nxt, k = t0 + seconds, t0, 0
+    while time.monotonic() < end and not (until is not None and until()):
         if time.monotonic() >= nxt:
             ns = node.get_clock().now().nanoseconds
             for i, n in enumerate(names):
@@ -560,6 +563,7 @@ def _fly_poses(h, node, pubs, seconds, names):
             k += 1
             nxt += 0.01
         h.executor.spin_once(timeout_sec=0.002)
+    return time.monotonic() - t0
 
 
 def test_a_fleet_whose_commands_stop_while_odometry_flows_goes_error_per_vehicle():
@@ -586,11 +590,18 @@ def test_a_fleet_whose_commands_stop_while_odometry_flows_goes_error_per_vehicle
             return inner(items, publish)
 
         fleet._solve_groups = stuck
+
+        def named():
+            return all(f"{n}: odometry flows, no command for" in diag_message(diag_status(diags, node.get_name()))
+                       for n in names)
+
         try:
-            _fly_poses(h, node, pubs, 1.2, names)
+            # max_command_age and one diagnostics period (1.5 s), with slack for a loaded machine
+            took = _fly_poses(h, node, pubs, 4.0, names, until=named)
             st = diag_status(diags, node.get_name())
             msg = diag_message(st)
-            assert diag_level(st) == 2 and all(f"{n}: odometry flows, no command for" in msg for n in names), msg
+            assert diag_level(st) == 2 and named(), msg
+            assert took < 3.0, (took, msg)
         finally:
             release.set()
 

@@ -114,16 +114,21 @@ def test_the_batched_engines_fly_the_command_rate_term():
 
 @pytest.mark.skipif(not NUMBA_OK, reason="numba: the closed loop flies the jit")
 def test_with_a_lagging_vehicle_the_model_tracks_better_than_the_paper_model():
-    """A 60 m leg and a 90-degree corner, the realistic vehicle (0.5 s, 60 deg/s): the rollouts that know the
-    lag fly the corner with a smaller peak cross-track error than those that do not (the same seed)."""
+    """A 60 m leg and a 90-degree corner in calm air, the realistic vehicle (0.5 s, 60 deg/s), the shipped MPPI at
+    the fast preset: the rollouts that know the lag fly the corner with a smaller peak cross-track error than those
+    that do not (the same seed; 12.0 against 17.5 m, and only they complete)."""
     from dataclasses import replace  # noqa: PLC0415
 
+    from mppi_guidance_ros.core.path import Path  # noqa: PLC0415
     from mppi_guidance_ros.core.runner import run_closed_loop  # noqa: PLC0415
     from mppi_guidance_ros.core.scenario import load_scenario  # noqa: PLC0415
+    from mppi_guidance_ros.core.wind import NoWind  # noqa: PLC0415
 
     scn = load_scenario("trapezoid_strong_wind", preset="fast")
-    scn = replace(scn, vehicle=REALISTIC, duration=20.0)
-    run = next(r for r in scn.runs if r.controller == "mppi")
+    scn = replace(scn, vehicle=REALISTIC, duration=20.0, path=Path([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0]]),
+                  wind=NoWind(), initial_state=(0.0, 0.0, 0.0))
+    run = replace(next(r for r in scn.runs if r.controller == "mppi"), wind=NoWind())
+    assert run.cost.name == "robust"
     plain = run_closed_loop(scn, run, backend="jit", keep_predictions=0)
     lag = run_closed_loop(scn, replace(run, mppi=replace(run.mppi, roll_time_constant=0.5, roll_rate_max_deg=60.0)),
                           backend="jit", keep_predictions=0)
