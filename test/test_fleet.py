@@ -596,12 +596,13 @@ def test_a_fleet_whose_commands_stop_while_odometry_flows_goes_error_per_vehicle
                        for n in names)
 
         try:
-            # max_command_age and one diagnostics period (1.5 s), with slack for a loaded machine
+            # within max_command_age and one diagnostics period (1.5 s; the commands' ages cross 0.5 s a few ms apart,
+            # so one report may name one vehicle and the next both), with slack for a loaded machine
             took = _fly_poses(h, node, pubs, 4.0, names, until=named)
             st = diag_status(diags, node.get_name())
             msg = diag_message(st)
             assert diag_level(st) == 2 and named(), msg
-            assert took < 3.0, (took, msg)
+            assert took < 2.0, (took, msg)
         finally:
             release.set()
 
