@@ -20,7 +20,10 @@ low value (the bilinear interpolation of a semi-Lagrangian scheme lets values le
 value that charges for the way is not fooled by them). Unrolled, ``J = max_k (d_k + epsilon s_k)``
 over the flight's steps, ``s_k`` the ground distance flown to step ``k``: the charge is hidden
 below a larger distance, so it is kept small, and per metre rather than per second (a charge per
-second would dominate a slow flight into a head wind: 20 s of flight at 0.2 m/s is 4 m).
+second would dominate a slow flight into a head wind: 20 s of flight at 0.2 m/s is 4 m). The whole
+way's charge must stay below the path distances it is to rank: over a 100-m window 0.04 adds 4 m,
+every corner more than about 40 m before the exit is hidden below it, and the term prices the
+distance to go (sharp corners cut: docs/RESULTS.md, "Random missions"); the shipped 0.015 adds 1.5 m.
 
 **The peak between samples** (``peak_substeps`` n, shipped 4). The path distance
 of a polyline has a kink on the bisector inside every corner, where the nearest segment changes, and the
