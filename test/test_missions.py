@@ -247,6 +247,29 @@ def test_a_corner_flown_clean_counts_no_turn_and_the_long_way_round_one():
         assert detect(_traj(x, y, h, arc), CORNER, 10.0, 5.0, None)["loops"] == want, sign
 
 
+def test_a_hairpin_taken_either_way_round_is_no_loop_and_a_further_circle_is_one():
+    """A 169-deg left hairpin: its long way round, a 191-deg right teardrop, turns 22 deg more than the short way
+    (within the overshoot the loop count allows), so neither is a loop; either one with a further full circle is."""
+    pin = Path([[0.0, 0.0], [50.0, 0.0], [0.0, 10.0]])
+    short = math.atan2(10.0, -50.0)
+    assert math.degrees(short) == pytest.approx(168.7, abs=0.1) and math.degrees(short) >= 135.0
+    for end, want in ((short, 0), (short - 2 * math.pi, 0), (short + 2 * math.pi, 1), (short - 4 * math.pi, 1)):
+        x, y, h = _straight(0, 4.5)
+        arc = [xi + 5 for xi in x]
+        swing = math.copysign(math.radians(40.0), -end)       # out the other way first, then round
+        turn = list(np.linspace(0.0, swing, 8)) + list(np.linspace(swing, end, 30))
+        x += [47.0] * len(turn)
+        y += [2.0] * len(turn)
+        h += turn
+        arc += list(np.linspace(55.0, 60.0, len(turn)))
+        back = np.arange(1, 31)
+        x += list(47.0 + 10.0 * DT * back * math.cos(short))
+        y += list(2.0 + 10.0 * DT * back * math.sin(short))
+        h += [end] * back.size
+        arc += list(60.0 + back)
+        assert detect(_traj(x, y, h, arc), pin, 10.0, 5.0, None)["loops"] == want, math.degrees(end)
+
+
 def test_a_stall_is_timed_after_the_window():
     x, y, h = _straight(0, 3)
     arc = [xi + 5 for xi in x]

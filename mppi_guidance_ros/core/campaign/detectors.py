@@ -12,16 +12,19 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
 ``loops``
     Extra full turns: the largest distance of the flown net heading change (unwrapped) from the
     turn the path requires by then, plus :data:`LOOP_TOLERANCE_DEG`, over 360 deg, rounded down
-    (a corner taken the long way round is one). What the path requires is in *heading*: each leg's
-    heading is its course less the crab angle that holds it in the sample's true wind (``asin`` of
-    the cross wind over the airspeed, at most 90 deg), and a corner's turn is either heading change
-    from one leg's heading to the next: the shorter one, and the one in the course's direction where
-    a strong cross wind makes them differ (a 117-deg left corner in a 0.9 V wind is a 148-deg right
-    or a 212-deg left turn of the heading); the wind is its mean over :data:`WIND_MEAN_S` around
-    the sample (a gust does not flip a hairpin's shorter way). The requirement at a sample is the range of these summed turns over the
-    stretch ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus
-    the initial alignment to the first leg's heading (either way round when it is 90 deg or more);
-    a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
+    (a corner gentler than :data:`HAIRPIN` taken the long way round is one). What the path
+    requires is in *heading*: each leg's heading is its course less the crab angle that holds it in
+    the sample's true wind (``asin`` of the cross wind over the airspeed, at most 90 deg), and a
+    corner's turn is either heading change from one leg's heading to the next: the shorter one, and
+    the one in the course's direction where a strong cross wind makes them differ (a 117-deg left
+    corner in a 0.9 V wind is a 148-deg right or a 212-deg left turn of the heading), and either
+    one at a hairpin (a heading turn of :data:`HAIRPIN`, 135 deg, or more, whose long way round
+    turns at most the tolerance more: 30 deg more at 165 deg); the wind is its mean over
+    :data:`WIND_MEAN_S` around the sample (a gust does not flip a hairpin's shorter way). The
+    requirement at a sample is the range of these summed turns over the stretch
+    ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus the
+    initial alignment to the first leg's heading (either way round when it is 90 deg or more); a
+    corner's overshoot is a fraction of a turn, so a clean flight counts 0.
 ``stalled``, ``stall_time``
     After acquisition, the target advanced less than ``stall_rate x stall_window`` over the
     last ``stall_window`` seconds: whether, and for how many seconds [s].
@@ -58,6 +61,9 @@ DETECTOR_METRICS = ("loops", "stalled", "stall_time", "turned_around", "against_
 TRAJECTORY_KEYS = ("t", "x", "y", "heading", "arc", "wind_x", "wind_y")
 TWO_PI = 2.0 * math.pi
 LOOP_TOLERANCE_DEG = 90.0   # an excess of 270 deg or more is one extra turn, 630 two, ...
+# [rad] a heading turn this sharp or sharper may be taken either way round: the long way turns 360 - 2 |turn| deg more,
+# at most the tolerance (a 165-deg hairpin's teardrop to the outside is 30 deg longer, no extra turn)
+HAIRPIN = math.radians(180.0 - 0.5 * LOOP_TOLERANCE_DEG)
 WIND_MEAN_S = 2.0   # [s] the legs' headings are those of the true wind's mean over this window (gusts move no leg)
 
 
@@ -196,8 +202,10 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     head = leg_headings(path, _running_mean(tr["wind_x"], w), _running_mean(tr["wind_y"], w), airspeed)   # (n, M)
     short = _wrap(np.diff(head, axis=1))                                         # (n, M - 1): the shorter way
     course = turn_angles(path.waypoints)[None, :] if path.n_segments > 1 else np.zeros((1, 0))
-    # the other way round too, in the course's direction, where the cross wind reverses the shorter turn
-    other = np.where(np.sign(short) * np.sign(course) < 0, short + np.copysign(TWO_PI, course), short)
+    # the other way round too: in the course's direction where the cross wind reverses the shorter turn, and at a
+    # hairpin, whose two ways round differ by no more than the overshoot LOOP_TOLERANCE_DEG allows
+    either = (np.sign(short) * np.sign(course) < 0) | (np.abs(short) >= HAIRPIN)
+    other = np.where(either, short - np.copysign(TWO_PI, short), short)
     zero, drift = np.zeros((n, 1)), head[:, :1] - head[:1, :1]   # (leg 0's heading moves with the wind)
     cum_lo = np.concatenate([zero, np.cumsum(np.minimum(short, other), axis=1)], axis=1) + drift
     cum_hi = np.concatenate([zero, np.cumsum(np.maximum(short, other), axis=1)], axis=1) + drift
