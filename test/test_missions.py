@@ -270,6 +270,23 @@ def test_a_hairpin_taken_either_way_round_is_no_loop_and_a_further_circle_is_one
         assert detect(_traj(x, y, h, arc), pin, 10.0, 5.0, None)["loops"] == want, math.degrees(end)
 
 
+def test_a_start_behind_the_path_turning_towards_its_start_first_is_no_loop():
+    """A start 10 m beside the line's start, heading 87 deg away from it: straight onto the leg's heading is an
+    87-deg right turn, but the way the aircraft flies, towards the target there (a 168-deg left turn to its
+    bearing) and then onto the leg (105 deg left), is 273 deg left; neither is a loop, a further circle is."""
+    bearing = math.radians(-105.0)
+    x0, y0 = -10.0 * math.cos(bearing), -10.0 * math.sin(bearing)
+    h0 = math.radians(87.0)
+    for total, want in ((-h0, 0), (2 * math.pi - h0, 0), (4 * math.pi - h0, 1), (-h0 - 2 * math.pi, 1)):
+        turn = h0 + np.linspace(0.0, total, 40)
+        x, y, h = [x0] * 40, [y0] * 40, list(turn)
+        arc = [0.0] * 40                                      # the target waits on the path's start
+        x2, y2, h2 = _straight(0, 3, 0.0, y=0.0)
+        out = detect(_traj(x + x2, y + y2, h + [h0 + total] * len(h2), arc + [xi + 5.5 for xi in x2]), LINE,
+                     10.0, 5.0, None)
+        assert out["loops"] == want, math.degrees(total)
+
+
 def test_a_stall_is_timed_after_the_window():
     x, y, h = _straight(0, 3)
     arc = [xi + 5 for xi in x]

@@ -23,8 +23,9 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
     :data:`WIND_MEAN_S` around the sample (a gust does not flip a hairpin's shorter way). The
     requirement at a sample is the range of these summed turns over the stretch
     ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus the
-    initial alignment to the first leg's heading (either way round when it is 90 deg or more); a
-    corner's overshoot is a fraction of a turn, so a clean flight counts 0.
+    initial alignment onto the first leg's heading, straight or by the target's first point (the
+    heading towards it, then onto the leg: a start behind the path's start turns towards it first), either
+    way round where a turn from the start's heading is 90 deg or more; a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
 ``stalled``, ``stall_time``
     After acquisition, the target advanced less than ``stall_rate x stall_window`` over the
     last ``stall_window`` seconds: whether, and for how many seconds [s].
@@ -147,6 +148,33 @@ def decimate(series: dict, path, n_stride: int) -> dict:
     return out
 
 
+def _ways(turn: float, either: bool) -> tuple:
+    """The range [rad] of a heading turn taken the shorter way (``turn``), or either way round where ``either``."""
+    if not either:
+        return turn, turn
+    return min(turn, turn - math.copysign(TWO_PI, turn)), max(turn, turn - math.copysign(TWO_PI, turn))
+
+
+def _initial_turns(path, arc0: float, x0: float, y0: float, h0: float, head0: float, wx: float, wy: float,
+                   airspeed: float):
+    """The range [rad] of the heading turn from the start onto leg 0 (heading ``head0``): straight onto the leg's
+    heading, or by the target's first point on the path (arc ``arc0`` on leg 0: the heading that flies the course
+    towards it, then the turn from there onto the leg, as at a corner); either way round where a turn from the
+    start's heading is 90 deg or more."""
+    lo, hi = _ways(math.remainder(head0 - h0, TWO_PI), abs(math.remainder(head0 - h0, TWO_PI)) >= 0.5 * math.pi)
+    px, py = path.point(0, min(max(arc0, 0.0), float(path.length[0])))
+    dx, dy = float(px) - x0, float(py) - y0
+    if math.hypot(dx, dy) > 1e-6:
+        c = math.atan2(dy, dx)
+        app = c - math.asin(max(-1.0, min(1.0, (-wx * math.sin(c) + wy * math.cos(c)) / airspeed)))
+        a = math.remainder(app - h0, TWO_PI)
+        t = math.remainder(head0 - app, TWO_PI)
+        flip = t * math.remainder(float(path.heading[0]) - c, TWO_PI) < 0
+        (a_lo, a_hi), (t_lo, t_hi) = _ways(a, abs(a) >= 0.5 * math.pi), _ways(t, flip or abs(t) >= HAIRPIN)
+        lo, hi = min(lo, a_lo + t_lo), max(hi, a_hi + t_hi)
+    return lo, hi
+
+
 def _nearest_on_stretch(path, arc, back: float, x, y):
     """``(distance, segment)`` (n,) from the points ``(x, y)`` (n,) to the nearest part of the stretch of path
     ``[arc - back, arc]`` of each (the segments overlapping it, each clipped to its part of it; on a tie the
@@ -209,9 +237,8 @@ def detect(traj: dict, path, airspeed: float, look_ahead: float, time_to_complet
     zero, drift = np.zeros((n, 1)), head[:, :1] - head[:1, :1]   # (leg 0's heading moves with the wind)
     cum_lo = np.concatenate([zero, np.cumsum(np.minimum(short, other), axis=1)], axis=1) + drift
     cum_hi = np.concatenate([zero, np.cumsum(np.maximum(short, other), axis=1)], axis=1) + drift
-    a0 = math.remainder(float(head[0, 0]) - tr["heading"][0], TWO_PI)
-    init = (min(a0, a0 - math.copysign(TWO_PI, a0)), max(a0, a0 - math.copysign(TWO_PI, a0))) \
-        if abs(a0) >= 0.5 * math.pi else (a0, a0)
+    init = _initial_turns(path, float(arc[0]), x[0], y[0], tr["heading"][0], float(head[0, 0]), float(_running_mean(
+        tr["wind_x"], w)[0]), float(_running_mean(tr["wind_y"], w)[0]), airspeed)
     flown = np.unwrap(tr["heading"]) - tr["heading"][0]
     i_lo = np.searchsorted(corner_arc, arc - back, side="right")
     i_hi = np.searchsorted(corner_arc, arc, side="right")
