@@ -24,8 +24,9 @@ the approach to it is no failure). Detectors (:data:`DETECTOR_METRICS`):
     requirement at a sample is the range of these summed turns over the stretch
     ``[arc - 3 look_ahead, arc]`` (the aircraft lags the target through a corner), plus the
     initial alignment onto the first leg's heading, straight or by the target's first point (the
-    heading towards it, then onto the leg: a start behind the path's start turns towards it first), either
-    way round where a turn from the start's heading is 90 deg or more; a corner's overshoot is a fraction of a turn, so a clean flight counts 0.
+    heading towards it, then onto the leg: a start behind the path's start turns towards it
+    first), either way round where a turn from the start's heading is 90 deg or more; a corner's
+    overshoot is a fraction of a turn, so a clean flight counts 0.
 ``stalled``, ``stall_time``
     After acquisition, the target advanced less than ``stall_rate x stall_window`` over the
     last ``stall_window`` seconds: whether, and for how many seconds [s].
