@@ -59,6 +59,11 @@ CONTROLLERS = {
     # robust: the controller the node ships (core/settings.py ROBUST_COST and ROBUST_MPPI: the stage terms with the
     # progress along the path, the cost-to-go term, the saturated samples and prefixes, the re-warm, the plan margin)
     "mppi_robust": {"controller": "mppi", "mppi": {"cost": {"cost": "robust"}}},
+    # the same with the cost-to-go's weight 2 and 2.5 (shipped 3; docs/RESULTS.md, "Random missions")
+    "mppi_robust_cost_to_go_2": {"controller": "mppi",
+                                 "mppi": {"cost": {"cost": "robust", "cost_to_go": {"weight": 2.0}}}},
+    "mppi_robust_cost_to_go_25": {"controller": "mppi",
+                                  "mppi": {"cost": {"cost": "robust", "cost_to_go": {"weight": 2.5}}}},
     # the stage costs alone (wind_track: progress towards the target at weight 2), with the saturated samples
     "mppi_robust_stage": {"controller": "mppi", "mppi": {"lambda": 1.0, "saturated_samples": True,
                                                          "cost": {"cost": "wind_track"}}},

@@ -41,6 +41,11 @@ runs:
   - {name: mppi_distance_weight_002, controller: mppi, wind_estimate: ndo,
      mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, distance_weight: 0.02}}}}
   - {name: mppi_smooth_06, controller: mppi, wind_estimate: ndo, mppi: {noise_correlation: 0.6, savgol_window: 9}}
+  # the cost-to-go's weight 1, 2 and 2.5 (shipped 3; config/campaigns/missions_cost_to_go_weight.yaml)
+  - {name: mppi_cost_to_go_1, controller: mppi, wind_estimate: ndo, mppi: {cost: {cost: robust, cost_to_go: {weight: 1.0}}}}
+  - {name: mppi_cost_to_go_2, controller: mppi, wind_estimate: ndo, mppi: {cost: {cost: robust, cost_to_go: {weight: 2.0}}}}
+  - {name: mppi_cost_to_go_25, controller: mppi, wind_estimate: ndo,
+     mppi: {cost: {cost: robust, cost_to_go: {weight: 2.5}}}}
   # the grids handed out 0.3 s after their request in lockstep (shipped 1 s; a node uses a grid when its worker has it)
   - {name: mppi_grid_delay_03, controller: mppi, wind_estimate: ndo,
      mppi: {cost: {cost: robust, cost_to_go: {weight: 3.0, delay: 0.3}}}}
