@@ -85,10 +85,15 @@ def leg_headings(path, wind_x, wind_y, airspeed: float) -> np.ndarray:
     """``(n, M)`` [rad]: the heading that flies each leg's course in each of ``n`` winds at ``airspeed``, the course
     less the crab angle ``asin(w_cross / V)`` (``w_cross`` the wind's component to the leg's left; clipped to 90 deg
     where the wind across exceeds the airspeed)."""
-    h = np.asarray(path.heading, dtype=float)[None, :]
-    wx, wy = np.asarray(wind_x, float)[:, None], np.asarray(wind_y, float)[:, None]
-    cross = -wx * np.sin(h) + wy * np.cos(h)
-    return h - np.arcsin(np.clip(cross / float(airspeed), -1.0, 1.0))
+    return course_heading(np.asarray(path.heading, dtype=float)[None, :], np.asarray(wind_x, float)[:, None],
+                          np.asarray(wind_y, float)[:, None], airspeed)
+
+
+def course_heading(course, wind_x, wind_y, airspeed: float):
+    """[rad] The heading that flies ``course`` [rad] in the wind at ``airspeed``: the course less the crab angle
+    ``asin(w_cross / V)`` (clipped to 90 deg); arrays broadcast."""
+    cross = -wind_x * np.sin(course) + wind_y * np.cos(course)
+    return course - np.arcsin(np.clip(cross / float(airspeed), -1.0, 1.0))
 
 
 @dataclass(frozen=True)
@@ -162,12 +167,13 @@ def _initial_turns(path, arc0: float, x0: float, y0: float, h0: float, head0: fl
     heading, or by the target's first point on the path (arc ``arc0`` on leg 0: the heading that flies the course
     towards it, then the turn from there onto the leg, as at a corner); either way round where a turn from the
     start's heading is 90 deg or more."""
-    lo, hi = _ways(math.remainder(head0 - h0, TWO_PI), abs(math.remainder(head0 - h0, TWO_PI)) >= 0.5 * math.pi)
+    a0 = math.remainder(head0 - h0, TWO_PI)
+    lo, hi = _ways(a0, abs(a0) >= 0.5 * math.pi)
     px, py = path.point(0, min(max(arc0, 0.0), float(path.length[0])))
     dx, dy = float(px) - x0, float(py) - y0
     if math.hypot(dx, dy) > 1e-6:
         c = math.atan2(dy, dx)
-        app = c - math.asin(max(-1.0, min(1.0, (-wx * math.sin(c) + wy * math.cos(c)) / airspeed)))
+        app = float(course_heading(c, wx, wy, airspeed))
         a = math.remainder(app - h0, TWO_PI)
         t = math.remainder(head0 - app, TWO_PI)
         flip = t * math.remainder(float(path.heading[0]) - c, TWO_PI) < 0
