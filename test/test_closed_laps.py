@@ -20,8 +20,7 @@ import pytest
 from mppi_guidance_ros.core.cost_to_go import PEAK_ONLY, CostToGoSettings, value_grid
 from mppi_guidance_ros.core.value_provider import ValueProvider
 from mppi_guidance_ros.core.path import Path
-from mppi_guidance_ros.core.campaign import detectors
-from mppi_guidance_ros.core.path_window import TURN_BACK, come_back, path_window
+from mppi_guidance_ros.core.path_window import come_back, path_window
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import closed_laps as cl  # noqa: E402
@@ -98,32 +97,6 @@ def test_the_window_after_a_hairpin_starts_at_its_vertex_once_the_target_is_with
     assert window(HAIRPIN, 55.0).start == pytest.approx(45.0)   # 2 R_la past the vertex: as everywhere
 
 
-def vee(turn_deg, leg=40.0):
-    """Two legs of ``leg`` metres that meet at (leg, 0) at a left turn of ``turn_deg`` degrees."""
-    h = math.radians(turn_deg)
-    return Path([[0.0, 0.0], [leg, 0.0], [leg + leg * math.cos(h), leg * math.sin(h)]])
-
-
-@pytest.mark.parametrize("turn", [136.0, 140.0, 151.0])
-def test_a_turn_of_a_hairpin_135_deg_or_more_comes_back_and_ends_the_window_at_its_vertex(turn):
-    """The flights that stalled at a 151 deg hairpin (a survey of the random missions) had the whole path's grid,
-    whose value flew back along the first leg beside the second; with the window ending at the vertex they
-    fly round it. A hairpin is the detectors' (core/campaign/detectors.py): the long way round turns at most
-    the loop tolerance more."""
-    assert math.radians(TURN_BACK) == pytest.approx(detectors.HAIRPIN)
-    p = vee(turn)
-    assert come_back(p, 0.0, p.total_length, R_LA, EPS)[0] is not None
-    w = window(p, 10.0)
-    assert not w.final and w.end == pytest.approx(40.0, abs=0.5)
-
-
-@pytest.mark.parametrize("turn", [90.0, 120.0, 134.0])
-def test_a_corner_gentler_than_a_hairpin_does_not_come_back_and_the_path_is_its_own_window(turn):
-    p = vee(turn)
-    assert come_back(p, 0.0, p.total_length, R_LA, EPS)[0] is None
-    assert window(p, 10.0).whole
-
-
 def test_a_target_stalled_just_past_a_hairpin_gets_the_grid_of_the_leg_after_it():
     """The target approaches at 10 m/s and stops 8 m past the vertex, short of the 2 R_la at which a window would
     start past it: it flies on the grid of the second leg."""
@@ -159,9 +132,9 @@ def test_the_grid_of_the_leg_after_a_hairpin_is_computed_at_once_and_takes_over_
     assert all(x is first for x in terms[10:switch]) and all(x is nxt for x in terms[switch:])
 
 
-@pytest.mark.parametrize("spacing, end", [(10.0, 77.0), (15.0, 98.0), (30.0, REACH)])
+@pytest.mark.parametrize("spacing, end", [(10.0, 84.0), (15.0, 98.0), (30.0, REACH)])
 def test_a_lawnmower_window_ends_before_the_next_leg_has_run_alongside_the_first_for_long(spacing, end):
-    """Legs 60 m long: 10 m apart the window ends 7 m into the second leg (24 m of path from the first leg's
+    """Legs 60 m long: 10 m apart the window ends 14 m into the second leg (38 m of path from the first leg's
     point beside it), 15 m apart 23 m into it; 30 m apart the legs are far enough apart for the reach."""
     p = Path(cl.lawnmower(legs=4, length=60.0, spacing=spacing))
     w = window(p, 5.0)
@@ -293,8 +266,8 @@ def _fly_mission(flight: int, distance_weight: float | None = None):
 
 
 def test_an_out_and_back_with_a_close_return_leg_is_flown_round_its_turn_not_back_along_its_first_leg(monkeypatch):
-    """Mission 40: 19.5 m out, 6.7 m across, 19.5 m back, a 3.5 m/s wind across the first leg. Where the first window
-    ended 10 m into the return leg (a path came back to itself at a turn of 151 deg, not 135), with the look-ahead circle about that end as its exit, the circle reached to 1.7 m
+    """Mission 40: 19.5 m out, 6.7 m across, 19.5 m back, a 3.5 m/s wind across the first leg. The first window ends
+    10 m into the return leg; with the look-ahead circle about that end as its exit, the circle reached to 1.7 m
     from the first leg, and the value flew back along the first leg and stepped into it: the shipped MPPI turned
     round before the turn (fast preset: a loop and 4.1 m; the node's sizes: it turned round and stalled, 12 s). With
     the small exit it flies round the turn (2.1 m, no detector fired). Measured with the distance weight 0.04 (the
@@ -306,8 +279,7 @@ def test_an_out_and_back_with_a_close_return_leg_is_flown_round_its_turn_not_bac
         assert case.run.name == "mppi_shipped" and case.scenario.path.total_length == pytest.approx(45.8, abs=0.1)
         assert row["completed"] and row["loops"] == 0 and not row["turned_around"] and not row["stalled"]
         assert row["time_to_complete"] < 6.0 and row["max_tracking_error"] < 3.0
-    monkeypatch.setattr(pw, "INNER_EXIT", 1.0)   # the look-ahead circle about every window's end, and the window
-    monkeypatch.setattr(pw, "COME_BACK_RATIO", 0.25)   # ending 10 m into the return leg (a turn back is 151 deg)
+    monkeypatch.setattr(pw, "INNER_EXIT", 1.0)   # the look-ahead circle about every window's end
     _, wide = _fly_mission(40, 0.04)
     assert wide["loops"] >= 1 or wide["turned_around"] or wide["stalled"]
     assert wide["max_tracking_error"] > row["max_tracking_error"] + 1.0

@@ -16,9 +16,8 @@ one that never comes back to itself:
   hairpin is flown, and a target stalled in it would never get a grid);
 * it ends at the first of: the path's end; ``reach`` metres of path after its start; the last point before the
   path comes back to itself. A point at arc ``u`` *comes back* to an earlier point of the window at arc ``v``
-  when their distance ``c`` is less than both ``cos(TURN_BACK / 2) (u - v)`` (:data:`COME_BACK_RATIO`, 0.38: two
-  straight legs between them meet at a turn of :data:`TURN_BACK`, 135 deg, or more, a hairpin; the corners of a
-  triangle, 120 deg, do not count) and ``2 (R_la + epsilon (u - v))``: a flight
+  when their distance ``c`` is less than both ``(u - v) / 4`` (the path between them turned by more than
+  about 150 deg: the corners of a triangle, 120 deg, do not count) and ``2 (R_la + epsilon (u - v))``: a flight
   across the gap flies about ``c / 2`` from the path and needs to reach only the exit's look-ahead circle,
   while the value charges ``epsilon`` (``distance_weight``) per metre of the way round, so a gap this narrow
   is a cheaper way than the path (the charge of a ``reach`` of 100 m is 1.5 m at the shipped 0.015);
@@ -37,14 +36,11 @@ legs are closer than about ``2 R_la`` end before the path passes the vehicle's p
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 STEP = 0.5          # [m] the spacing of the points at which the window's end is searched
-TURN_BACK = 135.0   # [deg] the turn at which a path comes back to itself: a hairpin
-COME_BACK_RATIO = math.cos(math.radians(TURN_BACK / 2.0))   # the gap over the way round of two legs meeting at it
 _EDGE = 1e-3        # [m] a waypoint this close to a window's end is that end (no zero-length segment)
 
 
@@ -110,7 +106,7 @@ def come_back(path, a: float, b: float, look_ahead: float, distance_weight: floa
     s, p = _points(path, a, b, step)
     ds = s[:, None] - s[None, :]                                   # u - v, u the row
     c = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
-    back = (ds > 0) & (c < COME_BACK_RATIO * ds) & (c < 2.0 * (look_ahead + distance_weight * ds))
+    back = (ds > 0) & (c < 0.25 * ds) & (c < 2.0 * (look_ahead + distance_weight * ds))
     rows = np.flatnonzero(back.any(axis=1))
     return None if rows.size == 0 else float(s[rows[0]]), s
 
